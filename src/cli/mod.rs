@@ -1,0 +1,61 @@
+//! The `dldl` command line.
+
+mod bench;
+mod record;
+mod robot;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+use crate::sim::SimParams;
+
+#[derive(Parser, Debug)]
+#[command(name = "dldl", version, about = "DLDL lab: Unitree humanoids in a simulated warehouse, recorded to Rerun")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run the simulation (standing balance for now) and write or stream a Rerun recording.
+    Record(record::RecordArgs),
+    /// Stand a robot for a while and report height drift, tilt and foot slide.
+    Stand(record::StandArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// Inspect or convert robot models.
+    #[command(subcommand)]
+    Robot(robot::RobotCommand),
+}
+
+/// Physics settings shared by every command that simulates.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PhysicsArgs {
+    /// Physics step (s).
+    #[arg(long, default_value_t = SimParams::default().dt)]
+    pub dt: f64,
+    /// Solver substeps per physics step.
+    #[arg(long, default_value_t = SimParams::default().iterations)]
+    pub iterations: usize,
+    /// Control rate (Hz).
+    #[arg(long, default_value_t = SimParams::default().control_hz)]
+    pub control_hz: f64,
+}
+
+impl PhysicsArgs {
+    pub fn params(&self) -> SimParams {
+        SimParams { dt: self.dt, iterations: self.iterations, control_hz: self.control_hz }
+    }
+}
+
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Some(Command::Record(a)) => record::record(a),
+        Some(Command::Stand(a)) => record::stand(a),
+        Some(Command::Bench(b)) => bench::run(b),
+        Some(Command::Robot(r)) => robot::run(r),
+        None => record::default_recording(),
+    }
+}

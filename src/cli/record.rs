@@ -1,0 +1,167 @@
+//! `dldl record` and `dldl stand`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, Result};
+
+use super::PhysicsArgs;
+use crate::control::stand::{run_standing, StandReport};
+use crate::control::StandController;
+use crate::robot::Robot;
+use crate::sim::scene::{default_scene_path, TASKS};
+use crate::sim::{Scene, Sim};
+use crate::viz::{self, Sink};
+
+#[derive(clap::Args, Debug)]
+pub struct RecordArgs {
+    /// Robot: g1 or h1_2.
+    #[arg(long, default_value = "g1")]
+    pub robot: String,
+    /// Task (zone) to start in: open, side or sneak.
+    #[arg(long, default_value = "sneak")]
+    pub task: String,
+    /// Load only the task's zone instead of the whole warehouse.
+    #[arg(long)]
+    pub alone: bool,
+    /// Simulated seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    /// Output .rrd (default recordings/<robot>-<task>.rrd).
+    #[arg(long, conflicts_with_all = ["spawn", "connect"])]
+    pub out: Option<PathBuf>,
+    /// Stream to a newly spawned Rerun viewer (`rerun` on PATH) instead of a file.
+    #[arg(long, conflicts_with = "connect")]
+    pub spawn: bool,
+    /// Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long, value_name = "ADDR")]
+    pub connect: Option<String>,
+    /// Scene file.
+    #[arg(long, default_value_os_t = default_scene_path())]
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StandArgs {
+    /// Robot: g1 or h1_2.
+    #[arg(long, default_value = "g1")]
+    pub robot: String,
+    /// Simulated seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
+}
+
+/// A robot in a scene at a task's start, ready to step.
+pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool, physics: &PhysicsArgs) -> Result<Sim> {
+    if !TASKS.contains(&task) {
+        bail!("unknown task '{task}' (have: {})", TASKS.join(", "));
+    }
+    let robot = Arc::new(Robot::by_name(robot)?);
+    for w in &robot.model.warnings {
+        log::warn!("{w}");
+    }
+    let scene = Arc::new(Scene::load(scene_path, robot.config.nominal_height, alone.then_some(task))?);
+    let start = scene.task(task)?.start;
+    let mut sim = Sim::new(robot.clone(), Some(scene), physics.params())?;
+    sim.reset(&start, &robot.table.q_default)?;
+    Ok(sim)
+}
+
+pub fn record(a: RecordArgs) -> Result<()> {
+    if !(a.seconds.is_finite() && a.seconds > 0.0) {
+        bail!("--seconds must be positive");
+    }
+    let sink = match (&a.out, a.spawn, &a.connect) {
+        (_, true, _) => Sink::Spawn,
+        (_, _, Some(addr)) => Sink::Connect(addr.clone()),
+        (Some(p), _, _) => Sink::File(p.clone()),
+        (None, _, _) => Sink::File(PathBuf::from(format!("recordings/{}-{}.rrd", a.robot, a.task))),
+    };
+    if let Sink::File(p) = &sink {
+        if !viz::is_rrd(p) {
+            bail!("--out {} should end in .rrd", p.display());
+        }
+    }
+    let mut sim = setup(&a.robot, &a.scene, &a.task, a.alone, &a.physics)?;
+    let report = record_standing(&mut sim, &sink, a.seconds)?;
+    print_report(&sim, &report);
+    if let Sink::File(p) = &sink {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+/// The standing loop with every control step logged to `sink`.
+pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
+    let robot = sim.robot.clone();
+    let rec = viz::open(sink, &format!("{} standing", robot.config.name))?;
+    if let Some(scene) = &sim.scene {
+        viz::log_scene(&rec, scene)?;
+    }
+    viz::log_robot_shapes(&rec, &robot)?;
+    let ctrl = StandController::new(robot.clone());
+    let flush_every = sim.params.control_hz.round().max(1.0) as u64;
+    let bar = indicatif::ProgressBar::new((seconds * sim.params.control_hz).round() as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
+    let report = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| {
+        viz::log_step(&rec, &robot, step, state, contacts, Some(info))?;
+        // Flush once per simulated second so a killed run leaves a readable file.
+        if step % flush_every == 0 {
+            rec.flush_blocking()?;
+        }
+        bar.inc(1);
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    if let Some(f) = &report.fall {
+        viz::log_event(&rec, &format!("fell at t = {:.2} s: {f:?}", report.seconds))?;
+    }
+    rec.flush_blocking()?;
+    Ok(report)
+}
+
+fn print_report(sim: &Sim, r: &StandReport) {
+    println!(
+        "{}: {:.1} s, height drift {:.1} mm, max tilt {:.2} deg, foot slide {:.2} mm, non-foot contact steps {}, {}",
+        sim.robot.config.name,
+        r.seconds,
+        r.height_drift * 1e3,
+        r.max_tilt_deg,
+        r.foot_slide * 1e3,
+        r.non_foot_steps,
+        match &r.fall {
+            Some(f) => format!("FELL ({f:?})"),
+            None => "standing".to_string(),
+        }
+    );
+}
+
+pub fn stand(a: StandArgs) -> Result<()> {
+    let robot = Arc::new(Robot::by_name(&a.robot)?);
+    let mut sim = Sim::new(robot.clone(), None, a.physics.params())?;
+    let ctrl = StandController::new(robot);
+    let report = run_standing(&mut sim, &ctrl, a.seconds, |_, _, _, _| Ok(()))?;
+    print_report(&sim, &report);
+    Ok(())
+}
+
+/// `cargo run --release` with no arguments: a short recording of the default robot.
+pub fn default_recording() -> Result<()> {
+    let out = PathBuf::from("recordings/default.rrd");
+    println!("no subcommand: recording G1 standing in the warehouse (see `dldl --help` for more)");
+    record(RecordArgs {
+        robot: "g1".into(),
+        task: "sneak".into(),
+        alone: false,
+        seconds: 5.0,
+        out: Some(out),
+        spawn: false,
+        connect: None,
+        scene: default_scene_path(),
+        physics: PhysicsArgs { dt: crate::sim::SimParams::default().dt, iterations: crate::sim::SimParams::default().iterations, control_hz: crate::sim::SimParams::default().control_hz },
+    })
+}

@@ -1,0 +1,6 @@
+//! Controllers that turn the simulated state into joint targets.
+
+pub mod stand;
+pub mod statics;
+
+pub use stand::{BalanceInfo, StandController};

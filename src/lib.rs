@@ -1,0 +1,10 @@
+//! dldl-lab: Discovery and Learning of Diverse Locomotion, in one Rust tool.
+//!
+//! The pipeline runs left to right and no module imports one to its right:
+//! `robot -> sim -> control -> data -> learn -> eval -> viz -> lab / cli`.
+
+pub mod cli;
+pub mod control;
+pub mod robot;
+pub mod sim;
+pub mod viz;

@@ -1,0 +1,176 @@
+//! Robot config (`robots/<name>/robot.toml`): what the URDF doesn't say —
+//! standing pose, PD gains, feet, base, nominal heights, fall thresholds.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+
+use super::model::RobotModel;
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub name: String,
+    pub description: String,
+    /// URDF path relative to this config file.
+    pub urdf: PathBuf,
+    pub base_link: String,
+    /// Left foot first.
+    pub foot_links: [String; 2],
+    /// Pelvis height with the default pose and soles on the floor (m).
+    pub nominal_pelvis_height: f64,
+    /// Top of the head in the default pose (m).
+    pub nominal_height: f64,
+    pub fall: FallThresholds,
+    pub sole: Sole,
+    /// First entry whose `match` is a substring of a joint name sets its pose and gains.
+    pub joints: Vec<JointGroup>,
+    /// Link-name substrings that put a link in a self-collision group.
+    pub collision_groups: Vec<CollisionGroup>,
+    /// Pairs of groups that collide with each other (adjacent links never do).
+    pub self_collide: Vec<[String; 2]>,
+    #[serde(default)]
+    pub convert: Option<Convert>,
+    /// Where this config was read from (set by [`RobotConfig::load`]).
+    #[serde(skip)]
+    pub path: PathBuf,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FallThresholds {
+    /// The robot has fallen when its base is lower than this (m)...
+    pub min_base_height: f64,
+    /// ...or tilted more than this from upright (degrees).
+    pub max_tilt_deg: f64,
+}
+
+/// The flat box sole under each foot link, in the foot link frame.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sole {
+    /// Heel and toe x.
+    pub x: [f64; 2],
+    pub half_width: f64,
+    /// z of the sole's underside.
+    pub bottom: f64,
+    pub thickness: f64,
+    pub friction: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointGroup {
+    #[serde(rename = "match")]
+    pub pattern: String,
+    /// Standing pose (rad).
+    #[serde(default)]
+    pub q: f64,
+    pub kp: f64,
+    pub kd: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollisionGroup {
+    pub name: String,
+    #[serde(rename = "match")]
+    pub patterns: Vec<String>,
+}
+
+/// How `dldl robot convert` made our URDF from the official one.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Convert {
+    #[serde(default)]
+    pub drop_subtrees: Vec<String>,
+    /// Hand-set shapes replacing the fitted ones of a link.
+    #[serde(default)]
+    pub shapes: Vec<ShapeOverride>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeOverride {
+    pub link: String,
+    /// "box" (size = full edges), "capsule" / "cylinder" (size = [radius, length]) along z,
+    /// "sphere" ([radius]), or "none" (the link gets no shapes).
+    pub kind: String,
+    #[serde(default)]
+    pub size: Vec<f64>,
+    #[serde(default)]
+    pub xyz: [f64; 3],
+    #[serde(default)]
+    pub rpy: [f64; 3],
+}
+
+/// Per-joint values resolved against a model, in joint order.
+#[derive(Clone, Debug)]
+pub struct JointTable {
+    pub q_default: Vec<f64>,
+    pub kp: Vec<f64>,
+    pub kd: Vec<f64>,
+}
+
+impl RobotConfig {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read robot config {}", path.display()))?;
+        let mut cfg: RobotConfig =
+            toml::from_str(&text).with_context(|| format!("invalid robot config {}", path.display()))?;
+        cfg.path = path.to_path_buf();
+        cfg.validate().with_context(|| format!("invalid robot config {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    fn validate(&self) -> Result<()> {
+        let s = &self.sole;
+        if !(s.x[0] < s.x[1] && s.half_width > 0.0 && s.thickness > 0.0 && s.friction >= 0.0) {
+            bail!("sole: need x[0] < x[1], positive half_width and thickness, friction >= 0");
+        }
+        if !(self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
+            bail!("fall: thresholds out of range");
+        }
+        for g in &self.joints {
+            if !(g.kp >= 0.0 && g.kd >= 0.0 && g.q.is_finite()) {
+                bail!("joint group '{}': gains must be >= 0 and q finite", g.pattern);
+            }
+        }
+        for pair in &self.self_collide {
+            for g in pair {
+                if !self.collision_groups.iter().any(|c| &c.name == g) {
+                    bail!("self_collide names unknown group '{g}'");
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn urdf_path(&self) -> PathBuf {
+        self.path.parent().unwrap_or(Path::new(".")).join(&self.urdf)
+    }
+
+    /// Standing pose and gains for each joint of `model`; every joint must be matched.
+    pub fn joint_table(&self, model: &RobotModel) -> Result<JointTable> {
+        let mut t = JointTable { q_default: Vec::new(), kp: Vec::new(), kd: Vec::new() };
+        for j in &model.joints {
+            let g = self
+                .joints
+                .iter()
+                .find(|g| j.name.contains(&g.pattern))
+                .with_context(|| format!("{}: no [[joints]] entry matches joint '{}'", self.path.display(), j.name))?;
+            if g.q < j.lower || g.q > j.upper {
+                bail!("{}: default q {} of '{}' is outside its limits [{}, {}]", self.path.display(), g.q, j.name, j.lower, j.upper);
+            }
+            t.q_default.push(g.q);
+            t.kp.push(g.kp);
+            t.kd.push(g.kd);
+        }
+        Ok(t)
+    }
+
+    /// Self-collision group index (bit) of a link, if any.
+    pub fn collision_group(&self, link: &str) -> Option<usize> {
+        self.collision_groups.iter().position(|g| g.patterns.iter().any(|p| link.contains(p.as_str())))
+    }
+}

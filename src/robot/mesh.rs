@@ -1,0 +1,45 @@
+//! STL meshes named by a URDF: located relative to the URDF and reduced to the
+//! vertex cloud whose convex hull serves as the collision proxy.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use nalgebra::Point3;
+
+/// Resolves a URDF mesh filename (`package://pkg/x.STL`, `file://...`, or relative).
+pub fn resolve(urdf_dir: &Path, filename: &str) -> PathBuf {
+    if let Some(rest) = filename.strip_prefix("file://") {
+        return PathBuf::from(rest);
+    }
+    if let Some(rest) = filename.strip_prefix("package://") {
+        // package://<pkg>/<path>: try the path below the URDF, then the URDF's own folder.
+        let inner = rest.split_once('/').map(|(_, p)| p).unwrap_or(rest);
+        let candidates = [urdf_dir.join(inner), urdf_dir.join(rest)];
+        return candidates.iter().find(|p| p.exists()).cloned().unwrap_or_else(|| candidates[0].clone());
+    }
+    let p = Path::new(filename);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        urdf_dir.join(p)
+    }
+}
+
+/// Vertices of an STL file (binary or ASCII), scaled.
+pub fn load_stl_points(path: &Path, scale: [f64; 3]) -> Result<Vec<Point3<f64>>> {
+    let mut file = std::fs::File::open(path).with_context(|| format!("cannot open mesh {}", path.display()))?;
+    let mesh = stl_io::read_stl(&mut file).with_context(|| format!("cannot parse STL mesh {}", path.display()))?;
+    if mesh.vertices.is_empty() {
+        anyhow::bail!("STL mesh {} has no vertices", path.display());
+    }
+    let pts: Vec<Point3<f64>> = mesh
+        .vertices
+        .iter()
+        .map(|v| Point3::new(v.0[0] as f64 * scale[0], v.0[1] as f64 * scale[1], v.0[2] as f64 * scale[2]))
+        .filter(|p| p.coords.iter().all(|c| c.is_finite()))
+        .collect();
+    if pts.len() < 4 {
+        anyhow::bail!("STL mesh {} has fewer than 4 finite vertices", path.display());
+    }
+    Ok(pts)
+}

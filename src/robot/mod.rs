@@ -1,0 +1,74 @@
+//! Robots: URDF -> [`RobotModel`], plus the per-robot config beside each URDF.
+
+pub mod config;
+pub mod convert;
+pub mod inertia;
+pub mod mesh;
+pub mod model;
+pub mod urdf;
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+pub use config::{JointTable, RobotConfig};
+pub use model::{Frame, Geom, Inertial, JointSpec, Link, RobotModel, Shape};
+
+/// The robots shipped in `robots/`.
+pub const ROBOTS: [&str; 2] = ["g1", "h1_2"];
+
+/// `robots/` of this checkout (overridable with `DLDL_ROBOTS`).
+pub fn robots_dir() -> PathBuf {
+    std::env::var_os("DLDL_ROBOTS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("robots"))
+}
+
+/// A robot ready to simulate: model, config and the per-joint table resolved against each other.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    pub model: RobotModel,
+    pub config: RobotConfig,
+    pub table: JointTable,
+    /// Link indices of the left and right foot.
+    pub feet: [usize; 2],
+    pub base: usize,
+}
+
+impl Robot {
+    /// Loads `robots/<name>/robot.toml` and the URDF it names.
+    pub fn by_name(name: &str) -> Result<Self> {
+        let path = robots_dir().join(name).join("robot.toml");
+        if !path.exists() {
+            anyhow::bail!("unknown robot '{name}': no {} (shipped: {})", path.display(), ROBOTS.join(", "));
+        }
+        Self::from_config(&path)
+    }
+
+    pub fn from_config(path: &Path) -> Result<Self> {
+        let config = RobotConfig::load(path)?;
+        let urdf = config.urdf_path();
+        let model = urdf::load(&urdf, &urdf::LoadOptions::default())?;
+        Self::assemble(model, config)
+    }
+
+    pub fn assemble(model: RobotModel, config: RobotConfig) -> Result<Self> {
+        let ctx = || format!("robot config {} does not fit URDF {}", config.path.display(), model.source.display());
+        let table = config.joint_table(&model).with_context(ctx)?;
+        let find = |n: &str| model.link_index(n).with_context(|| format!("no link '{n}'")).with_context(ctx);
+        let feet = [find(&config.foot_links[0])?, find(&config.foot_links[1])?];
+        let base = find(&config.base_link)?;
+        if base != 0 {
+            anyhow::bail!("base link '{}' is not the URDF root ({})", config.base_link, model.links[0].name);
+        }
+        Ok(Self { model, config, table, feet, base })
+    }
+}
+
+/// Writes `text` to `path` through a temporary file and a rename, so a crash never
+/// leaves half a file behind.
+pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}

@@ -1,0 +1,234 @@
+//! The rapier world: one robot as a floating-base multibody, the floor, an optional
+//! warehouse scene, PD actuation at physics rate and contact classification.
+//!
+//! This is the one stepping path: collection, evaluation, recording and the lab all
+//! call [`Sim::set_targets`] then [`Sim::step_control`].
+
+pub mod actuation;
+mod build;
+pub mod contact;
+pub mod scene;
+
+use std::sync::Arc;
+
+use anyhow::{bail, Result};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rapier3d::prelude::*;
+
+use crate::robot::Robot;
+pub use contact::{ContactPoint, Contacts, Other};
+pub use scene::{Scene, SceneObject, Task};
+
+/// Gravity (m/s²), along -z.
+pub const GRAVITY: f64 = 9.81;
+
+#[derive(Clone, Copy, Debug)]
+pub struct SimParams {
+    /// Physics step (s).
+    pub dt: f64,
+    /// Solver substeps per physics step (rapier's `num_solver_iterations`).
+    pub iterations: usize,
+    /// Control rate (Hz): targets change this often.
+    pub control_hz: f64,
+}
+
+impl Default for SimParams {
+    /// 5 ms / 2 substeps / 50 Hz: holds still and tracks (see README, "Physics"),
+    /// and is the fastest setting that does.
+    fn default() -> Self {
+        Self { dt: 0.005, iterations: 2, control_hz: 50.0 }
+    }
+}
+
+impl SimParams {
+    pub fn validate(&self) -> Result<()> {
+        if !(self.dt.is_finite() && self.dt >= 1e-4 && self.dt <= 0.02) {
+            bail!("physics dt {} s is outside [0.1 ms, 20 ms]", self.dt);
+        }
+        if !(1..=64).contains(&self.iterations) {
+            bail!("solver iterations {} outside 1..=64", self.iterations);
+        }
+        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
+            bail!("control rate {} Hz is not positive", self.control_hz);
+        }
+        let n = self.substeps_f();
+        if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
+            bail!("control period 1/{} s is not a whole number of physics steps of {} s", self.control_hz, self.dt);
+        }
+        Ok(())
+    }
+
+    fn substeps_f(&self) -> f64 {
+        1.0 / (self.control_hz * self.dt)
+    }
+
+    /// Physics steps per control step.
+    pub fn substeps(&self) -> usize {
+        self.substeps_f().round() as usize
+    }
+}
+
+/// Why an episode can't go on.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Fall {
+    TooLow { height: f64 },
+    Tilted { degrees: f64 },
+}
+
+/// A snapshot of everything a controller or logger reads, in f64 and world frame.
+#[derive(Clone, Debug)]
+pub struct SimState {
+    pub time: f64,
+    pub base: Isometry3<f64>,
+    /// Base linear (origin) and angular velocity, world frame.
+    pub base_linvel: Vector3<f64>,
+    pub base_angvel: Vector3<f64>,
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+    /// World pose of every link frame.
+    pub link_poses: Vec<Isometry3<f64>>,
+    /// Velocity of every link's centre of mass, world frame.
+    pub link_com_vel: Vec<Vector3<f64>>,
+}
+
+pub struct Sim {
+    pub robot: Arc<Robot>,
+    pub scene: Option<Arc<Scene>>,
+    pub params: SimParams,
+    world: build::World,
+    /// Current joint position targets (rad), joint order.
+    targets: Vec<f64>,
+    time: f64,
+    steps: u64,
+    /// Contacts over the last control period.
+    contacts: Contacts,
+}
+
+impl Sim {
+    pub fn new(robot: Arc<Robot>, scene: Option<Arc<Scene>>, params: SimParams) -> Result<Self> {
+        params.validate()?;
+        let world = build::World::new(&robot, scene.as_deref(), &params)?;
+        let n = robot.model.joints.len();
+        let mut sim = Self {
+            targets: robot.table.q_default.clone(),
+            robot,
+            scene,
+            params,
+            world,
+            time: 0.0,
+            steps: 0,
+            contacts: Contacts::new(n + 1),
+        };
+        let q = sim.robot.table.q_default.clone();
+        sim.reset(&Isometry3::identity(), &q)?;
+        Ok(sim)
+    }
+
+    /// Puts the robot at `start` (x, y, yaw; z ignored) with joints `q`, soles on the floor, at rest.
+    pub fn reset(&mut self, start: &Isometry3<f64>, q: &[f64]) -> Result<()> {
+        let base = self.standing_base_pose(start, q)?;
+        self.world.set_state(&self.robot, &base, q);
+        self.targets = q.to_vec();
+        self.time = 0.0;
+        self.steps = 0;
+        self.contacts.clear();
+        Ok(())
+    }
+
+    /// Base pose that puts the lowest sole point of pose `q` 1 mm above the floor at `start`'s x, y, yaw.
+    pub fn standing_base_pose(&self, start: &Isometry3<f64>, q: &[f64]) -> Result<Isometry3<f64>> {
+        let model = &self.robot.model;
+        if q.len() != model.joints.len() {
+            bail!("{} joint positions for {} joints", q.len(), model.joints.len());
+        }
+        let (_, _, yaw) = start.rotation.euler_angles();
+        let flat = Isometry3::from_parts(
+            Translation3::new(start.translation.x, start.translation.y, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        );
+        let poses = model.forward_kinematics(&flat, q);
+        let lowest = self.robot.feet.iter().flat_map(|&f| {
+            let p = poses[f];
+            model.links[f].collisions.iter().flat_map(move |s| s.geom.sample_points().into_iter().map(move |c| (p * s.pose * c).z))
+        });
+        let lowest = lowest.fold(f64::INFINITY, f64::min);
+        if !lowest.is_finite() {
+            bail!("robot '{}' has no foot collision shapes", self.robot.config.name);
+        }
+        Ok(Isometry3::from_parts(Translation3::new(flat.translation.x, flat.translation.y, 0.001 - lowest), flat.rotation))
+    }
+
+    /// Sets joint position targets (rad, joint order), clamped to the joint limits.
+    /// A non-finite target is an error and changes nothing.
+    pub fn set_targets(&mut self, q: &[f64]) -> Result<()> {
+        let joints = &self.robot.model.joints;
+        if q.len() != joints.len() {
+            bail!("{} targets for {} joints", q.len(), joints.len());
+        }
+        if let Some(i) = q.iter().position(|v| !v.is_finite()) {
+            bail!("target for joint '{}' is {}", joints[i].name, q[i]);
+        }
+        for ((t, v), j) in self.targets.iter_mut().zip(q).zip(joints) {
+            *t = v.clamp(j.lower, j.upper);
+        }
+        Ok(())
+    }
+
+    pub fn targets(&self) -> &[f64] {
+        &self.targets
+    }
+
+    /// One physics step: PD torques, rapier step, contact classification.
+    pub fn step_physics(&mut self) {
+        self.world.actuate(&self.robot, &self.targets);
+        self.world.step();
+        self.steps += 1;
+        self.time = self.steps as f64 * self.params.dt;
+        self.world.classify_contacts(&mut self.contacts, &self.robot, self.params.dt);
+    }
+
+    /// One control period; contacts accumulate over its physics steps.
+    pub fn step_control(&mut self) -> &Contacts {
+        self.contacts.clear();
+        for _ in 0..self.params.substeps() {
+            self.step_physics();
+        }
+        &self.contacts
+    }
+
+    pub fn contacts(&self) -> &Contacts {
+        &self.contacts
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn physics_steps(&self) -> u64 {
+        self.steps
+    }
+
+    pub fn state(&self) -> SimState {
+        self.world.state(&self.robot, self.time)
+    }
+
+    /// Fall check on base height above the floor and tilt from upright.
+    pub fn fall(&self, state: &SimState) -> Option<Fall> {
+        let f = &self.robot.config.fall;
+        let h = state.base.translation.z;
+        if h < f.min_base_height {
+            return Some(Fall::TooLow { height: h });
+        }
+        let tilt = tilt_degrees(&state.base);
+        if tilt > f.max_tilt_deg {
+            return Some(Fall::Tilted { degrees: tilt });
+        }
+        None
+    }
+}
+
+/// Angle between a frame's z axis and world up (degrees).
+pub fn tilt_degrees(pose: &Isometry3<f64>) -> f64 {
+    let up = pose.rotation * Vector3::z();
+    up.z.clamp(-1.0, 1.0).acos().to_degrees()
+}

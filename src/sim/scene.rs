@@ -1,0 +1,167 @@
+//! The warehouse (`assets/scenes/warehouse.toml`): zones of boxes and one task per zone,
+//! every length in units of the robot's standing height so one file fits both robots.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
+use serde::Deserialize;
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    pub name: String,
+    pub floor_friction: f64,
+    pub zones: Vec<ZoneSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZoneSpec {
+    /// Also the task name (`open`, `side`, `sneak`).
+    pub name: String,
+    pub description: String,
+    /// Zone origin in the warehouse, (x, y) in H.
+    pub origin: [f64; 2],
+    pub task: TaskSpec,
+    #[serde(default)]
+    pub objects: Vec<ObjectSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Start (x, y) in H in the zone frame, and yaw (rad).
+    pub start: [f64; 3],
+    /// Direction of travel in the zone frame (normalised on load).
+    pub direction: [f64; 2],
+    /// Distance along `direction` that completes the task (H).
+    pub goal_distance: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSpec {
+    pub name: String,
+    /// What it is (door_frame, shutter, conveyor, cargo, obstacle): for contact reports and colour.
+    pub kind: String,
+    /// Box centre in the zone frame (H).
+    pub center: [f64; 3],
+    /// Full edge lengths (H).
+    pub size: [f64; 3],
+    #[serde(default)]
+    pub yaw: f64,
+}
+
+/// One static box of the scene, in metres, world frame.
+#[derive(Clone, Debug)]
+pub struct SceneObject {
+    pub name: String,
+    pub kind: String,
+    pub zone: String,
+    pub pose: Isometry3<f64>,
+    pub half: Vector3<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Task {
+    pub name: String,
+    pub description: String,
+    /// Start pose of the base projected on the floor (z = 0), world frame.
+    pub start: Isometry3<f64>,
+    pub direction: Vector2<f64>,
+    pub goal_distance: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub name: String,
+    pub source: PathBuf,
+    /// Robot height the zones were scaled to (m).
+    pub scale: f64,
+    pub floor_friction: f64,
+    pub objects: Vec<SceneObject>,
+    pub tasks: Vec<Task>,
+}
+
+pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
+
+/// `assets/scenes/warehouse.toml` of this checkout.
+pub fn default_scene_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/warehouse.toml")
+}
+
+impl Scene {
+    /// Loads a scene scaled to robot height `scale` (m). With `only`, just that zone,
+    /// moved to the world origin (a task on its own).
+    pub fn load(path: &Path, scale: f64, only: Option<&str>) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scene {}", path.display()))?;
+        let spec: SceneSpec = toml::from_str(&text).with_context(|| format!("invalid scene {}", path.display()))?;
+        Self::from_spec(&spec, scale, only).with_context(|| format!("invalid scene {}", path.display())).map(|mut s| {
+            s.source = path.to_path_buf();
+            s
+        })
+    }
+
+    pub fn from_spec(spec: &SceneSpec, scale: f64, only: Option<&str>) -> Result<Self> {
+        if !(scale.is_finite() && scale > 0.1) {
+            bail!("robot height {scale} m is not a height");
+        }
+        if let Some(name) = only {
+            if !spec.zones.iter().any(|z| z.name == name) {
+                let names: Vec<&str> = spec.zones.iter().map(|z| z.name.as_str()).collect();
+                bail!("no zone/task '{name}' (have: {})", names.join(", "));
+            }
+        }
+        let mut scene = Scene {
+            name: spec.name.clone(),
+            source: PathBuf::new(),
+            scale,
+            floor_friction: spec.floor_friction,
+            objects: Vec::new(),
+            tasks: Vec::new(),
+        };
+        for z in spec.zones.iter().filter(|z| only.is_none_or(|n| n == z.name)) {
+            let origin = if only.is_some() { Vector2::zeros() } else { Vector2::from(z.origin) * scale };
+            let d = Vector2::from(z.task.direction);
+            if !(d.norm() > 1e-9 && z.task.goal_distance > 0.0) {
+                bail!("zone '{}': task needs a direction and a positive goal distance", z.name);
+            }
+            let [sx, sy, yaw] = z.task.start;
+            scene.tasks.push(Task {
+                name: z.name.clone(),
+                description: z.description.clone(),
+                start: Isometry3::from_parts(
+                    Translation3::new(origin.x + sx * scale, origin.y + sy * scale, 0.0),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+                ),
+                direction: d.normalize(),
+                goal_distance: z.task.goal_distance * scale,
+            });
+            for o in &z.objects {
+                if !o.size.iter().all(|v| *v > 0.0) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite()) {
+                    bail!("zone '{}' object '{}': size must be positive and numbers finite", z.name, o.name);
+                }
+                let c = Vector3::from(o.center) * scale;
+                scene.objects.push(SceneObject {
+                    name: o.name.clone(),
+                    kind: o.kind.clone(),
+                    zone: z.name.clone(),
+                    pose: Isometry3::from_parts(
+                        Translation3::new(origin.x + c.x, origin.y + c.y, c.z),
+                        UnitQuaternion::from_euler_angles(0.0, 0.0, o.yaw),
+                    ),
+                    half: Vector3::from(o.size) * scale / 2.0,
+                });
+            }
+        }
+        Ok(scene)
+    }
+
+    pub fn task(&self, name: &str) -> Result<&Task> {
+        self.tasks.iter().find(|t| t.name == name).with_context(|| {
+            let names: Vec<&str> = self.tasks.iter().map(|t| t.name.as_str()).collect();
+            format!("scene '{}' has no task '{name}' (have: {})", self.name, names.join(", "))
+        })
+    }
+}

@@ -1,0 +1,230 @@
+//! Everything sent to Rerun: the scene, the robot's links with their shapes,
+//! joint and base time series, contacts; plus the default blueprint.
+
+pub mod paths;
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rerun::blueprint::{Blueprint, Horizontal, Spatial3DView, TimePanel, TimeSeriesView, Vertical};
+use rerun::{RecordingStream, RecordingStreamBuilder};
+
+use crate::control::BalanceInfo;
+use crate::robot::{Geom, Robot};
+use crate::sim::{Contacts, Scene, SimState};
+
+pub const APP_ID: &str = "dldl-lab";
+
+/// Where a recording goes.
+#[derive(Clone, Debug)]
+pub enum Sink {
+    File(std::path::PathBuf),
+    /// Start a `rerun` viewer (must be on PATH) and stream to it.
+    Spawn,
+    /// Stream to a running viewer, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    Connect(String),
+}
+
+/// The default layout: 3-D scene left, base velocity and joints right.
+pub fn blueprint() -> Blueprint {
+    Blueprint::new(Horizontal::new([
+        Spatial3DView::new("Warehouse").with_origin(paths::WORLD).into(),
+        Vertical::new([
+            TimeSeriesView::new("Base").with_origin(paths::BASE_PLOTS).into(),
+            TimeSeriesView::new("Joint positions").with_origin(paths::JOINT_PLOTS).into(),
+        ])
+        .into(),
+    ])
+    .with_column_shares([3.0, 2.0]))
+    .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME))
+}
+
+pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
+    let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name).with_blueprint(blueprint());
+    Ok(match sink {
+        Sink::File(path) => {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            }
+            b.save(path).with_context(|| format!("cannot write recording {}", path.display()))?
+        }
+        Sink::Spawn => b.spawn().context("cannot spawn a Rerun viewer (is `rerun` on PATH?)")?,
+        Sink::Connect(addr) => b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?,
+    })
+}
+
+fn f3(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> rerun::Quaternion {
+    let q = q.quaternion();
+    rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
+}
+
+fn transform(p: &Isometry3<f64>) -> rerun::Transform3D {
+    rerun::Transform3D::from_translation_rotation(f3(&p.translation.vector), quat(&p.rotation))
+}
+
+const KIND_COLOURS: [(&str, [u8; 3]); 5] = [
+    ("door_frame", [120, 120, 130]),
+    ("shutter", [200, 150, 60]),
+    ("conveyor", [70, 90, 160]),
+    ("cargo", [170, 120, 70]),
+    ("obstacle", [190, 60, 50]),
+];
+
+/// Logs the scene and the floor (static).
+pub fn log_scene(rec: &RecordingStream, scene: &Scene) -> Result<()> {
+    rec.log_static(
+        paths::FLOOR,
+        &rerun::Boxes3D::from_centers_and_half_sizes([[0.0, 0.0, -0.005]], [[20.0, 20.0, 0.005]])
+            .with_colors([[60u8, 60, 60]])
+            .with_fill_mode(rerun::FillMode::Solid),
+    )?;
+    for o in &scene.objects {
+        let colour = KIND_COLOURS.iter().find(|(k, _)| *k == o.kind).map(|(_, c)| *c).unwrap_or([150, 150, 150]);
+        rec.log_static(
+            paths::scene_object(&o.name),
+            &rerun::Boxes3D::from_centers_and_half_sizes([f3(&o.pose.translation.vector)], [f3(&o.half)])
+                .with_quaternions([quat(&o.pose.rotation)])
+                .with_colors([colour])
+                .with_fill_mode(rerun::FillMode::Solid),
+        )?;
+    }
+    Ok(())
+}
+
+/// Logs each link's collision shapes (static, in the link frame).
+pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot) -> Result<()> {
+    let name = &robot.config.name;
+    for (i, link) in robot.model.links.iter().enumerate() {
+        let colour: [u8; 3] = if robot.feet.contains(&i) { [40, 40, 40] } else { [200, 200, 210] };
+        let (mut boxes, mut cyls, mut caps, mut balls) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for s in &link.collisions {
+            match &s.geom {
+                Geom::Box { half } => boxes.push((s.pose, *half)),
+                Geom::Cylinder { half_length, radius } => cyls.push((s.pose, *half_length, *radius)),
+                Geom::Capsule { half_length, radius } => caps.push((s.pose, *half_length, *radius)),
+                Geom::Sphere { radius } => balls.push((s.pose, *radius)),
+                Geom::Hull { points, .. } => {
+                    // Drawn as its bounding box.
+                    let (lo, hi) = points.iter().fold(
+                        (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY)),
+                        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
+                    );
+                    let c = s.pose * nalgebra::Point3::from((lo + hi) / 2.0);
+                    boxes.push((Isometry3::from_parts(c.coords.into(), s.pose.rotation), (hi - lo) / 2.0));
+                }
+            }
+        }
+        if !boxes.is_empty() {
+            rec.log_static(
+                paths::link_shapes(name, &link.name, "boxes"),
+                &rerun::Boxes3D::from_centers_and_half_sizes(
+                    boxes.iter().map(|(p, _)| f3(&p.translation.vector)),
+                    boxes.iter().map(|(_, h)| f3(h)),
+                )
+                .with_quaternions(boxes.iter().map(|(p, _)| quat(&p.rotation)))
+                .with_colors([colour])
+                .with_fill_mode(rerun::FillMode::Solid),
+            )?;
+        }
+        if !cyls.is_empty() {
+            rec.log_static(
+                paths::link_shapes(name, &link.name, "cylinders"),
+                &rerun::Cylinders3D::from_lengths_and_radii(
+                    cyls.iter().map(|(_, h, _)| (2.0 * h) as f32),
+                    cyls.iter().map(|(_, _, r)| *r as f32),
+                )
+                .with_centers(cyls.iter().map(|(p, _, _)| f3(&p.translation.vector)))
+                .with_quaternions(cyls.iter().map(|(p, _, _)| quat(&p.rotation)))
+                .with_colors([colour]),
+            )?;
+        }
+        if !caps.is_empty() {
+            // Rerun capsules start at their origin and run along +z.
+            rec.log_static(
+                paths::link_shapes(name, &link.name, "capsules"),
+                &rerun::Capsules3D::from_lengths_and_radii(
+                    caps.iter().map(|(_, h, _)| (2.0 * h) as f32),
+                    caps.iter().map(|(_, _, r)| *r as f32),
+                )
+                .with_translations(caps.iter().map(|(p, h, _)| f3(&(p.translation.vector - p.rotation * Vector3::z() * *h))))
+                .with_quaternions(caps.iter().map(|(p, _, _)| quat(&p.rotation)))
+                .with_colors([colour]),
+            )?;
+        }
+        if !balls.is_empty() {
+            rec.log_static(
+                paths::link_shapes(name, &link.name, "spheres"),
+                &rerun::Ellipsoids3D::from_centers_and_radii(
+                    balls.iter().map(|(p, _)| f3(&p.translation.vector)),
+                    balls.iter().map(|(_, r)| *r as f32),
+                )
+                .with_colors([colour]),
+            )?;
+        }
+    }
+    for j in &robot.model.joints {
+        rec.log_static(
+            paths::joint_position(name, &j.name),
+            &rerun::SeriesLines::new().with_names([j.name.as_str()]),
+        )?;
+    }
+    Ok(())
+}
+
+/// Logs one control step: timelines, link poses, joints, base velocity, contacts, CoM.
+pub fn log_step(
+    rec: &RecordingStream,
+    robot: &Robot,
+    step: u64,
+    state: &SimState,
+    contacts: &Contacts,
+    balance: Option<&BalanceInfo>,
+) -> Result<()> {
+    let name = &robot.config.name;
+    rec.set_time_sequence(paths::STEP, step as i64);
+    rec.set_duration_secs(paths::SIM_TIME, state.time);
+    for (link, pose) in robot.model.links.iter().zip(&state.link_poses) {
+        rec.log(paths::link(name, &link.name), &transform(pose))?;
+    }
+    for (j, q) in robot.model.joints.iter().zip(&state.q) {
+        rec.log(paths::joint_position(name, &j.name), &rerun::Scalars::single(*q))?;
+    }
+    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+        rec.log(paths::base_velocity("linvel", axis), &rerun::Scalars::single(state.base_linvel[k]))?;
+        rec.log(paths::base_velocity("angvel", axis), &rerun::Scalars::single(state.base_angvel[k]))?;
+    }
+    rec.log(paths::base_height(), &rerun::Scalars::single(state.base.translation.z))?;
+    rec.log(
+        paths::contact_points(name),
+        &rerun::Points3D::new(contacts.points.iter().map(|c| f3(&c.position)))
+            .with_radii([0.01f32])
+            .with_colors([[255u8, 80, 40]]),
+    )?;
+    // Arrow length: 1 m per 500 N.
+    rec.log(
+        paths::contact_forces(name),
+        &rerun::Arrows3D::from_vectors(contacts.points.iter().map(|c| f3(&(c.force / 500.0))))
+            .with_origins(contacts.points.iter().map(|c| f3(&c.position)))
+            .with_colors([[255u8, 200, 40]]),
+    )?;
+    if let Some(b) = balance {
+        rec.log(paths::com(name), &rerun::Points3D::new([f3(&b.com)]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
+    }
+    Ok(())
+}
+
+/// Writes a one-line event into the recording's log.
+pub fn log_event(rec: &RecordingStream, text: &str) -> Result<()> {
+    rec.log(paths::events(), &rerun::TextLog::new(text))?;
+    Ok(())
+}
+
+/// True if `path` ends in `.rrd`.
+pub fn is_rrd(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e == "rrd")
+}

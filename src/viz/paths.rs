@@ -1,0 +1,61 @@
+//! Every Rerun entity path and timeline, declared in one place.
+
+/// Control steps since the start of the episode.
+pub const STEP: &str = "step";
+/// Simulated time (a duration timeline).
+pub const SIM_TIME: &str = "sim_time";
+
+pub const WORLD: &str = "world";
+pub const SCENE: &str = "world/scene";
+pub const FLOOR: &str = "world/scene/floor";
+pub const PLOTS: &str = "plots";
+pub const BASE_PLOTS: &str = "plots/base";
+pub const JOINT_PLOTS: &str = "plots/joints";
+pub const INFO: &str = "info";
+
+pub fn scene_object(name: &str) -> String {
+    format!("{SCENE}/{name}")
+}
+
+pub fn robot(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}")
+}
+
+/// Carries the link's world pose (Transform3D); its shapes are children.
+pub fn link(robot: &str, link: &str) -> String {
+    format!("{WORLD}/robot/{robot}/{link}")
+}
+
+/// Shapes of one kind (`boxes`, `cylinders`, `capsules`, `spheres`) under a link.
+pub fn link_shapes(robot: &str, link: &str, kind: &str) -> String {
+    format!("{}/{kind}", self::link(robot, link))
+}
+
+pub fn contact_points(robot: &str) -> String {
+    format!("{WORLD}/contacts/{robot}/points")
+}
+
+pub fn contact_forces(robot: &str) -> String {
+    format!("{WORLD}/contacts/{robot}/forces")
+}
+
+pub fn com(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/com")
+}
+
+pub fn joint_position(robot: &str, joint: &str) -> String {
+    format!("{JOINT_PLOTS}/{robot}/{joint}")
+}
+
+/// Base linear (`linvel`) or angular (`angvel`) velocity component `x|y|z`, world frame.
+pub fn base_velocity(kind: &str, axis: &str) -> String {
+    format!("{BASE_PLOTS}/{kind}/{axis}")
+}
+
+pub fn base_height() -> String {
+    format!("{BASE_PLOTS}/height")
+}
+
+pub fn events() -> String {
+    format!("{INFO}/events")
+}
