@@ -9,8 +9,9 @@ use super::PhysicsArgs;
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::StandController;
 use crate::robot::Robot;
-use crate::sim::scene::{default_scene_path, TASKS};
-use crate::sim::{Scene, Sim};
+use crate::sim::scene::default_scene_path;
+use crate::sim::Sim;
+use crate::viz::session::record_standing;
 use crate::viz::{self, Sink};
 
 #[derive(clap::Args, Debug)]
@@ -57,18 +58,11 @@ pub struct StandArgs {
 
 /// A robot in a scene at a task's start, ready to step.
 pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool, physics: &PhysicsArgs) -> Result<Sim> {
-    if !TASKS.contains(&task) {
-        bail!("unknown task '{task}' (have: {})", TASKS.join(", "));
-    }
     let robot = Arc::new(Robot::by_name(robot)?);
     for w in &robot.model.warnings {
         log::warn!("{w}");
     }
-    let scene = Arc::new(Scene::load(scene_path, robot.config.nominal_height, alone.then_some(task))?);
-    let start = scene.task(task)?.start;
-    let mut sim = Sim::new(robot.clone(), Some(scene), physics.params())?;
-    sim.reset(&start, &robot.table.q_default)?;
-    Ok(sim)
+    Sim::at_task(robot, scene_path, task, alone, physics.params())
 }
 
 pub fn record(a: RecordArgs) -> Result<()> {
@@ -93,35 +87,6 @@ pub fn record(a: RecordArgs) -> Result<()> {
         println!("wrote {}", p.display());
     }
     Ok(())
-}
-
-/// The standing loop with every control step logged to `sink`.
-pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
-    let robot = sim.robot.clone();
-    let rec = viz::open(sink, &format!("{} standing", robot.config.name))?;
-    if let Some(scene) = &sim.scene {
-        viz::log_scene(&rec, scene)?;
-    }
-    viz::log_robot_shapes(&rec, &robot)?;
-    let ctrl = StandController::new(robot.clone());
-    let flush_every = sim.params.control_hz.round().max(1.0) as u64;
-    let bar = indicatif::ProgressBar::new((seconds * sim.params.control_hz).round() as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
-    let report = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| {
-        viz::log_step(&rec, &robot, step, state, contacts, Some(info))?;
-        // Flush once per simulated second so a killed run leaves a readable file.
-        if step % flush_every == 0 {
-            rec.flush_blocking()?;
-        }
-        bar.inc(1);
-        Ok(())
-    })?;
-    bar.finish_and_clear();
-    if let Some(f) = &report.fall {
-        viz::log_event(&rec, &format!("fell at t = {:.2} s: {f:?}", report.seconds))?;
-    }
-    rec.flush_blocking()?;
-    Ok(report)
 }
 
 fn print_report(sim: &Sim, r: &StandReport) {

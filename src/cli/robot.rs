@@ -20,6 +20,9 @@ pub enum RobotCommand {
         /// Links whose subtree to leave out (with --urdf).
         #[arg(long, value_delimiter = ',')]
         drop: Vec<String>,
+        /// Don't read mesh files: every mesh gets an inertia-equivalent box (with --urdf).
+        #[arg(long)]
+        no_meshes: bool,
     },
     /// Make robots/<robot>/<robot>.urdf from an official URDF (merge fixed links, primitive shapes).
     Convert {
@@ -33,7 +36,7 @@ pub enum RobotCommand {
 
 pub fn run(cmd: RobotCommand) -> Result<()> {
     match cmd {
-        RobotCommand::Info { robot, urdf: path, drop } => {
+        RobotCommand::Info { robot, urdf: path, drop, no_meshes } => {
             let model = match (robot, path) {
                 (Some(name), _) => {
                     let r = Robot::by_name(&name)?;
@@ -61,7 +64,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
                     }
                     r.model
                 }
-                (None, Some(p)) => urdf::load(&p, &urdf::LoadOptions { drop_subtrees: drop })?,
+                (None, Some(p)) => urdf::load(&p, &urdf::LoadOptions { drop_subtrees: drop, use_meshes: !no_meshes })?,
                 (None, None) => anyhow::bail!("give --robot or --urdf"),
             };
             print_model(&model);
@@ -70,8 +73,8 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
         RobotCommand::Convert { robot, from } => {
             let cfg_path = robots_dir().join(&robot).join("robot.toml");
             let cfg = RobotConfig::load(&cfg_path)?;
-            let drop = cfg.convert.as_ref().map(|c| c.drop_subtrees.clone()).unwrap_or_default();
-            let mut model = urdf::load(&from, &urdf::LoadOptions { drop_subtrees: drop })?;
+            let opts = cfg.convert.as_ref().map(|c| c.load_options()).unwrap_or_default();
+            let mut model = urdf::load(&from, &opts)?;
             for w in &model.warnings {
                 log::warn!("{w}");
             }

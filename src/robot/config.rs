@@ -85,6 +85,9 @@ pub struct CollisionGroup {
 pub struct Convert {
     #[serde(default)]
     pub drop_subtrees: Vec<String>,
+    /// Read the official meshes (false where they are missing or another robot's).
+    #[serde(default = "yes")]
+    pub use_meshes: bool,
     /// Hand-set shapes replacing the fitted ones of a link.
     #[serde(default)]
     pub shapes: Vec<ShapeOverride>,
@@ -103,6 +106,10 @@ pub struct ShapeOverride {
     pub xyz: [f64; 3],
     #[serde(default)]
     pub rpy: [f64; 3],
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Per-joint values resolved against a model, in joint order.
@@ -172,5 +179,11 @@ impl RobotConfig {
     /// Self-collision group index (bit) of a link, if any.
     pub fn collision_group(&self, link: &str) -> Option<usize> {
         self.collision_groups.iter().position(|g| g.patterns.iter().any(|p| link.contains(p.as_str())))
+    }
+}
+
+impl Convert {
+    pub fn load_options(&self) -> super::urdf::LoadOptions {
+        super::urdf::LoadOptions { drop_subtrees: self.drop_subtrees.clone(), use_meshes: self.use_meshes }
     }
 }

@@ -12,10 +12,19 @@ use super::inertia::{combine, equivalent_box, floor_principal, principal};
 use super::mesh;
 use super::model::{Frame, Geom, Inertial, JointSpec, Link, RobotModel, Shape};
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct LoadOptions {
     /// Links whose whole subtree is left out (e.g. the H1-2 hands).
     pub drop_subtrees: Vec<String>,
+    /// Read mesh files; when false every mesh gets the inertia-equivalent proxy
+    /// (for a URDF whose meshes are absent, or another robot's under the same names).
+    pub use_meshes: bool,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        Self { drop_subtrees: Vec::new(), use_meshes: true }
+    }
 }
 
 pub fn load(path: &Path, opts: &LoadOptions) -> Result<RobotModel> {
@@ -67,6 +76,7 @@ fn geom(
     g: &urdf_rs::Geometry,
     dir: &Path,
     link: &urdf_rs::Link,
+    use_meshes: bool,
     warnings: &mut Vec<String>,
 ) -> Result<Option<(Geom, Isometry3<f64>)>> {
     let positive = |v: f64, what: &str| -> Result<f64> {
@@ -94,6 +104,10 @@ fn geom(
             id,
         ),
         urdf_rs::Geometry::Sphere { radius } => (Geom::Sphere { radius: positive(*radius, "sphere radius")? }, id),
+        urdf_rs::Geometry::Mesh { filename, .. } if !use_meshes => {
+            warnings.push(format!("link '{}': mesh {filename} not read (meshes off); using an inertia-equivalent box", link.name));
+            return proxy_box(link);
+        }
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let path = mesh::resolve(dir, filename);
             let scale = scale.as_ref().map(|s| s.0).unwrap_or([1.0; 3]);
@@ -238,7 +252,7 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
         link.inertial = combine(&link.inertial, &ine, &pose_in_link);
         for c in &ul.collision {
             let origin = pose(&c.origin).with_context(|| format!("link '{}' collision origin", ul.name))?;
-            if let Some((g, local)) = geom(&c.geometry, dir, ul, &mut warnings)? {
+            if let Some((g, local)) = geom(&c.geometry, dir, ul, opts.use_meshes, &mut warnings)? {
                 // A mesh proxy box sits in link coordinates already; primitives in the collision frame.
                 let at = if matches!(c.geometry, urdf_rs::Geometry::Mesh { .. }) && !matches!(g, Geom::Hull { .. }) {
                     pose_in_link * local
@@ -254,7 +268,7 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
             if let urdf_rs::Geometry::Mesh { .. } = v.geometry {
                 continue;
             }
-            if let Some((g, local)) = geom(&v.geometry, dir, ul, &mut warnings)? {
+            if let Some((g, local)) = geom(&v.geometry, dir, ul, opts.use_meshes, &mut warnings)? {
                 link.visuals.push(Shape { pose: pose_in_link * origin * local, geom: g });
             }
         }

@@ -3,6 +3,9 @@
 
 use nalgebra::Vector3;
 
+use super::scene::Scene;
+use crate::robot::Robot;
+
 /// What a robot link touches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Other {
@@ -67,3 +70,18 @@ impl Contacts {
         })
     }
 }
+
+/// "left_elbow_link touches conveyor_rail (conveyor)".
+pub fn describe_contact(robot: &Robot, scene: Option<&Scene>, (link, other): &(usize, Other)) -> String {
+    let name = |l: usize| robot.model.links[l].name.clone();
+    let what = match other {
+        Other::Floor => "the floor".to_string(),
+        Other::Link(l) => name(*l),
+        Other::Object(k) => scene
+            .and_then(|s| s.objects.get(*k))
+            .map(|o| format!("{} ({})", o.name, o.kind))
+            .unwrap_or_else(|| format!("scene object #{k}")),
+    };
+    format!("{} touches {what}", name(*link))
+}
+

@@ -124,6 +124,19 @@ impl Sim {
         Ok(sim)
     }
 
+    /// The robot in the warehouse (or, with `alone`, in just the task's zone) at the
+    /// task's start, scene scaled to the robot's nominal height.
+    pub fn at_task(robot: Arc<Robot>, scene_path: &std::path::Path, task: &str, alone: bool, params: SimParams) -> Result<Self> {
+        if !scene::TASKS.contains(&task) {
+            bail!("unknown task '{task}' (have: {})", scene::TASKS.join(", "));
+        }
+        let scene = Arc::new(Scene::load(scene_path, robot.config.nominal_height, alone.then_some(task))?);
+        let start = scene.task(task)?.start;
+        let mut sim = Sim::new(robot.clone(), Some(scene), params)?;
+        sim.reset(&start, &robot.table.q_default)?;
+        Ok(sim)
+    }
+
     /// Puts the robot at `start` (x, y, yaw; z ignored) with joints `q`, soles on the floor, at rest.
     pub fn reset(&mut self, start: &Isometry3<f64>, q: &[f64]) -> Result<()> {
         let base = self.standing_base_pose(start, q)?;

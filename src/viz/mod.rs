@@ -2,6 +2,7 @@
 //! joint and base time series, contacts; plus the default blueprint.
 
 pub mod paths;
+pub mod session;
 
 use std::path::Path;
 

@@ -1,0 +1,45 @@
+//! The `dldl` binary: help for every command, clear errors instead of panics.
+
+use std::process::Command;
+
+fn dldl(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
+}
+
+#[test]
+fn every_command_has_help() {
+    for args in [
+        vec!["--help"],
+        vec!["record", "--help"],
+        vec!["stand", "--help"],
+        vec!["bench", "sim", "--help"],
+        vec!["robot", "info", "--help"],
+        vec!["robot", "convert", "--help"],
+    ] {
+        let out = dldl(&args);
+        assert!(out.status.success(), "{args:?}");
+        assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"), "{args:?}");
+    }
+}
+
+#[test]
+fn bad_input_is_a_clear_error_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("broken.urdf");
+    std::fs::write(&bad, "<robot name=\"x\"><link name=").unwrap();
+    let bad = bad.to_string_lossy().to_string();
+    for args in [
+        vec!["robot", "info", "--urdf", bad.as_str()],
+        vec!["record", "--robot", "t800", "--seconds", "0.1"],
+        vec!["record", "--task", "roof", "--seconds", "0.1"],
+        vec!["record", "--seconds", "0.1", "--dt", "0.003"],
+        vec!["record", "--seconds", "0.1", "--out", "x.txt"],
+    ] {
+        let out = dldl(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(err.starts_with("error:") && !err.contains("panicked"), "{args:?}: {err}");
+    }
+    let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
+    assert!(err.contains("broken.urdf"), "{err}");
+}

@@ -1,0 +1,111 @@
+//! Physics: standing balance, PD tracking, falls, determinism. Run with `--release`.
+
+use std::sync::Arc;
+
+use dldl::control::stand::run_standing;
+use dldl::control::StandController;
+use dldl::robot::Robot;
+use dldl::sim::{Sim, SimParams};
+
+fn robot(name: &str) -> Arc<Robot> {
+    Arc::new(Robot::by_name(name).unwrap())
+}
+
+#[test]
+fn both_robots_stand_ten_seconds_with_the_balance_loop() {
+    for name in ["g1", "h1_2"] {
+        let r = robot(name);
+        let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+        let ctrl = StandController::new(r);
+        let rep = run_standing(&mut sim, &ctrl, 10.0, |_, _, _, _| Ok(())).unwrap();
+        assert!(rep.fall.is_none(), "{name}: {rep:?}");
+        assert!(rep.height_drift < 0.02, "{name}: drift {} m", rep.height_drift);
+        assert!(rep.max_tilt_deg < 3.0, "{name}: tilt {} deg", rep.max_tilt_deg);
+        assert!(rep.foot_slide < 0.005, "{name}: slide {} m", rep.foot_slide);
+        assert_eq!(rep.non_foot_steps, 0, "{name}");
+        let c = sim.contacts();
+        assert!(sim.robot.feet.iter().all(|&f| c.on_floor[f]), "{name}: both feet on the floor");
+        assert!(c.non_foot.is_empty(), "{name}: {:?}", c.non_foot);
+        assert!(!c.points.is_empty(), "{name}: contact points reported");
+        let weight: f64 = c.points.iter().map(|p| p.force.z).sum();
+        let mg = sim.robot.model.total_mass() * 9.81;
+        assert!((weight - mg).abs() / mg < 0.05, "{name}: floor carries {weight} N of {mg} N");
+    }
+}
+
+#[test]
+fn pure_pd_at_the_learned_policy_gains_falls_and_the_fall_is_detected() {
+    let r = robot("g1");
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let q = r.table.q_default.clone();
+    let mut fell = None;
+    for _ in 0..250 {
+        sim.set_targets(&q).unwrap();
+        sim.step_control();
+        if let Some(f) = sim.fall(&sim.state()) {
+            fell = Some((f, sim.time()));
+            break;
+        }
+    }
+    let (_, t) = fell.expect("a PD-held G1 without balance tips over within 5 s");
+    assert!(t > 0.2, "not at once: {t} s");
+}
+
+#[test]
+fn a_joint_tracks_a_new_target_within_a_second() {
+    for (name, joint, target) in [("g1", "left_shoulder_pitch_joint", -0.6), ("h1_2", "torso_joint", 0.3)] {
+        let r = robot(name);
+        let j = r.model.joint_index(joint).unwrap();
+        let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+        let mut ctrl = StandController::new(r);
+        ctrl.q_des[j] = target;
+        let rep = run_standing(&mut sim, &ctrl, 1.5, |_, _, _, _| Ok(())).unwrap();
+        assert!(rep.fall.is_none(), "{name}");
+        let q = sim.state().q[j];
+        assert!((q - target).abs() < 0.02, "{name} {joint}: {q} vs {target}");
+    }
+}
+
+#[test]
+fn targets_are_clamped_to_limits_and_non_finite_ones_rejected() {
+    let r = robot("g1");
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let mut q = r.table.q_default.clone();
+    let knee = r.model.joint_index("left_knee_joint").unwrap();
+    q[knee] = 100.0;
+    sim.set_targets(&q).unwrap();
+    assert_eq!(sim.targets()[knee], r.model.joints[knee].upper);
+    let before = sim.targets().to_vec();
+    q[knee] = f64::NAN;
+    let e = sim.set_targets(&q).unwrap_err().to_string();
+    assert!(e.contains("left_knee_joint"), "{e}");
+    assert_eq!(sim.targets(), &before[..]);
+    assert!(sim.set_targets(&q[..3]).is_err());
+}
+
+#[test]
+fn bad_physics_settings_are_errors() {
+    let r = robot("g1");
+    for p in [
+        SimParams { dt: 0.003, ..SimParams::default() },
+        SimParams { dt: 0.0, ..SimParams::default() },
+        SimParams { iterations: 0, ..SimParams::default() },
+        SimParams { control_hz: f64::NAN, ..SimParams::default() },
+    ] {
+        assert!(Sim::new(r.clone(), None, p).is_err(), "{p:?}");
+    }
+}
+
+#[test]
+fn the_same_inputs_give_the_same_trajectory() {
+    let r = robot("h1_2");
+    let run = || {
+        let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+        let ctrl = StandController::new(r.clone());
+        run_standing(&mut sim, &ctrl, 1.0, |_, _, _, _| Ok(())).unwrap();
+        sim.state()
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.q, b.q);
+    assert_eq!(a.base, b.base);
+}

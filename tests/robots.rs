@@ -1,0 +1,175 @@
+//! Our robot files against Unitree's official models, and the loader on bad input.
+
+use std::path::{Path, PathBuf};
+
+use dldl::robot::{convert, urdf, Geom, Robot, RobotModel};
+use nalgebra::Isometry3;
+
+fn reference(file: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/reference/unitree").join(file);
+    assert!(p.exists(), "official model {} is missing (shared/ must sit beside the checkout)", p.display());
+    p
+}
+
+fn official(robot: &str) -> RobotModel {
+    match robot {
+        "g1" => urdf::load(&reference("g1_23dof.urdf"), &Default::default()).unwrap(),
+        "h1_2" => {
+            let cfg = Robot::by_name("h1_2").unwrap().config;
+            urdf::load(&reference("h1_2.urdf"), &cfg.convert.unwrap().load_options()).unwrap()
+        }
+        _ => unreachable!(),
+    }
+}
+
+#[test]
+fn total_mass_matches_the_official_models() {
+    for (name, expected) in [("g1", 34.1), ("h1_2", 67.0)] {
+        let ours = Robot::by_name(name).unwrap().model.total_mass();
+        let theirs = official(name).total_mass();
+        assert!((ours - expected).abs() / expected < 0.01, "{name}: {ours} kg vs {expected} kg");
+        assert!((ours - theirs).abs() / theirs < 1e-6, "{name}: {ours} kg vs official {theirs} kg");
+    }
+}
+
+#[test]
+fn joints_names_order_and_limits_match_the_official_models() {
+    for (name, dof) in [("g1", 23), ("h1_2", 27)] {
+        let ours = Robot::by_name(name).unwrap().model;
+        let theirs = official(name);
+        assert_eq!(ours.joints.len(), dof, "{name}");
+        assert_eq!(ours.joint_names(), theirs.joint_names(), "{name}");
+        for (a, b) in ours.joints.iter().zip(&theirs.joints) {
+            assert_eq!((a.lower, a.upper, a.effort, a.velocity), (b.lower, b.upper, b.effort, b.velocity), "{}", a.name);
+            assert!((a.axis.into_inner() - b.axis.into_inner()).norm() < 1e-12, "{} axis", a.name);
+            assert!((a.origin.translation.vector - b.origin.translation.vector).norm() < 1e-9, "{} origin", a.name);
+            assert!(a.origin.rotation.angle_to(&b.origin.rotation) < 1e-9, "{} origin rotation", a.name);
+        }
+        // Every merged link's inertia carried over.
+        for (a, b) in ours.links.iter().zip(&theirs.links) {
+            assert_eq!(a.name, b.name);
+            assert!((a.inertial.mass - b.inertial.mass).abs() < 1e-9, "{}", a.name);
+            assert!((a.inertial.com - b.inertial.com).norm() < 1e-9, "{}", a.name);
+            assert!((a.inertial.inertia - b.inertial.inertia).norm() < 1e-9, "{}", a.name);
+        }
+    }
+}
+
+#[test]
+fn shipped_urdfs_are_what_convert_makes_of_the_official_ones() {
+    for (name, file) in [("g1", "g1_23dof.urdf"), ("h1_2", "h1_2.urdf")] {
+        let robot = Robot::by_name(name).unwrap();
+        let mut model = official(name);
+        convert::to_primitives(&mut model, &robot.config).unwrap();
+        let fresh = convert::write_urdf(&model, "").unwrap();
+        let shipped = std::fs::read_to_string(robot.config.urdf_path()).unwrap();
+        let body = |s: &str| s.lines().filter(|l| !l.starts_with("<!--")).collect::<Vec<_>>().join("\n");
+        assert_eq!(body(&fresh), body(&shipped), "{name}: rerun `dldl robot convert --robot {name} --from .../{file}`");
+        assert!(model.links.iter().flat_map(|l| &l.collisions).all(|s| !matches!(s.geom, Geom::Hull { .. })));
+    }
+}
+
+#[test]
+fn nominal_heights_in_the_config_match_forward_kinematics() {
+    for name in ["g1", "h1_2"] {
+        let r = Robot::by_name(name).unwrap();
+        let poses = r.model.forward_kinematics(&Isometry3::identity(), &r.table.q_default);
+        let (lo, hi) = r.model.collision_bounds(&poses);
+        assert!((-lo.z - r.config.nominal_pelvis_height).abs() < 0.01, "{name}: pelvis {}", -lo.z);
+        assert!((hi.z - lo.z - r.config.nominal_height).abs() < 0.01, "{name}: height {}", hi.z - lo.z);
+        // A flat sole: the lowest points of both feet are the sole undersides.
+        for f in r.feet {
+            assert!(r.model.links[f].collisions.iter().any(|s| matches!(s.geom, Geom::Box { .. })));
+        }
+    }
+}
+
+#[test]
+fn the_official_g1_loads_with_its_meshes_as_hulls() {
+    let m = official("g1");
+    assert!(m.warnings.is_empty(), "{:?}", m.warnings);
+    let hulls = m.links.iter().flat_map(|l| &l.collisions).filter(|s| matches!(s.geom, Geom::Hull { .. })).count();
+    assert!(hulls >= 15, "{hulls} mesh hulls");
+    // Merging: pelvis_contour_link and head_link are gone into their parents.
+    assert!(m.link_index("head_link").is_none());
+    assert_eq!(m.frame("head_link").map(|f| m.links[f.link].name.as_str()), Some("torso_link"));
+}
+
+#[test]
+fn the_official_h1_2_without_meshes_gets_proxies_and_warnings_naming_the_files() {
+    // Meshes looked up: the ones not shipped are named in warnings and get proxies.
+    let m = urdf::load(&reference("h1_2.urdf"), &Default::default()).unwrap();
+    assert_eq!(m.joints.len(), 51, "with the hands");
+    let w = m.warnings.iter().find(|w| w.contains("left_elbow_pitch_link.STL")).expect("warning naming the missing mesh");
+    assert!(w.contains("left_elbow_pitch_link'"), "{w}");
+    let link = &m.links[m.link_index("left_elbow_pitch_link").unwrap()];
+    assert!(matches!(link.collisions[0].geom, Geom::Box { .. }), "proxy box for a missing mesh");
+    // Meshes off (how our H1-2 is made): every mesh is a proxy, none read.
+    let m = official("h1_2");
+    assert_eq!(m.joints.len(), 27);
+    assert!(m.links.iter().flat_map(|l| &l.collisions).all(|s| !matches!(s.geom, Geom::Hull { .. })));
+    assert!(m.warnings.iter().any(|w| w.contains("left_shoulder_pitch_link.STL")), "{:?}", m.warnings);
+}
+
+fn load_text(text: &str) -> anyhow::Result<RobotModel> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.urdf");
+    std::fs::write(&path, text).unwrap();
+    urdf::load(&path, &Default::default())
+}
+
+fn err(text: &str) -> String {
+    format!("{:#}", load_text(text).expect_err("must fail"))
+}
+
+const TWO_LINKS: &str = r#"<robot name="r">
+  <link name="a"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+  <link name="b"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <collision><geometry><mesh filename="nope.STL"/></geometry></collision></link>
+  <joint name="j" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 1 0"/>
+    <limit lower="-1" upper="1" effort="10" velocity="5"/></joint>
+</robot>"#;
+
+#[test]
+fn a_missing_mesh_becomes_a_proxy_with_a_warning_naming_it() {
+    let m = load_text(TWO_LINKS).unwrap();
+    assert_eq!(m.warnings.len(), 1);
+    assert!(m.warnings[0].contains("nope.STL"), "{}", m.warnings[0]);
+    assert!(matches!(m.links[1].collisions[0].geom, Geom::Box { .. }));
+}
+
+#[test]
+fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
+    let truncated = &TWO_LINKS[..TWO_LINKS.len() / 2];
+    let e = err(truncated);
+    assert!(e.contains("bad.urdf") && e.contains("malformed"), "{e}");
+    let e = err(&TWO_LINKS.replace(r#"<child link="b"/>"#, r#"<child link="c"/>"#));
+    assert!(e.contains("bad.urdf") && e.contains("unknown link 'c'"), "{e}");
+    let e = err(&TWO_LINKS.replace(r#"<link name="b">"#, r#"<link name="a">"#));
+    assert!(e.contains("duplicate link 'a'"), "{e}");
+    let e = err(&TWO_LINKS.replace("type=\"revolute\"", "type=\"prismatic\""));
+    assert!(e.contains("unsupported joint type"), "{e}");
+    let e = err(&TWO_LINKS.replace("effort=\"10\"", "effort=\"0\""));
+    assert!(e.contains("effort"), "{e}");
+    let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 0 0"/>"#));
+    assert!(e.contains("axis"), "{e}");
+    let e = err(&TWO_LINKS.replace(r#"lower="-1""#, r#"lower="nan""#));
+    assert!(e.contains("limits") || e.contains("malformed"), "{e}");
+    let e = err("");
+    assert!(e.contains("bad.urdf"), "{e}");
+    let e = format!("{:#}", urdf::load(Path::new("/nonexistent/x.urdf"), &Default::default()).unwrap_err());
+    assert!(e.contains("/nonexistent/x.urdf"), "{e}");
+}
+
+#[test]
+fn robot_configs_that_do_not_fit_are_clear_errors() {
+    let e = format!("{:#}", Robot::by_name("t800").unwrap_err());
+    assert!(e.contains("unknown robot 't800'"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1/robot.toml");
+    let text = std::fs::read_to_string(src).unwrap();
+    let cfg = dir.path().join("robot.toml");
+    std::fs::write(&cfg, text.replace("urdf = \"g1.urdf\"", "urdf = \"g1.urdf\"\nbogus = 1")).unwrap();
+    let e = format!("{:#}", Robot::from_config(&cfg).unwrap_err());
+    assert!(e.contains("robot.toml") && e.contains("bogus"), "{e}");
+}

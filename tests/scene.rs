@@ -1,0 +1,89 @@
+//! The warehouse zones against the robots' bodies.
+
+use std::sync::Arc;
+
+use dldl::control::StandController;
+use dldl::robot::Robot;
+use dldl::sim::scene::default_scene_path;
+use dldl::sim::{Other, Scene, Sim, SimParams};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+/// Kinds of scene object non-foot links touch within `seconds` of standing at `pose`.
+fn touched(robot: &str, task: &str, pose: Option<(f64, f64, f64)>, seconds: f64) -> Vec<String> {
+    let r = Arc::new(Robot::by_name(robot).unwrap());
+    let mut sim = Sim::at_task(r.clone(), &default_scene_path(), task, true, SimParams::default()).unwrap();
+    if let Some((x, y, yaw)) = pose {
+        let start = Isometry3::from_parts(Translation3::new(x, y, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
+        sim.reset(&start, &r.table.q_default).unwrap();
+    }
+    let scene = sim.scene.clone().unwrap();
+    let ctrl = StandController::new(r);
+    let mut kinds = Vec::new();
+    for _ in 0..(seconds * sim.params.control_hz) as usize {
+        let (t, _) = ctrl.act(&sim.state());
+        sim.set_targets(&t).unwrap();
+        for (_, o) in &sim.step_control().non_foot {
+            if let Other::Object(k) = o {
+                let kind = scene.objects[*k].kind.clone();
+                if !kinds.contains(&kind) {
+                    kinds.push(kind);
+                }
+            }
+        }
+    }
+    kinds
+}
+
+#[test]
+fn a_standing_robot_under_the_shutter_touches_it() {
+    for r in ["g1", "h1_2"] {
+        let kinds = touched(r, "sneak", Some((0.0, 0.0, 0.0)), 0.1);
+        assert!(kinds.contains(&"shutter".to_string()), "{r}: {kinds:?}");
+    }
+}
+
+#[test]
+fn in_the_corridor_facing_forward_the_shoulders_touch_both_sides() {
+    for r in ["g1", "h1_2"] {
+        let kinds = touched(r, "side", Some((0.0, 0.0, 0.0)), 0.1);
+        assert!(kinds.contains(&"conveyor".to_string()) && kinds.contains(&"cargo".to_string()), "{r}: {kinds:?}");
+    }
+}
+
+#[test]
+fn sideways_in_the_corridor_and_at_every_task_start_nothing_touches() {
+    for r in ["g1", "h1_2"] {
+        for task in ["side", "sneak", "open"] {
+            let kinds = touched(r, task, None, 1.0);
+            assert!(kinds.is_empty(), "{r} at the {task} start: {kinds:?}");
+        }
+    }
+}
+
+#[test]
+fn each_zone_loads_alone_and_the_warehouse_has_all_three() {
+    let path = default_scene_path();
+    let all = Scene::load(&path, 1.3, None).unwrap();
+    assert_eq!(all.tasks.len(), 3);
+    for task in ["open", "side", "sneak"] {
+        let one = Scene::load(&path, 1.3, Some(task)).unwrap();
+        assert_eq!(one.tasks.len(), 1);
+        assert!(one.objects.iter().all(|o| o.zone == task));
+        assert!(one.task(task).unwrap().goal_distance > 0.0);
+    }
+    // Lengths scale with the robot's height.
+    let tall = Scene::load(&path, 2.6, Some("sneak")).unwrap();
+    let short = Scene::load(&path, 1.3, Some("sneak")).unwrap();
+    let z = |s: &Scene| s.objects.iter().find(|o| o.kind == "shutter").unwrap().pose.translation.z;
+    assert!((z(&tall) - 2.0 * z(&short)).abs() < 1e-9);
+    assert!(format!("{:#}", Scene::load(&path, 1.3, Some("roof")).unwrap_err()).contains("no zone/task 'roof'"));
+}
+
+#[test]
+fn a_bad_scene_file_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("broken.toml");
+    std::fs::write(&p, "name = \"x\"\nfloor_friction = 1.0\n[[zones]]\nname = 3\n").unwrap();
+    let e = format!("{:#}", Scene::load(&p, 1.3, None).unwrap_err());
+    assert!(e.contains("broken.toml"), "{e}");
+}
