@@ -32,9 +32,11 @@ pub fn blueprint() -> Blueprint {
     Blueprint::new(Horizontal::new([
         Spatial3DView::new("Warehouse").with_origin(paths::WORLD).into(),
         Vertical::new([
-            TimeSeriesView::new("Base").with_origin(paths::BASE_PLOTS).into(),
+            TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
+            TimeSeriesView::new("Base height").with_origin(paths::HEIGHT_PLOTS).into(),
             TimeSeriesView::new("Joint positions").with_origin(paths::JOINT_PLOTS).into(),
         ])
+        .with_row_shares([2.0, 1.0, 2.0])
         .into(),
     ])
     .with_column_shares([3.0, 2.0]))
@@ -76,14 +78,33 @@ const KIND_COLOURS: [(&str, [u8; 3]); 5] = [
     ("obstacle", [190, 60, 50]),
 ];
 
-/// Logs the scene and the floor (static).
-pub fn log_scene(rec: &RecordingStream, scene: &Scene) -> Result<()> {
+/// Logs a floor tile around `centre` (static), `half` metres each way.
+pub fn log_floor(rec: &RecordingStream, centre: [f64; 2], half: [f64; 2]) -> Result<()> {
     rec.log_static(
         paths::FLOOR,
-        &rerun::Boxes3D::from_centers_and_half_sizes([[0.0, 0.0, -0.005]], [[20.0, 20.0, 0.005]])
-            .with_colors([[60u8, 60, 60]])
-            .with_fill_mode(rerun::FillMode::Solid),
+        &rerun::Boxes3D::from_centers_and_half_sizes(
+            [[centre[0] as f32, centre[1] as f32, -0.005]],
+            [[half[0] as f32, half[1] as f32, 0.005]],
+        )
+        .with_colors([[60u8, 60, 60]])
+        .with_fill_mode(rerun::FillMode::Solid),
     )?;
+    Ok(())
+}
+
+/// Logs the scene's boxes and a floor under them (static).
+pub fn log_scene(rec: &RecordingStream, scene: &Scene) -> Result<()> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in scene.objects.iter().map(|o| o.pose.translation.vector).chain(scene.tasks.iter().map(|t| t.start.translation.vector)) {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    if lo[0].is_finite() {
+        let margin = scene.scale * 1.5;
+        log_floor(rec, [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0], [(hi[0] - lo[0]) / 2.0 + margin, (hi[1] - lo[1]) / 2.0 + margin])?;
+    }
     for o in &scene.objects {
         let colour = KIND_COLOURS.iter().find(|(k, _)| *k == o.kind).map(|(_, c)| *c).unwrap_or([150, 150, 150]);
         rec.log_static(

@@ -52,8 +52,10 @@ pub fn base_velocity(kind: &str, axis: &str) -> String {
     format!("{BASE_PLOTS}/{kind}/{axis}")
 }
 
+pub const HEIGHT_PLOTS: &str = "plots/height";
+
 pub fn base_height() -> String {
-    format!("{BASE_PLOTS}/height")
+    format!("{HEIGHT_PLOTS}/base")
 }
 
 pub fn events() -> String {

@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 
-use super::{log_event, log_robot_shapes, log_scene, log_step, open, Sink};
+use super::{log_event, log_floor, log_robot_shapes, log_scene, log_step, open, Sink};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::StandController;
 use crate::sim::contact::describe_contact;
@@ -12,8 +12,12 @@ use crate::sim::{Other, Sim};
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
     let robot = sim.robot.clone();
     let rec = open(sink, &format!("{} standing", robot.config.name))?;
-    if let Some(scene) = &sim.scene {
-        log_scene(&rec, scene)?;
+    match &sim.scene {
+        Some(scene) => log_scene(&rec, scene)?,
+        None => {
+            let p = sim.state().base.translation.vector;
+            log_floor(&rec, [p.x, p.y], [2.0, 2.0])?;
+        }
     }
     log_robot_shapes(&rec, &robot)?;
     let ctrl = StandController::new(robot.clone());
