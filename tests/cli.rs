@@ -28,7 +28,11 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     let bad = dir.path().join("broken.urdf");
     std::fs::write(&bad, "<robot name=\"x\"><link name=").unwrap();
     let bad = bad.to_string_lossy().to_string();
+    // A port nothing listens on.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let viewer = format!("rerun+http://127.0.0.1:{port}/proxy");
     for args in [
+        vec!["record", "--seconds", "0.1", "--connect", viewer.as_str()],
         vec!["robot", "info", "--urdf", bad.as_str()],
         vec!["record", "--robot", "t800", "--seconds", "0.1"],
         vec!["record", "--task", "roof", "--seconds", "0.1"],

@@ -53,8 +53,39 @@ pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
             b.save(path).with_context(|| format!("cannot write recording {}", path.display()))?
         }
         Sink::Spawn => b.spawn().context("cannot spawn a Rerun viewer (is `rerun` on PATH?)")?,
-        Sink::Connect(addr) => b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?,
+        Sink::Connect(addr) => {
+            check_listening(addr)?;
+            b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?
+        }
     })
+}
+
+/// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).
+fn check_listening(url: &str) -> Result<()> {
+    use std::net::ToSocketAddrs;
+    let rest = url.split_once("://").map(|(_, r)| r).unwrap_or(url);
+    let hostport = rest.split('/').next().unwrap_or(rest);
+    let addrs: Vec<_> = hostport
+        .to_socket_addrs()
+        .with_context(|| format!("viewer address '{url}' has no host:port (e.g. rerun+http://127.0.0.1:9876/proxy)"))?
+        .collect();
+    for a in &addrs {
+        if std::net::TcpStream::connect_timeout(a, std::time::Duration::from_secs(2)).is_ok() {
+            return Ok(());
+        }
+    }
+    anyhow::bail!("no Rerun viewer is listening at {url} (start one with `rerun --serve-grpc --port PORT`)")
+}
+
+/// Flushes a stream: blocking for a file; for a viewer at most a few seconds, so a
+/// viewer that isn't there is an error instead of a hang.
+pub fn flush(rec: &RecordingStream, sink: &Sink) -> Result<()> {
+    match sink {
+        Sink::File(path) => rec.flush_blocking().with_context(|| format!("cannot write recording {}", path.display())),
+        Sink::Spawn | Sink::Connect(_) => rec
+            .flush_with_timeout(std::time::Duration::from_secs(5))
+            .with_context(|| format!("the Rerun viewer ({sink:?}) did not take the data within 5 s; is it running?")),
+    }
 }
 
 fn f3(v: &Vector3<f64>) -> [f32; 3] {

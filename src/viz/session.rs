@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 
-use super::{log_event, log_floor, log_robot_shapes, log_scene, log_step, open, Sink};
+use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, Sink};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::StandController;
 use crate::sim::contact::describe_contact;
@@ -12,14 +12,24 @@ use crate::sim::{Other, Sim};
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
     let robot = sim.robot.clone();
     let rec = open(sink, &format!("{} standing", robot.config.name))?;
+    let result = record_into(sim, &rec, sink, seconds);
+    if result.is_err() && !matches!(sink, Sink::File(_)) {
+        // Dropping a stream whose viewer went away blocks on its retries; we are exiting anyway.
+        std::mem::forget(rec);
+    }
+    result
+}
+
+fn record_into(sim: &mut Sim, rec: &rerun::RecordingStream, sink: &Sink, seconds: f64) -> Result<StandReport> {
+    let robot = sim.robot.clone();
     match &sim.scene {
-        Some(scene) => log_scene(&rec, scene)?,
+        Some(scene) => log_scene(rec, scene)?,
         None => {
             let p = sim.state().base.translation.vector;
-            log_floor(&rec, [p.x, p.y], [2.0, 2.0])?;
+            log_floor(rec, [p.x, p.y], [2.0, 2.0])?;
         }
     }
-    log_robot_shapes(&rec, &robot)?;
+    log_robot_shapes(rec, &robot)?;
     let ctrl = StandController::new(robot.clone());
     let flush_every = sim.params.control_hz.round().max(1.0) as u64;
     let bar = indicatif::ProgressBar::new((seconds * sim.params.control_hz).round() as u64);
@@ -27,27 +37,27 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
     let scene = sim.scene.clone();
     let mut seen: Vec<(usize, Other)> = Vec::new();
     let report = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| {
-        log_step(&rec, &robot, step, state, contacts, Some(info))?;
+        log_step(rec, &robot, step, state, contacts, Some(info))?;
         for pair in &contacts.non_foot {
             if !seen.contains(pair) {
                 seen.push(*pair);
                 let text = format!("t = {:.2} s: {}", state.time, describe_contact(&robot, scene.as_deref(), pair));
                 log::info!("{text}");
-                log_event(&rec, &text)?;
+                log_event(rec, &text)?;
             }
         }
         // Flush once per simulated second so a killed run leaves a readable file.
         if step % flush_every == 0 {
-            rec.flush_blocking()?;
+            flush(rec, sink)?;
         }
         bar.inc(1);
         Ok(())
     })?;
     bar.finish_and_clear();
     if let Some(f) = &report.fall {
-        log_event(&rec, &format!("fell at t = {:.2} s: {f:?}", report.seconds))?;
+        log_event(rec, &format!("fell at t = {:.2} s: {f:?}", report.seconds))?;
     }
-    rec.flush_blocking()?;
+    flush(rec, sink)?;
     Ok(report)
 }
 
