@@ -49,16 +49,8 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
                         hi.y - lo.y,
                         hi.x - lo.x
                     );
-                    for (l, p) in r.model.links.iter().zip(&poses) {
-                        let (mut lo, mut hi) = (nalgebra::Vector3::repeat(f64::INFINITY), nalgebra::Vector3::repeat(f64::NEG_INFINITY));
-                        for s in &l.collisions {
-                            for c in s.geom.sample_points() {
-                                let w = (p * s.pose * c).coords;
-                                lo = lo.inf(&w);
-                                hi = hi.sup(&w);
-                            }
-                        }
-                        if lo.x.is_finite() {
+                    for (i, (l, p)) in r.model.links.iter().zip(&poses).enumerate() {
+                        if let Some((lo, hi)) = r.model.link_bounds(i, p) {
                             println!("  bounds {:<28} x [{:+.3}, {:+.3}] y [{:+.3}, {:+.3}] z [{:+.3}, {:+.3}]", l.name, lo.x, hi.x, lo.y, hi.y, lo.z, hi.z);
                         }
                     }

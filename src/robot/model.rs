@@ -156,16 +156,27 @@ impl RobotModel {
     pub fn collision_bounds(&self, poses: &[Isometry3<f64>]) -> (Vector3<f64>, Vector3<f64>) {
         let mut lo = Vector3::repeat(f64::INFINITY);
         let mut hi = Vector3::repeat(f64::NEG_INFINITY);
-        for (l, p) in self.links.iter().zip(poses) {
-            for s in &l.collisions {
-                for c in s.geom.sample_points() {
-                    let w = (p * s.pose * c).coords;
-                    lo = lo.inf(&w);
-                    hi = hi.sup(&w);
-                }
+        for i in 0..self.links.len() {
+            if let Some((l, h)) = self.link_bounds(i, &poses[i]) {
+                lo = lo.inf(&l);
+                hi = hi.sup(&h);
             }
         }
         (lo, hi)
+    }
+
+    /// World-axis-aligned bounds of one link's collision shapes at `pose`; `None` without shapes.
+    pub fn link_bounds(&self, link: usize, pose: &Isometry3<f64>) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let mut lo = Vector3::repeat(f64::INFINITY);
+        let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+        for s in &self.links[link].collisions {
+            for c in s.geom.sample_points() {
+                let w = (pose * s.pose * c).coords;
+                lo = lo.inf(&w);
+                hi = hi.sup(&w);
+            }
+        }
+        lo.x.is_finite().then_some((lo, hi))
     }
 }
 
