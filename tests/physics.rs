@@ -109,3 +109,29 @@ fn the_same_inputs_give_the_same_trajectory() {
     assert_eq!(a.q, b.q);
     assert_eq!(a.base, b.base);
 }
+
+#[test]
+fn joint_limits_hold_when_a_limp_knee_folds() {
+    // Knees without gains: the robot sinks until the knee limit stops it.
+    let mut r = Robot::by_name("g1").unwrap();
+    let knees: Vec<usize> = ["left_knee_joint", "right_knee_joint"].iter().map(|n| r.model.joint_index(n).unwrap()).collect();
+    for &k in &knees {
+        r.table.kp[k] = 0.0;
+        r.table.kd[k] = 0.0;
+    }
+    let r = Arc::new(r);
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for _ in 0..150 {
+        sim.set_targets(&r.table.q_default).unwrap();
+        sim.step_control();
+        for &k in &knees {
+            let q = sim.state().q[k];
+            lo = lo.min(q);
+            hi = hi.max(q);
+        }
+    }
+    let j = &r.model.joints[knees[0]];
+    assert!(hi > j.upper - 0.3, "the knees folded towards their limit: max {hi}");
+    assert!(hi < j.upper + 0.03 && lo > j.lower - 0.03, "knee range [{lo}, {hi}] vs limits [{}, {}]", j.lower, j.upper);
+}

@@ -21,6 +21,10 @@ const UNGROUPED: u32 = 1 << 1;
 const FIRST_ROBOT_GROUP: u32 = 2;
 /// Friction of robot links other than the soles.
 const BODY_FRICTION: f32 = 0.6;
+/// A joint's limit constraint is engaged only within this of a range end (rad),
+/// plus the distance it can travel in two steps. Each engaged limit is one more
+/// constraint (one more mass-matrix solve) per substep; far from the ends it can't act.
+const LIMIT_MARGIN: f64 = 0.05;
 
 #[derive(Clone, Copy, Debug)]
 enum Owner {
@@ -167,6 +171,9 @@ impl World {
                 .contacts_enabled(false)
                 .limits(JointAxis::AngX, [j.lower as f32, j.upper as f32])
                 .build();
+            // Engaged per step by `actuate` when the joint nears a range end.
+            let mut joint = joint;
+            joint.limit_axes.remove(JointAxesMask::ANG_X);
             multibody_joints
                 .insert(link_bodies[j.parent], link_bodies[j.child], joint, true)
                 .with_context(|| format!("rapier refused joint '{}' (#{ji})", j.name))?;
@@ -266,10 +273,19 @@ impl World {
         let dofs = &self.dofs;
         let saturated = &mut self.saturated;
         let mb = self.multibody_joints.get_multibody_mut(self.multibody).unwrap();
+        let dt = self.integration.dt as f64;
         for (j, spec) in joints.iter().enumerate() {
             let id = mb_links[spec.child];
             let q = mb.link(id).unwrap().joint().coords()[3] as f64;
             let qd = mb.generalized_velocity()[dofs[j]] as f64;
+            let reach = LIMIT_MARGIN + 2.0 * qd.abs() * dt;
+            let near = q - spec.lower < reach || spec.upper - q < reach;
+            let data = &mut mb.link_mut(id).unwrap().joint.data;
+            if near {
+                data.limit_axes.insert(JointAxesMask::ANG_X);
+            } else {
+                data.limit_axes.remove(JointAxesMask::ANG_X);
+            }
             match pd_drive(table.kp[j], table.kd[j], spec.effort, targets[j], q, qd) {
                 JointDrive::Implicit { kp, target, kd } => {
                     mb.link_mut(id).unwrap().joint.set_spring(3, kp as f32, target as f32);
