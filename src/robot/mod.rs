@@ -3,6 +3,7 @@
 pub mod config;
 pub mod convert;
 pub mod inertia;
+pub mod kinematics;
 pub mod mesh;
 pub mod model;
 pub mod urdf;
