@@ -135,3 +135,43 @@ fn joint_limits_hold_when_a_limp_knee_folds() {
     assert!(hi > j.upper - 0.3, "the knees folded towards their limit: max {hi}");
     assert!(hi < j.upper + 0.03 && lo > j.lower - 0.03, "knee range [{lo}, {hi}] vs limits [{}, {}]", j.lower, j.upper);
 }
+
+#[test]
+fn a_push_changes_the_robots_momentum_by_its_impulse() {
+    let r = robot("g1");
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let ctrl = StandController::new(r.clone());
+    run_standing(&mut sim, &ctrl, 0.5, |_, _, _, _| Ok(())).unwrap();
+    let momentum = |s: &dldl::sim::SimState| -> nalgebra::Vector3<f64> {
+        r.model.links.iter().zip(&s.link_com_vel).map(|(l, v)| l.inertial.mass * v).sum()
+    };
+    let before = momentum(&sim.state());
+    // 10 N·s sideways over 0.1 s: the floor's friction also acts, so compare loosely.
+    sim.push(nalgebra::Vector3::new(0.0, 10.0, 0.0), 0.1).unwrap();
+    for _ in 0..5 {
+        sim.set_targets(&ctrl.act(&sim.state()).0).unwrap();
+        sim.step_control();
+    }
+    let dp = momentum(&sim.state()) - before;
+    assert!(dp.y > 3.0 && dp.y < 10.5, "momentum change {dp:?}");
+    assert!(sim.push(nalgebra::Vector3::new(f64::NAN, 0.0, 0.0), 0.1).is_err());
+}
+
+#[test]
+fn the_observation_matches_its_layout_and_reads_an_upright_robot() {
+    use dldl::sim::observation::{action_of_targets, layout, observe, targets_of_action};
+    let r = robot("h1_2");
+    let sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let n = r.model.joints.len();
+    let s = observe(&r, &sim.state(), &vec![0.0; n], 0.0);
+    let names = layout(&r);
+    assert_eq!(s.len(), names.len());
+    assert_eq!(s.len(), 11 + 3 * n);
+    assert!((s[2] + 1.0).abs() < 1e-9 && s[0].abs() < 1e-9, "gravity along -z of an upright base: {:?}", &s[..3]);
+    assert!(s[9..9 + n].iter().all(|v| v.abs() < 1e-6), "starts at the default pose");
+    assert_eq!(names[9], format!("q_rel/{}", r.model.joints[0].name));
+    assert_eq!((s[s.len() - 2], s[s.len() - 1]), (0.0, 1.0));
+    let t: Vec<f64> = r.table.q_default.iter().map(|q| q + 0.1).collect();
+    let back = targets_of_action(&r, &action_of_targets(&r, &t));
+    assert!(back.iter().zip(&t).all(|(a, b)| (a - b).abs() < 1e-12));
+}

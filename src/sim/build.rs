@@ -266,6 +266,15 @@ impl World {
         }
     }
 
+    /// Sets the external force on the base (N, world frame) for the next step.
+    pub(super) fn set_base_force(&mut self, force: &Vector3<f64>) {
+        let root = &mut self.bodies[self.link_bodies[0]];
+        root.reset_forces(true);
+        if force.norm_squared() > 0.0 {
+            root.add_force(vec_of(force), true);
+        }
+    }
+
     pub(super) fn actuate(&mut self, robot: &Robot, targets: &[f64]) {
         let table = &robot.table;
         let joints = &robot.model.joints;

@@ -7,6 +7,7 @@
 pub mod actuation;
 mod build;
 pub mod contact;
+pub mod observation;
 pub mod scene;
 
 use std::sync::Arc;
@@ -102,6 +103,8 @@ pub struct Sim {
     steps: u64,
     /// Contacts over the last control period.
     contacts: Contacts,
+    /// A push on the base in progress: force (N, world) and physics steps left.
+    push: Option<(Vector3<f64>, u64)>,
 }
 
 impl Sim {
@@ -118,6 +121,7 @@ impl Sim {
             time: 0.0,
             steps: 0,
             contacts: Contacts::new(n + 1),
+            push: None,
         };
         let q = sim.robot.table.q_default.clone();
         sim.reset(&Isometry3::identity(), &q)?;
@@ -145,6 +149,18 @@ impl Sim {
         self.time = 0.0;
         self.steps = 0;
         self.contacts.clear();
+        self.push = None;
+        Ok(())
+    }
+
+    /// Pushes the base: `impulse` (N·s, world frame) spread evenly over `duration` s
+    /// from the next physics step on (rounded to whole steps, at least one).
+    pub fn push(&mut self, impulse: Vector3<f64>, duration: f64) -> Result<()> {
+        if !(impulse.iter().all(|v| v.is_finite()) && duration.is_finite() && duration >= 0.0) {
+            bail!("push impulse {impulse:?} over {duration} s is not finite");
+        }
+        let steps = ((duration / self.params.dt).round() as u64).max(1);
+        self.push = Some((impulse / (steps as f64 * self.params.dt), steps));
         Ok(())
     }
 
@@ -193,6 +209,17 @@ impl Sim {
 
     /// One physics step: PD torques, rapier step, contact classification.
     pub fn step_physics(&mut self) {
+        let force = match &mut self.push {
+            Some((f, left)) if *left > 0 => {
+                *left -= 1;
+                *f
+            }
+            _ => Vector3::zeros(),
+        };
+        if matches!(self.push, Some((_, 0))) {
+            self.push = None;
+        }
+        self.world.set_base_force(&force);
         self.world.actuate(&self.robot, &self.targets);
         self.world.step();
         self.steps += 1;
