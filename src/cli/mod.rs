@@ -44,6 +44,13 @@ pub struct PhysicsArgs {
     pub control_hz: f64,
 }
 
+impl Default for PhysicsArgs {
+    fn default() -> Self {
+        let p = SimParams::default();
+        Self { dt: p.dt, iterations: p.iterations, control_hz: p.control_hz }
+    }
+}
+
 impl PhysicsArgs {
     pub fn params(&self) -> SimParams {
         SimParams { dt: self.dt, iterations: self.iterations, control_hz: self.control_hz }

@@ -127,6 +127,6 @@ pub fn default_recording() -> Result<()> {
         spawn: false,
         connect: None,
         scene: default_scene_path(),
-        physics: PhysicsArgs { dt: crate::sim::SimParams::default().dt, iterations: crate::sim::SimParams::default().iterations, control_hz: crate::sim::SimParams::default().control_hz },
+        physics: PhysicsArgs::default(),
     })
 }

@@ -111,7 +111,7 @@ impl Sim {
     pub fn new(robot: Arc<Robot>, scene: Option<Arc<Scene>>, params: SimParams) -> Result<Self> {
         params.validate()?;
         let world = build::World::new(&robot, scene.as_deref(), &params)?;
-        let n = robot.model.joints.len();
+        let links = robot.model.links.len();
         let mut sim = Self {
             targets: robot.table.q_default.clone(),
             robot,
@@ -120,7 +120,7 @@ impl Sim {
             world,
             time: 0.0,
             steps: 0,
-            contacts: Contacts::new(n + 1),
+            contacts: Contacts::new(links),
             push: None,
         };
         let q = sim.robot.table.q_default.clone();
