@@ -6,6 +6,9 @@ use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 
 use super::model::RobotModel;
 
+/// A joint's position and axis in the chain's base frame.
+pub type JointFrame = (Vector3<f64>, Vector3<f64>);
+
 /// The joints from the base link down to a tip link, in order.
 #[derive(Clone, Debug)]
 pub struct Chain {
@@ -54,14 +57,14 @@ impl Chain {
     }
 
     /// Tip pose in the base frame, and each chain joint's (position, axis) in the base frame.
-    pub fn forward(&self, model: &RobotModel, q: &[f64]) -> (Isometry3<f64>, Vec<(Vector3<f64>, Vector3<f64>)>) {
+    pub fn forward(&self, model: &RobotModel, q: &[f64]) -> (Isometry3<f64>, Vec<JointFrame>) {
         let mut pose = Isometry3::identity();
         let mut frames = Vec::with_capacity(self.joints.len());
         for &j in &self.joints {
             let spec = &model.joints[j];
             let at_joint = pose * spec.origin;
             frames.push((at_joint.translation.vector, at_joint.rotation * spec.axis.into_inner()));
-            pose = pose * spec.transform(q[j]);
+            pose *= spec.transform(q[j]);
         }
         (pose, frames)
     }

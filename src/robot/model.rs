@@ -156,8 +156,8 @@ impl RobotModel {
     pub fn collision_bounds(&self, poses: &[Isometry3<f64>]) -> (Vector3<f64>, Vector3<f64>) {
         let mut lo = Vector3::repeat(f64::INFINITY);
         let mut hi = Vector3::repeat(f64::NEG_INFINITY);
-        for i in 0..self.links.len() {
-            if let Some((l, h)) = self.link_bounds(i, &poses[i]) {
+        for (i, pose) in poses.iter().enumerate().take(self.links.len()) {
+            if let Some((l, h)) = self.link_bounds(i, pose) {
                 lo = lo.inf(&l);
                 hi = hi.sup(&h);
             }

@@ -119,7 +119,7 @@ fn geom(
                         link.name,
                         path.display()
                     ));
-                    return Ok(proxy_box(link)?);
+                    return proxy_box(link);
                 }
             }
         }
