@@ -5,9 +5,9 @@
 
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Point3, Vector2, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
-use super::statics::{PointForce, Statics};
+use super::statics::{sole_centre, sole_point, Feedforward, Measured, PointForce};
 use crate::robot::Robot;
 use crate::sim::{SimState, GRAVITY};
 
@@ -37,66 +37,38 @@ pub struct BalanceInfo {
 
 pub struct StandController {
     robot: Arc<Robot>,
-    statics: Statics,
+    feedforward: Feedforward,
     pub params: StandParams,
     /// Posture to hold (rad, joint order).
     pub q_des: Vec<f64>,
-    /// Joints that move a foot directly (the foot's joint and its parent's): the ankles.
-    ankle: Vec<bool>,
 }
 
 impl StandController {
     pub fn new(robot: Arc<Robot>) -> Self {
-        let statics = Statics::new(&robot.model);
+        let feedforward = Feedforward::new(&robot);
         let q_des = robot.table.q_default.clone();
-        let model = &robot.model;
-        let mut ankle = vec![false; model.joints.len()];
-        for &foot in &robot.feet {
-            let mut link = foot;
-            for _ in 0..2 {
-                if let (Some(j), Some(parent)) = (model.links[link].joint, model.links[link].parent) {
-                    ankle[j] = true;
-                    link = parent;
-                }
-            }
-        }
-        Self { robot, statics, params: StandParams::default(), q_des, ankle }
+        Self { robot, feedforward, params: StandParams::default(), q_des }
     }
 
     /// Joint targets for this control step.
     pub fn act(&self, state: &SimState) -> (Vec<f64>, BalanceInfo) {
         let robot = &self.robot;
         let model = &robot.model;
-        let sole = &robot.config.sole;
         let mass = model.total_mass();
         let poses = &state.link_poses;
-
-        let com = model.com(poses);
-        let vcom = model.links.iter().zip(&state.link_com_vel).map(|(l, v)| l.inertial.mass * v).sum::<Vector3<f64>>() / mass;
-        let sole_centre = Point3::new((sole.x[0] + sole.x[1]) / 2.0, 0.0, sole.bottom);
-        let feet: Vec<Vector3<f64>> = robot.feet.iter().map(|&f| (poses[f] * sole_centre).coords).collect();
-        let floor_z = (feet[0].z + feet[1].z) / 2.0;
-        let omega = (GRAVITY / (com.z - floor_z).max(0.1)).sqrt();
-        let xy = |v: &Vector3<f64>| Vector2::new(v.x, v.y);
-        let dcm = xy(&com) + xy(&vcom) / omega;
-        let reference = (xy(&feet[0]) + xy(&feet[1])) / 2.0;
-        let cop = dcm + self.params.k_dcm * (dcm - reference);
+        let m = Measured::of(robot, state);
+        let (cl, cr) = (m.soles[0].xy(), m.soles[1].xy());
+        let reference = (cl + cr) / 2.0;
+        let cop = m.dcm + self.params.k_dcm * (m.dcm - reference);
 
         // Weight share along the line between the feet; the rest of the CoP offset goes to both.
-        let (cl, cr) = (xy(&feet[0]), xy(&feet[1]));
         let d = cl - cr;
         let left_share = ((cop - cr).dot(&d) / d.norm_squared().max(1e-9)).clamp(0.0, 1.0);
         let offset = cop - (cr + left_share * d);
-        // Torques are evaluated at the desired posture with the base upright (gravity
-        // compensation at q_des): feeding back the measured posture through the
-        // feed-forward destabilises the heavy H1-2 trunk at a 50 Hz control rate.
+        let com_offset = m.com.xy() - (cr + left_share * d);
         let (_, _, yaw) = state.base.rotation.euler_angles();
-        let upright = Isometry3::from_parts(state.base.translation, nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
+        let upright = Isometry3::from_parts(state.base.translation, UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
         let virtual_poses = model.forward_kinematics(&upright, &self.q_des);
-        // The floor force at the commanded CoP drives the ankles only (ankle strategy);
-        // every other joint gets the torque for the force under the CoM, i.e. it just
-        // holds the posture. Giving the hips the CoP shift too rocks the trunk on them.
-        let com_offset = xy(&com) - (cr + left_share * d);
         let forces_at = |off: Vector2<f64>| -> Vec<PointForce> {
             robot
                 .feet
@@ -104,35 +76,15 @@ impl StandController {
                 .enumerate()
                 .map(|(k, &foot)| {
                     let share = if k == 0 { left_share } else { 1.0 - left_share };
-                    let target = Vector3::new(feet[k].x + off.x, feet[k].y + off.y, feet[k].z);
-                    let local = sole_point(&poses[foot], &target, sole.x, sole.half_width, sole.bottom, self.params.cop_margin);
+                    let target = m.soles[k] + Vector3::new(off.x, off.y, 0.0);
+                    let local = sole_point(robot, &poses[foot], &target, self.params.cop_margin);
                     PointForce { link: foot, point: (virtual_poses[foot] * local).coords, force: Vector3::new(0.0, 0.0, share * mass * GRAVITY) }
                 })
                 .collect()
         };
-        let tau_posture = self.statics.joint_torques(model, &virtual_poses, &forces_at(com_offset));
-        let tau_cop = self.statics.joint_torques(model, &virtual_poses, &forces_at(offset));
-        let tau: Vec<f64> =
-            (0..model.joints.len()).map(|j| if self.ankle[j] { tau_cop[j] } else { tau_posture[j] }).collect();
-        let targets = self
-            .q_des
-            .iter()
-            .zip(&tau)
-            .zip(&robot.table.kp)
-            .zip(&model.joints)
-            .map(|(((q, t), kp), j)| if *kp > 0.0 { (q + t / kp).clamp(j.lower, j.upper) } else { *q })
-            .collect();
-        (targets, BalanceInfo { com, dcm, cop, left_share })
+        let targets = self.feedforward.targets(robot, &self.q_des, &virtual_poses, &forces_at(com_offset), &forces_at(offset));
+        (targets, BalanceInfo { com: m.com, dcm: m.dcm, cop, left_share })
     }
-}
-
-/// A world point projected into a sole's rectangle (shrunk by `margin`) on its
-/// underside, in foot coordinates.
-fn sole_point(foot: &Isometry3<f64>, p: &Vector3<f64>, x: [f64; 2], half_width: f64, bottom: f64, margin: f64) -> Point3<f64> {
-    let local = foot.inverse_transform_point(&Point3::from(*p));
-    let cx = local.x.clamp(x[0] + margin, x[1] - margin);
-    let cy = local.y.clamp(-half_width + margin, half_width - margin);
-    Point3::new(cx, cy, bottom)
 }
 
 /// How well the robot stood.
@@ -159,8 +111,7 @@ pub fn run_standing(
     mut on_step: impl FnMut(u64, &SimState, &crate::sim::Contacts, &BalanceInfo) -> anyhow::Result<()>,
 ) -> anyhow::Result<StandReport> {
     let steps = (seconds * sim.params.control_hz).round() as u64;
-    let sole = &sim.robot.config.sole;
-    let centre = Point3::new((sole.x[0] + sole.x[1]) / 2.0, 0.0, sole.bottom);
+    let centre = sole_centre(&sim.robot);
     let feet = sim.robot.feet;
     let start = sim.state();
     let z0 = start.base.translation.z;

@@ -3,10 +3,10 @@
 //! The balance loop (and later the walking controller) folds these into the PD
 //! targets as q* = q_des + tau / kp, so the soft learned-policy gains need not sag.
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector2, Vector3};
 
-use crate::robot::RobotModel;
-use crate::sim::GRAVITY;
+use crate::robot::{Robot, RobotModel};
+use crate::sim::{SimState, GRAVITY};
 
 /// A force applied to a link at a world point (e.g. the floor pushing on a sole at its CoP).
 #[derive(Clone, Copy, Debug)]
@@ -63,4 +63,100 @@ impl Statics {
             })
             .collect()
     }
+}
+
+/// Gravity feed-forward folded into PD targets, the way both controllers use it.
+///
+/// The floor force at the commanded CoP drives the ankles only (ankle strategy);
+/// every other joint gets the torque for the force under the CoM, i.e. it just
+/// holds the posture: giving the hips the CoP shift too rocks the trunk on them.
+/// Torques are evaluated at the desired posture (gravity compensation at q_des):
+/// feeding the measured posture back through the feed-forward destabilises the
+/// heavy H1-2 trunk at a 50 Hz control rate.
+#[derive(Clone, Debug)]
+pub struct Feedforward {
+    statics: Statics,
+    /// Joints that move a foot directly (the foot's joint and its parent's).
+    ankle: Vec<bool>,
+}
+
+impl Feedforward {
+    pub fn new(robot: &Robot) -> Self {
+        let model = &robot.model;
+        let mut ankle = vec![false; model.joints.len()];
+        for &foot in &robot.feet {
+            let mut link = foot;
+            for _ in 0..2 {
+                if let (Some(j), Some(parent)) = (model.links[link].joint, model.links[link].parent) {
+                    ankle[j] = true;
+                    link = parent;
+                }
+            }
+        }
+        Self { statics: Statics::new(model), ankle }
+    }
+
+    pub fn is_ankle(&self, joint: usize) -> bool {
+        self.ankle[joint]
+    }
+
+    /// q* = q_des + tau / kp, clamped to the limits. `poses` are the link poses of the
+    /// desired posture; `posture` the floor forces under the CoM, `cop` at the commanded CoP.
+    pub fn targets(&self, robot: &Robot, q_des: &[f64], poses: &[Isometry3<f64>], posture: &[PointForce], cop: &[PointForce]) -> Vec<f64> {
+        let model = &robot.model;
+        let tau_posture = self.statics.joint_torques(model, poses, posture);
+        let tau_cop = self.statics.joint_torques(model, poses, cop);
+        (0..model.joints.len())
+            .map(|j| {
+                let tau = if self.ankle[j] { tau_cop[j] } else { tau_posture[j] };
+                let (kp, spec) = (robot.table.kp[j], &model.joints[j]);
+                if kp > 0.0 { (q_des[j] + tau / kp).clamp(spec.lower, spec.upper) } else { q_des[j] }
+            })
+            .collect()
+    }
+}
+
+/// Centre of mass, its velocity, the sole centres and the divergent component of
+/// motion (DCM) of the measured state.
+#[derive(Clone, Debug)]
+pub struct Measured {
+    pub com: Vector3<f64>,
+    pub vcom: Vector3<f64>,
+    /// Sole centres on their undersides, left then right (world).
+    pub soles: [Vector3<f64>; 2],
+    /// LIPM natural frequency sqrt(g / h).
+    pub omega: f64,
+    pub dcm: Vector2<f64>,
+}
+
+impl Measured {
+    pub fn of(robot: &Robot, state: &SimState) -> Self {
+        let model = &robot.model;
+        let poses = &state.link_poses;
+        let mass = model.total_mass();
+        let com = model.com(poses);
+        let vcom = model.links.iter().zip(&state.link_com_vel).map(|(l, v)| l.inertial.mass * v).sum::<Vector3<f64>>() / mass;
+        let centre = sole_centre(robot);
+        let soles = [(poses[robot.feet[0]] * centre).coords, (poses[robot.feet[1]] * centre).coords];
+        let floor_z = soles[0].z.min(soles[1].z);
+        let omega = (GRAVITY / (com.z - floor_z).max(0.1)).sqrt();
+        let dcm = com.xy() + vcom.xy() / omega;
+        Self { com, vcom, soles, omega, dcm }
+    }
+}
+
+/// Centre of the sole's underside in the foot frame.
+pub fn sole_centre(robot: &Robot) -> Point3<f64> {
+    let s = &robot.config.sole;
+    Point3::new((s.x[0] + s.x[1]) / 2.0, 0.0, s.bottom)
+}
+
+/// A world point projected into a sole's rectangle (shrunk by `margin`) on its
+/// underside, in foot coordinates.
+pub fn sole_point(robot: &Robot, foot: &Isometry3<f64>, p: &Vector3<f64>, margin: f64) -> Point3<f64> {
+    let s = &robot.config.sole;
+    let local = foot.inverse_transform_point(&Point3::from(*p));
+    let cx = local.x.clamp(s.x[0] + margin, s.x[1] - margin);
+    let cy = local.y.clamp(-s.half_width + margin, s.half_width - margin);
+    Point3::new(cx, cy, s.bottom)
 }
