@@ -2,5 +2,6 @@
 
 pub mod stand;
 pub mod statics;
+pub mod walk;
 
 pub use stand::{BalanceInfo, StandController};
