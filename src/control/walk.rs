@@ -1,8 +1,11 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
 //! STATUS: work in progress for issue 3, not used by any command yet. Measured so
-//! far (G1, flat floor, no scene): with the leg gains doubled it steps in place for
-//! 10 s but drifts forward ~0.1 m/s; at the robot.toml gains it falls after 2-3.5 s.
+//! far (G1, flat floor, no scene, these defaults): with the leg gains doubled it
+//! steps in place for 10 s without drifting (0.001 m/s); forward at 0.3 m/s it falls
+//! after ~2 s (the pelvis is thrown up at the second touchdown); at the robot.toml
+//! gains it falls within 1.5-3.5 s. Capture-point stepping (`k_step` > 0) made the
+//! in-place gait drift forward 0.05-0.15 m/s, so it is off by default.
 //!
 //! Each step the CoP sits on the stance sole; the DCM reference comes from the next
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
@@ -118,11 +121,13 @@ pub struct WalkParams {
     pub freeze_after: f64,
     /// Tilt (degrees) past which the controller gives up.
     pub emergency_tilt_deg: f64,
+    /// Share of the predicted end-of-step DCM error the foothold absorbs.
+    pub k_step: f64,
 }
 
 impl Default for WalkParams {
     fn default() -> Self {
-        Self { k_dcm: 1.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0 }
+        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0 }
     }
 }
 
@@ -271,7 +276,7 @@ impl Walker {
         // Capture-point stepping: move the swing foothold by the error it will have grown to.
         if stance.is_some() && frac < p.freeze_after {
             let grow = (omega * (s.step_duration - self.t_step)).exp();
-            let mut adjust = err * grow;
+            let mut adjust = p.k_step * err * grow;
             if adjust.norm() > p.max_step_adjust {
                 adjust *= p.max_step_adjust / adjust.norm();
             }
@@ -350,25 +355,29 @@ impl Walker {
                 ((cop - cr).dot(&d) / d.norm_squared().max(1e-9)).clamp(0.0, 1.0)
             }
         };
-        // A CoP `point` as floor forces: the weight split by `left_share`, each sole
-        // pressed at its centre plus the point's offset from the split point.
+        // The floor's reaction as the LIPM has it: at the CoP (split by `left_share`,
+        // each sole pressed at its centre plus the CoP's offset from the split point),
+        // pointing at the CoM, so that every joint gets the torque that carries the
+        // trunk without rotating it. (A vertical force at the CoM clamped into the
+        // stance sole under-estimates the stance hip's load by ~4x in single support.)
         let split = cr + left_share * (cl - cr);
-        let forces_at = |point: Vector2<f64>| -> Vec<PointForce> {
-            let r = point - split;
-            (0..2)
-                .filter_map(|k| {
-                    let share = if k == 0 { left_share } else { 1.0 - left_share };
-                    if share <= 1e-6 {
-                        return None;
-                    }
-                    let foot = robot.feet[k];
-                    let target = m.soles[k] + Vector3::new(r.x, r.y, 0.0);
-                    let local = sole_point(&robot, &state.link_poses[foot], &target, 0.01);
-                    Some(PointForce { link: foot, point: (virtual_poses[foot] * local).coords, force: Vector3::new(0.0, 0.0, share * mass * GRAVITY) })
-                })
-                .collect()
-        };
-        let targets = self.feedforward.targets(&robot, &q_des, &virtual_poses, &forces_at(m.com.xy()), &forces_at(cop));
+        let r = cop - split;
+        let forces: Vec<PointForce> = (0..2)
+            .filter_map(|k| {
+                let share = if k == 0 { left_share } else { 1.0 - left_share };
+                if share <= 1e-6 {
+                    return None;
+                }
+                let foot = robot.feet[k];
+                let target = m.soles[k] + Vector3::new(r.x, r.y, 0.0);
+                let local = sole_point(&robot, &state.link_poses[foot], &target, 0.01);
+                let at = (state.link_poses[foot] * local).coords;
+                let horizontal = omega * omega * (m.com.xy() - at.xy());
+                let force = share * mass * Vector3::new(horizontal.x, horizontal.y, GRAVITY);
+                Some(PointForce { link: foot, point: (virtual_poses[foot] * local).coords, force })
+            })
+            .collect();
+        let targets = self.feedforward.targets(&robot, &q_des, &virtual_poses, &forces, &forces);
 
         self.t_step += self.dt;
         let info = WalkInfo {
