@@ -1,11 +1,14 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
 //! STATUS: work in progress for issue 3, not used by any command yet. Measured so
-//! far (G1, flat floor, no scene, these defaults): with the leg gains doubled it
-//! steps in place for 10 s without drifting (0.001 m/s); forward at 0.3 m/s it falls
-//! after ~2 s (the pelvis is thrown up at the second touchdown); at the robot.toml
-//! gains it falls within 1.5-3.5 s. Capture-point stepping (`k_step` > 0) made the
-//! in-place gait drift forward 0.05-0.15 m/s, so it is off by default.
+//! far (G1, flat floor, no scene, these defaults, leg PD gains doubled): steps in
+//! place for 10 s without drifting (0.001 m/s) and walks 10 s at 0.1 m/s (mean
+//! 0.089 m/s); at 0.2-0.3 m/s it falls after ~2 s: the DCM lags at the second
+//! touchdown, the CoP is pushed behind the heel and the stance leg straightens and
+//! lifts the pelvis. At the robot.toml gains it falls within 1.5-3.5 s.
+//! Capture-point stepping (`k_step` > 0) made the in-place gait drift forward
+//! 0.05-0.15 m/s, and leading the IK's pelvis by a bounded step from the measured
+//! one made every speed fall, so both are off / out.
 //!
 //! Each step the CoP sits on the stance sole; the DCM reference comes from the next
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
@@ -123,11 +126,14 @@ pub struct WalkParams {
     pub emergency_tilt_deg: f64,
     /// Share of the predicted end-of-step DCM error the foothold absorbs.
     pub k_step: f64,
+    /// Share of the measured trunk roll / pitch error the stance leg's IK corrects.
+    pub k_roll: f64,
+    pub k_pitch: f64,
 }
 
 impl Default for WalkParams {
     fn default() -> Self {
-        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0 }
+        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0, k_roll: 1.0, k_pitch: 1.0 }
     }
 }
 
@@ -312,14 +318,14 @@ impl Walker {
         }
 
         // Leg IK in the pelvis frame. The swing leg sees the pelvis tilted as it is, so
-        // its foot follows world targets; the stance leg sees the desired attitude.
-        // (Also correcting the stance leg by the measured tilt made the G1 fall sooner.)
+        // its foot follows world targets; the stance leg sees it tilted the other way by
+        // the measured error, so its joints push the trunk back upright.
         let (er, ep, _) = (pelvis.rotation.inverse() * state.base.rotation).euler_angles();
         let measured_att = UnitQuaternion::from_euler_angles(er, ep, 0.0);
         let mut q_des = robot.table.q_default.clone();
         for (k, foot) in feet_des.iter().enumerate() {
             let swinging = stance.is_some_and(|st| st != k) && frac >= s.double_support;
-            let att = if swinging { measured_att } else { UnitQuaternion::identity() };
+            let att = if swinging { measured_att } else { UnitQuaternion::from_euler_angles(-p.k_roll * er, -p.k_pitch * ep, 0.0) };
             let frame = Isometry3::from_parts(pelvis.translation, pelvis.rotation * att);
             let target = frame.inverse() * foot;
             let sol = self.legs[k].inverse(model, &target, &self.q_ik, &IkOptions { max_iterations: 10, ..IkOptions::default() });
