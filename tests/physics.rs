@@ -81,6 +81,9 @@ fn targets_are_clamped_to_limits_and_non_finite_ones_rejected() {
     assert!(e.contains("left_knee_joint"), "{e}");
     assert_eq!(sim.targets(), &before[..]);
     assert!(sim.set_targets(&q[..3]).is_err());
+    // Resets take the same checks.
+    let e = sim.reset(&nalgebra::Isometry3::identity(), &q).unwrap_err().to_string();
+    assert!(e.contains("left_knee_joint"), "{e}");
 }
 
 #[test]

@@ -49,7 +49,7 @@ fn a_recording_holds_the_expected_entities_and_rows() {
     for j in &robot.model.joints {
         assert_eq!(temporal.get(&format!("/plots/joints/g1/{}", j.name)), Some(&steps), "{}", j.name);
     }
-    for e in ["/plots/base/linvel/x", "/plots/base/angvel/z", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
+    for e in ["/plots/base/linvel/x", "/plots/base/angvel/z", "/plots/height/base", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
         assert_eq!(temporal.get(e), Some(&steps), "{e}");
     }
     for e in ["/world/scene/floor", "/world/scene/shutter_curtain", "/world/scene/conveyor_belt", "/world/scene/cargo_obstacle"] {

@@ -155,6 +155,16 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     assert!(e.contains("axis"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"lower="-1""#, r#"lower="nan""#));
     assert!(e.contains("limits") || e.contains("malformed"), "{e}");
+    // A loop of joints away from the root: each link has one parent, yet they hang off nothing.
+    let looped = TWO_LINKS.replace(
+        "</robot>",
+        r#"<link name="c"/><link name="d"/>
+  <joint name="cd" type="fixed"><parent link="c"/><child link="d"/></joint>
+  <joint name="dc" type="fixed"><parent link="d"/><child link="c"/></joint>
+</robot>"#,
+    );
+    let e = err(&looped);
+    assert!(e.contains("not connected to the root") && e.contains('c') && e.contains('d'), "{e}");
     let e = err("");
     assert!(e.contains("bad.urdf"), "{e}");
     let e = format!("{:#}", urdf::load(Path::new("/nonexistent/x.urdf"), &Default::default()).unwrap_err());
@@ -172,4 +182,15 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
     std::fs::write(&cfg, text.replace("urdf = \"g1.urdf\"", "urdf = \"g1.urdf\"\nbogus = 1")).unwrap();
     let e = format!("{:#}", Robot::from_config(&cfg).unwrap_err());
     assert!(e.contains("robot.toml") && e.contains("bogus"), "{e}");
+    for (from, to, says) in [
+        ("nominal_height = 1.315", "nominal_height = nan", "nominal_height"),
+        ("nominal_pelvis_height = 0.784", "nominal_pelvis_height = 2.0", "nominal_pelvis_height"),
+        ("bottom = -0.035", "bottom = inf", "sole"),
+        ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
+    ] {
+        assert!(text.contains(from), "{from}");
+        std::fs::write(&cfg, text.replace(from, to)).unwrap();
+        let e = format!("{:#}", Robot::from_config(&cfg).unwrap_err());
+        assert!(e.contains("robot.toml") && e.contains(says), "{to}: {e}");
+    }
 }

@@ -86,4 +86,18 @@ fn a_bad_scene_file_is_an_error_naming_it() {
     std::fs::write(&p, "name = \"x\"\nfloor_friction = 1.0\n[[zones]]\nname = 3\n").unwrap();
     let e = format!("{:#}", Scene::load(&p, 1.3, None).unwrap_err());
     assert!(e.contains("broken.toml"), "{e}");
+    // Well-formed TOML, meaningless numbers.
+    let good = std::fs::read_to_string(default_scene_path()).unwrap();
+    for (from, to, says) in [
+        ("floor_friction = 1.0", "floor_friction = -1.0", "floor_friction"),
+        ("size = [0.4, 0.4, 0.4]", "size = [0.4, 0.0, 0.4]", "size"),
+        ("goal_distance = 4.0", "goal_distance = inf", "finite"),
+        ("direction = [1.0, 0.0], goal_distance = 4.0", "direction = [0.0, 0.0], goal_distance = 4.0", "direction"),
+        ("name = \"open\"", "name = \"side\"", "two zones"),
+    ] {
+        assert!(good.contains(from), "{from}");
+        std::fs::write(&p, good.replace(from, to)).unwrap();
+        let e = format!("{:#}", Scene::load(&p, 1.3, None).unwrap_err());
+        assert!(e.contains("broken.toml") && e.contains(says), "{to}: {e}");
+    }
 }

@@ -20,17 +20,26 @@ fn bad_gait_styles_are_rejected() {
 }
 
 #[test]
-fn walker_targets_are_finite_and_within_limits() {
+fn the_walker_alternates_stance_on_schedule_and_plans_footholds_on_the_swing_side() {
     let r = Arc::new(Robot::by_name("g1").unwrap());
     let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
-    let mut w = Walker::new(r.clone(), &sim.state(), GaitStyle::forward(&r, 0.2), 0.02).unwrap();
-    for _ in 0..25 {
-        let (t, info, _) = w.act(&sim.state());
-        assert!(info.dcm.iter().all(|v| v.is_finite()));
-        for (q, j) in t.iter().zip(&r.model.joints) {
-            assert!(q.is_finite() && *q >= j.lower && *q <= j.upper, "{}: {q}", j.name);
+    let style = GaitStyle::forward(&r, 0.1);
+    let mut w = Walker::new(r.clone(), &sim.state(), style, 0.02).unwrap();
+    let per_step = (style.step_duration / 0.02).round() as usize;
+    let mut stances = Vec::new();
+    for i in 0..3 * per_step {
+        let state = sim.state();
+        let (t, info, _) = w.act(&state);
+        assert!(t.iter().all(|q| q.is_finite()) && info.dcm.iter().all(|v| v.is_finite()));
+        if i % per_step == per_step / 2 {
+            // Mid-step: who stands, and where the swing foot is going relative to the stance foot.
+            let stance_y = state.link_poses[r.feet[info.stance.unwrap_or(1)]].translation.y;
+            stances.push((info.stance, info.footholds[0].y - stance_y));
         }
         sim.set_targets(&t).unwrap();
         sim.step_control();
     }
+    assert_eq!(stances.iter().map(|s| s.0).collect::<Vec<_>>(), vec![None, Some(1), Some(0)]);
+    // Standing on the right foot the left one lands to its left, and vice versa.
+    assert!(stances[1].1 > 0.05 && stances[2].1 < -0.05, "{stances:?}");
 }

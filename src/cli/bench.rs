@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 
+use crate::control::stand::run_standing;
 use crate::control::StandController;
 use crate::robot::Robot;
 use crate::sim::{Sim, SimParams};
@@ -38,7 +39,8 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
 }
 
 fn sim(a: SimBenchArgs) -> Result<()> {
-    println!("robot  dof  dt_ms  iters  physics_steps_per_s  controller_us_per_call  realtime_x  height_drift_mm  foot_slide_mm");
+    crate::control::stand::check_duration(a.seconds)?;
+    println!("robot  dof  dt_ms  iters  steps_per_s  controller_us  realtime_x  height_drift_mm  foot_slide_mm  result");
     for name in &a.robots {
         let robot = Arc::new(Robot::by_name(name)?);
         for &dt in &a.dt {
@@ -46,35 +48,32 @@ fn sim(a: SimBenchArgs) -> Result<()> {
                 let params = SimParams { dt, iterations, ..SimParams::default() };
                 let mut sim = Sim::new(robot.clone(), None, params)?;
                 let ctrl = StandController::new(robot.clone());
-                let control_steps = (a.seconds * params.control_hz).round() as usize;
-                let (mut physics_s, mut ctrl_s) = (0.0, 0.0);
-                let z0 = sim.state().base.translation.z;
-                let mut drift: f64 = 0.0;
-                let foot0 = sim.state().link_poses[robot.feet[0]].translation.vector;
-                for _ in 0..control_steps {
-                    let t = Instant::now();
-                    let state = sim.state();
-                    let (targets, _) = ctrl.act(&state);
-                    sim.set_targets(&targets)?;
-                    ctrl_s += t.elapsed().as_secs_f64();
-                    let t = Instant::now();
-                    sim.step_control();
-                    physics_s += t.elapsed().as_secs_f64();
-                    drift = drift.max((sim.state().base.translation.z - z0).abs());
+                // The standing loop as `dldl stand` runs it; the controller's share is timed apart.
+                let t = Instant::now();
+                let rep = run_standing(&mut sim, &ctrl, a.seconds, |_, _, _, _| Ok(()))?;
+                let total = t.elapsed().as_secs_f64();
+                let state = sim.state();
+                let reps = 200;
+                let t = Instant::now();
+                for _ in 0..reps {
+                    std::hint::black_box(ctrl.act(&state));
                 }
-                let slide = (sim.state().link_poses[robot.feet[0]].translation.vector - foot0).xy().norm();
-                let steps = control_steps * params.substeps();
+                let ctrl_s = t.elapsed().as_secs_f64() / reps as f64;
+                let control_steps = (rep.seconds * params.control_hz).round();
+                let physics_s = (total - ctrl_s * control_steps).max(1e-9);
+                let steps = control_steps * params.substeps() as f64;
                 println!(
-                    "{:<6} {:>4} {:>6} {:>6} {:>20.0} {:>23.1} {:>11.1} {:>16.2} {:>14.2}",
+                    "{:<6} {:>4} {:>6} {:>6} {:>12.0} {:>14.1} {:>11.1} {:>16.2} {:>14.2}  {}",
                     name,
                     robot.model.joints.len(),
                     dt * 1e3,
                     iterations,
-                    steps as f64 / physics_s,
-                    ctrl_s / control_steps as f64 * 1e6,
-                    a.seconds / (physics_s + ctrl_s),
-                    drift * 1e3,
-                    slide * 1e3
+                    steps / physics_s,
+                    ctrl_s * 1e6,
+                    rep.seconds / total,
+                    rep.height_drift * 1e3,
+                    rep.foot_slide * 1e3,
+                    if rep.fall.is_some() { "FELL" } else { "standing" }
                 );
             }
         }

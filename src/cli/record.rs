@@ -66,9 +66,7 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 }
 
 pub fn record(a: RecordArgs) -> Result<()> {
-    if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        bail!("--seconds must be positive");
-    }
+    crate::control::stand::check_duration(a.seconds)?;
     let sink = match (&a.out, a.spawn, &a.connect) {
         (_, true, _) => Sink::Spawn,
         (_, _, Some(addr)) => Sink::Connect(addr.clone()),

@@ -7,9 +7,9 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
-use super::statics::{sole_centre, sole_point, Feedforward, Measured, PointForce};
+use super::statics::{floor_forces, left_share, sole_centre, Feedforward, Measured, Reaction};
 use crate::robot::Robot;
-use crate::sim::{SimState, GRAVITY};
+use crate::sim::SimState;
 
 #[derive(Clone, Copy, Debug)]
 pub struct StandParams {
@@ -54,36 +54,22 @@ impl StandController {
     pub fn act(&self, state: &SimState) -> (Vec<f64>, BalanceInfo) {
         let robot = &self.robot;
         let model = &robot.model;
-        let mass = model.total_mass();
-        let poses = &state.link_poses;
         let m = Measured::of(robot, state);
         let (cl, cr) = (m.soles[0].xy(), m.soles[1].xy());
         let reference = (cl + cr) / 2.0;
         let cop = m.dcm + self.params.k_dcm * (m.dcm - reference);
 
         // Weight share along the line between the feet; the rest of the CoP offset goes to both.
-        let d = cl - cr;
-        let left_share = ((cop - cr).dot(&d) / d.norm_squared().max(1e-9)).clamp(0.0, 1.0);
-        let offset = cop - (cr + left_share * d);
-        let com_offset = m.com.xy() - (cr + left_share * d);
+        let share = left_share(cop, cl, cr);
         let (_, _, yaw) = state.base.rotation.euler_angles();
         let upright = Isometry3::from_parts(state.base.translation, UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
         let virtual_poses = model.forward_kinematics(&upright, &self.q_des);
-        let forces_at = |off: Vector2<f64>| -> Vec<PointForce> {
-            robot
-                .feet
-                .iter()
-                .enumerate()
-                .map(|(k, &foot)| {
-                    let share = if k == 0 { left_share } else { 1.0 - left_share };
-                    let target = m.soles[k] + Vector3::new(off.x, off.y, 0.0);
-                    let local = sole_point(robot, &poses[foot], &target, self.params.cop_margin);
-                    PointForce { link: foot, point: (virtual_poses[foot] * local).coords, force: Vector3::new(0.0, 0.0, share * mass * GRAVITY) }
-                })
-                .collect()
-        };
-        let targets = self.feedforward.targets(robot, &self.q_des, &virtual_poses, &forces_at(com_offset), &forces_at(offset));
-        (targets, BalanceInfo { com: m.com, dcm: m.dcm, cop, left_share })
+        let margin = self.params.cop_margin;
+        let reaction = |point| Reaction { point, left_share: share, margin, lipm: None };
+        let posture = floor_forces(robot, state, &m, &virtual_poses, &reaction(m.com.xy()));
+        let at_cop = floor_forces(robot, state, &m, &virtual_poses, &reaction(cop));
+        let targets = self.feedforward.targets(robot, &self.q_des, &virtual_poses, &posture, &at_cop);
+        (targets, BalanceInfo { com: m.com, dcm: m.dcm, cop, left_share: share })
     }
 }
 
@@ -102,6 +88,14 @@ pub struct StandReport {
     pub non_foot_steps: usize,
 }
 
+/// A run length must be a positive number of seconds.
+pub fn check_duration(seconds: f64) -> anyhow::Result<()> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        anyhow::bail!("duration {seconds} s must be positive");
+    }
+    Ok(())
+}
+
 /// Runs the balance loop for `seconds` from the sim's current state; `on_step` sees
 /// every control step (for logging). This is the loop `record` and `stand` share.
 pub fn run_standing(
@@ -110,6 +104,7 @@ pub fn run_standing(
     seconds: f64,
     mut on_step: impl FnMut(u64, &SimState, &crate::sim::Contacts, &BalanceInfo) -> anyhow::Result<()>,
 ) -> anyhow::Result<StandReport> {
+    check_duration(seconds)?;
     let steps = (seconds * sim.params.control_hz).round() as u64;
     let centre = sole_centre(&sim.robot);
     let feet = sim.robot.feet;

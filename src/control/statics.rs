@@ -96,10 +96,6 @@ impl Feedforward {
         Self { statics: Statics::new(model), ankle }
     }
 
-    pub fn is_ankle(&self, joint: usize) -> bool {
-        self.ankle[joint]
-    }
-
     /// q* = q_des + tau / kp, clamped to the limits. `poses` are the link poses of the
     /// desired posture; `posture` the floor forces under the CoM, `cop` at the commanded CoP.
     pub fn targets(&self, robot: &Robot, q_des: &[f64], poses: &[Isometry3<f64>], posture: &[PointForce], cop: &[PointForce]) -> Vec<f64> {
@@ -159,4 +155,51 @@ pub fn sole_point(robot: &Robot, foot: &Isometry3<f64>, p: &Vector3<f64>, margin
     let cx = local.x.clamp(s.x[0] + margin, s.x[1] - margin);
     let cy = local.y.clamp(-s.half_width + margin, s.half_width - margin);
     Point3::new(cx, cy, s.bottom)
+}
+
+/// Share of the weight on the left foot for a CoP on the line between the soles.
+pub fn left_share(cop: Vector2<f64>, left: Vector2<f64>, right: Vector2<f64>) -> f64 {
+    let d = left - right;
+    ((cop - right).dot(&d) / d.norm_squared().max(1e-9)).clamp(0.0, 1.0)
+}
+
+/// A floor reaction to turn into forces on the feet.
+#[derive(Clone, Copy, Debug)]
+pub struct Reaction {
+    /// Where the CoP is (world xy).
+    pub point: Vector2<f64>,
+    /// Share of the weight on the left foot.
+    pub left_share: f64,
+    /// The CoP stays this far inside each sole (m).
+    pub margin: f64,
+    /// `Some((com, omega))`: the force points at the CoM as the LIPM's reaction does;
+    /// `None`: vertical.
+    pub lipm: Option<(Vector3<f64>, f64)>,
+}
+
+/// The floor's reaction as forces: the weight split by `left_share`, each sole
+/// pressed at its centre plus the CoP's offset from the split point, placed on the
+/// feet of `virtual_poses`.
+pub fn floor_forces(robot: &Robot, state: &SimState, m: &Measured, virtual_poses: &[Isometry3<f64>], reaction: &Reaction) -> Vec<PointForce> {
+    let Reaction { point, left_share, margin, lipm } = *reaction;
+    let mass = robot.model.total_mass();
+    let (cl, cr) = (m.soles[0].xy(), m.soles[1].xy());
+    let r = point - (cr + left_share * (cl - cr));
+    (0..2)
+        .filter_map(|k| {
+            let share = if k == 0 { left_share } else { 1.0 - left_share };
+            if share <= 1e-6 {
+                return None;
+            }
+            let foot = robot.feet[k];
+            let target = m.soles[k] + Vector3::new(r.x, r.y, 0.0);
+            let local = sole_point(robot, &state.link_poses[foot], &target, margin);
+            let horizontal = match lipm {
+                Some((com, omega)) => omega * omega * (com.xy() - (state.link_poses[foot] * local).coords.xy()),
+                None => Vector2::zeros(),
+            };
+            let force = share * mass * Vector3::new(horizontal.x, horizontal.y, GRAVITY);
+            Some(PointForce { link: foot, point: (virtual_poses[foot] * local).coords, force })
+        })
+        .collect()
 }

@@ -25,10 +25,10 @@ use std::sync::Arc;
 use anyhow::{bail, Result};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 
-use super::statics::{sole_point, Feedforward, Measured, PointForce};
+use super::statics::{floor_forces, left_share, Feedforward, Measured, Reaction};
 use crate::robot::kinematics::{Chain, IkOptions};
 use crate::robot::Robot;
-use crate::sim::{tilt_degrees, SimState, GRAVITY};
+use crate::sim::{tilt_degrees, SimState};
 
 /// How the robot walks. Speeds follow from the style: forward speed is
 /// `step_length / step_duration`.
@@ -78,10 +78,6 @@ impl GaitStyle {
     pub fn forward(robot: &Robot, speed: f64) -> Self {
         let s = Self::in_place(robot);
         Self { step_length: speed * s.step_duration, arm_swing: 0.2, ..s }
-    }
-
-    pub fn forward_speed(&self) -> f64 {
-        self.step_length / self.step_duration
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -242,35 +238,27 @@ impl Walker {
             // The swing foot has landed where it was sent; its planned pose stays.
             self.step += 1;
             self.t_step = 0.0;
-            let swing = 1 - self.stance().unwrap_or(1);
+            let swing = (self.step as usize + 1) % 2; // step 1 swings the left foot (0)
             self.swing_start = self.feet[swing];
         }
         let stance = self.stance();
         let frac = self.t_step / s.step_duration;
         self.heading += s.turn_rate * self.dt;
 
-        // The CoP plan: this step's support point, then the next three footholds.
+        // The CoP plan: this step's support point, then the next three footholds. The
+        // foot that swings next (the left one before the first step) lands first; in
+        // the initial weight shift the right foot's "foothold" is where it stands.
+        let swing = (self.step as usize + 1) % 2;
         let p0 = match stance {
             Some(st) => self.sole_xy(&self.feet[st]),
             None => (self.sole_xy(&self.feet[0]) + self.sole_xy(&self.feet[1])) / 2.0,
         };
-        let (swing, stance_foot) = match stance {
-            Some(st) => (1 - st, st),
-            None => (1, 0), // first stance is the right foot: its "foothold" is where it stands
-        };
-        let mut plan = [Isometry3::identity(); 3];
-        if stance.is_some() {
-            // Swing foot target, then the stance foot's next, then the swing foot's next.
-            if frac < p.freeze_after {
-                self.feet[swing] = self.next_foothold(swing, &self.feet[stance_foot], 1.0);
-            }
-            plan[0] = self.feet[swing];
-        } else {
-            plan[0] = self.feet[1];
+        if stance.is_some() && frac < p.freeze_after {
+            self.feet[swing] = self.next_foothold(swing, &self.feet[1 - swing], 1.0);
         }
-        let first = if stance.is_some() { swing } else { 1 };
-        plan[1] = self.next_foothold(1 - first, &plan[0], 2.0);
-        plan[2] = self.next_foothold(first, &plan[1], 3.0);
+        let mut plan = [self.feet[swing]; 3];
+        plan[1] = self.next_foothold(1 - swing, &plan[0], 2.0);
+        plan[2] = self.next_foothold(swing, &plan[1], 3.0);
         let b = (-omega * s.step_duration).exp();
         let f: Vec<Vector2<f64>> = plan.iter().map(|f| self.sole_xy(f)).collect();
         let eos2 = f[2];
@@ -343,11 +331,9 @@ impl Walker {
         }
 
         // Floor forces: all on the stance sole in single support, shared in double support.
-        let mass = model.total_mass();
         let virtual_poses = model.forward_kinematics(&pelvis, &q_des);
         let in_ss = stance.is_some() && frac >= s.double_support;
-        let (cl, cr) = (m.soles[0].xy(), m.soles[1].xy());
-        let left_share = match stance {
+        let share = match stance {
             Some(st) if in_ss => {
                 if st == 0 {
                     1.0
@@ -356,33 +342,13 @@ impl Walker {
                 }
             }
             // Both feet down: the weight sits where the CoP is, along the line between them.
-            _ => {
-                let d = cl - cr;
-                ((cop - cr).dot(&d) / d.norm_squared().max(1e-9)).clamp(0.0, 1.0)
-            }
+            _ => left_share(cop, m.soles[0].xy(), m.soles[1].xy()),
         };
-        // The floor's reaction as the LIPM has it: at the CoP (split by `left_share`,
-        // each sole pressed at its centre plus the CoP's offset from the split point),
-        // pointing at the CoM, so that every joint gets the torque that carries the
-        // trunk without rotating it. (A vertical force at the CoM clamped into the
-        // stance sole under-estimates the stance hip's load by ~4x in single support.)
-        let split = cr + left_share * (cl - cr);
-        let r = cop - split;
-        let forces: Vec<PointForce> = (0..2)
-            .filter_map(|k| {
-                let share = if k == 0 { left_share } else { 1.0 - left_share };
-                if share <= 1e-6 {
-                    return None;
-                }
-                let foot = robot.feet[k];
-                let target = m.soles[k] + Vector3::new(r.x, r.y, 0.0);
-                let local = sole_point(&robot, &state.link_poses[foot], &target, 0.01);
-                let at = (state.link_poses[foot] * local).coords;
-                let horizontal = omega * omega * (m.com.xy() - at.xy());
-                let force = share * mass * Vector3::new(horizontal.x, horizontal.y, GRAVITY);
-                Some(PointForce { link: foot, point: (virtual_poses[foot] * local).coords, force })
-            })
-            .collect();
+        // The LIPM's reaction, pointing at the CoM, so every joint gets the torque that
+        // carries the trunk without rotating it. (A vertical force at the CoM clamped
+        // into the stance sole under-estimates the stance hip's load ~4x in single support.)
+        let reaction = Reaction { point: cop, left_share: share, margin: 0.01, lipm: Some((m.com, omega)) };
+        let forces = floor_forces(&robot, state, &m, &virtual_poses, &reaction);
         let targets = self.feedforward.targets(&robot, &q_des, &virtual_poses, &forces, &forces);
 
         self.t_step += self.dt;

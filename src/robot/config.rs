@@ -131,7 +131,16 @@ impl RobotConfig {
     }
 
     fn validate(&self) -> Result<()> {
+        if !(self.nominal_height.is_finite() && self.nominal_height > 0.1) {
+            bail!("nominal_height {} m is not a robot height", self.nominal_height);
+        }
+        if !(self.nominal_pelvis_height.is_finite() && self.nominal_pelvis_height > 0.0 && self.nominal_pelvis_height < self.nominal_height) {
+            bail!("nominal_pelvis_height {} m must lie between 0 and nominal_height", self.nominal_pelvis_height);
+        }
         let s = &self.sole;
+        if !(s.x.iter().chain([&s.half_width, &s.bottom, &s.thickness, &s.friction]).all(|v| v.is_finite())) {
+            bail!("sole: numbers must be finite");
+        }
         if !(s.x[0] < s.x[1] && s.half_width > 0.0 && s.thickness > 0.0 && s.friction >= 0.0) {
             bail!("sole: need x[0] < x[1], positive half_width and thickness, friction >= 0");
         }
@@ -141,6 +150,11 @@ impl RobotConfig {
         for g in &self.joints {
             if !(g.kp >= 0.0 && g.kd >= 0.0 && g.q.is_finite()) {
                 bail!("joint group '{}': gains must be >= 0 and q finite", g.pattern);
+            }
+        }
+        for o in self.convert.iter().flat_map(|c| &c.shapes) {
+            if !o.size.iter().chain(&o.xyz).chain(&o.rpy).all(|v| v.is_finite()) {
+                bail!("shape override for '{}': numbers must be finite", o.link);
             }
         }
         for pair in &self.self_collide {

@@ -38,10 +38,7 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<RobotModel> {
 
 /// Parses URDF text; mesh paths resolve against `dir`.
 pub fn from_str(text: &str, dir: &Path, opts: &LoadOptions) -> Result<RobotModel> {
-    // urdf-rs panics on nothing we know of, but its XML back-ends are large: guard anyway.
-    let robot = std::panic::catch_unwind(|| urdf_rs::read_from_string(text))
-        .map_err(|_| anyhow::anyhow!("URDF parser panicked"))?
-        .map_err(|e| anyhow::anyhow!("malformed XML/URDF: {e}"))?;
+    let robot = urdf_rs::read_from_string(text).map_err(|e| anyhow::anyhow!("malformed XML/URDF: {e}"))?;
     build(&robot, dir, opts)
 }
 
@@ -105,8 +102,10 @@ fn geom(
         ),
         urdf_rs::Geometry::Sphere { radius } => (Geom::Sphere { radius: positive(*radius, "sphere radius")? }, id),
         urdf_rs::Geometry::Mesh { filename, .. } if !use_meshes => {
-            warnings.push(format!("link '{}': mesh {filename} not read (meshes off); using an inertia-equivalent box", link.name));
-            return proxy_box(link);
+            let proxy = proxy_box(link)?;
+            let instead = if proxy.is_some() { "an inertia-equivalent box" } else { "no shape (massless link)" };
+            warnings.push(format!("link '{}': mesh {filename} not read (meshes off); using {instead}", link.name));
+            return Ok(proxy);
         }
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let path = mesh::resolve(dir, filename);
@@ -114,12 +113,10 @@ fn geom(
             match mesh::load_stl_points(&path, scale) {
                 Ok(points) => (Geom::Hull { points, source: path }, id),
                 Err(e) => {
-                    warnings.push(format!(
-                        "link '{}': mesh {} unusable ({e:#}); using an inertia-equivalent box instead",
-                        link.name,
-                        path.display()
-                    ));
-                    return proxy_box(link);
+                    let proxy = proxy_box(link)?;
+                    let instead = if proxy.is_some() { "an inertia-equivalent box" } else { "no shape (massless link)" };
+                    warnings.push(format!("link '{}': mesh {} unusable ({e:#}); using {instead} instead", link.name, path.display()));
+                    return Ok(proxy);
                 }
             }
         }
@@ -185,12 +182,7 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
 
     // Depth-first from the root: (urdf link, merged link index, pose of urdf link in merged link).
     let mut stack: Vec<(&str, Option<(usize, &urdf_rs::Joint)>)> = vec![(root, None)];
-    let mut visited = 0usize;
     while let Some((name, via)) = stack.pop() {
-        visited += 1;
-        if visited > robot.links.len() {
-            bail!("joint graph is not a tree");
-        }
         let ul = by_name[name];
         let (link_idx, pose_in_link) = match via {
             None => {
@@ -283,6 +275,24 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
         }
     }
 
+    // Every link must hang off the root (a loop of joints elsewhere leaves its links
+    // with parents but unreachable), except the subtrees left out on purpose.
+    let mut dropped: HashSet<&str> = opts.drop_subtrees.iter().map(|d| d.as_str()).collect();
+    let mut grew = true;
+    while grew {
+        grew = false;
+        for j in &robot.joints {
+            if dropped.contains(j.parent.link.as_str()) && dropped.insert(j.child.link.as_str()) {
+                grew = true;
+            }
+        }
+    }
+    let reached: HashSet<&str> = frames.iter().map(|(n, _)| n.as_str()).collect();
+    let stray: Vec<&str> =
+        robot.links.iter().map(|l| l.name.as_str()).filter(|n| !reached.contains(n) && !dropped.contains(n)).collect();
+    if !stray.is_empty() {
+        bail!("links not connected to the root '{root}' (a loop of joints?): {}", stray.join(", "));
+    }
     for link in &mut links {
         let (t, floored) = floor_principal(&link.inertial.inertia);
         if floored {

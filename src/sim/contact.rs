@@ -31,7 +31,8 @@ pub struct ContactPoint {
 pub struct Contacts {
     /// Per link: touched the floor.
     pub on_floor: Vec<bool>,
-    /// Non-foot link touching something: (link, other), each pair once.
+    /// Non-foot link touching something: (link, other), each once; a self-contact
+    /// between two non-foot links appears from both sides.
     pub non_foot: Vec<(usize, Other)>,
     /// Foot touching a scene object (stepping on cargo): (foot link, object).
     pub feet_on_objects: Vec<(usize, usize)>,
@@ -60,14 +61,6 @@ impl Contacts {
     /// A non-foot link touched the floor or a scene object (the episode-ending kind).
     pub fn non_foot_with_scene(&self) -> bool {
         self.non_foot.iter().any(|(_, o)| !matches!(o, Other::Link(_)))
-    }
-
-    /// Self-contacts (link, link).
-    pub fn self_contacts(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
-        self.non_foot.iter().filter_map(|(l, o)| match o {
-            Other::Link(m) => Some((*l, *m)),
-            _ => None,
-        })
     }
 }
 

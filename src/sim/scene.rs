@@ -84,8 +84,6 @@ pub struct Scene {
     pub tasks: Vec<Task>,
 }
 
-pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
-
 /// `assets/scenes/warehouse.toml` of this checkout.
 pub fn default_scene_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/warehouse.toml")
@@ -107,6 +105,19 @@ impl Scene {
         if !(scale.is_finite() && scale > 0.1) {
             bail!("robot height {scale} m is not a height");
         }
+        if !(spec.floor_friction.is_finite() && spec.floor_friction >= 0.0) {
+            bail!("floor_friction {} must be a number >= 0", spec.floor_friction);
+        }
+        for (i, z) in spec.zones.iter().enumerate() {
+            if spec.zones[..i].iter().any(|o| o.name == z.name) {
+                bail!("two zones are named '{}'", z.name);
+            }
+            let t = &z.task;
+            let numbers = z.origin.iter().chain(&t.start).chain(&t.direction).chain([&t.goal_distance]);
+            if !numbers.into_iter().all(|v| v.is_finite()) {
+                bail!("zone '{}': origin and task numbers must be finite", z.name);
+            }
+        }
         if let Some(name) = only {
             if !spec.zones.iter().any(|z| z.name == name) {
                 let names: Vec<&str> = spec.zones.iter().map(|z| z.name.as_str()).collect();
@@ -125,6 +136,7 @@ impl Scene {
             let origin = if only.is_some() { Vector2::zeros() } else { Vector2::from(z.origin) * scale };
             let d = Vector2::from(z.task.direction);
             if !(d.norm() > 1e-9 && z.task.goal_distance > 0.0) {
+                // (finite: checked above)
                 bail!("zone '{}': task needs a direction and a positive goal distance", z.name);
             }
             let [sx, sy, yaw] = z.task.start;
@@ -139,7 +151,7 @@ impl Scene {
                 goal_distance: z.task.goal_distance * scale,
             });
             for o in &z.objects {
-                if !o.size.iter().all(|v| *v > 0.0) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite()) {
+                if !o.size.iter().all(|v| v.is_finite() && *v > 0.0) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite()) {
                     bail!("zone '{}' object '{}': size must be positive and numbers finite", z.name, o.name);
                 }
                 let c = Vector3::from(o.center) * scale;

@@ -50,7 +50,8 @@ pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
             if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
             }
-            b.save(path).with_context(|| format!("cannot write recording {}", path.display()))?
+            let partial = partial_path(path);
+            b.save(&partial).with_context(|| format!("cannot write recording {}", partial.display()))?
         }
         Sink::Spawn => b.spawn().context("cannot spawn a Rerun viewer (is `rerun` on PATH?)")?,
         Sink::Connect(addr) => {
@@ -58,6 +59,15 @@ pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
             b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?
         }
     })
+}
+
+/// Where a recording is written until it is complete: `NAME.rrd.partial`, renamed
+/// to `NAME.rrd` at the end, so a failed run never replaces an earlier recording
+/// (and a killed one leaves a readable `.partial`, flushed every simulated second).
+pub fn partial_path(path: &Path) -> std::path::PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
 }
 
 /// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).

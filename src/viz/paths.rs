@@ -8,17 +8,12 @@ pub const SIM_TIME: &str = "sim_time";
 pub const WORLD: &str = "world";
 pub const SCENE: &str = "world/scene";
 pub const FLOOR: &str = "world/scene/floor";
-pub const PLOTS: &str = "plots";
 pub const BASE_PLOTS: &str = "plots/base";
 pub const JOINT_PLOTS: &str = "plots/joints";
 pub const INFO: &str = "info";
 
 pub fn scene_object(name: &str) -> String {
     format!("{SCENE}/{name}")
-}
-
-pub fn robot(robot: &str) -> String {
-    format!("{WORLD}/robot/{robot}")
 }
 
 /// Carries the link's world pose (Transform3D); its shapes are children.

@@ -1,8 +1,8 @@
 //! A recorded session: the standing loop with every control step logged.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
-use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, Sink};
+use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, Sink};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::StandController;
 use crate::sim::contact::describe_contact;
@@ -13,9 +13,17 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
     let robot = sim.robot.clone();
     let rec = open(sink, &format!("{} standing", robot.config.name))?;
     let result = record_into(sim, &rec, sink, seconds);
-    if result.is_err() && !matches!(sink, Sink::File(_)) {
+    match (sink, &result) {
+        (Sink::File(path), Ok(_)) => {
+            drop(rec); // writes the footer and closes the file
+            let partial = partial_path(path);
+            std::fs::rename(&partial, path)
+                .with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))?;
+        }
+        (Sink::File(path), Err(_)) => log::warn!("incomplete recording left in {}", partial_path(path).display()),
         // Dropping a stream whose viewer went away blocks on its retries; we are exiting anyway.
-        std::mem::forget(rec);
+        (_, Err(_)) => std::mem::forget(rec),
+        (_, Ok(_)) => {}
     }
     result
 }
@@ -39,7 +47,9 @@ fn record_into(sim: &mut Sim, rec: &rerun::RecordingStream, sink: &Sink, seconds
     let report = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| {
         log_step(rec, &robot, step, state, contacts, Some(info))?;
         for pair in &contacts.non_foot {
-            if !seen.contains(pair) {
+            // A self-contact is listed from both links: report it once.
+            let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);
+            if !mirrored && !seen.contains(pair) {
                 seen.push(*pair);
                 let text = format!("t = {:.2} s: {}", state.time, describe_contact(&robot, scene.as_deref(), pair));
                 log::info!("{text}");
