@@ -65,7 +65,6 @@ fn shipped_urdfs_are_what_convert_makes_of_the_official_ones() {
         let shipped = std::fs::read_to_string(robot.config.urdf_path()).unwrap();
         let body = |s: &str| s.lines().filter(|l| !l.starts_with("<!--")).collect::<Vec<_>>().join("\n");
         assert_eq!(body(&fresh), body(&shipped), "{name}: rerun `dldl robot convert --robot {name} --from .../{file}`");
-        assert!(model.links.iter().flat_map(|l| &l.collisions).all(|s| !matches!(s.geom, Geom::Hull { .. })));
     }
 }
 

@@ -33,7 +33,6 @@ pub struct Robot {
     pub table: JointTable,
     /// Link indices of the left and right foot.
     pub feet: [usize; 2],
-    pub base: usize,
 }
 
 impl Robot {
@@ -58,11 +57,10 @@ impl Robot {
         let table = config.joint_table(&model).with_context(ctx)?;
         let find = |n: &str| model.link_index(n).with_context(|| format!("no link '{n}'")).with_context(ctx);
         let feet = [find(&config.foot_links[0])?, find(&config.foot_links[1])?];
-        let base = find(&config.base_link)?;
-        if base != 0 {
+        if find(&config.base_link)? != 0 {
             anyhow::bail!("base link '{}' is not the URDF root ({})", config.base_link, model.links[0].name);
         }
-        Ok(Self { model, config, table, feet, base })
+        Ok(Self { model, config, table, feet })
     }
 }
 
