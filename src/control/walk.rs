@@ -14,7 +14,7 @@
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
 //! reference from integrating the LIPM towards it. Feedback: the CoP moves with the
 //! DCM error (ankle torque, as in standing) and the swing foot lands where the
-//! error says it must (capture-point stepping). Pelvis and feet poses go through
+//! error says it must (capture-point stepping; off by default, see STATUS). Pelvis and feet poses go through
 //! the leg IK; the quasi-static torques of the desired posture are folded into the
 //! PD targets. DCM rather than ZMP preview: the plan is closed-form per step, so a
 //! foothold moved by feedback re-plans at no cost.
