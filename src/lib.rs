@@ -5,6 +5,7 @@
 
 pub mod cli;
 pub mod control;
+pub mod data;
 pub mod robot;
 pub mod sim;
 pub mod viz;

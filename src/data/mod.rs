@@ -1,0 +1,7 @@
+//! Offline datasets: transitions and episode descriptions in MCAP files.
+
+pub mod messages;
+pub mod store;
+
+pub use messages::{Episode, Transition};
+pub use store::{read, Dataset, DatasetWriter, Layout, Stats};

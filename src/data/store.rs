@@ -1,0 +1,401 @@
+//! Datasets as MCAP files: chunked, zstd-compressed, protobuf messages with the
+//! schema embedded, a layout metadata record at the start (robot, task, every
+//! observation and action component's name) and a statistics record at the end
+//! (normalisation). Read back streaming, chunk by chunk, into training arrays.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Read};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use prost::Message;
+use serde::{Deserialize, Serialize};
+
+use super::messages::{descriptor_set, Episode, Transition, EPISODE, TRANSITION};
+
+pub const FORMAT: &str = "dldl-dataset/1";
+pub const TRANSITION_TOPIC: &str = "/dldl/transition";
+pub const EPISODE_TOPIC: &str = "/dldl/episode";
+const LAYOUT_RECORD: &str = "dldl.layout";
+const STATS_RECORD: &str = "dldl.stats";
+
+/// What the numbers in a dataset mean.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layout {
+    pub robot: String,
+    pub task: String,
+    pub control_hz: f64,
+    pub obs_names: Vec<String>,
+    pub action_names: Vec<String>,
+}
+
+/// Per-component mean and standard deviation (normalisation statistics).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Stats {
+    pub obs_mean: Vec<f64>,
+    pub obs_std: Vec<f64>,
+    pub action_mean: Vec<f64>,
+    pub action_std: Vec<f64>,
+}
+
+impl Layout {
+    /// A dataset made for another robot or observation/action layout is an error.
+    pub fn check_matches(&self, expected: &Layout, what: &str) -> Result<()> {
+        if self.robot != expected.robot {
+            bail!("{what} is for robot '{}', expected '{}'", self.robot, expected.robot);
+        }
+        for (kind, a, b) in [("observation", &self.obs_names, &expected.obs_names), ("action", &self.action_names, &expected.action_names)] {
+            if a != b {
+                let first = a.iter().zip(b.iter()).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
+                bail!(
+                    "{what}: {kind} layout differs ({} vs {} components; first difference at #{first}: {:?} vs {:?})",
+                    a.len(),
+                    b.len(),
+                    a.get(first),
+                    b.get(first)
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Welford's running mean and variance per component.
+#[derive(Clone, Debug)]
+struct Running {
+    n: u64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+}
+
+impl Running {
+    fn new(dim: usize) -> Self {
+        Self { n: 0, mean: vec![0.0; dim], m2: vec![0.0; dim] }
+    }
+
+    fn push(&mut self, x: &[f32]) {
+        self.n += 1;
+        for ((m, s), &v) in self.mean.iter_mut().zip(&mut self.m2).zip(x) {
+            let v = v as f64;
+            let d = v - *m;
+            *m += d / self.n as f64;
+            *s += d * (v - *m);
+        }
+    }
+
+    /// Mean and std; a constant component gets std 1 so normalising leaves it at 0.
+    fn finish(&self) -> (Vec<f64>, Vec<f64>) {
+        let std = self
+            .m2
+            .iter()
+            .map(|s| {
+                let sd = if self.n > 1 { (s / (self.n - 1) as f64).sqrt() } else { 0.0 };
+                if sd > 1e-6 { sd } else { 1.0 }
+            })
+            .collect();
+        (self.mean.clone(), std)
+    }
+}
+
+pub struct DatasetWriter {
+    writer: mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    partial: PathBuf,
+    layout: Layout,
+    transition_channel: u16,
+    episode_channel: u16,
+    sequence: u32,
+    transitions: u64,
+    episodes: u32,
+    obs_stats: Running,
+    action_stats: Running,
+}
+
+fn partial_of(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
+}
+
+impl DatasetWriter {
+    /// Writes to `PATH.partial`; [`DatasetWriter::finish`] renames it to `path`.
+    pub fn create(path: &Path, layout: Layout) -> Result<Self> {
+        Self::with_chunk_size(path, layout, 4 << 20)
+    }
+
+    /// As [`DatasetWriter::create`], with chunks of about `chunk_bytes` uncompressed.
+    pub fn with_chunk_size(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
+        if layout.obs_names.is_empty() || layout.action_names.is_empty() || !(layout.control_hz > 0.0) {
+            bail!("dataset layout needs observation and action names and a control rate");
+        }
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let partial = partial_of(path);
+        let file = File::create(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
+        let options = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(chunk_bytes))
+            .profile("")
+            .library(concat!("dldl-lab ", env!("CARGO_PKG_VERSION")));
+        let mut writer = options.create(BufWriter::new(file)).with_context(|| format!("cannot write {}", partial.display()))?;
+        let schema = descriptor_set();
+        let transition_schema = writer.add_schema(TRANSITION, "protobuf", &schema)?;
+        let episode_schema = writer.add_schema(EPISODE, "protobuf", &schema)?;
+        let transition_channel = writer.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new())?;
+        let episode_channel = writer.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new())?;
+        let mut meta = BTreeMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("layout".to_string(), serde_json::to_string(&layout)?);
+        writer.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta })?;
+        Ok(Self {
+            writer,
+            path: path.to_path_buf(),
+            partial,
+            obs_stats: Running::new(layout.obs_names.len()),
+            action_stats: Running::new(layout.action_names.len()),
+            layout,
+            transition_channel,
+            episode_channel,
+            sequence: 0,
+            transitions: 0,
+            episodes: 0,
+        })
+    }
+
+    /// Appends one episode: its description, then its transitions in order.
+    pub fn write_episode(&mut self, episode: &Episode, transitions: &[Transition]) -> Result<()> {
+        let (od, ad) = (self.layout.obs_names.len(), self.layout.action_names.len());
+        for t in transitions {
+            if t.obs.len() != od || t.next_obs.len() != od || t.action.len() != ad {
+                bail!("transition {}/{}: sizes {}/{}/{} do not fit the layout ({od} obs, {ad} actions)", t.episode, t.step, t.obs.len(), t.next_obs.len(), t.action.len());
+            }
+            let finite = t.obs.iter().chain(&t.next_obs).chain(&t.action).chain([&t.reward]).all(|v| v.is_finite());
+            if !finite {
+                bail!("transition {}/{} has a non-finite value", t.episode, t.step);
+            }
+        }
+        let dt_ns = (1e9 / self.layout.control_hz) as u64;
+        let time = self.transitions * dt_ns;
+        self.write(self.episode_channel, time, &episode.encode_to_vec())?;
+        for t in transitions {
+            self.obs_stats.push(&t.obs);
+            self.action_stats.push(&t.action);
+            let time = self.transitions * dt_ns;
+            self.write(self.transition_channel, time, &t.encode_to_vec())?;
+            self.transitions += 1;
+        }
+        self.episodes += 1;
+        Ok(())
+    }
+
+    fn write(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<()> {
+        let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: time, publish_time: time };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(&header, data).with_context(|| format!("cannot write {}", self.partial.display()))
+    }
+
+    /// Writes the statistics record and the summary, then moves the file into place.
+    pub fn finish(mut self) -> Result<Stats> {
+        let (obs_mean, obs_std) = self.obs_stats.finish();
+        let (action_mean, action_std) = self.action_stats.finish();
+        let stats = Stats { obs_mean, obs_std, action_mean, action_std };
+        let mut meta = BTreeMap::new();
+        meta.insert("stats".to_string(), serde_json::to_string(&stats)?);
+        meta.insert("transitions".to_string(), self.transitions.to_string());
+        meta.insert("episodes".to_string(), self.episodes.to_string());
+        self.writer.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta })?;
+        self.writer.finish().with_context(|| format!("cannot finish {}", self.partial.display()))?;
+        let inner = self.writer.into_inner();
+        inner.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.partial.display(), e.error()))?.sync_all()?;
+        std::fs::rename(&self.partial, &self.path)
+            .with_context(|| format!("cannot move {} to {}", self.partial.display(), self.path.display()))?;
+        Ok(stats)
+    }
+}
+
+/// A dataset in memory, column by column (row-major `n x dim` arrays).
+#[derive(Clone, Debug, Default)]
+pub struct Dataset {
+    pub layout: Option<Layout>,
+    pub stats: Option<Stats>,
+    pub episodes: Vec<Episode>,
+    pub episode: Vec<u32>,
+    pub step: Vec<u32>,
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub done: Vec<bool>,
+    pub terminated: Vec<bool>,
+    pub base_pose: Vec<f32>,
+    pub base_velocity: Vec<f32>,
+    /// With `salvage`: what could not be read.
+    pub lost: Option<String>,
+}
+
+impl Dataset {
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
+    }
+
+    pub fn layout(&self) -> &Layout {
+        self.layout.as_ref().expect("read() fails without a layout record")
+    }
+
+    fn push(&mut self, t: Transition) {
+        self.episode.push(t.episode);
+        self.step.push(t.step);
+        self.obs.extend(t.obs);
+        self.action.extend(t.action);
+        self.reward.push(t.reward);
+        self.next_obs.extend(t.next_obs);
+        self.done.push(t.done);
+        self.terminated.push(t.terminated);
+        self.base_pose.extend(t.base_pose);
+        self.base_velocity.extend(t.base_velocity);
+    }
+}
+
+/// Reads a dataset. A truncated or corrupt file is an error naming it; with
+/// `salvage`, the complete, intact chunks are kept and `lost` says what was not.
+pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
+    let mut file = File::open(path).with_context(|| format!("cannot open dataset {}", path.display()))?;
+    let options = LinearReaderOptions::default().with_emit_chunks(true).with_validate_chunk_crcs(true);
+    let mut reader = LinearReader::new_with_options(options);
+    let mut data = Dataset::default();
+    let mut channels: BTreeMap<u16, String> = BTreeMap::new();
+    let (mut chunks_ok, mut chunks_bad) = (0usize, 0usize);
+    let mut failure: Option<String> = None;
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
+            Err(e) => {
+                failure = Some(format!("unreadable after {chunks_ok} chunks ({} transitions): {e}", data.len()));
+                break;
+            }
+        };
+        match event {
+            LinearReadEvent::ReadRequest(n) => {
+                let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
+                reader.notify_read(got);
+            }
+            LinearReadEvent::Record { opcode, data: bytes } => {
+                let record = match mcap::parse_record(opcode, bytes) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        failure = Some(format!("bad record after {chunks_ok} chunks: {e}"));
+                        break;
+                    }
+                };
+                match record {
+                    Record::Chunk { header, data: compressed } => {
+                        // Parse the whole chunk before keeping any of it.
+                        let mut rows = Vec::new();
+                        let parsed: Result<()> = (|| {
+                            for r in mcap::read::ChunkReader::new(header, &compressed)? {
+                                handle(r?, &mut channels, &mut rows, &mut data.layout)?;
+                            }
+                            Ok(())
+                        })();
+                        match parsed {
+                            Ok(()) => {
+                                chunks_ok += 1;
+                                for row in rows {
+                                    match row {
+                                        Row::Transition(t) => data.push(t),
+                                        Row::Episode(e) => data.episodes.push(e),
+                                    }
+                                }
+                            }
+                            Err(e) if salvage => {
+                                chunks_bad += 1;
+                                log::warn!("{}: skipping a corrupt chunk: {e:#}", path.display());
+                            }
+                            Err(e) => bail!(
+                                "dataset {} has a corrupt chunk (#{}): {e:#}; `--salvage` keeps the intact ones",
+                                path.display(),
+                                chunks_ok + 1
+                            ),
+                        }
+                    }
+                    other => {
+                        let mut rows = Vec::new();
+                        if let Record::Metadata(m) = &other {
+                            if m.name == STATS_RECORD {
+                                let s = m.metadata.get("stats").context("stats record without stats")?;
+                                data.stats = Some(serde_json::from_str(s).with_context(|| format!("{}: bad stats record", path.display()))?);
+                            }
+                        }
+                        handle(other, &mut channels, &mut rows, &mut data.layout)
+                            .with_context(|| format!("dataset {}", path.display()))?;
+                        for row in rows {
+                            match row {
+                                Row::Transition(t) => data.push(t),
+                                Row::Episode(e) => data.episodes.push(e),
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let layout = data.layout.clone().with_context(|| format!("{} is not a dldl dataset (no layout record)", path.display()))?;
+    let mut lost = Vec::new();
+    if let Some(f) = failure {
+        if !salvage {
+            bail!("dataset {} is truncated or corrupt: {f}; `--salvage` keeps the complete chunks", path.display());
+        }
+        lost.push(format!("the rest of the file ({f})"));
+    }
+    if chunks_bad > 0 {
+        lost.push(format!("{chunks_bad} corrupt chunk(s)"));
+    }
+    // Each row must fit the layout.
+    let (od, ad, n) = (layout.obs_names.len(), layout.action_names.len(), data.len());
+    if data.obs.len() != n * od || data.next_obs.len() != n * od || data.action.len() != n * ad {
+        bail!("dataset {}: transitions do not fit its layout ({od} obs, {ad} actions)", path.display());
+    }
+    if !lost.is_empty() {
+        let what = format!("kept {n} transitions of {} episodes; lost {}", data.episodes.len(), lost.join(" and "));
+        log::warn!("{}: {what}", path.display());
+        data.lost = Some(what);
+    }
+    Ok(data)
+}
+
+enum Row {
+    Transition(Transition),
+    Episode(Episode),
+}
+
+fn handle(record: Record<'_>, channels: &mut BTreeMap<u16, String>, rows: &mut Vec<Row>, layout: &mut Option<Layout>) -> Result<()> {
+    match record {
+        Record::Channel(c) => {
+            channels.insert(c.id, c.topic.clone());
+        }
+        Record::Metadata(m) if m.name == LAYOUT_RECORD => {
+            let format = m.metadata.get("format").map(String::as_str).unwrap_or("");
+            if format != FORMAT {
+                bail!("unsupported dataset format '{format}' (this build reads {FORMAT})");
+            }
+            let l = m.metadata.get("layout").context("layout record without layout")?;
+            *layout = Some(serde_json::from_str(l).context("bad layout record")?);
+        }
+        Record::Message { header, data } => match channels.get(&header.channel_id).map(String::as_str) {
+            Some(TRANSITION_TOPIC) => rows.push(Row::Transition(Transition::decode(&*data).context("bad transition message")?)),
+            Some(EPISODE_TOPIC) => rows.push(Row::Episode(Episode::decode(&*data).context("bad episode message")?)),
+            Some(_) => {}
+            None => bail!("message on unknown channel {}", header.channel_id),
+        },
+        _ => {}
+    }
+    Ok(())
+}

@@ -1,0 +1,153 @@
+//! MCAP datasets: exact round trip, truncation, corruption, layout checks.
+
+use dldl::data::{read, DatasetWriter, Episode, Layout, Transition};
+
+fn layout() -> Layout {
+    Layout {
+        robot: "g1".into(),
+        task: "open".into(),
+        control_hz: 50.0,
+        obs_names: (0..5).map(|i| format!("o{i}")).collect(),
+        action_names: (0..3).map(|i| format!("a{i}")).collect(),
+    }
+}
+
+/// Deterministic pseudo-random values.
+fn value(k: u64) -> f32 {
+    let x = k.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    ((x >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+}
+
+fn episode(e: u32, steps: u32) -> (Episode, Vec<Transition>) {
+    let ep = Episode {
+        episode: e,
+        robot: "g1".into(),
+        task: "open".into(),
+        seed: 1000 + e as u64,
+        steps,
+        termination: if e % 2 == 0 { "time_limit".into() } else { "fall".into() },
+        style_names: vec!["step_length".into()],
+        style_values: vec![0.1 * e as f64],
+    };
+    let ts = (0..steps)
+        .map(|s| {
+            let k = (e as u64) << 32 | s as u64;
+            Transition {
+                episode: e,
+                step: s,
+                obs: (0..5).map(|i| value(k * 31 + i)).collect(),
+                action: (0..3).map(|i| value(k * 37 + i)).collect(),
+                reward: value(k * 41),
+                next_obs: (0..5).map(|i| value(k * 43 + i)).collect(),
+                done: s + 1 == steps,
+                terminated: s + 1 == steps && e % 2 == 1,
+                base_pose: vec![value(k), 0.0, 0.7, 0.0, 0.0, 0.0, 1.0],
+                base_velocity: vec![value(k + 1); 6],
+            }
+        })
+        .collect();
+    (ep, ts)
+}
+
+fn write(path: &std::path::Path, episodes: u32, steps: u32, chunk: u64) -> Vec<(Episode, Vec<Transition>)> {
+    let mut w = DatasetWriter::with_chunk_size(path, layout(), chunk).unwrap();
+    let all: Vec<_> = (0..episodes).map(|e| episode(e, steps)).collect();
+    for (ep, ts) in &all {
+        w.write_episode(ep, ts).unwrap();
+    }
+    w.finish().unwrap();
+    all
+}
+
+#[test]
+fn a_dataset_reads_back_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("d.mcap");
+    let all = write(&path, 4, 120, 1 << 20);
+    assert!(!dir.path().join("d.mcap.partial").exists());
+    let d = read(&path, false).unwrap();
+    assert_eq!(d.layout(), &layout());
+    assert!(d.lost.is_none());
+    assert_eq!(d.episodes, all.iter().map(|(e, _)| e.clone()).collect::<Vec<_>>());
+    let ts: Vec<&Transition> = all.iter().flat_map(|(_, t)| t).collect();
+    assert_eq!(d.len(), ts.len());
+    for (i, t) in ts.iter().enumerate() {
+        assert_eq!(&d.obs[i * 5..i * 5 + 5], &t.obs[..]);
+        assert_eq!(&d.next_obs[i * 5..i * 5 + 5], &t.next_obs[..]);
+        assert_eq!(&d.action[i * 3..i * 3 + 3], &t.action[..]);
+        assert_eq!((d.reward[i], d.done[i], d.terminated[i], d.episode[i], d.step[i]), (t.reward, t.done, t.terminated, t.episode, t.step));
+        assert_eq!(&d.base_pose[i * 7..i * 7 + 7], &t.base_pose[..]);
+    }
+    // Normalisation statistics from the writer match the data.
+    let stats = d.stats.unwrap();
+    let n = ts.len() as f64;
+    let mean0 = ts.iter().map(|t| t.obs[0] as f64).sum::<f64>() / n;
+    assert!((stats.obs_mean[0] - mean0).abs() < 1e-9);
+    assert!(stats.obs_std.iter().all(|s| *s > 0.0));
+}
+
+#[test]
+fn a_truncated_file_is_an_error_and_salvage_keeps_the_complete_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.mcap");
+    let all = write(&path, 6, 200, 16 << 10);
+    let total: usize = all.iter().map(|(_, t)| t.len()).sum();
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let e = format!("{:#}", read(&cut, false).unwrap_err());
+    assert!(e.contains("cut.mcap") && e.contains("truncated"), "{e}");
+    let d = read(&cut, true).unwrap();
+    assert!(d.len() > 0 && d.len() < total, "{} of {total}", d.len());
+    assert!(d.lost.as_deref().unwrap().contains("lost"), "{:?}", d.lost);
+    assert!(d.stats.is_none(), "the statistics record sits at the end");
+}
+
+#[test]
+fn a_corrupt_chunk_is_an_error_and_salvage_skips_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("c.mcap");
+    let all = write(&path, 6, 200, 16 << 10);
+    let total: usize = all.iter().map(|(_, t)| t.len()).sum();
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    for b in &mut bytes[mid..mid + 8] {
+        *b ^= 0x5a;
+    }
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = format!("{:#}", read(&bad, false).unwrap_err());
+    assert!(e.contains("bad.mcap") && (e.contains("corrupt") || e.contains("truncated")), "{e}");
+    let d = read(&bad, true).unwrap();
+    assert!(d.len() > 0 && d.len() < total, "{} of {total}", d.len());
+    assert!(d.lost.is_some());
+}
+
+#[test]
+fn layouts_that_do_not_match_are_clear_errors() {
+    let mut other = layout();
+    other.action_names[1] = "a_other".into();
+    let e = layout().check_matches(&other, "checkpoint x").unwrap_err().to_string();
+    assert!(e.contains("action layout differs") && e.contains("#1"), "{e}");
+    other = layout();
+    other.robot = "h1_2".into();
+    assert!(layout().check_matches(&other, "x").unwrap_err().to_string().contains("h1_2"));
+    // A transition of the wrong size is refused at write time.
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::create(&dir.path().join("w.mcap"), layout()).unwrap();
+    let (ep, mut ts) = episode(0, 3);
+    ts[1].obs.pop();
+    assert!(w.write_episode(&ep, &ts).is_err());
+    ts[1].obs.push(f32::NAN);
+    assert!(w.write_episode(&ep, &ts).unwrap_err().to_string().contains("non-finite"));
+}
+
+#[test]
+fn a_file_that_is_not_a_dataset_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("junk.mcap");
+    std::fs::write(&p, b"not an mcap file at all").unwrap();
+    let e = format!("{:#}", read(&p, false).unwrap_err());
+    assert!(e.contains("junk.mcap"), "{e}");
+    assert!(read(&p, true).is_err());
+}
