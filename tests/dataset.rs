@@ -25,7 +25,7 @@ fn episode(e: u32, steps: u32) -> (Episode, Vec<Transition>) {
         task: "open".into(),
         seed: 1000 + e as u64,
         steps,
-        termination: if e % 2 == 0 { "time_limit".into() } else { "fall".into() },
+        termination: if e.is_multiple_of(2) { "time_limit".into() } else { "fall".into() },
         style_names: vec!["step_length".into()],
         style_values: vec![0.1 * e as f64],
     };
@@ -98,7 +98,7 @@ fn a_truncated_file_is_an_error_and_salvage_keeps_the_complete_chunks() {
     let e = format!("{:#}", read(&cut, false).unwrap_err());
     assert!(e.contains("cut.mcap") && e.contains("truncated"), "{e}");
     let d = read(&cut, true).unwrap();
-    assert!(d.len() > 0 && d.len() < total, "{} of {total}", d.len());
+    assert!(!d.is_empty() && d.len() < total, "{} of {total}", d.len());
     assert!(d.lost.as_deref().unwrap().contains("lost"), "{:?}", d.lost);
     assert!(d.stats.is_none(), "the statistics record sits at the end");
 }
@@ -119,7 +119,7 @@ fn a_corrupt_chunk_is_an_error_and_salvage_skips_it() {
     let e = format!("{:#}", read(&bad, false).unwrap_err());
     assert!(e.contains("bad.mcap") && (e.contains("corrupt") || e.contains("truncated")), "{e}");
     let d = read(&bad, true).unwrap();
-    assert!(d.len() > 0 && d.len() < total, "{} of {total}", d.len());
+    assert!(!d.is_empty() && d.len() < total, "{} of {total}", d.len());
     assert!(d.lost.is_some());
 }
 
@@ -150,4 +150,24 @@ fn a_file_that_is_not_a_dataset_is_an_error_naming_it() {
     let e = format!("{:#}", read(&p, false).unwrap_err());
     assert!(e.contains("junk.mcap"), "{e}");
     assert!(read(&p, true).is_err());
+}
+
+#[test]
+fn dataset_info_reports_the_contents_and_refuses_a_truncated_file_without_salvage() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("i.mcap");
+    write(&path, 4, 50, 16 << 10);
+    let bin = env!("CARGO_BIN_EXE_dldl");
+    let out = std::process::Command::new(bin).args(["dataset", "info"]).arg(&path).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("4 episodes, 200 transitions"), "{text}");
+    assert!(text.contains("survival 50.0 %"), "{text}");
+    assert!(text.contains("style step_length"), "{text}");
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    let out = std::process::Command::new(bin).args(["dataset", "info"]).arg(&path).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let out = std::process::Command::new(bin).args(["dataset", "info", "--salvage"]).arg(&path).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stdout).contains("SALVAGED"));
 }

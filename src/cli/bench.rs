@@ -14,6 +14,17 @@ use crate::sim::{Sim, SimParams};
 pub enum BenchCommand {
     /// Physics steps/s for each robot standing, one thread.
     Sim(SimBenchArgs),
+    /// Dataset write and read rates and bytes per transition, on synthetic G1-sized data.
+    Dataset(DatasetBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DatasetBenchArgs {
+    #[arg(long, default_value_t = 1_000_000)]
+    pub transitions: usize,
+    /// Where to write the file (removed afterwards).
+    #[arg(long, default_value = "datasets/bench.mcap")]
+    pub out: std::path::PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -35,6 +46,7 @@ pub struct SimBenchArgs {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Sim(a) => sim(a),
+        BenchCommand::Dataset(a) => dataset(a),
     }
 }
 
@@ -78,5 +90,63 @@ fn sim(a: SimBenchArgs) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// Smooth pseudo-random signals (compress like sensor data, not like noise or zeros).
+fn signal(t: usize, i: usize) -> f32 {
+    let f = 0.05 + 0.013 * i as f64;
+    ((t as f64 * f).sin() + 0.01 * (((t * 7919 + i * 104729) % 1000) as f64 / 1000.0)) as f32
+}
+
+fn dataset(a: DatasetBenchArgs) -> Result<()> {
+    use crate::data::{read, DatasetWriter, Episode, Layout, Transition};
+    let robot = Robot::by_name("g1")?;
+    let obs_names = crate::sim::observation::layout(&robot);
+    let action_names: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+    let (od, ad) = (obs_names.len(), action_names.len());
+    let layout = Layout { robot: "g1".into(), task: "open".into(), control_hz: 50.0, obs_names, action_names };
+    let per_episode = 1000;
+    let episodes = a.transitions.div_ceil(per_episode);
+    let t = Instant::now();
+    let mut w = DatasetWriter::create(&a.out, layout)?;
+    let mut written = 0;
+    for e in 0..episodes {
+        let n = per_episode.min(a.transitions - written);
+        let ts: Vec<Transition> = (0..n)
+            .map(|s| {
+                let k = written + s;
+                Transition {
+                    episode: e as u32,
+                    step: s as u32,
+                    obs: (0..od).map(|i| signal(k, i)).collect(),
+                    action: (0..ad).map(|i| signal(k, i + od)).collect(),
+                    reward: signal(k, 999),
+                    next_obs: (0..od).map(|i| signal(k + 1, i)).collect(),
+                    done: s + 1 == n,
+                    terminated: false,
+                    base_pose: (0..7).map(|i| signal(k, 1000 + i)).collect(),
+                    base_velocity: (0..6).map(|i| signal(k, 1010 + i)).collect(),
+                }
+            })
+            .collect();
+        let ep = Episode { episode: e as u32, robot: "g1".into(), task: "open".into(), seed: e as u64, steps: n as u32, termination: "time_limit".into(), ..Default::default() };
+        w.write_episode(&ep, &ts)?;
+        written += n;
+    }
+    w.finish()?;
+    let write_s = t.elapsed().as_secs_f64();
+    let bytes = std::fs::metadata(&a.out)?.len();
+    let t = Instant::now();
+    let d = read(&a.out, false)?;
+    let read_s = t.elapsed().as_secs_f64();
+    std::fs::remove_file(&a.out)?;
+    println!(
+        "dataset bench: {} transitions ({od} obs, {ad} actions): write {:.0}/s ({write_s:.2} s incl. making the data), read into arrays {:.0}/s ({read_s:.2} s), {:.0} bytes/transition",
+        d.len(),
+        written as f64 / write_s,
+        d.len() as f64 / read_s,
+        bytes as f64 / d.len() as f64
+    );
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! The `dldl` command line.
 
 mod bench;
+mod dataset;
 mod record;
 mod robot;
 
@@ -28,6 +29,9 @@ pub enum Command {
     /// Inspect or convert robot models.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
+    /// Inspect offline datasets (MCAP).
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCommand),
 }
 
 /// Physics settings shared by every command that simulates.
@@ -63,6 +67,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Stand(a)) => record::stand(a),
         Some(Command::Bench(b)) => bench::run(b),
         Some(Command::Robot(r)) => robot::run(r),
+        Some(Command::Dataset(d)) => dataset::run(d),
         None => record::default_recording(),
     }
 }

@@ -128,7 +128,7 @@ impl DatasetWriter {
 
     /// As [`DatasetWriter::create`], with chunks of about `chunk_bytes` uncompressed.
     pub fn with_chunk_size(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
-        if layout.obs_names.is_empty() || layout.action_names.is_empty() || !(layout.control_hz > 0.0) {
+        if layout.obs_names.is_empty() || layout.action_names.is_empty() || !(layout.control_hz.is_finite() && layout.control_hz > 0.0) {
             bail!("dataset layout needs observation and action names and a control rate");
         }
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

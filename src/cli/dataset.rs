@@ -1,0 +1,97 @@
+//! `dldl dataset info`: what a dataset holds and how diverse it is.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::Result;
+
+use crate::data;
+
+#[derive(clap::Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// Episodes, transitions, reward and survival per task, spread of styles and velocities.
+    Info {
+        file: PathBuf,
+        /// Keep the intact chunks of a truncated or corrupt file.
+        #[arg(long)]
+        salvage: bool,
+    },
+}
+
+pub fn run(cmd: DatasetCommand) -> Result<()> {
+    match cmd {
+        DatasetCommand::Info { file, salvage } => info(&file, salvage),
+    }
+}
+
+fn spread(values: &[f64]) -> String {
+    if values.is_empty() {
+        return "-".into();
+    }
+    let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    format!("min {lo:+.3}  mean {mean:+.3}  max {hi:+.3}")
+}
+
+fn info(file: &std::path::Path, salvage: bool) -> Result<()> {
+    let d = data::read(file, salvage)?;
+    let l = d.layout();
+    let bytes = std::fs::metadata(file)?.len();
+    println!("{}: robot {}, task {}, {} Hz", file.display(), l.robot, l.task, l.control_hz);
+    println!("  layout: {} observation, {} action components", l.obs_names.len(), l.action_names.len());
+    println!(
+        "  {} episodes, {} transitions, {:.0} bytes/transition on disk",
+        d.episodes.len(),
+        d.len(),
+        bytes as f64 / d.len().max(1) as f64
+    );
+    if let Some(lost) = &d.lost {
+        println!("  SALVAGED: {lost}");
+    }
+    // Per episode: return, length, average base velocity.
+    let mut returns: BTreeMap<u32, f64> = BTreeMap::new();
+    let mut velocity: BTreeMap<u32, ([f64; 3], usize)> = BTreeMap::new();
+    for i in 0..d.len() {
+        *returns.entry(d.episode[i]).or_default() += d.reward[i] as f64;
+        let v = velocity.entry(d.episode[i]).or_default();
+        for k in 0..3 {
+            v.0[k] += d.base_velocity.get(i * 6 + k).copied().unwrap_or(0.0) as f64;
+        }
+        v.1 += 1;
+    }
+    let mut by_task: BTreeMap<&str, (usize, usize, f64, f64)> = BTreeMap::new();
+    let mut terminations: BTreeMap<&str, usize> = BTreeMap::new();
+    for e in &d.episodes {
+        let t = by_task.entry(e.task.as_str()).or_default();
+        t.0 += 1;
+        if e.termination == "time_limit" {
+            t.1 += 1;
+        }
+        t.2 += returns.get(&e.episode).copied().unwrap_or(0.0);
+        t.3 += e.steps as f64;
+        *terminations.entry(e.termination.as_str()).or_default() += 1;
+    }
+    for (task, (n, survived, ret, steps)) in &by_task {
+        println!(
+            "  task {task}: {n} episodes, survival {:.1} %, mean return {:.2}, mean length {:.0} steps",
+            100.0 * *survived as f64 / *n as f64,
+            ret / *n as f64,
+            steps / *n as f64
+        );
+    }
+    println!("  terminations: {terminations:?}");
+    let mut styles: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    for e in &d.episodes {
+        for (n, v) in e.style_names.iter().zip(&e.style_values) {
+            styles.entry(n.as_str()).or_default().push(*v);
+        }
+    }
+    for (name, values) in &styles {
+        println!("  style {name:<16} {}", spread(values));
+    }
+    for (k, axis) in ["vx", "vy", "vz"].iter().enumerate() {
+        let means: Vec<f64> = velocity.values().map(|(s, n)| s[k] / *n as f64).collect();
+        println!("  episode mean {axis} (m/s)   {}", spread(&means));
+    }
+    Ok(())
+}
