@@ -6,6 +6,7 @@
 pub mod cli;
 pub mod control;
 pub mod data;
+pub mod eval;
 pub mod robot;
 pub mod sim;
 pub mod viz;

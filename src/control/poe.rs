@@ -1,0 +1,109 @@
+//! Product of Experts (Eqs. 36-38): the baseline controller Phi and the policy pi,
+//! both Gaussian with diagonal covariances, fused into one Gaussian.
+
+use anyhow::{bail, Result};
+
+/// The fused action distribution N(mu_f, diag(var_f)).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fused {
+    pub mean: Vec<f64>,
+    pub var: Vec<f64>,
+    /// Per component, the weight of Phi's mean in mu_f (1: all Phi, 0: all pi).
+    pub phi_weight: Vec<f64>,
+}
+
+/// Eqs. 36-38 with Sigma_Phi = exp(x) I and Sigma_pi = diag(var_pi):
+/// Sigma_f = (Sigma_Phi^-1 + Sigma_pi^-1)^-1 (37),
+/// mu_f = Sigma_f (Sigma_Phi^-1 mu_Phi + Sigma_pi^-1 mu_pi) (38).
+/// Written as the weight w = var_pi / (var_pi + exp(x)) on mu_Phi, which stays exact at
+/// x = ±inf (x -> -inf gives Phi, x -> +inf gives pi).
+pub fn fuse(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64]) -> Result<Fused> {
+    let n = mu_phi.len();
+    if mu_pi.len() != n || var_pi.len() != n {
+        bail!("PoE: {} baseline, {} policy means and {} variances", n, mu_pi.len(), var_pi.len());
+    }
+    if x.is_nan() {
+        bail!("PoE: covariance exponent x is NaN");
+    }
+    let var_phi = x.exp();
+    let mut fused = Fused { mean: Vec::with_capacity(n), var: Vec::with_capacity(n), phi_weight: Vec::with_capacity(n) };
+    for k in 0..n {
+        let (m_phi, m_pi, v_pi) = (mu_phi[k], mu_pi[k], var_pi[k]);
+        if !(m_phi.is_finite() && m_pi.is_finite() && v_pi.is_finite() && v_pi > 0.0) {
+            bail!("PoE: component {k} is not finite (Phi {m_phi}, pi {m_pi}, var {v_pi})");
+        }
+        let w = v_pi / (v_pi + var_phi);
+        fused.phi_weight.push(w);
+        fused.mean.push(w * m_phi + (1.0 - w) * m_pi);
+        fused.var.push(1.0 / (1.0 / var_phi + 1.0 / v_pi));
+    }
+    Ok(fused)
+}
+
+/// Why a step fell back to Phi alone.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Fallback {
+    /// The policy produced NaN/inf or a non-positive variance.
+    NonFinitePolicy,
+    /// The fused action left the bounds (joint limits in action units) at this component.
+    OutOfBounds(usize),
+}
+
+/// The fused mean, or Phi's mean with the reason when the policy output is unusable
+/// or the fused action leaves `[lower, upper]`: never passes garbage to the physics.
+pub fn fuse_or_phi(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower: &[f64], upper: &[f64]) -> (Vec<f64>, Option<Fallback>) {
+    match fuse(mu_phi, x, mu_pi, var_pi) {
+        Err(_) => (mu_phi.to_vec(), Some(Fallback::NonFinitePolicy)),
+        Ok(f) => match f.mean.iter().zip(lower.iter().zip(upper)).position(|(m, (lo, hi))| m < lo || m > hi) {
+            Some(k) => (mu_phi.to_vec(), Some(Fallback::OutOfBounds(k))),
+            None => (f.mean, None),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eqs_36_to_38_by_hand() {
+        // Sigma_Phi = e^0 = 1, Sigma_pi = 3: Sigma_f = 1 / (1 + 1/3) = 0.75,
+        // mu_f = 0.75 (2 / 1 + 6 / 3) = 3.
+        let f = fuse(&[2.0], 0.0, &[6.0], &[3.0]).unwrap();
+        assert!((f.var[0] - 0.75).abs() < 1e-12);
+        assert!((f.mean[0] - 3.0).abs() < 1e-12);
+        assert!((f.phi_weight[0] - 0.75).abs() < 1e-12);
+        // x = ln 2: Sigma_Phi = 2, Sigma_pi = 2: the average, variance 1.
+        let f = fuse(&[1.0, -1.0], 2f64.ln(), &[3.0, 1.0], &[2.0, 2.0]).unwrap();
+        assert!((f.mean[0] - 2.0).abs() < 1e-12 && f.mean[1].abs() < 1e-12);
+        assert!((f.var[0] - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_limits_of_x_give_each_expert_alone() {
+        let (phi, pi, var) = ([0.3, -0.2], [1.0, 2.0], [0.1, 0.5]);
+        let f = fuse(&phi, f64::NEG_INFINITY, &pi, &var).unwrap();
+        assert_eq!(f.mean, phi.to_vec());
+        assert_eq!(f.var, vec![0.0, 0.0]);
+        let f = fuse(&phi, f64::INFINITY, &pi, &var).unwrap();
+        assert_eq!(f.mean, pi.to_vec());
+        assert_eq!(f.var, var.to_vec());
+        // Far but finite: close to each.
+        let f = fuse(&phi, -30.0, &pi, &var).unwrap();
+        assert!(f.mean.iter().zip(&phi).all(|(a, b)| (a - b).abs() < 1e-9));
+    }
+
+    #[test]
+    fn unusable_policy_outputs_fall_back_to_phi() {
+        let (lo, hi) = ([-1.0; 2], [1.0; 2]);
+        let (a, why) = fuse_or_phi(&[0.1, 0.2], -2.4, &[f64::NAN, 0.0], &[0.1, 0.1], &lo, &hi);
+        assert_eq!((a, why), (vec![0.1, 0.2], Some(Fallback::NonFinitePolicy)));
+        let (_, why) = fuse_or_phi(&[0.1, 0.2], -2.4, &[0.0, 0.0], &[0.0, 0.1], &lo, &hi);
+        assert_eq!(why, Some(Fallback::NonFinitePolicy), "zero variance");
+        let (a, why) = fuse_or_phi(&[0.1, 0.2], 5.0, &[0.0, 9.0], &[0.1, 0.1], &lo, &hi);
+        assert_eq!((a, why), (vec![0.1, 0.2], Some(Fallback::OutOfBounds(1))));
+        let (a, why) = fuse_or_phi(&[0.1, 0.2], 0.0, &[0.1, 0.2], &[1.0, 1.0], &lo, &hi);
+        assert_eq!((a, why), (vec![0.1, 0.2], None));
+        assert!(fuse(&[0.0], f64::NAN, &[0.0], &[1.0]).is_err());
+    }
+}
