@@ -43,3 +43,29 @@ fn the_walker_alternates_stance_on_schedule_and_plans_footholds_on_the_swing_sid
     // Standing on the right foot the left one lands to its left, and vice versa.
     assert!(stances[1].1 > 0.05 && stances[2].1 < -0.05, "{stances:?}");
 }
+
+/// Walks `seconds` on flat floor; returns (fell at, mean forward speed).
+fn walk(robot: &str, speed: f64, seconds: f64) -> (Option<f64>, f64) {
+    let r = Arc::new(Robot::by_name(robot).unwrap().for_walking());
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let mut w = Walker::new(r.clone(), &sim.state(), GaitStyle::forward(&r, speed), 0.02).unwrap();
+    let x0 = sim.state().base.translation.x;
+    for _ in 0..(seconds * 50.0) as usize {
+        let (t, _, _) = w.act(&sim.state());
+        sim.set_targets(&t).unwrap();
+        sim.step_control();
+        if sim.fall(&sim.state()).is_some() {
+            return (Some(sim.time()), 0.0);
+        }
+    }
+    (None, (sim.state().base.translation.x - x0) / sim.time())
+}
+
+#[test]
+fn both_robots_walk_forward_at_their_speed_on_flat_floor() {
+    for (robot, speed) in [("g1", 0.3), ("h1_2", 0.4)] {
+        let (fell, v) = walk(robot, speed, 10.0);
+        assert!(fell.is_none(), "{robot} fell at {fell:?} s");
+        assert!((v - speed).abs() < 0.15 * speed, "{robot}: {v} m/s for {speed}");
+    }
+}

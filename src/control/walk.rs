@@ -1,14 +1,12 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
-//! STATUS: work in progress for issue 3, not used by any command yet. Measured so
-//! far (G1, flat floor, no scene, these defaults, leg PD gains doubled): steps in
-//! place for 10 s without drifting (0.001 m/s) and walks 10 s at 0.1 m/s (mean
-//! 0.089 m/s); at 0.2-0.3 m/s it falls after ~2 s: the DCM lags at the second
-//! touchdown, the CoP is pushed behind the heel and the stance leg straightens and
-//! lifts the pelvis. At the robot.toml gains it falls within 1.5-3.5 s.
-//! Capture-point stepping (`k_step` > 0) made the in-place gait drift forward
-//! 0.05-0.15 m/s, and leading the IK's pelvis by a bounded step from the measured
-//! one made every speed fall, so both are off / out.
+//! STATUS: work in progress for issue 3 (no command uses it yet). Measured on flat
+//! floor, no scene, with `Robot::for_walking` gains (robot.toml `[walking]`): G1
+//! walks 20 s at 0.1 / 0.3 m/s (achieved 0.093 / 0.279), falls at 0.5 after ~10 s;
+//! H1-2 walks 20 s at 0.1 / 0.3 / 0.4 m/s (0.094 / 0.285 / 0.378). At the
+//! learned-policy gains both fall within 2 s. Not yet tried: the warehouse zones,
+//! side-stepping, sneaking, turning, pushes, the style sweep. Capture-point stepping
+//! (`k_step` > 0) made the in-place gait drift forward 0.05-0.15 m/s, so it is off.
 //!
 //! Each step the CoP sits on the stance sole; the DCM reference comes from the next
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
@@ -146,6 +144,9 @@ pub struct WalkInfo {
     pub phase: f64,
     /// Index of the foot in stance (None during the initial weight shift).
     pub stance: Option<usize>,
+    /// Desired pelvis and foot poses this step (world).
+    pub pelvis_target: Isometry3<f64>,
+    pub feet_target: [Isometry3<f64>; 2],
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -360,6 +361,8 @@ impl Walker {
             footholds: [f[0], f[1], f[2]],
             phase: phase % (2.0 * PI),
             stance,
+            pelvis_target: pelvis,
+            feet_target: feet_des,
         };
         let status = if tilt > p.emergency_tilt_deg { WalkStatus::Emergency { tilt_deg: tilt } } else { WalkStatus::Ok };
         (targets, info, status)

@@ -30,11 +30,23 @@ pub struct RobotConfig {
     pub collision_groups: Vec<CollisionGroup>,
     /// Pairs of groups that collide with each other (adjacent links never do).
     pub self_collide: Vec<[String; 2]>,
+    /// Gains the walking controller runs with.
+    pub walking: WalkingGains,
     #[serde(default)]
     pub convert: Option<Convert>,
     /// Where this config was read from (set by [`RobotConfig::load`]).
     #[serde(skip)]
     pub path: PathBuf,
+}
+
+/// Multiples of the `[[joints]]` gains for the leg joints when walking.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WalkingGains {
+    /// Joint-name substrings of the leg joints.
+    pub legs: Vec<String>,
+    pub kp_scale: f64,
+    pub kd_scale: f64,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -156,6 +168,10 @@ impl RobotConfig {
             if !o.size.iter().chain(&o.xyz).chain(&o.rpy).all(|v| v.is_finite()) {
                 bail!("shape override for '{}': numbers must be finite", o.link);
             }
+        }
+        let w = &self.walking;
+        if !(w.kp_scale.is_finite() && w.kp_scale > 0.0 && w.kd_scale.is_finite() && w.kd_scale > 0.0) {
+            bail!("walking: gain scales must be positive");
         }
         for pair in &self.self_collide {
             for g in pair {

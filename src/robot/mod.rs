@@ -52,6 +52,19 @@ impl Robot {
         Self::assemble(model, config)
     }
 
+    /// The same robot with the leg gains the walking controller needs (`[walking]`).
+    pub fn for_walking(&self) -> Self {
+        let mut r = self.clone();
+        let w = &self.config.walking;
+        for (j, spec) in self.model.joints.iter().enumerate() {
+            if w.legs.iter().any(|p| spec.name.contains(p.as_str())) {
+                r.table.kp[j] *= w.kp_scale;
+                r.table.kd[j] *= w.kd_scale;
+            }
+        }
+        r
+    }
+
     pub fn assemble(model: RobotModel, config: RobotConfig) -> Result<Self> {
         let ctx = || format!("robot config {} does not fit URDF {}", config.path.display(), model.source.display());
         let table = config.joint_table(&model).with_context(ctx)?;
