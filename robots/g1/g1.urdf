@@ -71,12 +71,12 @@
       <inertia ixx="0.011328999999999999" ixy="0.000048200000000000426" ixz="-0.000044899999999999994" iyy="0.01127700000000001" iyz="-0.0007146000000000008" izz="0.0015168000000000007"/>
     </inertial>
     <visual>
-      <origin xyz="0.012011513113975525 -0.00003686174750328064 -0.1375117339193821" rpy="0 -0 0"/>
-      <geometry><cylinder radius="0.04387883096933365" length="0.35512202233076096"/></geometry>
+      <origin xyz="0 0 -0.15" rpy="0 -0 0"/>
+      <geometry><cylinder radius="0.044" length="0.26"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0.012011513113975525 -0.00003686174750328064 -0.1375117339193821" rpy="0 -0 0"/>
-      <geometry><cylinder radius="0.04387883096933365" length="0.35512202233076096"/></geometry>
+      <origin xyz="0 0 -0.15" rpy="0 -0 0"/>
+      <geometry><cylinder radius="0.044" length="0.26"/></geometry>
     </collision>
   </link>
   <link name="left_ankle_pitch_link">
@@ -161,12 +161,12 @@
       <inertia ixx="0.011329000000000002" ixy="-0.00004819999999999911" ixz="0.00004489999999999995" iyy="0.011276999999999999" iyz="0.0007145999999999994" izz="0.0015167999999999987"/>
     </inertial>
     <visual>
-      <origin xyz="0.012011513113975525 0.00003482215106487274 -0.1375117339193821" rpy="0 -0 0"/>
-      <geometry><cylinder radius="0.0438780477270484" length="0.35512202233076096"/></geometry>
+      <origin xyz="0 0 -0.15" rpy="0 -0 0"/>
+      <geometry><cylinder radius="0.044" length="0.26"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0.012011513113975525 0.00003482215106487274 -0.1375117339193821" rpy="0 -0 0"/>
-      <geometry><cylinder radius="0.0438780477270484" length="0.35512202233076096"/></geometry>
+      <origin xyz="0 0 -0.15" rpy="0 -0 0"/>
+      <geometry><cylinder radius="0.044" length="0.26"/></geometry>
     </collision>
   </link>
   <link name="right_ankle_pitch_link">

@@ -11,7 +11,8 @@ use crate::control::StandController;
 use crate::robot::Robot;
 use crate::sim::scene::default_scene_path;
 use crate::sim::Sim;
-use crate::viz::session::record_standing;
+use crate::control::walk::{GaitStyle, Walker};
+use crate::viz::session::{record_standing, record_walking};
 use crate::viz::{self, Sink};
 
 #[derive(clap::Args, Debug)]
@@ -40,8 +41,27 @@ pub struct RecordArgs {
     /// Scene file.
     #[arg(long, default_value_os_t = default_scene_path())]
     pub scene: PathBuf,
+    /// What drives the robot: the standing balance loop, or the walking controller
+    /// (work in progress; runs with the robot's `[walking]` gains).
+    #[arg(long, value_enum, default_value_t = Controller::Stand)]
+    pub controller: Controller,
+    /// Walking: forward speed (m/s).
+    #[arg(long, default_value_t = 0.0)]
+    pub speed: f64,
+    /// Walking: sideways speed (m/s, + left).
+    #[arg(long, default_value_t = 0.0)]
+    pub lateral: f64,
+    /// Walking: turn rate (rad/s, + left).
+    #[arg(long, default_value_t = 0.0)]
+    pub turn: f64,
     #[command(flatten)]
     pub physics: PhysicsArgs,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum Controller {
+    Stand,
+    Walk,
 }
 
 #[derive(clap::Args, Debug)]
@@ -78,9 +98,32 @@ pub fn record(a: RecordArgs) -> Result<()> {
             bail!("--out {} should end in .rrd", p.display());
         }
     }
-    let mut sim = setup(&a.robot, &a.scene, &a.task, a.alone, &a.physics)?;
-    let report = record_standing(&mut sim, &sink, a.seconds)?;
-    print_report(&sim, &report);
+    match a.controller {
+        Controller::Stand => {
+            let mut sim = setup(&a.robot, &a.scene, &a.task, a.alone, &a.physics)?;
+            let report = record_standing(&mut sim, &sink, a.seconds)?;
+            print_report(&sim, &report);
+        }
+        Controller::Walk => {
+            let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
+            let mut sim = Sim::at_task(robot.clone(), &a.scene, &a.task, a.alone, a.physics.params())?;
+            let mut style = GaitStyle::forward(&robot, a.speed);
+            style.lateral_speed = a.lateral;
+            style.turn_rate = a.turn;
+            let mut walker = Walker::new(robot, &sim.state(), style, 1.0 / sim.params.control_hz)?;
+            let r = record_walking(&mut sim, &sink, a.seconds, &mut walker)?;
+            println!(
+                "{}: {:.1} s walking, mean velocity ({:+.3}, {:+.3}) m/s, non-foot contact steps {}, emergency steps {}, {}",
+                sim.robot.config.name,
+                r.seconds,
+                r.mean_velocity.x,
+                r.mean_velocity.y,
+                r.non_foot_steps,
+                r.emergency_steps,
+                r.fall.as_ref().map(|f| format!("FELL ({f:?})")).unwrap_or_else(|| "on its feet".into())
+            );
+        }
+    }
     if let Sink::File(p) = &sink {
         println!("wrote {}", p.display());
     }
@@ -125,6 +168,10 @@ pub fn default_recording() -> Result<()> {
         spawn: false,
         connect: None,
         scene: default_scene_path(),
+        controller: Controller::Stand,
+        speed: 0.0,
+        lateral: 0.0,
+        turn: 0.0,
         physics: PhysicsArgs::default(),
     })
 }

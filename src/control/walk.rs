@@ -368,3 +368,51 @@ impl Walker {
         (targets, info, status)
     }
 }
+
+/// How a walk went.
+#[derive(Clone, Debug)]
+pub struct WalkReport {
+    pub seconds: f64,
+    pub fall: Option<crate::sim::Fall>,
+    /// Mean base velocity over the walk (world x, y).
+    pub mean_velocity: Vector2<f64>,
+    /// Control steps with a non-foot link touching the floor or scene.
+    pub non_foot_steps: usize,
+    /// Control steps the walker reported an emergency.
+    pub emergency_steps: usize,
+}
+
+/// Runs the walker for `seconds` from the sim's current state; `on_step` sees every
+/// control step. The loop `record --controller walk` and the tests share.
+pub fn run_walking(
+    sim: &mut crate::sim::Sim,
+    walker: &mut Walker,
+    seconds: f64,
+    mut on_step: impl FnMut(u64, &SimState, &crate::sim::Contacts, &WalkInfo) -> Result<()>,
+) -> Result<WalkReport> {
+    super::stand::check_duration(seconds)?;
+    let steps = (seconds * sim.params.control_hz).round() as u64;
+    let start = sim.state().base.translation.vector.xy();
+    let mut report = WalkReport { seconds, fall: None, mean_velocity: Vector2::zeros(), non_foot_steps: 0, emergency_steps: 0 };
+    for step in 0..steps {
+        let (targets, info, status) = walker.act(&sim.state());
+        if status != WalkStatus::Ok {
+            report.emergency_steps += 1;
+        }
+        sim.set_targets(&targets)?;
+        let contacts = sim.step_control().clone();
+        let state = sim.state();
+        on_step(step + 1, &state, &contacts, &info)?;
+        if contacts.non_foot_with_scene() {
+            report.non_foot_steps += 1;
+        }
+        if let Some(f) = sim.fall(&state) {
+            report.fall = Some(f);
+            report.seconds = state.time;
+            break;
+        }
+    }
+    let t = sim.time().max(1e-9);
+    report.mean_velocity = (sim.state().base.translation.vector.xy() - start) / t;
+    Ok(report)
+}

@@ -38,6 +38,16 @@ pub fn com(robot: &str) -> String {
     format!("{WORLD}/robot/{robot}/com")
 }
 
+/// Planned footholds of the walking controller.
+pub fn footsteps(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/footsteps")
+}
+
+/// Measured DCM and commanded CoP on the floor.
+pub fn dcm(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/dcm_cop")
+}
+
 pub fn joint_position(robot: &str, joint: &str) -> String {
     format!("{JOINT_PLOTS}/{robot}/{joint}")
 }

@@ -1,24 +1,127 @@
-//! A recorded session: the standing loop with every control step logged.
+//! A recorded session: a controller's loop with every control step logged.
 
 use anyhow::{Context, Result};
+use rerun::RecordingStream;
 
-use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, Sink};
+use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
 use crate::control::stand::{run_standing, StandReport};
-use crate::control::StandController;
+use crate::control::walk::{run_walking, WalkReport, Walker};
+use crate::control::{BalanceInfo, StandController};
 use crate::sim::contact::describe_contact;
-use crate::sim::{Other, Sim};
+use crate::sim::{Contacts, Other, Sim, SimState};
 
 /// The standing loop with every control step logged to `sink`.
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
+    record_with(sim, sink, "standing", seconds, |sim, log| {
+        let ctrl = StandController::new(sim.robot.clone());
+        let rep = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| log.step(step, state, contacts, Some(info)))?;
+        log.fall(rep.fall.as_ref(), rep.seconds)?;
+        Ok(rep)
+    })
+}
+
+/// The walking controller's loop with every control step logged to `sink`, footholds included.
+pub fn record_walking(sim: &mut Sim, sink: &Sink, seconds: f64, walker: &mut Walker) -> Result<WalkReport> {
+    record_with(sim, sink, "walking", seconds, |sim, log| {
+        let rep = run_walking(sim, walker, seconds, |step, state, contacts, info| {
+            log.step(step, state, contacts, None)?;
+            let name = &log.robot.config.name;
+            let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
+            log.rec.log(paths::footsteps(name), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
+            log.rec.log(
+                paths::dcm(name),
+                &rerun::Points3D::new([[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]])
+                    .with_radii([0.015f32])
+                    .with_colors([[255u8, 60, 200], [255, 200, 40]]),
+            )?;
+            Ok(())
+        })?;
+        log.fall(rep.fall.as_ref(), rep.seconds)?;
+        Ok(rep)
+    })
+}
+
+/// Per-step logging shared by every recorded loop.
+struct StepLog<'a> {
+    rec: &'a RecordingStream,
+    sink: &'a Sink,
+    robot: std::sync::Arc<crate::robot::Robot>,
+    scene: Option<std::sync::Arc<crate::sim::Scene>>,
+    seen: Vec<(usize, Other)>,
+    flush_every: u64,
+    bar: indicatif::ProgressBar,
+}
+
+impl StepLog<'_> {
+    fn fall(&self, fall: Option<&crate::sim::Fall>, at: f64) -> Result<()> {
+        if let Some(f) = fall {
+            log_event(self.rec, &format!("fell at t = {at:.2} s: {f:?}"))?;
+        }
+        Ok(())
+    }
+
+    fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
+        log_step(self.rec, &self.robot, step, state, contacts, balance)?;
+        for pair in &contacts.non_foot {
+            // A self-contact is listed from both links: report it once.
+            let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);
+            if !mirrored && !self.seen.contains(pair) {
+                self.seen.push(*pair);
+                let text = format!("t = {:.2} s: {}", state.time, describe_contact(&self.robot, self.scene.as_deref(), pair));
+                log::info!("{text}");
+                log_event(self.rec, &text)?;
+            }
+        }
+        // Flush once per simulated second so a killed run leaves a readable file.
+        if step.is_multiple_of(self.flush_every) {
+            flush(self.rec, self.sink)?;
+        }
+        self.bar.inc(1);
+        Ok(())
+    }
+}
+
+/// Opens the recording, logs the scene and robot, runs `body`, then closes the
+/// recording (a file is renamed from `.partial` only when all went well).
+fn record_with<R>(
+    sim: &mut Sim,
+    sink: &Sink,
+    what: &str,
+    seconds: f64,
+    body: impl FnOnce(&mut Sim, &mut StepLog<'_>) -> Result<R>,
+) -> Result<R> {
     let robot = sim.robot.clone();
-    let rec = open(sink, &format!("{} standing", robot.config.name))?;
-    let result = record_into(sim, &rec, sink, seconds);
+    let rec = open(sink, &format!("{} {what}", robot.config.name))?;
+    let result = (|| {
+        match &sim.scene {
+            Some(scene) => log_scene(&rec, scene)?,
+            None => {
+                let p = sim.state().base.translation.vector;
+                log_floor(&rec, [p.x, p.y], [2.0, 2.0])?;
+            }
+        }
+        log_robot_shapes(&rec, &robot)?;
+        let bar = indicatif::ProgressBar::new((seconds * sim.params.control_hz).round() as u64);
+        bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
+        let mut log = StepLog {
+            rec: &rec,
+            sink,
+            robot: robot.clone(),
+            scene: sim.scene.clone(),
+            seen: Vec::new(),
+            flush_every: sim.params.control_hz.round().max(1.0) as u64,
+            bar,
+        };
+        let out = body(sim, &mut log)?;
+        log.bar.finish_and_clear();
+        flush(&rec, sink)?;
+        Ok(out)
+    })();
     match (sink, &result) {
         (Sink::File(path), Ok(_)) => {
             drop(rec); // writes the footer and closes the file
             let partial = partial_path(path);
-            std::fs::rename(&partial, path)
-                .with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))?;
+            std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))?;
         }
         (Sink::File(path), Err(_)) => log::warn!("incomplete recording left in {}", partial_path(path).display()),
         // Dropping a stream whose viewer went away blocks on its retries; we are exiting anyway.
@@ -27,47 +130,3 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
     }
     result
 }
-
-fn record_into(sim: &mut Sim, rec: &rerun::RecordingStream, sink: &Sink, seconds: f64) -> Result<StandReport> {
-    let robot = sim.robot.clone();
-    match &sim.scene {
-        Some(scene) => log_scene(rec, scene)?,
-        None => {
-            let p = sim.state().base.translation.vector;
-            log_floor(rec, [p.x, p.y], [2.0, 2.0])?;
-        }
-    }
-    log_robot_shapes(rec, &robot)?;
-    let ctrl = StandController::new(robot.clone());
-    let flush_every = sim.params.control_hz.round().max(1.0) as u64;
-    let bar = indicatif::ProgressBar::new((seconds * sim.params.control_hz).round() as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
-    let scene = sim.scene.clone();
-    let mut seen: Vec<(usize, Other)> = Vec::new();
-    let report = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| {
-        log_step(rec, &robot, step, state, contacts, Some(info))?;
-        for pair in &contacts.non_foot {
-            // A self-contact is listed from both links: report it once.
-            let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);
-            if !mirrored && !seen.contains(pair) {
-                seen.push(*pair);
-                let text = format!("t = {:.2} s: {}", state.time, describe_contact(&robot, scene.as_deref(), pair));
-                log::info!("{text}");
-                log_event(rec, &text)?;
-            }
-        }
-        // Flush once per simulated second so a killed run leaves a readable file.
-        if step % flush_every == 0 {
-            flush(rec, sink)?;
-        }
-        bar.inc(1);
-        Ok(())
-    })?;
-    bar.finish_and_clear();
-    if let Some(f) = &report.fall {
-        log_event(rec, &format!("fell at t = {:.2} s: {f:?}", report.seconds))?;
-    }
-    flush(rec, sink)?;
-    Ok(report)
-}
-
