@@ -69,3 +69,16 @@ fn both_robots_walk_forward_at_their_speed_on_flat_floor() {
         assert!((v - speed).abs() < 0.15 * speed, "{robot}: {v} m/s for {speed}");
     }
 }
+
+#[test]
+fn the_acceptance_harness_runs_seeds_and_g1_survives_a_small_push() {
+    use dldl::control::check::{run_scenario, scenarios};
+    let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let sc = scenarios(&r).into_iter().find(|s| s.name.starts_with("push 5 ")).unwrap();
+    let out = run_scenario(&r, &sc, 2, SimParams::default()).unwrap();
+    assert_eq!(out.len(), 2);
+    assert!(out.iter().all(|o| !o.fell && o.contact_steps == 0), "{out:?}");
+    assert!(out.iter().all(|o| (o.velocity.x - 0.3).abs() < 0.15 * 0.3), "{out:?}");
+    // Different seeds perturb differently.
+    assert_ne!(out[0].velocity, out[1].velocity);
+}

@@ -1,6 +1,7 @@
 //! The `dldl` command line.
 
 mod bench;
+mod check;
 mod dataset;
 mod record;
 mod robot;
@@ -21,6 +22,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the simulation (standing balance for now) and write or stream a Rerun recording.
     Record(record::RecordArgs),
+    /// Run the walking controller's acceptance scenarios over seeds and print the table.
+    CheckController(check::CheckArgs),
     /// Stand a robot for a while and report height drift, tilt and foot slide.
     Stand(record::StandArgs),
     /// Benchmarks.
@@ -65,6 +68,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Some(Command::Record(a)) => record::record(a),
         Some(Command::Stand(a)) => record::stand(a),
+        Some(Command::CheckController(a)) => check::run(a),
         Some(Command::Bench(b)) => bench::run(b),
         Some(Command::Robot(r)) => robot::run(r),
         Some(Command::Dataset(d)) => dataset::run(d),

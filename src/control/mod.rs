@@ -1,6 +1,7 @@
 //! Controllers that turn the simulated state into joint targets.
 
 pub mod stand;
+pub mod check;
 pub mod poe;
 pub mod statics;
 pub mod walk;
