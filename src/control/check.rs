@@ -21,12 +21,16 @@ pub struct Scenario {
     pub seconds: f64,
     /// Lateral push on the pelvis: (time s, impulse N·s), over 0.1 s.
     pub push: Option<(f64, f64)>,
+    /// Steer around the task's obstacles.
+    pub navigate: bool,
 }
 
 /// One seed's outcome.
 #[derive(Clone, Debug)]
 pub struct Outcome {
     pub fell: bool,
+    /// When it fell (s).
+    pub fell_at: Option<f64>,
     pub contact_steps: usize,
     /// Mean velocity in the start heading's frame (forward, left).
     pub velocity: Vector2<f64>,
@@ -50,7 +54,16 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
     let push = scenario.push;
     let mut pushed = false;
     let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw0);
-    let rep = run_walking(&mut sim, &mut walker, scenario.seconds, |sim, _, state, _, _| {
+    let navigator = scenario.navigate.then(|| {
+        let scene = sim.scene.clone().expect("at_task loads a scene");
+        let poses = robot.model.forward_kinematics(&Isometry3::identity(), &robot.table.q_default);
+        let (lo, hi) = robot.model.collision_bounds(&poses);
+        crate::control::navigate::Navigator::new(&scene, scene.task(&scenario.task).expect("task exists"), (hi.y - lo.y) / 2.0)
+    });
+    let rep = run_walking(&mut sim, &mut walker, scenario.seconds, |sim, walker, _, state, _, _| {
+        if let Some(n) = &navigator {
+            walker.style.lateral_speed = scenario.style.lateral_speed + n.lateral_speed(state.base.translation.vector.xy());
+        }
         let (_, _, y) = state.base.rotation.euler_angles();
         let d = (y - last_yaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
         turned += d;
@@ -66,7 +79,7 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
         Ok(())
     })?;
     let v = heading.inverse() * Vector3::new(rep.mean_velocity.x, rep.mean_velocity.y, 0.0);
-    Ok(Outcome { fell: rep.fall.is_some(), contact_steps: rep.non_foot_steps, velocity: Vector2::new(v.x, v.y), turned })
+    Ok(Outcome { fell: rep.fall.is_some(), fell_at: rep.fall.as_ref().map(|_| rep.seconds), contact_steps: rep.non_foot_steps, velocity: Vector2::new(v.x, v.y), turned })
 }
 
 /// The scenarios for a robot: forward, side-step, sneak, turn, pushes.
@@ -77,13 +90,14 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
     // Head below the shutter edge (0.86 H) with 3 % of H to spare.
     let crouch = (1.0 - 0.86 + 0.03) * h;
     let mut v = vec![
-        Scenario { name: format!("forward {speed} m/s, 30 s"), task: "open".into(), style: fwd, seconds: 30.0, push: None },
+        Scenario { name: format!("forward {speed} m/s around the box, 30 s"), task: "open".into(), style: fwd, seconds: 30.0, push: None, navigate: true },
         Scenario {
             name: "side-step 0.15 m/s, 20 s".into(),
             task: "side".into(),
             style: GaitStyle { lateral_speed: 0.15, ..GaitStyle::in_place(robot) },
             seconds: 20.0,
             push: None,
+            navigate: false,
         },
         Scenario {
             name: format!("sneak 0.15 m/s, crouch {crouch:.2} m, 20 s"),
@@ -91,6 +105,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
             style: GaitStyle { body_height: crouch, ..GaitStyle::forward(robot, 0.15) },
             seconds: 20.0,
             push: None,
+            navigate: false,
         },
         Scenario {
             name: "turn in place 0.5 rad/s, 13 s".into(),
@@ -98,6 +113,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
             style: GaitStyle { turn_rate: 0.5, ..GaitStyle::in_place(robot) },
             seconds: 13.0,
             push: None,
+            navigate: false,
         },
     ];
     for impulse in [5.0, 10.0, 15.0, 20.0, 30.0] {
@@ -107,6 +123,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
             style: fwd,
             seconds: 6.0,
             push: Some((3.0, impulse)),
+            navigate: false,
         });
     }
     v

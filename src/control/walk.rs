@@ -383,13 +383,13 @@ pub struct WalkReport {
 }
 
 /// Runs the walker for `seconds` from the sim's current state; `on_step` sees every
-/// control step (and may act on the sim, e.g. push it). The loop
+/// control step (and may act on the sim or the walker: push it, steer). The loop
 /// `record --controller walk`, `check-controller` and the tests share.
 pub fn run_walking(
     sim: &mut crate::sim::Sim,
     walker: &mut Walker,
     seconds: f64,
-    mut on_step: impl FnMut(&mut crate::sim::Sim, u64, &SimState, &crate::sim::Contacts, &WalkInfo) -> Result<()>,
+    mut on_step: impl FnMut(&mut crate::sim::Sim, &mut Walker, u64, &SimState, &crate::sim::Contacts, &WalkInfo) -> Result<()>,
 ) -> Result<WalkReport> {
     super::stand::check_duration(seconds)?;
     let steps = (seconds * sim.params.control_hz).round() as u64;
@@ -403,7 +403,7 @@ pub fn run_walking(
         sim.set_targets(&targets)?;
         let contacts = sim.step_control().clone();
         let state = sim.state();
-        on_step(sim, step + 1, &state, &contacts, &info)?;
+        on_step(sim, walker, step + 1, &state, &contacts, &info)?;
         if contacts.non_foot_with_scene() {
             report.non_foot_steps += 1;
         }

@@ -23,7 +23,7 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
 /// The walking controller's loop with every control step logged to `sink`, footholds included.
 pub fn record_walking(sim: &mut Sim, sink: &Sink, seconds: f64, walker: &mut Walker) -> Result<WalkReport> {
     record_with(sim, sink, "walking", seconds, |sim, log| {
-        let rep = run_walking(sim, walker, seconds, |_, step, state, contacts, info| {
+        let rep = run_walking(sim, walker, seconds, |_, _, step, state, contacts, info| {
             log.step(step, state, contacts, None)?;
             let name = &log.robot.config.name;
             let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
