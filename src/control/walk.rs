@@ -1,12 +1,12 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
-//! STATUS: work in progress for issue 3 (no command uses it yet). Measured on flat
-//! floor, no scene, with `Robot::for_walking` gains (robot.toml `[walking]`): G1
-//! walks 20 s at 0.1 / 0.3 m/s (achieved 0.093 / 0.279), falls at 0.5 after ~10 s;
-//! H1-2 walks 20 s at 0.1 / 0.3 / 0.4 m/s (0.094 / 0.285 / 0.378). At the
-//! learned-policy gains both fall within 2 s. Not yet tried: the warehouse zones,
-//! side-stepping, sneaking, turning, pushes, the style sweep. Capture-point stepping
-//! (`k_step` > 0) made the in-place gait drift forward 0.05-0.15 m/s, so it is off.
+//! STATUS: work in progress for issue 3. With `Robot::for_walking` gains (robot.toml
+//! `[walking]`) it walks forward on flat floor (G1 0.3 m/s, H1-2 0.4 m/s; tested) and
+//! `dldl check-controller` measures the issue's scenarios; see README for the table.
+//! Open: side-stepping without touching the corridor, sneaking, turning in place,
+//! pushes above 10 N·s (G1), H1-2 steering around the box, the style sweep.
+//! Capture-point stepping (`k_step` > 0) made the in-place gait drift forward
+//! 0.05-0.15 m/s, so it is off.
 //!
 //! Each step the CoP sits on the stance sole; the DCM reference comes from the next
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
