@@ -123,11 +123,13 @@ pub struct WalkParams {
     /// Share of the measured trunk roll / pitch error the stance leg's IK corrects.
     pub k_roll: f64,
     pub k_pitch: f64,
+    /// Fastest change of the crouch depth (m/s).
+    pub max_crouch_rate: f64,
 }
 
 impl Default for WalkParams {
     fn default() -> Self {
-        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0, k_roll: 1.0, k_pitch: 1.0 }
+        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0, k_roll: 1.0, k_pitch: 1.0, max_crouch_rate: 0.1 }
     }
 }
 
@@ -172,6 +174,8 @@ pub struct Walker {
     t_step: f64,
     heading: f64,
     com_ref: Vector2<f64>,
+    /// Crouch now (m): follows `style.body_height` at a bounded rate.
+    crouch: f64,
     /// Standing posture of the pelvis relative to the CoM (heading frame).
     pelvis_from_com: Vector3<f64>,
     q_ik: Vec<f64>,
@@ -199,6 +203,7 @@ impl Walker {
             t_step: 0.0,
             heading,
             com_ref: m.com.xy(),
+            crouch: 0.0,
             pelvis_from_com,
             q_ik: state.q.clone(),
             robot,
@@ -286,7 +291,10 @@ impl Walker {
         let yaw = UnitQuaternion::from_euler_angles(0.0, 0.0, self.heading);
         let pelvis_xy = self.com_ref + (yaw * self.pelvis_from_com).xy();
         let floor = m.soles[0].z.min(m.soles[1].z);
-        let pelvis_z = floor + robot.config.nominal_pelvis_height - s.body_height;
+        // A crouch commanded at once throws the robot: lower (or raise) it gradually.
+        let step_change = p.max_crouch_rate * self.dt;
+        self.crouch += (s.body_height - self.crouch).clamp(-step_change, step_change);
+        let pelvis_z = floor + robot.config.nominal_pelvis_height - self.crouch;
         let pelvis = Isometry3::from_parts(
             Translation3::new(pelvis_xy.x, pelvis_xy.y, pelvis_z),
             UnitQuaternion::from_euler_angles(0.0, s.torso_pitch, self.heading),
