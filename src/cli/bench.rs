@@ -16,6 +16,17 @@ pub enum BenchCommand {
     Sim(SimBenchArgs),
     /// Dataset write and read rates and bytes per transition, on synthetic G1-sized data.
     Dataset(DatasetBenchArgs),
+    /// Walking controller: compute time per control step and real-time factor of sim + controller.
+    Controller(ControllerBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ControllerBenchArgs {
+    #[arg(long, value_delimiter = ',', default_value = "g1,h1_2")]
+    pub robots: Vec<String>,
+    /// Simulated seconds of walking per robot.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -47,6 +58,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Sim(a) => sim(a),
         BenchCommand::Dataset(a) => dataset(a),
+        BenchCommand::Controller(a) => controller(a),
     }
 }
 
@@ -148,5 +160,42 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
         d.len() as f64 / read_s,
         bytes as f64 / d.len() as f64
     );
+    Ok(())
+}
+
+fn controller(a: ControllerBenchArgs) -> Result<()> {
+    use crate::control::walk::{GaitStyle, Walker};
+    crate::control::stand::check_duration(a.seconds)?;
+    println!("robot  speed  controller_us_per_step  realtime_x  result");
+    for name in &a.robots {
+        let robot = Arc::new(Robot::by_name(name)?.for_walking());
+        let speed = if name == "g1" { 0.3 } else { 0.4 };
+        let mut sim = Sim::new(robot.clone(), None, SimParams::default())?;
+        let mut walker = Walker::new(robot.clone(), &sim.state(), GaitStyle::forward(&robot, speed), 1.0 / sim.params.control_hz)?;
+        let steps = (a.seconds * sim.params.control_hz).round() as usize;
+        let (mut ctrl_s, mut fell) = (0.0, false);
+        let t_all = Instant::now();
+        for _ in 0..steps {
+            let state = sim.state();
+            let t = Instant::now();
+            let (targets, _, _) = walker.act(&state);
+            ctrl_s += t.elapsed().as_secs_f64();
+            sim.set_targets(&targets)?;
+            sim.step_control();
+            if sim.fall(&sim.state()).is_some() {
+                fell = true;
+                break;
+            }
+        }
+        let total = t_all.elapsed().as_secs_f64();
+        println!(
+            "{:<6} {:>5} {:>23.1} {:>11.1}  {}",
+            name,
+            speed,
+            ctrl_s / steps as f64 * 1e6,
+            sim.time() / total,
+            if fell { "FELL" } else { "walking" }
+        );
+    }
     Ok(())
 }
