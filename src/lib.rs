@@ -7,6 +7,7 @@ pub mod cli;
 pub mod control;
 pub mod data;
 pub mod eval;
+pub mod fsutil;
 pub mod robot;
 pub mod sim;
 pub mod viz;

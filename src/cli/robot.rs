@@ -79,7 +79,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             );
             let text = convert::write_urdf(&model, &header)?;
             let out = cfg.urdf_path();
-            crate::robot::write_atomic(&out, &text).with_context(|| format!("writing {}", out.display()))?;
+            crate::fsutil::write_atomic(&out, &text).with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {} ({} links, {} joints, {:.3} kg)", out.display(), model.links.len(), model.joints.len(), model.total_mass());
             Ok(())
         }

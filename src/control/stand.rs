@@ -125,10 +125,9 @@ pub fn run_standing(
             let d = (state.link_poses[f] * centre).coords - feet0[k];
             report.foot_slide = report.foot_slide.max(d.xy().norm());
         }
-        if contacts.non_foot_with_scene() {
-            report.non_foot_steps += 1;
-        }
-        if let Some(f) = sim.fall(&state) {
+        let (scene_contact, fall) = sim.step_outcome(&state, &contacts);
+        report.non_foot_steps += usize::from(scene_contact);
+        if let Some(f) = fall {
             report.fall = Some(f);
             report.seconds = state.time;
             break;

@@ -120,6 +120,8 @@ pub struct Measured {
     pub vcom: Vector3<f64>,
     /// Sole centres on their undersides, left then right (world).
     pub soles: [Vector3<f64>; 2],
+    /// Height of the lower sole's underside (the floor under the robot).
+    pub floor: f64,
     /// LIPM natural frequency sqrt(g / h).
     pub omega: f64,
     pub dcm: Vector2<f64>,
@@ -134,10 +136,10 @@ impl Measured {
         let vcom = model.links.iter().zip(&state.link_com_vel).map(|(l, v)| l.inertial.mass * v).sum::<Vector3<f64>>() / mass;
         let centre = sole_centre(robot);
         let soles = [(poses[robot.feet[0]] * centre).coords, (poses[robot.feet[1]] * centre).coords];
-        let floor_z = soles[0].z.min(soles[1].z);
-        let omega = (GRAVITY / (com.z - floor_z).max(0.1)).sqrt();
+        let floor = soles[0].z.min(soles[1].z);
+        let omega = (GRAVITY / (com.z - floor).max(0.1)).sqrt();
         let dcm = com.xy() + vcom.xy() / omega;
-        Self { com, vcom, soles, omega, dcm }
+        Self { com, vcom, soles, floor, omega, dcm }
     }
 }
 

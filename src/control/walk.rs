@@ -290,11 +290,10 @@ impl Walker {
         // Desired pelvis pose.
         let yaw = UnitQuaternion::from_euler_angles(0.0, 0.0, self.heading);
         let pelvis_xy = self.com_ref + (yaw * self.pelvis_from_com).xy();
-        let floor = m.soles[0].z.min(m.soles[1].z);
         // A crouch commanded at once throws the robot: lower (or raise) it gradually.
         let step_change = p.max_crouch_rate * self.dt;
         self.crouch += (s.body_height - self.crouch).clamp(-step_change, step_change);
-        let pelvis_z = floor + robot.config.nominal_pelvis_height - self.crouch;
+        let pelvis_z = m.floor + robot.config.nominal_pelvis_height - self.crouch;
         let pelvis = Isometry3::from_parts(
             Translation3::new(pelvis_xy.x, pelvis_xy.y, pelvis_z),
             UnitQuaternion::from_euler_angles(0.0, s.torso_pitch, self.heading),
@@ -412,10 +411,9 @@ pub fn run_walking(
         let contacts = sim.step_control().clone();
         let state = sim.state();
         on_step(sim, walker, step + 1, &state, &contacts, &info)?;
-        if contacts.non_foot_with_scene() {
-            report.non_foot_steps += 1;
-        }
-        if let Some(f) = sim.fall(&state) {
+        let (scene_contact, fall) = sim.step_outcome(&state, &contacts);
+        report.non_foot_steps += usize::from(scene_contact);
+        if let Some(f) = fall {
             report.fall = Some(f);
             report.seconds = state.time;
             break;

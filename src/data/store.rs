@@ -114,12 +114,6 @@ pub struct DatasetWriter {
     action_stats: Running,
 }
 
-fn partial_of(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".partial");
-    path.with_file_name(name)
-}
-
 impl DatasetWriter {
     /// Writes to `PATH.partial`; [`DatasetWriter::finish`] renames it to `path`.
     pub fn create(path: &Path, layout: Layout) -> Result<Self> {
@@ -134,7 +128,7 @@ impl DatasetWriter {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         }
-        let partial = partial_of(path);
+        let partial = crate::fsutil::with_suffix(path, ".partial");
         let file = File::create(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))

@@ -122,7 +122,7 @@ impl Archive {
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        crate::robot::write_atomic(path, &serde_json::to_string(self)?)
+        crate::fsutil::write_atomic(path, &serde_json::to_string(self)?)
     }
 
     pub fn load(path: &Path) -> Result<Self> {

@@ -77,12 +77,3 @@ impl Robot {
     }
 }
 
-/// Writes `text` to `path` through a temporary file and a rename, so a crash never
-/// leaves half a file behind.
-pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".tmp");
-    let tmp = path.with_file_name(name);
-    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
-}

@@ -254,6 +254,12 @@ impl Sim {
         self.world.state(&self.robot, self.time)
     }
 
+    /// What ends or marks an episode after a control step: a non-foot link touching the
+    /// floor or scene (counted), and a fall (ends it). One rule for every loop.
+    pub fn step_outcome(&self, state: &SimState, contacts: &Contacts) -> (bool, Option<Fall>) {
+        (contacts.non_foot_with_scene(), self.fall(state))
+    }
+
     /// Fall check on base height above the floor and tilt from upright.
     pub fn fall(&self, state: &SimState) -> Option<Fall> {
         let f = &self.robot.config.fall;

@@ -65,9 +65,7 @@ pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
 /// to `NAME.rrd` at the end, so a failed run never replaces an earlier recording
 /// (and a killed one leaves a readable `.partial`, flushed every simulated second).
 pub fn partial_path(path: &Path) -> std::path::PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(".partial");
-    path.with_file_name(name)
+    crate::fsutil::with_suffix(path, ".partial")
 }
 
 /// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).

@@ -1,0 +1,20 @@
+//! File-writing helpers shared by every stage that writes: nothing half-written replaces a file.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+/// `path` with `suffix` appended to its file name (`a.rrd` -> `a.rrd.partial`).
+pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(suffix);
+    path.with_file_name(name)
+}
+
+/// Writes `text` to `path` through a temporary file and a rename, so a crash never
+/// leaves half a file behind.
+pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = with_suffix(path, ".tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}
