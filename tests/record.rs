@@ -11,20 +11,12 @@ use dldl::viz::Sink;
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
 
-#[test]
-fn a_recording_holds_the_expected_entities_and_rows() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("g1.rrd");
-    let robot = Arc::new(Robot::by_name("g1").unwrap());
-    let mut sim = Sim::at_task(robot.clone(), &default_scene_path(), "sneak", false, SimParams::default()).unwrap();
-    let seconds = 1.0;
-    record_standing(&mut sim, &Sink::File(path.clone()), seconds).unwrap();
-    let steps = 50usize;
-
+/// Per entity: temporal rows, the static entities, the timelines.
+fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
     let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
     let mut statics: BTreeSet<String> = BTreeSet::new();
     let mut timelines: BTreeSet<String> = BTreeSet::new();
-    let reader = std::io::BufReader::new(std::fs::File::open(&path).unwrap());
+    let reader = std::io::BufReader::new(std::fs::File::open(path).unwrap());
     for msg in DecoderApp::decode_lazy(reader) {
         if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
             if store.kind() != rerun::StoreKind::Recording {
@@ -40,6 +32,20 @@ fn a_recording_holds_the_expected_entities_and_rows() {
             }
         }
     }
+    (temporal, statics, timelines)
+}
+
+#[test]
+fn a_recording_holds_the_expected_entities_and_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g1.rrd");
+    let robot = Arc::new(Robot::by_name("g1").unwrap());
+    let mut sim = Sim::at_task(robot.clone(), &default_scene_path(), "sneak", false, SimParams::default()).unwrap();
+    let seconds = 1.0;
+    record_standing(&mut sim, &Sink::File(path.clone()), seconds).unwrap();
+    let steps = 50usize;
+
+    let (temporal, statics, timelines) = decode(&path);
     assert!(timelines.contains("step") && timelines.contains("sim_time"), "{timelines:?}");
     for link in &robot.model.links {
         let e = format!("/world/robot/g1/{}", link.name);
@@ -55,4 +61,48 @@ fn a_recording_holds_the_expected_entities_and_rows() {
     for e in ["/world/scene/floor", "/world/scene/shutter_curtain", "/world/scene/conveyor_belt", "/world/scene/cargo_obstacle"] {
         assert!(statics.contains(e), "{e} in {statics:?}");
     }
+}
+
+#[test]
+fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achieved_velocity() {
+    use dldl::control::episode::Episode;
+    use dldl::control::walk::GaitStyle;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("walk.rrd");
+    let robot = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let sim = Sim::at_task(robot.clone(), &default_scene_path(), "open", true, SimParams::default()).unwrap();
+    let mut ep = Episode::new(sim, GaitStyle::forward(&robot, 0.2), nalgebra::Vector2::x(), 1.0).unwrap();
+    let rep = dldl::viz::session::record_walking(&mut ep, &Sink::File(path.clone())).unwrap();
+    assert!(rep.fall.is_none());
+    let (temporal, _, _) = decode(&path);
+    for e in [
+        "/world/robot/g1/footsteps",
+        "/world/robot/g1/dcm_cop",
+        "/world/robot/g1/com",
+        "/world/robot/g1/zmp",
+        "/world/robot/g1/support_polygon",
+        "/plots/velocity/commanded/vx",
+        "/plots/velocity/achieved/vy",
+    ] {
+        assert_eq!(temporal.get(e), Some(&50), "{e}: {:?}", temporal.keys().collect::<Vec<_>>());
+    }
+}
+
+#[test]
+fn dataset_info_plots_the_velocity_spread_to_a_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("d.mcap");
+    let robot = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let mut cfg = dldl::data::collect::CollectConfig::new("open", 2);
+    cfg.seconds = 0.5;
+    dldl::data::collect::collect(&robot, &cfg, &data, |_| {}).unwrap();
+    let plot = dir.path().join("spread.rrd");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(["dataset", "info"]).arg(&data).arg("--plot").arg(&plot).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (_, statics, _) = decode(&plot);
+    for e in ["/dataset/velocity", "/dataset/velocity_xy", "/dataset/velocity_xz"] {
+        assert!(statics.contains(e), "{e} in {statics:?}");
+    }
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(["dataset", "info"]).arg(&data).arg("--plot").arg(dir.path().join("x.png")).output().unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("should end in .rrd"));
 }

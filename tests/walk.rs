@@ -1,4 +1,4 @@
-//! The walking controller's interface (issue 3 is still open: no walking claims here).
+//! The walking controller: its interface, the episode step every loop shares, and forward walking.
 
 use std::sync::Arc;
 
@@ -81,4 +81,97 @@ fn the_acceptance_harness_runs_seeds_and_g1_survives_a_small_push() {
     assert!(out.iter().all(|o| (o.velocity.x - 0.3).abs() < 0.15 * 0.3), "{out:?}");
     // Different seeds perturb differently.
     assert_ne!(out[0].velocity, out[1].velocity);
+}
+
+#[test]
+fn sampled_styles_stay_in_the_documented_ranges_and_overrides_are_checked() {
+    use rand::SeedableRng;
+    for name in ["g1", "h1_2"] {
+        let r = Robot::by_name(name).unwrap();
+        let ranges = &r.config.gait;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let styles: Vec<GaitStyle> = (0..200).map(|_| GaitStyle::sample(ranges, &mut rng)).collect();
+        for s in &styles {
+            s.check_in(ranges).unwrap();
+            s.validate().unwrap();
+        }
+        // The draws cover each range (not stuck at one end) and half keep lateral/turn at zero.
+        for (k, (pname, [lo, hi])) in ranges.named().iter().enumerate() {
+            let v: Vec<f64> = styles.iter().map(|s| s.to_array()[k]).collect();
+            let (min, max) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(*x), b.max(*x)));
+            assert!(min < lo + 0.2 * (hi - lo) && max > hi - 0.2 * (hi - lo), "{name} {pname}: [{min}, {max}]");
+        }
+        let straight = styles.iter().filter(|s| s.lateral_speed == 0.0).count();
+        assert!((60..140).contains(&straight), "{straight}");
+    }
+    let r = Robot::by_name("g1").unwrap();
+    let s = GaitStyle::in_place(&r).with_overrides("body_height=0.1, step_duration=0.45").unwrap();
+    assert_eq!((s.body_height, s.step_duration), (0.1, 0.45));
+    let e = GaitStyle::in_place(&r).with_overrides("crouch=0.1").unwrap_err().to_string();
+    assert!(e.contains("unknown style parameter 'crouch'"), "{e}");
+    let e = GaitStyle::in_place(&r).with_overrides("step_duration=0.01").unwrap_err().to_string();
+    assert!(e.contains("out of range"), "{e}");
+    let e = GaitStyle { turn_rate: 2.0, ..GaitStyle::in_place(&r) }.check_in(&r.config.gait).unwrap_err().to_string();
+    assert!(e.contains("turn_rate = 2 outside"), "{e}");
+}
+
+#[test]
+fn an_episode_step_executes_phi_observes_the_gait_clock_and_scores_the_task_reward() {
+    use dldl::control::episode::{Episode, Ending, Reward};
+    use dldl::sim::observation::{action_of_targets, observe};
+    let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let mut ep = Episode::new(sim, GaitStyle::forward(&r, 0.3), nalgebra::Vector2::x(), 0.5).unwrap();
+    let n = r.model.joints.len();
+    let mut last_phase = 0.0;
+    for i in 0..25 {
+        let phase = ep.walker.gait_phase();
+        let obs = ep.observation().to_vec();
+        // The observation ends with the gait clock the walker is at.
+        assert!((obs[obs.len() - 2] - phase.sin()).abs() < 1e-12 && (obs[obs.len() - 1] - phase.cos()).abs() < 1e-12);
+        let step = ep.step(|o, mu| {
+            assert_eq!(o, &obs[..]);
+            mu.to_vec()
+        })
+        .unwrap();
+        // Phi's mean executed as is (inside the limits), and the next observation is built from it.
+        assert_eq!(step.action.len(), n);
+        let clamped: Vec<f64> = dldl::sim::observation::targets_of_action(&r, &step.mu_phi).iter().zip(&r.model.joints).map(|(t, j)| t.clamp(j.lower, j.upper)).collect();
+        let max_diff = step.action.iter().zip(action_of_targets(&r, &clamped)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(max_diff < 1e-9, "{max_diff}");
+        assert_eq!(step.next_obs, observe(&r, &step.state, &step.action, ep.walker.gait_phase()));
+        assert_eq!(step.action, action_of_targets(&r, ep.sim.targets()));
+        assert!(step.reward.is_finite());
+        assert_eq!(step.ending.is_some(), i == 24, "{:?}", step.ending);
+        if i == 24 {
+            assert_eq!(step.ending, Some(Ending::TimeLimit));
+        }
+        last_phase = phase;
+    }
+    assert!(last_phase > 0.0);
+    assert!(ep.step(|_, mu| mu.to_vec()).is_err(), "stepping past the end is an error");
+    // The reward formula on hand-computed values: cap 0.1 H/s, energy 1e-3 per W.
+    let rw = Reward::for_robot(&r);
+    let cap = 0.1 * r.config.nominal_height;
+    assert!((rw.of(cap / 2.0, 100.0, false) - (1.0 + 0.5 - 0.1)).abs() < 1e-12);
+    assert!((rw.of(3.0 * cap, 0.0, true) - (1.0 + 1.0 - 1.0)).abs() < 1e-12);
+    // A chooser returning garbage is refused before it reaches the physics.
+    let sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let mut ep = Episode::new(sim, GaitStyle::in_place(&r), nalgebra::Vector2::x(), 1.0).unwrap();
+    let before = ep.sim.targets().to_vec();
+    assert!(ep.step(|_, mu| mu.iter().map(|_| f64::NAN).collect()).is_err());
+    assert_eq!(ep.sim.targets(), &before[..]);
+}
+
+#[test]
+fn the_style_sweep_is_deterministic_per_seed() {
+    use dldl::control::check::run_sweep;
+    let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let a = run_sweep(&r, 2, 1.0, 5, SimParams::default()).unwrap();
+    let b = run_sweep(&r, 2, 1.0, 5, SimParams::default()).unwrap();
+    assert_eq!(a.len(), 2);
+    assert_ne!(a[0].style, a[1].style);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!((x.style, x.fell_at, x.velocity), (y.style, y.fell_at, y.velocity));
+    }
 }

@@ -56,12 +56,12 @@
       <inertia ixx="0.005777399999999994" ixy="-0.0005411000000000012" ixz="-0.0023947999999999964" iyy="0.007612400000000001" iyz="-0.0007071999999999983" izz="0.003149"/>
     </inertial>
     <visual>
-      <origin xyz="-0.037432316690683365 -0.0010419618338346481 -0.11311538909032892" rpy="0 -0 0"/>
-      <geometry><box size="0.1796339973807335 0.0886826403439045 0.22623079232066967"/></geometry>
+      <origin xyz="-0.039 0.001 -0.089" rpy="0 0.416 0"/>
+      <geometry><cylinder radius="0.05" length="0.2"/></geometry>
     </visual>
     <collision>
-      <origin xyz="-0.037432316690683365 -0.0010419618338346481 -0.11311538909032892" rpy="0 -0 0"/>
-      <geometry><box size="0.1796339973807335 0.0886826403439045 0.22623079232066967"/></geometry>
+      <origin xyz="-0.039 0.001 -0.089" rpy="0 0.416 0"/>
+      <geometry><cylinder radius="0.05" length="0.2"/></geometry>
     </collision>
   </link>
   <link name="left_knee_link">
@@ -146,12 +146,12 @@
       <inertia ixx="0.005777399999999994" ixy="0.0005411000000000012" ixz="-0.0023947999999999964" iyy="0.007612400000000001" iyz="0.0007071999999999983" izz="0.003149"/>
     </inertial>
     <visual>
-      <origin xyz="-0.037432316690683365 0.0010419618338346481 -0.11311538909032892" rpy="0 -0 0"/>
-      <geometry><box size="0.1796339973807335 0.0886826403439045 0.22623079232066967"/></geometry>
+      <origin xyz="-0.039 -0.001 -0.089" rpy="0 0.416 0"/>
+      <geometry><cylinder radius="0.05" length="0.2"/></geometry>
     </visual>
     <collision>
-      <origin xyz="-0.037432316690683365 0.0010419618338346481 -0.11311538909032892" rpy="0 -0 0"/>
-      <geometry><box size="0.1796339973807335 0.0886826403439045 0.22623079232066967"/></geometry>
+      <origin xyz="-0.039 -0.001 -0.089" rpy="0 0.416 0"/>
+      <geometry><cylinder radius="0.05" length="0.2"/></geometry>
     </collision>
   </link>
   <link name="right_knee_link">

@@ -6,7 +6,8 @@ use std::time::Instant;
 use anyhow::Result;
 
 use super::PhysicsArgs;
-use crate::control::check::{run_scenario, scenarios};
+use crate::control::check::{run_scenario, run_sweep, scenarios};
+use crate::control::walk::GaitStyle;
 use crate::robot::Robot;
 
 #[derive(clap::Args, Debug)]
@@ -20,6 +21,23 @@ pub struct CheckArgs {
     /// Only scenarios whose name contains this.
     #[arg(long)]
     pub only: Option<String>,
+    /// Under each scenario, list each seed's first non-foot contact.
+    #[arg(long)]
+    pub contacts: bool,
+    /// Instead of the scenarios: walk this many styles drawn from each robot's
+    /// documented `[gait]` ranges on flat floor; print survival and velocity spread.
+    #[arg(long, value_name = "STYLES")]
+    pub sweep: Option<u64>,
+    /// Seconds per style in the sweep.
+    #[arg(long, default_value_t = 20.0)]
+    pub sweep_seconds: f64,
+    /// First seed of the sweep (style i uses seed + i).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write every sweep style and its outcome to this CSV (one file per robot:
+    /// `<stem>-<robot>.csv`).
+    #[arg(long, value_name = "CSV")]
+    pub sweep_out: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -28,9 +46,12 @@ pub fn run(a: CheckArgs) -> Result<()> {
     if a.seeds == 0 {
         anyhow::bail!("--seeds must be at least 1");
     }
+    if let Some(n) = a.sweep {
+        return sweep(&a, n);
+    }
     println!(
-        "{:<6} {:<44} {:>9} {:>13} {:>22} {:>9} {:>12} {:>7}",
-        "robot", "scenario", "survived", "contact-free", "mean v fwd/left (m/s)", "turned", "first fall s", "wall s"
+        "{:<6} {:<44} {:>9} {:>13} {:>6} {:>22} {:>15} {:>12} {:>7}",
+        "robot", "scenario", "survived", "contact-free", "goal", "mean v fwd/left (m/s)", "turned mean/min", "first fall s", "wall s"
     );
     for name in &a.robots {
         let robot = Arc::new(Robot::by_name(name)?.for_walking());
@@ -42,22 +63,95 @@ pub fn run(a: CheckArgs) -> Result<()> {
             let clean = out.iter().filter(|o| !o.fell && o.contact_steps == 0).count();
             let (vf, vl) = out.iter().fold((0.0, 0.0), |(f, l), o| (f + o.velocity.x / n, l + o.velocity.y / n));
             let turned = out.iter().map(|o| o.turned).sum::<f64>() / n;
+            let min_turned = out.iter().map(|o| o.turned.abs()).fold(f64::INFINITY, f64::min);
             let first_fall = out.iter().filter_map(|o| o.fell_at).fold(f64::INFINITY, f64::min);
             let first_fall = if first_fall.is_finite() { format!("{first_fall:.1}") } else { "-".into() };
             println!(
-                "{:<6} {:<44} {:>6}/{:<2} {:>10}/{:<2} {:>10.3} / {:<9.3} {:>8.2} {:>12} {:>7.1}",
+                "{:<6} {:<44} {:>6}/{:<2} {:>10}/{:<2} {:>3}/{:<2} {:>10.3} / {:<9.3} {:>7.2} / {:<5.2} {:>12} {:>7.1}",
                 name,
                 sc.name,
                 survived,
                 out.len(),
                 clean,
                 out.len(),
+                out.iter().filter(|o| !o.fell && o.reached_goal).count(),
+                out.len(),
                 vf,
                 vl,
                 turned,
+                min_turned,
                 first_fall,
                 t.elapsed().as_secs_f64()
             );
+            if a.contacts {
+                for (seed, o) in out.iter().enumerate() {
+                    if let Some((at, what)) = &o.first_contact {
+                        println!("         seed {seed}: t = {at:.2} s {what}");
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
+    if n == 0 {
+        anyhow::bail!("--sweep needs at least 1 style");
+    }
+    crate::control::stand::check_duration(a.sweep_seconds)?;
+    for name in &a.robots {
+        let robot = Arc::new(Robot::by_name(name)?.for_walking());
+        let t = Instant::now();
+        let out = run_sweep(&robot, n, a.sweep_seconds, a.seed, a.physics.params())?;
+        let alive: Vec<_> = out.iter().filter(|o| o.fell_at.is_none()).collect();
+        println!(
+            "{name}: {} styles x {} s from {}'s [gait] ranges: survived {}/{} ({:.1} %), wall {:.0} s",
+            n,
+            a.sweep_seconds,
+            robot.config.path.display(),
+            alive.len(),
+            out.len(),
+            100.0 * alive.len() as f64 / out.len() as f64,
+            t.elapsed().as_secs_f64()
+        );
+        println!("  average velocity over alive steps, all styles (m/s):");
+        println!("  {:>4} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}", "", "min", "p5", "median", "p95", "max", "std");
+        for (k, axis) in ["vx", "vy", "vz"].iter().enumerate() {
+            let mut v: Vec<f64> = out.iter().map(|o| o.velocity[k]).collect();
+            v.sort_by(f64::total_cmp);
+            let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+            println!("  {axis:>4} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}", v[0], q(0.05), q(0.5), q(0.95), v[v.len() - 1], std);
+        }
+        // The QD view of the same spread: cells of a 10^3 grid over [-0.5, 0.5]^3 reached by a survivor.
+        let mut archive = crate::eval::archive::Archive::velocity(10);
+        for o in &alive {
+            archive.add(&[o.velocity.x, o.velocity.y, o.velocity.z], 1.0)?;
+        }
+        println!("  survivors fill {} cells of the c = 10 velocity grid", archive.filled());
+        println!("  survival where each parameter is in the lower / upper third of its range:");
+        for (k, (pname, [lo, hi])) in robot.config.gait.named().iter().enumerate() {
+            let third = (hi - lo) / 3.0;
+            let rate = |f: &dyn Fn(f64) -> bool| {
+                let sel: Vec<_> = out.iter().filter(|o| f(o.style.to_array()[k])).collect();
+                let s = sel.iter().filter(|o| o.fell_at.is_none()).count();
+                if sel.is_empty() { "-".to_string() } else { format!("{s}/{}", sel.len()) }
+            };
+            println!("    {pname:<15} [{lo:>6.3}, {hi:>6.3}]  {:>8} / {:<8}", rate(&|v| v < lo + third), rate(&|v| v > hi - third));
+        }
+        if let Some(path) = &a.sweep_out {
+            let stem = path.with_extension("");
+            let file = std::path::PathBuf::from(format!("{}-{name}.csv", stem.display()));
+            let mut text = format!("seed,{},fell_at,vx,vy,vz\n", GaitStyle::names().join(","));
+            for (i, o) in out.iter().enumerate() {
+                let style: Vec<String> = o.style.to_array().iter().map(|v| format!("{v:.5}")).collect();
+                let fell = o.fell_at.map(|t| format!("{t:.2}")).unwrap_or_default();
+                text += &format!("{},{},{fell},{:.5},{:.5},{:.5}\n", a.seed + i as u64, style.join(","), o.velocity.x, o.velocity.y, o.velocity.z);
+            }
+            crate::fsutil::write_atomic(&file, &text)?;
+            println!("  wrote {}", file.display());
         }
     }
     Ok(())

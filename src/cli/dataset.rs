@@ -15,12 +15,16 @@ pub enum DatasetCommand {
         /// Keep the intact chunks of a truncated or corrupt file.
         #[arg(long)]
         salvage: bool,
+        /// Also write the spread of episode mean velocities as a Rerun recording
+        /// (open it with `rerun FILE.rrd`).
+        #[arg(long, value_name = "FILE.rrd")]
+        plot: Option<PathBuf>,
     },
 }
 
 pub fn run(cmd: DatasetCommand) -> Result<()> {
     match cmd {
-        DatasetCommand::Info { file, salvage } => info(&file, salvage),
+        DatasetCommand::Info { file, salvage, plot } => info(&file, salvage, plot.as_deref()),
     }
 }
 
@@ -33,7 +37,7 @@ fn spread(values: &[f64]) -> String {
     format!("min {lo:+.3}  mean {mean:+.3}  max {hi:+.3}")
 }
 
-fn info(file: &std::path::Path, salvage: bool) -> Result<()> {
+fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -> Result<()> {
     let d = data::read(file, salvage)?;
     let l = d.layout();
     let bytes = std::fs::metadata(file)?.len();
@@ -92,6 +96,21 @@ fn info(file: &std::path::Path, salvage: bool) -> Result<()> {
     for (k, axis) in ["vx", "vy", "vz"].iter().enumerate() {
         let means: Vec<f64> = velocity.values().map(|(s, n)| s[k] / *n as f64).collect();
         println!("  episode mean {axis} (m/s)   {}", spread(&means));
+    }
+    if let Some(out) = plot {
+        let points: Vec<crate::viz::dataset::EpisodePoint> = d
+            .episodes
+            .iter()
+            .filter_map(|e| {
+                let (s, n) = velocity.get(&e.episode)?;
+                Some(crate::viz::dataset::EpisodePoint {
+                    velocity: [s[0] / *n as f64, s[1] / *n as f64, s[2] / *n as f64],
+                    termination: e.termination.clone(),
+                })
+            })
+            .collect();
+        crate::viz::dataset::write_velocity_plot(out, &format!("{} velocity spread", file.display()), &points)?;
+        println!("  wrote the velocity spread to {} (green: ran to the time limit, red: fell, orange: contact)", out.display());
     }
     Ok(())
 }

@@ -2,6 +2,7 @@
 
 mod bench;
 mod check;
+mod collect;
 mod dataset;
 mod record;
 mod robot;
@@ -20,7 +21,7 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Run the simulation (standing balance for now) and write or stream a Rerun recording.
+    /// Run the simulation (standing balance or the walking controller) and write or stream a Rerun recording.
     Record(record::RecordArgs),
     /// Run the walking controller's acceptance scenarios over seeds and print the table.
     CheckController(check::CheckArgs),
@@ -32,6 +33,8 @@ pub enum Command {
     /// Inspect or convert robot models.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
+    /// Collect a diverse offline dataset (MCAP) with the baseline controller.
+    Collect(collect::CollectArgs),
     /// Inspect offline datasets (MCAP).
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
@@ -71,6 +74,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::CheckController(a)) => check::run(a),
         Some(Command::Bench(b)) => bench::run(b),
         Some(Command::Robot(r)) => robot::run(r),
+        Some(Command::Collect(a)) => collect::run(a),
         Some(Command::Dataset(d)) => dataset::run(d),
         None => record::default_recording(),
     }

@@ -11,7 +11,8 @@ use crate::control::StandController;
 use crate::robot::Robot;
 use crate::sim::scene::default_scene_path;
 use crate::sim::Sim;
-use crate::control::walk::{GaitStyle, Walker};
+use crate::control::episode::Episode;
+use crate::control::walk::GaitStyle;
 use crate::viz::session::{record_standing, record_walking};
 use crate::viz::{self, Sink};
 
@@ -54,6 +55,10 @@ pub struct RecordArgs {
     /// Walking: turn rate (rad/s, + left).
     #[arg(long, default_value_t = 0.0)]
     pub turn: f64,
+    /// Walking: gait-style overrides applied after --speed/--lateral/--turn, e.g.
+    /// `body_height=0.2,step_duration=0.45` (names: see README, "Gait styles").
+    #[arg(long, default_value = "")]
+    pub style: String,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -61,6 +66,8 @@ pub struct RecordArgs {
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
 pub enum Controller {
     Stand,
+    /// The baseline controller Phi (the DCM walker).
+    #[value(alias = "baseline")]
     Walk,
 }
 
@@ -106,12 +113,18 @@ pub fn record(a: RecordArgs) -> Result<()> {
         }
         Controller::Walk => {
             let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
-            let mut sim = Sim::at_task(robot.clone(), &a.scene, &a.task, a.alone, a.physics.params())?;
+            let sim = Sim::at_task(robot.clone(), &a.scene, &a.task, a.alone, a.physics.params())?;
             let mut style = GaitStyle::forward(&robot, a.speed);
             style.lateral_speed = a.lateral;
             style.turn_rate = a.turn;
-            let mut walker = Walker::new(robot, &sim.state(), style, 1.0 / sim.params.control_hz)?;
-            let r = record_walking(&mut sim, &sink, a.seconds, &mut walker)?;
+            let style = style.with_overrides(&a.style)?;
+            if let Err(e) = style.check_in(&robot.config.gait) {
+                log::warn!("{e} (robot.toml [gait]); running it anyway");
+            }
+            let direction = sim.scene.as_ref().map(|s| s.task(&a.task)).transpose()?.map(|t| t.direction).unwrap_or_else(nalgebra::Vector2::x);
+            let mut ep = Episode::new(sim, style, direction, a.seconds)?;
+            let r = record_walking(&mut ep, &sink)?;
+            let sim = &ep.sim;
             println!(
                 "{}: {:.1} s walking, mean velocity ({:+.3}, {:+.3}) m/s, non-foot contact steps {}, emergency steps {}, {}",
                 sim.robot.config.name,
@@ -172,6 +185,7 @@ pub fn default_recording() -> Result<()> {
         speed: 0.0,
         lateral: 0.0,
         turn: 0.0,
+        style: String::new(),
         physics: PhysicsArgs::default(),
     })
 }

@@ -9,7 +9,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::walk::{run_walking, GaitStyle, Walker};
+use super::episode::{run_walking, Episode};
+use super::walk::GaitStyle;
 use crate::robot::Robot;
 use crate::sim::{Sim, SimParams};
 
@@ -36,6 +37,11 @@ pub struct Outcome {
     pub velocity: Vector2<f64>,
     /// Yaw turned (rad, unwrapped).
     pub turned: f64,
+    /// Distance travelled along the task direction (m) and whether it reached the task's goal.
+    pub progress: f64,
+    pub reached_goal: bool,
+    /// The first non-foot contact with the floor or scene: (time s, "link touches object").
+    pub first_contact: Option<(f64, String)>,
 }
 
 /// Runs `scenario` for `robot` from its task start with seed-dependent perturbations
@@ -49,7 +55,6 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
     let t = start.translation.vector + Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), 0.0);
     let q: Vec<f64> = robot.table.q_default.iter().map(|q| q + rng.random_range(-0.02..0.02)).collect();
     sim.reset(&Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)), &q)?;
-    let mut walker = Walker::new(robot.clone(), &sim.state(), scenario.style, 1.0 / params.control_hz)?;
     let (mut last_yaw, mut turned) = (yaw, 0.0);
     let push = scenario.push;
     let mut pushed = false;
@@ -60,9 +65,27 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
         let (lo, hi) = robot.model.collision_bounds(&poses);
         crate::control::navigate::Navigator::new(&scene, scene.task(&scenario.task).expect("task exists"), (hi.y - lo.y) / 2.0)
     });
-    let rep = run_walking(&mut sim, &mut walker, scenario.seconds, |sim, walker, _, state, _, _| {
+    let task = sim.scene.as_ref().expect("at_task loads a scene").task(&scenario.task)?.clone();
+    let task_dir = task.direction;
+    let from = sim.state().base.translation.vector.xy();
+    let mut ep = Episode::new(sim, scenario.style, task_dir, scenario.seconds)?;
+    let mut first_contact = None;
+    let scene = ep.sim.scene.clone();
+    let rep = run_walking(&mut ep, |ep, step| {
+        let state = &step.state;
+        if first_contact.is_none() && step.non_foot_contact {
+            if let Some(pair) = step.contacts.non_foot.iter().find(|p| !matches!(p.1, crate::sim::Other::Link(_))) {
+                first_contact = Some((state.time, crate::sim::contact::describe_contact(robot, scene.as_deref(), pair)));
+            }
+        }
         if let Some(n) = &navigator {
-            walker.style.lateral_speed = scenario.style.lateral_speed + n.lateral_speed(state.base.translation.vector.xy());
+            // The world-frame correction in the robot's heading frame: lateral when it
+            // walks along the line, forward/back when it side-steps along it.
+            let (_, _, yaw) = state.base.rotation.euler_angles();
+            let v = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw) * Vector3::new(n.correction(state.base.translation.vector.xy()).x, n.correction(state.base.translation.vector.xy()).y, 0.0);
+            let st = &mut ep.walker.style;
+            st.step_length = scenario.style.step_length + v.x * st.step_duration;
+            st.lateral_speed = scenario.style.lateral_speed + v.y;
         }
         let (_, _, y) = state.base.rotation.euler_angles();
         let d = (y - last_yaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
@@ -73,13 +96,23 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
                 pushed = true;
                 // Sideways in the robot's frame.
                 let side = state.base.rotation * Vector3::y() * impulse;
-                sim.push(Vector3::new(side.x, side.y, 0.0), 0.1)?;
+                ep.sim.push(Vector3::new(side.x, side.y, 0.0), 0.1)?;
             }
         }
         Ok(())
     })?;
     let v = heading.inverse() * Vector3::new(rep.mean_velocity.x, rep.mean_velocity.y, 0.0);
-    Ok(Outcome { fell: rep.fall.is_some(), fell_at: rep.fall.as_ref().map(|_| rep.seconds), contact_steps: rep.non_foot_steps, velocity: Vector2::new(v.x, v.y), turned })
+    let progress = (ep.sim.state().base.translation.vector.xy() - from).dot(&task_dir);
+    Ok(Outcome {
+        fell: rep.fall.is_some(),
+        fell_at: rep.fall.as_ref().map(|_| rep.seconds),
+        contact_steps: rep.non_foot_steps,
+        velocity: Vector2::new(v.x, v.y),
+        turned,
+        progress,
+        reached_goal: progress >= task.goal_distance,
+        first_contact,
+    })
 }
 
 /// The scenarios for a robot: forward, side-step, sneak, turn, pushes.
@@ -92,26 +125,28 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
     let mut v = vec![
         Scenario { name: format!("forward {speed} m/s around the box, 30 s"), task: "open".into(), style: fwd, seconds: 30.0, push: None, navigate: true },
         Scenario {
-            name: "side-step 0.15 m/s, 20 s".into(),
+            // Commanded a little above the 0.15 m/s goal: the mean counts the start.
+            // Half the usual crouch: crouching swings the thighs forward, towards the cargo.
+            name: "side-step, command 0.17 m/s, 30 s".into(),
             task: "side".into(),
-            style: GaitStyle { lateral_speed: 0.15, ..GaitStyle::in_place(robot) },
-            seconds: 20.0,
+            style: GaitStyle { lateral_speed: 0.17, body_height: 0.015 * h, ..GaitStyle::in_place(robot) },
+            seconds: 30.0,
             push: None,
-            navigate: false,
+            navigate: true,
         },
         Scenario {
-            name: format!("sneak 0.15 m/s, crouch {crouch:.2} m, 20 s"),
+            name: format!("sneak 0.15 m/s, crouch {crouch:.2} m, 40 s"),
             task: "sneak".into(),
             style: GaitStyle { body_height: crouch, ..GaitStyle::forward(robot, 0.15) },
-            seconds: 20.0,
+            seconds: 40.0,
             push: None,
-            navigate: false,
+            navigate: true,
         },
         Scenario {
-            name: "turn in place 0.5 rad/s, 13 s".into(),
+            name: "turn in place 0.5 rad/s, 20 s".into(),
             task: "open".into(),
             style: GaitStyle { turn_rate: 0.5, ..GaitStyle::in_place(robot) },
-            seconds: 13.0,
+            seconds: 20.0,
             push: None,
             navigate: false,
         },
@@ -132,4 +167,33 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
 /// All seeds of a scenario, in parallel; results in seed order.
 pub fn run_scenario(robot: &Arc<Robot>, scenario: &Scenario, seeds: u64, params: SimParams) -> Result<Vec<Outcome>> {
     (0..seeds).into_par_iter().map(|s| run_seed(robot, scenario, s, params)).collect()
+}
+
+/// One style of the sweep and how it went.
+#[derive(Clone, Debug)]
+pub struct SweepOutcome {
+    pub style: GaitStyle,
+    pub fell_at: Option<f64>,
+    /// Mean world-frame base velocity over the alive steps (vx, vy, vz).
+    pub velocity: Vector3<f64>,
+}
+
+/// `n` styles drawn from the robot's `[gait]` ranges, each walked `seconds` on flat
+/// floor from a perturbed stance; style i uses seed `seed + i`, so the result does
+/// not depend on the thread count.
+pub fn run_sweep(robot: &Arc<Robot>, n: u64, seconds: f64, seed: u64, params: SimParams) -> Result<Vec<SweepOutcome>> {
+    (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(i));
+            let style = GaitStyle::sample(&robot.config.gait, &mut rng);
+            let mut sim = Sim::new(robot.clone(), None, params)?;
+            let q: Vec<f64> = robot.table.q_default.iter().map(|q| q + rng.random_range(-0.02..0.02)).collect();
+            let yaw = rng.random_range(-0.02..0.02);
+            sim.reset(&Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)), &q)?;
+            let mut ep = Episode::new(sim, style, Vector2::x(), seconds)?;
+            let rep = run_walking(&mut ep, |_, _| Ok(()))?;
+            Ok(SweepOutcome { style, fell_at: rep.fall.map(|_| rep.seconds), velocity: rep.mean_velocity })
+        })
+        .collect()
 }

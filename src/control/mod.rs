@@ -2,6 +2,7 @@
 
 pub mod stand;
 pub mod check;
+pub mod episode;
 pub mod navigate;
 pub mod poe;
 pub mod statics;

@@ -1,5 +1,7 @@
-//! Steering around obstacles on a task's line: a lateral-speed command that moves
-//! the robot beside a box ahead and back onto the line once past it.
+//! Keeping to a task's line and steering around obstacles on it: a velocity
+//! command across the line that moves the robot beside a box ahead, back onto the
+//! line once past it, and holds it on the line in between (in the side corridor the
+//! line is the corridor's middle, and "across" is the robot's forward axis).
 
 use nalgebra::Vector2;
 
@@ -18,6 +20,9 @@ pub struct Navigator {
     /// Proportional gain on the offset error (1/s) and the speed limit (m/s).
     pub gain: f64,
     pub max_lateral: f64,
+    /// Away from obstacles, steer back onto the line (true) or leave the robot where
+    /// its own gait takes it (false: sideways drift is diversity on open floor).
+    pub hold_line: bool,
 }
 
 impl Navigator {
@@ -43,29 +48,45 @@ impl Navigator {
                 (s, d)
             })
             .collect();
-        Self { origin, direction, boxes, clearance: robot_half_width + 0.08, lookahead: 2.0, gain: 0.8, max_lateral: 0.15 }
+        Self { origin, direction, boxes, clearance: robot_half_width + 0.1, lookahead: 4.0, gain: 0.5, max_lateral: 0.12, hold_line: true }
     }
 
     /// Where across the line the robot should be at progress `s` (m, + left).
     pub fn target_offset(&self, s: f64, d: f64) -> f64 {
-        let mut target: f64 = 0.0;
+        self.avoid(s, d).unwrap_or(0.0)
+    }
+
+    /// The offset that clears an obstacle near progress `s`, if one is near.
+    fn avoid(&self, s: f64, d: f64) -> Option<f64> {
+        let mut target = None;
         for (bs, bd) in &self.boxes {
             let near = s > bs[0] - self.lookahead && s < bs[1] + self.clearance;
             let (lo, hi) = (bd[0] - self.clearance, bd[1] + self.clearance);
-            if near && target > lo && target < hi {
+            let t: f64 = target.unwrap_or(if self.hold_line { 0.0 } else { d });
+            if near && t > lo && t < hi {
                 // Pass on the side the robot is already nearer to.
-                target = if (d - lo).abs() < (hi - d).abs() { lo } else { hi };
+                target = Some(if (d - lo).abs() < (hi - d).abs() { lo } else { hi });
             }
         }
         target
     }
 
-    /// Lateral speed command (m/s, + left of the direction of travel) at base position `p`.
+    /// Speed command across the line (m/s, + left of the direction of travel) at base position `p`.
     pub fn lateral_speed(&self, p: Vector2<f64>) -> f64 {
         let r = p - self.origin;
         let left = Vector2::new(-self.direction.y, self.direction.x);
         let (s, d) = (r.dot(&self.direction), r.dot(&left));
-        (self.gain * (self.target_offset(s, d) - d)).clamp(-self.max_lateral, self.max_lateral)
+        let target = match self.avoid(s, d) {
+            Some(t) => t,
+            None if self.hold_line => 0.0,
+            None => return 0.0,
+        };
+        (self.gain * (target - d)).clamp(-self.max_lateral, self.max_lateral)
+    }
+
+    /// The same command as a world-frame velocity.
+    pub fn correction(&self, p: Vector2<f64>) -> Vector2<f64> {
+        Vector2::new(-self.direction.y, self.direction.x) * self.lateral_speed(p)
     }
 }
 
@@ -80,8 +101,8 @@ mod tests {
         let task = scene.task("open").unwrap();
         let n = Navigator::new(&scene, task, 0.27);
         let o = task.start.translation.vector.xy();
-        // At the start, far from the box: stay on the line.
-        assert_eq!(n.lateral_speed(o), 0.0);
+        // Far from the box (2 m behind the start): stay on the line.
+        assert_eq!(n.lateral_speed(o - task.direction * 2.0), 0.0);
         // Just before the box (1.5 H ahead of the zone origin, the start 1 H behind it): move aside.
         let before = o + task.direction * (2.5 * 1.3 - 0.4);
         assert!(n.lateral_speed(before).abs() > 0.1);

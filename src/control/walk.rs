@@ -1,12 +1,17 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
-//! STATUS: work in progress for issue 3. With `Robot::for_walking` gains (robot.toml
-//! `[walking]`) it walks forward on flat floor (G1 0.3 m/s, H1-2 0.4 m/s; tested) and
-//! `dldl check-controller` measures the issue's scenarios; see README for the table.
-//! Open: side-stepping without touching the corridor, sneaking, turning in place,
-//! pushes above 10 N·s (G1), H1-2 steering around the box, the style sweep.
-//! Capture-point stepping (`k_step` > 0) made the in-place gait drift forward
-//! 0.05-0.15 m/s, so it is off.
+//! STATUS (issue 3): `dldl check-controller` measures the acceptance scenarios (README
+//! has the table). Short of the issue: G1 pushes above 10 N·s, and a few seeds of
+//! H1-2 turning and steering. Capture-point stepping (`k_step` > 0) is off: on every
+//! error it made the in-place gait drift forward 0.05-0.15 m/s; beyond a 4 cm dead
+//! band, sideways only, it saved some 15 N·s pushes but made forward walking fall
+//! within 6 s (8 seeds).
+//!
+//! Feedback on top of the plan, each found missing by a scenario: landed feet
+//! re-anchor the plan (position and yaw) and the heading is steered back to the
+//! command; a speed loop trims the footholds by the achieved-speed shortfall; the
+//! pelvis offset follows the desired posture's CoM; the stance leg corrects trunk
+//! roll, pitch and yaw; the command ramps up over the first second.
 //!
 //! Each step the CoP sits on the stance sole; the DCM reference comes from the next
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
@@ -24,6 +29,7 @@ use anyhow::{bail, Result};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 
 use super::statics::{floor_forces, left_share, Feedforward, Measured, Reaction};
+use crate::robot::config::GaitRanges;
 use crate::robot::kinematics::{Chain, IkOptions};
 use crate::robot::Robot;
 use crate::sim::{tilt_degrees, SimState};
@@ -78,8 +84,22 @@ impl GaitStyle {
         Self { step_length: speed * s.step_duration, arm_swing: 0.2, ..s }
     }
 
-    pub fn validate(&self) -> Result<()> {
-        let finite = [
+    /// A style drawn uniformly from the robot's documented ranges (robot.toml `[gait]`).
+    pub fn sample(ranges: &GaitRanges, rng: &mut impl rand::Rng) -> Self {
+        let mut v = ranges.named().map(|(_, [lo, hi])| if hi > lo { rng.random_range(lo..hi) } else { lo });
+        // Sideways and turning: half the styles keep them at zero, or nearly every
+        // style would drift and spin and straight gaits would be rare in the data.
+        for k in [6, 7] {
+            if rng.random_bool(0.5) {
+                v[k] = 0.0;
+            }
+        }
+        Self::from_array(v)
+    }
+
+    /// Field values in `GaitRanges::named` order.
+    pub fn to_array(&self) -> [f64; 10] {
+        [
             self.step_length,
             self.stance_width,
             self.step_height,
@@ -90,7 +110,59 @@ impl GaitStyle {
             self.turn_rate,
             self.step_duration,
             self.double_support,
-        ];
+        ]
+    }
+
+    pub fn from_array(v: [f64; 10]) -> Self {
+        Self {
+            step_length: v[0],
+            stance_width: v[1],
+            step_height: v[2],
+            body_height: v[3],
+            torso_pitch: v[4],
+            arm_swing: v[5],
+            lateral_speed: v[6],
+            turn_rate: v[7],
+            step_duration: v[8],
+            double_support: v[9],
+        }
+    }
+
+    /// Names of the fields, in `to_array` order.
+    pub fn names() -> [&'static str; 10] {
+        ["step_length", "stance_width", "step_height", "body_height", "torso_pitch", "arm_swing", "lateral_speed", "turn_rate", "step_duration", "double_support"]
+    }
+
+    /// Errors naming each parameter outside the robot's documented range.
+    pub fn check_in(&self, ranges: &GaitRanges) -> Result<()> {
+        let bad: Vec<String> = ranges
+            .named()
+            .iter()
+            .zip(self.to_array())
+            .filter(|((_, [lo, hi]), v)| !(lo - 1e-9..=hi + 1e-9).contains(v))
+            .map(|((name, [lo, hi]), v)| format!("{name} = {v} outside [{lo}, {hi}]"))
+            .collect();
+        if !bad.is_empty() {
+            bail!("gait style outside the documented ranges: {}", bad.join(", "));
+        }
+        Ok(())
+    }
+
+    /// Applies `name=value,name=value` overrides (the `--style` argument).
+    pub fn with_overrides(mut self, spec: &str) -> Result<Self> {
+        let mut v = self.to_array();
+        for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let (name, value) = part.split_once('=').ok_or_else(|| anyhow::anyhow!("style override '{part}' is not name=value"))?;
+            let k = Self::names().iter().position(|n| *n == name.trim()).ok_or_else(|| anyhow::anyhow!("unknown style parameter '{name}' (known: {})", Self::names().join(", ")))?;
+            v[k] = value.trim().parse().map_err(|e| anyhow::anyhow!("style parameter {name}: '{value}' is not a number ({e})"))?;
+        }
+        self = Self::from_array(v);
+        self.validate()?;
+        Ok(self)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let finite = self.to_array();
         if !finite.iter().all(|v| v.is_finite()) {
             bail!("gait style has a non-finite parameter: {self:?}");
         }
@@ -118,18 +190,36 @@ pub struct WalkParams {
     pub freeze_after: f64,
     /// Tilt (degrees) past which the controller gives up.
     pub emergency_tilt_deg: f64,
-    /// Share of the predicted end-of-step DCM error the foothold absorbs.
+    /// Share of the predicted end-of-step DCM error beyond `step_deadband` (m) the
+    /// foothold absorbs.
     pub k_step: f64,
+    pub step_deadband: f64,
     /// Share of the measured trunk roll / pitch error the stance leg's IK corrects.
     pub k_roll: f64,
     pub k_pitch: f64,
+    pub k_yaw_att: f64,
     /// Fastest change of the crouch depth (m/s).
     pub max_crouch_rate: f64,
+    /// Share of a landed foot's yaw shortfall the heading takes on.
+    pub k_anchor_yaw: f64,
+    /// Per control step, the share by which the pelvis-from-CoM offset moves to the
+    /// desired posture's own.
+    pub k_com_offset: f64,
+    /// Share of the last step's speed shortfall added to the footholds, and the
+    /// largest extra step (m).
+    pub k_speed: f64,
+    pub max_trim: f64,
+    /// Share of the heading drift (command - plan) the next footholds turn back, and
+    /// the most per foothold (rad).
+    pub k_yaw: f64,
+    pub max_yaw_fix: f64,
+    /// Seconds from standstill to the full speed and turn command.
+    pub ramp_seconds: f64,
 }
 
 impl Default for WalkParams {
     fn default() -> Self {
-        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0, k_roll: 1.0, k_pitch: 1.0, max_crouch_rate: 0.1 }
+        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0, step_deadband: 0.04, k_roll: 1.0, k_pitch: 1.0, k_yaw_att: 1.0, max_crouch_rate: 0.1, k_anchor_yaw: 1.0, k_com_offset: 0.1, k_speed: 0.3, max_trim: 0.06, k_yaw: 0.5, max_yaw_fix: 0.1, ramp_seconds: 1.0 }
     }
 }
 
@@ -173,12 +263,22 @@ pub struct Walker {
     step: u64,
     t_step: f64,
     heading: f64,
+    /// Heading the command asks for (start heading + integrated turn rate).
+    heading_cmd: f64,
     com_ref: Vector2<f64>,
     /// Crouch now (m): follows `style.body_height` at a bounded rate.
     crouch: f64,
     /// Standing posture of the pelvis relative to the CoM (heading frame).
     pelvis_from_com: Vector3<f64>,
     q_ik: Vec<f64>,
+    /// Extra step (heading frame, m) the speed loop adds to every foothold, and the
+    /// base position at the last touchdown it measures from.
+    trim: Vector2<f64>,
+    last_touchdown: Vector2<f64>,
+    /// Base velocity achieved over the last step (heading frame: forward, left).
+    achieved: Vector2<f64>,
+    /// Start-up ramp of the command, 0 to 1.
+    ramp: f64,
 }
 
 impl Walker {
@@ -202,12 +302,47 @@ impl Walker {
             step: 0,
             t_step: 0.0,
             heading,
+            heading_cmd: heading,
             com_ref: m.com.xy(),
             crouch: 0.0,
             pelvis_from_com,
             q_ik: state.q.clone(),
+            trim: Vector2::zeros(),
+            last_touchdown: state.base.translation.vector.xy(),
+            achieved: Vector2::zeros(),
+            ramp: 0.0,
             robot,
         })
+    }
+
+    /// The gait clock (rad, one period = two steps) at the next `act`: the
+    /// observation's clock_sin/cos, so a policy sees where in the gait it is.
+    pub fn gait_phase(&self) -> f64 {
+        let frac = (self.t_step / self.style.step_duration).min(1.0);
+        (((self.step % 2) as f64 + frac) * PI) % (2.0 * PI)
+    }
+
+    /// Steps begun so far (0 during the initial weight shift).
+    pub fn steps_begun(&self) -> u64 {
+        self.step
+    }
+
+    /// The style's velocity in the heading frame (forward, left; m/s).
+    pub fn commanded_velocity(&self) -> Vector2<f64> {
+        let (step, lateral, _) = self.ramped();
+        Vector2::new(step, lateral * self.style.step_duration) / self.style.step_duration
+    }
+
+    /// Step length, lateral speed and turn rate, scaled by the start-up ramp: from a
+    /// standstill the full command at once tipped some seeds over within 2.5 s.
+    fn ramped(&self) -> (f64, f64, f64) {
+        let r = self.ramp;
+        (r * self.style.step_length, r * self.style.lateral_speed, r * self.style.turn_rate)
+    }
+
+    /// Base velocity achieved over the last whole step (heading frame).
+    pub fn achieved_velocity(&self) -> Vector2<f64> {
+        self.achieved
     }
 
     fn stance(&self) -> Option<usize> {
@@ -222,10 +357,11 @@ impl Walker {
     /// Nominal foothold for `foot` placed relative to the other foot's pose, after `steps_ahead` steps.
     fn next_foothold(&self, foot: usize, other: &Isometry3<f64>, steps_ahead: f64) -> Isometry3<f64> {
         let s = &self.style;
-        let yaw = self.heading + s.turn_rate * s.step_duration * steps_ahead;
+        let (step, lateral, turn) = self.ramped();
+        let yaw = self.heading + turn * s.step_duration * steps_ahead;
         let side = if foot == 0 { 1.0 } else { -1.0 };
         let rot = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
-        let offset = rot * Vector3::new(s.step_length, side * s.stance_width + s.lateral_speed * s.step_duration, 0.0);
+        let offset = rot * Vector3::new(step + self.trim.x, side * s.stance_width + lateral * s.step_duration + self.trim.y, 0.0);
         Isometry3::from_parts(Translation3::from(other.translation.vector + offset), rot)
     }
 
@@ -241,7 +377,40 @@ impl Walker {
 
         // Step bookkeeping: a new step when the last one is over.
         if self.t_step >= s.step_duration {
-            // The swing foot has landed where it was sent; its planned pose stays.
+            // The swing foot has landed, short of its target (soft PD): the plan goes on
+            // from where it is, and the heading takes the yaw it missed, or the error
+            // piles up step after step (turning in place fell after ~1 turn of 0.06 rad/step).
+            if self.step > 0 {
+                let landed = (self.step as usize + 1) % 2;
+                let measured = state.link_poses[self.robot.feet[landed]];
+                let (_, _, yaw_m) = measured.rotation.euler_angles();
+                let (_, _, yaw_p) = self.feet[landed].rotation.euler_angles();
+                let missed = (yaw_m - yaw_p + PI).rem_euclid(2.0 * PI) - PI;
+                let planned = self.feet[landed];
+                self.feet[landed] = Isometry3::from_parts(
+                    Translation3::new(measured.translation.x, measured.translation.y, planned.translation.z),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_m),
+                );
+                self.heading += self.params.k_anchor_yaw * missed;
+                // The plan now drifts from the command (side-stepping lands each foot
+                // ~0.02 rad off and the heading walked away): turn part of it back.
+                let drift = (self.heading_cmd - self.heading + PI).rem_euclid(2.0 * PI) - PI;
+                self.heading += (self.params.k_yaw * drift).clamp(-self.params.max_yaw_fix, self.params.max_yaw_fix);
+            }
+            // Speed loop: soft PD lands every foot a little short, so the achieved speed
+            // falls behind the command (sneaking made half of it): the footholds
+            // take a share of the shortfall each step, bounded.
+            let base = state.base.translation.vector.xy();
+            let heading_inv = UnitQuaternion::from_euler_angles(0.0, 0.0, -self.heading);
+            let moved = heading_inv * Vector3::new(base.x - self.last_touchdown.x, base.y - self.last_touchdown.y, 0.0);
+            self.achieved = moved.xy() / s.step_duration;
+            self.last_touchdown = base;
+            if self.step > 1 {
+                let shortfall = self.commanded_velocity() - self.achieved;
+                self.trim += self.params.k_speed * shortfall * s.step_duration;
+                let max = self.params.max_trim;
+                self.trim = self.trim.map(|t| t.clamp(-max, max));
+            }
             self.step += 1;
             self.t_step = 0.0;
             let swing = (self.step as usize + 1) % 2; // step 1 swings the left foot (0)
@@ -249,7 +418,10 @@ impl Walker {
         }
         let stance = self.stance();
         let frac = self.t_step / s.step_duration;
-        self.heading += s.turn_rate * self.dt;
+        let (_, _, turn) = self.ramped();
+        self.heading += turn * self.dt;
+        self.heading_cmd += turn * self.dt;
+        self.ramp = (self.ramp + self.dt / p.ramp_seconds.max(1e-9)).min(1.0);
 
         // The CoP plan: this step's support point, then the next three footholds. The
         // foot that swings next (the left one before the first step) lands first; in
@@ -276,7 +448,16 @@ impl Walker {
         // Capture-point stepping: move the swing foothold by the error it will have grown to.
         if stance.is_some() && frac < p.freeze_after {
             let grow = (omega * (s.step_duration - self.t_step)).exp();
-            let mut adjust = p.k_step * err * grow;
+            // Only the part beyond a dead band: small errors are the ankles' job (stepping
+            // on every small error made the in-place gait drift).
+            let predicted = err * grow;
+            let excess = predicted * (1.0 - p.step_deadband / predicted.norm().max(1e-9)).max(0.0);
+            // Sideways only: forward errors are the speed loop's (adjusting both made
+            // forward walking fall within 5 s).
+            let yaw_inv = UnitQuaternion::from_euler_angles(0.0, 0.0, -self.heading);
+            let local = yaw_inv * Vector3::new(excess.x, excess.y, 0.0);
+            let side = UnitQuaternion::from_euler_angles(0.0, 0.0, self.heading) * Vector3::new(0.0, local.y, 0.0);
+            let mut adjust = p.k_step * side.xy();
             if adjust.norm() > p.max_step_adjust {
                 adjust *= p.max_step_adjust / adjust.norm();
             }
@@ -316,12 +497,15 @@ impl Walker {
         // Leg IK in the pelvis frame. The swing leg sees the pelvis tilted as it is, so
         // its foot follows world targets; the stance leg sees it tilted the other way by
         // the measured error, so its joints push the trunk back upright.
-        let (er, ep, _) = (pelvis.rotation.inverse() * state.base.rotation).euler_angles();
-        let measured_att = UnitQuaternion::from_euler_angles(er, ep, 0.0);
+        // Yaw too: a swing foot placed relative to a pelvis that has yawed off lands
+        // yawed off by as much, and a stance leg that ignores it lets the trunk wobble
+        // ±0.1 rad per step sideways (the H1-2's knees met the corridor walls).
+        let (er, ep, ey) = (pelvis.rotation.inverse() * state.base.rotation).euler_angles();
+        let measured_att = UnitQuaternion::from_euler_angles(er, ep, ey);
         let mut q_des = robot.table.q_default.clone();
         for (k, foot) in feet_des.iter().enumerate() {
             let swinging = stance.is_some_and(|st| st != k) && frac >= s.double_support;
-            let att = if swinging { measured_att } else { UnitQuaternion::from_euler_angles(-p.k_roll * er, -p.k_pitch * ep, 0.0) };
+            let att = if swinging { measured_att } else { UnitQuaternion::from_euler_angles(-p.k_roll * er, -p.k_pitch * ep, -p.k_yaw_att * ey) };
             let frame = Isometry3::from_parts(pelvis.translation, pelvis.rotation * att);
             let target = frame.inverse() * foot;
             let sol = self.legs[k].inverse(model, &target, &self.q_ik, &IkOptions { max_iterations: 10, ..IkOptions::default() });
@@ -340,6 +524,11 @@ impl Walker {
 
         // Floor forces: all on the stance sole in single support, shared in double support.
         let virtual_poses = model.forward_kinematics(&pelvis, &q_des);
+        // Crouch, lean and arm swing move the CoM within the body: keep the pelvis
+        // offset that puts the desired posture's CoM on the reference (a standing-pose
+        // offset let a 0.22 m crouch walk backwards at 0.11 m/s when told 0.15 forward).
+        let offset = yaw.inverse() * (pelvis.translation.vector - model.com(&virtual_poses));
+        self.pelvis_from_com += p.k_com_offset * (Vector3::new(offset.x, offset.y, self.pelvis_from_com.z) - self.pelvis_from_com);
         let in_ss = stance.is_some() && frac >= s.double_support;
         let share = match stance {
             Some(st) if in_ss => {
@@ -374,52 +563,4 @@ impl Walker {
         let status = if tilt > p.emergency_tilt_deg { WalkStatus::Emergency { tilt_deg: tilt } } else { WalkStatus::Ok };
         (targets, info, status)
     }
-}
-
-/// How a walk went.
-#[derive(Clone, Debug)]
-pub struct WalkReport {
-    pub seconds: f64,
-    pub fall: Option<crate::sim::Fall>,
-    /// Mean base velocity over the walk (world x, y).
-    pub mean_velocity: Vector2<f64>,
-    /// Control steps with a non-foot link touching the floor or scene.
-    pub non_foot_steps: usize,
-    /// Control steps the walker reported an emergency.
-    pub emergency_steps: usize,
-}
-
-/// Runs the walker for `seconds` from the sim's current state; `on_step` sees every
-/// control step (and may act on the sim or the walker: push it, steer). The loop
-/// `record --controller walk`, `check-controller` and the tests share.
-pub fn run_walking(
-    sim: &mut crate::sim::Sim,
-    walker: &mut Walker,
-    seconds: f64,
-    mut on_step: impl FnMut(&mut crate::sim::Sim, &mut Walker, u64, &SimState, &crate::sim::Contacts, &WalkInfo) -> Result<()>,
-) -> Result<WalkReport> {
-    super::stand::check_duration(seconds)?;
-    let steps = (seconds * sim.params.control_hz).round() as u64;
-    let start = sim.state().base.translation.vector.xy();
-    let mut report = WalkReport { seconds, fall: None, mean_velocity: Vector2::zeros(), non_foot_steps: 0, emergency_steps: 0 };
-    for step in 0..steps {
-        let (targets, info, status) = walker.act(&sim.state());
-        if status != WalkStatus::Ok {
-            report.emergency_steps += 1;
-        }
-        sim.set_targets(&targets)?;
-        let contacts = sim.step_control().clone();
-        let state = sim.state();
-        on_step(sim, walker, step + 1, &state, &contacts, &info)?;
-        let (scene_contact, fall) = sim.step_outcome(&state, &contacts);
-        report.non_foot_steps += usize::from(scene_contact);
-        if let Some(f) = fall {
-            report.fall = Some(f);
-            report.seconds = state.time;
-            break;
-        }
-    }
-    let t = sim.time().max(1e-9);
-    report.mean_velocity = (sim.state().base.translation.vector.xy() - start) / t;
-    Ok(report)
 }

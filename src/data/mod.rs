@@ -1,5 +1,6 @@
 //! Offline datasets: transitions and episode descriptions in MCAP files.
 
+pub mod collect;
 pub mod messages;
 pub mod store;
 

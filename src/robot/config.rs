@@ -32,6 +32,8 @@ pub struct RobotConfig {
     pub self_collide: Vec<[String; 2]>,
     /// Gains the walking controller runs with.
     pub walking: WalkingGains,
+    /// The documented valid range of each gait-style parameter (`[lo, hi]`).
+    pub gait: GaitRanges,
     #[serde(default)]
     pub convert: Option<Convert>,
     /// Where this config was read from (set by [`RobotConfig::load`]).
@@ -47,6 +49,42 @@ pub struct WalkingGains {
     pub legs: Vec<String>,
     pub kp_scale: f64,
     pub kd_scale: f64,
+}
+
+/// Valid range `[lo, hi]` of each `GaitStyle` parameter (control/walk.rs documents
+/// the units). Every style inside is meant to be executable: `dldl check-controller
+/// --sweep` draws styles uniformly from these boxes and reports how many survive.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaitRanges {
+    pub step_length: [f64; 2],
+    pub stance_width: [f64; 2],
+    pub step_height: [f64; 2],
+    pub body_height: [f64; 2],
+    pub torso_pitch: [f64; 2],
+    pub arm_swing: [f64; 2],
+    pub lateral_speed: [f64; 2],
+    pub turn_rate: [f64; 2],
+    pub step_duration: [f64; 2],
+    pub double_support: [f64; 2],
+}
+
+impl GaitRanges {
+    /// (name, range) in `GaitStyle` field order.
+    pub fn named(&self) -> [(&'static str, [f64; 2]); 10] {
+        [
+            ("step_length", self.step_length),
+            ("stance_width", self.stance_width),
+            ("step_height", self.step_height),
+            ("body_height", self.body_height),
+            ("torso_pitch", self.torso_pitch),
+            ("arm_swing", self.arm_swing),
+            ("lateral_speed", self.lateral_speed),
+            ("turn_rate", self.turn_rate),
+            ("step_duration", self.step_duration),
+            ("double_support", self.double_support),
+        ]
+    }
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -172,6 +210,17 @@ impl RobotConfig {
         let w = &self.walking;
         if !(w.kp_scale.is_finite() && w.kp_scale > 0.0 && w.kd_scale.is_finite() && w.kd_scale > 0.0) {
             bail!("walking: gain scales must be positive");
+        }
+        for (name, [lo, hi]) in self.gait.named() {
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                bail!("gait.{name}: range [{lo}, {hi}] must be finite with lo <= hi");
+            }
+        }
+        let positive = [("step_duration", self.gait.step_duration[0] > 0.1), ("stance_width", self.gait.stance_width[0] > 0.0), ("step_height", self.gait.step_height[0] >= 0.0), ("double_support", self.gait.double_support[0] >= 0.0 && self.gait.double_support[1] < 0.8)];
+        for (name, ok) in positive {
+            if !ok {
+                bail!("gait.{name}: range outside what the walker accepts (step_duration > 0.1 s, stance_width > 0, step_height >= 0, double_support in [0, 0.8))");
+            }
         }
         for pair in &self.self_collide {
             for g in pair {

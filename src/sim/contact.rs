@@ -41,6 +41,24 @@ pub struct Contacts {
 }
 
 impl Contacts {
+    /// Measured centre of pressure (the ZMP on flat floor): floor contact points of
+    /// the last physics step weighted by their normal force; None off the floor.
+    pub fn floor_cop(&self) -> Option<Vector3<f64>> {
+        let (mut sum, mut weight) = (Vector3::zeros(), 0.0);
+        for c in self.points.iter().filter(|c| c.other == Other::Floor) {
+            let f = c.force.z.max(0.0);
+            sum += c.position * f;
+            weight += f;
+        }
+        (weight > 1e-6).then(|| sum / weight)
+    }
+
+    /// Support polygon: convex hull (counter-clockwise, x-y) of the floor contact points.
+    pub fn support_polygon(&self) -> Vec<[f64; 2]> {
+        let pts: Vec<[f64; 2]> = self.points.iter().filter(|c| c.other == Other::Floor).map(|c| [c.position.x, c.position.y]).collect();
+        convex_hull(pts)
+    }
+
     pub fn new(links: usize) -> Self {
         Self { on_floor: vec![false; links], ..Default::default() }
     }
@@ -78,3 +96,37 @@ pub fn describe_contact(robot: &Robot, scene: Option<&Scene>, (link, other): &(u
     format!("{} touches {what}", name(*link))
 }
 
+
+/// Andrew's monotone chain; counter-clockwise, no repeated first point.
+pub fn convex_hull(mut pts: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    pts.dedup();
+    if pts.len() < 3 {
+        return pts;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]);
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * pts.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let iter: Box<dyn Iterator<Item = &[f64; 2]>> = if pass == 0 { Box::new(pts.iter()) } else { Box::new(pts.iter().rev()) };
+        for &p in iter {
+            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    hull
+}
+
+#[cfg(test)]
+mod tests {
+    use super::convex_hull;
+
+    #[test]
+    fn hull_of_a_square_with_inner_points() {
+        let pts = vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5], [0.2, 0.7], [1.0, 0.5]];
+        assert_eq!(convex_hull(pts), vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]);
+    }
+}

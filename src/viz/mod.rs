@@ -1,6 +1,7 @@
 //! Everything sent to Rerun: the scene, the robot's links with their shapes,
 //! joint and base time series, contacts; plus the default blueprint.
 
+pub mod dataset;
 pub mod paths;
 pub mod session;
 
@@ -27,16 +28,18 @@ pub enum Sink {
     Connect(String),
 }
 
-/// The default layout: 3-D scene left, base velocity and joints right.
+/// The default layout: 3-D scene left; commanded vs achieved velocity, base
+/// velocity, height and joints right.
 pub fn blueprint() -> Blueprint {
     Blueprint::new(Horizontal::new([
         Spatial3DView::new("Warehouse").with_origin(paths::WORLD).into(),
         Vertical::new([
+            TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into(),
             TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
             TimeSeriesView::new("Base height").with_origin(paths::HEIGHT_PLOTS).into(),
             TimeSeriesView::new("Joint positions").with_origin(paths::JOINT_PLOTS).into(),
         ])
-        .with_row_shares([2.0, 1.0, 2.0])
+        .with_row_shares([2.0, 2.0, 1.0, 2.0])
         .into(),
     ])
     .with_column_shares([3.0, 2.0]))

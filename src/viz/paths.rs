@@ -48,6 +48,23 @@ pub fn dcm(robot: &str) -> String {
     format!("{WORLD}/robot/{robot}/dcm_cop")
 }
 
+/// Measured centre of pressure (ZMP on flat floor) from the floor contacts.
+pub fn zmp(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/zmp")
+}
+
+/// Convex hull of the floor contact points, on the floor.
+pub fn support_polygon(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/support_polygon")
+}
+
+pub const VELOCITY_PLOTS: &str = "plots/velocity";
+
+/// Commanded (`commanded`) or achieved over the last step (`achieved`) velocity, heading frame, `vx|vy`.
+pub fn velocity(kind: &str, axis: &str) -> String {
+    format!("{VELOCITY_PLOTS}/{kind}/{axis}")
+}
+
 pub fn joint_position(robot: &str, joint: &str) -> String {
     format!("{JOINT_PLOTS}/{robot}/{joint}")
 }
@@ -66,3 +83,8 @@ pub fn base_height() -> String {
 pub fn events() -> String {
     format!("{INFO}/events")
 }
+
+/// `dldl dataset info --plot`: each episode's mean base velocity.
+pub const DATASET_VELOCITY_3D: &str = "dataset/velocity";
+pub const DATASET_VELOCITY_XY: &str = "dataset/velocity_xy";
+pub const DATASET_VELOCITY_XZ: &str = "dataset/velocity_xz";

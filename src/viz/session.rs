@@ -5,14 +5,15 @@ use rerun::RecordingStream;
 
 use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
 use crate::control::stand::{run_standing, StandReport};
-use crate::control::walk::{run_walking, WalkReport, Walker};
+use crate::control::episode::{run_walking, Episode, WalkReport};
 use crate::control::{BalanceInfo, StandController};
 use crate::sim::contact::describe_contact;
 use crate::sim::{Contacts, Other, Sim, SimState};
 
 /// The standing loop with every control step logged to `sink`.
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
-    record_with(sim, sink, "standing", seconds, |sim, log| {
+    let header = Header::of(sim, (seconds * sim.params.control_hz).round() as u64);
+    record_with(header, sink, "standing", |log| {
         let ctrl = StandController::new(sim.robot.clone());
         let rep = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| log.step(step, state, contacts, Some(info)))?;
         log.fall(rep.fall.as_ref(), rep.seconds)?;
@@ -20,14 +21,34 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
     })
 }
 
-/// The walking controller's loop with every control step logged to `sink`, footholds included.
-pub fn record_walking(sim: &mut Sim, sink: &Sink, seconds: f64, walker: &mut Walker) -> Result<WalkReport> {
-    record_with(sim, sink, "walking", seconds, |sim, log| {
-        let rep = run_walking(sim, walker, seconds, |_, _, step, state, contacts, info| {
-            log.step(step, state, contacts, None)?;
+/// The walking controller's episode with every control step logged to `sink`:
+/// footholds, CoM, DCM and commanded CoP, measured ZMP, support polygon, and the
+/// commanded vs achieved velocity.
+pub fn record_walking(ep: &mut Episode, sink: &Sink) -> Result<WalkReport> {
+    let header = Header::of(&ep.sim, ep.max_steps);
+    record_with(header, sink, "walking", |log| {
+        let rep = run_walking(ep, |ep, step| {
+            let (state, contacts, info) = (&step.state, &step.contacts, &step.info);
+            log.step(ep.steps, state, contacts, None)?;
             let name = &log.robot.config.name;
             let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
             log.rec.log(paths::footsteps(name), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
+            let com = crate::control::statics::Measured::of(&log.robot, state).com;
+            log.rec.log(paths::com(name), &rerun::Points3D::new([[com.x as f32, com.y as f32, com.z as f32]]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
+            match contacts.floor_cop() {
+                Some(z) => log.rec.log(paths::zmp(name), &rerun::Points3D::new([[z.x as f32, z.y as f32, 0.006]]).with_radii([0.015f32]).with_colors([[255u8, 255, 255]]))?,
+                None => log.rec.log(paths::zmp(name), &rerun::Clear::flat())?,
+            }
+            let mut poly: Vec<[f32; 3]> = contacts.support_polygon().iter().map(|p| [p[0] as f32, p[1] as f32, 0.004]).collect();
+            if let Some(first) = poly.first().copied() {
+                poly.push(first);
+            }
+            log.rec.log(paths::support_polygon(name), &rerun::LineStrips3D::new([poly]).with_colors([[120u8, 255, 120]]))?;
+            let (cmd, got) = (ep.walker.commanded_velocity(), ep.walker.achieved_velocity());
+            for (k, axis) in ["vx", "vy"].iter().enumerate() {
+                log.rec.log(paths::velocity("commanded", axis), &rerun::Scalars::single(cmd[k]))?;
+                log.rec.log(paths::velocity("achieved", axis), &rerun::Scalars::single(got[k]))?;
+            }
             log.rec.log(
                 paths::dcm(name),
                 &rerun::Points3D::new([[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]])
@@ -81,38 +102,36 @@ impl StepLog<'_> {
     }
 }
 
+/// What a recording's header needs from the sim, taken before the loop borrows it.
+struct Header {
+    robot: std::sync::Arc<crate::robot::Robot>,
+    scene: Option<std::sync::Arc<crate::sim::Scene>>,
+    base: nalgebra::Vector3<f64>,
+    control_hz: f64,
+    steps: u64,
+}
+
+impl Header {
+    fn of(sim: &Sim, steps: u64) -> Self {
+        Self { robot: sim.robot.clone(), scene: sim.scene.clone(), base: sim.state().base.translation.vector, control_hz: sim.params.control_hz, steps }
+    }
+}
+
 /// Opens the recording, logs the scene and robot, runs `body`, then closes the
 /// recording (a file is renamed from `.partial` only when all went well).
-fn record_with<R>(
-    sim: &mut Sim,
-    sink: &Sink,
-    what: &str,
-    seconds: f64,
-    body: impl FnOnce(&mut Sim, &mut StepLog<'_>) -> Result<R>,
-) -> Result<R> {
-    let robot = sim.robot.clone();
+fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut StepLog<'_>) -> Result<R>) -> Result<R> {
+    let robot = h.robot.clone();
     let rec = open(sink, &format!("{} {what}", robot.config.name))?;
     let result = (|| {
-        match &sim.scene {
+        match &h.scene {
             Some(scene) => log_scene(&rec, scene)?,
-            None => {
-                let p = sim.state().base.translation.vector;
-                log_floor(&rec, [p.x, p.y], [2.0, 2.0])?;
-            }
+            None => log_floor(&rec, [h.base.x, h.base.y], [2.0, 2.0])?,
         }
         log_robot_shapes(&rec, &robot)?;
-        let bar = indicatif::ProgressBar::new((seconds * sim.params.control_hz).round() as u64);
+        let bar = indicatif::ProgressBar::new(h.steps);
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
-        let mut log = StepLog {
-            rec: &rec,
-            sink,
-            robot: robot.clone(),
-            scene: sim.scene.clone(),
-            seen: Vec::new(),
-            flush_every: sim.params.control_hz.round().max(1.0) as u64,
-            bar,
-        };
-        let out = body(sim, &mut log)?;
+        let mut log = StepLog { rec: &rec, sink, robot: robot.clone(), scene: h.scene.clone(), seen: Vec::new(), flush_every: h.control_hz.round().max(1.0) as u64, bar };
+        let out = body(&mut log)?;
         log.bar.finish_and_clear();
         flush(&rec, sink)?;
         Ok(out)

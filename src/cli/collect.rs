@@ -1,0 +1,88 @@
+//! `dldl collect`: a diverse offline dataset from the baseline controller.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+
+use super::PhysicsArgs;
+use crate::data::collect::{collect, CollectConfig};
+use crate::robot::Robot;
+
+#[derive(clap::Args, Debug)]
+pub struct CollectArgs {
+    /// Robot: g1 or h1_2.
+    #[arg(long, default_value = "g1")]
+    pub robot: String,
+    /// Task (zone): open, side or sneak.
+    #[arg(long, default_value = "open")]
+    pub task: String,
+    #[arg(long, default_value_t = 200)]
+    pub episodes: u32,
+    /// Output MCAP (default datasets/<robot>-<task>.mcap).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Episode i uses seed + i: the same seed gives the same file whatever --jobs.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Episode length (s).
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Std of the Gaussian noise on Phi's action (action units; 0.05 = 0.0125 rad).
+    #[arg(long, default_value_t = 0.05)]
+    pub action_noise: f64,
+    /// Chance of switching to a second style mid-episode.
+    #[arg(long, default_value_t = 0.5)]
+    pub switch_probability: f64,
+    /// Scene file.
+    #[arg(long, default_value_os_t = crate::sim::scene::default_scene_path())]
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
+}
+
+pub fn run(a: CollectArgs) -> Result<()> {
+    let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("datasets/{}-{}.mcap", a.robot, a.task)));
+    if out.extension().is_none_or(|e| e != "mcap") {
+        anyhow::bail!("--out {} should end in .mcap", out.display());
+    }
+    let cfg = CollectConfig {
+        task: a.task.clone(),
+        scene: a.scene.clone(),
+        episodes: a.episodes,
+        seconds: a.seconds,
+        seed: a.seed,
+        action_noise: a.action_noise,
+        switch_probability: a.switch_probability,
+        params: a.physics.params(),
+    };
+    cfg.validate()?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.jobs.unwrap_or(0)).build().context("cannot start the worker threads")?;
+    let bar = indicatif::ProgressBar::new(a.episodes as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed} (eta {eta})").expect("valid template"));
+    let t = Instant::now();
+    pool.install(|| collect(&robot, &cfg, &out, |done| bar.set_position(done as u64)))?;
+    bar.finish_and_clear();
+    let secs = t.elapsed().as_secs_f64();
+    let d = crate::data::read(&out, false)?;
+    let survived = d.episodes.iter().filter(|e| e.termination == "time_limit").count();
+    let bytes = std::fs::metadata(&out)?.len();
+    println!(
+        "wrote {}: {} episodes ({} survived the {} s), {} transitions in {:.1} s on {} threads: {:.0} transitions/s, {:.0} bytes/transition",
+        out.display(),
+        d.episodes.len(),
+        survived,
+        a.seconds,
+        d.len(),
+        secs,
+        pool.current_num_threads(),
+        d.len() as f64 / secs,
+        bytes as f64 / d.len().max(1) as f64
+    );
+    Ok(())
+}

@@ -1,0 +1,231 @@
+//! Dataset collection: episodes driven by the baseline controller Phi with a gait
+//! style drawn per episode (and optionally switched mid-episode), small Gaussian
+//! action noise and random initial perturbations, stepped through the one episode
+//! path (`control::episode`). Episode `i` uses seed `seed + i` alone, so a dataset
+//! is the same whatever the number of threads.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+
+use super::messages::{Episode as EpisodeMsg, Transition};
+use super::store::{DatasetWriter, Layout, Stats};
+use crate::control::episode::{Ending, Episode};
+use crate::control::navigate::Navigator;
+use crate::control::walk::GaitStyle;
+use crate::robot::Robot;
+use crate::sim::observation;
+use crate::sim::{Sim, SimParams};
+
+#[derive(Clone, Debug)]
+pub struct CollectConfig {
+    pub task: String,
+    pub scene: PathBuf,
+    pub episodes: u32,
+    /// Episode length (s).
+    pub seconds: f64,
+    pub seed: u64,
+    /// Standard deviation of the Gaussian noise added to Phi's action (action units:
+    /// 0.05 is 0.0125 rad on the joint target).
+    pub action_noise: f64,
+    /// Chance that an episode switches to a second style at a random time in its middle half.
+    pub switch_probability: f64,
+    pub params: SimParams,
+}
+
+impl CollectConfig {
+    pub fn new(task: &str, episodes: u32) -> Self {
+        Self {
+            task: task.into(),
+            scene: crate::sim::scene::default_scene_path(),
+            episodes,
+            seconds: 20.0,
+            seed: 0,
+            action_noise: 0.05,
+            switch_probability: 0.5,
+            params: SimParams::default(),
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.episodes == 0 {
+            bail!("--episodes must be at least 1");
+        }
+        crate::control::stand::check_duration(self.seconds)?;
+        if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
+            bail!("action noise {} must be finite and >= 0", self.action_noise);
+        }
+        if !(0.0..=1.0).contains(&self.switch_probability) {
+            bail!("style switch probability {} outside [0, 1]", self.switch_probability);
+        }
+        self.params.validate()
+    }
+}
+
+/// A style for `task` drawn from the robot's documented ranges, with the
+/// parameters the task needs pinned to the part of their range that does it: in
+/// `open` the robot walks forward, in `side` it steps sideways (see below), under
+/// the `sneak` shutter it crouches below the edge. What the task leaves free stays drawn from the full range: that
+/// is the diversity.
+pub fn task_style(robot: &Robot, task: &str, rng: &mut impl Rng) -> Result<GaitStyle> {
+    let g = &robot.config.gait;
+    let mut s = GaitStyle::sample(g, rng);
+    let mut within = |[lo, hi]: [f64; 2], from: f64, to: f64| lo + (hi - lo) * rng.random_range(from..to);
+    match task {
+        "open" => s.step_length = within(g.step_length, 0.5, 1.0),
+        "side" => {
+            // Between walls in front and behind: no forward lean or arm swing, low
+            // crouch and lift (both swing the thighs forward), no turning.
+            s.lateral_speed = within(g.lateral_speed, 0.75, 1.0);
+            // Forward/back is the navigator's, holding the corridor's middle: a drawn
+            // forward step walked the robot into the cargo against it.
+            s.step_length = 0.0;
+            s.turn_rate = 0.0;
+            s.body_height = within(g.body_height, 0.0, 0.05);
+            s.step_height = within(g.step_height, 0.0, 0.3);
+            s.torso_pitch = within(g.torso_pitch, 0.25, 0.5);
+            s.arm_swing = 0.0;
+        }
+        "sneak" => {
+            // Head below the shutter edge (0.86 H) with 3 % of H to spare.
+            let need = (1.0 - 0.86 + 0.03) * robot.config.nominal_height;
+            if g.body_height[1] < need {
+                bail!("robot {}: gait.body_height reaches {} m, the shutter needs {need:.3} m", robot.config.name, g.body_height[1]);
+            }
+            s.body_height = within([need, g.body_height[1]], 0.0, 1.0);
+            s.step_length = within(g.step_length, 0.5, 1.0);
+            s.turn_rate = 0.0;
+        }
+        other => bail!("no collection rule for task '{other}' (open, side, sneak)"),
+    }
+    s.validate()?;
+    Ok(s)
+}
+
+/// One episode and its transitions, from seed `seed` (the episode's own).
+pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> Result<(EpisodeMsg, Vec<Transition>)> {
+    let seed = cfg.seed.wrapping_add(index as u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut sim = Sim::at_task(robot.clone(), &cfg.scene, &cfg.task, true, cfg.params)?;
+    let scene = sim.scene.clone().context("collection needs a scene")?;
+    let task = scene.task(&cfg.task)?.clone();
+    let (_, _, yaw0) = task.start.rotation.euler_angles();
+    let yaw = yaw0 + rng.random_range(-0.02..0.02);
+    let p = task.start.translation.vector + Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), 0.0);
+    let q: Vec<f64> = robot.table.q_default.iter().map(|q| q + rng.random_range(-0.02..0.02)).collect();
+    sim.reset(&Isometry3::from_parts(Translation3::from(p), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)), &q)?;
+
+    let first = task_style(robot, &cfg.task, &mut rng)?;
+    let switch = rng.random_bool(cfg.switch_probability).then(|| -> Result<(f64, GaitStyle)> {
+        Ok((cfg.seconds * rng.random_range(0.25..0.75), task_style(robot, &cfg.task, &mut rng)?))
+    });
+    let switch = switch.transpose()?;
+    let noise = Normal::new(0.0, cfg.action_noise.max(1e-12)).expect("finite, positive std");
+    let poses = robot.model.forward_kinematics(&Isometry3::identity(), &robot.table.q_default);
+    let (lo, hi) = robot.model.collision_bounds(&poses);
+    let mut navigator = Navigator::new(&scene, &task, (hi.y - lo.y) / 2.0);
+    // Corridor and door frame: stay on the line; open floor: drift freely, but round the box.
+    navigator.hold_line = cfg.task != "open";
+
+    let mut ep = Episode::new(sim, first, task.direction, cfg.seconds)?;
+    ep.end_on_contact = true;
+    let mut style = first;
+    let mut due_at_step: Option<u64> = None;
+    let mut transitions = Vec::with_capacity(ep.max_steps as usize);
+    let ending = loop {
+        // The second style takes over when the first step after its time begins:
+        // changing step duration or stance width mid-step tipped the robot over.
+        if let Some((at, second)) = switch {
+            if ep.sim.time() >= at && due_at_step.is_none() {
+                due_at_step = Some(ep.walker.steps_begun() + 1);
+            }
+            if due_at_step.is_some_and(|n| ep.walker.steps_begun() >= n) {
+                style = second;
+            }
+        }
+        // The task line: steer back onto it (and around the open zone's box), in the
+        // robot's heading frame, on top of the drawn style.
+        let base = ep.sim.state().base;
+        let (_, _, heading) = base.rotation.euler_angles();
+        let c = navigator.correction(base.translation.vector.xy());
+        let v = UnitQuaternion::from_euler_angles(0.0, 0.0, -heading) * Vector3::new(c.x, c.y, 0.0);
+        ep.walker.style = GaitStyle { step_length: style.step_length + v.x * style.step_duration, lateral_speed: style.lateral_speed + v.y, ..style };
+
+        let step = ep.step(|_, mu| if cfg.action_noise > 0.0 { mu.iter().map(|a| a + noise.sample(&mut rng)).collect() } else { mu.to_vec() })?;
+        let s = &step.state;
+        let q = s.base.rotation.coords; // (x, y, z, w)
+        transitions.push(Transition {
+            episode: index,
+            step: (ep.steps - 1) as u32,
+            obs: step.obs.iter().map(|&v| v as f32).collect(),
+            action: step.action.iter().map(|&v| v as f32).collect(),
+            reward: step.reward as f32,
+            next_obs: step.next_obs.iter().map(|&v| v as f32).collect(),
+            done: step.ending.is_some(),
+            terminated: matches!(step.ending, Some(Ending::Fall(_) | Ending::Contact)),
+            base_pose: [s.base.translation.x, s.base.translation.y, s.base.translation.z, q.x, q.y, q.z, q.w].iter().map(|&v| v as f32).collect(),
+            base_velocity: s.base_linvel.iter().chain(s.base_angvel.iter()).map(|&v| v as f32).collect(),
+        });
+        if let Some(e) = step.ending {
+            let what: Vec<String> = step.contacts.non_foot.iter().map(|pair| crate::sim::contact::describe_contact(robot, Some(&scene), pair)).collect();
+            log::debug!("episode {index} ({:?}) ended at {:.2} s: {e:?} {}", ep.walker.style, ep.sim.time(), what.join("; "));
+            break e;
+        }
+    };
+    let mut style_names: Vec<String> = GaitStyle::names().iter().map(|s| s.to_string()).collect();
+    let mut style_values: Vec<f64> = first.to_array().to_vec();
+    if let Some((at, second)) = switch {
+        style_names.push("switch_at_s".into());
+        style_values.push(at);
+        style_names.extend(GaitStyle::names().iter().map(|n| format!("switch.{n}")));
+        style_values.extend(second.to_array());
+    }
+    let msg = EpisodeMsg {
+        episode: index,
+        robot: robot.config.name.clone(),
+        task: cfg.task.clone(),
+        seed,
+        steps: transitions.len() as u32,
+        termination: ending.label().into(),
+        style_names,
+        style_values,
+    };
+    Ok((msg, transitions))
+}
+
+/// The dataset's layout for `robot` on `task`.
+pub fn layout(robot: &Robot, task: &str, params: &SimParams) -> Layout {
+    Layout {
+        robot: robot.config.name.clone(),
+        task: task.into(),
+        control_hz: params.control_hz,
+        obs_names: observation::layout(robot),
+        action_names: robot.model.joints.iter().map(|j| j.name.clone()).collect(),
+    }
+}
+
+/// Collects `cfg.episodes` episodes into `out` (MCAP), in parallel on the current
+/// rayon pool, written in episode order; `progress(done)` after each batch.
+pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress: impl FnMut(u32)) -> Result<Stats> {
+    cfg.validate()?;
+    let mut writer = DatasetWriter::create(out, layout(robot, &cfg.task, &cfg.params))?;
+    // Batches bound the memory (a 20 s episode is ~0.5 MB in memory) and keep the order.
+    let batch = (4 * rayon::current_num_threads()).max(1) as u32;
+    let mut done = 0;
+    while done < cfg.episodes {
+        let end = (done + batch).min(cfg.episodes);
+        let episodes: Vec<_> = (done..end).into_par_iter().map(|i| collect_episode(robot, cfg, i)).collect::<Result<_>>()?;
+        for (msg, transitions) in &episodes {
+            writer.write_episode(msg, transitions)?;
+        }
+        done = end;
+        progress(done);
+    }
+    writer.finish()
+}

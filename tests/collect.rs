@@ -1,0 +1,103 @@
+//! Dataset collection with the baseline controller: what it writes, and that it
+//! does not depend on the number of threads.
+
+use std::sync::Arc;
+
+use dldl::data::collect::{collect, collect_episode, task_style, CollectConfig};
+use dldl::robot::Robot;
+
+fn g1() -> Arc<Robot> {
+    Arc::new(Robot::by_name("g1").unwrap().for_walking())
+}
+
+fn small(task: &str) -> CollectConfig {
+    let mut cfg = CollectConfig::new(task, 3);
+    cfg.seconds = 1.0;
+    cfg.seed = 11;
+    cfg.switch_probability = 1.0;
+    cfg
+}
+
+#[test]
+fn the_same_seed_gives_the_same_dataset_whatever_the_thread_count() {
+    let r = g1();
+    let cfg = small("open");
+    let dir = tempfile::tempdir().unwrap();
+    let mut files = Vec::new();
+    for threads in [1, 2] {
+        let out = dir.path().join(format!("t{threads}.mcap"));
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| collect(&r, &cfg, &out, |_| {})).unwrap();
+        files.push(dldl::data::read(&out, false).unwrap());
+    }
+    let (a, b) = (&files[0], &files[1]);
+    assert_eq!(a.episodes, b.episodes);
+    assert_eq!((&a.obs, &a.action, &a.reward, &a.next_obs, &a.done), (&b.obs, &b.action, &b.reward, &b.next_obs, &b.done));
+    assert_eq!(a.episodes.len(), 3);
+    // Another seed is another dataset.
+    let other = collect_episode(&r, &CollectConfig { seed: 12, ..cfg.clone() }, 0).unwrap();
+    assert_ne!(other.0.style_values, a.episodes[0].style_values);
+}
+
+#[test]
+fn collected_transitions_chain_and_carry_the_episode_description() {
+    let r = g1();
+    for task in ["open", "side", "sneak"] {
+        let cfg = small(task);
+        let (ep, tr) = collect_episode(&r, &cfg, 1).unwrap();
+        assert_eq!((ep.robot.as_str(), ep.task.as_str(), ep.seed), ("g1", task, 12));
+        assert_eq!(ep.steps as usize, tr.len());
+        assert_eq!(ep.termination, "time_limit", "{task}: 1 s of walking ends by the clock");
+        assert_eq!(tr.len(), 50);
+        // With a style switch: first style, the switch time, then the second style.
+        assert_eq!(ep.style_names.len(), 21);
+        assert_eq!(ep.style_names[10], "switch_at_s");
+        for (k, t) in tr.iter().enumerate() {
+            assert_eq!((t.episode, t.step as usize), (1, k));
+            assert_eq!(t.done, k + 1 == tr.len());
+            assert!(!t.terminated);
+            assert_eq!((t.base_pose.len(), t.base_velocity.len()), (7, 6));
+            if k + 1 < tr.len() {
+                assert_eq!(t.next_obs, tr[k + 1].obs, "{task} step {k}: s' is the next step's s");
+            }
+            // The previous action in s' is the executed action.
+            let n = r.model.joints.len();
+            let prev = &t.next_obs[9 + 2 * n..9 + 3 * n];
+            assert_eq!(prev, &t.action[..]);
+        }
+        // Executed actions stay inside the joint limits.
+        for t in &tr {
+            let targets = dldl::sim::observation::targets_of_action(&r, &t.action.iter().map(|&a| a as f64).collect::<Vec<_>>());
+            for (q, j) in targets.iter().zip(&r.model.joints) {
+                assert!(*q >= j.lower - 1e-5 && *q <= j.upper + 1e-5, "{}: {q}", j.name);
+            }
+        }
+    }
+}
+
+#[test]
+fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
+    use rand::SeedableRng;
+    let r = g1();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let need = (1.0 - 0.86 + 0.03) * r.config.nominal_height;
+    for _ in 0..50 {
+        let open = task_style(&r, "open", &mut rng).unwrap();
+        assert!(open.step_length > 0.0);
+        let side = task_style(&r, "side", &mut rng).unwrap();
+        assert!(side.lateral_speed > 0.08 && side.step_length == 0.0 && side.turn_rate == 0.0);
+        let sneak = task_style(&r, "sneak", &mut rng).unwrap();
+        assert!(sneak.body_height >= need && sneak.step_length > 0.0);
+    }
+    assert!(task_style(&r, "dance", &mut rng).is_err());
+    for bad in [
+        CollectConfig { episodes: 0, ..small("open") },
+        CollectConfig { action_noise: f64::NAN, ..small("open") },
+        CollectConfig { switch_probability: 2.0, ..small("open") },
+        CollectConfig { seconds: -1.0, ..small("open") },
+    ] {
+        assert!(bad.validate().is_err(), "{bad:?}");
+    }
+    let e = format!("{:#}", collect_episode(&r, &small("nowhere"), 0).unwrap_err());
+    assert!(e.contains("nowhere"), "{e}");
+}
