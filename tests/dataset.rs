@@ -171,3 +171,50 @@ fn dataset_info_reports_the_contents_and_refuses_a_truncated_file_without_salvag
     let out = std::process::Command::new(bin).args(["dataset", "info", "--salvage"]).arg(&path).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stdout).contains("SALVAGED"));
 }
+
+#[test]
+fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
+    use dldl::data::ros2::{import, Ros2Topics};
+    // tests/fixtures/make_ros2_bag.py wrote the bag with mcap-ros2-support (an encoder
+    // that is not ours): joints in reverse order at 200 Hz, q_i = 0.1 sin(t + i),
+    // commands q_i + 0.05 at 50 Hz, IMU rolled 0.1 rad, odometry 0.3 m/s forward.
+    let bag = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/g1_ros2_bag.mcap");
+    let robot = dldl::robot::Robot::by_name("g1").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("real.mcap");
+    let topics = Ros2Topics { command: Some("/joint_commands".into()), odometry: Some("/odom".into()), ..Ros2Topics::default() };
+    let rep = import(&bag, &robot, &topics, 50.0, "real", &out).unwrap();
+    assert_eq!(rep.transitions, 99);
+    let d = read(&out, false).unwrap();
+    let l = d.layout();
+    assert_eq!((l.robot.as_str(), l.task.as_str(), d.len()), ("g1", "real", 99));
+    let (od, ad) = (l.obs_names.len(), l.action_names.len());
+    let n = robot.model.joints.len();
+    for k in [0usize, 10, 98] {
+        let t = k as f64 * 0.02;
+        let s = &d.obs[k * od..(k + 1) * od];
+        // Projected gravity of a 0.1 rad roll, the IMU's yaw rate, odometry's forward speed.
+        let g = [0.0, -(0.1f64).sin(), -(0.1f64).cos()];
+        for a in 0..3 {
+            assert!((s[a] as f64 - g[a]).abs() < 1e-5, "gravity {a}: {}", s[a]);
+        }
+        assert!((s[5] - 0.2).abs() < 1e-6 && (s[6] - 0.3).abs() < 1e-6);
+        for j in 0..n {
+            let q = 0.1 * (t + j as f64).sin();
+            assert!((s[9 + j] as f64 - (q - robot.table.q_default[j])).abs() < 1e-5, "q_rel {j} at step {k}");
+            let a = (q + 0.05 - robot.table.q_default[j]) / 0.25;
+            assert!((d.action[k * ad + j] as f64 - a).abs() < 1e-4, "action {j} at step {k}");
+        }
+        assert_eq!(&s[od - 2..], &[0.0, 1.0]);
+    }
+    assert!(d.done[98] && !d.done[97]);
+    // A missing topic or a robot whose joints the log lacks is an error naming it.
+    let e = format!("{:#}", import(&bag, &robot, &Ros2Topics { imu: "/nope".into(), ..Ros2Topics::default() }, 50.0, "real", &out).unwrap_err());
+    assert!(e.contains("/nope"), "{e}");
+    let h1 = dldl::robot::Robot::by_name("h1_2").unwrap();
+    let e = format!("{:#}", import(&bag, &h1, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
+    assert!(e.contains("has no joint") && e.contains("h1_2"), "{e}");
+    // Without the command topic the action is the next measured position (and it says so).
+    let rep = import(&bag, &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
+    assert!(rep.warnings.iter().any(|w| w.contains("next sample")));
+}

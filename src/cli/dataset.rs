@@ -20,10 +20,48 @@ pub enum DatasetCommand {
         #[arg(long, value_name = "FILE.rrd")]
         plot: Option<PathBuf>,
     },
+    /// Convert a ROS 2 bag (MCAP, CDR) with sensor_msgs/JointState and sensor_msgs/Imu
+    /// into one dataset episode in our layout, resampled to the control rate.
+    ImportRos2 {
+        bag: PathBuf,
+        /// Robot the log is from (its joints are matched by name).
+        #[arg(long, default_value = "g1")]
+        robot: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// sensor_msgs/JointState topic with the measured positions, velocities, efforts.
+        #[arg(long, default_value = "/joint_states")]
+        joints: String,
+        /// sensor_msgs/Imu topic (its frame taken as the base frame).
+        #[arg(long, default_value = "/imu")]
+        imu: String,
+        /// JointState topic with the commanded positions (the action); without it the
+        /// action is the next sample's measured position.
+        #[arg(long)]
+        command: Option<String>,
+        /// nav_msgs/Odometry topic for the base linear velocity (twist in the base frame).
+        #[arg(long)]
+        odometry: Option<String>,
+        #[arg(long, default_value_t = 50.0)]
+        control_hz: f64,
+        /// Task label stored in the dataset.
+        #[arg(long, default_value = "real")]
+        task: String,
+    },
 }
 
 pub fn run(cmd: DatasetCommand) -> Result<()> {
     match cmd {
+        DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task } => {
+            let robot = crate::robot::Robot::by_name(&robot)?;
+            let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry };
+            let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out)?;
+            for w in &r.warnings {
+                println!("  note: {w}");
+            }
+            println!("wrote {}: 1 episode, {} transitions ({:.1} s at {control_hz} Hz) from {}", out.display(), r.transitions, r.seconds, bag.display());
+            Ok(())
+        }
         DatasetCommand::Info { file, salvage, plot } => info(&file, salvage, plot.as_deref()),
     }
 }
@@ -68,7 +106,8 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
     for e in &d.episodes {
         let t = by_task.entry(e.task.as_str()).or_default();
         t.0 += 1;
-        if e.termination == "time_limit" {
+        // Survived: ran to the time limit (or to the end of an imported log).
+        if e.termination == "time_limit" || e.termination == "log_end" {
             t.1 += 1;
         }
         t.2 += returns.get(&e.episode).copied().unwrap_or(0.0);

@@ -79,13 +79,7 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
             }
         }
         if let Some(n) = &navigator {
-            // The world-frame correction in the robot's heading frame: lateral when it
-            // walks along the line, forward/back when it side-steps along it.
-            let (_, _, yaw) = state.base.rotation.euler_angles();
-            let v = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw) * Vector3::new(n.correction(state.base.translation.vector.xy()).x, n.correction(state.base.translation.vector.xy()).y, 0.0);
-            let st = &mut ep.walker.style;
-            st.step_length = scenario.style.step_length + v.x * st.step_duration;
-            st.lateral_speed = scenario.style.lateral_speed + v.y;
+            ep.walker.style = n.steer(&scenario.style, &state.base);
         }
         let (_, _, y) = state.base.rotation.euler_angles();
         let d = (y - last_yaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;

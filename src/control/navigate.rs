@@ -3,7 +3,9 @@
 //! line once past it, and holds it on the line in between (in the side corridor the
 //! line is the corridor's middle, and "across" is the robot's forward axis).
 
-use nalgebra::Vector2;
+use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
+
+use super::walk::GaitStyle;
 
 use crate::sim::{Scene, Task};
 
@@ -87,6 +89,16 @@ impl Navigator {
     /// The same command as a world-frame velocity.
     pub fn correction(&self, p: Vector2<f64>) -> Vector2<f64> {
         Vector2::new(-self.direction.y, self.direction.x) * self.lateral_speed(p)
+    }
+
+    /// `style` with the correction at base pose `base` added in the robot's heading
+    /// frame: to the lateral speed when it walks along the line, to the step length
+    /// when it side-steps along it.
+    pub fn steer(&self, style: &GaitStyle, base: &Isometry3<f64>) -> GaitStyle {
+        let (_, _, yaw) = base.rotation.euler_angles();
+        let c = self.correction(base.translation.vector.xy());
+        let v = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw) * Vector3::new(c.x, c.y, 0.0);
+        GaitStyle { step_length: style.step_length + v.x * style.step_duration, lateral_speed: style.lateral_speed + v.y, ..*style }
     }
 }
 

@@ -93,7 +93,8 @@ pub fn task_style(robot: &Robot, task: &str, rng: &mut impl Rng) -> Result<GaitS
             s.arm_swing = 0.0;
         }
         "sneak" => {
-            // Head below the shutter edge (0.86 H) with 3 % of H to spare.
+            // Head below the shutter edge (0.86 H) with 3 % of H to spare (with 2 %
+            // the torso of 1 in 4 episodes touched it).
             let need = (1.0 - 0.86 + 0.03) * robot.config.nominal_height;
             if g.body_height[1] < need {
                 bail!("robot {}: gait.body_height reaches {} m, the shutter needs {need:.3} m", robot.config.name, g.body_height[1]);
@@ -149,13 +150,8 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
                 style = second;
             }
         }
-        // The task line: steer back onto it (and around the open zone's box), in the
-        // robot's heading frame, on top of the drawn style.
-        let base = ep.sim.state().base;
-        let (_, _, heading) = base.rotation.euler_angles();
-        let c = navigator.correction(base.translation.vector.xy());
-        let v = UnitQuaternion::from_euler_angles(0.0, 0.0, -heading) * Vector3::new(c.x, c.y, 0.0);
-        ep.walker.style = GaitStyle { step_length: style.step_length + v.x * style.step_duration, lateral_speed: style.lateral_speed + v.y, ..style };
+        // The task line: back onto it (and round the open zone's box), on top of the drawn style.
+        ep.walker.style = navigator.steer(&style, &ep.sim.state().base);
 
         let step = ep.step(|_, mu| if cfg.action_noise > 0.0 { mu.iter().map(|a| a + noise.sample(&mut rng)).collect() } else { mu.to_vec() })?;
         let s = &step.state;

@@ -2,6 +2,7 @@
 
 pub mod collect;
 pub mod messages;
+pub mod ros2;
 pub mod store;
 
 pub use messages::{Episode, Transition};

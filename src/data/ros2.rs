@@ -1,0 +1,319 @@
+//! Import of real-robot logs: a ROS 2 bag recorded as MCAP (CDR messages) with
+//! `sensor_msgs/JointState` and `sensor_msgs/Imu`, optionally a commanded-joint
+//! JointState topic and `nav_msgs/Odometry`, resampled to the control rate into
+//! one dataset episode in our layout (README, "Importing a ROS 2 bag").
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use super::messages::{Episode, Transition};
+use super::store::{DatasetWriter, Stats};
+use crate::control::episode::Reward;
+use crate::robot::Robot;
+use crate::sim::observation::action_of_targets;
+
+/// Little-endian CDR reader (the ROS 2 default encapsulation); alignment is
+/// relative to the end of the 4-byte encapsulation header.
+struct Cdr<'a> {
+    data: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Cdr<'a> {
+    fn new(data: &'a [u8]) -> Result<Self> {
+        if data.len() < 4 {
+            bail!("CDR message shorter than its header");
+        }
+        match (data[0], data[1]) {
+            (0x00, 0x01) => Ok(Self { data: &data[4..], pos: 0 }),
+            (0x00, 0x00) => bail!("big-endian CDR is not supported"),
+            other => bail!("unknown CDR encapsulation {other:?}"),
+        }
+    }
+
+    fn take(&mut self, n: usize, align: usize) -> Result<&'a [u8]> {
+        self.pos = self.pos.div_ceil(align) * align;
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.data.len()).context("CDR message ends early")?;
+        let s = &self.data[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+
+    fn u32(&mut self) -> Result<u32> {
+        Ok(u32::from_le_bytes(self.take(4, 4)?.try_into().expect("4 bytes")))
+    }
+
+    fn f64(&mut self) -> Result<f64> {
+        Ok(f64::from_le_bytes(self.take(8, 8)?.try_into().expect("8 bytes")))
+    }
+
+    fn string(&mut self) -> Result<String> {
+        let n = self.u32()? as usize;
+        let bytes = self.take(n, 1)?;
+        let bytes = bytes.strip_suffix(&[0]).unwrap_or(bytes);
+        Ok(String::from_utf8_lossy(bytes).into_owned())
+    }
+
+    fn f64s(&mut self, n: usize) -> Result<Vec<f64>> {
+        (0..n).map(|_| self.f64()).collect()
+    }
+
+    fn seq_f64(&mut self) -> Result<Vec<f64>> {
+        let n = self.u32()? as usize;
+        if n > self.data.len() {
+            bail!("CDR sequence of {n} doubles in a {}-byte message", self.data.len());
+        }
+        self.f64s(n)
+    }
+
+    /// std_msgs/Header: the stamp in seconds.
+    fn header(&mut self) -> Result<f64> {
+        let sec = self.u32()? as i32;
+        let nsec = self.u32()?;
+        self.string()?;
+        Ok(sec as f64 + nsec as f64 * 1e-9)
+    }
+}
+
+#[derive(Clone, Debug)]
+struct JointState {
+    name: Vec<String>,
+    position: Vec<f64>,
+    velocity: Vec<f64>,
+    effort: Vec<f64>,
+}
+
+fn joint_state(data: &[u8]) -> Result<JointState> {
+    let mut c = Cdr::new(data)?;
+    c.header()?;
+    let n = c.u32()? as usize;
+    if n > data.len() {
+        bail!("JointState with {n} names in a {}-byte message", data.len());
+    }
+    let name = (0..n).map(|_| c.string()).collect::<Result<_>>()?;
+    Ok(JointState { name, position: c.seq_f64()?, velocity: c.seq_f64()?, effort: c.seq_f64()? })
+}
+
+#[derive(Clone, Debug)]
+struct Imu {
+    orientation: UnitQuaternion<f64>,
+    angular_velocity: Vector3<f64>,
+}
+
+fn imu(data: &[u8]) -> Result<Imu> {
+    let mut c = Cdr::new(data)?;
+    c.header()?;
+    let q = c.f64s(4)?;
+    c.f64s(9)?;
+    let w = c.f64s(3)?;
+    let quat = Quaternion::new(q[3], q[0], q[1], q[2]);
+    if !(quat.norm() > 0.5 && quat.norm() < 1.5) {
+        bail!("IMU orientation {q:?} is not a unit quaternion");
+    }
+    Ok(Imu { orientation: UnitQuaternion::from_quaternion(quat), angular_velocity: Vector3::new(w[0], w[1], w[2]) })
+}
+
+/// nav_msgs/Odometry: the twist's linear part (child frame, i.e. the base).
+fn odometry(data: &[u8]) -> Result<Vector3<f64>> {
+    let mut c = Cdr::new(data)?;
+    c.header()?;
+    c.string()?;
+    c.f64s(7 + 36)?;
+    let v = c.f64s(3)?;
+    Ok(Vector3::new(v[0], v[1], v[2]))
+}
+
+#[derive(Clone, Debug)]
+pub struct Ros2Topics {
+    pub joints: String,
+    pub imu: String,
+    /// Commanded joint positions (JointState); without it the action is the next
+    /// sample's measured position (a proxy, said in a warning).
+    pub command: Option<String>,
+    /// Base velocity (nav_msgs/Odometry, twist in the base frame); without it the
+    /// observation's base linear velocity is zero (a warning says so).
+    pub odometry: Option<String>,
+}
+
+impl Default for Ros2Topics {
+    fn default() -> Self {
+        Self { joints: "/joint_states".into(), imu: "/imu".into(), command: None, odometry: None }
+    }
+}
+
+/// What an import did, for the command's report.
+#[derive(Clone, Debug)]
+pub struct ImportReport {
+    pub transitions: usize,
+    pub seconds: f64,
+    pub warnings: Vec<String>,
+    pub stats: Stats,
+}
+
+/// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
+pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, task: &str, out: &Path) -> Result<ImportReport> {
+    let bytes = std::fs::read(bag).with_context(|| format!("cannot read {}", bag.display()))?;
+    let mut series: BTreeMap<String, Vec<(f64, Vec<u8>)>> = BTreeMap::new();
+    let wanted: Vec<&String> = [Some(&topics.joints), Some(&topics.imu), topics.command.as_ref(), topics.odometry.as_ref()].into_iter().flatten().collect();
+    for m in mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", bag.display()))? {
+        let m = m.with_context(|| format!("{}: unreadable MCAP", bag.display()))?;
+        if !wanted.contains(&&m.channel.topic) {
+            continue;
+        }
+        if m.channel.message_encoding != "cdr" {
+            bail!("{}: topic {} is '{}', expected ROS 2 CDR", bag.display(), m.channel.topic, m.channel.message_encoding);
+        }
+        series.entry(m.channel.topic.clone()).or_default().push((m.log_time as f64 * 1e-9, m.data.to_vec()));
+    }
+    for t in &wanted {
+        if !series.contains_key(*t) {
+            bail!("{}: no messages on {t} (topics found: {:?})", bag.display(), series.keys().collect::<Vec<_>>());
+        }
+    }
+    for s in series.values_mut() {
+        s.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    let decode_js = |topic: &str| -> Result<Vec<(f64, JointState)>> {
+        series[topic].iter().map(|(t, d)| Ok((*t, joint_state(d).with_context(|| format!("{}: bad JointState on {topic} at {t:.3} s", bag.display()))?))).collect()
+    };
+    let joints = decode_js(&topics.joints)?;
+    let imus: Vec<(f64, Imu)> = series[&topics.imu].iter().map(|(t, d)| Ok((*t, imu(d).with_context(|| format!("{}: bad Imu at {t:.3} s", bag.display()))?))).collect::<Result<_>>()?;
+    let commands = topics.command.as_deref().map(decode_js).transpose()?;
+    let odom: Option<Vec<(f64, Vector3<f64>)>> = topics
+        .odometry
+        .as_deref()
+        .map(|topic| series[topic].iter().map(|(t, d)| Ok((*t, odometry(d).with_context(|| format!("{}: bad Odometry at {t:.3} s", bag.display()))?))).collect::<Result<_>>())
+        .transpose()?;
+
+    // Each robot joint's index in a JointState, by name.
+    let index = |js: &JointState, what: &str| -> Result<Vec<usize>> {
+        robot
+            .model
+            .joints
+            .iter()
+            .map(|j| js.name.iter().position(|n| *n == j.name).with_context(|| format!("{}: {what} has no joint '{}' of robot {}", bag.display(), j.name, robot.config.name)))
+            .collect()
+    };
+    let mut warnings = Vec::new();
+    if commands.is_none() {
+        warnings.push("no command topic: the action is the next sample's measured joint position".to_string());
+    }
+    if odom.is_none() {
+        warnings.push("no odometry topic: base linear velocity is 0 in the observation and the reward has no progress term".to_string());
+    }
+    warnings.push("no gait clock in a real log: clock_sin/cos are 0/1".to_string());
+
+    // Resample on the control grid where every topic has begun (zero-order hold).
+    let dt = 1.0 / control_hz;
+    let mut start = joints[0].0.max(imus[0].0);
+    if let Some(c) = &commands {
+        start = start.max(c[0].0);
+    }
+    if let Some(o) = &odom {
+        start = start.max(o[0].0);
+    }
+    let end = joints.last().expect("non-empty").0.min(imus.last().expect("non-empty").0);
+    let ticks = ((end - start) / dt).floor() as usize + 1;
+    if end < start || ticks < 3 {
+        bail!("{}: the topics overlap for less than 3 control steps", bag.display());
+    }
+    fn at<T>(s: &[(f64, T)], t: f64) -> &T {
+        let k = s.partition_point(|(ts, _)| *ts <= t + 1e-9);
+        &s[k.saturating_sub(1)].1
+    }
+    let reward = Reward::for_robot(robot);
+    let n = robot.model.joints.len();
+    let mut obs_rows = Vec::with_capacity(ticks);
+    let mut actions = Vec::with_capacity(ticks);
+    let mut rewards = Vec::with_capacity(ticks);
+    let mut first_heading = None;
+    let (mut poses, mut velocities) = (Vec::with_capacity(ticks), Vec::with_capacity(ticks));
+    let mut prev_action = vec![0.0; n];
+    for k in 0..ticks {
+        let t = start + k as f64 * dt;
+        let js = at(&joints, t);
+        let idx = index(js, &topics.joints)?;
+        let (q, qd): (Vec<f64>, Vec<f64>) = idx.iter().map(|&i| (js.position.get(i).copied().unwrap_or(f64::NAN), js.velocity.get(i).copied().unwrap_or(0.0))).unzip();
+        if q.iter().any(|v| !v.is_finite()) {
+            bail!("{}: {} at {t:.3} s lacks a position for some joint", bag.display(), topics.joints);
+        }
+        let im = at(&imus, t);
+        let inv = im.orientation.inverse();
+        let gravity = inv * Vector3::new(0.0, 0.0, -1.0);
+        let linvel = odom.as_ref().map(|o| *at(o, t)).unwrap_or_else(Vector3::zeros);
+        let targets: Vec<f64> = match &commands {
+            Some(c) => {
+                let cmd = at(c, t);
+                index(cmd, topics.command.as_deref().unwrap_or(""))?.iter().map(|&i| cmd.position.get(i).copied().unwrap_or(f64::NAN)).collect()
+            }
+            None => {
+                let next = at(&joints, t + dt);
+                index(next, &topics.joints)?.iter().map(|&i| next.position[i]).collect()
+            }
+        };
+        if targets.iter().any(|v| !v.is_finite()) {
+            bail!("{}: commanded positions at {t:.3} s are missing or not finite", bag.display());
+        }
+        let action = action_of_targets(robot, &targets);
+        // Observation as sim::observation::observe, from the measured signals.
+        let mut s = Vec::with_capacity(11 + 3 * n);
+        s.extend(gravity.iter().chain(im.angular_velocity.iter()).chain(linvel.iter()));
+        s.extend(q.iter().zip(&robot.table.q_default).map(|(q, d)| q - d));
+        s.extend(&qd);
+        s.extend(&prev_action);
+        s.extend([0.0, 1.0]);
+        // Reward: progress along the heading at the start, power from effort x velocity.
+        let (_, _, yaw) = im.orientation.euler_angles();
+        let heading = *first_heading.get_or_insert(yaw);
+        let world_v = im.orientation * linvel;
+        let v_dir = world_v.x * heading.cos() + world_v.y * heading.sin();
+        let power: f64 = idx.iter().zip(&qd).map(|(&i, v)| (js.effort.get(i).copied().unwrap_or(0.0) * v).abs()).sum();
+        rewards.push(reward.of(if odom.is_some() { v_dir } else { 0.0 }, power, false));
+        // Base pose: orientation from the IMU, position unknown (0); velocity in the world frame.
+        let o = im.orientation.coords;
+        poses.push([0.0, 0.0, 0.0, o.x, o.y, o.z, o.w]);
+        let w = im.orientation * im.angular_velocity;
+        velocities.push([world_v.x, world_v.y, world_v.z, w.x, w.y, w.z]);
+        obs_rows.push(s);
+        prev_action = action.clone();
+        actions.push(action);
+    }
+    let lay = crate::data::collect::layout(robot, task, &crate::sim::SimParams { control_hz, ..Default::default() });
+    debug_assert_eq!(lay.obs_names.len(), obs_rows[0].len());
+    let mut writer = DatasetWriter::create(out, lay)?;
+    let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
+    let steps = ticks - 1; // the last sample has no next observation
+    let transitions: Vec<Transition> = (0..steps)
+        .map(|k| Transition {
+            episode: 0,
+            step: k as u32,
+            obs: f(&obs_rows[k]),
+            action: f(&actions[k]),
+            reward: rewards[k] as f32,
+            next_obs: f(&obs_rows[k + 1]),
+            done: k + 1 == steps,
+            terminated: false,
+            base_pose: f(&poses[k + 1]),
+            base_velocity: f(&velocities[k + 1]),
+        })
+        .collect();
+    let episode = Episode {
+        episode: 0,
+        robot: robot.config.name.clone(),
+        task: task.into(),
+        seed: 0,
+        steps: steps as u32,
+        termination: "log_end".into(),
+        style_names: vec![],
+        style_values: vec![],
+    };
+    writer.write_episode(&episode, &transitions)?;
+    let stats = writer.finish()?;
+    for w in &warnings {
+        log::warn!("{}: {w}", bag.display());
+    }
+    Ok(ImportReport { transitions: steps, seconds: steps as f64 * dt, warnings, stats })
+}
