@@ -175,3 +175,16 @@ fn the_style_sweep_is_deterministic_per_seed() {
         assert_eq!((x.style, x.fell_at, x.velocity), (y.style, y.fell_at, y.velocity));
     }
 }
+
+#[test]
+fn the_g1_recovers_from_a_15_ns_push_and_turns_360_degrees_in_place() {
+    use dldl::control::check::{run_scenario, scenarios};
+    let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let all = scenarios(&r);
+    let push = all.iter().find(|s| s.name.starts_with("push 15 ")).unwrap();
+    let out = run_scenario(&r, push, 2, SimParams::default()).unwrap();
+    assert!(out.iter().all(|o| !o.fell && o.contact_steps == 0), "{out:?}");
+    let turn = all.iter().find(|s| s.name.starts_with("turn 360")).unwrap();
+    let out = run_scenario(&r, turn, 1, SimParams::default()).unwrap();
+    assert!(!out[0].fell && out[0].turned >= 2.0 * std::f64::consts::PI, "{out:?}");
+}

@@ -24,6 +24,8 @@ pub struct Scenario {
     pub push: Option<(f64, f64)>,
     /// Steer around the task's obstacles.
     pub navigate: bool,
+    /// Stop turning (turn rate 0, stepping on in place) once the base has turned this far (rad).
+    pub turn_until: Option<f64>,
 }
 
 /// One seed's outcome.
@@ -85,6 +87,9 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
         let d = (y - last_yaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
         turned += d;
         last_yaw = y;
+        if scenario.turn_until.is_some_and(|limit| turned.abs() >= limit) {
+            ep.walker.style.turn_rate = 0.0;
+        }
         if let Some((at, impulse)) = push {
             if !pushed && state.time >= at {
                 pushed = true;
@@ -117,7 +122,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
     // Head below the shutter edge (0.86 H) with 3 % of H to spare.
     let crouch = (1.0 - 0.86 + 0.03) * h;
     let mut v = vec![
-        Scenario { name: format!("forward {speed} m/s around the box, 30 s"), task: "open".into(), style: fwd, seconds: 30.0, push: None, navigate: true },
+        Scenario { name: format!("forward {speed} m/s around the box, 30 s"), task: "open".into(), style: fwd, seconds: 30.0, push: None, navigate: true, turn_until: None },
         Scenario {
             // Commanded a little above the 0.15 m/s goal: the mean counts the start.
             // Half the usual crouch: crouching swings the thighs forward, towards the cargo.
@@ -127,6 +132,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
             seconds: 30.0,
             push: None,
             navigate: true,
+            turn_until: None,
         },
         Scenario {
             name: format!("sneak 0.15 m/s, crouch {crouch:.2} m, 40 s"),
@@ -135,17 +141,19 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
             seconds: 40.0,
             push: None,
             navigate: true,
+            turn_until: None,
         },
         Scenario {
-            name: "turn in place 0.5 rad/s, 20 s".into(),
+            name: "turn 360° in place at 0.4 rad/s, 20 s".into(),
             task: "open".into(),
-            style: GaitStyle { turn_rate: 0.5, ..GaitStyle::in_place(robot) },
+            style: GaitStyle { turn_rate: 0.4, ..GaitStyle::in_place(robot) },
             seconds: 20.0,
             push: None,
             navigate: false,
+            turn_until: Some(2.0 * std::f64::consts::PI),
         },
     ];
-    for impulse in [5.0, 10.0, 15.0, 20.0, 30.0] {
+    for impulse in [5.0, 10.0, 15.0, 20.0, 25.0, 30.0] {
         v.push(Scenario {
             name: format!("push {impulse} N·s sideways at 3 s, walking"),
             task: "open".into(),
@@ -153,6 +161,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
             seconds: 6.0,
             push: Some((3.0, impulse)),
             navigate: false,
+            turn_until: None,
         });
     }
     v

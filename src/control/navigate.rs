@@ -50,7 +50,7 @@ impl Navigator {
                 (s, d)
             })
             .collect();
-        Self { origin, direction, boxes, clearance: robot_half_width + 0.1, lookahead: 4.0, gain: 0.5, max_lateral: 0.12, hold_line: true }
+        Self { origin, direction, boxes, clearance: robot_half_width + 0.15, lookahead: 4.0, gain: 0.5, max_lateral: 0.12, hold_line: true }
     }
 
     /// Where across the line the robot should be at progress `s` (m, + left).

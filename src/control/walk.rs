@@ -1,11 +1,11 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
 //! STATUS (issue 3): `dldl check-controller` measures the acceptance scenarios (README
-//! has the table). Short of the issue: G1 pushes above 10 N·s, and a few seeds of
-//! H1-2 turning and steering. Capture-point stepping (`k_step` > 0) is off: on every
-//! error it made the in-place gait drift forward 0.05-0.15 m/s; beyond a 4 cm dead
-//! band, sideways only, it saved some 15 N·s pushes but made forward walking fall
-//! within 6 s (8 seeds).
+//! has the table). Short of the issue: a seed or two of H1-2 turning in place.
+//! Capture-point stepping acts only beyond a dead band and only sideways: stepping on
+//! every error made the in-place gait drift forward 0.05-0.15 m/s, and a swing foot
+//! sent across the stance foot made the legs collide (G1 pushes of 15 N·s fell in
+//! 20 of 20 seeds until footholds were kept on their own side).
 //!
 //! Feedback on top of the plan, each found missing by a scenario: landed feet
 //! re-anchor the plan (position and yaw) and the heading is steered back to the
@@ -17,7 +17,7 @@
 //! three footholds (Englsberger's backward recursion, ending at rest), the CoM
 //! reference from integrating the LIPM towards it. Feedback: the CoP moves with the
 //! DCM error (ankle torque, as in standing) and the swing foot lands where the
-//! error says it must (capture-point stepping; off by default, see STATUS). Pelvis and feet poses go through
+//! error says it must (capture-point stepping beyond a dead band, see STATUS). Pelvis and feet poses go through
 //! the leg IK; the quasi-static torques of the desired posture are folded into the
 //! PD targets. DCM rather than ZMP preview: the plan is closed-form per step, so a
 //! foothold moved by feedback re-plans at no cost.
@@ -191,7 +191,7 @@ pub struct WalkParams {
     /// Tilt (degrees) past which the controller gives up.
     pub emergency_tilt_deg: f64,
     /// Share of the predicted end-of-step DCM error beyond `step_deadband` (m) the
-    /// foothold absorbs.
+    /// foothold absorbs, sideways.
     pub k_step: f64,
     pub step_deadband: f64,
     /// Share of the measured trunk roll / pitch error the stance leg's IK corrects.
@@ -219,7 +219,7 @@ pub struct WalkParams {
 
 impl Default for WalkParams {
     fn default() -> Self {
-        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 0.0, step_deadband: 0.04, k_roll: 1.0, k_pitch: 1.0, k_yaw_att: 1.0, max_crouch_rate: 0.1, k_anchor_yaw: 1.0, k_com_offset: 0.1, k_speed: 0.3, max_trim: 0.06, k_yaw: 0.5, max_yaw_fix: 0.1, ramp_seconds: 1.0 }
+        Self { k_dcm: 3.0, max_step_adjust: 0.15, freeze_after: 0.7, emergency_tilt_deg: 25.0, k_step: 1.0, step_deadband: 0.08, k_roll: 1.0, k_pitch: 1.0, k_yaw_att: 1.0, max_crouch_rate: 0.1, k_anchor_yaw: 1.0, k_com_offset: 0.1, k_speed: 0.3, max_trim: 0.06, k_yaw: 0.5, max_yaw_fix: 0.1, ramp_seconds: 1.0 }
     }
 }
 
@@ -462,6 +462,16 @@ impl Walker {
                 adjust *= p.max_step_adjust / adjust.norm();
             }
             self.feet[swing].translation.vector += Vector3::new(adjust.x, adjust.y, 0.0);
+            // Never across the stance foot: the legs would collide.
+            if let Some(st) = stance {
+                let side_sign = if swing == 0 { 1.0 } else { -1.0 };
+                let rel = yaw_inv * (self.feet[swing].translation.vector - self.feet[st].translation.vector);
+                let min_gap = 0.6 * s.stance_width;
+                if side_sign * rel.y < min_gap {
+                    let fix = UnitQuaternion::from_euler_angles(0.0, 0.0, self.heading) * Vector3::new(0.0, side_sign * min_gap - rel.y, 0.0);
+                    self.feet[swing].translation.vector += fix;
+                }
+            }
         }
         let cop = p0 + (1.0 + p.k_dcm / omega) * err;
 
