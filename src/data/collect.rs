@@ -100,7 +100,10 @@ pub fn task_style(robot: &Robot, task: &str, rng: &mut impl Rng) -> Result<GaitS
                 bail!("robot {}: gait.body_height reaches {} m, the shutter needs {need:.3} m", robot.config.name, g.body_height[1]);
             }
             s.body_height = within([need, g.body_height[1]], 0.0, 1.0);
-            s.step_length = within(g.step_length, 0.5, 1.0);
+            // Crouched, the fastest steps and highest lifts bob the head into the
+            // shutter (7 of 40 episodes with the full upper half of each range).
+            s.step_length = within(g.step_length, 0.5, 0.85);
+            s.step_height = within(g.step_height, 0.0, 0.6);
             s.turn_rate = 0.0;
         }
         other => bail!("no collection rule for task '{other}' (open, side, sneak)"),

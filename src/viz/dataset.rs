@@ -35,8 +35,8 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
     let blueprint = Blueprint::new(Horizontal::new([
         Spatial3DView::new("Episode mean velocity (vx, vy, vz), m/s").with_origin(paths::DATASET_VELOCITY_3D).into(),
         Vertical::new([
-            Spatial2DView::new("vx (right) vs vy (down)").with_origin(paths::DATASET_VELOCITY_XY).into(),
-            Spatial2DView::new("vx (right) vs vz (down)").with_origin(paths::DATASET_VELOCITY_XZ).into(),
+            Spatial2DView::new("vx (right) vs vy (up)").with_origin(paths::DATASET_VELOCITY_XY).into(),
+            Spatial2DView::new("vx (right) vs vz (up)").with_origin(paths::DATASET_VELOCITY_XZ).into(),
         ])
         .into(),
     ]));
