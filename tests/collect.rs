@@ -100,4 +100,9 @@ fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
     }
     let e = format!("{:#}", collect_episode(&r, &small("nowhere"), 0).unwrap_err());
     assert!(e.contains("nowhere"), "{e}");
+    // An unknown task fails before any file is made.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x.mcap");
+    assert!(collect(&r, &small("nowhere"), &out, |_| {}).is_err());
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }

@@ -213,6 +213,9 @@ pub fn layout(robot: &Robot, task: &str, params: &SimParams) -> Layout {
 /// rayon pool, written in episode order; `progress(done)` after each batch.
 pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress: impl FnMut(u32)) -> Result<Stats> {
     cfg.validate()?;
+    // A task the scene lacks or the robot's ranges can't do fails before the file is created.
+    crate::sim::Scene::load(&cfg.scene, robot.config.nominal_height, Some(&cfg.task))?;
+    task_style(robot, &cfg.task, &mut ChaCha8Rng::seed_from_u64(cfg.seed))?;
     let mut writer = DatasetWriter::create(out, layout(robot, &cfg.task, &cfg.params))?;
     // Batches bound the memory (a 20 s episode is ~0.5 MB in memory) and keep the order.
     let batch = (4 * rayon::current_num_threads()).max(1) as u32;
