@@ -208,6 +208,13 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
         assert_eq!(&s[od - 2..], &[0.0, 1.0]);
     }
     assert!(d.done[98] && !d.done[97]);
+    // Reward of the state each step led to: alive 1 + capped progress 1 (0.3 m/s > the
+    // cap) - 0.001 x power, with efforts 1 N·m and qd_i = 0.1 cos(t + i).
+    for k in [0usize, 50] {
+        let t = (k + 1) as f64 * 0.02;
+        let power: f64 = (0..n).map(|j| (0.1 * (t + j as f64).cos()).abs()).sum();
+        assert!((d.reward[k] as f64 - (2.0 - 1e-3 * power)).abs() < 1e-5, "reward {k}: {}", d.reward[k]);
+    }
     // A missing topic or a robot whose joints the log lacks is an error naming it.
     let e = format!("{:#}", import(&bag, &robot, &Ros2Topics { imu: "/nope".into(), ..Ros2Topics::default() }, 50.0, "real", &out).unwrap_err());
     assert!(e.contains("/nope"), "{e}");
@@ -217,4 +224,10 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
     // Without the command topic the action is the next measured position (and it says so).
     let rep = import(&bag, &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("next sample")));
+    let d = read(&out, false).unwrap();
+    for j in [0usize, 7] {
+        let q_next = 0.1 * (11.0 * 0.02 + j as f64).sin();
+        assert!((d.action[10 * ad + j] as f64 - (q_next - robot.table.q_default[j]) / 0.25).abs() < 1e-4);
+    }
+    assert!(import(&bag, &robot, &Ros2Topics::default(), 0.0, "real", &out).is_err());
 }

@@ -148,7 +148,7 @@ fn an_episode_step_executes_phi_observes_the_gait_clock_and_scores_the_task_rewa
         }
         last_phase = phase;
     }
-    assert!(last_phase > 0.0);
+    assert!(last_phase > 0.0, "the gait clock advanced");
     assert!(ep.step(|_, mu| mu.to_vec()).is_err(), "stepping past the end is an error");
     // The reward formula on hand-computed values: cap 0.1 H/s, energy 1e-3 per W.
     let rw = Reward::for_robot(&r);
@@ -164,11 +164,11 @@ fn an_episode_step_executes_phi_observes_the_gait_clock_and_scores_the_task_rewa
 }
 
 #[test]
-fn the_style_sweep_is_deterministic_per_seed() {
+fn the_style_sweep_is_the_same_whatever_the_thread_count() {
     use dldl::control::check::run_sweep;
     let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
-    let a = run_sweep(&r, 2, 1.0, 5, SimParams::default()).unwrap();
-    let b = run_sweep(&r, 2, 1.0, 5, SimParams::default()).unwrap();
+    let on = |threads| rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| run_sweep(&r, 2, 1.0, 5, SimParams::default()).unwrap());
+    let (a, b) = (on(1), on(2));
     assert_eq!(a.len(), 2);
     assert_ne!(a[0].style, a[1].style);
     for (x, y) in a.iter().zip(&b) {

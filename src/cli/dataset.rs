@@ -149,7 +149,7 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
             })
             .collect();
         crate::viz::dataset::write_velocity_plot(out, &format!("{} velocity spread", file.display()), &points)?;
-        println!("  wrote the velocity spread to {} (green: ran to the time limit, red: fell, orange: contact)", out.display());
+        println!("  wrote the velocity spread to {} (green: ran to the time limit or the log's end, red: fell, orange: contact)", out.display());
     }
     Ok(())
 }

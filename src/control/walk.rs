@@ -1,7 +1,7 @@
 //! The baseline walking controller Phi (Sec. III-D): a DCM walker.
 //!
 //! STATUS (issue 3): `dldl check-controller` measures the acceptance scenarios (README
-//! has the table). Short of the issue: a seed or two of H1-2 turning in place.
+//! has the table); spinning on past a full turn, one H1-2 seed of 20 falls.
 //! Capture-point stepping acts only beyond a dead band and only sideways: stepping on
 //! every error made the in-place gait drift forward 0.05-0.15 m/s, and a swing foot
 //! sent across the stance foot made the legs collide (G1 pushes of 15 N·s fell in

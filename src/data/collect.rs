@@ -80,8 +80,8 @@ pub fn task_style(robot: &Robot, task: &str, rng: &mut impl Rng) -> Result<GaitS
     match task {
         "open" => s.step_length = within(g.step_length, 0.5, 1.0),
         "side" => {
-            // Between walls in front and behind: no forward lean or arm swing, low
-            // crouch and lift (both swing the thighs forward), no turning.
+            // Between walls in front and behind: a slight forward lean, no arm swing,
+            // low crouch and lift (both swing the thighs forward), no turning.
             s.lateral_speed = within(g.lateral_speed, 0.75, 1.0);
             // Forward/back is the navigator's, holding the corridor's middle: a drawn
             // forward step walked the robot into the cargo against it.

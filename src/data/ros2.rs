@@ -156,7 +156,13 @@ pub struct ImportReport {
 /// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
 pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, task: &str, out: &Path) -> Result<ImportReport> {
     let bytes = std::fs::read(bag).with_context(|| format!("cannot read {}", bag.display()))?;
-    let mut series: BTreeMap<String, Vec<(f64, Vec<u8>)>> = BTreeMap::new();
+    if !(control_hz.is_finite() && control_hz > 0.0 && control_hz <= 10_000.0) {
+        bail!("control rate {control_hz} Hz must be in (0, 10000]");
+    }
+    // Log times stay integer nanoseconds until made relative to the first message:
+    // absolute epoch seconds in f64 are only good to ~0.2 us, which moved samples
+    // stamped on a control tick to the tick before.
+    let mut raw: BTreeMap<String, Vec<(u64, Vec<u8>)>> = BTreeMap::new();
     let wanted: Vec<&String> = [Some(&topics.joints), Some(&topics.imu), topics.command.as_ref(), topics.odometry.as_ref()].into_iter().flatten().collect();
     for m in mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", bag.display()))? {
         let m = m.with_context(|| format!("{}: unreadable MCAP", bag.display()))?;
@@ -166,8 +172,11 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         if m.channel.message_encoding != "cdr" {
             bail!("{}: topic {} is '{}', expected ROS 2 CDR", bag.display(), m.channel.topic, m.channel.message_encoding);
         }
-        series.entry(m.channel.topic.clone()).or_default().push((m.log_time as f64 * 1e-9, m.data.to_vec()));
+        raw.entry(m.channel.topic.clone()).or_default().push((m.log_time, m.data.to_vec()));
     }
+    let t_first = raw.values().flat_map(|v| v.iter().map(|(t, _)| *t)).min().unwrap_or(0);
+    let mut series: BTreeMap<String, Vec<(f64, Vec<u8>)>> =
+        raw.into_iter().map(|(k, v)| (k, v.into_iter().map(|(t, d)| ((t - t_first) as f64 * 1e-9, d)).collect())).collect();
     for t in &wanted {
         if !series.contains_key(*t) {
             bail!("{}: no messages on {t} (topics found: {:?})", bag.display(), series.keys().collect::<Vec<_>>());
@@ -180,12 +189,12 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         series[topic].iter().map(|(t, d)| Ok((*t, joint_state(d).with_context(|| format!("{}: bad JointState on {topic} at {t:.3} s", bag.display()))?))).collect()
     };
     let joints = decode_js(&topics.joints)?;
-    let imus: Vec<(f64, Imu)> = series[&topics.imu].iter().map(|(t, d)| Ok((*t, imu(d).with_context(|| format!("{}: bad Imu at {t:.3} s", bag.display()))?))).collect::<Result<_>>()?;
+    let imus: Vec<(f64, Imu)> = series[&topics.imu].iter().map(|(t, d)| Ok((*t, imu(d).with_context(|| format!("{}: bad Imu on {} at {t:.3} s", bag.display(), topics.imu))?))).collect::<Result<_>>()?;
     let commands = topics.command.as_deref().map(decode_js).transpose()?;
     let odom: Option<Vec<(f64, Vector3<f64>)>> = topics
         .odometry
         .as_deref()
-        .map(|topic| series[topic].iter().map(|(t, d)| Ok((*t, odometry(d).with_context(|| format!("{}: bad Odometry at {t:.3} s", bag.display()))?))).collect::<Result<_>>())
+        .map(|topic| series[topic].iter().map(|(t, d)| Ok((*t, odometry(d).with_context(|| format!("{}: bad Odometry on {topic} at {t:.3} s", bag.display()))?))).collect::<Result<_>>())
         .transpose()?;
 
     // Each robot joint's index in a JointState, by name.
@@ -220,8 +229,11 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     if end < start || ticks < 3 {
         bail!("{}: the topics overlap for less than 3 control steps", bag.display());
     }
-    fn at<T>(s: &[(f64, T)], t: f64) -> &T {
-        let k = s.partition_point(|(ts, _)| *ts <= t + 1e-9);
+    // The latest sample at tick t; one stamped on the tick belongs to it, within a
+    // thousandth of a period.
+    let tol = dt * 1e-3;
+    fn at<T>(s: &[(f64, T)], t: f64, tol: f64) -> &T {
+        let k = s.partition_point(|(ts, _)| *ts <= t + tol);
         &s[k.saturating_sub(1)].1
     }
     let reward = Reward::for_robot(robot);
@@ -234,24 +246,24 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let mut prev_action = vec![0.0; n];
     for k in 0..ticks {
         let t = start + k as f64 * dt;
-        let js = at(&joints, t);
+        let js = at(&joints, t, tol);
         let idx = index(js, &topics.joints)?;
         let (q, qd): (Vec<f64>, Vec<f64>) = idx.iter().map(|&i| (js.position.get(i).copied().unwrap_or(f64::NAN), js.velocity.get(i).copied().unwrap_or(0.0))).unzip();
         if q.iter().any(|v| !v.is_finite()) {
             bail!("{}: {} at {t:.3} s lacks a position for some joint", bag.display(), topics.joints);
         }
-        let im = at(&imus, t);
+        let im = at(&imus, t, tol);
         let inv = im.orientation.inverse();
         let gravity = inv * Vector3::new(0.0, 0.0, -1.0);
-        let linvel = odom.as_ref().map(|o| *at(o, t)).unwrap_or_else(Vector3::zeros);
+        let linvel = odom.as_ref().map(|o| *at(o, t, tol)).unwrap_or_else(Vector3::zeros);
         let targets: Vec<f64> = match &commands {
             Some(c) => {
-                let cmd = at(c, t);
+                let cmd = at(c, t, tol);
                 index(cmd, topics.command.as_deref().unwrap_or(""))?.iter().map(|&i| cmd.position.get(i).copied().unwrap_or(f64::NAN)).collect()
             }
             None => {
-                let next = at(&joints, t + dt);
-                index(next, &topics.joints)?.iter().map(|&i| next.position[i]).collect()
+                let next = at(&joints, t + dt, tol);
+                index(next, &topics.joints)?.iter().map(|&i| next.position.get(i).copied().unwrap_or(f64::NAN)).collect()
             }
         };
         if targets.iter().any(|v| !v.is_finite()) {
@@ -292,7 +304,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
             step: k as u32,
             obs: f(&obs_rows[k]),
             action: f(&actions[k]),
-            reward: rewards[k] as f32,
+            // As in simulation: the reward scores the state the step led to.
+            reward: rewards[k + 1] as f32,
             next_obs: f(&obs_rows[k + 1]),
             done: k + 1 == steps,
             terminated: false,
