@@ -46,28 +46,33 @@ pub struct Outcome {
     pub first_contact: Option<(f64, String)>,
 }
 
+/// Resets `sim` to `start` with the small random perturbations every scenario seed and
+/// collected episode starts from: yaw ±0.02 rad, position ±1 cm, joints ±0.02 rad.
+/// Returns the perturbed yaw.
+pub fn perturbed_start(sim: &mut Sim, start: &Isometry3<f64>, rng: &mut impl Rng) -> Result<f64> {
+    let (_, _, yaw0) = start.rotation.euler_angles();
+    let yaw = yaw0 + rng.random_range(-0.02..0.02);
+    let t = start.translation.vector + Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), 0.0);
+    let q: Vec<f64> = sim.robot.table.q_default.iter().map(|q| q + rng.random_range(-0.02..0.02)).collect();
+    sim.reset(&Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)), &q)?;
+    Ok(yaw)
+}
+
 /// Runs `scenario` for `robot` from its task start with seed-dependent perturbations
-/// (joints ±0.02 rad, position ±1 cm, yaw ±0.02 rad).
+/// ([`perturbed_start`]).
 pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimParams) -> Result<Outcome> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut sim = Sim::at_task(robot.clone(), &crate::sim::scene::default_scene_path(), &scenario.task, true, params)?;
     let start = sim.scene.as_ref().expect("at_task loads a scene").task(&scenario.task)?.start;
     let (_, _, yaw0) = start.rotation.euler_angles();
-    let yaw = yaw0 + rng.random_range(-0.02..0.02);
-    let t = start.translation.vector + Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), 0.0);
-    let q: Vec<f64> = robot.table.q_default.iter().map(|q| q + rng.random_range(-0.02..0.02)).collect();
-    sim.reset(&Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)), &q)?;
+    let yaw = perturbed_start(&mut sim, &start, &mut rng)?;
     let (mut last_yaw, mut turned) = (yaw, 0.0);
     let push = scenario.push;
     let mut pushed = false;
     let heading = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw0);
-    let navigator = scenario.navigate.then(|| {
-        let scene = sim.scene.clone().expect("at_task loads a scene");
-        let poses = robot.model.forward_kinematics(&Isometry3::identity(), &robot.table.q_default);
-        let (lo, hi) = robot.model.collision_bounds(&poses);
-        crate::control::navigate::Navigator::new(&scene, scene.task(&scenario.task).expect("task exists"), (hi.y - lo.y) / 2.0)
-    });
-    let task = sim.scene.as_ref().expect("at_task loads a scene").task(&scenario.task)?.clone();
+    let scene = sim.scene.clone().expect("at_task loads a scene");
+    let task = scene.task(&scenario.task)?.clone();
+    let navigator = scenario.navigate.then(|| crate::control::navigate::Navigator::for_robot(&scene, &task, robot));
     let task_dir = task.direction;
     let from = sim.state().base.translation.vector.xy();
     let mut ep = Episode::new(sim, scenario.style, task_dir, scenario.seconds)?;

@@ -53,6 +53,13 @@ impl Navigator {
         Self { origin, direction, boxes, clearance: robot_half_width + 0.15, lookahead: 4.0, gain: 0.5, max_lateral: 0.12, hold_line: true }
     }
 
+    /// For `robot`, whose half width (default pose, collision shapes) sets the clearance.
+    pub fn for_robot(scene: &Scene, task: &Task, robot: &crate::robot::Robot) -> Self {
+        let poses = robot.model.forward_kinematics(&Isometry3::identity(), &robot.table.q_default);
+        let (lo, hi) = robot.model.collision_bounds(&poses);
+        Self::new(scene, task, (hi.y - lo.y) / 2.0)
+    }
+
     /// Where across the line the robot should be at progress `s` (m, + left).
     pub fn target_offset(&self, s: f64, d: f64) -> f64 {
         self.avoid(s, d).unwrap_or(0.0)

@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -119,11 +118,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     let mut sim = Sim::at_task(robot.clone(), &cfg.scene, &cfg.task, true, cfg.params)?;
     let scene = sim.scene.clone().context("collection needs a scene")?;
     let task = scene.task(&cfg.task)?.clone();
-    let (_, _, yaw0) = task.start.rotation.euler_angles();
-    let yaw = yaw0 + rng.random_range(-0.02..0.02);
-    let p = task.start.translation.vector + Vector3::new(rng.random_range(-0.01..0.01), rng.random_range(-0.01..0.01), 0.0);
-    let q: Vec<f64> = robot.table.q_default.iter().map(|q| q + rng.random_range(-0.02..0.02)).collect();
-    sim.reset(&Isometry3::from_parts(Translation3::from(p), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)), &q)?;
+    crate::control::check::perturbed_start(&mut sim, &task.start, &mut rng)?;
 
     let first = task_style(robot, &cfg.task, &mut rng)?;
     let switch = rng.random_bool(cfg.switch_probability).then(|| -> Result<(f64, GaitStyle)> {
@@ -131,9 +126,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     });
     let switch = switch.transpose()?;
     let noise = Normal::new(0.0, cfg.action_noise.max(1e-12)).expect("finite, positive std");
-    let poses = robot.model.forward_kinematics(&Isometry3::identity(), &robot.table.q_default);
-    let (lo, hi) = robot.model.collision_bounds(&poses);
-    let mut navigator = Navigator::new(&scene, &task, (hi.y - lo.y) / 2.0);
+    let mut navigator = Navigator::for_robot(&scene, &task, robot);
     // Corridor and door frame: stay on the line; open floor: drift freely, but round the box.
     navigator.hold_line = cfg.task != "open";
 

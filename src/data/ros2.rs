@@ -13,7 +13,7 @@ use super::messages::{Episode, Transition};
 use super::store::{DatasetWriter, Stats};
 use crate::control::episode::Reward;
 use crate::robot::Robot;
-use crate::sim::observation::action_of_targets;
+use crate::sim::observation::{action_of_targets, assemble};
 
 /// Little-endian CDR reader (the ROS 2 default encapsulation); alignment is
 /// relative to the end of the 4-byte encapsulation header.
@@ -270,13 +270,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
             bail!("{}: commanded positions at {t:.3} s are missing or not finite", bag.display());
         }
         let action = action_of_targets(robot, &targets);
-        // Observation as sim::observation::observe, from the measured signals.
-        let mut s = Vec::with_capacity(11 + 3 * n);
-        s.extend(gravity.iter().chain(im.angular_velocity.iter()).chain(linvel.iter()));
-        s.extend(q.iter().zip(&robot.table.q_default).map(|(q, d)| q - d));
-        s.extend(&qd);
-        s.extend(&prev_action);
-        s.extend([0.0, 1.0]);
+        // The observation from the measured signals; no gait clock in a real log (phase 0).
+        let s = assemble(robot, &gravity, &im.angular_velocity, &linvel, &q, &qd, &prev_action, 0.0);
         // Reward: progress along the heading at the start, power from effort x velocity.
         let (_, _, yaw) = im.orientation.euler_angles();
         let heading = *first_heading.get_or_insert(yaw);

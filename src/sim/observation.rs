@@ -40,13 +40,17 @@ pub fn targets_of_action(robot: &Robot, action: &[f64]) -> Vec<f64> {
 /// q - q_default, qd, previous action, sin/cos of the gait phase (rad)].
 pub fn observe(robot: &Robot, state: &SimState, prev_action: &[f64], gait_phase: f64) -> Vec<f64> {
     let inv = state.base.rotation.inverse();
-    let gravity = inv * Vector3::new(0.0, 0.0, -1.0);
-    let angvel = inv * state.base_angvel;
-    let linvel = inv * state.base_linvel;
-    let mut s = Vec::with_capacity(11 + 3 * state.q.len());
+    assemble(robot, &(inv * Vector3::new(0.0, 0.0, -1.0)), &(inv * state.base_angvel), &(inv * state.base_linvel), &state.q, &state.qd, prev_action, gait_phase)
+}
+
+/// The observation from its parts, already in the base frame: the one place its
+/// order is written (simulation and imported real-robot logs both use it).
+#[allow(clippy::too_many_arguments)]
+pub fn assemble(robot: &Robot, gravity: &Vector3<f64>, angvel: &Vector3<f64>, linvel: &Vector3<f64>, q: &[f64], qd: &[f64], prev_action: &[f64], gait_phase: f64) -> Vec<f64> {
+    let mut s = Vec::with_capacity(11 + 3 * q.len());
     s.extend(gravity.iter().chain(angvel.iter()).chain(linvel.iter()));
-    s.extend(state.q.iter().zip(&robot.table.q_default).map(|(q, d)| q - d));
-    s.extend(&state.qd);
+    s.extend(q.iter().zip(&robot.table.q_default).map(|(q, d)| q - d));
+    s.extend(qd);
     s.extend(prev_action);
     s.push(gait_phase.sin());
     s.push(gait_phase.cos());
