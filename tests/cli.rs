@@ -15,6 +15,9 @@ fn every_command_has_help() {
         vec!["bench", "sim", "--help"],
         vec!["robot", "info", "--help"],
         vec!["robot", "convert", "--help"],
+        vec!["train", "--help"],
+        vec!["encode", "--help"],
+        vec!["bench", "train", "--help"],
     ] {
         let out = dldl(&args);
         assert!(out.status.success(), "{args:?}");
@@ -38,6 +41,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         vec!["record", "--task", "roof", "--seconds", "0.1"],
         vec!["record", "--seconds", "0.1", "--dt", "0.003"],
         vec!["record", "--seconds", "0.1", "--out", "x.txt"],
+        vec!["train", "--dataset", "no-such.mcap", "--out", "no-such-dir/x"],
+        vec!["encode", "--checkpoint", bad.as_str(), "--dataset", "no-such.mcap"],
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr);

@@ -18,6 +18,29 @@ pub enum BenchCommand {
     Dataset(DatasetBenchArgs),
     /// Walking controller: compute time per control step and real-time factor of sim + controller.
     Controller(ControllerBenchArgs),
+    /// One Algorithm 1 iteration at Table II sizes on random data (compare with
+    /// ../shared/bench/torch_dldl_step.py at the same dimensions and threads).
+    Train(TrainBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct TrainBenchArgs {
+    /// Robot whose observation/action sizes to use (G1: 80 and 23).
+    #[arg(long, default_value = "g1")]
+    pub robot: String,
+    /// Timed iterations (after the warm-up).
+    #[arg(long, default_value_t = 40)]
+    pub iters: usize,
+    #[arg(long, default_value_t = 6)]
+    pub warmup: usize,
+    /// CPU threads for the tensor kernels.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Override a config field (e.g. --set batch_size=128).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub set: Vec<String>,
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
 #[derive(clap::Args, Debug)]
@@ -58,6 +81,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Sim(a) => sim(a),
         BenchCommand::Dataset(a) => dataset(a),
+        BenchCommand::Train(a) => train(a),
         BenchCommand::Controller(a) => controller(a),
     }
 }
@@ -196,6 +220,64 @@ fn controller(a: ControllerBenchArgs) -> Result<()> {
             sim.time() / total,
             if fell { "FELL" } else { "walking" }
         );
+    }
+    Ok(())
+}
+
+/// Times Algorithm 1 iterations like `torch_dldl_step.py`: the median over pairs of
+/// iterations (one with the policy/inference update, one without), halved.
+fn train(a: TrainBenchArgs) -> Result<()> {
+    use crate::learn::data::{Normalizer, TrainingData};
+    use crate::learn::trainer::{Dims, Dldl};
+    use rand::{Rng, SeedableRng};
+    super::train::set_threads(Some(a.threads))?;
+    let robot = Robot::by_name(&a.robot)?;
+    let obs_names = crate::sim::observation::layout(&robot);
+    let action_names: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+    let (s, act) = (obs_names.len(), action_names.len());
+    let mut config = crate::learn::TrainConfig::load(None, &a.set)?;
+    config.init_steps = 0;
+    let n = 4096;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut draw = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+    let data = TrainingData {
+        layout: crate::data::store::Layout { robot: a.robot.clone(), task: "bench".into(), control_hz: 50.0, obs_names, action_names },
+        state_dim: s,
+        action_dim: act,
+        len: n,
+        norm: Normalizer { mean: vec![0.0; s], std: vec![1.0; s] },
+        state: draw(n * s),
+        action: draw(n * act),
+        reward: draw(n),
+        next_state: draw(n * s),
+        not_done: vec![1.0; n],
+        episode: vec![0; n],
+    };
+    let dims = Dims { state: s, action: act, latent: config.latent_dim };
+    let mut dldl = Dldl::new(config.clone(), dims, &crate::learn::device(&a.device)?);
+    for _ in 0..a.warmup {
+        dldl.train_step(&data, false)?;
+    }
+    dldl.profile = Some(Default::default());
+    let mut times = vec![];
+    for _ in 0..a.iters {
+        let t = Instant::now();
+        dldl.train_step(&data, false)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let mut pairs: Vec<f64> = times.chunks_exact(2).map(|p| (p[0] + p[1]) / 2.0).collect();
+    pairs.sort_by(f64::total_cmp);
+    let q = |f: f64| pairs[((pairs.len() - 1) as f64 * f).round() as usize];
+    println!(
+        "dldl_train_step median_ms={:.2} p10_ms={:.2} p90_ms={:.2} iters={} threads={} s={s} a={act} z={} batch={} hidden={} device={}",
+        q(0.5), q(0.1), q(0.9), a.iters, a.threads, config.latent_dim, config.batch_size, config.critic_hidden, a.device
+    );
+    if let Some(p) = &dldl.profile {
+        let total: f64 = p.iter().map(|(_, v)| v).sum();
+        println!("where the time goes (ms per iteration, averaged over {} iterations):", a.iters);
+        for (name, v) in p {
+            println!("  {name:<28} {:7.2}  ({:4.1} %)", v / a.iters as f64 * 1e3, 100.0 * v / total);
+        }
     }
     Ok(())
 }

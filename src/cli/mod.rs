@@ -6,6 +6,7 @@ mod collect;
 mod dataset;
 mod record;
 mod robot;
+mod train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -35,6 +36,10 @@ pub enum Command {
     Robot(robot::RobotCommand),
     /// Collect a diverse offline dataset (MCAP) with the baseline controller.
     Collect(collect::CollectArgs),
+    /// Train DLDL (Algorithm 1) on an offline dataset: checkpoint, metrics CSV, Rerun curves.
+    Train(train::TrainArgs),
+    /// Encode each dataset episode to its posterior mean latent (the latent library).
+    Encode(train::EncodeArgs),
     /// Inspect offline datasets (MCAP).
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
@@ -76,6 +81,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Robot(r)) => robot::run(r),
         Some(Command::Collect(a)) => collect::run(a),
         Some(Command::Dataset(d)) => dataset::run(d),
+        Some(Command::Train(a)) => train::train(a),
+        Some(Command::Encode(a)) => train::encode_cmd(a),
         None => record::default_recording(),
     }
 }

@@ -4,6 +4,7 @@
 pub mod dataset;
 pub mod paths;
 pub mod session;
+pub mod training;
 
 use std::path::Path;
 

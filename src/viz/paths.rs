@@ -88,3 +88,18 @@ pub fn events() -> String {
 pub const DATASET_VELOCITY_3D: &str = "dataset/velocity";
 pub const DATASET_VELOCITY_XY: &str = "dataset/velocity_xy";
 pub const DATASET_VELOCITY_XZ: &str = "dataset/velocity_xz";
+
+/// Training iterations (init phase and Algorithm 1 together).
+pub const TRAIN_STEP: &str = "train_step";
+pub const TRAIN: &str = "train";
+
+/// One training curve, grouped so each view holds values of one scale.
+pub fn train_metric(column: &str) -> String {
+    let group = match column {
+        "loss_critic" | "advantage_mean" | "advantage_max" | "q_mean" => "critic",
+        c if c.starts_with("loss_") => "loss",
+        c if c.starts_with("w_") => "weights",
+        _ => "posterior",
+    };
+    format!("{TRAIN}/{group}/{column}")
+}

@@ -1,0 +1,198 @@
+//! `dldl train` (Algorithm 1 on an offline dataset) and `dldl encode` (the latent library).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, ensure, Context, Result};
+
+use crate::learn::checkpoint::{self, Checkpoint};
+use crate::learn::data::TrainingData;
+use crate::learn::encode::encode;
+use crate::learn::metrics::{MetricsCsv, Window};
+use crate::learn::trainer::{Dims, Dldl};
+use crate::learn::{device, TrainConfig};
+use crate::viz::training::TrainingLog;
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Offline dataset (MCAP from `dldl collect` or `dldl dataset import-ros2`).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Output name: writes NAME.safetensors (checkpoint), NAME.metrics.csv and NAME.train.rrd.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Main-loop iterations (the config's `steps`); with --resume, the new total.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// A TOML file of config fields (any subset of assets/configs/dldl.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one config field, e.g. --set batch_size=128 (repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    pub set: Vec<String>,
+    /// Continue from NAME.safetensors, bit for bit as if never interrupted.
+    #[arg(long)]
+    pub resume: bool,
+    /// Training device: cpu (default build); cuda or libtorch with those cargo features.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// CPU threads for the tensor kernels (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EncodeArgs {
+    /// Checkpoint from `dldl train` (NAME.safetensors).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Dataset whose episodes to encode.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Output JSON (default: next to the checkpoint, NAME.latents.json).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `checkpoints/NAME` or `checkpoints/NAME.safetensors` -> `checkpoints/NAME`.
+fn base_name(out: &Path) -> PathBuf {
+    if out.extension().is_some_and(|e| e == "safetensors") {
+        out.with_extension("")
+    } else {
+        out.to_path_buf()
+    }
+}
+
+fn with_ext(base: &Path, ext: &str) -> PathBuf {
+    crate::fsutil::with_suffix(base, ext)
+}
+
+pub fn set_threads(threads: Option<usize>) -> Result<()> {
+    crate::learn::keep_freed_memory();
+    if let Some(n) = threads {
+        ensure!(n >= 1, "--threads must be at least 1");
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("cannot set the thread count")?;
+    }
+    Ok(())
+}
+
+pub fn train(a: TrainArgs) -> Result<()> {
+    set_threads(a.threads)?;
+    let base = base_name(&a.out);
+    let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
+    if let Some(dir) = base.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let dev = device(&a.device)?;
+    let dataset = crate::data::read(&a.dataset, false)?;
+
+    let (mut dldl, data, mut csv, kept) = if a.resume {
+        ensure!(a.config.is_none() && a.set.is_empty(), "--resume continues with the checkpoint's own config; --config and --set would change the run");
+        ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
+        let ck = Checkpoint::read(&ckpt_path)?;
+        ck.check_layout(dataset.layout(), &ckpt_path)?;
+        let data = TrainingData::from_dataset(&dataset, Some(ck.norm.clone())).with_context(|| format!("dataset {}", a.dataset.display()))?;
+        let step = ck.step;
+        let mut dldl = ck.into_trainer(&dev).with_context(|| format!("checkpoint {}", ckpt_path.display()))?;
+        if let Some(s) = a.steps {
+            dldl.config.steps = s;
+        }
+        let (csv, kept) = MetricsCsv::resume(&csv_path, step)?;
+        (dldl, data, csv, kept)
+    } else {
+        if ckpt_path.exists() {
+            bail!("{} exists: pass --resume to continue it, or choose another --out", ckpt_path.display());
+        }
+        let mut config = TrainConfig::load(a.config.as_deref(), &a.set)?;
+        if let Some(s) = a.steps {
+            config.steps = s;
+        }
+        let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
+        let dims = Dims { state: data.state_dim, action: data.action_dim, latent: config.latent_dim };
+        let dldl = Dldl::new(config, dims, &dev);
+        (dldl, data, MetricsCsv::create(&csv_path)?, vec![])
+    };
+
+    let total = dldl.total_steps();
+    let log = TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display()))?;
+    for r in &kept {
+        let cols: Vec<(&str, f64)> = r.values.iter().skip(2).map(|(k, v)| (k.as_str(), *v)).collect();
+        log.log(r.step, &cols)?;
+    }
+    let c = dldl.config.clone();
+    println!(
+        "training on {} ({} transitions, {} episodes; s {} a {} z {}), steps {}..{} (T_init {}), device {}",
+        a.dataset.display(),
+        data.len,
+        dataset.episodes.len(),
+        dldl.dims.state,
+        dldl.dims.action,
+        dldl.dims.latent,
+        dldl.step,
+        total,
+        c.init_steps,
+        a.device
+    );
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta}  {msg}").expect("valid template"));
+    bar.set_position(dldl.step as u64);
+    let start = Instant::now();
+    let mut last = None;
+    let mut window = Window::default();
+    while dldl.step < total {
+        let t = dldl.step;
+        let full = (t + 1) % c.log_every == 0 || t + 1 == total;
+        let m = dldl.train_step(&data, full).with_context(|| format!("training stopped; the last checkpoint {} is kept", ckpt_path.display()))?;
+        window.add(&m);
+        if full {
+            // One row per window: the means over its steps.
+            let row = window.take(&m);
+            csv.append(&row, start.elapsed().as_secs_f64())?;
+            log.log(row.step, &row.columns())?;
+            bar.set_message(if row.init {
+                format!("init {:.4}", row.loss_init)
+            } else {
+                format!("Q {:.4} pi {:.3} q {:.3} l {:.4} I {:.3} MI {:.2}", row.loss_critic, row.loss_policy, row.loss_posterior, row.loss_likelihood, row.loss_mi, row.mi_estimate)
+            });
+            last = Some(row);
+        }
+        if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
+            checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    log.finish()?;
+    if !ckpt_path.exists() {
+        checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+    }
+    let secs = start.elapsed().as_secs_f64();
+    println!("wrote {} (step {total}), {}, {} in {secs:.1} s", ckpt_path.display(), csv_path.display(), rrd_path.display());
+    if let Some(m) = last {
+        // Means over the last logging window.
+        let show = |v: f64| if v.is_finite() { format!("{v:.4}") } else { "-".into() };
+        println!(
+            "last {} steps to step {}: critic {} policy {} posterior {} likelihood {} L_I {} init {} MI {} nats",
+            c.log_every.min(m.step + 1),
+            m.step,
+            show(m.loss_critic),
+            show(m.loss_policy),
+            show(m.loss_posterior),
+            show(m.loss_likelihood),
+            show(m.loss_mi),
+            show(m.loss_init),
+            show(m.mi_estimate)
+        );
+    }
+    Ok(())
+}
+
+pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
+    let ck = Checkpoint::read(&a.checkpoint)?;
+    let dataset = crate::data::read(&a.dataset, false)?;
+    let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), &device("cpu")?)?;
+    let out = a.out.unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
+    lib.save(&out)?;
+    println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
+    Ok(())
+}

@@ -1,0 +1,214 @@
+//! Checkpoints: one safetensors file holding every network, target, Adam moment and
+//! the state normaliser, with the config, the observation/action layout and the
+//! step count in its metadata. Written to a temporary file and renamed.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use anyhow::{bail, ensure, Context, Result};
+use burn::tensor::Device;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use super::adam::{Adam, Moments};
+use super::config::TrainConfig;
+use super::data::Normalizer;
+use super::nets::{Gaussian, Mlp};
+use super::params::{export, load, HostTensor};
+use super::trainer::{Dims, Dldl, Networks, Optimizers, Targets};
+use crate::data::store::Layout;
+use crate::fsutil::with_suffix;
+
+pub const FORMAT: &str = "dldl-checkpoint-1";
+
+/// A checkpoint read back: everything needed to resume, encode or act.
+#[derive(Clone, Debug)]
+pub struct Checkpoint {
+    pub config: TrainConfig,
+    pub dims: Dims,
+    pub layout: Layout,
+    pub norm: Normalizer,
+    pub step: usize,
+    pub adam_steps: BTreeMap<String, u64>,
+    pub tensors: BTreeMap<String, HostTensor>,
+}
+
+/// The named Adam states and the module each belongs to.
+fn adam_states(o: &Optimizers) -> [(&'static str, &Adam); 6] {
+    [
+        ("policy", &o.policy),
+        ("q1", &o.q1),
+        ("q2", &o.q2),
+        ("posterior", &o.posterior),
+        ("likelihood", &o.likelihood),
+        ("policy_mi", &o.policy_mi),
+    ]
+}
+
+fn adam_module(name: &str) -> &'static str {
+    match name {
+        "policy" | "policy_mi" => "policy",
+        "q1" => "q1",
+        "q2" => "q2",
+        "posterior" => "posterior",
+        _ => "likelihood",
+    }
+}
+
+/// Writes the full training state of `dldl` to `path` (atomically).
+pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Result<()> {
+    let mut tensors: Vec<(String, HostTensor)> = vec![];
+    let nets = export(&dldl.nets);
+    for (name, t) in &nets {
+        tensors.push((format!("nets.{name}"), t.clone()));
+    }
+    for (name, t) in export(&dldl.targets) {
+        tensors.push((format!("targets.{name}"), t));
+    }
+    let mut adam_steps = BTreeMap::new();
+    for (name, adam) in adam_states(&dldl.optim) {
+        adam_steps.insert(name.to_string(), adam.steps);
+        let prefix = format!("{}.", adam_module(name));
+        let params: Vec<&(String, HostTensor)> = nets.iter().filter(|(n, _)| n.starts_with(&prefix)).collect();
+        for (i, mo) in adam.moments.iter().enumerate() {
+            let (pname, p) = params.get(i).context("Adam state has more entries than its network")?;
+            let local = &pname[prefix.len()..];
+            for (kind, v) in [("m", &mo.m), ("v", &mo.v)] {
+                tensors.push((format!("adam.{name}.{kind}.{local}"), HostTensor { shape: p.shape.clone(), values: v.clone() }));
+            }
+        }
+    }
+    let d = norm.mean.len();
+    tensors.push(("norm.mean".into(), HostTensor { shape: vec![d], values: norm.mean.clone() }));
+    tensors.push(("norm.std".into(), HostTensor { shape: vec![d], values: norm.std.clone() }));
+
+    let mut meta = HashMap::new();
+    meta.insert("format".to_string(), FORMAT.to_string());
+    meta.insert("config".to_string(), dldl.config.to_toml());
+    meta.insert("layout".to_string(), serde_json::to_string(layout)?);
+    meta.insert("dims".to_string(), format!("{} {} {}", dldl.dims.state, dldl.dims.action, dldl.dims.latent));
+    meta.insert("step".to_string(), dldl.step.to_string());
+    meta.insert("adam_steps".to_string(), serde_json::to_string(&adam_steps)?);
+
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .into_iter()
+        .map(|(n, t)| (n, t.values.iter().flat_map(|v| v.to_le_bytes()).collect(), t.shape))
+        .collect();
+    let views: Vec<(String, TensorView)> = bytes
+        .iter()
+        .map(|(n, b, s)| Ok((n.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+        .collect::<Result<_, safetensors::SafeTensorError>>()?;
+    let data = safetensors::serialize(views, Some(meta)).context("cannot serialise the checkpoint")?;
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let tmp = with_suffix(path, ".tmp");
+    std::fs::write(&tmp, data).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}
+
+impl Checkpoint {
+    /// Reads and checks a checkpoint; every problem names the file.
+    pub fn read(path: &Path) -> Result<Self> {
+        let what = path.display();
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read checkpoint {what}"))?;
+        let st = SafeTensors::deserialize(&bytes).with_context(|| format!("{what}: not a safetensors file (truncated or corrupt?)"))?;
+        let (_, header) = SafeTensors::read_metadata(&bytes).with_context(|| format!("{what}: bad safetensors header"))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let get = |k: &str| meta.get(k).with_context(|| format!("{what}: not a DLDL checkpoint (no `{k}` in its metadata)"));
+        ensure!(get("format")? == FORMAT, "{what}: checkpoint format {} is not {FORMAT}", get("format")?);
+        let config = TrainConfig::from_toml(get("config")?, &format!("{what} (config)"))?;
+        let layout: Layout = serde_json::from_str(get("layout")?).with_context(|| format!("{what}: bad layout"))?;
+        let d: Vec<usize> = get("dims")?.split(' ').map(|v| v.parse()).collect::<Result<_, _>>().with_context(|| format!("{what}: bad dims"))?;
+        ensure!(d.len() == 3, "{what}: bad dims");
+        let dims = Dims { state: d[0], action: d[1], latent: d[2] };
+        ensure!(
+            dims.state == layout.obs_names.len() && dims.action == layout.action_names.len() && dims.latent == config.latent_dim,
+            "{what}: network sizes {d:?} disagree with its layout and config"
+        );
+        let step = get("step")?.parse().with_context(|| format!("{what}: bad step"))?;
+        let adam_steps = serde_json::from_str(get("adam_steps")?).with_context(|| format!("{what}: bad adam_steps"))?;
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.tensors() {
+            ensure!(view.dtype() == Dtype::F32, "{what}: tensor {name} is {:?}, expected F32", view.dtype());
+            let values = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            tensors.insert(name, HostTensor { shape: view.shape().to_vec(), values });
+        }
+        let norm_of = |k: &str| -> Result<Vec<f32>> {
+            let t = tensors.get(k).with_context(|| format!("{what}: no `{k}` tensor"))?;
+            ensure!(t.values.len() == dims.state, "{what}: `{k}` has {} values for {} state dimensions", t.values.len(), dims.state);
+            Ok(t.values.clone())
+        };
+        let norm = Normalizer { mean: norm_of("norm.mean")?, std: norm_of("norm.std")? };
+        Ok(Self { config, dims, layout, norm, step, adam_steps, tensors })
+    }
+
+    /// The checkpoint's networks must fit the dataset's observation and action layout.
+    pub fn check_layout(&self, dataset: &Layout, path: &Path) -> Result<()> {
+        dataset
+            .check_matches(&self.layout, &format!("the dataset does not fit checkpoint {}", path.display()))
+    }
+
+    /// The training state, ready to continue (`--resume`).
+    pub fn into_trainer(self, device: &Device) -> Result<Dldl> {
+        let mut dldl = Dldl::new(self.config.clone(), self.dims, device);
+        let (dev, inner) = (dldl.device.clone(), dldl.device.clone().inner());
+        dldl.nets = load::<Networks>(std::mem::take(&mut dldl.nets), &self.tensors, "nets.", &dev, true)?;
+        dldl.targets = load::<Targets>(std::mem::take(&mut dldl.targets), &self.tensors, "targets.", &inner, false)?;
+        let nets = export(&dldl.nets);
+        let o = &mut dldl.optim;
+        for (name, adam) in [
+            ("policy", &mut o.policy),
+            ("q1", &mut o.q1),
+            ("q2", &mut o.q2),
+            ("posterior", &mut o.posterior),
+            ("likelihood", &mut o.likelihood),
+            ("policy_mi", &mut o.policy_mi),
+        ] {
+            adam.steps = *self.adam_steps.get(name).with_context(|| format!("no Adam step count for {name}"))?;
+            adam.moments.clear();
+            if adam.steps == 0 {
+                continue;
+            }
+            let prefix = format!("{}.", adam_module(name));
+            for (pname, _) in nets.iter().filter(|(n, _)| n.starts_with(&prefix)) {
+                let local = &pname[prefix.len()..];
+                let m = self.tensors.get(&format!("adam.{name}.m.{local}"));
+                let v = self.tensors.get(&format!("adam.{name}.v.{local}"));
+                match (m, v) {
+                    (Some(m), Some(v)) => adam.moments.push(Moments { m: m.values.clone(), v: v.values.clone() }),
+                    _ => bail!("Adam state {name} lacks the moments of {local}"),
+                }
+            }
+        }
+        dldl.step = self.step;
+        Ok(dldl)
+    }
+
+    /// The policy network alone, for acting (inner backend, no autodiff).
+    pub fn policy(&self, device: &Device) -> Result<Gaussian> {
+        let c = &self.config;
+        let net = Gaussian::new(self.dims.state + self.dims.latent, self.dims.action, c.policy_hidden, c.policy_layers, 0, device);
+        load(net, &self.tensors, "nets.policy.", device, false)
+    }
+
+    /// The posterior network alone, for encoding (inner backend, no autodiff).
+    pub fn posterior(&self, device: &Device) -> Result<Gaussian> {
+        let c = &self.config;
+        let net = Gaussian::new(self.dims.state + self.dims.action, self.dims.latent, c.posterior_hidden, c.posterior_layers, 0, device);
+        load(net, &self.tensors, "nets.posterior.", device, false)
+    }
+
+    /// The likelihood (decoder) alone.
+    pub fn likelihood(&self, device: &Device) -> Result<Mlp> {
+        let c = &self.config;
+        let net = Mlp::new(self.dims.latent, self.dims.state + self.dims.action, c.likelihood_hidden, c.likelihood_layers, 0, device);
+        load(net, &self.tensors, "nets.likelihood.", device, false)
+    }
+}
+
+/// Every network's parameters, to compare two training states exactly.
+pub fn parameters(dldl: &Dldl) -> Vec<(String, HostTensor)> {
+    let mut all: Vec<(String, HostTensor)> = export(&dldl.nets).into_iter().map(|(n, t)| (format!("nets.{n}"), t)).collect();
+    all.extend(export(&dldl.targets).into_iter().map(|(n, t)| (format!("targets.{n}"), t)));
+    all
+}

@@ -1,0 +1,180 @@
+//! Training configuration: Table II as the defaults of a TOML file.
+//!
+//! The shipped `assets/configs/dldl.toml` *is* the default (compiled in), so the
+//! file and the code cannot drift apart. Unknown keys are an error, in files and
+//! in `--set name=value` overrides alike.
+
+use std::path::Path;
+
+use anyhow::{bail, ensure, Context, Result};
+use serde::{Deserialize, Serialize};
+
+/// The shipped defaults (Table II plus the documented extras).
+pub const DEFAULT_TOML: &str = include_str!("../../assets/configs/dldl.toml");
+
+/// Every hyperparameter of the DLDL trainer. Field docs live in `assets/configs/dldl.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub seed: u64,
+    pub steps: usize,
+    pub init_steps: usize,
+    pub batch_size: usize,
+    pub latent_dim: usize,
+    pub lr_policy: f64,
+    pub lr_critic: f64,
+    pub lr_posterior: f64,
+    pub lr_likelihood: f64,
+    pub lr_mutual_information: f64,
+    pub gamma: f64,
+    pub tau_policy: f64,
+    pub tau_critic: f64,
+    pub policy_update_every: usize,
+    pub alpha_pi: f64,
+    pub alpha_q: f64,
+    pub lambda_mi: f64,
+    pub policy_hidden: usize,
+    pub policy_layers: usize,
+    pub critic_hidden: usize,
+    pub critic_layers: usize,
+    pub posterior_hidden: usize,
+    pub posterior_layers: usize,
+    pub likelihood_hidden: usize,
+    pub likelihood_layers: usize,
+    pub weight_max: f64,
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    pub mi_latent_range: f64,
+    pub init_kl_weight: f64,
+    pub adam_beta1: f64,
+    pub adam_beta2: f64,
+    pub adam_eps: f64,
+    pub log_every: usize,
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self::from_toml(DEFAULT_TOML, "the built-in defaults").expect("shipped dldl.toml is valid")
+    }
+}
+
+impl TrainConfig {
+    /// Parses a complete config (every field present) and validates it.
+    pub fn from_toml(text: &str, what: &str) -> Result<Self> {
+        let config: TrainConfig = toml::from_str(text).with_context(|| format!("{what}: not a valid DLDL config"))?;
+        config.validate().with_context(|| format!("{what}: invalid DLDL config"))?;
+        Ok(config)
+    }
+
+    /// Defaults, then a user file (which may set only some fields), then `name=value` overrides.
+    pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self> {
+        let mut table: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
+        if let Some(path) = file {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+            let user: toml::Table =
+                toml::from_str(&text).with_context(|| format!("{}: not valid TOML", path.display()))?;
+            for (key, value) in user {
+                ensure!(table.contains_key(&key), "{}: unknown config key `{key}`", path.display());
+                table.insert(key, value);
+            }
+        }
+        for item in overrides {
+            let (key, value) = parse_override(item)?;
+            ensure!(table.contains_key(&key), "--set {item}: unknown config key `{key}`");
+            table.insert(key, value);
+        }
+        let what = file.map(|p| p.display().to_string()).unwrap_or_else(|| "the config".into());
+        Self::from_toml(&toml::to_string(&table)?, &what)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("config serialises")
+    }
+
+    fn validate(&self) -> Result<()> {
+        ensure!(self.batch_size >= 2, "batch_size must be at least 2");
+        ensure!(self.latent_dim >= 1, "latent_dim must be at least 1");
+        ensure!(self.policy_update_every >= 1, "policy_update_every must be at least 1");
+        for (name, hidden, layers) in [
+            ("policy", self.policy_hidden, self.policy_layers),
+            ("critic", self.critic_hidden, self.critic_layers),
+            ("posterior", self.posterior_hidden, self.posterior_layers),
+            ("likelihood", self.likelihood_hidden, self.likelihood_layers),
+        ] {
+            ensure!(hidden >= 1 && layers >= 1, "{name}: hidden width and layer count must be at least 1");
+        }
+        for (name, v) in [
+            ("lr_policy", self.lr_policy),
+            ("lr_critic", self.lr_critic),
+            ("lr_posterior", self.lr_posterior),
+            ("lr_likelihood", self.lr_likelihood),
+            ("lr_mutual_information", self.lr_mutual_information),
+            ("alpha_pi", self.alpha_pi),
+            ("alpha_q", self.alpha_q),
+            ("weight_max", self.weight_max),
+            ("adam_eps", self.adam_eps),
+            ("mi_latent_range", self.mi_latent_range),
+        ] {
+            ensure!(v.is_finite() && v > 0.0, "{name} must be a positive number (got {v})");
+        }
+        for (name, v) in [("gamma", self.gamma), ("tau_policy", self.tau_policy), ("tau_critic", self.tau_critic)] {
+            ensure!((0.0..=1.0).contains(&v), "{name} must be in [0, 1] (got {v})");
+        }
+        for (name, v) in [("adam_beta1", self.adam_beta1), ("adam_beta2", self.adam_beta2)] {
+            ensure!((0.0..1.0).contains(&v), "{name} must be in [0, 1) (got {v})");
+        }
+        ensure!(self.lambda_mi >= 0.0 && self.init_kl_weight >= 0.0, "lambda_mi and init_kl_weight must be >= 0");
+        ensure!(self.log_std_min < self.log_std_max, "log_std_min must be below log_std_max");
+        ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
+        Ok(())
+    }
+
+    /// Every field name, in file order (for `--help` and error messages).
+    pub fn keys() -> Vec<String> {
+        let table: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
+        table.keys().cloned().collect()
+    }
+}
+
+/// `name=value`, the value read as TOML (numbers, booleans) or else as a string.
+fn parse_override(item: &str) -> Result<(String, toml::Value)> {
+    let Some((key, raw)) = item.split_once('=') else { bail!("--set {item}: expected name=value") };
+    let key = key.trim().to_string();
+    let raw = raw.trim();
+    let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    Ok((key, value))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_table_ii() {
+        let c = TrainConfig::default();
+        assert_eq!(c.batch_size, 256);
+        assert_eq!(c.latent_dim, 16);
+        assert_eq!((c.policy_hidden, c.policy_layers, c.critic_hidden, c.critic_layers), (1024, 2, 1024, 2));
+        assert_eq!((c.posterior_hidden, c.likelihood_hidden), (1024, 1024));
+        assert_eq!(c.policy_update_every, 2);
+        assert!((c.alpha_pi - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!((c.alpha_q, c.lambda_mi, c.gamma), (1.0, 2.0, 0.99));
+        assert_eq!((c.lr_policy, c.lr_mutual_information, c.tau_critic), (3e-4, 6e-5, 5e-3));
+    }
+
+    #[test]
+    fn overrides_apply_and_unknown_keys_fail() {
+        let c = TrainConfig::load(None, &["batch_size=32".into(), "alpha_q=0.5".into()]).unwrap();
+        assert_eq!((c.batch_size, c.alpha_q), (32, 0.5));
+        let e = TrainConfig::load(None, &["batch=32".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("unknown config key `batch`"), "{e:#}");
+        let e = TrainConfig::load(None, &["gamma=1.5".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("gamma must be in [0, 1]"), "{e:#}");
+        let e = TrainConfig::load(None, &["batch_size=many".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("not a valid DLDL config"), "{e:#}");
+    }
+}

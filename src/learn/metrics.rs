@@ -1,0 +1,141 @@
+//! The training-metrics CSV: one row every `log_every` steps, kept consistent with
+//! the checkpoint on resume (rows past the checkpoint's step are dropped).
+
+use std::fs::{File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+use super::trainer::StepMetrics;
+use crate::fsutil::write_atomic;
+
+pub struct MetricsCsv {
+    file: File,
+    path: PathBuf,
+}
+
+fn header() -> String {
+    let cols: Vec<&str> = StepMetrics::column_names();
+    format!("step,phase,seconds,{}\n", cols.join(","))
+}
+
+/// A CSV row read back: step and the named values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Row {
+    pub step: usize,
+    pub values: Vec<(String, f64)>,
+}
+
+impl MetricsCsv {
+    /// A new file (replacing any earlier one) with only the header.
+    pub fn create(path: &Path) -> Result<Self> {
+        write_atomic(path, &header())?;
+        Self::open(path)
+    }
+
+    /// Keeps the rows of an earlier run before `step` (the checkpoint's) and appends after them.
+    pub fn resume(path: &Path, step: usize) -> Result<(Self, Vec<Row>)> {
+        let rows = if path.exists() { read(path)?.into_iter().filter(|r| r.step < step).collect() } else { vec![] };
+        let mut text = header();
+        for r in &rows {
+            text.push_str(&format_row(r));
+        }
+        write_atomic(path, &text)?;
+        Ok((Self::open(path)?, rows))
+    }
+
+    fn open(path: &Path) -> Result<Self> {
+        let file = OpenOptions::new().append(true).open(path).with_context(|| format!("cannot open {}", path.display()))?;
+        Ok(Self { file, path: path.to_path_buf() })
+    }
+
+    pub fn append(&mut self, m: &StepMetrics, seconds: f64) -> Result<()> {
+        let mut line = format!("{},{},{seconds:.3}", m.step, if m.init { "init" } else { "main" });
+        for (_, v) in m.columns() {
+            line.push(',');
+            if v.is_finite() {
+                line.push_str(&format!("{v:.6e}"));
+            }
+        }
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).with_context(|| format!("cannot write {}", self.path.display()))
+    }
+}
+
+fn format_row(r: &Row) -> String {
+    let mut line = format!("{}", r.step);
+    for (k, v) in &r.values {
+        line.push(',');
+        if k == "phase" {
+            line.push_str(if *v == 1.0 { "init" } else { "main" });
+        } else if v.is_finite() {
+            line.push_str(&format!("{v:.6e}"));
+        }
+    }
+    line.push('\n');
+    line
+}
+
+/// Reads a metrics CSV; empty cells are NaN. The `phase` column comes back as 1 (init) or 0.
+pub fn read(path: &Path) -> Result<Vec<Row>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let names: Vec<String> = lines.next().unwrap_or_default().split(',').map(String::from).collect();
+    anyhow::ensure!(names.first().map(String::as_str) == Some("step"), "{}: not a DLDL metrics file", path.display());
+    let mut rows = vec![];
+    for (n, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        if cells.len() != names.len() {
+            continue; // a row cut short by a crash
+        }
+        let step = cells[0].parse().with_context(|| format!("{}: bad step on row {}", path.display(), n + 2))?;
+        let values = names[1..]
+            .iter()
+            .zip(&cells[1..])
+            .map(|(k, c)| {
+                let v = match *c {
+                    "init" => 1.0,
+                    "main" => 0.0,
+                    "" => f64::NAN,
+                    s => s.parse().unwrap_or(f64::NAN),
+                };
+                (k.clone(), v)
+            })
+            .collect();
+        rows.push(Row { step, values });
+    }
+    Ok(rows)
+}
+
+/// Averages each metric over the steps of one logging window (NaN entries, the
+/// columns a step did not compute, are left out), so policy-step losses show up
+/// whichever step closes the window.
+#[derive(Default)]
+pub struct Window {
+    sums: Vec<(f64, usize)>,
+}
+
+impl Window {
+    pub fn add(&mut self, m: &StepMetrics) {
+        let cols = m.columns();
+        if self.sums.is_empty() {
+            self.sums = vec![(0.0, 0); cols.len()];
+        }
+        for (s, (_, v)) in self.sums.iter_mut().zip(cols) {
+            if v.is_finite() {
+                s.0 += v;
+                s.1 += 1;
+            }
+        }
+    }
+
+    /// The window's means in the shape of the last step's metrics; the window restarts.
+    pub fn take(&mut self, last: &StepMetrics) -> StepMetrics {
+        let mut out = last.clone();
+        let means: Vec<f64> = self.sums.iter().map(|(s, n)| if *n > 0 { s / *n as f64 } else { f64::NAN }).collect();
+        out.set_columns(&means);
+        self.sums.clear();
+        out
+    }
+}

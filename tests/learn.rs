@@ -1,0 +1,324 @@
+//! The DLDL trainer: mode discovery on synthetic data, real-data sanity, bit-exact
+//! resume, checkpoint errors, and the `train` / `encode` commands.
+
+use std::path::Path;
+use std::process::Command;
+
+use dldl::data::messages::{Episode, Transition};
+use dldl::data::store::{DatasetWriter, Layout};
+use dldl::learn::checkpoint::{self, Checkpoint};
+use dldl::learn::data::TrainingData;
+use dldl::learn::trainer::{Dims, Dldl};
+use dldl::learn::TrainConfig;
+
+/// Small networks so the suite stays fast; everything else is Table II.
+fn tiny(extra: &[&str]) -> TrainConfig {
+    let mut set: Vec<String> = [
+        "batch_size=64",
+        "latent_dim=2",
+        "policy_hidden=32",
+        "critic_hidden=32",
+        "posterior_hidden=32",
+        "likelihood_hidden=32",
+        "init_steps=10",
+        "steps=20",
+        "log_every=5",
+        "checkpoint_every=1000",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    set.extend(extra.iter().map(|s| s.to_string()));
+    TrainConfig::load(None, &set).unwrap()
+}
+
+/// The four action modes of the synthetic dataset, in a 2-D action space.
+const MODES: [[f32; 2]; 4] = [[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]];
+
+/// One constant state, four action modes (one episode each, `steps` transitions),
+/// action noise 0.05, reward 0: nothing but the mode distinguishes the data.
+fn write_modes(path: &Path, steps: u32) {
+    let layout = Layout {
+        robot: "synthetic".into(),
+        task: "modes".into(),
+        control_hz: 50.0,
+        obs_names: vec!["s0".into(), "s1".into(), "s2".into()],
+        action_names: vec!["a0".into(), "a1".into()],
+    };
+    let mut w = DatasetWriter::create(path, layout).unwrap();
+    let mut noise = 0x2545_F491_4F6C_DD1Du64;
+    let mut next = || {
+        noise ^= noise << 13;
+        noise ^= noise >> 7;
+        noise ^= noise << 17;
+        ((noise >> 11) as f64 / (1u64 << 53) as f64) as f32 - 0.5
+    };
+    for (k, mode) in MODES.iter().enumerate() {
+        let ep = Episode {
+            episode: k as u32,
+            robot: "synthetic".into(),
+            task: "modes".into(),
+            seed: k as u64,
+            steps,
+            termination: "time_limit".into(),
+            style_names: vec!["mode".into()],
+            style_values: vec![k as f64],
+        };
+        let state = vec![0.3f32, -0.2, 0.5];
+        let tr: Vec<Transition> = (0..steps)
+            .map(|i| Transition {
+                episode: k as u32,
+                step: i,
+                obs: state.clone(),
+                action: vec![mode[0] + 0.1 * next(), mode[1] + 0.1 * next()],
+                reward: 0.0,
+                next_obs: state.clone(),
+                done: i + 1 == steps,
+                terminated: false,
+                base_pose: vec![0.0; 7],
+                base_velocity: vec![0.0; 6],
+            })
+            .collect();
+        w.write_episode(&ep, &tr).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+fn run(dldl: &mut Dldl, data: &TrainingData, steps: usize) -> Vec<dldl::learn::StepMetrics> {
+    (0..steps).map(|_| dldl.train_step(data, true).unwrap()).collect()
+}
+
+/// The synthetic dataset written to `dir`, read back, as the trainer sees it.
+fn modes_data(dir: &Path, steps: u32) -> (std::path::PathBuf, dldl::data::store::Dataset, TrainingData) {
+    let file = dir.join("modes.mcap");
+    write_modes(&file, steps);
+    let ds = dldl::data::read(&file, false).unwrap();
+    let data = TrainingData::from_dataset(&ds, None).unwrap();
+    (file, ds, data)
+}
+
+fn device() -> burn::tensor::Device {
+    dldl::learn::device("cpu").unwrap()
+}
+
+#[test]
+fn the_posterior_separates_four_action_modes_and_the_policy_reproduces_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let (file, ds, data) = modes_data(dir.path(), 256);
+    let config = tiny(&["init_steps=300", "steps=600", "batch_size=128", "policy_hidden=64", "posterior_hidden=64", "likelihood_hidden=64"]);
+    let dims = Dims { state: 3, action: 2, latent: config.latent_dim };
+    let mut dldl = Dldl::new(config.clone(), dims, &device());
+    let metrics = run(&mut dldl, &data, config.init_steps + config.steps);
+    let path = dir.path().join("modes.safetensors");
+    checkpoint::save(&dldl, &data.layout, &data.norm, &path).unwrap();
+    let ck = Checkpoint::read(&path).unwrap();
+
+    // Posterior mean of every transition, clustered into four groups.
+    let lib = dldl::learn::encode::encode(&ck, &ds, (&path, &file), &device()).unwrap();
+    assert_eq!(lib.episodes.len(), 4);
+    let posterior = ck.posterior(&device()).unwrap();
+    let x: Vec<f32> = (0..data.len).flat_map(|i| [data.state[i * 3], data.state[i * 3 + 1], data.state[i * 3 + 2], data.action[i * 2], data.action[i * 2 + 1]]).collect();
+    let x = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(x, [data.len, 5]), &device());
+    let z = posterior.forward(x, -5.0, 2.0).mean.into_data().try_to_vec::<f32>().unwrap();
+    let labels = kmeans(&z, 2, 4);
+    let purity = purity(&labels, &data.episode, 4);
+    let mi = metrics.last().unwrap().mi_estimate;
+    assert!(purity >= 0.9, "cluster purity {purity:.3} (MI estimate {mi:.3} nats, ln 4 = 1.386)");
+
+    // The policy given each mode's latent acts like that mode.
+    let policy = ck.policy(&device()).unwrap();
+    for (k, mode) in MODES.iter().enumerate() {
+        let latent = &lib.episodes[k].latent;
+        let s = &data.state[0..3];
+        let input: Vec<f32> = s.iter().chain(latent.iter()).cloned().collect();
+        let input = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(input, [1, 5]), &device());
+        let a = policy.forward(input, -5.0, 2.0).mean.into_data().try_to_vec::<f32>().unwrap();
+        let err = ((a[0] - mode[0]).powi(2) + (a[1] - mode[1]).powi(2)).sqrt();
+        assert!(err < 0.25, "mode {k} {mode:?}: policy acts {a:?} (error {err:.3}) with latent {latent:?}");
+    }
+}
+
+/// Lloyd's k-means with farthest-point initialisation (deterministic).
+fn kmeans(x: &[f32], dim: usize, k: usize) -> Vec<usize> {
+    let n = x.len() / dim;
+    let p = |i: usize| &x[i * dim..(i + 1) * dim];
+    let d2 = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(u, v)| (u - v).powi(2)).sum::<f32>();
+    let mut centres: Vec<Vec<f32>> = vec![p(0).to_vec()];
+    while centres.len() < k {
+        let far = (0..n).max_by(|&i, &j| {
+            let di = centres.iter().map(|c| d2(p(i), c)).fold(f32::MAX, f32::min);
+            let dj = centres.iter().map(|c| d2(p(j), c)).fold(f32::MAX, f32::min);
+            di.total_cmp(&dj)
+        });
+        centres.push(p(far.unwrap()).to_vec());
+    }
+    let mut labels = vec![0; n];
+    for _ in 0..20 {
+        for i in 0..n {
+            labels[i] = (0..k).min_by(|&a, &b| d2(p(i), &centres[a]).total_cmp(&d2(p(i), &centres[b]))).unwrap();
+        }
+        for (c, centre) in centres.iter_mut().enumerate() {
+            let members: Vec<usize> = (0..n).filter(|&i| labels[i] == c).collect();
+            if !members.is_empty() {
+                for (d, v) in centre.iter_mut().enumerate() {
+                    *v = members.iter().map(|&i| p(i)[d]).sum::<f32>() / members.len() as f32;
+                }
+            }
+        }
+    }
+    labels
+}
+
+/// Fraction of points whose cluster's majority mode is their own.
+fn purity(labels: &[usize], truth: &[u32], k: usize) -> f64 {
+    let mut hit = 0;
+    for c in 0..k {
+        let mut counts = [0usize; 4];
+        for (l, t) in labels.iter().zip(truth) {
+            if *l == c {
+                counts[*t as usize] += 1;
+            }
+        }
+        hit += counts.iter().max().unwrap();
+    }
+    hit as f64 / labels.len() as f64
+}
+
+#[test]
+fn on_collected_walking_data_the_losses_are_finite_and_critic_and_likelihood_fall() {
+    let robot = std::sync::Arc::new(dldl::robot::Robot::by_name("g1").unwrap().for_walking());
+    let mut cfg = dldl::data::collect::CollectConfig::new("open", 2);
+    cfg.seconds = 2.0;
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("g1.mcap");
+    dldl::data::collect::collect(&robot, &cfg, &file, |_| {}).unwrap();
+    let ds = dldl::data::read(&file, false).unwrap();
+    let data = TrainingData::from_dataset(&ds, None).unwrap();
+    let config = tiny(&["init_steps=100", "steps=300", "latent_dim=4"]);
+    let dims = Dims { state: data.state_dim, action: data.action_dim, latent: 4 };
+    let mut dldl = Dldl::new(config.clone(), dims, &device());
+    let m = run(&mut dldl, &data, config.init_steps + config.steps);
+    for r in &m {
+        for (name, v) in r.columns() {
+            assert!(!v.is_infinite(), "step {}: {name} = {v}", r.step);
+        }
+    }
+    let mean = |rows: &[dldl::learn::StepMetrics], f: fn(&dldl::learn::StepMetrics) -> f64| {
+        let v: Vec<f64> = rows.iter().map(f).filter(|v| v.is_finite()).collect();
+        assert!(!v.is_empty());
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    let main = &m[config.init_steps..];
+    let (early, late) = (&main[..40], &main[main.len() - 40..]);
+    let (c0, c1) = (mean(early, |r| r.loss_critic), mean(late, |r| r.loss_critic));
+    let (l0, l1) = (mean(early, |r| r.loss_likelihood), mean(late, |r| r.loss_likelihood));
+    let (i0, i1) = (mean(&m[..20], |r| r.loss_init), mean(&m[80..100], |r| r.loss_init));
+    assert!(c1 < c0, "critic loss {c0:.4} -> {c1:.4}");
+    assert!(l1 < l0, "likelihood loss {l0:.4} -> {l1:.4}");
+    assert!(i1 < i0, "T_init loss {i0:.4} -> {i1:.4}");
+    for r in main.iter().filter(|r| r.loss_policy.is_finite()) {
+        assert!(r.loss_posterior.is_finite() && r.loss_mi.is_finite() && r.w_pi_max <= 100.0, "{r:?}");
+    }
+}
+
+#[test]
+fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, data) = modes_data(dir.path(), 32);
+    let config = tiny(&["init_steps=5", "steps=16"]);
+    let dims = Dims { state: 3, action: 2, latent: 2 };
+
+    let mut whole = Dldl::new(config.clone(), dims, &device());
+    let m_whole = run(&mut whole, &data, 21);
+
+    // Stop at step 9: in the main loop, between a policy step and a critic-only one.
+    let mut first = Dldl::new(config.clone(), dims, &device());
+    let mut m_split = run(&mut first, &data, 9);
+    let path = dir.path().join("half.safetensors");
+    checkpoint::save(&first, &data.layout, &data.norm, &path).unwrap();
+    drop(first);
+    let ck = Checkpoint::read(&path).unwrap();
+    assert_eq!(ck.step, 9);
+    let mut resumed = ck.into_trainer(&device()).unwrap();
+    m_split.extend(run(&mut resumed, &data, 12));
+
+    assert_eq!(checkpoint::parameters(&whole), checkpoint::parameters(&resumed), "parameters differ");
+    assert_eq!(whole.optim, resumed.optim, "optimizer states differ");
+    let key = |v: &[dldl::learn::StepMetrics]| v.iter().map(|m| format!("{:?}", m.columns())).collect::<Vec<_>>();
+    assert_eq!(key(&m_whole), key(&m_split), "metrics differ");
+}
+
+#[test]
+fn bad_checkpoints_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, data) = modes_data(dir.path(), 8);
+    let config = tiny(&[]);
+    let dldl = Dldl::new(config, Dims { state: 3, action: 2, latent: 2 }, &device());
+    let path = dir.path().join("c.safetensors");
+    checkpoint::save(&dldl, &data.layout, &data.norm, &path).unwrap();
+
+    // A dataset of another layout (a G1 one) does not fit.
+    let ck = Checkpoint::read(&path).unwrap();
+    let mut other = data.layout.clone();
+    other.obs_names.push("extra".into());
+    let e = ck.check_layout(&other, &path).unwrap_err();
+    assert!(format!("{e:#}").contains("observation layout differs (4 vs 3 components"), "{e:#}");
+
+    // A tensor of the wrong shape names the tensor.
+    let mut bad = ck.clone();
+    bad.tensors.get_mut("nets.q1.layers.0.weight").unwrap().shape = vec![1, 1];
+    let e = bad.into_trainer(&device()).err().unwrap();
+    assert!(format!("{e:#}").contains("tensor `nets.q1.layers.0.weight` has shape [1, 1]"), "{e:#}");
+
+    // Truncated and foreign files name the file.
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.path().join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Checkpoint::read(&cut).unwrap_err();
+    assert!(format!("{e:#}").contains("cut.safetensors: not a safetensors file"), "{e:#}");
+    std::fs::write(&cut, b"hello").unwrap();
+    assert!(Checkpoint::read(&cut).is_err());
+}
+
+fn dldl_cmd(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
+}
+
+#[test]
+fn train_resume_and_encode_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("modes.mcap");
+    write_modes(&file, 16);
+    let out = dir.path().join("ck/run");
+    let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
+    let sets = ["--set", "batch_size=16", "--set", "latent_dim=2", "--set", "policy_hidden=16", "--set", "critic_hidden=16", "--set", "posterior_hidden=16", "--set", "likelihood_hidden=16", "--set", "init_steps=4", "--set", "log_every=2", "--set", "checkpoint_every=4"];
+    let mut args = vec!["train", "--dataset", f, "--out", o, "--steps", "6"];
+    args.extend(sets);
+    let r = dldl_cmd(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let ckpt = dir.path().join("ck/run.safetensors");
+    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 10);
+    let csv = dldl::learn::metrics::read(&dir.path().join("ck/run.metrics.csv")).unwrap();
+    assert_eq!(csv.iter().map(|r| r.step).collect::<Vec<_>>(), vec![1, 3, 5, 7, 9]);
+    assert!(dir.path().join("ck/run.train.rrd").exists());
+
+    // Starting again over an existing checkpoint is refused; --resume extends it.
+    let r = dldl_cmd(&args);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("pass --resume"));
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "10", "--resume"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 14);
+    let csv = dldl::learn::metrics::read(&dir.path().join("ck/run.metrics.csv")).unwrap();
+    assert_eq!(csv.iter().map(|r| r.step).collect::<Vec<_>>(), vec![1, 3, 5, 7, 9, 11, 13]);
+
+    let r = dldl_cmd(&["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", f]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let lib = dldl::learn::encode::LatentLibrary::load(&dir.path().join("ck/run.latents.json")).unwrap();
+    assert_eq!(lib.episodes.len(), 4);
+    assert_eq!(lib.episodes[2].style["mode"], 2.0);
+    assert_eq!(lib.episodes[2].latent.len(), 2);
+
+    // A bad override is an error naming the key.
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("x").to_str().unwrap(), "--set", "nope=1"]);
+    assert!(String::from_utf8_lossy(&r.stderr).contains("unknown config key `nope`"));
+}
