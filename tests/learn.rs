@@ -280,6 +280,24 @@ fn bad_checkpoints_are_clear_errors() {
     assert!(Checkpoint::read(&cut).is_err());
 }
 
+#[test]
+fn sampled_policy_actions_are_held_to_the_datasets_action_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, data) = modes_data(dir.path(), 16);
+    for k in 0..2 {
+        let col: Vec<f32> = data.action.iter().skip(k).step_by(2).cloned().collect();
+        assert_eq!(data.action_low[k], col.iter().cloned().fold(f32::INFINITY, f32::min));
+        assert_eq!(data.action_high[k], col.iter().cloned().fold(f32::NEG_INFINITY, f32::max));
+    }
+    let batch = data.batch(&[0, 1], &device());
+    let wild = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(vec![5.0f32, -5.0, 0.5, 0.25], [2, 2]), &device());
+    let on = Dldl::new(tiny(&[]), Dims { state: 3, action: 2, latent: 2 }, &device());
+    let held = on.bound(wild.clone(), &batch).into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(held, vec![data.action_high[0], data.action_low[1], 0.5, 0.25]);
+    let off = Dldl::new(tiny(&["clamp_policy_actions=false"]), Dims { state: 3, action: 2, latent: 2 }, &device());
+    assert_eq!(off.bound(wild, &batch).into_data().try_to_vec::<f32>().unwrap(), vec![5.0, -5.0, 0.5, 0.25]);
+}
+
 fn dldl_cmd(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
 }

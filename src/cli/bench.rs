@@ -252,6 +252,8 @@ fn train(a: TrainBenchArgs) -> Result<()> {
         next_state: draw(n * s),
         not_done: vec![1.0; n],
         episode: vec![0; n],
+        action_low: vec![-1.0; act],
+        action_high: vec![1.0; act],
     };
     let dims = Dims { state: s, action: act, latent: config.latent_dim };
     let mut dldl = Dldl::new(config.clone(), dims, &crate::learn::device(&a.device)?);

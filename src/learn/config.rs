@@ -46,6 +46,7 @@ pub struct TrainConfig {
     pub log_std_max: f64,
     pub mi_latent_range: f64,
     pub init_kl_weight: f64,
+    pub clamp_policy_actions: bool,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,

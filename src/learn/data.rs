@@ -65,6 +65,9 @@ pub struct TrainingData {
     pub not_done: Vec<f32>,
     /// Dataset episode of each transition.
     pub episode: Vec<u32>,
+    /// Per-dimension smallest and largest action in the dataset.
+    pub action_low: Vec<f32>,
+    pub action_high: Vec<f32>,
 }
 
 /// One mini-batch on the inner (no autodiff) device.
@@ -75,6 +78,9 @@ pub struct Batch {
     pub reward: Tensor<2>,
     pub next_state: Tensor<2>,
     pub not_done: Tensor<2>,
+    /// The dataset's action range, one row per sample.
+    pub action_low: Tensor<2>,
+    pub action_high: Tensor<2>,
 }
 
 impl TrainingData {
@@ -91,7 +97,17 @@ impl TrainingData {
         }
         let norm = norm.unwrap_or_else(|| Normalizer::fit(&ds.obs, state_dim));
         ensure!(norm.mean.len() == state_dim, "normaliser has {} dimensions, the dataset's states {state_dim}", norm.mean.len());
+        let mut action_low = vec![f32::INFINITY; action_dim];
+        let mut action_high = vec![f32::NEG_INFINITY; action_dim];
+        for row in ds.action.chunks_exact(action_dim) {
+            for (k, &v) in row.iter().enumerate() {
+                action_low[k] = action_low[k].min(v);
+                action_high[k] = action_high[k].max(v);
+            }
+        }
         Ok(Self {
+            action_low,
+            action_high,
             state: norm.apply(&ds.obs),
             next_state: norm.apply(&ds.next_obs),
             action: ds.action.clone(),
@@ -121,6 +137,8 @@ impl TrainingData {
             reward: rows(&self.reward, 1),
             next_state: rows(&self.next_state, self.state_dim),
             not_done: rows(&self.not_done, 1),
+            action_low: Tensor::<2>::from_data(TensorData::new(self.action_low.repeat(idx.len()), [idx.len(), self.action_dim]), device),
+            action_high: Tensor::<2>::from_data(TensorData::new(self.action_high.repeat(idx.len()), [idx.len(), self.action_dim]), device),
         }
     }
 }

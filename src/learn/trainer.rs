@@ -276,7 +276,7 @@ impl Dldl {
         // Line 6: a' ~ pi(a' | s', z), from the target policy (Table II's policy update rate).
         let eps_next = self.normal(rng, self.dims.action);
         let next = self.targets.policy.forward(Tensor::cat(vec![b.next_state.clone(), z.clone()], 1), std_min, std_max);
-        let a_next = next.sample(eps_next);
+        let a_next = self.bound(next.sample(eps_next), b);
 
         // Line 7: y = r + gamma (1 - done) min Q'(s', a', z). Independent networks run
         // side by side (one per core: the CPU matmul kernels scale poorly past one thread
@@ -315,7 +315,7 @@ impl Dldl {
         let sz = Tensor::cat(vec![b.state.clone(), z.clone()], 1);
         let pi = self.nets.policy.forward(sz, std_min, std_max);
         let eps_pi = self.normal(rng, self.dims.action);
-        let a_pi = pi.sample(eps_pi).inner();
+        let a_pi = self.bound(pi.sample(eps_pi).inner(), b);
         let x_pi = Tensor::cat(vec![b.state.clone(), a_pi, z.clone()], 1);
         let both = Tensor::cat(vec![x, x_pi], 0);
         let (c1, c2) = (self.nets.q1.valid(), self.nets.q2.valid());
@@ -378,6 +378,15 @@ impl Dldl {
         self.lap(&mut clock, "target updates");
         posterior_metrics(&mut m, &q, &z, full_metrics);
         m
+    }
+
+    /// With `clamp_policy_actions`, a sampled action is held to the dataset's range.
+    pub fn bound(&self, a: Tensor<2>, b: &Batch) -> Tensor<2> {
+        if self.config.clamp_policy_actions {
+            a.max_pair(b.action_low.clone()).min_pair(b.action_high.clone())
+        } else {
+            a
+        }
     }
 
     fn lap(&mut self, clock: &mut std::time::Instant, name: &'static str) {
