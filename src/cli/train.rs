@@ -80,9 +80,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads)?;
     let base = base_name(&a.out);
     let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
-    if let Some(dir) = base.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
+    crate::fsutil::create_parent(&base)?;
     let dev = device(&a.device)?;
     let dataset = crate::data::read(&a.dataset, false)?;
 

@@ -125,9 +125,7 @@ impl DatasetWriter {
         if layout.obs_names.is_empty() || layout.action_names.is_empty() || !(layout.control_hz.is_finite() && layout.control_hz > 0.0) {
             bail!("dataset layout needs observation and action names and a control rate");
         }
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        }
+        crate::fsutil::create_parent(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
         let file = File::create(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
         let options = mcap::WriteOptions::new()

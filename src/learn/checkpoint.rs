@@ -16,7 +16,7 @@ use super::nets::{Gaussian, Mlp};
 use super::params::{export, load, HostTensor};
 use super::trainer::{Dims, Dldl, Networks, Optimizers, Targets};
 use crate::data::store::Layout;
-use crate::fsutil::with_suffix;
+use crate::fsutil::{create_parent, write_atomic};
 
 pub const FORMAT: &str = "dldl-checkpoint-1";
 
@@ -98,12 +98,8 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
         .map(|(n, b, s)| Ok((n.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
         .collect::<Result<_, safetensors::SafeTensorError>>()?;
     let data = safetensors::serialize(views, Some(meta)).context("cannot serialise the checkpoint")?;
-    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let tmp = with_suffix(path, ".tmp");
-    std::fs::write(&tmp, data).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+    create_parent(path)?;
+    write_atomic(path, data)
 }
 
 impl Checkpoint {

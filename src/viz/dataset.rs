@@ -29,9 +29,7 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
     if out.extension().is_none_or(|e| e != "rrd") {
         bail!("--plot {} should end in .rrd", out.display());
     }
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
+    crate::fsutil::create_parent(out)?;
     let blueprint = Blueprint::new(Horizontal::new([
         Spatial3DView::new("Episode mean velocity (vx, vy, vz), m/s").with_origin(paths::DATASET_VELOCITY_3D).into(),
         Vertical::new([

@@ -51,9 +51,7 @@ pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
     let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name).with_blueprint(blueprint());
     Ok(match sink {
         Sink::File(path) => {
-            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            }
+            crate::fsutil::create_parent(path)?;
             let partial = partial_path(path);
             b.save(&partial).with_context(|| format!("cannot write recording {}", partial.display()))?
         }

@@ -27,9 +27,7 @@ fn blueprint() -> Blueprint {
 
 impl TrainingLog {
     pub fn create(out: &Path, title: &str) -> Result<Self> {
-        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        }
+        crate::fsutil::create_parent(out)?;
         let partial = partial_path(out);
         let rec = RecordingStreamBuilder::new(APP_ID)
             .recording_name(title)
