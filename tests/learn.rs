@@ -281,6 +281,17 @@ fn bad_checkpoints_are_clear_errors() {
 }
 
 #[test]
+fn target_networks_start_as_copies_of_the_trained_ones() {
+    let d = Dldl::new(tiny(&[]), Dims { state: 3, action: 2, latent: 2 }, &device());
+    use dldl::learn::params::export;
+    assert_eq!(export(&d.targets.policy), export(&d.nets.policy));
+    assert_eq!(export(&d.targets.q1), export(&d.nets.q1));
+    assert_eq!(export(&d.targets.q2), export(&d.nets.q2));
+    assert_ne!(export(&d.nets.q1), export(&d.nets.q2), "the twin critics start apart");
+    assert!(!d.targets.q1.layers[0].weight.val().is_autodiff(), "targets are not differentiated");
+}
+
+#[test]
 fn sampled_policy_actions_are_held_to_the_datasets_action_range() {
     let dir = tempfile::tempdir().unwrap();
     let (_, _, data) = modes_data(dir.path(), 16);

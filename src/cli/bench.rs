@@ -232,16 +232,15 @@ fn train(a: TrainBenchArgs) -> Result<()> {
     use rand::{Rng, SeedableRng};
     super::train::set_threads(Some(a.threads))?;
     let robot = Robot::by_name(&a.robot)?;
-    let obs_names = crate::sim::observation::layout(&robot);
-    let action_names: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
-    let (s, act) = (obs_names.len(), action_names.len());
+    let layout = crate::data::collect::layout(&robot, "bench", &SimParams::default());
+    let (s, act) = (layout.obs_names.len(), layout.action_names.len());
     let mut config = crate::learn::TrainConfig::load(None, &a.set)?;
     config.init_steps = 0;
     let n = 4096;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let mut draw = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
     let data = TrainingData {
-        layout: crate::data::store::Layout { robot: a.robot.clone(), task: "bench".into(), control_hz: 50.0, obs_names, action_names },
+        layout,
         state_dim: s,
         action_dim: act,
         len: n,

@@ -53,10 +53,7 @@ impl MetricsCsv {
     pub fn append(&mut self, m: &StepMetrics, seconds: f64) -> Result<()> {
         let mut line = format!("{},{},{seconds:.3}", m.step, if m.init { "init" } else { "main" });
         for (_, v) in m.columns() {
-            line.push(',');
-            if v.is_finite() {
-                line.push_str(&format!("{v:.6e}"));
-            }
+            push_cell(&mut line, v);
         }
         line.push('\n');
         self.file.write_all(line.as_bytes()).with_context(|| format!("cannot write {}", self.path.display()))
@@ -66,15 +63,22 @@ impl MetricsCsv {
 fn format_row(r: &Row) -> String {
     let mut line = format!("{}", r.step);
     for (k, v) in &r.values {
-        line.push(',');
         if k == "phase" {
-            line.push_str(if *v == 1.0 { "init" } else { "main" });
-        } else if v.is_finite() {
-            line.push_str(&format!("{v:.6e}"));
+            line.push_str(if *v == 1.0 { ",init" } else { ",main" });
+        } else {
+            push_cell(&mut line, *v);
         }
     }
     line.push('\n');
     line
+}
+
+/// `,value`, or a bare `,` for a value the step did not compute.
+fn push_cell(line: &mut String, v: f64) {
+    line.push(',');
+    if v.is_finite() {
+        line.push_str(&format!("{v:.6e}"));
+    }
 }
 
 /// Reads a metrics CSV; empty cells are NaN. The `phase` column comes back as 1 (init) or 0.

@@ -66,6 +66,8 @@ pub struct Optimizers {
 pub struct StepMetrics {
     pub step: usize,
     pub init: bool,
+    /// Whether this main-loop step updated the policy and the inference networks (lines 10-13).
+    pub policy_step: bool,
     pub loss_init: f64,
     pub loss_critic: f64,
     pub loss_policy: f64,
@@ -93,6 +95,7 @@ impl StepMetrics {
         Self {
             step,
             init,
+            policy_step: false,
             loss_init: n,
             loss_critic: n,
             loss_policy: n,
@@ -185,7 +188,6 @@ impl Dldl {
     /// Algorithm 1, lines 1-2: fresh networks from the config's seed; targets start as copies.
     pub fn new(config: TrainConfig, dims: Dims, device: &Device) -> Self {
         let device = device.clone().autodiff();
-        let inner = device.clone().inner();
         let c = &config;
         let (s, a, z) = (dims.state, dims.action, dims.latent);
         let seed = |k: u64| c.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(k);
@@ -196,11 +198,8 @@ impl Dldl {
             posterior: Gaussian::new(s + a, z, c.posterior_hidden, c.posterior_layers, seed(4), &device),
             likelihood: Mlp::new(z, s + a, c.likelihood_hidden, c.likelihood_layers, seed(5), &device),
         };
-        let targets = Targets {
-            policy: Gaussian::new(s + z, a, c.policy_hidden, c.policy_layers, seed(1), &inner),
-            q1: Mlp::new(s + a + z, 1, c.critic_hidden, c.critic_layers, seed(2), &inner),
-            q2: Mlp::new(s + a + z, 1, c.critic_hidden, c.critic_layers, seed(3), &inner),
-        };
+        // `valid()` is the same parameters on the inner backend, without autodiff.
+        let targets = Targets { policy: nets.policy.valid(), q1: nets.q1.valid(), q2: nets.q2.valid() };
         let adam = || Adam::new(c.adam_beta1, c.adam_beta2, c.adam_eps);
         let optim = Optimizers { policy: adam(), q1: adam(), q2: adam(), posterior: adam(), likelihood: adam(), policy_mi: adam() };
         Self { config, dims, device, nets, targets, optim, step: 0, profile: None }
@@ -225,7 +224,7 @@ impl Dldl {
             self.main_step(&batch, &mut rng, full_metrics)
         };
         for (name, v) in metrics.columns() {
-            if name.starts_with("loss") && v.is_infinite() || (v.is_nan() && computed(name, &metrics)) {
+            if computed(name, &metrics) && !v.is_finite() {
                 bail!("step {t}: {name} is {v} (the networks diverged; lower the learning rates or check the data)");
             }
         }
@@ -309,6 +308,7 @@ impl Dldl {
             posterior_metrics(&mut m, &q, &z, full_metrics);
             return m;
         }
+        m.policy_step = true;
 
         // Line 10: A = min Q(s, a, z) - min Q(s, a_pi, z), a_pi ~ pi(. | s, z), with the
         // updated critics; the data and policy actions go through in one batch.
@@ -422,11 +422,12 @@ pub fn step_seed(seed: u64, step: u64) -> u64 {
     x ^ (x >> 31)
 }
 
-/// Whether `name` is a column this step computed (NaN there is divergence, not "absent").
+/// Whether `name` is a loss this step computed (a NaN there is divergence, not "absent").
 fn computed(name: &str, m: &StepMetrics) -> bool {
     match name {
         "loss_init" => m.init,
         "loss_critic" | "q_mean" => !m.init,
+        "loss_policy" | "loss_posterior" | "loss_likelihood" | "loss_mi" => m.policy_step,
         _ => false,
     }
 }
