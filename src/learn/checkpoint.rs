@@ -12,7 +12,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use super::adam::{Adam, Moments};
 use super::config::TrainConfig;
 use super::data::Normalizer;
-use super::nets::{Gaussian, Mlp};
+use super::nets::Gaussian;
 use super::params::{export, load, HostTensor};
 use super::trainer::{Dims, Dldl, Networks, Optimizers, Targets};
 use crate::data::store::Layout;
@@ -192,13 +192,6 @@ impl Checkpoint {
         let c = &self.config;
         let net = Gaussian::new(self.dims.state + self.dims.action, self.dims.latent, c.posterior_hidden, c.posterior_layers, 0, device);
         load(net, &self.tensors, "nets.posterior.", device, false)
-    }
-
-    /// The likelihood (decoder) alone.
-    pub fn likelihood(&self, device: &Device) -> Result<Mlp> {
-        let c = &self.config;
-        let net = Mlp::new(self.dims.latent, self.dims.state + self.dims.action, c.likelihood_hidden, c.likelihood_layers, 0, device);
-        load(net, &self.tensors, "nets.likelihood.", device, false)
     }
 }
 

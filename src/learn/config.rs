@@ -130,12 +130,6 @@ impl TrainConfig {
         ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
         Ok(())
     }
-
-    /// Every field name, in file order (for `--help` and error messages).
-    pub fn keys() -> Vec<String> {
-        let table: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
-        table.keys().cloned().collect()
-    }
 }
 
 /// `name=value`, the value read as TOML (numbers, booleans) or else as a string.

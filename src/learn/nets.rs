@@ -85,10 +85,6 @@ impl Gaussian {
         GaussianOut { mean, log_std }
     }
 
-    pub fn input_dim(&self) -> usize {
-        self.net.input_dim()
-    }
-
     /// Dimension of the distribution (half the MLP's output).
     pub fn output_dim(&self) -> usize {
         self.net.output_dim() / 2
