@@ -21,6 +21,21 @@ pub enum BenchCommand {
     /// One Algorithm 1 iteration at Table II sizes on random data (compare with
     /// ../shared/bench/torch_dldl_step.py at the same dimensions and threads).
     Train(TrainBenchArgs),
+    /// Fused action at batch 1 (policy pi plus the PoE, Eqs. 36-38) and a fused rollout's real-time factor.
+    Fused(FusedBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct FusedBenchArgs {
+    /// A DLDL checkpoint; without one, an untrained Table II-sized G1 policy (same cost).
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+    /// Timed fused actions.
+    #[arg(long, default_value_t = 5000)]
+    pub iters: usize,
+    /// Simulated seconds of the timed rollout.
+    #[arg(long, default_value_t = 10.0)]
+    pub seconds: f64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -83,7 +98,88 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Dataset(a) => dataset(a),
         BenchCommand::Train(a) => train(a),
         BenchCommand::Controller(a) => controller(a),
+        BenchCommand::Fused(a) => fused(a),
     }
+}
+
+/// Median and 99th percentile of the fused-action latency over observations the
+/// baseline visits, then a fused rollout (x = -2.4) timed whole and by part.
+fn fused(a: FusedBenchArgs) -> Result<()> {
+    use crate::eval::{Execution, Rollout};
+    use crate::learn::act::Policy;
+    crate::control::stand::check_duration(a.seconds)?;
+    let ck = match &a.checkpoint {
+        Some(p) => crate::learn::Checkpoint::read(p)?,
+        None => {
+            let dir = std::env::temp_dir().join(format!("dldl-bench-fused-{}", std::process::id()));
+            let robot = Robot::by_name("g1")?.for_walking();
+            let layout = crate::data::collect::layout(&robot, "open", &SimParams::default());
+            let config = crate::learn::TrainConfig::default();
+            let dims = crate::learn::Dims { state: layout.obs_names.len(), action: layout.action_names.len(), latent: config.latent_dim };
+            let dldl = crate::learn::Dldl::new(config, dims, &crate::learn::device("cpu")?);
+            let norm = crate::learn::data::Normalizer { mean: vec![0.0; dims.state], std: vec![1.0; dims.state] };
+            let path = dir.join("untrained.safetensors");
+            crate::learn::checkpoint::save(&dldl, &layout, &norm, &path)?;
+            let ck = crate::learn::Checkpoint::read(&path);
+            let _ = std::fs::remove_dir_all(&dir);
+            ck?
+        }
+    };
+    let robot = Arc::new(Robot::by_name(&ck.layout.robot)?.for_walking());
+    let policy = Arc::new(Policy::from_checkpoint(&ck)?);
+    let z = vec![0.25f32; policy.latent_dim];
+    let task = ck.layout.task.clone();
+    let scene = crate::sim::scene::default_scene_path();
+    // Observations and Phi's actions from the baseline walking the task.
+    let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), 4.0, 0)?;
+    let mut samples = vec![];
+    while !r.is_over() {
+        let obs = r.ep.observation().to_vec();
+        let s = r.step()?;
+        samples.push((obs, s.step.mu_phi.clone()));
+    }
+    let (lower, upper): (Vec<f64>, Vec<f64>) = robot.model.joints.iter().enumerate().map(|(j, spec)| ((spec.lower - robot.table.q_default[j]) / 0.25, (spec.upper - robot.table.q_default[j]) / 0.25)).unzip();
+    let mut times = Vec::with_capacity(a.iters);
+    for i in 0..a.iters {
+        let (obs, mu_phi) = &samples[i % samples.len()];
+        let t = Instant::now();
+        let d = policy.act(obs, &z)?;
+        let f = crate::control::poe::fuse_checked(mu_phi, -2.4, &d.mean, &d.var, &lower, &upper);
+        std::hint::black_box(&f);
+        times.push(t.elapsed().as_secs_f64() * 1e6);
+    }
+    // What the f16 weights change: pi's mean against the f32 network on the same inputs.
+    let exact = (*policy).clone().exact();
+    let mut max_diff = 0f64;
+    for (obs, _) in &samples {
+        let (h, e) = (policy.act(obs, &z)?, exact.act(obs, &z)?);
+        max_diff = h.mean.iter().zip(&e.mean).map(|(a, b)| (a - b).abs()).fold(max_diff, f64::max);
+    }
+    times.sort_by(|x, y| x.total_cmp(y));
+    let pct = |p: f64| times[((times.len() - 1) as f64 * p) as usize];
+    println!("fused action at batch 1 (pi {}x{} + PoE), one thread: median {:.1} us, p99 {:.1} us over {} calls", ck.config.policy_layers, ck.config.policy_hidden, pct(0.5), pct(0.99), a.iters);
+    let t = Instant::now();
+    for (obs, _) in samples.iter().cycle().take(1000) {
+        std::hint::black_box(exact.act(obs, &z)?);
+    }
+    println!(
+        "  with f32 weights: mean {:.1} us per action; f16 changes pi's mean by at most {max_diff:.2e} action units over {} states",
+        t.elapsed().as_secs_f64() * 1e3,
+        samples.len()
+    );
+    let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), a.seconds, 0)?.with_policy(policy, z, Execution::Fused { x: -2.4, stochastic: false })?;
+    let t = Instant::now();
+    let o = r.run(|_, _| Ok(()))?;
+    let wall = t.elapsed().as_secs_f64();
+    println!(
+        "fused rollout on {task}: {:.1} s simulated in {wall:.2} s wall = {:.1}x real time ({} steps, {}, {} fallbacks)",
+        r.ep.sim.time(),
+        r.ep.sim.time() / wall,
+        o.survival_steps,
+        o.ending,
+        o.fallbacks.total()
+    );
+    Ok(())
 }
 
 fn sim(a: SimBenchArgs) -> Result<()> {

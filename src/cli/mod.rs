@@ -4,6 +4,7 @@ mod bench;
 mod check;
 mod collect;
 mod dataset;
+mod eval;
 mod record;
 mod robot;
 mod train;
@@ -40,6 +41,13 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Encode each dataset episode to its posterior mean latent (the latent library).
     Encode(train::EncodeArgs),
+    /// Score a checkpoint's behaviours: QD archive and score (Eq. 35) of one setting.
+    Eval(eval::EvalArgs),
+    /// The Table III sweep: QD over x, tasks and c, beside Phi alone, pi alone and AWAC.
+    Sweep(eval::SweepArgs),
+    /// QD archives: merge shards.
+    #[command(subcommand)]
+    Archive(eval::ArchiveCommand),
     /// Inspect offline datasets (MCAP).
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
@@ -83,6 +91,9 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Dataset(d)) => dataset::run(d),
         Some(Command::Train(a)) => train::train(a),
         Some(Command::Encode(a)) => train::encode_cmd(a),
+        Some(Command::Eval(a)) => eval::eval(a),
+        Some(Command::Sweep(a)) => eval::sweep(a),
+        Some(Command::Archive(c)) => eval::archive(c),
         None => record::default_recording(),
     }
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 
 use super::PhysicsArgs;
 use crate::control::stand::{run_standing, StandReport};
@@ -13,7 +13,7 @@ use crate::sim::scene::default_scene_path;
 use crate::sim::Sim;
 use crate::control::episode::Episode;
 use crate::control::walk::GaitStyle;
-use crate::viz::session::{record_standing, record_walking};
+use crate::viz::session::{record_rollout, record_standing, record_walking};
 use crate::viz::{self, Sink};
 
 #[derive(clap::Args, Debug)]
@@ -21,9 +21,9 @@ pub struct RecordArgs {
     /// Robot: g1 or h1_2.
     #[arg(long, default_value = "g1")]
     pub robot: String,
-    /// Task (zone) to start in: open, side or sneak.
-    #[arg(long, default_value = "sneak")]
-    pub task: String,
+    /// Task (zone) to start in: open, side or sneak (default: the checkpoint's, else sneak).
+    #[arg(long)]
+    pub task: Option<String>,
     /// Load only the task's zone instead of the whole warehouse.
     #[arg(long)]
     pub alone: bool,
@@ -59,6 +59,23 @@ pub struct RecordArgs {
     /// `body_height=0.2,step_duration=0.45` (names: see README, "Gait styles").
     #[arg(long, default_value = "")]
     pub style: String,
+    /// Drive the robot with this DLDL checkpoint fused with Phi (the loop `dldl eval` scores).
+    #[arg(long, conflicts_with_all = ["speed", "lateral", "turn", "style"])]
+    pub checkpoint: Option<PathBuf>,
+    /// With --checkpoint: `random` (z ~ U(-1,1)^d, from --seed) or the index of an
+    /// episode in the checkpoint's latent library (NAME.latents.json).
+    #[arg(long, default_value = "random")]
+    pub latent: String,
+    /// With --checkpoint: the baseline covariance exponent x (Sigma_Phi = exp(x) I);
+    /// `inf` runs the policy alone.
+    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true)]
+    pub x: f64,
+    /// With --checkpoint: execute a sample of the fused Gaussian instead of its mean.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// With --checkpoint: the start perturbation and random draws (as evaluation `seed`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -94,26 +111,36 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 
 pub fn record(a: RecordArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
+    let checkpoint = a.checkpoint.as_ref().map(|p| crate::learn::Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
+    let task = a.task.clone().or_else(|| checkpoint.as_ref().map(|(_, c)| c.layout.task.clone())).unwrap_or_else(|| "sneak".into());
+    let robot_name = checkpoint.as_ref().map(|(_, c)| c.layout.robot.clone()).unwrap_or_else(|| a.robot.clone());
     let sink = match (&a.out, a.spawn, &a.connect) {
         (_, true, _) => Sink::Spawn,
         (_, _, Some(addr)) => Sink::Connect(addr.clone()),
         (Some(p), _, _) => Sink::File(p.clone()),
-        (None, _, _) => Sink::File(PathBuf::from(format!("recordings/{}-{}.rrd", a.robot, a.task))),
+        (None, _, _) => Sink::File(PathBuf::from(format!("recordings/{robot_name}-{task}.rrd"))),
     };
     if let Sink::File(p) = &sink {
         if !viz::is_rrd(p) {
             bail!("--out {} should end in .rrd", p.display());
         }
     }
+    if let Some((path, ck)) = checkpoint {
+        record_fused(&a, &path, &ck, &task, &sink)?;
+        if let Sink::File(p) = &sink {
+            println!("wrote {}", p.display());
+        }
+        return Ok(());
+    }
     match a.controller {
         Controller::Stand => {
-            let mut sim = setup(&a.robot, &a.scene, &a.task, a.alone, &a.physics)?;
+            let mut sim = setup(&a.robot, &a.scene, &task, a.alone, &a.physics)?;
             let report = record_standing(&mut sim, &sink, a.seconds)?;
             print_report(&sim, &report);
         }
         Controller::Walk => {
             let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
-            let sim = Sim::at_task(robot.clone(), &a.scene, &a.task, a.alone, a.physics.params())?;
+            let sim = Sim::at_task(robot.clone(), &a.scene, &task, a.alone, a.physics.params())?;
             let mut style = GaitStyle::forward(&robot, a.speed);
             style.lateral_speed = a.lateral;
             style.turn_rate = a.turn;
@@ -121,7 +148,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
             if let Err(e) = style.check_in(&robot.config.gait) {
                 log::warn!("{e} (robot.toml [gait]); running it anyway");
             }
-            let direction = sim.scene.as_ref().map(|s| s.task(&a.task)).transpose()?.map(|t| t.direction).unwrap_or_else(nalgebra::Vector2::x);
+            let direction = sim.scene.as_ref().map(|s| s.task(&task)).transpose()?.map(|t| t.direction).unwrap_or_else(nalgebra::Vector2::x);
             let mut ep = Episode::new(sim, style, direction, a.seconds)?;
             let r = record_walking(&mut ep, &sink)?;
             let sim = &ep.sim;
@@ -140,6 +167,34 @@ pub fn record(a: RecordArgs) -> Result<()> {
     if let Sink::File(p) = &sink {
         println!("wrote {}", p.display());
     }
+    Ok(())
+}
+
+/// `record --checkpoint`: the fused rollout of `dldl eval`, logged.
+fn record_fused(a: &RecordArgs, path: &std::path::Path, ck: &crate::learn::Checkpoint, task: &str, sink: &Sink) -> Result<()> {
+    use crate::eval::evaluate::{draw_latent, Latents};
+    use crate::eval::{Execution, Rollout};
+    if a.x.is_nan() {
+        bail!("--x is NaN");
+    }
+    let robot = Arc::new(Robot::by_name(&ck.layout.robot)?.for_walking());
+    let policy = Arc::new(crate::learn::act::Policy::from_checkpoint(ck).with_context(|| format!("checkpoint {}", path.display()))?);
+    let (latent, what) = if a.latent == "random" {
+        (draw_latent(&Latents::Random, policy.latent_dim, a.seed)?.0, format!("random latent (seed {})", a.seed))
+    } else {
+        let k: usize = a.latent.parse().with_context(|| format!("--latent {}: expected `random` or a library index", a.latent))?;
+        let lib_path = crate::eval::sweep::library_path(path);
+        let lib = crate::learn::encode::LatentLibrary::load(&lib_path).with_context(|| format!("run `dldl encode --checkpoint {}` first", path.display()))?;
+        let e = lib.episodes.get(k).with_context(|| format!("--latent {k}: the library {} has {} episodes", lib_path.display(), lib.episodes.len()))?;
+        (e.latent.clone(), format!("library latent {k} (dataset episode {})", e.episode))
+    };
+    let execution = Execution::Fused { x: a.x, stochastic: a.stochastic };
+    let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?.with_policy(policy, latent, execution)?;
+    let o = record_rollout(&mut r, sink)?;
+    println!(
+        "{} {task}, {what}, x {}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
+        robot.config.name, a.x, o.survival_steps, o.ending, o.velocity[0], o.velocity[1], o.velocity[2], o.fallbacks.total()
+    );
     Ok(())
 }
 
@@ -174,7 +229,7 @@ pub fn default_recording() -> Result<()> {
     println!("no subcommand: recording G1 standing in the warehouse (see `dldl --help` for more)");
     record(RecordArgs {
         robot: "g1".into(),
-        task: "sneak".into(),
+        task: Some("sneak".into()),
         alone: false,
         seconds: 5.0,
         out: Some(out),
@@ -186,6 +241,11 @@ pub fn default_recording() -> Result<()> {
         lateral: 0.0,
         turn: 0.0,
         style: String::new(),
+        checkpoint: None,
+        latent: "random".into(),
+        x: -2.4,
+        stochastic: false,
+        seed: 0,
         physics: PhysicsArgs::default(),
     })
 }

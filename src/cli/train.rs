@@ -33,6 +33,9 @@ pub struct TrainArgs {
     /// Continue from NAME.safetensors, bit for bit as if never interrupted.
     #[arg(long)]
     pub resume: bool,
+    /// Train the latent-free AWAC comparison policy instead (sets latent_free=true, init_steps=0).
+    #[arg(long)]
+    pub awac: bool,
     /// Training device: cpu (default build); cuda or libtorch with those cargo features.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -85,7 +88,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let dataset = crate::data::read(&a.dataset, false)?;
 
     let (mut dldl, data, mut csv, kept) = if a.resume {
-        ensure!(a.config.is_none() && a.set.is_empty(), "--resume continues with the checkpoint's own config; --config and --set would change the run");
+        ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
         ck.check_layout(dataset.layout(), &ckpt_path)?;
@@ -101,7 +104,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if ckpt_path.exists() {
             bail!("{} exists: pass --resume to continue it, or choose another --out", ckpt_path.display());
         }
-        let mut config = TrainConfig::load(a.config.as_deref(), &a.set)?;
+        let mut set = a.set.clone();
+        if a.awac {
+            set.splice(0..0, ["latent_free=true".to_string(), "init_steps=0".to_string()]);
+        }
+        let mut config = TrainConfig::load(a.config.as_deref(), &set)?;
         if let Some(s) = a.steps {
             config.steps = s;
         }

@@ -120,20 +120,42 @@ pub fn run_seed(robot: &Arc<Robot>, scenario: &Scenario, seed: u64, params: SimP
 }
 
 /// The scenarios for a robot: forward, side-step, sneak, turn, pushes.
-pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
+/// The forward speed of the open-floor scenario (m/s).
+fn open_speed(robot: &Robot) -> f64 {
+    if robot.config.name == "g1" { 0.3 } else { 0.4 }
+}
+
+/// Head below the shutter edge (0.86 H) with 3 % of H to spare (m of crouch).
+fn shutter_crouch(robot: &Robot) -> f64 {
+    (1.0 - 0.86 + 0.03) * robot.config.nominal_height
+}
+
+/// The style that does `task` in its acceptance scenario: forward walking on open
+/// floor, side-stepping in the corridor, crouched walking under the shutter. It is the
+/// baseline controller Phi's style in evaluation, where diversity is the policy's.
+pub fn task_style_nominal(robot: &Robot, task: &str) -> Result<GaitStyle> {
     let h = robot.config.nominal_height;
-    let speed = if robot.config.name == "g1" { 0.3 } else { 0.4 };
-    let fwd = GaitStyle::forward(robot, speed);
-    // Head below the shutter edge (0.86 H) with 3 % of H to spare.
-    let crouch = (1.0 - 0.86 + 0.03) * h;
+    Ok(match task {
+        "open" => GaitStyle::forward(robot, open_speed(robot)),
+        // Commanded a little above the 0.15 m/s goal: the mean counts the start.
+        // Half the usual crouch: crouching swings the thighs forward, towards the cargo.
+        "side" => GaitStyle { lateral_speed: 0.17, body_height: 0.015 * h, ..GaitStyle::in_place(robot) },
+        "sneak" => GaitStyle { body_height: shutter_crouch(robot), ..GaitStyle::forward(robot, 0.15) },
+        other => anyhow::bail!("no nominal style for task '{other}' (open, side, sneak)"),
+    })
+}
+
+pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
+    let speed = open_speed(robot);
+    let nominal = |task: &str| task_style_nominal(robot, task).expect("known task");
+    let fwd = nominal("open");
+    let crouch = shutter_crouch(robot);
     let mut v = vec![
         Scenario { name: format!("forward {speed} m/s around the box, 30 s"), task: "open".into(), style: fwd, seconds: 30.0, push: None, navigate: true, turn_until: None },
         Scenario {
-            // Commanded a little above the 0.15 m/s goal: the mean counts the start.
-            // Half the usual crouch: crouching swings the thighs forward, towards the cargo.
             name: "side-step, command 0.17 m/s, 30 s".into(),
             task: "side".into(),
-            style: GaitStyle { lateral_speed: 0.17, body_height: 0.015 * h, ..GaitStyle::in_place(robot) },
+            style: nominal("side"),
             seconds: 30.0,
             push: None,
             navigate: true,
@@ -142,7 +164,7 @@ pub fn scenarios(robot: &Robot) -> Vec<Scenario> {
         Scenario {
             name: format!("sneak 0.15 m/s, crouch {crouch:.2} m, 40 s"),
             task: "sneak".into(),
-            style: GaitStyle { body_height: crouch, ..GaitStyle::forward(robot, 0.15) },
+            style: nominal("sneak"),
             seconds: 40.0,
             push: None,
             navigate: true,

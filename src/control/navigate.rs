@@ -60,6 +60,15 @@ impl Navigator {
         Self::new(scene, task, (hi.y - lo.y) / 2.0)
     }
 
+    /// The rule collection and evaluation share: in the corridor and the door frame the
+    /// robot keeps to the line; on open floor it drifts freely (sideways drift is
+    /// diversity) but still rounds the box.
+    pub fn for_task(scene: &Scene, task_name: &str, robot: &crate::robot::Robot) -> anyhow::Result<Self> {
+        let mut n = Self::for_robot(scene, scene.task(task_name)?, robot);
+        n.hold_line = task_name != "open";
+        Ok(n)
+    }
+
     /// Where across the line the robot should be at progress `s` (m, + left).
     pub fn target_offset(&self, s: f64, d: f64) -> f64 {
         self.avoid(s, d).unwrap_or(0.0)

@@ -49,15 +49,31 @@ pub enum Fallback {
     OutOfBounds(usize),
 }
 
-/// The fused mean, or Phi's mean with the reason when the policy output is unusable
-/// or the fused action leaves `[lower, upper]`: never passes garbage to the physics.
-pub fn fuse_or_phi(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower: &[f64], upper: &[f64]) -> (Vec<f64>, Option<Fallback>) {
-    match fuse(mu_phi, x, mu_pi, var_pi) {
-        Err(_) => (mu_phi.to_vec(), Some(Fallback::NonFinitePolicy)),
-        Ok(f) => match f.mean.iter().zip(lower.iter().zip(upper)).position(|(m, (lo, hi))| m < lo || m > hi) {
-            Some(k) => (mu_phi.to_vec(), Some(Fallback::OutOfBounds(k))),
-            None => (f.mean, None),
-        },
+/// The fused distribution, or why Phi's mean must be executed alone instead: the
+/// policy output is unusable, or the fused mean leaves `[lower, upper]` (the joint
+/// limits in action units). Never passes garbage to the physics.
+pub fn fuse_checked(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower: &[f64], upper: &[f64]) -> Result<Fused, Fallback> {
+    let f = fuse(mu_phi, x, mu_pi, var_pi).map_err(|_| Fallback::NonFinitePolicy)?;
+    match outside(&f.mean, lower, upper) {
+        Some(k) => Err(Fallback::OutOfBounds(k)),
+        None => Ok(f),
+    }
+}
+
+/// The first component of `a` outside `[lower, upper]`.
+pub fn outside(a: &[f64], lower: &[f64], upper: &[f64]) -> Option<usize> {
+    a.iter().zip(lower.iter().zip(upper)).position(|(m, (lo, hi))| m < lo || m > hi)
+}
+
+/// A draw from N(mu_f, diag(var_f)) (Eq. 36), with standard normal draws `eps`.
+pub fn sample(f: &Fused, eps: impl IntoIterator<Item = f64>) -> Vec<f64> {
+    f.mean.iter().zip(&f.var).zip(eps).map(|((m, v), e)| m + v.sqrt() * e).collect()
+}
+
+impl Fused {
+    /// Mean over components of Phi's weight in mu_f.
+    pub fn phi_share(&self) -> f64 {
+        self.phi_weight.iter().sum::<f64>() / self.phi_weight.len().max(1) as f64
     }
 }
 
@@ -96,14 +112,25 @@ mod tests {
     #[test]
     fn unusable_policy_outputs_fall_back_to_phi() {
         let (lo, hi) = ([-1.0; 2], [1.0; 2]);
-        let (a, why) = fuse_or_phi(&[0.1, 0.2], -2.4, &[f64::NAN, 0.0], &[0.1, 0.1], &lo, &hi);
-        assert_eq!((a, why), (vec![0.1, 0.2], Some(Fallback::NonFinitePolicy)));
-        let (_, why) = fuse_or_phi(&[0.1, 0.2], -2.4, &[0.0, 0.0], &[0.0, 0.1], &lo, &hi);
-        assert_eq!(why, Some(Fallback::NonFinitePolicy), "zero variance");
-        let (a, why) = fuse_or_phi(&[0.1, 0.2], 5.0, &[0.0, 9.0], &[0.1, 0.1], &lo, &hi);
-        assert_eq!((a, why), (vec![0.1, 0.2], Some(Fallback::OutOfBounds(1))));
-        let (a, why) = fuse_or_phi(&[0.1, 0.2], 0.0, &[0.1, 0.2], &[1.0, 1.0], &lo, &hi);
-        assert_eq!((a, why), (vec![0.1, 0.2], None));
+        let why = fuse_checked(&[0.1, 0.2], -2.4, &[f64::NAN, 0.0], &[0.1, 0.1], &lo, &hi).unwrap_err();
+        assert_eq!(why, Fallback::NonFinitePolicy);
+        let why = fuse_checked(&[0.1, 0.2], -2.4, &[0.0, 0.0], &[0.0, 0.1], &lo, &hi).unwrap_err();
+        assert_eq!(why, Fallback::NonFinitePolicy, "zero variance");
+        let why = fuse_checked(&[0.1, 0.2], -2.4, &[0.0, f64::INFINITY], &[0.1, 0.1], &lo, &hi).unwrap_err();
+        assert_eq!(why, Fallback::NonFinitePolicy, "infinite mean");
+        let why = fuse_checked(&[0.1, 0.2], 5.0, &[0.0, 9.0], &[0.1, 0.1], &lo, &hi).unwrap_err();
+        assert_eq!(why, Fallback::OutOfBounds(1));
+        let f = fuse_checked(&[0.1, 0.2], 0.0, &[0.1, 0.2], &[1.0, 1.0], &lo, &hi).unwrap();
+        assert_eq!(f.mean, vec![0.1, 0.2]);
+        assert!((f.phi_share() - 0.5).abs() < 1e-12);
         assert!(fuse(&[0.0], f64::NAN, &[0.0], &[1.0]).is_err());
+    }
+
+    #[test]
+    fn samples_scale_by_the_fused_std() {
+        let f = fuse(&[0.0, 1.0], 0.0, &[0.0, 1.0], &[1.0, 1.0]).unwrap();
+        // var_f = 1/2 on both: one unit of noise moves sqrt(1/2).
+        let a = sample(&f, [1.0, -2.0]);
+        assert!((a[0] - 0.5f64.sqrt()).abs() < 1e-12 && (a[1] - (1.0 - 2.0 * 0.5f64.sqrt())).abs() < 1e-12);
     }
 }

@@ -126,9 +126,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     });
     let switch = switch.transpose()?;
     let noise = Normal::new(0.0, cfg.action_noise.max(1e-12)).expect("finite, positive std");
-    let mut navigator = Navigator::for_robot(&scene, &task, robot);
-    // Corridor and door frame: stay on the line; open floor: drift freely, but round the box.
-    navigator.hold_line = cfg.task != "open";
+    let navigator = Navigator::for_task(&scene, &cfg.task, robot)?;
 
     let mut ep = Episode::new(sim, first, task.direction, cfg.seconds)?;
     ep.end_on_contact = true;

@@ -47,6 +47,10 @@ pub struct TrainConfig {
     pub mi_latent_range: f64,
     pub init_kl_weight: f64,
     pub clamp_policy_actions: bool,
+    /// AWAC: no latent (z held at 0) and no inference networks; the `dldl sweep`
+    /// comparison row. Absent from older checkpoints, hence the default.
+    #[serde(default)]
+    pub latent_free: bool,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,
@@ -127,6 +131,10 @@ impl TrainConfig {
         }
         ensure!(self.lambda_mi >= 0.0 && self.init_kl_weight >= 0.0, "lambda_mi and init_kl_weight must be >= 0");
         ensure!(self.log_std_min < self.log_std_max, "log_std_min must be below log_std_max");
+        ensure!(
+            !self.latent_free || self.init_steps == 0,
+            "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"
+        );
         ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
         Ok(())
     }

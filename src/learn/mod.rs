@@ -2,6 +2,7 @@
 //! checkpoints and the latent library. Built on burn; the CPU backend (flex) is the
 //! default, CUDA and LibTorch come with the `cuda` and `tch` cargo features.
 
+pub mod act;
 pub mod adam;
 pub mod checkpoint;
 pub mod config;

@@ -224,7 +224,7 @@ impl Dldl {
             self.main_step(&batch, &mut rng, full_metrics)
         };
         for (name, v) in metrics.columns() {
-            if computed(name, &metrics) && !v.is_finite() {
+            if computed(name, &metrics, self.config.latent_free) && !v.is_finite() {
                 bail!("step {t}: {name} is {v} (the networks diverged; lower the learning rates or check the data)");
             }
         }
@@ -263,13 +263,19 @@ impl Dldl {
 
         // Line 5: z ~ q(z | s, a). The posterior is unchanged until line 13, so on a
         // policy step this one differentiable pass also serves Eq. (23) and L_l.
+        // AWAC (`latent_free`) holds z at 0: a zero input is a latent-free network.
         let eps_z = self.normal(rng, self.dims.latent);
-        let q = if update_policy {
-            self.nets.posterior.forward(sa.clone(), std_min, std_max)
+        let q = if c.latent_free {
+            None
+        } else if update_policy {
+            Some(self.nets.posterior.forward(sa.clone(), std_min, std_max))
         } else {
-            self.nets.posterior.valid().forward(sa.clone(), std_min, std_max)
+            Some(self.nets.posterior.valid().forward(sa.clone(), std_min, std_max))
         };
-        let z_reparam = q.sample(eps_z);
+        let z_reparam = match &q {
+            Some(q) => q.sample(eps_z),
+            None => Tensor::zeros([n, self.dims.latent], &self.device),
+        };
         let z = z_reparam.clone().inner();
 
         // Line 6: a' ~ pi(a' | s', z), from the target policy (Table II's policy update rate).
@@ -305,7 +311,9 @@ impl Dldl {
         self.lap(&mut clock, "critic update");
 
         if !update_policy {
-            posterior_metrics(&mut m, &q, &z, full_metrics);
+            if let Some(q) = &q {
+                posterior_metrics(&mut m, q, &z, full_metrics);
+            }
             return m;
         }
         m.policy_step = true;
@@ -330,10 +338,19 @@ impl Dldl {
         weight_metrics(&mut m, &adv, &w_pi, &w_q, c.weight_max);
         self.lap(&mut clock, "advantage and weights");
 
+        let log_pi = gaussian_log_prob(b.action.clone(), pi.mean.clone(), pi.log_std.clone());
+        let loss_pi = policy_loss_eq34(w_pi, log_pi);
+        let Some(q) = q else {
+            // AWAC: line 12 alone, then the target updates.
+            m.loss_policy = scalar(&loss_pi);
+            let grads = loss_pi.backward();
+            self.nets.policy = self.optim.policy.step(std::mem::take(&mut self.nets.policy), &grads, c.lr_policy);
+            self.soft_update_targets();
+            return m;
+        };
+
         // Line 12 and the posterior and likelihood terms of line 13 share no parameters:
         // they are differentiated side by side, one per core.
-        let log_pi = gaussian_log_prob(b.action.clone(), pi.mean, pi.log_std);
-        let loss_pi = policy_loss_eq34(w_pi, log_pi);
         let log_q = gaussian_log_prob(z.clone(), q.mean.clone(), q.log_std.clone());
         let loss_post = posterior_loss_eq23(w_q, log_q);
         let (policy, policy_adam) = (std::mem::take(&mut self.nets.policy), &mut self.optim.policy);
@@ -370,14 +387,18 @@ impl Dldl {
         self.nets.policy = self.optim.policy_mi.step(std::mem::take(&mut self.nets.policy), &grads_mi, c.lr_mutual_information);
         self.lap(&mut clock, "inference update");
 
-        // Soft target updates, at the policy's update frequency.
-        self.targets.q1 = soft_update(std::mem::take(&mut self.targets.q1), &self.nets.q1, c.tau_critic);
-        self.targets.q2 = soft_update(std::mem::take(&mut self.targets.q2), &self.nets.q2, c.tau_critic);
-        self.targets.policy = soft_update(std::mem::take(&mut self.targets.policy), &self.nets.policy, c.tau_policy);
-
+        self.soft_update_targets();
         self.lap(&mut clock, "target updates");
         posterior_metrics(&mut m, &q, &z, full_metrics);
         m
+    }
+
+    /// Soft target updates, at the policy's update frequency.
+    fn soft_update_targets(&mut self) {
+        let c = &self.config;
+        self.targets.q1 = soft_update(std::mem::take(&mut self.targets.q1), &self.nets.q1, c.tau_critic);
+        self.targets.q2 = soft_update(std::mem::take(&mut self.targets.q2), &self.nets.q2, c.tau_critic);
+        self.targets.policy = soft_update(std::mem::take(&mut self.targets.policy), &self.nets.policy, c.tau_policy);
     }
 
     /// With `clamp_policy_actions`, a sampled action is held to the dataset's range.
@@ -423,11 +444,12 @@ pub fn step_seed(seed: u64, step: u64) -> u64 {
 }
 
 /// Whether `name` is a loss this step computed (a NaN there is divergence, not "absent").
-fn computed(name: &str, m: &StepMetrics) -> bool {
+fn computed(name: &str, m: &StepMetrics, latent_free: bool) -> bool {
     match name {
         "loss_init" => m.init,
         "loss_critic" | "q_mean" => !m.init,
-        "loss_policy" | "loss_posterior" | "loss_likelihood" | "loss_mi" => m.policy_step,
+        "loss_policy" => m.policy_step,
+        "loss_posterior" | "loss_likelihood" | "loss_mi" => m.policy_step && !latent_free,
         _ => false,
     }
 }

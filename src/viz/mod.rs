@@ -2,6 +2,7 @@
 //! joint and base time series, contacts; plus the default blueprint.
 
 pub mod dataset;
+pub mod eval;
 pub mod paths;
 pub mod session;
 pub mod training;
@@ -68,6 +69,34 @@ pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
 /// (and a killed one leaves a readable `.partial`, flushed every simulated second).
 pub fn partial_path(path: &Path) -> std::path::PathBuf {
     crate::fsutil::with_suffix(path, ".partial")
+}
+
+/// A recording written to `NAME.rrd.partial` and moved to `NAME.rrd` by
+/// [`FileLog::finish`] (training curves, evaluation results).
+pub struct FileLog {
+    pub rec: RecordingStream,
+    partial: std::path::PathBuf,
+    out: std::path::PathBuf,
+}
+
+impl FileLog {
+    pub fn create(out: &Path, title: &str, blueprint: Blueprint) -> Result<Self> {
+        crate::fsutil::create_parent(out)?;
+        let partial = partial_path(out);
+        let rec = RecordingStreamBuilder::new(APP_ID)
+            .recording_name(title)
+            .with_blueprint(blueprint)
+            .save(&partial)
+            .with_context(|| format!("cannot write {}", partial.display()))?;
+        Ok(Self { rec, partial, out: out.to_path_buf() })
+    }
+
+    /// Flushes and moves the recording into place.
+    pub fn finish(self) -> Result<()> {
+        self.rec.flush_blocking().with_context(|| format!("cannot write {}", self.partial.display()))?;
+        drop(self.rec);
+        std::fs::rename(&self.partial, &self.out).with_context(|| format!("cannot move {} to {}", self.partial.display(), self.out.display()))
+    }
 }
 
 /// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).

@@ -103,3 +103,37 @@ pub fn train_metric(column: &str) -> String {
     };
     format!("{TRAIN}/{group}/{column}")
 }
+
+/// `dldl eval` / `dldl sweep`: per evaluation setting (task, row).
+pub const EVAL: &str = "eval";
+/// Control steps of an evaluation episode (the velocity profiles' timeline).
+pub const EVAL_STEP: &str = "eval_step";
+
+/// The archive of resolution `c` as a vx-vy heat map (best score over vz).
+pub fn eval_archive(task: &str, row: &str, c: usize) -> String {
+    format!("{EVAL}/{task}/{row}/archive/c{c}")
+}
+
+/// Histogram of survival steps.
+pub fn eval_survival(task: &str, row: &str) -> String {
+    format!("{EVAL}/{task}/{row}/survival")
+}
+
+/// Evaluation `index`'s base velocity along `axis` (vx, vy, vz).
+pub fn eval_velocity(task: &str, row: &str, index: usize, axis: &str) -> String {
+    format!("{EVAL}/{task}/{row}/velocity/{axis}/e{index}")
+}
+
+/// The latent z the policy is conditioned on, one series per dimension.
+pub const LATENT_PLOTS: &str = "plots/latent";
+
+pub fn latent(k: usize) -> String {
+    format!("{LATENT_PLOTS}/z{k}")
+}
+
+/// The fused action's split: Phi's mean weight (1: all Phi, 0: all pi) and fallback steps.
+pub const POE_PLOTS: &str = "plots/poe";
+
+pub fn poe(series: &str) -> String {
+    format!("{POE_PLOTS}/{series}")
+}

@@ -1,0 +1,247 @@
+//! `dldl eval` (one setting), `dldl sweep` (Table III) and `dldl archive merge` (shards).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, ensure, Context, Result};
+
+use super::PhysicsArgs;
+use crate::eval::evaluate::Shard;
+use crate::eval::sweep::{self, SweepConfig, SweepResult};
+use crate::viz::eval::EvalLog;
+
+/// What the evaluation and the sweep share.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EvalCommon {
+    /// Evaluations (episodes, one latent each) per setting.
+    #[arg(long, default_value_t = 30)]
+    pub evals: usize,
+    /// Archive resolutions c (cells per velocity dimension).
+    #[arg(long, value_delimiter = ',', default_value = "10,25,50")]
+    pub c: Vec<usize>,
+    /// Control steps per episode (2000 at 50 Hz is 40 s).
+    #[arg(long, default_value_t = 2000)]
+    pub steps: u64,
+    /// Latents: random (z ~ U(-1,1)^d) or library (the checkpoint's NAME.latents.json from `dldl encode`).
+    #[arg(long, value_enum, default_value_t = LatentArg::Random)]
+    pub latents: LatentArg,
+    /// Execute a sample of the fused Gaussian instead of its mean.
+    #[arg(long)]
+    pub stochastic: bool,
+    /// Evaluation i uses seed S + i (start perturbation, latent, action noise).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Parallel episodes (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Run only evaluations i with i % n == k: `--shard k/n`; merge with `dldl archive merge`.
+    #[arg(long, default_value = "0/1")]
+    pub shard: String,
+    /// Scene file.
+    #[arg(long, default_value_os_t = crate::sim::scene::default_scene_path())]
+    pub scene: PathBuf,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum LatentArg {
+    Random,
+    Library,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// DLDL checkpoint (NAME.safetensors).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Task: open, side or sneak (default: the checkpoint's).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Baseline covariance exponent x: Sigma_Phi = exp(x) I.
+    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true)]
+    pub x: f64,
+    /// fused (PoE at x), baseline (Phi alone) or policy (pi alone).
+    #[arg(long, value_enum, default_value_t = ModeArg::Fused)]
+    pub mode: ModeArg,
+    #[command(flatten)]
+    pub common: EvalCommon,
+    /// Output name: writes NAME.json (results, mergeable), NAME.csv and NAME.rrd (heat maps, profiles).
+    /// Default: evals/<checkpoint>-<task>-<mode>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum ModeArg {
+    Fused,
+    Baseline,
+    Policy,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SweepArgs {
+    /// DLDL checkpoint per task; {task} is replaced by the task name.
+    #[arg(long, default_value = "checkpoints/g1-{task}.safetensors")]
+    pub checkpoints: String,
+    /// Latent-free AWAC checkpoint per task ({task} replaced); "none" leaves the AWAC rows out.
+    #[arg(long, default_value = "checkpoints/g1-{task}-awac.safetensors")]
+    pub awac: String,
+    /// Tasks (columns).
+    #[arg(long, value_delimiter = ',', default_value = "open,side,sneak")]
+    pub tasks: Vec<String>,
+    /// Baseline covariance exponents x (rows).
+    #[arg(long, value_delimiter = ',', default_value = "-1.2,-2.4,-3.6,-4.8", allow_hyphen_values = true)]
+    pub x: Vec<f64>,
+    /// Leave out the Phi-alone and pi-alone comparison rows.
+    #[arg(long)]
+    pub no_comparisons: bool,
+    #[command(flatten)]
+    pub common: EvalCommon,
+    /// Output name: writes NAME.json, NAME.csv, NAME.txt (the table) and NAME.rrd.
+    #[arg(long, default_value = "sweeps/table3")]
+    pub out: PathBuf,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum ArchiveCommand {
+    /// Merge the results of shards (`--shard k/n`) of one eval or sweep: cell-wise max of the archives.
+    Merge {
+        /// Result files (NAME.json from `dldl eval` or `dldl sweep`).
+        #[arg(required = true, num_args = 2..)]
+        inputs: Vec<PathBuf>,
+        /// Output name (NAME.json, NAME.csv, NAME.txt).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(j) = jobs {
+        ensure!(j >= 1, "--jobs must be at least 1");
+        b = b.num_threads(j);
+    }
+    b.build().context("cannot start the worker threads")
+}
+
+fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {per_sec} eta {eta}  {msg}").expect("valid template"));
+    bar.set_message(what.to_string());
+    bar
+}
+
+fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<SweepConfig> {
+    ensure!(common.c.iter().all(|&c| c >= 1), "--c values must be at least 1");
+    common.physics.params().validate()?;
+    Ok(SweepConfig {
+        tasks,
+        xs,
+        cells: common.c.clone(),
+        evals: common.evals,
+        steps: common.steps,
+        seed: common.seed,
+        checkpoints: BTreeMap::new(),
+        awac: BTreeMap::new(),
+        baseline: false,
+        policy_only: false,
+        library: common.latents == LatentArg::Library,
+        stochastic: common.stochastic,
+        scene: common.scene.clone(),
+        params: common.physics.params(),
+    })
+}
+
+/// Runs `cfg` with a progress bar, then writes NAME.json, NAME.csv, NAME.txt, NAME.rrd.
+fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str) -> Result<SweepResult> {
+    let shard = Shard::parse(&common.shard)?;
+    let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
+    let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
+    let bar = progress_bar(settings * per_setting, title);
+    let start = std::time::Instant::now();
+    let result = pool(common.jobs)?.install(|| sweep::run(cfg, shard, &|| bar.inc(1)))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let table = result.table();
+    print!("{table}");
+    write_outputs(&result, out, &table)?;
+    let rrd = crate::fsutil::with_suffix(out, ".rrd");
+    if let Some(first) = result.entries.first() {
+        let log = EvalLog::create(&rrd, title, (&first.task, &first.row.slug()), &cfg.cells)?;
+        for e in &result.entries {
+            log.log(&e.task, &e.row.slug(), &e.report, cfg.steps)?;
+        }
+        log.finish()?;
+    }
+    println!(
+        "{} episodes in {secs:.1} s on {} threads; wrote {}.json, .csv, .txt and .rrd",
+        settings * per_setting,
+        common.jobs.unwrap_or_else(rayon::current_num_threads),
+        out.display()
+    );
+    Ok(result)
+}
+
+fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
+    result.save_json(&crate::fsutil::with_suffix(out, ".json"))?;
+    crate::fsutil::write_atomic(&crate::fsutil::with_suffix(out, ".csv"), result.csv())?;
+    crate::fsutil::write_atomic(&crate::fsutil::with_suffix(out, ".txt"), table)
+}
+
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
+    let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
+    ensure!(a.x.is_finite(), "--x must be a finite number");
+    let mut cfg = config(&a.common, vec![task.clone()], vec![])?;
+    cfg.checkpoints.insert(task.clone(), a.checkpoint.clone());
+    match a.mode {
+        ModeArg::Fused => cfg.xs = vec![a.x],
+        ModeArg::Baseline => cfg.baseline = true,
+        ModeArg::Policy => cfg.policy_only = true,
+    }
+    let stem = a.checkpoint.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "eval".into());
+    let mode = match a.mode {
+        ModeArg::Fused => format!("x{}", a.x),
+        ModeArg::Baseline => "phi".into(),
+        ModeArg::Policy => "pi".into(),
+    };
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("evals/{stem}-{task}-{mode}")));
+    run_and_write(&cfg, &a.common, &out, &format!("dldl eval {} {task} {mode}", a.checkpoint.display()))?;
+    Ok(())
+}
+
+pub fn sweep(a: SweepArgs) -> Result<()> {
+    ensure!(!a.x.is_empty() && a.x.iter().all(|x| x.is_finite()), "--x needs finite values");
+    let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
+    for t in &a.tasks {
+        if !["open", "side", "sneak"].contains(&t.as_str()) {
+            bail!("unknown task '{t}' (open, side, sneak)");
+        }
+        cfg.checkpoints.insert(t.clone(), PathBuf::from(a.checkpoints.replace("{task}", t)));
+        if a.awac != "none" {
+            cfg.awac.insert(t.clone(), PathBuf::from(a.awac.replace("{task}", t)));
+        }
+    }
+    cfg.baseline = !a.no_comparisons;
+    cfg.policy_only = !a.no_comparisons;
+    run_and_write(&cfg, &a.common, &a.out, "dldl sweep")?;
+    Ok(())
+}
+
+pub fn archive(c: ArchiveCommand) -> Result<()> {
+    match c {
+        ArchiveCommand::Merge { inputs, out } => {
+            let mut merged = SweepResult::load_json(&inputs[0])?;
+            for p in &inputs[1..] {
+                let r = SweepResult::load_json(p)?;
+                merged.merge(&r).with_context(|| format!("cannot merge {} into {}", p.display(), inputs[0].display()))?;
+            }
+            let table = merged.table();
+            print!("{table}");
+            write_outputs(&merged, &out, &table)?;
+            println!("merged {} files (shards {}); wrote {}.json, .csv and .txt", inputs.len(), merged.shards.join(", "), out.display());
+            Ok(())
+        }
+    }
+}

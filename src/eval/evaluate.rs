@@ -1,0 +1,226 @@
+//! One evaluation setting (Sec. III-C): `evals` episodes, each with its own latent,
+//! scored into QD archives of several resolutions c. Evaluation `i` draws everything
+//! (start perturbation, latent, action noise) from seed `seed + i` alone, so results are
+//! the same whatever the number of jobs, and a shard (`i % n == k`) is a subset of
+//! the whole whose archives merge (cell-wise max) into the whole's.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, ensure, Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::archive::Archive;
+use super::rollout::{Execution, Fallbacks, Outcome, Rollout};
+use crate::learn::act::Policy;
+use crate::learn::encode::LatentLibrary;
+use crate::robot::Robot;
+use crate::sim::SimParams;
+
+/// Where each evaluation's latent comes from.
+#[derive(Clone, Debug)]
+pub enum Latents {
+    /// z ~ U(-1, 1)^d (DESIGN.md §3).
+    Random,
+    /// An episode's posterior mean latent, drawn uniformly from the library.
+    Library(Arc<LatentLibrary>),
+}
+
+/// A part of an evaluation: the evaluations with `index % count == part`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub part: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { part: 0, count: 1 };
+
+    /// `i/n`, 0-based: `--shard 0/4` .. `--shard 3/4`.
+    pub fn parse(text: &str) -> Result<Self> {
+        let parsed = text.split_once('/').and_then(|(i, n)| Some((i.trim().parse().ok()?, n.trim().parse().ok()?)));
+        let Some((part, count)) = parsed else { bail!("--shard {text}: expected i/n, e.g. 0/4") };
+        ensure!(count >= 1 && part < count, "--shard {text}: need 0 <= i < n");
+        Ok(Self { part, count })
+    }
+
+    pub fn contains(&self, index: usize) -> bool {
+        index % self.count == self.part
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct EvalSetting {
+    pub robot: Arc<Robot>,
+    pub scene: PathBuf,
+    pub task: String,
+    pub params: SimParams,
+    /// Control steps per episode.
+    pub steps: u64,
+    pub evals: usize,
+    pub seed: u64,
+    pub cells: Vec<usize>,
+    pub execution: Execution,
+    pub latents: Latents,
+}
+
+/// One evaluation's result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalRecord {
+    pub index: usize,
+    pub seed: u64,
+    pub latent: Vec<f32>,
+    /// The library episode the latent came from.
+    pub library_episode: Option<u32>,
+    pub survival_steps: u64,
+    pub velocity: [f64; 3],
+    pub ending: String,
+    pub fallback_steps: u64,
+    /// Base velocity (vx, vy, vz) every `PROFILE_EVERY` control steps, for the plots
+    /// (in the Rerun log, not in the JSON).
+    #[serde(skip)]
+    pub profile: Vec<[f32; 3]>,
+}
+
+/// Control steps between two points of a velocity profile.
+pub const PROFILE_EVERY: u64 = 10;
+
+/// An evaluation setting's archives (one per c) and records.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub records: Vec<EvalRecord>,
+    pub archives: Vec<Archive>,
+    pub fallbacks: FallbackTotals,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FallbackTotals {
+    pub non_finite: u64,
+    pub out_of_bounds: u64,
+    pub steps: u64,
+}
+
+impl EvalReport {
+    /// The archive of resolution `c`.
+    pub fn archive(&self, c: usize) -> Option<&Archive> {
+        self.archives.iter().find(|a| a.cells == c)
+    }
+
+    pub fn mean_survival(&self) -> f64 {
+        self.records.iter().map(|r| r.survival_steps as f64).sum::<f64>() / self.records.len().max(1) as f64
+    }
+}
+
+/// The latent of evaluation `index` (its own stream, apart from the rollout's).
+pub fn draw_latent(latents: &Latents, dim: usize, seed: u64) -> Result<(Vec<f32>, Option<u32>)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_1A7E_u64);
+    Ok(match latents {
+        Latents::Random => ((0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect(), None),
+        Latents::Library(lib) => {
+            ensure!(!lib.episodes.is_empty(), "the latent library is empty");
+            ensure!(lib.latent_dim == dim, "the latent library has {}-dim latents, the policy takes {dim}", lib.latent_dim);
+            let e = &lib.episodes[rng.random_range(0..lib.episodes.len())];
+            (e.latent.clone(), Some(e.episode))
+        }
+    })
+}
+
+/// Runs evaluation `index` of `setting`: its record and its fallback steps by reason.
+pub fn run_one(setting: &EvalSetting, policy: Option<&Arc<Policy>>, index: usize) -> Result<(EvalRecord, Fallbacks)> {
+    let seed = setting.seed.wrapping_add(index as u64);
+    let seconds = setting.steps as f64 / setting.params.control_hz;
+    let mut rollout = Rollout::new(&setting.robot, &setting.scene, &setting.task, setting.params, seconds, seed)?;
+    let (latent, library_episode) = match (policy, setting.execution) {
+        (Some(p), Execution::Fused { .. }) => {
+            let (z, e) = draw_latent(&setting.latents, p.latent_dim, seed)?;
+            rollout = rollout.with_policy(p.clone(), z.clone(), setting.execution)?;
+            (z, e)
+        }
+        (None, Execution::Fused { .. }) => bail!("a fused execution needs a policy"),
+        (_, Execution::Baseline) => (vec![], None),
+    };
+    let mut profile = Vec::with_capacity((setting.steps / PROFILE_EVERY) as usize + 1);
+    let outcome: Outcome = rollout.run(|r, s| {
+        if (r.ep.steps - 1) % PROFILE_EVERY == 0 {
+            let v = s.step.state.base_linvel;
+            profile.push([v.x as f32, v.y as f32, v.z as f32]);
+        }
+        Ok(())
+    })?;
+    let record = EvalRecord {
+        index,
+        seed,
+        latent,
+        library_episode,
+        survival_steps: outcome.survival_steps,
+        velocity: outcome.velocity,
+        ending: outcome.ending,
+        fallback_steps: outcome.fallbacks.total(),
+        profile,
+    };
+    Ok((record, outcome.fallbacks))
+}
+
+/// Every evaluation of `setting` in `shard`, in parallel on the current rayon pool;
+/// `progress()` after each.
+pub fn evaluate(setting: &EvalSetting, policy: Option<&Arc<Policy>>, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<EvalReport> {
+    let mut all = evaluate_all(&[(setting.clone(), policy.cloned())], shard, progress)?;
+    Ok(all.remove(0))
+}
+
+/// Several settings at once: their evaluations share one parallel queue (no setting
+/// waits for another's slowest episode).
+pub fn evaluate_all(settings: &[(EvalSetting, Option<Arc<Policy>>)], shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<Vec<EvalReport>> {
+    for (s, _) in settings {
+        ensure!(s.evals >= 1, "--evals must be at least 1");
+        ensure!(s.steps >= 1, "episodes need at least one control step");
+    }
+    let jobs: Vec<(usize, usize)> = settings.iter().enumerate().flat_map(|(k, (s, _))| (0..s.evals).filter(|&i| shard.contains(i)).map(move |i| (k, i))).collect();
+    let done: Vec<(usize, EvalRecord, Fallbacks)> = jobs
+        .par_iter()
+        .map(|&(k, i)| {
+            let (setting, policy) = &settings[k];
+            let r = run_one(setting, policy.as_ref(), i)
+                .with_context(|| format!("{} evaluation {i} (seed {})", setting.task, setting.seed.wrapping_add(i as u64)))?;
+            progress();
+            Ok((k, r.0, r.1))
+        })
+        .collect::<Result<_>>()?;
+    let mut reports: Vec<EvalReport> = settings
+        .iter()
+        .map(|(s, _)| EvalReport { records: vec![], archives: s.cells.iter().map(|&c| Archive::velocity(c)).collect(), fallbacks: FallbackTotals::default() })
+        .collect();
+    for (k, r, f) in done {
+        let report = &mut reports[k];
+        for a in &mut report.archives {
+            a.add(&r.velocity, r.survival_steps as f64).with_context(|| format!("evaluation {}", r.index))?;
+        }
+        report.fallbacks.non_finite += f.non_finite;
+        report.fallbacks.out_of_bounds += f.out_of_bounds;
+        report.fallbacks.steps += f.total();
+        report.records.push(r);
+    }
+    Ok(reports)
+}
+
+impl EvalReport {
+    /// Merges another shard of the same setting: archives cell-wise max, records joined.
+    pub fn merge(&mut self, other: &EvalReport) -> Result<()> {
+        ensure!(self.archives.len() == other.archives.len(), "the shards were scored on different resolutions c");
+        for r in &other.records {
+            ensure!(self.records.iter().all(|s| s.index != r.index), "evaluation {} is in two shards", r.index);
+        }
+        for (a, b) in self.archives.iter_mut().zip(&other.archives) {
+            a.merge(b)?;
+        }
+        self.records.extend(other.records.iter().cloned());
+        self.records.sort_by_key(|r| r.index);
+        self.fallbacks.non_finite += other.fallbacks.non_finite;
+        self.fallbacks.out_of_bounds += other.fallbacks.out_of_bounds;
+        self.fallbacks.steps += other.fallbacks.steps;
+        Ok(())
+    }
+}

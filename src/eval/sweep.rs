@@ -1,0 +1,345 @@
+//! The Table III sweep: QD scores of the fused DLDL policy over x (the baseline's
+//! covariance exponent), tasks and archive resolutions c, beside comparison rows
+//! scored on the same evaluations (same seeds, so the same start perturbations and,
+//! for DLDL, the same latents): Phi alone, the DLDL policy alone, and a latent-free
+//! AWAC policy fused the same way.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{ensure, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::archive::Archive;
+use super::evaluate::{evaluate_all, EvalReport, EvalSetting, Latents, Shard};
+use super::rollout::Execution;
+use crate::learn::act::Policy;
+use crate::learn::encode::LatentLibrary;
+use crate::learn::Checkpoint;
+use crate::robot::Robot;
+use crate::sim::SimParams;
+
+/// What a row of the table runs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum RowKind {
+    /// The DLDL policy fused with Phi at the row's x (Table III proper).
+    Dldl,
+    /// Phi alone.
+    Baseline,
+    /// The DLDL policy alone (no PoE).
+    PolicyOnly,
+    /// The latent-free AWAC policy fused with Phi at the row's x.
+    Awac,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    pub kind: RowKind,
+    pub x: Option<f64>,
+}
+
+impl Row {
+    pub fn label(&self) -> String {
+        match (self.kind, self.x) {
+            (RowKind::Dldl, Some(x)) => format!("DLDL x={x}"),
+            (RowKind::Awac, Some(x)) => format!("AWAC x={x}"),
+            (RowKind::Baseline, _) => "Phi alone".into(),
+            (RowKind::PolicyOnly, _) => "DLDL pi alone".into(),
+            (k, None) => format!("{k:?}"),
+        }
+    }
+
+    /// The entity-path-safe name.
+    pub fn slug(&self) -> String {
+        match (self.kind, self.x) {
+            (RowKind::Dldl, Some(x)) => format!("dldl_x{x}"),
+            (RowKind::Awac, Some(x)) => format!("awac_x{x}"),
+            (RowKind::Baseline, _) => "phi".into(),
+            (RowKind::PolicyOnly, _) => "dldl_pi".into(),
+            (k, None) => format!("{k:?}").to_lowercase(),
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct SweepConfig {
+    pub tasks: Vec<String>,
+    pub xs: Vec<f64>,
+    pub cells: Vec<usize>,
+    pub evals: usize,
+    pub steps: u64,
+    pub seed: u64,
+    /// DLDL checkpoint per task.
+    pub checkpoints: BTreeMap<String, PathBuf>,
+    /// AWAC checkpoint per task (no AWAC rows when empty).
+    pub awac: BTreeMap<String, PathBuf>,
+    /// Rows to run besides the DLDL ones.
+    pub baseline: bool,
+    pub policy_only: bool,
+    /// Latents from each DLDL checkpoint's library (NAME.latents.json) instead of U(-1, 1).
+    pub library: bool,
+    pub stochastic: bool,
+    pub scene: PathBuf,
+    pub params: SimParams,
+}
+
+/// Which checkpoint file a library belongs to: NAME.safetensors -> NAME.latents.json.
+pub fn library_path(checkpoint: &Path) -> PathBuf {
+    crate::fsutil::with_suffix(&checkpoint.with_extension(""), ".latents.json")
+}
+
+/// One (task, row) of a sweep.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Entry {
+    pub task: String,
+    pub row: Row,
+    pub report: EvalReport,
+}
+
+/// A sweep's (or a single evaluation's) results; shards of one sweep merge.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SweepResult {
+    pub robot: String,
+    pub evals: usize,
+    pub steps: u64,
+    pub seed: u64,
+    pub cells: Vec<usize>,
+    pub latents: String,
+    /// The evaluations this file holds: "i/n".
+    pub shards: Vec<String>,
+    pub entries: Vec<Entry>,
+}
+
+/// Loads what a sweep needs and runs every (task, row) in one parallel queue.
+pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
+    ensure!(!cfg.tasks.is_empty() && !cfg.cells.is_empty(), "a sweep needs at least one task and one c");
+    let mut settings: Vec<(EvalSetting, Option<Arc<Policy>>)> = vec![];
+    let mut labels: Vec<(String, Row)> = vec![];
+    let mut robot_name = None;
+    for task in &cfg.tasks {
+        let path = cfg.checkpoints.get(task).with_context(|| format!("no DLDL checkpoint for task {task}"))?;
+        let ckpt = Checkpoint::read(path)?;
+        if ckpt.layout.task != *task {
+            log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
+        }
+        let robot = Arc::new(Robot::by_name(&ckpt.layout.robot)?.for_walking());
+        if let Some(r) = &robot_name {
+            ensure!(*r == ckpt.layout.robot, "the checkpoints are for different robots ({r}, {})", ckpt.layout.robot);
+        }
+        robot_name = Some(ckpt.layout.robot.clone());
+        let policy = Arc::new(Policy::from_checkpoint(&ckpt).with_context(|| format!("checkpoint {}", path.display()))?);
+        let latents = if cfg.library {
+            let lib = LatentLibrary::load(&library_path(path)).with_context(|| format!("run `dldl encode --checkpoint {}` first", path.display()))?;
+            Latents::Library(Arc::new(lib))
+        } else {
+            Latents::Random
+        };
+        let base = EvalSetting {
+            robot: robot.clone(),
+            scene: cfg.scene.clone(),
+            task: task.clone(),
+            params: cfg.params,
+            steps: cfg.steps,
+            evals: cfg.evals,
+            seed: cfg.seed,
+            cells: cfg.cells.clone(),
+            execution: Execution::Baseline,
+            latents,
+        };
+        let fused = |x: f64| Execution::Fused { x, stochastic: cfg.stochastic };
+        let mut add = |row: Row, execution: Execution, policy: Option<Arc<Policy>>| {
+            settings.push((EvalSetting { execution, ..base.clone() }, policy));
+            labels.push((task.clone(), row));
+        };
+        for &x in &cfg.xs {
+            add(Row { kind: RowKind::Dldl, x: Some(x) }, fused(x), Some(policy.clone()));
+        }
+        if cfg.baseline {
+            add(Row { kind: RowKind::Baseline, x: None }, Execution::Baseline, None);
+        }
+        if cfg.policy_only {
+            add(Row { kind: RowKind::PolicyOnly, x: None }, Execution::policy_only(), Some(policy.clone()));
+        }
+        if let Some(awac_path) = cfg.awac.get(task) {
+            let ck = Checkpoint::read(awac_path).with_context(|| format!("train it with `dldl train --awac --dataset ... --out {}`", awac_path.with_extension("").display()))?;
+            ensure!(ck.config.latent_free, "{} is not a latent-free (AWAC) checkpoint", awac_path.display());
+            ensure!(ck.layout.robot == ckpt.layout.robot, "{} is for robot {}, not {}", awac_path.display(), ck.layout.robot, ckpt.layout.robot);
+            let awac = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", awac_path.display()))?);
+            for &x in &cfg.xs {
+                add(Row { kind: RowKind::Awac, x: Some(x) }, fused(x), Some(awac.clone()));
+            }
+        }
+    }
+    let reports = evaluate_all(&settings, shard, progress)?;
+    Ok(SweepResult {
+        robot: robot_name.unwrap_or_default(),
+        evals: cfg.evals,
+        steps: cfg.steps,
+        seed: cfg.seed,
+        cells: cfg.cells.clone(),
+        latents: if cfg.library { "library" } else { "random" }.into(),
+        shards: vec![format!("{}/{}", shard.part, shard.count)],
+        entries: labels.into_iter().zip(reports).map(|((task, row), report)| Entry { task, row, report }).collect(),
+    })
+}
+
+/// Column headings of Table III.
+fn task_title(task: &str) -> &str {
+    match task {
+        "open" => "Forward walking",
+        "side" => "Side stepping",
+        "sneak" => "Sneaking",
+        other => other,
+    }
+}
+
+impl SweepResult {
+    fn tasks(&self) -> Vec<String> {
+        let mut t: Vec<String> = vec![];
+        for e in &self.entries {
+            if !t.contains(&e.task) {
+                t.push(e.task.clone());
+            }
+        }
+        t
+    }
+
+    fn rows(&self) -> Vec<Row> {
+        let mut rows: Vec<Row> = vec![];
+        for e in &self.entries {
+            if !rows.contains(&e.row) {
+                rows.push(e.row.clone());
+            }
+        }
+        rows
+    }
+
+    fn entry(&self, task: &str, row: &Row) -> Option<&Entry> {
+        self.entries.iter().find(|e| e.task == task && e.row == *row)
+    }
+
+    /// The table in Table III's layout: rows, then per task a column per c; QD scores,
+    /// then the same grid of coverage (filled share of the c^3 cells) and of mean survival.
+    pub fn table(&self) -> String {
+        let tasks = self.tasks();
+        let mut out = String::new();
+        let width = 8;
+        let block = width * self.cells.len();
+        let _ = writeln!(
+            out,
+            "QD score (Eq. 35) of {} evaluations per cell, {} control steps each, robot {}, latents {}",
+            self.evals, self.steps, self.robot, self.latents
+        );
+        let mut header = format!("{:<16}", "");
+        for t in &tasks {
+            let _ = write!(header, "| {:<block$}", task_title(t));
+        }
+        let mut sub = format!("{:<16}", "");
+        for _ in &tasks {
+            sub.push_str("| ");
+            for c in &self.cells {
+                let _ = write!(sub, "{:<width$}", format!("c={c}"));
+            }
+        }
+        let _ = writeln!(out, "{header}\n{sub}");
+        type Cell<'a> = &'a dyn Fn(&EvalReport, usize) -> String;
+        let qd: Cell = &|r, c| r.archive(c).map(|a| format!("{:.0}", a.qd_score())).unwrap_or_default();
+        let cov: Cell = &|r, c| r.archive(c).map(|a| format!("{:.3}%", 100.0 * a.coverage())).unwrap_or_default();
+        for (title, cell) in [("", qd), ("coverage", cov)] {
+            if !title.is_empty() {
+                let _ = writeln!(out, "{title}");
+            }
+            for row in self.rows() {
+                let mut line = format!("{:<16}", row.label());
+                for t in &tasks {
+                    line.push_str("| ");
+                    for &c in &self.cells {
+                        let v = self.entry(t, &row).map(|e| cell(&e.report, c)).unwrap_or_else(|| "-".into());
+                        let _ = write!(line, "{v:<width$}");
+                    }
+                }
+                let _ = writeln!(out, "{line}");
+            }
+        }
+        let _ = writeln!(out, "mean survival steps / fallback steps (share of all steps)");
+        for row in self.rows() {
+            let mut line = format!("{:<16}", row.label());
+            for t in &tasks {
+                let v = self
+                    .entry(t, &row)
+                    .map(|e| {
+                        let steps: u64 = e.report.records.iter().map(|r| r.survival_steps.max(1)).sum();
+                        format!("{:.0} / {:.1}%", e.report.mean_survival(), 100.0 * e.report.fallbacks.steps as f64 / steps.max(1) as f64)
+                    })
+                    .unwrap_or_else(|| "-".into());
+                let _ = write!(line, "| {v:<block$}");
+            }
+            let _ = writeln!(out, "{line}");
+        }
+        out
+    }
+
+    /// One line per (task, row, c).
+    pub fn csv(&self) -> String {
+        let mut out = String::from("task,row,x,c,qd_score,filled,coverage,evals,mean_survival_steps,fallback_steps,fallback_non_finite,fallback_out_of_bounds\n");
+        for e in &self.entries {
+            for a in &e.report.archives {
+                let _ = writeln!(
+                    out,
+                    "{},{},{},{},{},{},{:.6},{},{:.1},{},{},{}",
+                    e.task,
+                    e.row.label(),
+                    e.row.x.map(|x| x.to_string()).unwrap_or_default(),
+                    a.cells,
+                    a.qd_score(),
+                    a.filled(),
+                    a.coverage(),
+                    e.report.records.len(),
+                    e.report.mean_survival(),
+                    e.report.fallbacks.steps,
+                    e.report.fallbacks.non_finite,
+                    e.report.fallbacks.out_of_bounds
+                );
+            }
+        }
+        out
+    }
+
+    pub fn save_json(&self, path: &Path) -> Result<()> {
+        crate::fsutil::create_parent(path)?;
+        crate::fsutil::write_atomic(path, serde_json::to_string(self)?)
+    }
+
+    pub fn load_json(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let r: SweepResult = serde_json::from_str(&text).with_context(|| format!("{}: not a `dldl eval`/`dldl sweep` result", path.display()))?;
+        for e in &r.entries {
+            for a in &e.report.archives {
+                Archive::new(a.lower.clone(), a.upper.clone(), a.cells)
+                    .ok()
+                    .filter(|x| x.scores.len() == a.scores.len())
+                    .with_context(|| format!("{}: archive of {} {} is malformed", path.display(), e.task, e.row.label()))?;
+            }
+        }
+        Ok(r)
+    }
+
+    /// Merges shards of the same sweep (cell-wise max of the archives).
+    pub fn merge(&mut self, other: &SweepResult) -> Result<()> {
+        ensure!(
+            (self.robot.as_str(), self.evals, self.steps, self.seed, &self.cells, self.latents.as_str())
+                == (other.robot.as_str(), other.evals, other.steps, other.seed, &other.cells, other.latents.as_str()),
+            "the results are of different sweeps (robot, evals, steps, seed, c or latents differ)"
+        );
+        for e in &other.entries {
+            match self.entries.iter_mut().find(|m| m.task == e.task && m.row == e.row) {
+                Some(m) => m.report.merge(&e.report).with_context(|| format!("{} {}", e.task, e.row.label()))?,
+                None => self.entries.push(e.clone()),
+            }
+        }
+        self.shards.extend(other.shards.iter().cloned());
+        Ok(())
+    }
+}

@@ -1,0 +1,191 @@
+//! Fused execution and evaluation: fallbacks on unusable policy outputs, and a tiny
+//! end-to-end sweep through the command line (table, files, determinism across jobs
+//! and shards).
+
+use std::path::Path;
+use std::process::Command;
+use std::sync::Arc;
+
+use dldl::control::poe::fuse;
+use dldl::data::collect::layout;
+use dldl::eval::{Execution, Rollout};
+use dldl::learn::act::Policy;
+use dldl::learn::checkpoint::{self, Checkpoint};
+use dldl::learn::data::Normalizer;
+use dldl::learn::trainer::{Dims, Dldl};
+use dldl::learn::TrainConfig;
+use dldl::robot::Robot;
+use dldl::sim::scene::default_scene_path;
+
+fn walking_g1() -> Arc<Robot> {
+    Arc::new(Robot::by_name("g1").unwrap().for_walking())
+}
+
+/// An untrained policy with tiny networks for the G1's layout, read back from a checkpoint.
+fn tiny_checkpoint(robot: &Robot, dir: &Path) -> Checkpoint {
+    let layout = layout(robot, "open", &Default::default());
+    let set: Vec<String> = ["latent_dim=2", "policy_hidden=16", "critic_hidden=8", "posterior_hidden=8", "likelihood_hidden=8"].iter().map(|s| s.to_string()).collect();
+    let config = TrainConfig::load(None, &set).unwrap();
+    let dims = Dims { state: layout.obs_names.len(), action: layout.action_names.len(), latent: 2 };
+    let dldl = Dldl::new(config, dims, &dldl::learn::device("cpu").unwrap());
+    let norm = Normalizer { mean: vec![0.0; dims.state], std: vec![1.0; dims.state] };
+    let path = dir.join("tiny.safetensors");
+    checkpoint::save(&dldl, &layout, &norm, &path).unwrap();
+    Checkpoint::read(&path).unwrap()
+}
+
+fn rollout(robot: &Arc<Robot>, policy: Policy, x: f64) -> Rollout {
+    Rollout::new(robot, &default_scene_path(), "open", Default::default(), 1.0, 3)
+        .unwrap()
+        .with_policy(Arc::new(policy), vec![0.5, -0.5], Execution::Fused { x, stochastic: false })
+        .unwrap()
+}
+
+#[test]
+fn the_acting_policy_is_the_trained_network() {
+    use burn::tensor::{Tensor, TensorData};
+    let robot = walking_g1();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(&robot, dir.path());
+    let policy = Policy::from_checkpoint(&ck).unwrap();
+    let exact = policy.clone().exact();
+    let device = dldl::learn::device("cpu").unwrap();
+    let net = ck.policy(&device).unwrap();
+    let s = ck.dims.state;
+    let obs: Vec<f64> = (0..s).map(|k| ((k * 37 % 11) as f64 - 5.0) * 0.3).collect();
+    let z = [0.7f32, -0.2];
+    let input: Vec<f32> = obs.iter().map(|&v| v as f32).chain(z).collect();
+    let out = net.forward(Tensor::<2>::from_data(TensorData::new(input, [1, s + 2]), &device), ck.config.log_std_min, ck.config.log_std_max);
+    let mean = out.mean.into_data().try_to_vec::<f32>().unwrap();
+    let log_std = out.log_std.into_data().try_to_vec::<f32>().unwrap();
+    let (d, e) = (policy.act(&obs, &z).unwrap(), exact.act(&obs, &z).unwrap());
+    for k in 0..mean.len() {
+        assert!((e.mean[k] - mean[k] as f64).abs() < 1e-5, "f32 path, component {k}");
+        assert!((e.var[k] - (2.0 * log_std[k] as f64).exp()).abs() < 1e-5);
+        // f16 weights: within a few parts in a thousand of the output scale.
+        assert!((d.mean[k] - mean[k] as f64).abs() < 5e-3, "f16 path, component {k}: {} vs {}", d.mean[k], mean[k]);
+    }
+    assert!(policy.act(&obs[1..], &z).is_err(), "a short observation is an error");
+}
+
+#[test]
+fn unusable_policy_outputs_fall_back_to_phi_and_are_counted() {
+    let robot = walking_g1();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(&robot, dir.path());
+    let out_bias = "nets.policy.net.layers.2.bias";
+    let a = robot.model.joints.len();
+
+    // NaN in pi's mean: every step executes Phi's mean and is counted as non-finite.
+    let mut bad = ck.clone();
+    bad.tensors.get_mut(out_bias).unwrap().values[0] = f32::NAN;
+    let mut r = rollout(&robot, Policy::from_checkpoint(&bad).unwrap(), -2.4);
+    for _ in 0..10 {
+        let s = r.step().unwrap();
+        assert_eq!(s.fallback, Some(dldl::control::poe::Fallback::NonFinitePolicy));
+        assert_eq!(s.step.action, s.step.mu_phi, "Phi's mean is what runs");
+        assert!(s.step.state.q.iter().all(|q| q.is_finite()));
+    }
+    assert_eq!((r.fallbacks.non_finite, r.fallbacks.out_of_bounds), (10, 0));
+
+    // A mean far past the joint limits (1000 action units on the last joint).
+    let mut far = ck.clone();
+    far.tensors.get_mut(out_bias).unwrap().values[a - 1] = 1000.0;
+    let mut r = rollout(&robot, Policy::from_checkpoint(&far).unwrap(), 0.0);
+    for _ in 0..10 {
+        let s = r.step().unwrap();
+        assert_eq!(s.fallback, Some(dldl::control::poe::Fallback::OutOfBounds(a - 1)));
+    }
+    assert_eq!((r.fallbacks.non_finite, r.fallbacks.out_of_bounds), (0, 10));
+    assert_eq!(r.outcome().fallbacks.total(), 10);
+}
+
+#[test]
+fn the_executed_action_is_the_poe_mean_of_phi_and_pi() {
+    let robot = walking_g1();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(&robot, dir.path());
+    let policy = Policy::from_checkpoint(&ck).unwrap();
+    for x in [-2.4, f64::NEG_INFINITY, f64::INFINITY] {
+        let mut r = rollout(&robot, policy.clone(), x);
+        let mut fused = 0;
+        for _ in 0..5 {
+            let obs = r.ep.observation().to_vec();
+            let d = policy.act(&obs, &[0.5, -0.5]).unwrap();
+            let s = r.step().unwrap();
+            if s.fallback.is_some() {
+                continue;
+            }
+            let f = fuse(&s.step.mu_phi, x, &d.mean, &d.var).unwrap();
+            // What the physics ran is mu_f after the joint-limit clamp of the targets.
+            let max_diff = s.step.action.iter().zip(&f.mean).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(max_diff < 1e-9, "x {x}: executed action differs from mu_f by {max_diff}");
+            let share = if x == f64::NEG_INFINITY { 1.0 } else if x == f64::INFINITY { 0.0 } else { s.phi_share };
+            assert!((s.phi_share - share).abs() < 1e-12);
+            fused += 1;
+        }
+        assert!(fused >= 3, "x {x}: only {fused} of 5 steps were fused");
+    }
+}
+
+fn dldl_cmd(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap();
+    assert!(out.status.success(), "dldl {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn entries(path: &Path) -> serde_json::Value {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v["entries"].clone()
+}
+
+#[test]
+fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let robot = walking_g1();
+    let mut cfg = dldl::data::collect::CollectConfig::new("open", 2);
+    cfg.seconds = 1.0;
+    dldl::data::collect::collect(&robot, &cfg, Path::new(&d("g1.mcap")), |_| {}).unwrap();
+    let tiny = ["--steps", "4", "--set", "init_steps=2", "--set", "latent_dim=2", "--set", "batch_size=16", "--set", "policy_hidden=16", "--set", "critic_hidden=16", "--set", "posterior_hidden=16", "--set", "likelihood_hidden=16"];
+    let data = d("g1.mcap");
+    let mut train = vec!["train", "--dataset", data.as_str()];
+    let (ck, awac) = (d("ck"), d("ck-awac"));
+    dldl_cmd(&[&train[..], &["--out", &ck], &tiny[..]].concat());
+    train.push("--awac");
+    // --awac sets init_steps=0 itself (with T_init steps it would be refused).
+    let awac_args: Vec<&str> = ["--steps", "4", "--set", "latent_dim=2", "--set", "batch_size=16", "--set", "policy_hidden=16", "--set", "critic_hidden=16"].to_vec();
+    dldl_cmd(&[&train[..], &["--out", &awac], &awac_args[..]].concat());
+    dldl_cmd(&["encode", "--checkpoint", &format!("{ck}.safetensors"), "--dataset", &d("g1.mcap")]);
+
+    let sweep = |extra: &[&str], out: &str| {
+        let base = [
+            "sweep", "--checkpoints", &format!("{ck}.safetensors"), "--awac", &format!("{awac}.safetensors"), "--tasks", "open", "--x", "-2.4,-4.8", "--evals", "3",
+            "--steps", "25", "--c", "2,5", "--latents", "library", "--out", out,
+        ];
+        dldl_cmd(&[&base[..], extra].concat())
+    };
+    let table = sweep(&["--jobs", "2"], &d("whole"));
+    for row in ["DLDL x=-2.4", "DLDL x=-4.8", "Phi alone", "DLDL pi alone", "AWAC x=-2.4", "AWAC x=-4.8", "Forward walking", "c=2", "c=5", "coverage"] {
+        assert!(table.contains(row), "no `{row}` in the table:\n{table}");
+    }
+    let whole = entries(&dir.path().join("whole.json"));
+    assert_eq!(whole.as_array().unwrap().len(), 6);
+    for e in whole.as_array().unwrap() {
+        assert_eq!(e["report"]["records"].as_array().unwrap().len(), 3);
+        assert_eq!(e["report"]["archives"].as_array().unwrap().len(), 2);
+    }
+    for ext in ["csv", "txt", "rrd"] {
+        assert!(dir.path().join(format!("whole.{ext}")).exists(), "no whole.{ext}");
+    }
+    // The same evaluations on one thread, and split in two shards then merged.
+    sweep(&["--jobs", "1"], &d("one"));
+    assert_eq!(entries(&dir.path().join("one.json")), whole, "--jobs changed the results");
+    sweep(&["--shard", "0/2"], &d("s0"));
+    sweep(&["--shard", "1/2", "--jobs", "1"], &d("s1"));
+    dldl_cmd(&["archive", "merge", &d("s0.json"), &d("s1.json"), "--out", &d("merged")]);
+    assert_eq!(entries(&dir.path().join("merged.json")), whole, "merged shards differ from the whole");
+    // Merging a shard with itself is refused (an evaluation in two shards).
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d("s0.json"), &d("s0.json"), "--out", &d("bad")]).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("in two shards"));
+}
