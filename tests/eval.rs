@@ -6,33 +6,14 @@ use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
 
+mod common;
+use common::{tiny_checkpoint, walking_g1};
+
 use dldl::control::poe::fuse;
-use dldl::data::collect::layout;
 use dldl::eval::{Execution, Rollout};
 use dldl::learn::act::Policy;
-use dldl::learn::checkpoint::{self, Checkpoint};
-use dldl::learn::data::Normalizer;
-use dldl::learn::trainer::{Dims, Dldl};
-use dldl::learn::TrainConfig;
 use dldl::robot::Robot;
 use dldl::sim::scene::default_scene_path;
-
-fn walking_g1() -> Arc<Robot> {
-    Arc::new(Robot::by_name("g1").unwrap().for_walking())
-}
-
-/// An untrained policy with tiny networks for the G1's layout, read back from a checkpoint.
-fn tiny_checkpoint(robot: &Robot, dir: &Path) -> Checkpoint {
-    let layout = layout(robot, "open", &Default::default());
-    let set: Vec<String> = ["latent_dim=2", "policy_hidden=16", "critic_hidden=8", "posterior_hidden=8", "likelihood_hidden=8"].iter().map(|s| s.to_string()).collect();
-    let config = TrainConfig::load(None, &set).unwrap();
-    let dims = Dims { state: layout.obs_names.len(), action: layout.action_names.len(), latent: 2 };
-    let dldl = Dldl::new(config, dims, &dldl::learn::device("cpu").unwrap());
-    let norm = Normalizer { mean: vec![0.0; dims.state], std: vec![1.0; dims.state] };
-    let path = dir.join("tiny.safetensors");
-    checkpoint::save(&dldl, &layout, &norm, &path).unwrap();
-    Checkpoint::read(&path).unwrap()
-}
 
 fn rollout(robot: &Arc<Robot>, policy: Policy, x: f64) -> Rollout {
     Rollout::new(robot, &default_scene_path(), "open", Default::default(), 1.0, 3)
@@ -166,7 +147,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
         dldl_cmd(&[&base[..], extra].concat())
     };
     let table = sweep(&["--jobs", "2"], &d("whole"));
-    for row in ["DLDL x=-2.4", "DLDL x=-4.8", "Phi alone", "DLDL pi alone", "AWAC x=-2.4", "AWAC x=-4.8", "Forward walking", "c=2", "c=5", "coverage"] {
+    for row in ["DLDL x=-2.4", "DLDL x=-4.8", "Phi alone", "pi alone", "AWAC x=-2.4", "AWAC x=-4.8", "Forward walking", "c=2", "c=5", "coverage"] {
         assert!(table.contains(row), "no `{row}` in the table:\n{table}");
     }
     let whole = entries(&dir.path().join("whole.json"));

@@ -1,39 +1,15 @@
 //! A recording decoded with rerun's own crates.
 
-use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
+
+mod common;
+use common::decode;
 
 use dldl::robot::Robot;
 use dldl::sim::scene::default_scene_path;
 use dldl::sim::{Sim, SimParams};
 use dldl::viz::session::record_standing;
 use dldl::viz::Sink;
-use rerun::external::re_log_encoding::DecoderApp;
-use rerun::log::{Chunk, LogMsg};
-
-/// Per entity: temporal rows, the static entities, the timelines.
-fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
-    let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
-    let mut statics: BTreeSet<String> = BTreeSet::new();
-    let mut timelines: BTreeSet<String> = BTreeSet::new();
-    let reader = std::io::BufReader::new(std::fs::File::open(path).unwrap());
-    for msg in DecoderApp::decode_lazy(reader) {
-        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
-            if store.kind() != rerun::StoreKind::Recording {
-                continue;
-            }
-            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
-            let entity = chunk.entity_path().to_string();
-            if chunk.is_static() {
-                statics.insert(entity);
-            } else {
-                *temporal.entry(entity).or_default() += chunk.num_rows();
-                timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_string()));
-            }
-        }
-    }
-    (temporal, statics, timelines)
-}
 
 #[test]
 fn a_recording_holds_the_expected_entities_and_rows() {
@@ -55,7 +31,7 @@ fn a_recording_holds_the_expected_entities_and_rows() {
     for j in &robot.model.joints {
         assert_eq!(temporal.get(&format!("/plots/joints/g1/{}", j.name)), Some(&steps), "{}", j.name);
     }
-    for e in ["/plots/base/linvel/x", "/plots/base/angvel/z", "/plots/height/base", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
+    for e in ["/plots/base/g1/linvel/x", "/plots/base/g1/angvel/z", "/plots/height/g1", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
         assert_eq!(temporal.get(e), Some(&steps), "{e}");
     }
     for e in ["/world/scene/floor", "/world/scene/shutter_curtain", "/world/scene/conveyor_belt", "/world/scene/cargo_obstacle"] {
@@ -81,8 +57,9 @@ fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achiev
         "/world/robot/g1/com",
         "/world/robot/g1/zmp",
         "/world/robot/g1/support_polygon",
-        "/plots/velocity/commanded/vx",
-        "/plots/velocity/achieved/vy",
+        "/plots/velocity/g1/commanded/vx",
+        "/plots/velocity/g1/achieved/vy",
+        "/plots/velocity/g1/achieved/vz",
     ] {
         assert_eq!(temporal.get(e), Some(&50), "{e}: {:?}", temporal.keys().collect::<Vec<_>>());
     }

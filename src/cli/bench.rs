@@ -23,6 +23,21 @@ pub enum BenchCommand {
     Train(TrainBenchArgs),
     /// Fused action at batch 1 (policy pi plus the PoE, Eqs. 36-38) and a fused rollout's real-time factor.
     Fused(FusedBenchArgs),
+    /// The lab's loop without a window: real-time factor with logging off and on.
+    Lab(LabBenchArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct LabBenchArgs {
+    /// Model to act with (default: the shipped G1 open-zone model).
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+    /// Simulated seconds per run.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// A second robot beside the first (the lab's side-by-side view).
+    #[arg(long)]
+    pub second: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -99,6 +114,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
         BenchCommand::Train(a) => train(a),
         BenchCommand::Controller(a) => controller(a),
         BenchCommand::Fused(a) => fused(a),
+        BenchCommand::Lab(a) => lab(a),
     }
 }
 
@@ -376,5 +392,62 @@ fn train(a: TrainBenchArgs) -> Result<()> {
             println!("  {name:<28} {:7.2}  ({:4.1} %)", v / a.iters as f64 * 1e3, 100.0 * v / total);
         }
     }
+    Ok(())
+}
+
+/// Process CPU time (user + system), seconds.
+fn cpu_seconds() -> f64 {
+    // SAFETY: getrusage fills the struct we pass.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
+    t(u.ru_utime) + t(u.ru_stime)
+}
+
+/// The lab's loop (`lab::SimLoop`, as the window runs it, at full speed) with the
+/// viewer stream disabled, then logging everything to an .rrd file.
+fn lab(a: LabBenchArgs) -> Result<()> {
+    use std::sync::Mutex;
+    use crate::lab::sim_loop::OpenViewer;
+    use crate::lab::{Controls, LatentChoice, SimLoop};
+    crate::control::stand::check_duration(a.seconds)?;
+    let model = a.checkpoint.clone().unwrap_or_else(crate::lab::default_model);
+    let m = crate::lab::model::Model::load(&model)?;
+    let params = SimParams::default();
+    let steps = (a.seconds * params.control_hz).round() as u64;
+    let dir = std::env::temp_dir().join(format!("dldl-bench-lab-{}", std::process::id()));
+    let mut results = vec![];
+    for logging in [false, true] {
+        let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
+        c.speed = f64::INFINITY;
+        if a.second {
+            c.second = Some(LatentChoice::Library(1));
+        }
+        let path = dir.join("lab.rrd");
+        let open: OpenViewer = if logging {
+            Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
+        } else {
+            Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()))
+        };
+        let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), crate::sim::scene::default_scene_path(), params, 40.0, open);
+        sim.tick()?; // loads the model and logs the header
+        let (t0, cpu0) = (Instant::now(), cpu_seconds());
+        while sim.session_steps() < steps {
+            sim.tick()?;
+        }
+        sim.flush()?;
+        let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
+        drop(sim); // closes the file
+        let bytes = if logging { std::fs::metadata(crate::viz::partial_path(&dir.join("lab.rrd"))).map_or(0, |m| m.len()) } else { 0 };
+        results.push((wall, cpu, bytes));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let robots = if a.second { "two robots" } else { "one robot" };
+    println!("lab loop ({robots}, {}, {} s simulated, fused x -2.4, library latent 0):", model.display(), a.seconds);
+    for ((wall, cpu, bytes), what) in results.iter().zip(["logging off", "logging on (to .rrd)"]) {
+        println!("  {what:22} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", a.seconds / wall, if *bytes > 0 { format!(", {:.1} MB", *bytes as f64 / 1e6) } else { String::new() });
+    }
+    let (off, on) = (results[0], results[1]);
+    println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
     Ok(())
 }

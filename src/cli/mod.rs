@@ -5,6 +5,7 @@ mod check;
 mod collect;
 mod dataset;
 mod eval;
+mod lab;
 mod record;
 mod robot;
 mod train;
@@ -48,6 +49,12 @@ pub enum Command {
     /// QD archives: merge shards.
     #[command(subcommand)]
     Archive(eval::ArchiveCommand),
+    /// The lab: the Rerun viewer with a control panel for latents and x, the fused
+    /// controller running live (the default when no subcommand is given).
+    Lab(lab::LabArgs),
+    /// Write a checkpoint's acting part (policy in f16, normaliser, latent library):
+    /// the small model the lab ships with.
+    Export(lab::ExportArgs),
     /// Inspect offline datasets (MCAP).
     #[command(subcommand)]
     Dataset(dataset::DatasetCommand),
@@ -94,6 +101,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Some(Command::Eval(a)) => eval::eval(a),
         Some(Command::Sweep(a)) => eval::sweep(a),
         Some(Command::Archive(c)) => eval::archive(c),
-        None => record::default_recording(),
+        Some(Command::Lab(a)) => lab::lab(a),
+        Some(Command::Export(a)) => lab::export(a),
+        None => lab::default_run(),
     }
 }

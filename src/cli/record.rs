@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 
 use super::PhysicsArgs;
 use crate::control::stand::{run_standing, StandReport};
@@ -111,9 +111,9 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 
 pub fn record(a: RecordArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
-    let checkpoint = a.checkpoint.as_ref().map(|p| crate::learn::Checkpoint::read(p).map(|c| (p.clone(), c))).transpose()?;
-    let task = a.task.clone().or_else(|| checkpoint.as_ref().map(|(_, c)| c.layout.task.clone())).unwrap_or_else(|| "sneak".into());
-    let robot_name = checkpoint.as_ref().map(|(_, c)| c.layout.robot.clone()).unwrap_or_else(|| a.robot.clone());
+    let model = a.checkpoint.as_deref().map(crate::lab::model::Model::load).transpose()?;
+    let task = a.task.clone().or_else(|| model.as_ref().map(|m| m.task.clone())).unwrap_or_else(|| "sneak".into());
+    let robot_name = model.as_ref().map(|m| m.robot.clone()).unwrap_or_else(|| a.robot.clone());
     let sink = match (&a.out, a.spawn, &a.connect) {
         (_, true, _) => Sink::Spawn,
         (_, _, Some(addr)) => Sink::Connect(addr.clone()),
@@ -125,8 +125,8 @@ pub fn record(a: RecordArgs) -> Result<()> {
             bail!("--out {} should end in .rrd", p.display());
         }
     }
-    if let Some((path, ck)) = checkpoint {
-        record_fused(&a, &path, &ck, &task, &sink)?;
+    if let Some(model) = model {
+        record_fused(&a, &model, &task, &sink)?;
         if let Sink::File(p) = &sink {
             println!("wrote {}", p.display());
         }
@@ -170,30 +170,29 @@ pub fn record(a: RecordArgs) -> Result<()> {
     Ok(())
 }
 
-/// `record --checkpoint`: the fused rollout of `dldl eval`, logged.
-fn record_fused(a: &RecordArgs, path: &std::path::Path, ck: &crate::learn::Checkpoint, task: &str, sink: &Sink) -> Result<()> {
-    use crate::eval::evaluate::{draw_latent, Latents};
+/// `record --checkpoint`: the fused rollout of `dldl eval` and the lab, logged.
+fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: &Sink) -> Result<()> {
     use crate::eval::{Execution, Rollout};
     if a.x.is_nan() {
         bail!("--x is NaN");
     }
-    let robot = Arc::new(Robot::by_name(&ck.layout.robot)?.for_walking());
-    let policy = Arc::new(crate::learn::act::Policy::from_checkpoint(ck).with_context(|| format!("checkpoint {}", path.display()))?);
-    let (latent, what) = if a.latent == "random" {
-        (draw_latent(&Latents::Random, policy.latent_dim, a.seed)?.0, format!("random latent (seed {})", a.seed))
-    } else {
-        let k: usize = a.latent.parse().with_context(|| format!("--latent {}: expected `random` or a library index", a.latent))?;
-        let lib_path = crate::eval::sweep::library_path(path);
-        let lib = crate::learn::encode::LatentLibrary::load(&lib_path).with_context(|| format!("run `dldl encode --checkpoint {}` first", path.display()))?;
-        let e = lib.episodes.get(k).with_context(|| format!("--latent {k}: the library {} has {} episodes", lib_path.display(), lib.episodes.len()))?;
-        (e.latent.clone(), format!("library latent {k} (dataset episode {})", e.episode))
-    };
+    let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
+    let choice = crate::lab::LatentChoice::parse(&a.latent, a.seed)?;
+    let latent = m.latent(&choice)?;
     let execution = Execution::Fused { x: a.x, stochastic: a.stochastic };
-    let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?.with_policy(policy, latent, execution)?;
-    let o = record_rollout(&mut r, sink)?;
+    let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?.with_policy(m.policy.clone(), latent, execution)?;
+    let o = record_rollout(&mut r, sink, m.map.clone())?;
     println!(
-        "{} {task}, {what}, x {}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
-        robot.config.name, a.x, o.survival_steps, o.ending, o.velocity[0], o.velocity[1], o.velocity[2], o.fallbacks.total()
+        "{} {task}, {}, x {}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
+        robot.config.name,
+        choice.describe(),
+        a.x,
+        o.survival_steps,
+        o.ending,
+        o.velocity[0],
+        o.velocity[1],
+        o.velocity[2],
+        o.fallbacks.total()
     );
     Ok(())
 }
@@ -221,31 +220,4 @@ pub fn stand(a: StandArgs) -> Result<()> {
     let report = run_standing(&mut sim, &ctrl, a.seconds, |_, _, _, _| Ok(()))?;
     print_report(&sim, &report);
     Ok(())
-}
-
-/// `cargo run --release` with no arguments: a short recording of the default robot.
-pub fn default_recording() -> Result<()> {
-    let out = PathBuf::from("recordings/default.rrd");
-    println!("no subcommand: recording G1 standing in the warehouse (see `dldl --help` for more)");
-    record(RecordArgs {
-        robot: "g1".into(),
-        task: Some("sneak".into()),
-        alone: false,
-        seconds: 5.0,
-        out: Some(out),
-        spawn: false,
-        connect: None,
-        scene: default_scene_path(),
-        controller: Controller::Stand,
-        speed: 0.0,
-        lateral: 0.0,
-        turn: 0.0,
-        style: String::new(),
-        checkpoint: None,
-        latent: "random".into(),
-        x: -2.4,
-        stochastic: false,
-        seed: 0,
-        physics: PhysicsArgs::default(),
-    })
 }

@@ -199,5 +199,6 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let out = a.out.unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
+    println!("policy fit: mean |mu_pi(s, mu_q(s, a)) - a| = {:.3} action units over the dataset", lib.policy_fit);
     Ok(())
 }

@@ -7,4 +7,4 @@ pub mod rollout;
 pub mod sweep;
 
 pub use archive::{Added, Archive};
-pub use rollout::{Execution, Outcome, Rollout};
+pub use rollout::{Execution, Outcome, Rollout, RolloutStep};

@@ -91,6 +91,8 @@ pub struct Rollout {
     /// Live: the lab moves x.
     pub execution: Execution,
     pub fallbacks: Fallbacks,
+    /// Phi's share of the last executed action (the lab shows it).
+    pub last_phi_share: f64,
     lower: Vec<f64>,
     upper: Vec<f64>,
     rng: ChaCha8Rng,
@@ -124,6 +126,7 @@ impl Rollout {
             latent: vec![],
             execution: Execution::Baseline,
             fallbacks: Fallbacks::default(),
+            last_phi_share: 1.0,
             lower,
             upper,
             rng,
@@ -218,6 +221,7 @@ impl Rollout {
             }
         }
         self.ending = step.ending.clone();
+        self.last_phi_share = phi_share;
         Ok(RolloutStep { step, mu_pi, phi_share, fallback })
     }
 

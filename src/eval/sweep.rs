@@ -28,7 +28,7 @@ pub enum RowKind {
     Dldl,
     /// Phi alone.
     Baseline,
-    /// The DLDL policy alone (no PoE).
+    /// The (DLDL) policy alone, no PoE.
     PolicyOnly,
     /// The latent-free AWAC policy fused with Phi at the row's x.
     Awac,
@@ -46,7 +46,7 @@ impl Row {
             (RowKind::Dldl, Some(x)) => format!("DLDL x={x}"),
             (RowKind::Awac, Some(x)) => format!("AWAC x={x}"),
             (RowKind::Baseline, _) => "Phi alone".into(),
-            (RowKind::PolicyOnly, _) => "DLDL pi alone".into(),
+            (RowKind::PolicyOnly, _) => "pi alone".into(),
             (k, None) => format!("{k:?}"),
         }
     }
@@ -153,8 +153,10 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             settings.push((EvalSetting { execution, ..base.clone() }, policy));
             labels.push((task.clone(), row));
         };
+        // `dldl eval` of an AWAC checkpoint labels its rows as such.
+        let kind = if ckpt.config.latent_free { RowKind::Awac } else { RowKind::Dldl };
         for &x in &cfg.xs {
-            add(Row { kind: RowKind::Dldl, x: Some(x) }, fused(x), Some(policy.clone()));
+            add(Row { kind, x: Some(x) }, fused(x), Some(policy.clone()));
         }
         if cfg.baseline {
             add(Row { kind: RowKind::Baseline, x: None }, Execution::Baseline, None);

@@ -30,6 +30,8 @@ pub struct Checkpoint {
     pub step: usize,
     pub adam_steps: BTreeMap<String, u64>,
     pub tensors: BTreeMap<String, HostTensor>,
+    /// Written by [`Checkpoint::export_acting`]: the policy and normaliser only.
+    pub acting_only: bool,
 }
 
 /// The named Adam states and the module each belongs to.
@@ -123,10 +125,15 @@ impl Checkpoint {
         );
         let step = get("step")?.parse().with_context(|| format!("{what}: bad step"))?;
         let adam_steps = serde_json::from_str(get("adam_steps")?).with_context(|| format!("{what}: bad adam_steps"))?;
+        let acting_only = meta.get("acting_only").is_some_and(|v| v == "true");
         let mut tensors = BTreeMap::new();
         for (name, view) in st.tensors() {
-            ensure!(view.dtype() == Dtype::F32, "{what}: tensor {name} is {:?}, expected F32", view.dtype());
-            let values = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+            let values = match view.dtype() {
+                Dtype::F32 => view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                // Exported policies keep their weights in f16.
+                Dtype::F16 if acting_only => view.data().chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
+                other => bail!("{what}: tensor {name} is {other:?}, expected F32"),
+            };
             tensors.insert(name, HostTensor { shape: view.shape().to_vec(), values });
         }
         let norm_of = |k: &str| -> Result<Vec<f32>> {
@@ -135,7 +142,41 @@ impl Checkpoint {
             Ok(t.values.clone())
         };
         let norm = Normalizer { mean: norm_of("norm.mean")?, std: norm_of("norm.std")? };
-        Ok(Self { config, dims, layout, norm, step, adam_steps, tensors })
+        Ok(Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only })
+    }
+
+    /// Writes what acting needs, the policy (weights as f16, as the acting policy
+    /// holds them anyway) and the state normaliser, with the same metadata: a model
+    /// small enough to ship. It cannot be resumed or encoded with.
+    pub fn export_acting(&self, path: &Path) -> Result<()> {
+        let mut bytes: Vec<(String, Dtype, Vec<u8>, Vec<usize>)> = vec![];
+        for (name, t) in self.tensors.iter().filter(|(n, _)| n.starts_with("nets.policy.")) {
+            bytes.push((name.clone(), Dtype::F16, t.values.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect(), t.shape.clone()));
+        }
+        ensure!(!bytes.is_empty(), "the checkpoint has no policy to export");
+        for (name, v) in [("norm.mean", &self.norm.mean), ("norm.std", &self.norm.std)] {
+            bytes.push((name.into(), Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect(), vec![v.len()]));
+        }
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("config".to_string(), self.config.to_toml());
+        meta.insert("layout".to_string(), serde_json::to_string(&self.layout)?);
+        meta.insert("dims".to_string(), format!("{} {} {}", self.dims.state, self.dims.action, self.dims.latent));
+        meta.insert("step".to_string(), self.step.to_string());
+        meta.insert("adam_steps".to_string(), "{}".to_string());
+        meta.insert("acting_only".to_string(), "true".to_string());
+        let views: Vec<(String, TensorView)> = bytes
+            .iter()
+            .map(|(n, d, b, s)| Ok((n.clone(), TensorView::new(*d, s.clone(), b)?)))
+            .collect::<Result<_, safetensors::SafeTensorError>>()?;
+        let data = safetensors::serialize(views, Some(meta)).context("cannot serialise the exported policy")?;
+        create_parent(path)?;
+        write_atomic(path, data)
+    }
+
+    fn ensure_full(&self, what: &str) -> Result<()> {
+        ensure!(!self.acting_only, "this checkpoint holds only the policy (`dldl export`); {what} needs the full training checkpoint");
+        Ok(())
     }
 
     /// The checkpoint's networks must fit the dataset's observation and action layout.
@@ -146,6 +187,7 @@ impl Checkpoint {
 
     /// The training state, ready to continue (`--resume`).
     pub fn into_trainer(self, device: &Device) -> Result<Dldl> {
+        self.ensure_full("resuming")?;
         let mut dldl = Dldl::new(self.config.clone(), self.dims, device);
         let (dev, inner) = (dldl.device.clone(), dldl.device.clone().inner());
         dldl.nets = load::<Networks>(std::mem::take(&mut dldl.nets), &self.tensors, "nets.", &dev, true)?;
@@ -189,6 +231,7 @@ impl Checkpoint {
 
     /// The posterior network alone, for encoding (inner backend, no autodiff).
     pub fn posterior(&self, device: &Device) -> Result<Gaussian> {
+        self.ensure_full("encoding")?;
         let c = &self.config;
         let net = Gaussian::new(self.dims.state + self.dims.action, self.dims.latent, c.posterior_hidden, c.posterior_layers, 0, device);
         load(net, &self.tensors, "nets.posterior.", device, false)

@@ -35,6 +35,10 @@ pub struct LatentLibrary {
     pub dataset: String,
     pub robot: String,
     pub latent_dim: usize,
+    /// Mean |mu_pi(s, mu_q(s, a)) - a| over the dataset (action units): how closely the
+    /// policy reproduces the data given each transition's own latent.
+    #[serde(default)]
+    pub policy_fit: f64,
     pub episodes: Vec<EpisodeLatent>,
 }
 
@@ -49,6 +53,8 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), devic
     let states = ckpt.norm.apply(&dataset.obs);
     let n_ep = dataset.episodes.len();
     let index: BTreeMap<u32, usize> = dataset.episodes.iter().enumerate().map(|(i, e)| (e.episode, i)).collect();
+    let policy = ckpt.policy(device)?;
+    let (mut fit_sum, mut fit_n) = (0f64, 0usize);
     let mut sum_mean = vec![vec![0f64; z_dim]; n_ep];
     let mut sum_std = vec![vec![0f64; z_dim]; n_ep];
     let mut count = vec![0usize; n_ep];
@@ -61,7 +67,15 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), devic
             x.extend_from_slice(&dataset.action[i * a_dim..(i + 1) * a_dim]);
         }
         let x = Tensor::<2>::from_data(TensorData::new(x, [rows, s_dim + a_dim]), device);
-        let out = posterior.forward(x, ckpt.config.log_std_min, ckpt.config.log_std_max);
+        let out = posterior.forward(x.clone(), ckpt.config.log_std_min, ckpt.config.log_std_max);
+        // How well pi reproduces the data given each transition's own latent.
+        let sz = Tensor::cat(vec![x.narrow(1, 0, s_dim), out.mean.clone()], 1);
+        let mu_pi = policy.forward(sz, ckpt.config.log_std_min, ckpt.config.log_std_max).mean.into_data().try_to_vec::<f32>().expect("f32");
+        for (r, row) in mu_pi.chunks_exact(a_dim).enumerate() {
+            let a = &dataset.action[(start + r) * a_dim..(start + r + 1) * a_dim];
+            fit_sum += row.iter().zip(a).map(|(p, t)| (p - t).abs() as f64).sum::<f64>();
+            fit_n += a_dim;
+        }
         let mean = out.mean.into_data().try_to_vec::<f32>().expect("f32");
         let log_std = out.log_std.into_data().try_to_vec::<f32>().expect("f32");
         for r in 0..rows {
@@ -93,6 +107,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), devic
         })
         .collect();
     Ok(LatentLibrary {
+        policy_fit: fit_sum / fit_n.max(1) as f64,
         checkpoint: names.0.display().to_string(),
         dataset: names.1.display().to_string(),
         robot: ckpt.layout.robot.clone(),

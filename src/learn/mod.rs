@@ -8,6 +8,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod encode;
+pub mod latent_map;
 pub mod losses;
 pub mod metrics;
 pub mod nets;

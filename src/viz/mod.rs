@@ -3,6 +3,7 @@
 
 pub mod dataset;
 pub mod eval;
+pub mod lab;
 pub mod paths;
 pub mod session;
 pub mod training;
@@ -21,7 +22,7 @@ use crate::sim::{Contacts, Scene, SimState};
 pub const APP_ID: &str = "dldl-lab";
 
 /// Where a recording goes.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum Sink {
     File(std::path::PathBuf),
     /// Start a `rerun` viewer (must be on PATH) and stream to it.
@@ -49,7 +50,12 @@ pub fn blueprint() -> Blueprint {
 }
 
 pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
-    let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name).with_blueprint(blueprint());
+    open_with(sink, recording_name, blueprint())
+}
+
+/// [`open`] with another default layout.
+pub fn open_with(sink: &Sink, recording_name: &str, blueprint: Blueprint) -> Result<RecordingStream> {
+    let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name).with_blueprint(blueprint);
     Ok(match sink {
         Sink::File(path) => {
             crate::fsutil::create_parent(path)?;
@@ -188,9 +194,9 @@ pub fn log_scene(rec: &RecordingStream, scene: &Scene) -> Result<()> {
     Ok(())
 }
 
-/// Logs each link's collision shapes (static, in the link frame).
-pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot) -> Result<()> {
-    let name = &robot.config.name;
+/// Logs each link's collision shapes (static, in the link frame), under entity name `name`
+/// (the robot's own, or another for a second robot in the same recording).
+pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Result<()> {
     for (i, link) in robot.model.links.iter().enumerate() {
         let colour: [u8; 3] = if robot.feet.contains(&i) { [40, 40, 40] } else { [200, 200, 210] };
         let (mut boxes, mut cyls, mut caps, mut balls) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -262,22 +268,23 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot) -> Result<()> {
     for j in &robot.model.joints {
         rec.log_static(
             paths::joint_position(name, &j.name),
-            &rerun::SeriesLines::new().with_names([j.name.as_str()]),
+            &rerun::SeriesLines::new().with_names([format!("{name} {}", j.name)]),
         )?;
     }
     Ok(())
 }
 
-/// Logs one control step: timelines, link poses, joints, base velocity, contacts, CoM.
+/// Logs one control step of the robot named `name`: timelines, link poses, joints, base
+/// velocity, contacts, CoM.
 pub fn log_step(
     rec: &RecordingStream,
     robot: &Robot,
+    name: &str,
     step: u64,
     state: &SimState,
     contacts: &Contacts,
     balance: Option<&BalanceInfo>,
 ) -> Result<()> {
-    let name = &robot.config.name;
     rec.set_time_sequence(paths::STEP, step as i64);
     rec.set_duration_secs(paths::SIM_TIME, state.time);
     for (link, pose) in robot.model.links.iter().zip(&state.link_poses) {
@@ -287,10 +294,10 @@ pub fn log_step(
         rec.log(paths::joint_position(name, &j.name), &rerun::Scalars::single(*q))?;
     }
     for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-        rec.log(paths::base_velocity("linvel", axis), &rerun::Scalars::single(state.base_linvel[k]))?;
-        rec.log(paths::base_velocity("angvel", axis), &rerun::Scalars::single(state.base_angvel[k]))?;
+        rec.log(paths::base_velocity(name, "linvel", axis), &rerun::Scalars::single(state.base_linvel[k]))?;
+        rec.log(paths::base_velocity(name, "angvel", axis), &rerun::Scalars::single(state.base_angvel[k]))?;
     }
-    rec.log(paths::base_height(), &rerun::Scalars::single(state.base.translation.z))?;
+    rec.log(paths::base_height(name), &rerun::Scalars::single(state.base.translation.z))?;
     rec.log(
         paths::contact_points(name),
         &rerun::Points3D::new(contacts.points.iter().map(|c| f3(&c.position)))

@@ -4,6 +4,8 @@
 pub const STEP: &str = "step";
 /// Simulated time (a duration timeline).
 pub const SIM_TIME: &str = "sim_time";
+/// The lab: control steps since it started, across episodes and resets.
+pub const LAB_STEP: &str = "lab_step";
 
 pub const WORLD: &str = "world";
 pub const SCENE: &str = "world/scene";
@@ -61,8 +63,8 @@ pub fn support_polygon(robot: &str) -> String {
 pub const VELOCITY_PLOTS: &str = "plots/velocity";
 
 /// Commanded (`commanded`) or achieved over the last step (`achieved`) velocity, heading frame, `vx|vy`.
-pub fn velocity(kind: &str, axis: &str) -> String {
-    format!("{VELOCITY_PLOTS}/{kind}/{axis}")
+pub fn velocity(robot: &str, kind: &str, axis: &str) -> String {
+    format!("{VELOCITY_PLOTS}/{robot}/{kind}/{axis}")
 }
 
 pub fn joint_position(robot: &str, joint: &str) -> String {
@@ -70,14 +72,14 @@ pub fn joint_position(robot: &str, joint: &str) -> String {
 }
 
 /// Base linear (`linvel`) or angular (`angvel`) velocity component `x|y|z`, world frame.
-pub fn base_velocity(kind: &str, axis: &str) -> String {
-    format!("{BASE_PLOTS}/{kind}/{axis}")
+pub fn base_velocity(robot: &str, kind: &str, axis: &str) -> String {
+    format!("{BASE_PLOTS}/{robot}/{kind}/{axis}")
 }
 
 pub const HEIGHT_PLOTS: &str = "plots/height";
 
-pub fn base_height() -> String {
-    format!("{HEIGHT_PLOTS}/base")
+pub fn base_height(robot: &str) -> String {
+    format!("{HEIGHT_PLOTS}/{robot}")
 }
 
 pub fn events() -> String {
@@ -127,13 +129,32 @@ pub fn eval_velocity(task: &str, row: &str, index: usize, axis: &str) -> String 
 /// The latent z the policy is conditioned on, one series per dimension.
 pub const LATENT_PLOTS: &str = "plots/latent";
 
-pub fn latent(k: usize) -> String {
-    format!("{LATENT_PLOTS}/z{k}")
+pub fn latent(robot: &str, k: usize) -> String {
+    format!("{LATENT_PLOTS}/{robot}/z{k}")
+}
+
+/// The latent library projected on its two principal directions (static), and each
+/// robot's current latent on the same projection.
+pub const LATENT_MAP: &str = "latent_map";
+pub const LATENT_MAP_LIBRARY: &str = "latent_map/library";
+
+pub fn latent_map_current(robot: &str) -> String {
+    format!("{LATENT_MAP}/{robot}")
 }
 
 /// The fused action's split: Phi's mean weight (1: all Phi, 0: all pi) and fallback steps.
 pub const POE_PLOTS: &str = "plots/poe";
 
-pub fn poe(series: &str) -> String {
-    format!("{POE_PLOTS}/{series}")
+pub fn poe(robot: &str, series: &str) -> String {
+    format!("{POE_PLOTS}/{robot}/{series}")
+}
+
+/// Entity name of the lab's second robot (the first keeps the robot's own name).
+pub fn second_robot(robot: &str) -> String {
+    format!("{robot}_b")
+}
+
+/// Everything drawn for one robot in the 3-D view (for a view's contents).
+pub fn robot_entities(robot: &str) -> [String; 2] {
+    [format!("{WORLD}/robot/{robot}/**"), format!("{WORLD}/contacts/{robot}/**")]
 }

@@ -1,23 +1,27 @@
 //! A recorded session: a controller's loop with every control step logged.
 
+use std::sync::Arc;
+
 use anyhow::{Context, Result};
 use rerun::RecordingStream;
 
 use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
-use crate::control::stand::{run_standing, StandReport};
 use crate::control::episode::{run_walking, Episode, Step, WalkReport};
+use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
-use crate::eval::{Outcome, Rollout};
+use crate::eval::{Outcome, Rollout, RolloutStep};
+use crate::learn::latent_map::LatentMap;
+use crate::robot::Robot;
 use crate::sim::contact::describe_contact;
-use crate::sim::{Contacts, Other, Sim, SimState};
+use crate::sim::{Contacts, Other, Scene, Sim, SimState};
 
 /// The standing loop with every control step logged to `sink`.
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
     let header = Header::of(sim, (seconds * sim.params.control_hz).round() as u64);
     record_with(header, sink, "standing", |log| {
         let ctrl = StandController::new(sim.robot.clone());
-        let rep = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| log.step(step, state, contacts, Some(info)))?;
-        log.fall(rep.fall.as_ref(), rep.seconds)?;
+        let rep = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| log.tick(step, |l| l.step(step, state, contacts, Some(info))))?;
+        log.log.fall(rep.fall.as_ref(), rep.seconds)?;
         Ok(rep)
     })
 }
@@ -28,58 +32,110 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
 pub fn record_walking(ep: &mut Episode, sink: &Sink) -> Result<WalkReport> {
     let header = Header::of(&ep.sim, ep.max_steps);
     record_with(header, sink, "walking", |log| {
-        let rep = run_walking(ep, |ep, step| log.walking_step(ep, step))?;
-        log.fall(rep.fall.as_ref(), rep.seconds)?;
+        let rep = run_walking(ep, |ep, step| log.tick(ep.steps, |l| l.walking_step(ep, step)))?;
+        log.log.fall(rep.fall.as_ref(), rep.seconds)?;
         Ok(rep)
     })
 }
 
 /// A fused-controller rollout (`eval::Rollout`, the loop `dldl eval` scores) with every
-/// step logged: what `record_walking` logs, plus the latent z, Phi's share of the fused
-/// action, and the steps that fell back to Phi.
-pub fn record_rollout(r: &mut Rollout, sink: &Sink) -> Result<Outcome> {
+/// step logged: what `record_walking` logs, plus the latent z (and its place on the
+/// library's latent map, when there is one), Phi's share of the fused action, and the
+/// steps that fell back to Phi.
+pub fn record_rollout(r: &mut Rollout, sink: &Sink, map: Option<Arc<LatentMap>>) -> Result<Outcome> {
     let header = Header::of(&r.ep.sim, r.ep.max_steps);
     record_with(header, sink, "fused rollout", |log| {
-        for k in 0..r.latent.len() {
-            log.rec.log_static(paths::latent(k), &rerun::SeriesLines::new().with_names([format!("z{k}")]))?;
-        }
-        let out = r.run(|r, s| {
-            log.walking_step(&r.ep, &s.step)?;
-            for (k, z) in r.latent.iter().enumerate() {
-                log.rec.log(paths::latent(k), &rerun::Scalars::single(*z as f64))?;
-            }
-            log.rec.log(paths::poe("phi_share"), &rerun::Scalars::single(s.phi_share))?;
-            log.rec.log(paths::poe("fallback_steps"), &rerun::Scalars::single(r.fallbacks.total() as f64))?;
-            if let (Some(why), 1) = (&s.fallback, r.fallbacks.total()) {
-                log_event(log.rec, &format!("t = {:.2} s: first fallback to Phi ({why:?})", s.step.state.time))?;
-            }
-            Ok(())
-        })?;
-        if let Some(crate::control::episode::Ending::Fall(f)) = &r.ep_ending() {
-            log.fall(Some(f), r.ep.sim.time())?;
-        }
+        log.log.map = map;
+        log.log.rollout_header(r)?;
+        let out = r.run(|r, s| log.tick(r.ep.steps, |l| l.rollout_step(r, s)))?;
+        log.log.rollout_end(r)?;
         Ok(out)
     })
 }
 
-/// Per-step logging shared by every recorded loop.
-struct StepLog<'a> {
-    rec: &'a RecordingStream,
-    sink: &'a Sink,
-    robot: std::sync::Arc<crate::robot::Robot>,
-    scene: Option<std::sync::Arc<crate::sim::Scene>>,
+/// Logs one robot's control steps into a stream under the entity name `name`; the same
+/// logging for `dldl record` and the lab (which logs two robots into one stream).
+pub struct StepLog {
+    pub rec: RecordingStream,
+    pub robot: Arc<Robot>,
+    pub scene: Option<Arc<Scene>>,
+    pub name: String,
+    /// The library's latent map, to place the current latent on it.
+    pub map: Option<Arc<LatentMap>>,
     seen: Vec<(usize, Other)>,
-    flush_every: u64,
-    bar: indicatif::ProgressBar,
+    last_latent: Vec<f32>,
 }
 
-impl StepLog<'_> {
+impl StepLog {
+    pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
+        Self { rec, robot, scene, name: name.to_string(), map: None, seen: vec![], last_latent: vec![] }
+    }
+
+    /// Static data: the scene (or a floor tile around `base`) and the robot's shapes.
+    pub fn header(&self, with_scene: bool, base: [f64; 2]) -> Result<()> {
+        if with_scene {
+            match &self.scene {
+                Some(scene) => log_scene(&self.rec, scene)?,
+                None => log_floor(&self.rec, base, [2.0, 2.0])?,
+            }
+        }
+        log_robot_shapes(&self.rec, &self.robot, &self.name)
+    }
+
+    /// Series names of a rollout's latent and PoE plots (static).
+    pub fn rollout_header(&mut self, r: &Rollout) -> Result<()> {
+        let name = &self.name;
+        for k in 0..r.latent.len() {
+            self.rec.log_static(paths::latent(name, k), &rerun::SeriesLines::new().with_names([format!("{name} z{k}")]))?;
+        }
+        self.rec.log_static(paths::poe(name, "phi_share"), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]))?;
+        self.rec.log_static(paths::poe(name, "fallback_steps"), &rerun::SeriesLines::new().with_names([format!("{name} fallback steps")]))?;
+        if let Some(map) = &self.map {
+            log_latent_map(&self.rec, map)?;
+        }
+        self.last_latent.clear();
+        Ok(())
+    }
+
+    /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks.
+    pub fn rollout_step(&mut self, r: &Rollout, s: &RolloutStep) -> Result<()> {
+        self.walking_step(&r.ep, &s.step)?;
+        let name = &self.name;
+        for (k, z) in r.latent.iter().enumerate() {
+            self.rec.log(paths::latent(name, k), &rerun::Scalars::single(*z as f64))?;
+        }
+        if r.latent != self.last_latent {
+            if let Some(map) = &self.map {
+                let p = map.project(&r.latent);
+                self.rec.log(
+                    paths::latent_map_current(name),
+                    &rerun::Points2D::new([p]).with_radii([0.08f32]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
+                )?;
+            }
+            self.last_latent = r.latent.clone();
+        }
+        self.rec.log(paths::poe(name, "phi_share"), &rerun::Scalars::single(s.phi_share))?;
+        self.rec.log(paths::poe(name, "fallback_steps"), &rerun::Scalars::single(r.fallbacks.total() as f64))?;
+        if let (Some(why), 1) = (&s.fallback, r.fallbacks.total()) {
+            log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi ({why:?})", s.step.state.time))?;
+        }
+        Ok(())
+    }
+
+    /// After the last step: how the rollout ended.
+    pub fn rollout_end(&self, r: &Rollout) -> Result<()> {
+        if let Some(crate::control::episode::Ending::Fall(f)) = &r.ep_ending() {
+            self.fall(Some(f), r.ep.sim.time())?;
+        }
+        Ok(())
+    }
+
     /// One walking-controller step: the robot, footholds, CoM, measured ZMP, support
     /// polygon, DCM and commanded CoP, commanded vs achieved velocity.
-    fn walking_step(&mut self, ep: &Episode, step: &Step) -> Result<()> {
+    pub fn walking_step(&mut self, ep: &Episode, step: &Step) -> Result<()> {
         let (state, contacts, info) = (&step.state, &step.contacts, &step.info);
         self.step(ep.steps, state, contacts, None)?;
-        let name = &self.robot.config.name;
+        let name = &self.name;
         let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
         self.rec.log(paths::footsteps(name), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
         let com = crate::control::statics::Measured::of(&self.robot, state).com;
@@ -95,9 +151,11 @@ impl StepLog<'_> {
         self.rec.log(paths::support_polygon(name), &rerun::LineStrips3D::new([poly]).with_colors([[120u8, 255, 120]]))?;
         let (cmd, got) = (ep.walker.commanded_velocity(), ep.walker.achieved_velocity());
         for (k, axis) in ["vx", "vy"].iter().enumerate() {
-            self.rec.log(paths::velocity("commanded", axis), &rerun::Scalars::single(cmd[k]))?;
-            self.rec.log(paths::velocity("achieved", axis), &rerun::Scalars::single(got[k]))?;
+            self.rec.log(paths::velocity(name, "commanded", axis), &rerun::Scalars::single(cmd[k]))?;
+            self.rec.log(paths::velocity(name, "achieved", axis), &rerun::Scalars::single(got[k]))?;
         }
+        // The heading frame turns about z only, so vz is the base's own (nothing commands it).
+        self.rec.log(paths::velocity(name, "achieved", "vz"), &rerun::Scalars::single(state.base_linvel.z))?;
         self.rec.log(
             paths::dcm(name),
             &rerun::Points3D::new([[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]])
@@ -107,28 +165,62 @@ impl StepLog<'_> {
         Ok(())
     }
 
-    fn fall(&self, fall: Option<&crate::sim::Fall>, at: f64) -> Result<()> {
+    pub fn fall(&self, fall: Option<&crate::sim::Fall>, at: f64) -> Result<()> {
         if let Some(f) = fall {
-            log_event(self.rec, &format!("fell at t = {at:.2} s: {f:?}"))?;
+            log_event(&self.rec, &format!("{} fell at t = {at:.2} s: {f:?}", self.name))?;
         }
         Ok(())
     }
 
-    fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
-        log_step(self.rec, &self.robot, step, state, contacts, balance)?;
+    pub fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
+        log_step(&self.rec, &self.robot, &self.name, step, state, contacts, balance)?;
         for pair in &contacts.non_foot {
             // A self-contact is listed from both links: report it once.
             let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);
             if !mirrored && !self.seen.contains(pair) {
                 self.seen.push(*pair);
-                let text = format!("t = {:.2} s: {}", state.time, describe_contact(&self.robot, self.scene.as_deref(), pair));
+                let text = format!("{}, t = {:.2} s: {}", self.name, state.time, describe_contact(&self.robot, self.scene.as_deref(), pair));
                 log::info!("{text}");
-                log_event(self.rec, &text)?;
+                log_event(&self.rec, &text)?;
             }
         }
-        // Flush once per simulated second so a killed run leaves a readable file.
+        Ok(())
+    }
+}
+
+/// The first robot blue-ish, the second orange (latent map, labels).
+pub fn robot_colour(name: &str) -> [u8; 3] {
+    if name.ends_with("_b") { [255, 150, 40] } else { [60, 170, 255] }
+}
+
+/// The latent library on its two principal directions, each entry labelled with the
+/// style it came from (static).
+pub fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
+    rec.log_static(
+        paths::LATENT_MAP_LIBRARY,
+        &rerun::Points2D::new(map.points.iter().copied())
+            .with_radii([0.04f32])
+            .with_colors([[170u8, 170, 170]])
+            .with_labels(map.labels.iter().map(|l| l.as_str())),
+    )?;
+    Ok(())
+}
+
+/// A recording's step logger with its flushing and progress bar.
+struct Recorder<'a> {
+    log: StepLog,
+    sink: &'a Sink,
+    flush_every: u64,
+    bar: indicatif::ProgressBar,
+}
+
+impl Recorder<'_> {
+    /// Logs one step with `f`, flushing once per simulated second so a killed run leaves
+    /// a readable file.
+    fn tick(&mut self, step: u64, f: impl FnOnce(&mut StepLog) -> Result<()>) -> Result<()> {
+        f(&mut self.log)?;
         if step.is_multiple_of(self.flush_every) {
-            flush(self.rec, self.sink)?;
+            flush(&self.log.rec, self.sink)?;
         }
         self.bar.inc(1);
         Ok(())
@@ -137,8 +229,8 @@ impl StepLog<'_> {
 
 /// What a recording's header needs from the sim, taken before the loop borrows it.
 struct Header {
-    robot: std::sync::Arc<crate::robot::Robot>,
-    scene: Option<std::sync::Arc<crate::sim::Scene>>,
+    robot: Arc<Robot>,
+    scene: Option<Arc<Scene>>,
     base: nalgebra::Vector3<f64>,
     control_hz: f64,
     steps: u64,
@@ -152,20 +244,17 @@ impl Header {
 
 /// Opens the recording, logs the scene and robot, runs `body`, then closes the
 /// recording (a file is renamed from `.partial` only when all went well).
-fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut StepLog<'_>) -> Result<R>) -> Result<R> {
-    let robot = h.robot.clone();
-    let rec = open(sink, &format!("{} {what}", robot.config.name))?;
+fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
+    let name = h.robot.config.name.clone();
+    let rec = open(sink, &format!("{name} {what}"))?;
     let result = (|| {
-        match &h.scene {
-            Some(scene) => log_scene(&rec, scene)?,
-            None => log_floor(&rec, [h.base.x, h.base.y], [2.0, 2.0])?,
-        }
-        log_robot_shapes(&rec, &robot)?;
+        let log = StepLog::new(rec.clone(), h.robot.clone(), h.scene.clone(), &name);
+        log.header(true, [h.base.x, h.base.y])?;
         let bar = indicatif::ProgressBar::new(h.steps);
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
-        let mut log = StepLog { rec: &rec, sink, robot: robot.clone(), scene: h.scene.clone(), seen: Vec::new(), flush_every: h.control_hz.round().max(1.0) as u64, bar };
-        let out = body(&mut log)?;
-        log.bar.finish_and_clear();
+        let mut r = Recorder { log, sink, flush_every: h.control_hz.round().max(1.0) as u64, bar };
+        let out = body(&mut r)?;
+        r.bar.finish_and_clear();
         flush(&rec, sink)?;
         Ok(out)
     })();

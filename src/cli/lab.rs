@@ -1,0 +1,169 @@
+//! `dldl lab`, `dldl export`, and what `cargo run --release` does with no arguments.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+
+use super::PhysicsArgs;
+use crate::lab::app::{run_window, Viewer, WindowOptions};
+use crate::lab::controls::{check_exists, default_checkpoint};
+use crate::lab::model::Model;
+use crate::lab::{Controls, LatentChoice};
+use crate::sim::scene::default_scene_path;
+use crate::viz::Sink;
+
+#[derive(clap::Args, Debug)]
+pub struct LabArgs {
+    /// Robot: g1 or h1_2.
+    #[arg(long, default_value = "g1")]
+    pub robot: String,
+    /// Task (zone): open, side or sneak.
+    #[arg(long, default_value = "open")]
+    pub task: String,
+    /// Checkpoint to act with (default: the shipped model for robot and task, if any).
+    #[arg(long, conflicts_with = "no_checkpoint")]
+    pub checkpoint: Option<PathBuf>,
+    /// Start with Phi alone, no policy.
+    #[arg(long)]
+    pub no_checkpoint: bool,
+    /// `random` or the index of a latent-library entry.
+    #[arg(long, default_value = "0")]
+    pub latent: String,
+    /// Start a second robot from the same start with this latent (`random` or an index).
+    #[arg(long)]
+    pub second: Option<String>,
+    /// The baseline covariance exponent x (Sigma_Phi = exp(x) I).
+    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true)]
+    pub x: f64,
+    /// Episode length (simulated seconds; 40 s is `dldl eval`'s 2000 steps).
+    #[arg(long, default_value_t = 40.0)]
+    pub seconds: f64,
+    /// Simulated seconds per wall second at the start (`inf`: as fast as it runs).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Start recording to recordings/lab-*.rrd right away.
+    #[arg(long)]
+    pub record: bool,
+    /// The viewer: embedded in the lab window, or a Rerun viewer outside it (`spawn`
+    /// starts `rerun` from PATH; `connect` streams to --connect).
+    #[arg(long, value_enum, default_value_t = ViewerArg::Embedded)]
+    pub viewer: ViewerArg,
+    /// With `--viewer connect`: the viewer's address.
+    #[arg(long, default_value = "rerun+http://127.0.0.1:9876/proxy")]
+    pub connect: String,
+    /// Save a PNG of the window after --screenshot-after seconds, then close.
+    #[arg(long)]
+    pub screenshot: Option<PathBuf>,
+    #[arg(long, default_value_t = 10.0)]
+    pub screenshot_after: f64,
+    /// Close after this many seconds and print the frame times.
+    #[arg(long)]
+    pub quit_after: Option<f64>,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum ViewerArg {
+    Embedded,
+    Spawn,
+    Connect,
+}
+
+pub fn lab(a: LabArgs) -> Result<()> {
+    crate::control::stand::check_duration(a.seconds)?;
+    if a.x.is_nan() || a.speed.is_nan() || a.speed <= 0.0 {
+        bail!("--x must be a number and --speed positive");
+    }
+    let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
+    if let Some(p) = &checkpoint {
+        check_exists(p)?;
+    }
+    let mut c = Controls::new(&a.robot, &a.task, checkpoint);
+    c.x = a.x;
+    c.speed = a.speed;
+    c.record = a.record;
+    c.latent = LatentChoice::parse(&a.latent, 0)?;
+    c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
+    if !crate::lab::has_display() {
+        bail!("no display (DISPLAY / WAYLAND_DISPLAY unset): use `dldl record --checkpoint ...` for a headless recording, or run under Xvfb");
+    }
+    let viewer = match a.viewer {
+        ViewerArg::Embedded => Viewer::Embedded,
+        ViewerArg::Spawn => Viewer::External(Sink::Spawn),
+        ViewerArg::Connect => Viewer::External(Sink::Connect(a.connect.clone())),
+    };
+    let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
+    run_window(c, WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds })
+}
+
+/// `cargo run --release` with no arguments: the lab on the shipped default; with no
+/// display, a short recording of the same thing.
+pub fn default_run() -> Result<()> {
+    let model = crate::lab::default_model();
+    if crate::lab::has_display() {
+        println!("opening the lab: G1, open zone, {}, library latent 0 (`dldl lab --help` for more)", model.display());
+        return lab(LabArgs {
+            robot: "g1".into(),
+            task: "open".into(),
+            checkpoint: Some(model),
+            no_checkpoint: false,
+            latent: "0".into(),
+            second: None,
+            x: -2.4,
+            seconds: 40.0,
+            speed: 1.0,
+            record: false,
+            viewer: ViewerArg::Embedded,
+            connect: String::new(),
+            screenshot: None,
+            screenshot_after: 10.0,
+            quit_after: None,
+            physics: PhysicsArgs::default(),
+        });
+    }
+    let out = PathBuf::from("recordings/lab-default.rrd");
+    println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent 0, x -2.4) instead", model.display());
+    let m = Model::load(&model).context("the shipped default model")?;
+    let robot = Arc::new(crate::robot::Robot::by_name(&m.robot)?.for_walking());
+    let z = m.latent(&LatentChoice::Library(0))?;
+    let execution = crate::eval::Execution::Fused { x: -2.4, stochastic: false };
+    let mut r = crate::eval::Rollout::new(&robot, &default_scene_path(), &m.task, Default::default(), 10.0, 0)?.with_policy(m.policy.clone(), z, execution)?;
+    let o = crate::viz::session::record_rollout(&mut r, &Sink::File(out.clone()), m.map.clone())?;
+    println!("survived {} steps ({}), {} fell back to Phi", o.survival_steps, o.ending, o.fallbacks.total());
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ExportArgs {
+    /// A full training checkpoint.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The acting-only model to write (policy in f16 + normaliser); its latent library
+    /// is copied beside it.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn export(a: ExportArgs) -> Result<()> {
+    if !a.out.extension().is_some_and(|e| e == "safetensors") {
+        bail!("--out {} should end in .safetensors", a.out.display());
+    }
+    let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
+    ck.export_acting(&a.out)?;
+    let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
+    println!("wrote {} ({:.1} MB: the policy in f16 and the normaliser)", a.out.display(), bytes as f64 / 1e6);
+    let lib = crate::eval::sweep::library_path(&a.checkpoint);
+    if lib.exists() {
+        let mut library = crate::learn::encode::LatentLibrary::load(&lib)?;
+        library.checkpoint = a.out.display().to_string();
+        let out = crate::eval::sweep::library_path(&a.out);
+        library.save(&out)?;
+        println!("wrote {} ({} latents)", out.display(), library.episodes.len());
+    } else {
+        println!("no latent library at {} (run `dldl encode` first to ship one)", lib.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,203 @@
+//! The lab window: the Rerun viewer (re_viewer) embedded in an eframe app, the panel
+//! on its left; or, with an external viewer, the panel alone in its window. The sim
+//! loop runs in its own thread and reaches the embedded viewer through an in-process
+//! log channel, so the UI never waits on the simulation.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{anyhow, Context, Result};
+use rerun::external::re_log_channel::{self, LogSource};
+use rerun::external::{eframe, egui, re_viewer};
+use rerun::log::LogMsg;
+use rerun::sink::{CallbackSink, LogSink};
+use rerun::RecordingStreamBuilder;
+
+use super::controls::{lock, Controls};
+use super::panel::Panel;
+use super::sim_loop::{OpenViewer, SimLoop};
+use crate::sim::SimParams;
+use crate::viz::{self, Sink};
+
+/// Where the viewer is.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Viewer {
+    /// Inside the lab window.
+    Embedded,
+    /// A separately started `rerun` viewer (`spawn`, or `connect` to an address); the
+    /// panel gets its own window.
+    External(Sink),
+}
+
+pub struct WindowOptions {
+    pub viewer: Viewer,
+    /// Save a PNG of the window this many seconds after it opens.
+    pub screenshot: Option<(PathBuf, f64)>,
+    /// Close the window after this many seconds (and print the frame times).
+    pub quit_after: Option<f64>,
+    pub scene: PathBuf,
+    pub params: SimParams,
+    pub episode_seconds: f64,
+}
+
+/// Opens the lab window on `controls` and runs until it is closed.
+pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
+    let controls = Arc::new(Mutex::new(controls));
+    let embedded = opts.viewer == Viewer::Embedded;
+    // The viewer's data arrives over this channel (embedded) or over the network.
+    let (tx, rx) = re_log_channel::log_channel(LogSource::Sdk);
+    let open: OpenViewer = match &opts.viewer {
+        Viewer::Embedded => Box::new(move |title: &str, names: &[String]| {
+            let tx = tx.clone();
+            let sink = CallbackSink::new(move |msgs: &[LogMsg]| {
+                for m in msgs {
+                    // The receiver goes away only when the window closes.
+                    tx.send(m.clone().into()).ok();
+                }
+            });
+            let sinks: Vec<Box<dyn LogSink>> = vec![Box::new(sink)];
+            Ok(RecordingStreamBuilder::new(viz::APP_ID).recording_name(title).with_blueprint(viz::lab::blueprint(names)).set_sinks(sinks)?)
+        }),
+        Viewer::External(sink) => {
+            let sink = sink.clone();
+            Box::new(move |title: &str, names: &[String]| viz::open_with(&sink, title, viz::lab::blueprint(names)))
+        }
+    };
+    let sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
+    let status = sim.status.clone();
+    let stop = Arc::new(AtomicBool::new(false));
+    let sim_thread = {
+        let stop = stop.clone();
+        std::thread::Builder::new().name("dldl-lab-sim".into()).spawn(move || sim.run(stop)).context("cannot start the simulation thread")?
+    };
+
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().context("cannot start the viewer's async runtime")?;
+    let _guard = runtime.enter();
+    let panel = Panel::new(controls.clone(), status.clone());
+    let mut native = if embedded {
+        re_viewer::native::eframe_options(None)
+    } else {
+        eframe::NativeOptions { renderer: eframe::Renderer::Wgpu, ..Default::default() }
+    };
+    // Opaque and decorated: a transparent, custom-decorated window captures as black
+    // under X servers without a compositor (Xvfb).
+    native.viewport = native.viewport.with_app_id("dldl-lab").with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { [1600.0, 1000.0] } else { [380.0, 900.0] });
+    let frames = Arc::new(Mutex::new(None));
+    let frames_out = frames.clone();
+    let (screenshot, quit_after) = (opts.screenshot.clone(), opts.quit_after);
+    let result = eframe::run_native(
+        "dldl lab",
+        native,
+        Box::new(move |cc| {
+            let viewer = if embedded {
+                let token = re_viewer::MainThreadToken::i_promise_i_am_on_the_main_thread();
+                re_viewer::customize_eframe_and_setup_renderer(cc)?;
+                let mut app = re_viewer::App::new(
+                    token,
+                    re_viewer::build_info(),
+                    re_viewer::AppEnvironment::Custom("dldl lab".into()),
+                    re_viewer::StartupOptions::default(),
+                    cc,
+                    None,
+                    re_viewer::AsyncRuntimeHandle::from_current_tokio_runtime_or_wasmbindgen()?,
+                );
+                app.add_log_receiver(rx);
+                Some(app)
+            } else {
+                None
+            };
+            Ok(Box::new(LabApp { viewer, panel, opened: Instant::now(), screenshot, shot_asked: false, quit_after, frames: frames_out }) as Box<dyn eframe::App>)
+        }),
+    );
+    stop.store(true, Ordering::Relaxed);
+    let sim_result = sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
+    result.map_err(|e| anyhow!("the lab window failed: {e}"))?;
+    sim_result?;
+    if let Some((mean, p95)) = *lock(&frames) {
+        let st = lock(&status);
+        println!(
+            "frame time {:.1} ms mean, {:.1} ms p95 ({:.0} fps); sim {:.1}x real time, {} control steps",
+            mean * 1e3,
+            p95 * 1e3,
+            1.0 / mean.max(1e-6),
+            st.real_time_factor,
+            st.session_steps
+        );
+    }
+    if let Some(p) = &lock(&status).saved {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+struct LabApp {
+    viewer: Option<re_viewer::App>,
+    panel: Panel,
+    opened: Instant,
+    screenshot: Option<(PathBuf, f64)>,
+    shot_asked: bool,
+    quit_after: Option<f64>,
+    /// The panel's frame times, handed out when the window closes.
+    frames: Arc<Mutex<Option<(f64, f64)>>>,
+}
+
+impl eframe::App for LabApp {
+    fn save(&mut self, storage: &mut dyn eframe::Storage) {
+        if let Some(v) = &mut self.viewer {
+            v.save(storage);
+        }
+    }
+
+    fn logic(&mut self, ctx: &egui::Context, frame: &mut eframe::Frame) {
+        if let Some(v) = &mut self.viewer {
+            v.logic(ctx, frame);
+        }
+    }
+
+    fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
+        egui::Panel::left("dldl-lab-panel").default_size(340.0).show(ui, |ui| self.panel.ui(ui));
+        match &mut self.viewer {
+            Some(v) => v.ui(ui, frame),
+            None => {
+                egui::CentralPanel::default().show(ui, |ui| ui.label("streaming to the Rerun viewer"));
+            }
+        }
+        *lock(&self.frames) = self.panel.frame_times();
+        let ctx = ui.ctx().clone();
+        // The sim streams continuously: keep drawing.
+        ctx.request_repaint();
+        let t = self.opened.elapsed().as_secs_f64();
+        if let Some((path, after)) = &self.screenshot {
+            if !self.shot_asked && t >= *after {
+                ctx.send_viewport_cmd(egui::ViewportCommand::Screenshot(Default::default()));
+                self.shot_asked = true;
+            }
+            let image = ctx.input(|i| i.raw.events.iter().find_map(|e| if let egui::Event::Screenshot { image, .. } = e { Some(image.clone()) } else { None }));
+            if let Some(image) = image {
+                match save_png(path, &image) {
+                    Ok(()) => println!("wrote {}", path.display()),
+                    Err(e) => eprintln!("error: {e:#}"),
+                }
+                self.screenshot = None;
+                if self.quit_after.is_none() {
+                    ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+                }
+            }
+        }
+        if self.quit_after.is_some_and(|q| t >= q) && self.screenshot.is_none() {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+    }
+}
+
+fn save_png(path: &std::path::Path, image: &egui::ColorImage) -> Result<()> {
+    crate::fsutil::create_parent(path)?;
+    let [w, h] = image.size;
+    let bytes: Vec<u8> = image.pixels.iter().flat_map(|c| c.to_array()).collect();
+    let partial = crate::fsutil::with_suffix(path, ".partial");
+    image::save_buffer_with_format(&partial, &bytes, w as u32, h as u32, image::ColorType::Rgba8, image::ImageFormat::Png)
+        .with_context(|| format!("cannot write {}", partial.display()))?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))
+}

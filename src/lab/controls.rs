@@ -1,0 +1,204 @@
+//! What the panel sets and the loop reads (`Controls`), and what the loop reports
+//! back (`Status`). Both sit behind a mutex: the panel writes a changed copy, the loop
+//! takes a copy at the start of each control step, so a change takes effect at the
+//! next step.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+
+use crate::eval::Archive;
+
+/// How the action is chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// The PoE of Phi and pi at the panel's x.
+    Fused,
+    /// Phi alone.
+    BaselineOnly,
+    /// pi alone (x -> +inf).
+    PolicyOnly,
+}
+
+/// Which latent the policy is conditioned on.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LatentChoice {
+    /// Entry k of the checkpoint's latent library.
+    Library(usize),
+    /// z ~ U(-1, 1)^d drawn from this seed (as `dldl eval --latents random`).
+    Random(u64),
+    /// The library mean plus these multiples of the library's standard deviation along
+    /// its principal directions.
+    Manual(Vec<f32>),
+}
+
+impl LatentChoice {
+    /// `random` (drawn from `seed`) or a library index, as `--latent` takes it.
+    pub fn parse(text: &str, seed: u64) -> Result<Self> {
+        if text == "random" {
+            return Ok(Self::Random(seed));
+        }
+        match text.parse() {
+            Ok(k) => Ok(Self::Library(k)),
+            Err(_) => bail!("--latent {text}: expected `random` or a library index"),
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Library(k) => format!("library latent {k}"),
+            Self::Random(s) => format!("random latent (seed {s})"),
+            Self::Manual(c) => format!("manual latent {c:.2?} (library std along its principal directions)"),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Controls {
+    pub robot: String,
+    pub task: String,
+    /// None: Phi alone (no policy).
+    pub checkpoint: Option<PathBuf>,
+    /// The baseline covariance exponent x of Sigma_Phi = exp(x) I.
+    pub x: f64,
+    pub mode: Mode,
+    pub stochastic: bool,
+    pub latent: LatentChoice,
+    /// A second robot from the same start with its own latent (Fig. 1).
+    pub second: Option<LatentChoice>,
+    pub playing: bool,
+    /// Bumped by "step": each bump runs one control step while paused.
+    pub step_requests: u64,
+    /// Bumped by "reset".
+    pub reset_requests: u64,
+    /// Simulated seconds per wall second; infinite runs as fast as it can.
+    pub speed: f64,
+    /// Start the next episode by itself when one ends.
+    pub auto_restart: bool,
+    /// Record to a .rrd file while set.
+    pub record: bool,
+    /// The start perturbation and random draws of the first episode (later ones count up).
+    pub seed: u64,
+}
+
+impl Controls {
+    pub fn new(robot: &str, task: &str, checkpoint: Option<PathBuf>) -> Self {
+        Self {
+            robot: robot.into(),
+            task: task.into(),
+            checkpoint,
+            x: -2.4,
+            mode: Mode::Fused,
+            stochastic: false,
+            latent: LatentChoice::Library(0),
+            second: None,
+            playing: true,
+            step_requests: 0,
+            reset_requests: 0,
+            speed: 1.0,
+            auto_restart: true,
+            record: false,
+            seed: 0,
+        }
+    }
+}
+
+/// One robot's state as the panel shows it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RobotStatus {
+    pub name: String,
+    pub latent: Vec<f32>,
+    /// Phi's mean weight in the last executed action (1: all Phi).
+    pub phi_share: f64,
+    pub fallback_steps: u64,
+    pub survival_steps: u64,
+    /// Why the episode ended, once it has.
+    pub ending: Option<String>,
+    pub velocity: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Status {
+    pub sim_time: f64,
+    pub episode_steps: u64,
+    /// Control steps since the lab started (all episodes).
+    pub session_steps: u64,
+    pub episodes: u64,
+    /// Simulated seconds per wall second over the last stretch of play.
+    pub real_time_factor: f64,
+    pub robots: Vec<RobotStatus>,
+    /// What is loaded: checkpoint and library, or why not.
+    pub model: String,
+    /// The library's entries, labelled with their gait styles (empty without one).
+    pub library: Vec<String>,
+    pub latent_dim: usize,
+    /// Principal directions available for manual latents.
+    pub manual_axes: usize,
+    pub recording: Option<PathBuf>,
+    /// The last recording written.
+    pub saved: Option<PathBuf>,
+    /// The session's QD archive (c = 10) over every finished episode of both robots.
+    pub archive: Archive,
+    pub error: Option<String>,
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        Self {
+            sim_time: 0.0,
+            episode_steps: 0,
+            session_steps: 0,
+            episodes: 0,
+            real_time_factor: 0.0,
+            robots: vec![],
+            model: String::new(),
+            library: vec![],
+            latent_dim: 0,
+            manual_axes: 0,
+            recording: None,
+            saved: None,
+            archive: Archive::velocity(SESSION_CELLS),
+            error: None,
+        }
+    }
+}
+
+/// Cells per dimension of the session archive.
+pub const SESSION_CELLS: usize = 10;
+
+/// Locks a shared value; a panicked holder leaves data that is still whole (plain
+/// values), so take it rather than propagate the poison.
+pub fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Checkpoints for `robot` and `task` that the panel offers: the shipped models and
+/// those under `checkpoints/`.
+pub fn find_checkpoints(robot: &str, task: &str) -> Vec<PathBuf> {
+    let mut found = vec![];
+    for dir in [crate::lab::models_dir(), PathBuf::from("checkpoints")] {
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        let mut here: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+                name.starts_with(&format!("{robot}-{task}")) && name.ends_with(".safetensors")
+            })
+            .collect();
+        here.sort();
+        found.extend(here);
+    }
+    found
+}
+
+/// The checkpoint the lab starts with for `robot` and `task`: the shipped model if
+/// there is one.
+pub fn default_checkpoint(robot: &str, task: &str) -> Option<PathBuf> {
+    let p = crate::lab::models_dir().join(format!("{robot}-{task}.safetensors"));
+    p.exists().then_some(p)
+}
+
+/// `Some(path)` must exist.
+pub fn check_exists(path: &std::path::Path) -> Result<()> {
+    std::fs::metadata(path).map(|_| ()).with_context(|| format!("checkpoint {} not found", path.display()))
+}

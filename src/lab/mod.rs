@@ -1,0 +1,32 @@
+//! The lab: one window with the Rerun viewer embedded and a control panel beside it
+//! (`app`), the simulation-and-inference loop in its own thread (`sim_loop`), the
+//! state they share (`controls`), the checkpoint it acts with (`model`) and the panel
+//! (`panel`). Without a display, `cargo run --release` records what the lab would
+//! show instead.
+
+pub mod app;
+pub mod controls;
+pub mod model;
+pub mod panel;
+pub mod sim_loop;
+
+use std::path::PathBuf;
+
+pub use controls::{Controls, LatentChoice, Mode, Status};
+pub use panel::Panel;
+pub use sim_loop::SimLoop;
+
+/// Where the shipped models (`dldl export`) live.
+pub fn models_dir() -> PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models")
+}
+
+/// The model the lab opens with: G1 in the open zone.
+pub fn default_model() -> PathBuf {
+    models_dir().join("g1-open.safetensors")
+}
+
+/// True when a window can be opened (an X11 or Wayland display is set).
+pub fn has_display() -> bool {
+    ["DISPLAY", "WAYLAND_DISPLAY"].iter().any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))
+}

@@ -1,0 +1,71 @@
+//! A checkpoint made ready to act: its policy, latent library and latent map.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+
+use super::controls::LatentChoice;
+use crate::eval::evaluate::{draw_latent, Latents};
+use crate::learn::act::Policy;
+use crate::learn::encode::LatentLibrary;
+use crate::learn::latent_map::LatentMap;
+use crate::learn::Checkpoint;
+
+pub struct Model {
+    pub path: PathBuf,
+    pub robot: String,
+    pub task: String,
+    pub policy: Arc<Policy>,
+    /// `NAME.latents.json` beside the checkpoint, when `dldl encode` made one.
+    pub library: Option<LatentLibrary>,
+    pub map: Option<Arc<LatentMap>>,
+}
+
+impl Model {
+    pub fn load(path: &Path) -> Result<Self> {
+        let ck = Checkpoint::read(path)?;
+        let policy = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", path.display()))?);
+        let lib_path = crate::eval::sweep::library_path(path);
+        let library = if lib_path.exists() { Some(LatentLibrary::load(&lib_path)?) } else { None };
+        if let Some(lib) = &library {
+            anyhow::ensure!(
+                lib.latent_dim == policy.latent_dim,
+                "{}: {}-dim latents, but {} takes {}",
+                lib_path.display(),
+                lib.latent_dim,
+                path.display(),
+                policy.latent_dim
+            );
+        }
+        let map = library.as_ref().filter(|l| !l.episodes.is_empty()).map(LatentMap::of).transpose()?.map(Arc::new);
+        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, map })
+    }
+
+    /// The latent `choice` stands for.
+    pub fn latent(&self, choice: &LatentChoice) -> Result<Vec<f32>> {
+        let lib_path = || crate::eval::sweep::library_path(&self.path);
+        Ok(match choice {
+            LatentChoice::Random(seed) => draw_latent(&Latents::Random, self.policy.latent_dim, *seed)?.0,
+            LatentChoice::Library(k) => {
+                let lib = self.library.as_ref().with_context(|| format!("no latent library {} (run `dldl encode --checkpoint {}`)", lib_path().display(), self.path.display()))?;
+                let e = lib.episodes.get(*k).with_context(|| format!("latent {k}: the library {} has {} entries", lib_path().display(), lib.episodes.len()))?;
+                e.latent.clone()
+            }
+            LatentChoice::Manual(coeffs) => {
+                let map = self.map.as_ref().with_context(|| format!("manual latents need a latent library ({})", lib_path().display()))?;
+                map.compose(coeffs)
+            }
+        })
+    }
+
+    /// One line for the panel.
+    pub fn describe(&self) -> String {
+        let lib = match &self.library {
+            Some(l) => format!("{} library latents (policy fit {:.3})", l.episodes.len(), l.policy_fit),
+            None => "no latent library".into(),
+        };
+        let kind = if self.policy.latent_free { "AWAC (latent-free)" } else { "DLDL" };
+        format!("{} ({kind}, {} {}), {lib}", self.path.display(), self.robot, self.task)
+    }
+}

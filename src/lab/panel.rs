@@ -1,0 +1,278 @@
+//! The lab's control panel (egui): robot, task and checkpoint; the latent (library
+//! entry, random draw or manual along the library's principal directions); x and the
+//! baseline-only / policy-only modes; play, pause, step, reset and speed; a second
+//! robot; recording; and what the loop reports, with the session's QD archive.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use rerun::external::egui::{self, Color32, RichText, Ui};
+
+use super::controls::{default_checkpoint, find_checkpoints, lock, Controls, LatentChoice, Mode, Status};
+
+pub const ROBOTS: [&str; 2] = ["g1", "h1_2"];
+pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
+
+/// Labels the tests find widgets by.
+pub const X_SLIDER: &str = "baseline covariance exponent x";
+pub const PLAY: &str = "play";
+pub const PAUSE: &str = "pause";
+pub const STEP: &str = "step";
+pub const RESET: &str = "reset";
+
+pub struct Panel {
+    pub controls: Arc<Mutex<Controls>>,
+    pub status: Arc<Mutex<Status>>,
+    /// Recent frame intervals (s), for the frame time shown.
+    frames: VecDeque<f64>,
+    last_frame: Option<Instant>,
+    /// Checkpoints on offer for (robot, task), looked up when those change.
+    choices: (String, String, Vec<PathBuf>),
+}
+
+impl Panel {
+    pub fn new(controls: Arc<Mutex<Controls>>, status: Arc<Mutex<Status>>) -> Self {
+        Self { controls, status, frames: VecDeque::new(), last_frame: None, choices: (String::new(), String::new(), vec![]) }
+    }
+
+    /// Mean and 95th-percentile frame interval over the recent frames (s).
+    pub fn frame_times(&self) -> Option<(f64, f64)> {
+        if self.frames.is_empty() {
+            return None;
+        }
+        let mut v: Vec<f64> = self.frames.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        Some((v.iter().sum::<f64>() / v.len() as f64, v[(v.len() * 95 / 100).min(v.len() - 1)]))
+    }
+
+    pub fn ui(&mut self, ui: &mut Ui) {
+        let now = Instant::now();
+        if let Some(t) = self.last_frame.replace(now) {
+            self.frames.push_back((now - t).as_secs_f64());
+            if self.frames.len() > 240 {
+                self.frames.pop_front();
+            }
+        }
+        let st = lock(&self.status).clone();
+        let before = lock(&self.controls).clone();
+        let mut c = before.clone();
+        egui::ScrollArea::vertical().auto_shrink([false, false]).show(ui, |ui| {
+            ui.heading("dldl lab");
+            self.robot_ui(ui, &mut c, &st);
+            ui.separator();
+            latent_ui(ui, &mut c, &st);
+            ui.separator();
+            execution_ui(ui, &mut c, &st);
+            ui.separator();
+            sim_ui(ui, &mut c, &st);
+            ui.separator();
+            second_ui(ui, &mut c, &st);
+            ui.separator();
+            record_ui(ui, &mut c, &st);
+            ui.separator();
+            robots_ui(ui, &st);
+            ui.separator();
+            archive_ui(ui, &st);
+            if let Some((mean, p95)) = self.frame_times() {
+                ui.separator();
+                ui.label(format!("UI frame time {:.1} ms (p95 {:.1} ms), {:.0} fps", mean * 1e3, p95 * 1e3, 1.0 / mean.max(1e-6)));
+            }
+        });
+        if c != before {
+            let mut shared = lock(&self.controls);
+            // The loop may have paused itself (an error) since `before`: keep that.
+            if shared.playing != before.playing {
+                c.playing = shared.playing && c.playing;
+            }
+            *shared = c;
+        }
+    }
+
+    fn robot_ui(&mut self, ui: &mut Ui, c: &mut Controls, st: &Status) {
+        let (robot, task) = (c.robot.clone(), c.task.clone());
+        egui::ComboBox::from_label("robot").selected_text(&c.robot).show_ui(ui, |ui| {
+            for r in ROBOTS {
+                ui.selectable_value(&mut c.robot, r.to_string(), r);
+            }
+        });
+        egui::ComboBox::from_label("task").selected_text(&c.task).show_ui(ui, |ui| {
+            for t in TASKS {
+                ui.selectable_value(&mut c.task, t.to_string(), t);
+            }
+        });
+        if c.robot != robot || c.task != task {
+            c.checkpoint = default_checkpoint(&c.robot, &c.task);
+        }
+        if self.choices.0 != c.robot || self.choices.1 != c.task {
+            self.choices = (c.robot.clone(), c.task.clone(), find_checkpoints(&c.robot, &c.task));
+        }
+        let name = |p: &Option<PathBuf>| p.as_ref().map_or("none (Phi alone)".to_string(), |p| p.display().to_string());
+        egui::ComboBox::from_label("checkpoint").selected_text(name(&c.checkpoint)).width(220.0).show_ui(ui, |ui| {
+            ui.selectable_value(&mut c.checkpoint, None, name(&None));
+            for p in &self.choices.2 {
+                ui.selectable_value(&mut c.checkpoint, Some(p.clone()), name(&Some(p.clone())));
+            }
+        });
+        ui.label(RichText::new(&st.model).small());
+        if let Some(e) = &st.error {
+            ui.label(RichText::new(e).color(Color32::from_rgb(255, 110, 90)));
+        }
+    }
+}
+
+fn latent_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
+    ui.strong("Latent z (robot A)");
+    if st.latent_dim == 0 {
+        ui.label("no policy: Phi alone");
+        return;
+    }
+    latent_choice_ui(ui, &mut c.latent, st, "a");
+}
+
+/// Library / random / manual for one robot's latent.
+fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str) {
+    ui.horizontal(|ui| {
+        let is_lib = matches!(choice, LatentChoice::Library(_));
+        if ui.selectable_label(is_lib, "library").clicked() && !is_lib {
+            *choice = LatentChoice::Library(0);
+        }
+        let is_rand = matches!(choice, LatentChoice::Random(_));
+        if ui.selectable_label(is_rand, "random").clicked() && !is_rand {
+            *choice = LatentChoice::Random(0);
+        }
+        let is_manual = matches!(choice, LatentChoice::Manual(_));
+        if st.manual_axes > 0 && ui.selectable_label(is_manual, "manual").clicked() && !is_manual {
+            *choice = LatentChoice::Manual(vec![0.0; st.manual_axes]);
+        }
+    });
+    match choice {
+        LatentChoice::Library(k) => {
+            if st.library.is_empty() {
+                ui.label("no latent library beside the checkpoint (dldl encode)");
+            }
+            egui::ScrollArea::vertical().id_salt(format!("library-{id}")).max_height(140.0).show(ui, |ui| {
+                for (i, label) in st.library.iter().enumerate() {
+                    ui.selectable_value(k, i, format!("{id}{i}: {label}"));
+                }
+            });
+        }
+        LatentChoice::Random(seed) => {
+            ui.horizontal(|ui| {
+                ui.label(format!("z ~ U(-1, 1)^{} from seed {seed}", st.latent_dim));
+                if ui.button(format!("draw another ({id})")).clicked() {
+                    *seed += 1;
+                }
+            });
+        }
+        LatentChoice::Manual(coeffs) => {
+            coeffs.resize(st.manual_axes, 0.0);
+            ui.label("library mean + k std along principal direction");
+            for (k, v) in coeffs.iter_mut().enumerate() {
+                ui.add(egui::Slider::new(v, -3.0..=3.0).text(format!("PC{} ({id})", k + 1)));
+            }
+        }
+    }
+}
+
+fn execution_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
+    ui.strong("Execution (PoE, Eqs. 36-38)");
+    ui.add_enabled(st.latent_dim > 0 && c.mode == Mode::Fused, egui::Slider::new(&mut c.x, -6.0..=0.0).text(X_SLIDER));
+    ui.horizontal(|ui| {
+        ui.radio_value(&mut c.mode, Mode::Fused, "fused");
+        ui.radio_value(&mut c.mode, Mode::BaselineOnly, "baseline only");
+        ui.radio_value(&mut c.mode, Mode::PolicyOnly, "policy only");
+    });
+    ui.checkbox(&mut c.stochastic, "stochastic (sample the fused Gaussian)");
+}
+
+fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
+    ui.strong("Simulation");
+    ui.horizontal(|ui| {
+        if ui.button(if c.playing { PAUSE } else { PLAY }).clicked() {
+            c.playing = !c.playing;
+        }
+        if ui.add_enabled(!c.playing, egui::Button::new(STEP)).clicked() {
+            c.step_requests += 1;
+        }
+        if ui.button(RESET).clicked() {
+            c.reset_requests += 1;
+        }
+    });
+    let mut fastest = !c.speed.is_finite();
+    let mut speed = if fastest { 1.0 } else { c.speed };
+    ui.add_enabled(!fastest, egui::Slider::new(&mut speed, 0.1..=10.0).logarithmic(true).text("speed (x real time)"));
+    ui.checkbox(&mut fastest, "as fast as it runs");
+    c.speed = if fastest { f64::INFINITY } else { speed };
+    ui.checkbox(&mut c.auto_restart, "restart when the episode ends");
+    ui.label(format!(
+        "t = {:.2} s, step {}, episodes done {}, {:.1}x real time",
+        st.sim_time, st.episode_steps, st.episodes, st.real_time_factor
+    ));
+}
+
+fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
+    let mut on = c.second.is_some();
+    ui.checkbox(&mut on, "second robot B, same start, its own latent");
+    match (on, &mut c.second) {
+        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(1) } else { LatentChoice::Random(1) }),
+        (false, Some(_)) => c.second = None,
+        _ => {}
+    }
+    if let (Some(choice), true) = (&mut c.second, st.latent_dim > 0) {
+        latent_choice_ui(ui, choice, st, "b");
+    }
+}
+
+fn record_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
+    ui.checkbox(&mut c.record, "record to .rrd");
+    if let Some(p) = &st.recording {
+        ui.label(format!("recording {}", p.display()));
+    } else if let Some(p) = &st.saved {
+        ui.label(format!("saved {}", p.display()));
+    }
+}
+
+fn robots_ui(ui: &mut Ui, st: &Status) {
+    for r in &st.robots {
+        ui.label(format!(
+            "{}: {} steps {}, Phi's share {:.2}, fallbacks {}, v ({:+.2}, {:+.2}, {:+.2}) m/s",
+            r.name,
+            r.survival_steps,
+            r.ending.as_deref().map_or("alive".to_string(), |e| format!("ended ({e})")),
+            r.phi_share,
+            r.fallback_steps,
+            r.velocity[0],
+            r.velocity[1],
+            r.velocity[2]
+        ));
+    }
+}
+
+/// The session archive: numbers, and a vx-vy heat map of the best survival over vz.
+fn archive_ui(ui: &mut Ui, st: &Status) {
+    let a = &st.archive;
+    ui.strong(format!("Session QD archive (c = {})", a.cells));
+    ui.label(format!("{} cells filled of {}, QD {:.0}, coverage {:.2} %", a.filled(), a.scores.len(), a.qd_score(), 100.0 * a.coverage()));
+    let (c, map) = crate::viz::eval::heat_map(a);
+    let best = map.iter().copied().fold(0f32, f32::max).max(1.0);
+    let size = 12.0;
+    let (rect, _) = ui.allocate_exact_size(egui::vec2(size * c as f32, size * c as f32), egui::Sense::hover());
+    let painter = ui.painter_at(rect);
+    for iy in 0..c {
+        for ix in 0..c {
+            let v = map[iy * c + ix];
+            // vy grows upwards.
+            let min = rect.left_top() + egui::vec2(ix as f32 * size, (c - 1 - iy) as f32 * size);
+            let colour = if v > 0.0 {
+                let t = v / best;
+                Color32::from_rgb((40.0 + 215.0 * t) as u8, (60.0 + 140.0 * t) as u8, (120.0 - 80.0 * t) as u8)
+            } else {
+                Color32::from_gray(45)
+            };
+            painter.rect_filled(egui::Rect::from_min_size(min, egui::vec2(size - 1.0, size - 1.0)), 0.0, colour);
+        }
+    }
+    ui.label(RichText::new("vx -> right, vy -> up, [-0.5, 0.5] m/s; colour: best survival over vz").small());
+}

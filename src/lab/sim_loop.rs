@@ -1,0 +1,423 @@
+//! The lab's simulation-and-inference loop: one or two fused rollouts
+//! (`eval::Rollout`, the loop `dldl eval` scores) stepped under the panel's
+//! controls, logged to the viewer (and to a file while recording), with the session's
+//! QD archive. It runs in its own thread ([`SimLoop::run`]); [`SimLoop::tick`] is one
+//! pass (apply the controls, maybe one control step), which tests call directly.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use rerun::RecordingStream;
+
+use super::controls::{lock, Controls, LatentChoice, Mode, RobotStatus, Status};
+use super::model::Model;
+use crate::eval::{Archive, Execution, Rollout};
+use crate::robot::Robot;
+use crate::sim::SimParams;
+use crate::viz::paths;
+use crate::viz::session::StepLog;
+
+/// Opens a viewer recording named by its argument (one per robot/task/second-robot
+/// layout: a new layout starts a new recording rather than clearing an old one).
+pub type OpenViewer = Box<dyn FnMut(&str, &[String]) -> Result<RecordingStream> + Send>;
+
+/// One stream's loggers, one per robot.
+struct Output {
+    logs: Vec<StepLog>,
+}
+
+impl Output {
+    fn rec(&self) -> Option<&RecordingStream> {
+        self.logs.first().map(|l| &l.rec)
+    }
+}
+
+pub struct SimLoop {
+    pub controls: Arc<Mutex<Controls>>,
+    pub status: Arc<Mutex<Status>>,
+    /// Where the record toggle writes (default `recordings/`).
+    pub recordings: PathBuf,
+    applied: Option<Controls>,
+    scene: PathBuf,
+    params: SimParams,
+    episode_seconds: f64,
+    model: Option<Model>,
+    robots: Vec<(String, Arc<Robot>)>,
+    pub rollouts: Vec<Rollout>,
+    open_viewer: OpenViewer,
+    viewer: Option<Output>,
+    file: Option<(Output, PathBuf)>,
+    archive: Archive,
+    /// Rollouts whose outcome is already in the archive.
+    scored: Vec<bool>,
+    episode_seed: u64,
+    episodes: u64,
+    session_steps: u64,
+    /// Step requests already served.
+    steps_served: u64,
+    /// The window over which the real-time factor is measured.
+    rtf_window: (Instant, u64),
+    rtf: f64,
+}
+
+impl SimLoop {
+    pub fn new(controls: Arc<Mutex<Controls>>, scene: PathBuf, params: SimParams, episode_seconds: f64, open_viewer: OpenViewer) -> Self {
+        let status = Arc::new(Mutex::new(Status::default()));
+        Self {
+            controls,
+            status,
+            recordings: PathBuf::from("recordings"),
+            applied: None,
+            scene,
+            params,
+            episode_seconds,
+            model: None,
+            robots: vec![],
+            rollouts: vec![],
+            open_viewer,
+            viewer: None,
+            file: None,
+            archive: Archive::velocity(super::controls::SESSION_CELLS),
+            scored: vec![],
+            episode_seed: 0,
+            episodes: 0,
+            session_steps: 0,
+            steps_served: 0,
+            rtf_window: (Instant::now(), 0),
+            rtf: 0.0,
+        }
+    }
+
+    pub fn sim_time(&self) -> f64 {
+        self.rollouts.first().map_or(0.0, |r| r.ep.sim.time())
+    }
+
+    pub fn session_steps(&self) -> u64 {
+        self.session_steps
+    }
+
+    /// Waits until the viewer stream has taken everything logged so far.
+    pub fn flush(&self) -> Result<()> {
+        if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
+            rec.flush_blocking().context("cannot flush the viewer stream")?;
+        }
+        Ok(())
+    }
+
+    /// One pass: apply what changed in the controls, then run one control step if
+    /// playing (or a step was asked for). Returns whether a step ran.
+    pub fn tick(&mut self) -> Result<bool> {
+        self.pass(true)
+    }
+
+    /// [`Self::tick`]; with `due` false a playing loop only applies the controls (the
+    /// pacing says the next step is not due yet).
+    fn pass(&mut self, due: bool) -> Result<bool> {
+        let c = lock(&self.controls).clone();
+        self.apply(&c)?;
+        let over = self.rollouts.iter().all(|r| r.is_over());
+        if over {
+            if c.auto_restart && c.playing {
+                self.episode_seed += 1;
+                self.start_episode(&c, false)?;
+            }
+            return Ok(false);
+        }
+        let requested = c.step_requests > self.steps_served;
+        self.steps_served = c.step_requests;
+        if !((c.playing && due) || (requested && !c.playing)) {
+            return Ok(false);
+        }
+        self.step()?;
+        Ok(true)
+    }
+
+    fn step(&mut self) -> Result<()> {
+        self.session_steps += 1;
+        let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
+        for o in &outputs {
+            if let Some(rec) = o.rec() {
+                rec.set_time_sequence(paths::LAB_STEP, self.session_steps as i64);
+            }
+        }
+        for (i, r) in self.rollouts.iter_mut().enumerate() {
+            if r.is_over() {
+                continue;
+            }
+            let s = r.step()?;
+            for o in outputs.iter_mut() {
+                o.logs[i].rollout_step(r, &s)?;
+                if r.is_over() {
+                    o.logs[i].rollout_end(r)?;
+                }
+            }
+            if r.is_over() && !self.scored[i] {
+                let out = r.outcome();
+                self.archive.add(&out.velocity, out.survival_steps as f64)?;
+                self.scored[i] = true;
+            }
+        }
+        if self.rollouts.iter().all(|r| r.is_over()) {
+            self.episodes += 1;
+        }
+        // Flush the file once per simulated second: a killed lab leaves a readable file.
+        if let Some((o, path)) = &self.file {
+            if self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
+                if let Some(rec) = o.rec() {
+                    rec.flush_blocking().with_context(|| format!("cannot write recording {}", path.display()))?;
+                }
+            }
+        }
+        self.publish();
+        Ok(())
+    }
+
+    /// Applies changed controls: a new robot, task, checkpoint, reset or second robot
+    /// restarts the episode; x, mode and latents change the running rollouts.
+    fn apply(&mut self, c: &Controls) -> Result<()> {
+        let prev = self.applied.clone();
+        let changed = |f: &dyn Fn(&Controls) -> bool| prev.as_ref().is_none_or(|p| f(p));
+        let layout = changed(&|p| p.robot != c.robot || p.task != c.task || p.second.is_some() != c.second.is_some());
+        let model = changed(&|p| p.checkpoint != c.checkpoint);
+        let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);
+        if model {
+            self.load_model(c);
+        }
+        if layout || model || reset {
+            if changed(&|p| p.seed != c.seed) {
+                self.episode_seed = c.seed;
+            }
+            self.start_episode(c, layout)?;
+        } else {
+            for (i, r) in self.rollouts.iter_mut().enumerate() {
+                r.execution = execution(c, self.model.is_some());
+                let choice = if i == 0 { Some(&c.latent) } else { c.second.as_ref() };
+                if let (Some(m), Some(choice)) = (&self.model, choice) {
+                    match m.latent(choice) {
+                        Ok(z) => r.latent = z,
+                        Err(e) => lock(&self.status).error = Some(format!("{e:#}")),
+                    }
+                }
+            }
+        }
+        if changed(&|p| p.record != c.record) || (layout && c.record) {
+            self.stop_file()?;
+            if c.record {
+                self.start_file(c)?;
+            }
+        }
+        if prev.as_ref() != Some(c) {
+            self.publish();
+        }
+        self.applied = Some(c.clone());
+        Ok(())
+    }
+
+    fn load_model(&mut self, c: &Controls) {
+        let mut st = lock(&self.status);
+        st.error = None;
+        self.model = None;
+        match c.checkpoint.as_deref().map(Model::load).transpose() {
+            Ok(Some(m)) if m.robot != c.robot => {
+                st.error = Some(format!("{} is a {} checkpoint; running Phi alone on {}", m.path.display(), m.robot, c.robot));
+                st.model = "none".into();
+            }
+            Ok(m) => {
+                st.model = m.as_ref().map_or("none: Phi alone".into(), |m| m.describe());
+                self.model = m;
+            }
+            Err(e) => {
+                st.error = Some(format!("{e:#}"));
+                st.model = "none".into();
+            }
+        }
+        let lib = self.model.as_ref().and_then(|m| m.map.as_ref());
+        st.library = lib.map(|m| m.labels.clone()).unwrap_or_default();
+        st.manual_axes = lib.map_or(0, |m| m.axes.len().min(MANUAL_AXES));
+        st.latent_dim = self.model.as_ref().map_or(0, |m| m.policy.latent_dim);
+    }
+
+    fn robot(&mut self, name: &str) -> Result<Arc<Robot>> {
+        if let Some((_, r)) = self.robots.iter().find(|(n, _)| n == name) {
+            return Ok(r.clone());
+        }
+        let r = Arc::new(Robot::by_name(name)?.for_walking());
+        self.robots.push((name.to_string(), r.clone()));
+        Ok(r)
+    }
+
+    /// Both robots from the task's start (perturbed by the episode seed); with
+    /// `new_layout`, in a new viewer recording.
+    fn start_episode(&mut self, c: &Controls, new_layout: bool) -> Result<()> {
+        let robot = self.robot(&c.robot)?;
+        let mut rollouts = vec![];
+        let choices: Vec<&LatentChoice> = std::iter::once(&c.latent).chain(c.second.as_ref()).collect();
+        for choice in &choices {
+            let mut r = Rollout::new(&robot, &self.scene, &c.task, self.params, self.episode_seconds, self.episode_seed)?;
+            if let Some(m) = &self.model {
+                let z = match m.latent(choice) {
+                    Ok(z) => z,
+                    Err(e) => {
+                        lock(&self.status).error = Some(format!("{e:#}"));
+                        vec![0.0; m.policy.latent_dim]
+                    }
+                };
+                r = r.with_policy(m.policy.clone(), z, execution(c, true))?;
+            }
+            rollouts.push(r);
+        }
+        let names: Vec<String> = (0..rollouts.len()).map(|i| if i == 0 { robot.config.name.clone() } else { paths::second_robot(&robot.config.name) }).collect();
+        let viewer = match self.viewer.as_ref().and_then(|v| v.rec()) {
+            Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false)?,
+            _ => {
+                let rec = (self.open_viewer)(&format!("lab {} {}", c.robot, c.task), &names)?;
+                self.loggers(&rec, &robot, &rollouts, &names, true)?
+            }
+        };
+        self.viewer = Some(Output { logs: viewer });
+        if let Some(rec) = self.file.as_ref().and_then(|(f, _)| f.rec()).cloned() {
+            let logs = self.loggers(&rec, &robot, &rollouts, &names, false)?;
+            if let Some((f, _)) = &mut self.file {
+                f.logs = logs;
+            }
+        }
+        self.scored = vec![false; rollouts.len()];
+        self.rollouts = rollouts;
+        self.publish();
+        Ok(())
+    }
+
+    /// Step loggers for `rec`, one per rollout; `header` logs the scene and shapes.
+    fn loggers(&self, rec: &RecordingStream, robot: &Arc<Robot>, rollouts: &[Rollout], names: &[String], header: bool) -> Result<Vec<StepLog>> {
+        let mut logs = vec![];
+        for (r, name) in rollouts.iter().zip(names) {
+            let mut log = StepLog::new(rec.clone(), robot.clone(), r.ep.sim.scene.clone(), name);
+            log.map = self.model.as_ref().and_then(|m| m.map.clone());
+            if header {
+                let b = r.ep.sim.state().base.translation.vector;
+                log.header(name == &names[0], [b.x, b.y])?;
+            }
+            log.rollout_header(r)?;
+            logs.push(log);
+        }
+        Ok(logs)
+    }
+
+    fn start_file(&mut self, c: &Controls) -> Result<()> {
+        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
+        let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
+        let rec = crate::viz::open_with(&crate::viz::Sink::File(path.clone()), &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
+        let robot = self.robot(&c.robot)?;
+        let logs = self.loggers(&rec, &robot, &self.rollouts, &names, true)?;
+        self.file = Some((Output { logs }, path.clone()));
+        lock(&self.status).recording = Some(path);
+        Ok(())
+    }
+
+    /// Closes the file recording: flushed, then moved from `.partial` into place.
+    fn stop_file(&mut self) -> Result<()> {
+        let Some((out, path)) = self.file.take() else { return Ok(()) };
+        if let Some(rec) = out.rec() {
+            rec.flush_blocking().with_context(|| format!("cannot write recording {}", path.display()))?;
+        }
+        drop(out);
+        let partial = crate::viz::partial_path(&path);
+        std::fs::rename(&partial, &path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))?;
+        let mut st = lock(&self.status);
+        st.recording = None;
+        st.saved = Some(path);
+        Ok(())
+    }
+
+    /// Copies the loop's state into the shared status.
+    fn publish(&mut self) {
+        let (t0, s0) = self.rtf_window;
+        let wall = t0.elapsed().as_secs_f64();
+        if wall >= 0.5 {
+            self.rtf = (self.session_steps - s0) as f64 / self.params.control_hz / wall;
+            self.rtf_window = (Instant::now(), self.session_steps);
+        }
+        let mut st = lock(&self.status);
+        st.sim_time = self.sim_time();
+        st.episode_steps = self.rollouts.first().map_or(0, |r| r.ep.steps);
+        st.session_steps = self.session_steps;
+        st.episodes = self.episodes;
+        st.real_time_factor = self.rtf;
+        st.archive = self.archive.clone();
+        let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
+        st.robots = self
+            .rollouts
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let o = r.outcome();
+                RobotStatus {
+                    name: names.get(i).cloned().unwrap_or_default(),
+                    latent: r.latent.clone(),
+                    phi_share: r.last_phi_share,
+                    fallback_steps: o.fallbacks.total(),
+                    survival_steps: o.survival_steps,
+                    ending: r.is_over().then(|| o.ending.clone()),
+                    velocity: o.velocity,
+                }
+            })
+            .collect();
+    }
+
+    /// Runs until `stop`, pacing control steps at the panel's speed against the wall
+    /// clock (never catching up more than a quarter second it fell behind). An error
+    /// pauses the loop and shows in the status.
+    pub fn run(mut self, stop: Arc<AtomicBool>) -> Result<()> {
+        let mut clock = (Instant::now(), self.session_steps);
+        let mut last_speed = f64::NAN;
+        while !stop.load(Ordering::Relaxed) {
+            let (playing, speed) = {
+                let c = lock(&self.controls);
+                (c.playing, c.speed)
+            };
+            if !playing || speed != last_speed {
+                clock = (Instant::now(), self.session_steps);
+                last_speed = speed;
+            }
+            let due = if speed.is_finite() {
+                clock.1 as f64 + clock.0.elapsed().as_secs_f64() * speed * self.params.control_hz
+            } else {
+                f64::INFINITY
+            };
+            if playing && (self.session_steps as f64) < due {
+                if due - self.session_steps as f64 > 0.25 * speed * self.params.control_hz {
+                    clock = (Instant::now(), self.session_steps);
+                }
+                self.pass_or_pause(true);
+            } else {
+                self.pass_or_pause(false);
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        self.stop_file()
+    }
+
+    /// A pass whose error pauses the loop (and is shown) instead of ending it.
+    fn pass_or_pause(&mut self, due: bool) {
+        if let Err(e) = self.pass(due) {
+            lock(&self.controls).playing = false;
+            lock(&self.status).error = Some(format!("{e:#}"));
+        }
+    }
+}
+
+/// Principal directions the panel offers sliders for.
+pub const MANUAL_AXES: usize = 4;
+
+/// The execution the controls ask for (Phi alone without a policy).
+pub fn execution(c: &Controls, has_policy: bool) -> Execution {
+    match (c.mode, has_policy) {
+        (_, false) | (Mode::BaselineOnly, _) => Execution::Baseline,
+        (Mode::PolicyOnly, true) => Execution::Fused { x: f64::INFINITY, stochastic: c.stochastic },
+        (Mode::Fused, true) => Execution::Fused { x: c.x, stochastic: c.stochastic },
+    }
+}

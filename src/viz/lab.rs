@@ -1,0 +1,38 @@
+//! The lab's default layout: each robot in its own 3-D view of the same scene (side
+//! by side, as in Fig. 1 of the supplement), events below; velocity profiles, the
+//! latent z, the latent map and the PoE split on the right; the session timeline.
+
+use rerun::blueprint::components::PanelState;
+use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, TextLogView, TimePanel, TimeSeriesView, Vertical};
+
+use super::paths;
+
+/// The layout for robots `names` (the first robot, then the second if there is one).
+pub fn blueprint(names: &[String]) -> Blueprint {
+    let mut views = vec![];
+    for (i, name) in names.iter().enumerate() {
+        // Each view shows the scene and its own robot, not the other.
+        let mut contents = vec![format!("+ /{}/**", paths::WORLD)];
+        for other in names.iter().filter(|o| *o != name) {
+            contents.extend(paths::robot_entities(other).iter().map(|e| format!("- /{e}")));
+        }
+        let title = format!("Robot {} ({name})", if i == 0 { "A" } else { "B" });
+        views.push(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents).into());
+    }
+    Blueprint::new(Horizontal::new([
+        Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
+        Vertical::new([
+            TimeSeriesView::new("Commanded vs achieved velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
+            TimeSeriesView::new("Latent z").with_origin(paths::LATENT_PLOTS).into(),
+            Spatial2DView::new("Latent map (library, principal directions)").with_origin(paths::LATENT_MAP).into(),
+            TimeSeriesView::new("PoE: Phi's share of the action").with_origin(paths::POE_PLOTS).into(),
+        ])
+        .with_row_shares([2.0, 2.0, 2.0, 1.0])
+        .into(),
+    ])
+    .with_column_shares([3.0, 2.0]))
+    .with_time_panel(TimePanel::new().with_timeline(paths::LAB_STEP))
+    // The lab's panel is the control surface: the viewer's own side panels start folded.
+    .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+    .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+}

@@ -1,0 +1,72 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+use std::sync::Arc;
+
+use dldl::data::collect::layout;
+use dldl::learn::checkpoint::{self, Checkpoint};
+use dldl::learn::data::Normalizer;
+use dldl::learn::trainer::{Dims, Dldl};
+use dldl::learn::TrainConfig;
+use dldl::robot::Robot;
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+
+pub fn walking_g1() -> Arc<Robot> {
+    Arc::new(Robot::by_name("g1").unwrap().for_walking())
+}
+
+/// An untrained policy with tiny networks for the G1's layout, read back from a checkpoint.
+pub fn tiny_checkpoint(robot: &Robot, dir: &Path) -> Checkpoint {
+    let layout = layout(robot, "open", &Default::default());
+    let set: Vec<String> = ["latent_dim=2", "policy_hidden=16", "critic_hidden=8", "posterior_hidden=8", "likelihood_hidden=8"].iter().map(|s| s.to_string()).collect();
+    let config = TrainConfig::load(None, &set).unwrap();
+    let dims = Dims { state: layout.obs_names.len(), action: layout.action_names.len(), latent: 2 };
+    let dldl = Dldl::new(config, dims, &dldl::learn::device("cpu").unwrap());
+    let norm = Normalizer { mean: vec![0.0; dims.state], std: vec![1.0; dims.state] };
+    let path = dir.join("tiny.safetensors");
+    checkpoint::save(&dldl, &layout, &norm, &path).unwrap();
+    Checkpoint::read(&path).unwrap()
+}
+
+/// A latent library of `n` entries beside the tiny checkpoint in `dir` (2-dim latents).
+pub fn tiny_library(dir: &Path, n: usize) -> dldl::learn::encode::LatentLibrary {
+    use dldl::learn::encode::{EpisodeLatent, LatentLibrary};
+    let episodes = (0..n)
+        .map(|i| {
+            let t = i as f32 / n.max(1) as f32;
+            let style = [("body_height".to_string(), 0.6 + 0.05 * i as f64), ("step_length".to_string(), 0.1 + 0.02 * i as f64)].into_iter().collect();
+            EpisodeLatent { episode: 10 + i as u32, task: "open".into(), seed: i as u64, steps: 100, termination: "time_limit".into(), style, latent: vec![-0.8 + 1.6 * t, 0.5 - t], latent_std: vec![0.1, 0.1] }
+        })
+        .collect();
+    let lib = LatentLibrary { checkpoint: "tiny.safetensors".into(), dataset: "none".into(), robot: "g1".into(), latent_dim: 2, policy_fit: 0.0, episodes };
+    lib.save(&dir.join("tiny.latents.json")).unwrap();
+    lib
+}
+
+/// Per entity: temporal rows, the static entities, the timelines.
+pub fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
+    let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
+    let mut statics: BTreeSet<String> = BTreeSet::new();
+    let mut timelines: BTreeSet<String> = BTreeSet::new();
+    let reader = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    for msg in DecoderApp::decode_lazy(reader) {
+        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
+            if store.kind() != rerun::StoreKind::Recording {
+                continue;
+            }
+            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+            let entity = chunk.entity_path().to_string();
+            if chunk.is_static() {
+                statics.insert(entity);
+            } else {
+                *temporal.entry(entity).or_default() += chunk.num_rows();
+                timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_string()));
+            }
+        }
+    }
+    (temporal, statics, timelines)
+}
+

@@ -1,0 +1,252 @@
+//! The lab: its panel (egui_kittest) drives the loop the window runs; the shipped
+//! models fit the current network layout; `record` and the record toggle write
+//! recordings with the expected entities; exported models act like the checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Arc, Mutex};
+
+mod common;
+use common::{decode, tiny_checkpoint, tiny_library, walking_g1};
+
+use dldl::eval::Execution;
+use dldl::lab::panel::{PAUSE, PLAY, STEP, X_SLIDER};
+use dldl::lab::sim_loop::OpenViewer;
+use dldl::lab::{Controls, Panel, SimLoop};
+use dldl::sim::scene::default_scene_path;
+use egui_kittest::kittest::Queryable;
+use rerun::external::egui;
+use egui_kittest::Harness;
+
+/// A loop on a tiny checkpoint (with a 3-entry library) in `dir`, viewer stream off.
+fn tiny_loop(dir: &Path) -> SimLoop {
+    let robot = walking_g1();
+    tiny_checkpoint(&robot, dir);
+    tiny_library(dir, 3);
+    let controls = Controls::new("g1", "open", Some(dir.join("tiny.safetensors")));
+    let off: OpenViewer = Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()));
+    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), 5.0, off);
+    sim.recordings = dir.join("recordings");
+    sim
+}
+
+fn harness(sim: &SimLoop) -> Harness<'static, Panel> {
+    let panel = Panel::new(sim.controls.clone(), sim.status.clone());
+    Harness::builder().with_size(egui::vec2(420.0, 1600.0)).build_ui_state(|ui, p: &mut Panel| p.ui(ui), panel)
+}
+
+fn x_of(sim: &SimLoop) -> f64 {
+    match sim.rollouts[0].execution {
+        Execution::Fused { x, .. } => x,
+        e => panic!("not fused: {e:?}"),
+    }
+}
+
+#[test]
+fn moving_the_x_slider_changes_the_x_the_loop_uses() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    sim.tick().unwrap();
+    assert_eq!(x_of(&sim), -2.4);
+    let mut h = harness(&sim);
+    h.run();
+    h.get_by_role_and_label(egui::accesskit::Role::Slider, X_SLIDER).focus();
+    h.run();
+    for _ in 0..5 {
+        h.key_press(egui::Key::ArrowRight);
+        h.run();
+    }
+    let x = sim.controls.lock().unwrap().x;
+    assert!(x > -2.4, "the slider did not move: x {x}");
+    assert_eq!(x_of(&sim), -2.4, "not before the next control step");
+    sim.tick().unwrap();
+    assert_eq!(x_of(&sim), x);
+    // "baseline only" runs Phi, "policy only" is the x -> +inf limit.
+    h.get_by_label("baseline only").click();
+    h.run();
+    sim.tick().unwrap();
+    assert_eq!(sim.rollouts[0].execution, Execution::Baseline);
+    h.get_by_label("policy only").click();
+    h.run();
+    sim.tick().unwrap();
+    assert_eq!(x_of(&sim), f64::INFINITY);
+}
+
+#[test]
+fn picking_a_latent_changes_the_policy_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    let lib = dldl::learn::encode::LatentLibrary::load(&dir.path().join("tiny.latents.json")).unwrap();
+    sim.tick().unwrap();
+    assert_eq!(sim.rollouts[0].latent, lib.episodes[0].latent);
+    let mut h = harness(&sim);
+    h.run();
+    let label = format!("a2: {}", dldl::learn::latent_map::style_label(&lib.episodes[2]));
+    h.get_by_label(&label).click();
+    h.run();
+    sim.tick().unwrap();
+    assert_eq!(sim.rollouts[0].latent, lib.episodes[2].latent);
+    // What the policy is given at the next step is that latent.
+    let obs = sim.rollouts[0].ep.observation().to_vec();
+    let policy = sim.rollouts[0].policy.clone().unwrap();
+    let want = policy.act(&obs, &lib.episodes[2].latent).unwrap().mean;
+    let s = sim.rollouts[0].step().unwrap();
+    assert_eq!(s.mu_pi.unwrap(), want);
+    // A random draw and a manual latent along the library's principal directions.
+    h.get_by_label("random").click();
+    h.run();
+    sim.tick().unwrap();
+    assert!(sim.rollouts[0].latent.iter().all(|z| (-1.0..1.0).contains(z)));
+    assert_ne!(sim.rollouts[0].latent, lib.episodes[2].latent);
+    h.get_by_label("manual").click();
+    h.run();
+    sim.tick().unwrap();
+    let map = dldl::learn::latent_map::LatentMap::of(&lib).unwrap();
+    assert_eq!(sim.rollouts[0].latent, map.mean, "manual starts at the library mean");
+}
+
+#[test]
+fn pause_stops_the_sim_clock_and_step_runs_one_control_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    for _ in 0..3 {
+        sim.tick().unwrap();
+    }
+    let t = sim.sim_time();
+    assert!(t > 0.0);
+    let mut h = harness(&sim);
+    h.run();
+    h.get_by_label(PAUSE).click();
+    h.run();
+    for _ in 0..5 {
+        sim.tick().unwrap();
+    }
+    assert_eq!(sim.sim_time(), t, "paused, the clock stands");
+    h.get_by_label(STEP).click();
+    h.run();
+    for _ in 0..5 {
+        sim.tick().unwrap();
+    }
+    assert!((sim.sim_time() - t - 0.02).abs() < 1e-9, "one control step: {} -> {}", t, sim.sim_time());
+    h.get_by_label(PLAY).click();
+    h.run();
+    sim.tick().unwrap();
+    assert!(sim.sim_time() > t + 0.03);
+}
+
+#[test]
+fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readable_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    sim.tick().unwrap();
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.second = Some(dldl::lab::LatentChoice::Library(1));
+        c.record = true;
+    }
+    for _ in 0..10 {
+        sim.tick().unwrap();
+    }
+    assert_eq!(sim.rollouts.len(), 2);
+    let (a, b) = (&sim.rollouts[0], &sim.rollouts[1]);
+    assert!(a.ep.steps > 0 && a.ep.steps == b.ep.steps && a.ep.sim.time() == b.ep.sim.time(), "A and B start together and step together");
+    assert_ne!(sim.rollouts[0].latent, sim.rollouts[1].latent);
+    sim.controls.lock().unwrap().record = false;
+    sim.tick().unwrap();
+    let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let (temporal, statics, timelines) = decode(&saved);
+    assert!(timelines.contains("lab_step"), "{timelines:?}");
+    for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis", "/plots/latent/g1_b/z1", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
+        assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
+    }
+    assert!(statics.contains("/latent_map/library"));
+}
+
+#[test]
+fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = walking_g1();
+    tiny_checkpoint(&robot, dir.path());
+    tiny_library(dir.path(), 3);
+    let out = dir.path().join("r.rrd");
+    let status = Command::new(env!("CARGO_BIN_EXE_dldl"))
+        .args(["record", "--checkpoint"])
+        .arg(dir.path().join("tiny.safetensors"))
+        .args(["--task", "open", "--latent", "1", "--x", "-2.4", "--seconds", "0.5", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    let (temporal, statics, _) = decode(&out);
+    for e in ["/plots/latent/g1/z0", "/plots/poe/g1/phi_share", "/plots/velocity/g1/achieved/vz", "/world/robot/g1/pelvis"] {
+        assert_eq!(temporal.get(e), Some(&25), "{e}");
+    }
+    assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
+    assert!(statics.contains("/latent_map/library"));
+}
+
+#[test]
+fn an_exported_model_acts_like_its_checkpoint_and_cannot_be_resumed() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = walking_g1();
+    let ck = tiny_checkpoint(&robot, dir.path());
+    let out = dir.path().join("small.safetensors");
+    ck.export_acting(&out).unwrap();
+    let small = dldl::learn::Checkpoint::read(&out).unwrap();
+    assert!(small.acting_only);
+    let (a, b) = (dldl::learn::act::Policy::from_checkpoint(&ck).unwrap(), dldl::learn::act::Policy::from_checkpoint(&small).unwrap());
+    let obs: Vec<f64> = (0..ck.dims.state).map(|k| (k as f64 * 0.37).sin()).collect();
+    let (da, db) = (a.act(&obs, &[0.3, -0.6]).unwrap(), b.act(&obs, &[0.3, -0.6]).unwrap());
+    let diff = da.mean.iter().zip(&db.mean).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(diff < 5e-3, "exported policy differs by {diff}");
+    let Err(err) = small.into_trainer(&dldl::learn::device("cpu").unwrap()) else { panic!("an exported model resumed") };
+    assert!(format!("{err:#}").contains("holds only the policy"), "{err:#}");
+    assert!(std::fs::metadata(&out).unwrap().len() < std::fs::metadata(dir.path().join("tiny.safetensors")).unwrap().len() / 4);
+}
+
+#[test]
+fn the_shipped_models_load_and_fit_the_current_network_layout() {
+    let dir = dldl::lab::models_dir();
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "safetensors") {
+            continue;
+        }
+        let m = dldl::lab::model::Model::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+        let robot = dldl::robot::Robot::by_name(&m.robot).unwrap().for_walking();
+        let layout = dldl::data::collect::layout(&robot, &m.task, &Default::default());
+        assert_eq!(m.policy.state_dim, layout.obs_names.len(), "{}", path.display());
+        assert_eq!(m.policy.action_dim, layout.action_names.len(), "{}", path.display());
+        let ck = dldl::learn::Checkpoint::read(&path).unwrap();
+        ck.layout.check_matches(&layout, "shipped model").unwrap();
+        let lib = m.library.as_ref().unwrap_or_else(|| panic!("{} ships without its latent library", path.display()));
+        assert!(!lib.episodes.is_empty());
+        seen += 1;
+    }
+    assert!(dldl::lab::default_model().exists(), "the lab's default model {} is missing", dldl::lab::default_model().display());
+    assert!(seen >= 1);
+}
+
+/// The lab window under Xvfb (Vulkan through lavapipe): it opens, streams, and its
+/// screenshot is a real picture (the panel beside the viewer; README describes one).
+#[test]
+fn the_lab_window_opens_under_xvfb_and_takes_a_screenshot() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("lab.png");
+    let out = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1600x1000x24"])
+        .arg(env!("CARGO_BIN_EXE_dldl"))
+        .args(["lab", "--screenshot"])
+        .arg(&png)
+        .args(["--screenshot-after", "6", "--seconds", "5"])
+        .env("WGPU_BACKEND", "vulkan")
+        .output()
+        .expect("xvfb-run (Debian package xvfb; .ci/run installs it)");
+    assert!(out.status.success(), "dldl lab failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let img = image::open(&png).unwrap().to_rgba8();
+    assert!(img.width() >= 1000 && img.height() >= 600, "{}x{}", img.width(), img.height());
+    // Not a blank frame: many distinct colours (panel text, 3-D view, plots).
+    let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
+    assert!(colours.len() > 200, "only {} distinct colours", colours.len());
+}
