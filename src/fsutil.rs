@@ -4,6 +4,21 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
+/// A shipped file or folder (`robots`, `assets/...`) by its path in the checkout: under
+/// `DLDL_HOME` when set, else under the current directory when it has one (a checkout
+/// other than the one the binary was built from, e.g. a copied binary or a shared
+/// target dir), else under the checkout the binary was built from.
+pub fn shipped(rel: &str) -> PathBuf {
+    if let Some(home) = std::env::var_os("DLDL_HOME") {
+        return PathBuf::from(home).join(rel);
+    }
+    let here = PathBuf::from(rel);
+    if here.exists() {
+        return here;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
 /// `path` with `suffix` appended to its file name (`a.rrd` -> `a.rrd.partial`).
 pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();

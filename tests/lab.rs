@@ -156,7 +156,7 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
     let (temporal, statics, timelines) = decode(&saved);
     assert!(timelines.contains("lab_step"), "{timelines:?}");
-    for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis", "/plots/latent/g1_b/z1", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
+    for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis", "/plots/latent/g1_b", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
         assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
     }
     assert!(statics.contains("/latent_map/library"));
@@ -178,7 +178,7 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
         .unwrap();
     assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     let (temporal, statics, _) = decode(&out);
-    for e in ["/plots/latent/g1/z0", "/plots/poe/g1/phi_share", "/plots/velocity/g1/achieved/vz", "/world/robot/g1/pelvis"] {
+    for e in ["/plots/latent/g1", "/plots/poe/g1/phi_share", "/plots/velocity/g1/achieved/vz", "/world/robot/g1/pelvis"] {
         assert_eq!(temporal.get(e), Some(&25), "{e}");
     }
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");

@@ -28,10 +28,11 @@ fn a_recording_holds_the_expected_entities_and_rows() {
         assert_eq!(temporal.get(&e), Some(&steps), "{e}");
         assert!(statics.iter().any(|s| s.starts_with(&format!("{e}/"))), "shapes of {e}");
     }
-    for j in &robot.model.joints {
-        assert_eq!(temporal.get(&format!("/plots/joints/g1/{}", j.name)), Some(&steps), "{}", j.name);
+    // One entity per plot, one series per joint / axis, named statically.
+    for e in ["/plots/joints/g1", "/plots/base/g1/linvel", "/plots/base/g1/angvel"] {
+        assert!(statics.contains(e), "series names of {e}");
     }
-    for e in ["/plots/base/g1/linvel/x", "/plots/base/g1/angvel/z", "/plots/height/g1", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
+    for e in ["/plots/joints/g1", "/plots/base/g1/linvel", "/plots/base/g1/angvel", "/plots/height/g1", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
         assert_eq!(temporal.get(e), Some(&steps), "{e}");
     }
     for e in ["/world/scene/floor", "/world/scene/shutter_curtain", "/world/scene/conveyor_belt", "/world/scene/cargo_obstacle"] {

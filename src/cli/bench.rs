@@ -38,6 +38,10 @@ pub struct LabBenchArgs {
     /// A second robot beside the first (the lab's side-by-side view).
     #[arg(long)]
     pub second: bool,
+    /// Rounds, each running the bare rollout, the loop logging off and logging on for
+    /// seconds/rounds: interleaved so a machine's drift in speed hits all three alike.
+    #[arg(long, default_value_t = 4)]
+    pub rounds: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -405,49 +409,86 @@ fn cpu_seconds() -> f64 {
 }
 
 /// The lab's loop (`lab::SimLoop`, as the window runs it, at full speed) with the
-/// viewer stream disabled, then logging everything to an .rrd file.
+/// viewer stream disabled, then logging everything to an .rrd file; and, as the
+/// ceiling, the bare fused rollout it steps (`eval::Rollout`, restarted the same way).
 fn lab(a: LabBenchArgs) -> Result<()> {
     use std::sync::Mutex;
+    use crate::eval::{Execution, Rollout};
     use crate::lab::sim_loop::OpenViewer;
     use crate::lab::{Controls, LatentChoice, SimLoop};
     crate::control::stand::check_duration(a.seconds)?;
+    anyhow::ensure!(a.rounds >= 1, "--rounds must be at least 1");
     let model = a.checkpoint.clone().unwrap_or_else(crate::lab::default_model);
     let m = crate::lab::model::Model::load(&model)?;
     let params = SimParams::default();
-    let steps = (a.seconds * params.control_hz).round() as u64;
+    let scene = crate::sim::scene::default_scene_path();
+    let steps = (a.seconds / a.rounds as f64 * params.control_hz).round().max(1.0) as u64;
     let dir = std::env::temp_dir().join(format!("dldl-bench-lab-{}", std::process::id()));
-    let mut results = vec![];
-    for logging in [false, true] {
-        let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
-        c.speed = f64::INFINITY;
-        if a.second {
-            c.second = Some(LatentChoice::Library(1));
-        }
-        let path = dir.join("lab.rrd");
-        let open: OpenViewer = if logging {
-            Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
-        } else {
-            Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()))
-        };
-        let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), crate::sim::scene::default_scene_path(), params, 40.0, open);
-        sim.tick()?; // loads the model and logs the header
+    let robot = Arc::new(crate::robot::Robot::by_name(&m.robot)?.for_walking());
+    let choices: Vec<LatentChoice> = std::iter::once(LatentChoice::Library(0)).chain(a.second.then_some(LatentChoice::Library(1))).collect();
+    let latents = choices.iter().map(|c| m.latent(c)).collect::<Result<Vec<_>>>()?;
+    let execution = Execution::Fused { x: -2.4, stochastic: false };
+    // (wall, cpu, bytes) of the bare rollout, logging off, logging on.
+    let mut totals = [(0.0, 0.0, 0u64); 3];
+    let bar = indicatif::ProgressBar::new(3 * a.rounds as u64);
+    for round in 0..a.rounds {
+        // The bare rollout(s), restarted with the next seed when over, as the lab does.
         let (t0, cpu0) = (Instant::now(), cpu_seconds());
-        while sim.session_steps() < steps {
-            sim.tick()?;
+        let mut seed = 0;
+        let new = |seed| -> Result<Vec<Rollout>> {
+            latents.iter().map(|z| Rollout::new(&robot, &scene, &m.task, params, 40.0, seed)?.with_policy(m.policy.clone(), z.clone(), execution)).collect()
+        };
+        let mut rs = new(seed)?;
+        for _ in 0..steps {
+            if rs.iter().all(|r| r.is_over()) {
+                seed += 1;
+                rs = new(seed)?;
+            }
+            // Side by side on two cores, as the lab steps them.
+            use rayon::prelude::*;
+            rs.par_iter_mut().filter(|r| !r.is_over()).map(|r| r.step().map(|_| ())).collect::<Result<()>>()?;
         }
-        sim.flush()?;
-        let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - cpu0);
-        drop(sim); // closes the file
-        let bytes = if logging { std::fs::metadata(crate::viz::partial_path(&dir.join("lab.rrd"))).map_or(0, |m| m.len()) } else { 0 };
-        results.push((wall, cpu, bytes));
+        totals[0].0 += t0.elapsed().as_secs_f64();
+        totals[0].1 += cpu_seconds() - cpu0;
+        bar.inc(1);
+        for (k, logging) in [(1, false), (2, true)] {
+            let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
+            c.speed = f64::INFINITY;
+            c.second = choices.get(1).cloned();
+            let path = dir.join(format!("lab-{round}.rrd"));
+            let open: OpenViewer = if logging {
+                let path = path.clone();
+                Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
+            } else {
+                Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()))
+            };
+            let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), scene.clone(), params, 40.0, open);
+            sim.tick()?; // loads the model and logs the header
+            let start = sim.session_steps();
+            let (t0, cpu0) = (Instant::now(), cpu_seconds());
+            while sim.session_steps() < start + steps {
+                sim.tick()?;
+            }
+            sim.flush()?;
+            totals[k].0 += t0.elapsed().as_secs_f64();
+            totals[k].1 += cpu_seconds() - cpu0;
+            drop(sim); // closes the file
+            if logging {
+                totals[k].2 += std::fs::metadata(crate::viz::partial_path(&path)).map_or(0, |m| m.len());
+            }
+            bar.inc(1);
+        }
     }
+    bar.finish_and_clear();
     let _ = std::fs::remove_dir_all(&dir);
+    let simulated = (steps * a.rounds as u64) as f64 / params.control_hz;
     let robots = if a.second { "two robots" } else { "one robot" };
-    println!("lab loop ({robots}, {}, {} s simulated, fused x -2.4, library latent 0):", model.display(), a.seconds);
-    for ((wall, cpu, bytes), what) in results.iter().zip(["logging off", "logging on (to .rrd)"]) {
-        println!("  {what:22} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", a.seconds / wall, if *bytes > 0 { format!(", {:.1} MB", *bytes as f64 / 1e6) } else { String::new() });
+    println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x -2.4, library latent 0):", model.display(), a.rounds);
+    for ((wall, cpu, bytes), what) in totals.iter().zip(["bare rollout (eval's loop)", "lab loop, logging off", "lab loop, logging on (.rrd)"]) {
+        println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if *bytes > 0 { format!(", {:.1} MB", *bytes as f64 / 1e6) } else { String::new() });
     }
-    let (off, on) = (results[0], results[1]);
+    let [bare, off, on] = totals;
+    println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));
     println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
     Ok(())
 }

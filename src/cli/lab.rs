@@ -1,14 +1,12 @@
 //! `dldl lab`, `dldl export`, and what `cargo run --release` does with no arguments.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 
 use super::PhysicsArgs;
 use crate::lab::app::{run_window, Viewer, WindowOptions};
 use crate::lab::controls::{check_exists, default_checkpoint};
-use crate::lab::model::Model;
 use crate::lab::{Controls, LatentChoice};
 use crate::sim::scene::default_scene_path;
 use crate::viz::Sink;
@@ -123,17 +121,17 @@ pub fn default_run() -> Result<()> {
             physics: PhysicsArgs::default(),
         });
     }
-    let out = PathBuf::from("recordings/lab-default.rrd");
+    // Literally `dldl record` (the CI path), with the lab's defaults.
+    #[derive(clap::Parser)]
+    struct Record {
+        #[command(flatten)]
+        args: super::record::RecordArgs,
+    }
+    let out = "recordings/lab-default.rrd";
     println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent 0, x -2.4) instead", model.display());
-    let m = Model::load(&model).context("the shipped default model")?;
-    let robot = Arc::new(crate::robot::Robot::by_name(&m.robot)?.for_walking());
-    let z = m.latent(&LatentChoice::Library(0))?;
-    let execution = crate::eval::Execution::Fused { x: -2.4, stochastic: false };
-    let mut r = crate::eval::Rollout::new(&robot, &default_scene_path(), &m.task, Default::default(), 10.0, 0)?.with_policy(m.policy.clone(), z, execution)?;
-    let o = crate::viz::session::record_rollout(&mut r, &Sink::File(out.clone()), m.map.clone())?;
-    println!("survived {} steps ({}), {} fell back to Phi", o.survival_steps, o.ending, o.fallbacks.total());
-    println!("wrote {}", out.display());
-    Ok(())
+    let argv = ["record", "--checkpoint", &model.display().to_string(), "--task", "open", "--latent", "0", "--x", "-2.4", "--seconds", "10", "--out", out];
+    let Record { args } = <Record as clap::Parser>::try_parse_from(argv).context("the default recording's arguments")?;
+    super::record::record(args)
 }
 
 #[derive(clap::Args, Debug)]

@@ -18,7 +18,7 @@ pub use sim_loop::SimLoop;
 
 /// Where the shipped models (`dldl export`) live.
 pub fn models_dir() -> PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models")
+    crate::fsutil::shipped("assets/models")
 }
 
 /// The model the lab opens with: G1 in the open zone.

@@ -19,6 +19,7 @@ use crate::robot::Robot;
 use crate::sim::SimParams;
 use crate::viz::paths;
 use crate::viz::session::StepLog;
+use crate::viz::FileLog;
 
 /// Opens a viewer recording named by its argument (one per robot/task/second-robot
 /// layout: a new layout starts a new recording rather than clearing an old one).
@@ -49,7 +50,8 @@ pub struct SimLoop {
     pub rollouts: Vec<Rollout>,
     open_viewer: OpenViewer,
     viewer: Option<Output>,
-    file: Option<(Output, PathBuf)>,
+    /// The record toggle's file and its loggers.
+    file: Option<(Output, FileLog)>,
     archive: Archive,
     /// Rollouts whose outcome is already in the archive.
     scored: Vec<bool>,
@@ -143,11 +145,16 @@ impl SimLoop {
                 rec.set_time_sequence(paths::LAB_STEP, self.session_steps as i64);
             }
         }
-        for (i, r) in self.rollouts.iter_mut().enumerate() {
-            if r.is_over() {
-                continue;
-            }
-            let s = r.step()?;
+        // Two robots step on two cores: each rollout is independent until it is logged.
+        let stepped: Vec<Option<Result<crate::eval::RolloutStep>>> = if self.rollouts.len() > 1 {
+            use rayon::prelude::*;
+            self.rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+        } else {
+            self.rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+        };
+        for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
+            let Some(s) = s else { continue };
+            let s = s?;
             for o in outputs.iter_mut() {
                 o.logs[i].rollout_step(r, &s)?;
                 if r.is_over() {
@@ -164,11 +171,9 @@ impl SimLoop {
             self.episodes += 1;
         }
         // Flush the file once per simulated second: a killed lab leaves a readable file.
-        if let Some((o, path)) = &self.file {
+        if let Some((_, f)) = &self.file {
             if self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
-                if let Some(rec) = o.rec() {
-                    rec.flush_blocking().with_context(|| format!("cannot write recording {}", path.display()))?;
-                }
+                f.flush()?;
             }
         }
         self.publish();
@@ -191,7 +196,7 @@ impl SimLoop {
                 self.episode_seed = c.seed;
             }
             self.start_episode(c, layout)?;
-        } else {
+        } else if prev.as_ref() != Some(c) {
             for (i, r) in self.rollouts.iter_mut().enumerate() {
                 r.execution = execution(c, self.model.is_some());
                 let choice = if i == 0 { Some(&c.latent) } else { c.second.as_ref() };
@@ -278,10 +283,10 @@ impl SimLoop {
             }
         };
         self.viewer = Some(Output { logs: viewer });
-        if let Some(rec) = self.file.as_ref().and_then(|(f, _)| f.rec()).cloned() {
+        if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
             let logs = self.loggers(&rec, &robot, &rollouts, &names, false)?;
-            if let Some((f, _)) = &mut self.file {
-                f.logs = logs;
+            if let Some((o, _)) = &mut self.file {
+                o.logs = logs;
             }
         }
         self.scored = vec![false; rollouts.len()];
@@ -310,23 +315,20 @@ impl SimLoop {
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
         let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
-        let rec = crate::viz::open_with(&crate::viz::Sink::File(path.clone()), &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
+        let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
         let robot = self.robot(&c.robot)?;
-        let logs = self.loggers(&rec, &robot, &self.rollouts, &names, true)?;
-        self.file = Some((Output { logs }, path.clone()));
+        let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
+        self.file = Some((Output { logs }, file));
         lock(&self.status).recording = Some(path);
         Ok(())
     }
 
     /// Closes the file recording: flushed, then moved from `.partial` into place.
     fn stop_file(&mut self) -> Result<()> {
-        let Some((out, path)) = self.file.take() else { return Ok(()) };
-        if let Some(rec) = out.rec() {
-            rec.flush_blocking().with_context(|| format!("cannot write recording {}", path.display()))?;
-        }
+        let Some((out, file)) = self.file.take() else { return Ok(()) };
         drop(out);
-        let partial = crate::viz::partial_path(&path);
-        std::fs::rename(&partial, &path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))?;
+        let path = file.path().to_path_buf();
+        file.finish()?;
         let mut st = lock(&self.status);
         st.recording = None;
         st.saved = Some(path);

@@ -18,11 +18,11 @@ pub use model::{Frame, Geom, Inertial, JointSpec, Link, RobotModel, Shape};
 /// The robots shipped in `robots/`.
 pub const ROBOTS: [&str; 2] = ["g1", "h1_2"];
 
-/// `robots/` of this checkout (overridable with `DLDL_ROBOTS`).
+/// `robots/` (overridable with `DLDL_ROBOTS`; see `fsutil::shipped`).
 pub fn robots_dir() -> PathBuf {
     std::env::var_os("DLDL_ROBOTS")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("robots"))
+        .unwrap_or_else(|| crate::fsutil::shipped("robots"))
 }
 
 /// A robot ready to simulate: model, config and the per-joint table resolved against each other.

@@ -84,9 +84,9 @@ pub struct Scene {
     pub tasks: Vec<Task>,
 }
 
-/// `assets/scenes/warehouse.toml` of this checkout.
+/// `assets/scenes/warehouse.toml` (see `fsutil::shipped`).
 pub fn default_scene_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/scenes/warehouse.toml")
+    crate::fsutil::shipped("assets/scenes/warehouse.toml")
 }
 
 impl Scene {

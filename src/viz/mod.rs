@@ -87,19 +87,24 @@ pub struct FileLog {
 
 impl FileLog {
     pub fn create(out: &Path, title: &str, blueprint: Blueprint) -> Result<Self> {
-        crate::fsutil::create_parent(out)?;
-        let partial = partial_path(out);
-        let rec = RecordingStreamBuilder::new(APP_ID)
-            .recording_name(title)
-            .with_blueprint(blueprint)
-            .save(&partial)
-            .with_context(|| format!("cannot write {}", partial.display()))?;
-        Ok(Self { rec, partial, out: out.to_path_buf() })
+        let rec = open_with(&Sink::File(out.to_path_buf()), title, blueprint)?;
+        Ok(Self { rec, partial: partial_path(out), out: out.to_path_buf() })
+    }
+
+    /// Where the recording ends up.
+    pub fn path(&self) -> &Path {
+        &self.out
+    }
+
+    /// Writes out everything logged so far (the `.partial` stays readable if the
+    /// process dies after this).
+    pub fn flush(&self) -> Result<()> {
+        self.rec.flush_blocking().with_context(|| format!("cannot write {}", self.partial.display()))
     }
 
     /// Flushes and moves the recording into place.
     pub fn finish(self) -> Result<()> {
-        self.rec.flush_blocking().with_context(|| format!("cannot write {}", self.partial.display()))?;
+        self.flush()?;
         drop(self.rec);
         std::fs::rename(&self.partial, &self.out).with_context(|| format!("cannot move {} to {}", self.partial.display(), self.out.display()))
     }
@@ -265,21 +270,18 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Res
             )?;
         }
     }
-    for j in &robot.model.joints {
-        rec.log_static(
-            paths::joint_position(name, &j.name),
-            &rerun::SeriesLines::new().with_names([format!("{name} {}", j.name)]),
-        )?;
+    rec.log_static(paths::joint_positions(name), &rerun::SeriesLines::new().with_names(robot.model.joints.iter().map(|j| format!("{name} {}", j.name))))?;
+    for kind in ["linvel", "angvel"] {
+        rec.log_static(paths::base_velocity(name, kind), &rerun::SeriesLines::new().with_names(["x", "y", "z"].map(|a| format!("{name} {kind} {a}"))))?;
     }
     Ok(())
 }
 
-/// Logs one control step of the robot named `name`: timelines, link poses, joints, base
-/// velocity, contacts, CoM.
+/// Logs one control step of a robot (its entities `p`): timelines, link poses, joints,
+/// base velocity, contacts, CoM.
 pub fn log_step(
     rec: &RecordingStream,
-    robot: &Robot,
-    name: &str,
+    p: &paths::RobotPaths,
     step: u64,
     state: &SimState,
     contacts: &Contacts,
@@ -287,32 +289,28 @@ pub fn log_step(
 ) -> Result<()> {
     rec.set_time_sequence(paths::STEP, step as i64);
     rec.set_duration_secs(paths::SIM_TIME, state.time);
-    for (link, pose) in robot.model.links.iter().zip(&state.link_poses) {
-        rec.log(paths::link(name, &link.name), &transform(pose))?;
+    for (path, pose) in p.links.iter().zip(&state.link_poses) {
+        rec.log(path.clone(), &transform(pose))?;
     }
-    for (j, q) in robot.model.joints.iter().zip(&state.q) {
-        rec.log(paths::joint_position(name, &j.name), &rerun::Scalars::single(*q))?;
-    }
-    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-        rec.log(paths::base_velocity(name, "linvel", axis), &rerun::Scalars::single(state.base_linvel[k]))?;
-        rec.log(paths::base_velocity(name, "angvel", axis), &rerun::Scalars::single(state.base_angvel[k]))?;
-    }
-    rec.log(paths::base_height(name), &rerun::Scalars::single(state.base.translation.z))?;
+    rec.log(p.joints.clone(), &rerun::Scalars::new(state.q.iter().copied()))?;
+    rec.log(p.linvel.clone(), &rerun::Scalars::new([0, 1, 2].map(|k| state.base_linvel[k])))?;
+    rec.log(p.angvel.clone(), &rerun::Scalars::new([0, 1, 2].map(|k| state.base_angvel[k])))?;
+    rec.log(p.height.clone(), &rerun::Scalars::single(state.base.translation.z))?;
     rec.log(
-        paths::contact_points(name),
+        p.contact_points.clone(),
         &rerun::Points3D::new(contacts.points.iter().map(|c| f3(&c.position)))
             .with_radii([0.01f32])
             .with_colors([[255u8, 80, 40]]),
     )?;
     // Arrow length: 1 m per 500 N.
     rec.log(
-        paths::contact_forces(name),
+        p.contact_forces.clone(),
         &rerun::Arrows3D::from_vectors(contacts.points.iter().map(|c| f3(&(c.force / 500.0))))
             .with_origins(contacts.points.iter().map(|c| f3(&c.position)))
             .with_colors([[255u8, 200, 40]]),
     )?;
     if let Some(b) = balance {
-        rec.log(paths::com(name), &rerun::Points3D::new([f3(&b.com)]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
+        rec.log(p.com.clone(), &rerun::Points3D::new([f3(&b.com)]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
     }
     Ok(())
 }

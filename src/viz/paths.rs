@@ -67,13 +67,14 @@ pub fn velocity(robot: &str, kind: &str, axis: &str) -> String {
     format!("{VELOCITY_PLOTS}/{robot}/{kind}/{axis}")
 }
 
-pub fn joint_position(robot: &str, joint: &str) -> String {
-    format!("{JOINT_PLOTS}/{robot}/{joint}")
+/// Every joint's position, one series per joint (named in a static `SeriesLines`).
+pub fn joint_positions(robot: &str) -> String {
+    format!("{JOINT_PLOTS}/{robot}")
 }
 
-/// Base linear (`linvel`) or angular (`angvel`) velocity component `x|y|z`, world frame.
-pub fn base_velocity(robot: &str, kind: &str, axis: &str) -> String {
-    format!("{BASE_PLOTS}/{robot}/{kind}/{axis}")
+/// Base linear (`linvel`) or angular (`angvel`) velocity, world frame: series x, y, z.
+pub fn base_velocity(robot: &str, kind: &str) -> String {
+    format!("{BASE_PLOTS}/{robot}/{kind}")
 }
 
 pub const HEIGHT_PLOTS: &str = "plots/height";
@@ -129,8 +130,8 @@ pub fn eval_velocity(task: &str, row: &str, index: usize, axis: &str) -> String 
 /// The latent z the policy is conditioned on, one series per dimension.
 pub const LATENT_PLOTS: &str = "plots/latent";
 
-pub fn latent(robot: &str, k: usize) -> String {
-    format!("{LATENT_PLOTS}/{robot}/z{k}")
+pub fn latent(robot: &str) -> String {
+    format!("{LATENT_PLOTS}/{robot}")
 }
 
 /// The latent library projected on its two principal directions (static), and each
@@ -157,4 +158,55 @@ pub fn second_robot(robot: &str) -> String {
 /// Everything drawn for one robot in the 3-D view (for a view's contents).
 pub fn robot_entities(robot: &str) -> [String; 2] {
     [format!("{WORLD}/robot/{robot}/**"), format!("{WORLD}/contacts/{robot}/**")]
+}
+
+/// One robot's per-step entities, parsed once: a control step logs ~50 entities and
+/// building each path from a string every time was a measurable share of logging.
+pub struct RobotPaths {
+    pub links: Vec<rerun::EntityPath>,
+    pub joints: rerun::EntityPath,
+    pub linvel: rerun::EntityPath,
+    pub angvel: rerun::EntityPath,
+    pub height: rerun::EntityPath,
+    pub contact_points: rerun::EntityPath,
+    pub contact_forces: rerun::EntityPath,
+    pub com: rerun::EntityPath,
+    pub footsteps: rerun::EntityPath,
+    pub zmp: rerun::EntityPath,
+    pub support_polygon: rerun::EntityPath,
+    pub dcm: rerun::EntityPath,
+    /// Commanded vx, vy.
+    pub commanded: [rerun::EntityPath; 2],
+    /// Achieved vx, vy, vz.
+    pub achieved: [rerun::EntityPath; 3],
+    pub latent: rerun::EntityPath,
+    pub latent_map: rerun::EntityPath,
+    pub phi_share: rerun::EntityPath,
+    pub fallback_steps: rerun::EntityPath,
+}
+
+impl RobotPaths {
+    pub fn new<'a>(robot: &str, links: impl IntoIterator<Item = &'a str>) -> Self {
+        let p = |s: String| rerun::EntityPath::from(s);
+        Self {
+            links: links.into_iter().map(|l| p(link(robot, l))).collect(),
+            joints: p(joint_positions(robot)),
+            linvel: p(base_velocity(robot, "linvel")),
+            angvel: p(base_velocity(robot, "angvel")),
+            height: p(base_height(robot)),
+            contact_points: p(contact_points(robot)),
+            contact_forces: p(contact_forces(robot)),
+            com: p(com(robot)),
+            footsteps: p(footsteps(robot)),
+            zmp: p(zmp(robot)),
+            support_polygon: p(support_polygon(robot)),
+            dcm: p(dcm(robot)),
+            commanded: ["vx", "vy"].map(|a| p(velocity(robot, "commanded", a))),
+            achieved: ["vx", "vy", "vz"].map(|a| p(velocity(robot, "achieved", a))),
+            latent: p(latent(robot)),
+            latent_map: p(latent_map_current(robot)),
+            phi_share: p(poe(robot, "phi_share")),
+            fallback_steps: p(poe(robot, "fallback_steps")),
+        }
+    }
 }

@@ -62,13 +62,15 @@ pub struct StepLog {
     pub name: String,
     /// The library's latent map, to place the current latent on it.
     pub map: Option<Arc<LatentMap>>,
+    paths: paths::RobotPaths,
     seen: Vec<(usize, Other)>,
     last_latent: Vec<f32>,
 }
 
 impl StepLog {
     pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
-        Self { rec, robot, scene, name: name.to_string(), map: None, seen: vec![], last_latent: vec![] }
+        let paths = paths::RobotPaths::new(name, robot.model.links.iter().map(|l| l.name.as_str()));
+        Self { rec, robot, scene, name: name.to_string(), map: None, paths, seen: vec![], last_latent: vec![] }
     }
 
     /// Static data: the scene (or a floor tile around `base`) and the robot's shapes.
@@ -85,11 +87,9 @@ impl StepLog {
     /// Series names of a rollout's latent and PoE plots (static).
     pub fn rollout_header(&mut self, r: &Rollout) -> Result<()> {
         let name = &self.name;
-        for k in 0..r.latent.len() {
-            self.rec.log_static(paths::latent(name, k), &rerun::SeriesLines::new().with_names([format!("{name} z{k}")]))?;
-        }
-        self.rec.log_static(paths::poe(name, "phi_share"), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]))?;
-        self.rec.log_static(paths::poe(name, "fallback_steps"), &rerun::SeriesLines::new().with_names([format!("{name} fallback steps")]))?;
+        self.rec.log_static(self.paths.latent.clone(), &rerun::SeriesLines::new().with_names((0..r.latent.len()).map(|k| format!("{name} z{k}"))))?;
+        self.rec.log_static(self.paths.phi_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]))?;
+        self.rec.log_static(self.paths.fallback_steps.clone(), &rerun::SeriesLines::new().with_names([format!("{name} fallback steps")]))?;
         if let Some(map) = &self.map {
             log_latent_map(&self.rec, map)?;
         }
@@ -99,23 +99,24 @@ impl StepLog {
 
     /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks.
     pub fn rollout_step(&mut self, r: &Rollout, s: &RolloutStep) -> Result<()> {
+        if !self.rec.is_enabled() {
+            return Ok(());
+        }
         self.walking_step(&r.ep, &s.step)?;
         let name = &self.name;
-        for (k, z) in r.latent.iter().enumerate() {
-            self.rec.log(paths::latent(name, k), &rerun::Scalars::single(*z as f64))?;
-        }
+        self.rec.log(self.paths.latent.clone(), &rerun::Scalars::new(r.latent.iter().map(|z| *z as f64)))?;
         if r.latent != self.last_latent {
             if let Some(map) = &self.map {
                 let p = map.project(&r.latent);
                 self.rec.log(
-                    paths::latent_map_current(name),
+                    self.paths.latent_map.clone(),
                     &rerun::Points2D::new([p]).with_radii([0.08f32]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
                 )?;
             }
             self.last_latent = r.latent.clone();
         }
-        self.rec.log(paths::poe(name, "phi_share"), &rerun::Scalars::single(s.phi_share))?;
-        self.rec.log(paths::poe(name, "fallback_steps"), &rerun::Scalars::single(r.fallbacks.total() as f64))?;
+        self.rec.log(self.paths.phi_share.clone(), &rerun::Scalars::single(s.phi_share))?;
+        self.rec.log(self.paths.fallback_steps.clone(), &rerun::Scalars::single(r.fallbacks.total() as f64))?;
         if let (Some(why), 1) = (&s.fallback, r.fallbacks.total()) {
             log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi ({why:?})", s.step.state.time))?;
         }
@@ -135,29 +136,29 @@ impl StepLog {
     pub fn walking_step(&mut self, ep: &Episode, step: &Step) -> Result<()> {
         let (state, contacts, info) = (&step.state, &step.contacts, &step.info);
         self.step(ep.steps, state, contacts, None)?;
-        let name = &self.name;
+        let p = &self.paths;
         let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
-        self.rec.log(paths::footsteps(name), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
+        self.rec.log(p.footsteps.clone(), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
         let com = crate::control::statics::Measured::of(&self.robot, state).com;
-        self.rec.log(paths::com(name), &rerun::Points3D::new([[com.x as f32, com.y as f32, com.z as f32]]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
+        self.rec.log(p.com.clone(), &rerun::Points3D::new([[com.x as f32, com.y as f32, com.z as f32]]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
         match contacts.floor_cop() {
-            Some(z) => self.rec.log(paths::zmp(name), &rerun::Points3D::new([[z.x as f32, z.y as f32, 0.006]]).with_radii([0.015f32]).with_colors([[255u8, 255, 255]]))?,
-            None => self.rec.log(paths::zmp(name), &rerun::Clear::flat())?,
+            Some(z) => self.rec.log(p.zmp.clone(), &rerun::Points3D::new([[z.x as f32, z.y as f32, 0.006]]).with_radii([0.015f32]).with_colors([[255u8, 255, 255]]))?,
+            None => self.rec.log(p.zmp.clone(), &rerun::Clear::flat())?,
         }
         let mut poly: Vec<[f32; 3]> = contacts.support_polygon().iter().map(|p| [p[0] as f32, p[1] as f32, 0.004]).collect();
         if let Some(first) = poly.first().copied() {
             poly.push(first);
         }
-        self.rec.log(paths::support_polygon(name), &rerun::LineStrips3D::new([poly]).with_colors([[120u8, 255, 120]]))?;
+        self.rec.log(p.support_polygon.clone(), &rerun::LineStrips3D::new([poly]).with_colors([[120u8, 255, 120]]))?;
         let (cmd, got) = (ep.walker.commanded_velocity(), ep.walker.achieved_velocity());
-        for (k, axis) in ["vx", "vy"].iter().enumerate() {
-            self.rec.log(paths::velocity(name, "commanded", axis), &rerun::Scalars::single(cmd[k]))?;
-            self.rec.log(paths::velocity(name, "achieved", axis), &rerun::Scalars::single(got[k]))?;
+        for k in 0..2 {
+            self.rec.log(p.commanded[k].clone(), &rerun::Scalars::single(cmd[k]))?;
+            self.rec.log(p.achieved[k].clone(), &rerun::Scalars::single(got[k]))?;
         }
         // The heading frame turns about z only, so vz is the base's own (nothing commands it).
-        self.rec.log(paths::velocity(name, "achieved", "vz"), &rerun::Scalars::single(state.base_linvel.z))?;
+        self.rec.log(p.achieved[2].clone(), &rerun::Scalars::single(state.base_linvel.z))?;
         self.rec.log(
-            paths::dcm(name),
+            p.dcm.clone(),
             &rerun::Points3D::new([[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]])
                 .with_radii([0.015f32])
                 .with_colors([[255u8, 60, 200], [255, 200, 40]]),
@@ -173,7 +174,7 @@ impl StepLog {
     }
 
     pub fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
-        log_step(&self.rec, &self.robot, &self.name, step, state, contacts, balance)?;
+        log_step(&self.rec, &self.paths, step, state, contacts, balance)?;
         for pair in &contacts.non_foot {
             // A self-contact is listed from both links: report it once.
             let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);
