@@ -151,11 +151,17 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     let (a, b) = (&sim.rollouts[0], &sim.rollouts[1]);
     assert!(a.ep.steps > 0 && a.ep.steps == b.ep.steps && a.ep.sim.time() == b.ep.sim.time(), "A and B start together and step together");
     assert_ne!(sim.rollouts[0].latent, sim.rollouts[1].latent);
+    let recorded = a.ep.steps;
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
     let (temporal, statics, timelines) = decode(&saved);
     assert!(timelines.contains("lab_step"), "{timelines:?}");
+    // Each step is logged while the next one runs: stopping the recording still writes
+    // every step taken while it was on, and none after.
+    for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis"] {
+        assert_eq!(temporal.get(e), Some(&(recorded as usize)), "{e}");
+    }
     for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis", "/plots/latent/g1_b", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
         assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
     }

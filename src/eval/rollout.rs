@@ -237,10 +237,10 @@ impl Rollout {
     }
 
     /// Steps to the end; `on_step` sees each step.
-    pub fn run(&mut self, mut on_step: impl FnMut(&Rollout, &RolloutStep) -> Result<()>) -> Result<Outcome> {
+    pub fn run(&mut self, mut on_step: impl FnMut(&Rollout, RolloutStep) -> Result<()>) -> Result<Outcome> {
         while !self.is_over() {
             let s = self.step()?;
-            on_step(self, &s)?;
+            on_step(self, s)?;
         }
         Ok(self.outcome())
     }

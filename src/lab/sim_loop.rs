@@ -18,7 +18,7 @@ use crate::eval::{Archive, Execution, Rollout};
 use crate::robot::Robot;
 use crate::sim::SimParams;
 use crate::viz::paths;
-use crate::viz::session::StepLog;
+use crate::viz::session::{RolloutFrame, StepLog};
 use crate::viz::FileLog;
 
 /// Opens a viewer recording named by its argument (one per robot/task/second-robot
@@ -48,6 +48,9 @@ pub struct SimLoop {
     model: Option<Model>,
     robots: Vec<(String, Arc<Robot>)>,
     pub rollouts: Vec<Rollout>,
+    /// The last step's frames (rollout index, frame) and its `lab_step`, logged while the
+    /// next step runs, or by [`Self::drain`] before anything else touches the streams.
+    pending: (Vec<(usize, RolloutFrame)>, u64),
     open_viewer: OpenViewer,
     viewer: Option<Output>,
     /// The record toggle's file and its loggers.
@@ -79,6 +82,7 @@ impl SimLoop {
             model: None,
             robots: vec![],
             rollouts: vec![],
+            pending: (vec![], 0),
             open_viewer,
             viewer: None,
             file: None,
@@ -102,7 +106,8 @@ impl SimLoop {
     }
 
     /// Waits until the viewer stream has taken everything logged so far.
-    pub fn flush(&self) -> Result<()> {
+    pub fn flush(&mut self) -> Result<()> {
+        self.drain()?;
         if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
             rec.flush_blocking().context("cannot flush the viewer stream")?;
         }
@@ -131,42 +136,59 @@ impl SimLoop {
         let requested = c.step_requests > self.steps_served;
         self.steps_served = c.step_requests;
         if !((c.playing && due) || (requested && !c.playing)) {
+            // Idle: the last step goes out now rather than with the next one.
+            self.drain()?;
             return Ok(false);
         }
         self.step()?;
+        if !c.playing {
+            self.drain()?;
+        }
         Ok(true)
+    }
+
+    /// Logs the pending frames (on this thread).
+    fn drain(&mut self) -> Result<()> {
+        let (frames, lab_step) = std::mem::take(&mut self.pending);
+        let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
+        log_frames(&mut outputs, &frames, lab_step)
     }
 
     fn step(&mut self) -> Result<()> {
         self.session_steps += 1;
+        let (frames, lab_step) = std::mem::take(&mut self.pending);
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-        for o in &outputs {
-            if let Some(rec) = o.rec() {
-                rec.set_time_sequence(paths::LAB_STEP, self.session_steps as i64);
+        let rollouts = &mut self.rollouts;
+        // Two robots step side by side: each rollout is independent until it is logged.
+        let mut step_all = || -> Vec<Option<Result<crate::eval::RolloutStep>>> {
+            if rollouts.len() > 1 {
+                use rayon::prelude::*;
+                rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+            } else {
+                rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
             }
-        }
-        // Two robots step on two cores: each rollout is independent until it is logged.
-        let stepped: Vec<Option<Result<crate::eval::RolloutStep>>> = if self.rollouts.len() > 1 {
-            use rayon::prelude::*;
-            self.rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
-        } else {
-            self.rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
         };
+        // Logging step t (one core) overlaps step t + 1's physics (the other), when
+        // anything is logged at all (a hand-over per step costs a little).
+        let logging = !frames.is_empty() && outputs.iter().any(|o| o.rec().is_some_and(|r| r.is_enabled()));
+        let stepped = if logging {
+            let (logged, stepped) = rayon::join(|| log_frames(&mut outputs, &frames, lab_step), step_all);
+            logged?;
+            stepped
+        } else {
+            step_all()
+        };
+        let mut frames = vec![];
         for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
             let Some(s) = s else { continue };
-            let s = s?;
-            for o in outputs.iter_mut() {
-                o.logs[i].rollout_step(r, &s)?;
-                if r.is_over() {
-                    o.logs[i].rollout_end(r)?;
-                }
-            }
+            frames.push((i, RolloutFrame::of(r, s?)));
             if r.is_over() && !self.scored[i] {
                 let out = r.outcome();
                 self.archive.add(&out.velocity, out.survival_steps as f64)?;
                 self.scored[i] = true;
             }
         }
+        self.pending = (frames, self.session_steps);
         if self.rollouts.iter().all(|r| r.is_over()) {
             self.episodes += 1;
         }
@@ -257,6 +279,7 @@ impl SimLoop {
     /// Both robots from the task's start (perturbed by the episode seed); with
     /// `new_layout`, in a new viewer recording.
     fn start_episode(&mut self, c: &Controls, new_layout: bool) -> Result<()> {
+        self.drain()?;
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
         let choices: Vec<&LatentChoice> = std::iter::once(&c.latent).chain(c.second.as_ref()).collect();
@@ -312,6 +335,7 @@ impl SimLoop {
     }
 
     fn start_file(&mut self, c: &Controls) -> Result<()> {
+        self.drain()?;
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
         let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
@@ -325,6 +349,7 @@ impl SimLoop {
 
     /// Closes the file recording: flushed, then moved from `.partial` into place.
     fn stop_file(&mut self) -> Result<()> {
+        self.drain()?;
         let Some((out, file)) = self.file.take() else { return Ok(()) };
         drop(out);
         let path = file.path().to_path_buf();
@@ -410,6 +435,23 @@ impl SimLoop {
             lock(&self.status).error = Some(format!("{e:#}"));
         }
     }
+}
+
+/// Logs `frames` (one per rollout that stepped) at `lab_step` into every output. The
+/// timeline is set here because a stream's time is per thread.
+fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab_step: u64) -> Result<()> {
+    if frames.is_empty() {
+        return Ok(());
+    }
+    for o in outputs.iter_mut() {
+        if let Some(rec) = o.rec() {
+            rec.set_time_sequence(paths::LAB_STEP, lab_step as i64);
+        }
+        for (i, f) in frames {
+            o.logs[*i].rollout_step(f)?;
+        }
+    }
+    Ok(())
 }
 
 /// Principal directions the panel offers sliders for.

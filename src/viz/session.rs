@@ -3,10 +3,11 @@
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
+use nalgebra::Vector2;
 use rerun::RecordingStream;
 
 use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
-use crate::control::episode::{run_walking, Episode, Step, WalkReport};
+use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
 use crate::eval::{Outcome, Rollout, RolloutStep};
@@ -47,10 +48,35 @@ pub fn record_rollout(r: &mut Rollout, sink: &Sink, map: Option<Arc<LatentMap>>)
     record_with(header, sink, "fused rollout", |log| {
         log.log.map = map;
         log.log.rollout_header(r)?;
-        let out = r.run(|r, s| log.tick(r.ep.steps, |l| l.rollout_step(r, s)))?;
-        log.log.rollout_end(r)?;
-        Ok(out)
+        r.run(|r, s| log.tick(r.ep.steps, |l| l.rollout_step(&RolloutFrame::of(r, s))))
     })
+}
+
+/// What logging one rollout step needs, taken out of the rollout: the lab logs step t
+/// on one core while the rollout takes step t + 1 on the other.
+pub struct RolloutFrame {
+    pub steps: u64,
+    pub s: RolloutStep,
+    pub commanded: Vector2<f64>,
+    pub achieved: Vector2<f64>,
+    pub latent: Vec<f32>,
+    pub fallbacks: u64,
+    /// Set on the rollout's last step.
+    pub ending: Option<Ending>,
+}
+
+impl RolloutFrame {
+    pub fn of(r: &Rollout, s: RolloutStep) -> Self {
+        Self {
+            steps: r.ep.steps,
+            s,
+            commanded: r.ep.walker.commanded_velocity(),
+            achieved: r.ep.walker.achieved_velocity(),
+            latent: r.latent.clone(),
+            fallbacks: r.fallbacks.total(),
+            ending: r.ep_ending(),
+        }
+    }
 }
 
 /// Logs one robot's control steps into a stream under the entity name `name`; the same
@@ -97,36 +123,33 @@ impl StepLog {
         Ok(())
     }
 
-    /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks.
-    pub fn rollout_step(&mut self, r: &Rollout, s: &RolloutStep) -> Result<()> {
+    /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks;
+    /// on the last step, how the rollout ended.
+    pub fn rollout_step(&mut self, f: &RolloutFrame) -> Result<()> {
         if !self.rec.is_enabled() {
             return Ok(());
         }
-        self.walking_step(&r.ep, &s.step)?;
+        let s = &f.s;
+        self.walking(f.steps, &s.step, f.commanded, f.achieved)?;
         let name = &self.name;
-        self.rec.log(self.paths.latent.clone(), &rerun::Scalars::new(r.latent.iter().map(|z| *z as f64)))?;
-        if r.latent != self.last_latent {
+        self.rec.log(self.paths.latent.clone(), &rerun::Scalars::new(f.latent.iter().map(|z| *z as f64)))?;
+        if f.latent != self.last_latent {
             if let Some(map) = &self.map {
-                let p = map.project(&r.latent);
+                let p = map.project(&f.latent);
                 self.rec.log(
                     self.paths.latent_map.clone(),
                     &rerun::Points2D::new([p]).with_radii([0.08f32]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
                 )?;
             }
-            self.last_latent = r.latent.clone();
+            self.last_latent = f.latent.clone();
         }
         self.rec.log(self.paths.phi_share.clone(), &rerun::Scalars::single(s.phi_share))?;
-        self.rec.log(self.paths.fallback_steps.clone(), &rerun::Scalars::single(r.fallbacks.total() as f64))?;
-        if let (Some(why), 1) = (&s.fallback, r.fallbacks.total()) {
+        self.rec.log(self.paths.fallback_steps.clone(), &rerun::Scalars::single(f.fallbacks as f64))?;
+        if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
             log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi ({why:?})", s.step.state.time))?;
         }
-        Ok(())
-    }
-
-    /// After the last step: how the rollout ended.
-    pub fn rollout_end(&self, r: &Rollout) -> Result<()> {
-        if let Some(crate::control::episode::Ending::Fall(f)) = &r.ep_ending() {
-            self.fall(Some(f), r.ep.sim.time())?;
+        if let Some(Ending::Fall(fall)) = &f.ending {
+            self.fall(Some(fall), s.step.state.time)?;
         }
         Ok(())
     }
@@ -134,8 +157,12 @@ impl StepLog {
     /// One walking-controller step: the robot, footholds, CoM, measured ZMP, support
     /// polygon, DCM and commanded CoP, commanded vs achieved velocity.
     pub fn walking_step(&mut self, ep: &Episode, step: &Step) -> Result<()> {
+        self.walking(ep.steps, step, ep.walker.commanded_velocity(), ep.walker.achieved_velocity())
+    }
+
+    fn walking(&mut self, steps: u64, step: &Step, cmd: Vector2<f64>, got: Vector2<f64>) -> Result<()> {
         let (state, contacts, info) = (&step.state, &step.contacts, &step.info);
-        self.step(ep.steps, state, contacts, None)?;
+        self.step(steps, state, contacts, None)?;
         let p = &self.paths;
         let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
         self.rec.log(p.footsteps.clone(), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
@@ -150,7 +177,6 @@ impl StepLog {
             poly.push(first);
         }
         self.rec.log(p.support_polygon.clone(), &rerun::LineStrips3D::new([poly]).with_colors([[120u8, 255, 120]]))?;
-        let (cmd, got) = (ep.walker.commanded_velocity(), ep.walker.achieved_velocity());
         for k in 0..2 {
             self.rec.log(p.commanded[k].clone(), &rerun::Scalars::single(cmd[k]))?;
             self.rec.log(p.achieved[k].clone(), &rerun::Scalars::single(got[k]))?;
