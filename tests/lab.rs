@@ -256,3 +256,30 @@ fn the_lab_window_opens_under_xvfb_and_takes_a_screenshot() {
     let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
     assert!(colours.len() > 200, "only {} distinct colours", colours.len());
 }
+
+#[test]
+fn a_viewer_that_fails_to_open_pauses_the_loop_with_the_error_until_play_tries_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = walking_g1();
+    tiny_checkpoint(&robot, dir.path());
+    let controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
+    let opened = Arc::new(Mutex::new(0));
+    let count = opened.clone();
+    let flaky: OpenViewer = Box::new(move |_: &str, _: &[String]| {
+        let mut n = count.lock().unwrap();
+        *n += 1;
+        if *n == 1 { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
+    });
+    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), 5.0, flaky);
+    assert!(sim.tick().is_err());
+    for _ in 0..5 {
+        assert!(!sim.tick().unwrap(), "paused: nothing steps");
+    }
+    assert_eq!(*opened.lock().unwrap(), 1, "not retried on every pass");
+    assert!(!sim.controls.lock().unwrap().playing);
+    assert!(sim.status.lock().unwrap().error.as_deref().unwrap().contains("no viewer listening"));
+    sim.controls.lock().unwrap().playing = true;
+    sim.tick().unwrap();
+    assert!(sim.tick().unwrap(), "play opened the viewer again and stepped");
+    assert_eq!(*opened.lock().unwrap(), 2);
+}

@@ -83,7 +83,9 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     };
     // Opaque and decorated: a transparent, custom-decorated window captures as black
     // under X servers without a compositor (Xvfb).
-    native.viewport = native.viewport.with_app_id("dldl-lab").with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { [1600.0, 1000.0] } else { [380.0, 900.0] });
+    // eframe keeps each app id's window size: the panel alone must not come back at
+    // the embedded window's size.
+    native.viewport = native.viewport.with_app_id(if embedded { "dldl-lab" } else { "dldl-lab-panel" }).with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { [1600.0, 1000.0] } else { [380.0, 900.0] });
     let frames = Arc::new(Mutex::new(None));
     let frames_out = frames.clone();
     let (screenshot, quit_after) = (opts.screenshot.clone(), opts.quit_after);

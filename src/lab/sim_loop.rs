@@ -115,16 +115,31 @@ impl SimLoop {
     }
 
     /// One pass: apply what changed in the controls, then run one control step if
-    /// playing (or a step was asked for). Returns whether a step ran.
+    /// playing (or a step was asked for). Returns whether a step ran. An error pauses
+    /// the loop and shows in the status, as in the window.
     pub fn tick(&mut self) -> Result<bool> {
-        self.pass(true)
+        self.pass_or_pause(true)
     }
 
     /// [`Self::tick`]; with `due` false a playing loop only applies the controls (the
     /// pacing says the next step is not due yet).
     fn pass(&mut self, due: bool) -> Result<bool> {
         let c = lock(&self.controls).clone();
-        self.apply(&c)?;
+        if let Err(e) = self.apply(&c) {
+            // Not retried on every pass (the error would flicker and the model reload
+            // each millisecond): these controls count as applied, nothing runs, and the
+            // next change, reset or play tries again.
+            self.applied = Some(c);
+            self.rollouts.clear();
+            return Err(e);
+        }
+        if self.rollouts.is_empty() {
+            // After an error: play tries again.
+            if c.playing {
+                self.start_episode(&c, true)?;
+            }
+            return Ok(false);
+        }
         let over = self.rollouts.iter().all(|r| r.is_over());
         if over {
             if c.auto_restart && c.playing {
@@ -419,9 +434,9 @@ impl SimLoop {
                 if due - self.session_steps as f64 > 0.25 * speed * self.params.control_hz {
                     clock = (Instant::now(), self.session_steps);
                 }
-                self.pass_or_pause(true);
+                let _ = self.pass_or_pause(true); // shown in the panel
             } else {
-                self.pass_or_pause(false);
+                let _ = self.pass_or_pause(false);
                 std::thread::sleep(Duration::from_millis(1));
             }
         }
@@ -429,11 +444,11 @@ impl SimLoop {
     }
 
     /// A pass whose error pauses the loop (and is shown) instead of ending it.
-    fn pass_or_pause(&mut self, due: bool) {
-        if let Err(e) = self.pass(due) {
+    fn pass_or_pause(&mut self, due: bool) -> Result<bool> {
+        self.pass(due).inspect_err(|e| {
             lock(&self.controls).playing = false;
             lock(&self.status).error = Some(format!("{e:#}"));
-        }
+        })
     }
 }
 
