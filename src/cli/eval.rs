@@ -215,8 +215,8 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     ensure!(!a.x.is_empty() && a.x.iter().all(|x| x.is_finite()), "--x needs finite values");
     let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
     for t in &a.tasks {
-        if !["open", "side", "sneak"].contains(&t.as_str()) {
-            bail!("unknown task '{t}' (open, side, sneak)");
+        if !crate::sim::scene::TASKS.contains(&t.as_str()) {
+            bail!("unknown task '{t}' ({})", crate::sim::scene::TASKS.join(", "));
         }
         cfg.checkpoints.insert(t.clone(), PathBuf::from(a.checkpoints.replace("{task}", t)));
         if a.awac != "none" {

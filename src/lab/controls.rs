@@ -198,7 +198,7 @@ pub fn default_checkpoint(robot: &str, task: &str) -> Option<PathBuf> {
     p.exists().then_some(p)
 }
 
-/// `Some(path)` must exist.
+/// A checkpoint the lab was pointed at must exist (an error naming it otherwise).
 pub fn check_exists(path: &std::path::Path) -> Result<()> {
     std::fs::metadata(path).map(|_| ()).with_context(|| format!("checkpoint {} not found", path.display()))
 }

@@ -11,9 +11,8 @@ use std::time::Instant;
 use rerun::external::egui::{self, Color32, RichText, Ui};
 
 use super::controls::{default_checkpoint, find_checkpoints, lock, Controls, LatentChoice, Mode, Status};
-
-pub const ROBOTS: [&str; 2] = ["g1", "h1_2"];
-pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
+use crate::robot::ROBOTS;
+use crate::sim::scene::TASKS;
 
 /// Labels the tests find widgets by.
 pub const X_SLIDER: &str = "baseline covariance exponent x";

@@ -14,7 +14,7 @@ use rerun::RecordingStream;
 
 use super::controls::{lock, Controls, LatentChoice, Mode, RobotStatus, Status};
 use super::model::Model;
-use crate::eval::{Archive, Execution, Rollout};
+use crate::eval::{Execution, Rollout};
 use crate::robot::Robot;
 use crate::sim::SimParams;
 use crate::viz::paths;
@@ -55,8 +55,7 @@ pub struct SimLoop {
     viewer: Option<Output>,
     /// The record toggle's file and its loggers.
     file: Option<(Output, FileLog)>,
-    archive: Archive,
-    /// Rollouts whose outcome is already in the archive.
+    /// Rollouts whose outcome is already in the session archive (kept in the status).
     scored: Vec<bool>,
     episode_seed: u64,
     episodes: u64,
@@ -86,7 +85,6 @@ impl SimLoop {
             open_viewer,
             viewer: None,
             file: None,
-            archive: Archive::velocity(super::controls::SESSION_CELLS),
             scored: vec![],
             episode_seed: 0,
             episodes: 0,
@@ -199,7 +197,7 @@ impl SimLoop {
             frames.push((i, RolloutFrame::of(r, s?)));
             if r.is_over() && !self.scored[i] {
                 let out = r.outcome();
-                self.archive.add(&out.velocity, out.survival_steps as f64)?;
+                lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
                 self.scored[i] = true;
             }
         }
@@ -389,7 +387,6 @@ impl SimLoop {
         st.session_steps = self.session_steps;
         st.episodes = self.episodes;
         st.real_time_factor = self.rtf;
-        st.archive = self.archive.clone();
         let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
         st.robots = self
             .rollouts

@@ -84,6 +84,9 @@ pub struct Scene {
     pub tasks: Vec<Task>,
 }
 
+/// The warehouse's tasks (zones), as the tools offer them.
+pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
+
 /// `assets/scenes/warehouse.toml` (see `fsutil::shipped`).
 pub fn default_scene_path() -> PathBuf {
     crate::fsutil::shipped("assets/scenes/warehouse.toml")
