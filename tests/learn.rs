@@ -114,8 +114,16 @@ fn the_posterior_separates_four_action_modes_and_the_policy_reproduces_them() {
     let ck = Checkpoint::read(&path).unwrap();
 
     // Posterior mean of every transition, clustered into four groups.
-    let lib = dldl::learn::encode::encode(&ck, &ds, (&path, &file), &device()).unwrap();
+    // Limits that the two modes with a0 = 1 leave: half the data sits past them.
+    let limits = (vec![-2.0, -2.0], vec![0.5, 2.0]);
+    let lib = dldl::learn::encode::encode(&ck, &ds, (&path, &file), Some(&limits), &device()).unwrap();
     assert_eq!(lib.episodes.len(), 4);
+    let fit = lib.library_fit.clone().unwrap();
+    assert!(fit.fit < 0.25, "policy with the library latents is {:.3} action units off the data", fit.fit);
+    let outside = fit.outside_limits.unwrap();
+    assert!((outside - 0.5).abs() < 0.05, "policy mean outside the limits on {outside:.3} of the states (the a0 = 1 modes: 0.5)");
+    assert!((lib.data_at_limits.unwrap() - 0.5).abs() < 1e-9, "data at the limits: {:?}", lib.data_at_limits);
+    assert!(lib.random_fit.as_ref().is_some_and(|f| f.fit.is_finite() && f.outside_limits.is_some()));
     let posterior = ck.posterior(&device()).unwrap();
     let x: Vec<f32> = (0..data.len).flat_map(|i| [data.state[i * 3], data.state[i * 3 + 1], data.state[i * 3 + 2], data.action[i * 2], data.action[i * 2 + 1]]).collect();
     let x = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(x, [data.len, 5]), &device());

@@ -195,10 +195,31 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let ck = Checkpoint::read(&a.checkpoint)?;
     let dataset = crate::data::read(&a.dataset, false)?;
-    let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), &device("cpu")?)?;
+    let limits = action_limits_of(&dataset.layout().robot, &dataset.layout().action_names, &a.dataset)?;
+    let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?)?;
     let out = a.out.unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
     println!("policy fit: mean |mu_pi(s, mu_q(s, a)) - a| = {:.3} action units over the dataset", lib.policy_fit);
+    for (name, fit) in [("library", &lib.library_fit), ("random U(-1,1)", &lib.random_fit)] {
+        let Some(f) = fit else { continue };
+        let outside = f.outside_limits.map(|o| format!(", mean outside the joint limits on {:.1} % of the states (the fused execution falls back there)", 100.0 * o)).unwrap_or_default();
+        println!("policy with {name} latents: mean |mu_pi(s, z) - a| = {:.3}{outside}", f.fit);
+    }
+    if let Some(d) = lib.data_at_limits {
+        println!("data actions with a joint within 0.02 of its limit: {:.1} % of the transitions", 100.0 * d);
+    }
     Ok(())
+}
+
+/// The joint limits in action units when the dataset is one of our robots' (its action
+/// names must then be the robot's joints); None for other data (synthetic tests).
+fn action_limits_of(robot: &str, action_names: &[String], dataset: &Path) -> Result<Option<crate::learn::encode::ActionLimits>> {
+    if !crate::robot::ROBOTS.contains(&robot) {
+        return Ok(None);
+    }
+    let r = crate::robot::Robot::by_name(robot)?;
+    let joints: Vec<&str> = r.model.joints.iter().map(|j| j.name.as_str()).collect();
+    ensure!(action_names.iter().map(String::as_str).eq(joints.iter().copied()), "{}: its actions are not the {robot}'s joints in order", dataset.display());
+    Ok(Some(crate::sim::observation::action_limits(&r)))
 }

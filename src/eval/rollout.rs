@@ -20,7 +20,7 @@ use crate::control::poe::{self, Fallback};
 use crate::control::walk::GaitStyle;
 use crate::learn::act::Policy;
 use crate::robot::Robot;
-use crate::sim::observation::action_of_targets;
+use crate::sim::observation::action_limits;
 use crate::sim::{Sim, SimParams};
 
 /// How each step's action is chosen.
@@ -115,9 +115,7 @@ impl Rollout {
         let navigator = Navigator::for_task(&scene, task, robot)?;
         let mut ep = Episode::new(sim, style, scene.task(task)?.direction, seconds)?;
         ep.end_on_contact = true;
-        let joints = &robot.model.joints;
-        let lower = action_of_targets(robot, &joints.iter().map(|j| j.lower).collect::<Vec<_>>());
-        let upper = action_of_targets(robot, &joints.iter().map(|j| j.upper).collect::<Vec<_>>());
+        let (lower, upper) = action_limits(robot);
         Ok(Self {
             ep,
             navigator,

@@ -62,7 +62,15 @@ impl Model {
     /// One line for the panel.
     pub fn describe(&self) -> String {
         let lib = match &self.library {
-            Some(l) => format!("{} library latents (policy fit {:.3})", l.episodes.len(), l.policy_fit),
+            Some(l) => {
+                let outside = |f: &Option<crate::learn::encode::LatentFit>| f.as_ref().and_then(|f| f.outside_limits).map(|o| format!("{:.0} %", 100.0 * o));
+                let limits = match (outside(&l.library_fit), outside(&l.random_fit)) {
+                    // Where pi's mean leaves the joint limits the loop falls back to Phi.
+                    (Some(lib), Some(rand)) => format!("; on the data pi leaves the joint limits on {lib} of states with library latents, {rand} with random ones"),
+                    _ => String::new(),
+                };
+                format!("{} library latents (policy fit {:.3}{limits})", l.episodes.len(), l.policy_fit)
+            }
             None => "no latent library".into(),
         };
         let kind = if self.policy.latent_free { "AWAC (latent-free)" } else { "DLDL" };

@@ -6,9 +6,13 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::Checkpoint;
+use super::nets::Gaussian;
+use crate::control::poe;
 use crate::data::store::Dataset;
 use crate::fsutil::write_atomic;
 
@@ -39,14 +43,44 @@ pub struct LatentLibrary {
     /// policy reproduces the data given each transition's own latent.
     #[serde(default)]
     pub policy_fit: f64,
+    /// The policy on the dataset's states given each episode's library latent.
+    #[serde(default)]
+    pub library_fit: Option<LatentFit>,
+    /// The same with one random latent z ~ U(-1, 1)^d per episode (what `eval --latents random` draws).
+    #[serde(default)]
+    pub random_fit: Option<LatentFit>,
+    /// Share of transitions whose data action has a component within 0.02 action units of a
+    /// joint limit (Phi drives a joint to its limit there); None without limits.
+    #[serde(default)]
+    pub data_at_limits: Option<f64>,
     pub episodes: Vec<EpisodeLatent>,
 }
+
+/// How the policy's mean acts on the dataset's own states with a given latent per episode:
+/// open loop, on the data, so it says before any rollout how often the fused execution
+/// would fall back to Phi for leaving the joint limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LatentFit {
+    /// Mean |mu_pi(s, z) - a| over the dataset (action units).
+    pub fit: f64,
+    /// Share of transitions where mu_pi(s, z) has a component outside the joint limits;
+    /// None without limits.
+    pub outside_limits: Option<f64>,
+}
+
+/// Joint limits in action units (lower, upper), in the dataset's action order.
+pub type ActionLimits = (Vec<f64>, Vec<f64>);
+
+/// Seed of the random latents of [`LatentLibrary::random_fit`].
+const RANDOM_FIT_SEED: u64 = 0;
 
 /// Rows per posterior pass.
 const CHUNK: usize = 4096;
 
-/// Encodes every episode of `dataset` with the checkpoint's posterior.
-pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), device: &Device) -> Result<LatentLibrary> {
+/// Encodes every episode of `dataset` with the checkpoint's posterior, then measures the
+/// policy on the data with those latents and with random ones (`limits`: the joint limits
+/// in action units, to count where the policy's mean leaves them).
+pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limits: Option<&ActionLimits>, device: &Device) -> Result<LatentLibrary> {
     ckpt.check_layout(dataset.layout(), names.0)?;
     let posterior = ckpt.posterior(device)?;
     let (s_dim, a_dim, z_dim) = (ckpt.dims.state, ckpt.dims.action, ckpt.dims.latent);
@@ -87,6 +121,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), devic
             }
         }
     }
+    let library: Vec<Vec<f32>> = (0..n_ep).map(|i| sum_mean[i].iter().map(|v| (v / count[i].max(1) as f64) as f32).collect()).collect();
     let episodes = dataset
         .episodes
         .iter()
@@ -101,12 +136,20 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), devic
                 steps: e.steps,
                 termination: e.termination.clone(),
                 style: e.style_names.iter().cloned().zip(e.style_values.iter().cloned()).collect(),
-                latent: sum_mean[i].iter().map(|v| (v / n) as f32).collect(),
+                latent: library[i].clone(),
                 latent_std: sum_std[i].iter().map(|v| (v / n) as f32).collect(),
             }
         })
-        .collect();
+        .collect::<Vec<EpisodeLatent>>();
+    let row_episode: Vec<Option<usize>> = dataset.episode.iter().map(|e| index.get(e).copied()).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(RANDOM_FIT_SEED);
+    let random: Vec<Vec<f32>> = (0..n_ep).map(|_| (0..z_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+    let fit_of = |latents: &[Vec<f32>]| fit_with_latents(ckpt, &policy, &states, dataset, &row_episode, latents, limits, device);
+    let data_at_limits = limits.map(|lim| share(dataset.action.chunks_exact(a_dim).map(|a| near_limit(a, lim, 0.02))));
     Ok(LatentLibrary {
+        library_fit: Some(fit_of(&library)),
+        random_fit: Some(fit_of(&random)),
+        data_at_limits,
         policy_fit: fit_sum / fit_n.max(1) as f64,
         checkpoint: names.0.display().to_string(),
         dataset: names.1.display().to_string(),
@@ -114,6 +157,47 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), devic
         latent_dim: z_dim,
         episodes,
     })
+}
+
+/// [`LatentFit`] of the policy's mean on every transition whose episode has a latent.
+#[allow(clippy::too_many_arguments)]
+fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], dataset: &Dataset, row_episode: &[Option<usize>], latents: &[Vec<f32>], limits: Option<&ActionLimits>, device: &Device) -> LatentFit {
+    let (s_dim, a_dim, z_dim) = (ckpt.dims.state, ckpt.dims.action, ckpt.dims.latent);
+    let rows: Vec<(usize, usize)> = row_episode.iter().enumerate().filter_map(|(r, e)| e.map(|e| (r, e))).collect();
+    let (mut abs_sum, mut outside) = (0f64, Vec::with_capacity(rows.len()));
+    for chunk in rows.chunks(CHUNK) {
+        let mut x = Vec::with_capacity(chunk.len() * (s_dim + z_dim));
+        for &(r, e) in chunk {
+            x.extend_from_slice(&states[r * s_dim..(r + 1) * s_dim]);
+            x.extend_from_slice(&latents[e]);
+        }
+        let x = Tensor::<2>::from_data(TensorData::new(x, [chunk.len(), s_dim + z_dim]), device);
+        let mu = policy.forward(x, ckpt.config.log_std_min, ckpt.config.log_std_max).mean.into_data().try_to_vec::<f32>().expect("f32");
+        for (&(r, _), m) in chunk.iter().zip(mu.chunks_exact(a_dim)) {
+            let a = &dataset.action[r * a_dim..(r + 1) * a_dim];
+            abs_sum += m.iter().zip(a).map(|(p, t)| (p - t).abs() as f64).sum::<f64>();
+            if let Some((lower, upper)) = limits {
+                let m: Vec<f64> = m.iter().map(|&v| v as f64).collect();
+                outside.push(poe::outside(&m, lower, upper).is_some());
+            }
+        }
+    }
+    LatentFit { fit: abs_sum / (rows.len() * a_dim).max(1) as f64, outside_limits: limits.map(|_| share(outside.into_iter())) }
+}
+
+/// Whether a component of `a` lies within `tol` of (or past) its joint limit.
+fn near_limit(a: &[f32], (lower, upper): &ActionLimits, tol: f64) -> bool {
+    a.iter().zip(lower.iter().zip(upper)).any(|(&v, (lo, hi))| (v as f64) < lo + tol || (v as f64) > hi - tol)
+}
+
+/// Share of `true` in `flags` (0 when empty).
+fn share(flags: impl Iterator<Item = bool>) -> f64 {
+    let (mut yes, mut n) = (0usize, 0usize);
+    for f in flags {
+        yes += f as usize;
+        n += 1;
+    }
+    yes as f64 / n.max(1) as f64
 }
 
 impl LatentLibrary {

@@ -31,6 +31,14 @@ pub fn action_of_targets(robot: &Robot, targets: &[f64]) -> Vec<f64> {
     targets.iter().zip(&robot.table.q_default).map(|(t, d)| (t - d) / ACTION_SCALE).collect()
 }
 
+/// The joint limits in action units (lower, upper): where the fused execution falls back.
+pub fn action_limits(robot: &Robot) -> (Vec<f64>, Vec<f64>) {
+    let joints = &robot.model.joints;
+    let lower = action_of_targets(robot, &joints.iter().map(|j| j.lower).collect::<Vec<_>>());
+    let upper = action_of_targets(robot, &joints.iter().map(|j| j.upper).collect::<Vec<_>>());
+    (lower, upper)
+}
+
 /// Action -> joint targets (rad).
 pub fn targets_of_action(robot: &Robot, action: &[f64]) -> Vec<f64> {
     action.iter().zip(&robot.table.q_default).map(|(a, d)| d + a * ACTION_SCALE).collect()

@@ -105,9 +105,16 @@ impl FileLog {
     /// Flushes and moves the recording into place.
     pub fn finish(self) -> Result<()> {
         self.flush()?;
-        drop(self.rec);
-        std::fs::rename(&self.partial, &self.out).with_context(|| format!("cannot move {} to {}", self.partial.display(), self.out.display()))
+        close_file(self.rec, &self.out)
     }
+}
+
+/// Closes a file recording (dropping the stream writes the footer) and moves its
+/// `.partial` to `path`.
+pub fn close_file(rec: RecordingStream, path: &Path) -> Result<()> {
+    drop(rec);
+    let partial = partial_path(path);
+    std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))
 }
 
 /// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).

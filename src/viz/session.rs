@@ -2,11 +2,11 @@
 
 use std::sync::Arc;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use nalgebra::Vector2;
 use rerun::RecordingStream;
 
-use super::{flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
+use super::{close_file, flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
@@ -286,11 +286,7 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Rec
         Ok(out)
     })();
     match (sink, &result) {
-        (Sink::File(path), Ok(_)) => {
-            drop(rec); // writes the footer and closes the file
-            let partial = partial_path(path);
-            std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))?;
-        }
+        (Sink::File(path), Ok(_)) => close_file(rec, path)?,
         (Sink::File(path), Err(_)) => log::warn!("incomplete recording left in {}", partial_path(path).display()),
         // Dropping a stream whose viewer went away blocks on its retries; we are exiting anyway.
         (_, Err(_)) => std::mem::forget(rec),
