@@ -75,9 +75,12 @@ fn unusable_policy_outputs_fall_back_to_phi_and_are_counted() {
     let mut r = rollout(&robot, Policy::from_checkpoint(&far).unwrap(), 0.0);
     for _ in 0..10 {
         let s = r.step().unwrap();
-        assert_eq!(s.fallback, Some(dldl::control::poe::Fallback::OutOfBounds(a - 1)));
+        let Some(dldl::control::poe::Fallback::OutOfBounds(past)) = &s.fallback else { panic!("{:?}", s.fallback) };
+        assert_eq!(past.iter().map(|p| p.joint).collect::<Vec<_>>(), vec![a - 1], "only the last joint is past its limit");
     }
     assert_eq!((r.fallbacks.non_finite, r.fallbacks.out_of_bounds), (0, 10));
+    assert_eq!(r.fallbacks.past_limit.iter().sum::<u64>(), 10);
+    assert_eq!(r.fallbacks.past_limit[a - 1], 10, "counted against the last joint");
     assert_eq!(r.outcome().fallbacks.total(), 10);
 }
 

@@ -162,8 +162,8 @@ fn kmeans(x: &[f32], dim: usize, k: usize) -> Vec<usize> {
     }
     let mut labels = vec![0; n];
     for _ in 0..20 {
-        for i in 0..n {
-            labels[i] = (0..k).min_by(|&a, &b| d2(p(i), &centres[a]).total_cmp(&d2(p(i), &centres[b]))).unwrap();
+        for (i, label) in labels.iter_mut().enumerate() {
+            *label = (0..k).min_by(|&a, &b| d2(p(i), &centres[a]).total_cmp(&d2(p(i), &centres[b]))).unwrap();
         }
         for (c, centre) in centres.iter_mut().enumerate() {
             let members: Vec<usize> = (0..n).filter(|&i| labels[i] == c).collect();

@@ -158,7 +158,7 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         let s = r.step()?;
         samples.push((obs, s.step.mu_phi.clone()));
     }
-    let (lower, upper): (Vec<f64>, Vec<f64>) = robot.model.joints.iter().enumerate().map(|(j, spec)| ((spec.lower - robot.table.q_default[j]) / 0.25, (spec.upper - robot.table.q_default[j]) / 0.25)).unzip();
+    let (lower, upper) = crate::sim::observation::action_limits(&robot);
     let mut times = Vec::with_capacity(a.iters);
     for i in 0..a.iters {
         let (obs, mu_phi) = &samples[i % samples.len()];

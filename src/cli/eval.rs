@@ -66,7 +66,7 @@ pub struct EvalArgs {
     pub mode: ModeArg,
     #[command(flatten)]
     pub common: EvalCommon,
-    /// Output name: writes NAME.json (results, mergeable), NAME.csv and NAME.rrd (heat maps, profiles).
+    /// Output name: writes NAME.json (results, mergeable), NAME.csv, NAME.txt (the printed table) and NAME.rrd (heat maps, profiles).
     /// Default: evals/<checkpoint>-<task>-<mode>.
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -146,7 +146,7 @@ pub struct ExportArgs {
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
-    if !a.out.extension().is_some_and(|e| e == "safetensors") {
+    if a.out.extension().is_none_or(|e| e != "safetensors") {
         bail!("--out {} should end in .safetensors", a.out.display());
     }
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;

@@ -45,8 +45,15 @@ pub fn fuse(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64]) -> Result<Fus
 pub enum Fallback {
     /// The policy produced NaN/inf or a non-positive variance.
     NonFinitePolicy,
-    /// The fused action left the bounds (joint limits in action units) at this component.
-    OutOfBounds(usize),
+    /// The fused action left the bounds (joint limits in action units) at these components.
+    OutOfBounds(Vec<PastLimit>),
+}
+
+/// A component of an action past its bound, and by how much (action units, > 0).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PastLimit {
+    pub joint: usize,
+    pub by: f64,
 }
 
 /// The fused distribution, or why Phi's mean must be executed alone instead: the
@@ -54,9 +61,25 @@ pub enum Fallback {
 /// limits in action units). Never passes garbage to the physics.
 pub fn fuse_checked(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower: &[f64], upper: &[f64]) -> Result<Fused, Fallback> {
     let f = fuse(mu_phi, x, mu_pi, var_pi).map_err(|_| Fallback::NonFinitePolicy)?;
-    match outside(&f.mean, lower, upper) {
-        Some(k) => Err(Fallback::OutOfBounds(k)),
-        None => Ok(f),
+    within_bounds(&f.mean, lower, upper)?;
+    Ok(f)
+}
+
+/// `Ok` when every component of `a` lies in `[lower, upper]`, else the ones that don't.
+pub fn within_bounds(a: &[f64], lower: &[f64], upper: &[f64]) -> Result<(), Fallback> {
+    let past: Vec<PastLimit> = a
+        .iter()
+        .zip(lower.iter().zip(upper))
+        .enumerate()
+        .filter_map(|(joint, (m, (lo, hi)))| {
+            let by = (lo - m).max(m - hi);
+            (by > 0.0).then_some(PastLimit { joint, by })
+        })
+        .collect();
+    if past.is_empty() {
+        Ok(())
+    } else {
+        Err(Fallback::OutOfBounds(past))
     }
 }
 
@@ -119,7 +142,12 @@ mod tests {
         let why = fuse_checked(&[0.1, 0.2], -2.4, &[0.0, f64::INFINITY], &[0.1, 0.1], &lo, &hi).unwrap_err();
         assert_eq!(why, Fallback::NonFinitePolicy, "infinite mean");
         let why = fuse_checked(&[0.1, 0.2], 5.0, &[0.0, 9.0], &[0.1, 0.1], &lo, &hi).unwrap_err();
-        assert_eq!(why, Fallback::OutOfBounds(1));
+        // x = 5: Phi's weight 0.1 / (0.1 + e^5); the mean is ~9, 8 past the bound of 1.
+        let w = 0.1 / (0.1 + 5f64.exp());
+        assert_eq!(why, Fallback::OutOfBounds(vec![PastLimit { joint: 1, by: w * 0.2 + (1.0 - w) * 9.0 - 1.0 }]));
+        let both = within_bounds(&[-1.5, 3.0], &lo, &hi).unwrap_err();
+        assert_eq!(both, Fallback::OutOfBounds(vec![PastLimit { joint: 0, by: 0.5 }, PastLimit { joint: 1, by: 2.0 }]));
+        assert!(within_bounds(&[-1.0, 1.0], &lo, &hi).is_ok(), "the bounds themselves are in");
         let f = fuse_checked(&[0.1, 0.2], 0.0, &[0.1, 0.2], &[1.0, 1.0], &lo, &hi).unwrap();
         assert_eq!(f.mean, vec![0.1, 0.2]);
         assert!((f.phi_share() - 0.5).abs() < 1e-12);

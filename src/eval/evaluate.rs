@@ -4,6 +4,7 @@
 //! the same whatever the number of jobs, and a shard (`i % n == k`) is a subset of
 //! the whole whose archives merge (cell-wise max) into the whole's.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -96,11 +97,33 @@ pub struct EvalReport {
     pub fallbacks: FallbackTotals,
 }
 
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FallbackTotals {
     pub non_finite: u64,
     pub out_of_bounds: u64,
     pub steps: u64,
+    /// Per joint name, the out-of-bounds steps on which it was past its limit.
+    #[serde(default)]
+    pub past_limit: BTreeMap<String, u64>,
+}
+
+impl FallbackTotals {
+    fn add(&mut self, other: &FallbackTotals) {
+        self.non_finite += other.non_finite;
+        self.out_of_bounds += other.out_of_bounds;
+        self.steps += other.steps;
+        for (joint, n) in &other.past_limit {
+            *self.past_limit.entry(joint.clone()).or_default() += n;
+        }
+    }
+
+    /// The joints past their limits on the most steps, most first, with that count.
+    pub fn worst_joints(&self, n: usize) -> Vec<(&str, u64)> {
+        let mut v: Vec<(&str, u64)> = self.past_limit.iter().map(|(j, c)| (j.as_str(), *c)).collect();
+        v.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
+        v.truncate(n);
+        v
+    }
 }
 
 impl EvalReport {
@@ -198,9 +221,9 @@ pub fn evaluate_all(settings: &[(EvalSetting, Option<Arc<Policy>>)], shard: Shar
         for a in &mut report.archives {
             a.add(&r.velocity, r.survival_steps as f64).with_context(|| format!("evaluation {}", r.index))?;
         }
-        report.fallbacks.non_finite += f.non_finite;
-        report.fallbacks.out_of_bounds += f.out_of_bounds;
-        report.fallbacks.steps += f.total();
+        let joints = &settings[k].0.robot.model.joints;
+        let past_limit = f.past_limit.iter().enumerate().filter(|(_, n)| **n > 0).map(|(j, n)| (joints[j].name.clone(), *n)).collect();
+        report.fallbacks.add(&FallbackTotals { non_finite: f.non_finite, out_of_bounds: f.out_of_bounds, steps: f.total(), past_limit });
         report.records.push(r);
     }
     Ok(reports)
@@ -218,9 +241,7 @@ impl EvalReport {
         }
         self.records.extend(other.records.iter().cloned());
         self.records.sort_by_key(|r| r.index);
-        self.fallbacks.non_finite += other.fallbacks.non_finite;
-        self.fallbacks.out_of_bounds += other.fallbacks.out_of_bounds;
-        self.fallbacks.steps += other.fallbacks.steps;
+        self.fallbacks.add(&other.fallbacks);
         Ok(())
     }
 }

@@ -41,10 +41,12 @@ impl Execution {
 }
 
 /// Steps that fell back to Phi, by reason (Sec. III-D's safety net, reported by eval).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Fallbacks {
     pub non_finite: u64,
     pub out_of_bounds: u64,
+    /// Per joint, the out-of-bounds steps on which that joint was past its limit.
+    pub past_limit: Vec<u64>,
 }
 
 impl Fallbacks {
@@ -52,9 +54,20 @@ impl Fallbacks {
         self.non_finite + self.out_of_bounds
     }
 
-    pub fn add(&mut self, other: &Fallbacks) {
-        self.non_finite += other.non_finite;
-        self.out_of_bounds += other.out_of_bounds;
+    /// Counts one fallback step.
+    pub fn count(&mut self, why: &Fallback) {
+        match why {
+            Fallback::NonFinitePolicy => self.non_finite += 1,
+            Fallback::OutOfBounds(past) => {
+                self.out_of_bounds += 1;
+                for p in past {
+                    if self.past_limit.len() <= p.joint {
+                        self.past_limit.resize(p.joint + 1, 0);
+                    }
+                    self.past_limit[p.joint] += 1;
+                }
+            }
+        }
     }
 }
 
@@ -186,10 +199,7 @@ impl Rollout {
                     return Ok((f.mean, share));
                 }
                 let a = poe::sample(&f, (0..f.mean.len()).map(|_| StandardNormal.sample(&mut *rng)));
-                match poe::outside(&a, lower, upper) {
-                    Some(k) => Err(Fallback::OutOfBounds(k)),
-                    None => Ok((a, share)),
-                }
+                poe::within_bounds(&a, lower, upper).map(|()| (a, share))
             });
             mu_pi = Some(dist.mean);
             match chosen {
@@ -206,10 +216,8 @@ impl Rollout {
         if let Some(e) = policy_error {
             return Err(e);
         }
-        match fallback {
-            Some(Fallback::NonFinitePolicy) => self.fallbacks.non_finite += 1,
-            Some(Fallback::OutOfBounds(_)) => self.fallbacks.out_of_bounds += 1,
-            None => {}
+        if let Some(why) = &fallback {
+            self.fallbacks.count(why);
         }
         match &step.ending {
             Some(Ending::Fall(_) | Ending::Contact) => {}
@@ -230,7 +238,7 @@ impl Rollout {
             survival_steps: self.alive_steps,
             velocity: [v.x, v.y, v.z],
             ending: self.ending.as_ref().map(|e| e.label().to_string()).unwrap_or_else(|| "running".into()),
-            fallbacks: self.fallbacks,
+            fallbacks: self.fallbacks.clone(),
         }
     }
 

@@ -280,6 +280,22 @@ impl SweepResult {
             }
             let _ = writeln!(out, "{line}");
         }
+        let _ = writeln!(out, "joint most often past its limit when falling back (share of all steps)");
+        for row in self.rows() {
+            let mut line = format!("{:<16}", row.label());
+            for t in &tasks {
+                let v = self
+                    .entry(t, &row)
+                    .and_then(|e| {
+                        let steps: u64 = e.report.records.iter().map(|r| r.survival_steps.max(1)).sum();
+                        let (joint, n) = *e.report.fallbacks.worst_joints(1).first()?;
+                        Some(format!("{} {:.1}%", short_joint(joint), 100.0 * n as f64 / steps.max(1) as f64))
+                    })
+                    .unwrap_or_else(|| "-".into());
+                let _ = write!(line, "| {v:<block$}");
+            }
+            let _ = writeln!(out, "{line}");
+        }
         out
     }
 
@@ -343,5 +359,15 @@ impl SweepResult {
         }
         self.shards.extend(other.shards.iter().cloned());
         Ok(())
+    }
+}
+
+/// A joint's name for a table cell: `left_ankle_pitch_joint` -> `l_ankle_pitch`.
+fn short_joint(name: &str) -> String {
+    let n = name.strip_suffix("_joint").unwrap_or(name);
+    match (n.strip_prefix("left_"), n.strip_prefix("right_")) {
+        (Some(rest), _) => format!("l_{rest}"),
+        (_, Some(rest)) => format!("r_{rest}"),
+        _ => n.to_string(),
     }
 }

@@ -219,7 +219,7 @@ impl SimLoop {
     /// restarts the episode; x, mode and latents change the running rollouts.
     fn apply(&mut self, c: &Controls) -> Result<()> {
         let prev = self.applied.clone();
-        let changed = |f: &dyn Fn(&Controls) -> bool| prev.as_ref().is_none_or(|p| f(p));
+        let changed = |f: &dyn Fn(&Controls) -> bool| prev.as_ref().is_none_or(f);
         let layout = changed(&|p| p.robot != c.robot || p.task != c.task || p.second.is_some() != c.second.is_some());
         let model = changed(&|p| p.checkpoint != c.checkpoint);
         let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);

@@ -30,7 +30,7 @@ pub struct Row {
 impl MetricsCsv {
     /// A new file (replacing any earlier one) with only the header.
     pub fn create(path: &Path) -> Result<Self> {
-        write_atomic(path, &header())?;
+        write_atomic(path, header())?;
         Self::open(path)
     }
 

@@ -257,7 +257,7 @@ impl Dldl {
         let n = c.batch_size;
         let mut m = StepMetrics::new(self.step, false);
         let mut clock = std::time::Instant::now();
-        let update_policy = (self.step - c.init_steps) % c.policy_update_every == 0;
+        let update_policy = (self.step - c.init_steps).is_multiple_of(c.policy_update_every);
         let (std_min, std_max) = (c.log_std_min, c.log_std_max);
         let sa = Tensor::cat(vec![b.state.clone(), b.action.clone()], 1);
 

@@ -10,10 +10,12 @@ use super::{close_file, flush, log_event, log_floor, log_robot_shapes, log_scene
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
+use crate::control::poe::Fallback;
 use crate::eval::{Outcome, Rollout, RolloutStep};
 use crate::learn::latent_map::LatentMap;
 use crate::robot::Robot;
 use crate::sim::contact::describe_contact;
+use crate::sim::observation::ACTION_SCALE;
 use crate::sim::{Contacts, Other, Scene, Sim, SimState};
 
 /// The standing loop with every control step logged to `sink`.
@@ -146,7 +148,7 @@ impl StepLog {
         self.rec.log(self.paths.phi_share.clone(), &rerun::Scalars::single(s.phi_share))?;
         self.rec.log(self.paths.fallback_steps.clone(), &rerun::Scalars::single(f.fallbacks as f64))?;
         if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
-            log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi ({why:?})", s.step.state.time))?;
+            log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
         }
         if let Some(Ending::Fall(fall)) = &f.ending {
             self.fall(Some(fall), s.step.state.time)?;
@@ -293,4 +295,18 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Rec
         (_, Ok(_)) => {}
     }
     result
+}
+
+/// Why a step fell back, in words: the joints past their limits (in rad) or a non-finite policy.
+fn describe_fallback(why: &Fallback, robot: &Robot) -> String {
+    match why {
+        Fallback::NonFinitePolicy => "the policy's output is not finite".into(),
+        Fallback::OutOfBounds(past) => {
+            let worst = past.iter().max_by(|a, b| a.by.total_cmp(&b.by));
+            let Some(w) = worst else { return "out of bounds".into() };
+            let joint = robot.model.joints.get(w.joint).map_or("?", |j| j.name.as_str());
+            let more = if past.len() > 1 { format!(" (and {} more joints)", past.len() - 1) } else { String::new() };
+            format!("fused target of {joint} {:.2} rad past its limit{more}", w.by * ACTION_SCALE)
+        }
+    }
 }
