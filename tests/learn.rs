@@ -254,6 +254,18 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
     assert_eq!(whole.optim, resumed.optim, "optimizer states differ");
     let key = |v: &[dldl::learn::StepMetrics]| v.iter().map(|m| format!("{:?}", m.columns())).collect::<Vec<_>>();
     assert_eq!(key(&m_whole), key(&m_split), "metrics differ");
+
+    // And as files: the same bytes (safetensors' metadata map alone would come out in
+    // HashMap order), also for the exported acting part.
+    let (a, b) = (dir.path().join("whole.safetensors"), dir.path().join("resumed.safetensors"));
+    checkpoint::save(&whole, &data.layout, &data.norm, &a).unwrap();
+    checkpoint::save(&resumed, &data.layout, &data.norm, &b).unwrap();
+    assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "checkpoint files differ");
+    let (ea, eb) = (dir.path().join("a.acting.safetensors"), dir.path().join("b.acting.safetensors"));
+    Checkpoint::read(&a).unwrap().export_acting(&ea).unwrap();
+    Checkpoint::read(&b).unwrap().export_acting(&eb).unwrap();
+    assert!(std::fs::read(&ea).unwrap() == std::fs::read(&eb).unwrap(), "exported files differ");
+    assert_eq!(Checkpoint::read(&ea).unwrap().step, 21);
 }
 
 #[test]

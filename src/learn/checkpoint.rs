@@ -57,6 +57,25 @@ fn adam_module(name: &str) -> &'static str {
 }
 
 /// Writes the full training state of `dldl` to `path` (atomically).
+/// `safetensors::serialize` with the header's keys in sorted order. safetensors writes its
+/// metadata map in HashMap order, so the same checkpoint got different bytes on every
+/// write; with the header rewritten sorted (same length: the data offsets stay, and
+/// readers order tensors by offset) equal contents give equal files.
+fn serialize_sorted(views: Vec<(String, TensorView)>, meta: HashMap<String, String>) -> Result<Vec<u8>> {
+    let mut data = safetensors::serialize(views, Some(meta))?;
+    let n = u64::from_le_bytes(data[..8].try_into().expect("8 bytes")) as usize;
+    let mut header: BTreeMap<String, serde_json::Value> = serde_json::from_slice(&data[8..8 + n])?;
+    if let Some(m) = header.remove("__metadata__") {
+        let m: BTreeMap<String, String> = serde_json::from_value(m)?;
+        header.insert("__metadata__".into(), serde_json::to_value(m)?);
+    }
+    let mut text = serde_json::to_string(&header)?;
+    ensure!(text.len() <= n, "sorted safetensors header is longer ({} bytes) than the original ({n})", text.len());
+    text.extend(std::iter::repeat_n(' ', n - text.len()));
+    data[8..8 + n].copy_from_slice(text.as_bytes());
+    Ok(data)
+}
+
 pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Result<()> {
     let mut tensors: Vec<(String, HostTensor)> = vec![];
     let nets = export(&dldl.nets);
@@ -99,7 +118,7 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
         .iter()
         .map(|(n, b, s)| Ok((n.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
         .collect::<Result<_, safetensors::SafeTensorError>>()?;
-    let data = safetensors::serialize(views, Some(meta)).context("cannot serialise the checkpoint")?;
+    let data = serialize_sorted(views, meta).context("cannot serialise the checkpoint")?;
     create_parent(path)?;
     write_atomic(path, data)
 }
@@ -169,7 +188,7 @@ impl Checkpoint {
             .iter()
             .map(|(n, d, b, s)| Ok((n.clone(), TensorView::new(*d, s.clone(), b)?)))
             .collect::<Result<_, safetensors::SafeTensorError>>()?;
-        let data = safetensors::serialize(views, Some(meta)).context("cannot serialise the exported policy")?;
+        let data = serialize_sorted(views, meta).context("cannot serialise the exported policy")?;
         create_parent(path)?;
         write_atomic(path, data)
     }
