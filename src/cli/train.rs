@@ -207,7 +207,7 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
         println!("policy with {name} latents: mean |mu_pi(s, z) - a| = {:.3}{outside}", f.fit);
     }
     if let Some(d) = lib.data_at_limits {
-        println!("data actions with a joint within 0.02 of its limit: {:.1} % of the transitions", 100.0 * d);
+        println!("data actions with a joint within {} of its limit: {:.1} % of the transitions", crate::learn::encode::AT_LIMIT, 100.0 * d);
     }
     Ok(())
 }

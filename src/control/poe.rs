@@ -83,10 +83,6 @@ pub fn within_bounds(a: &[f64], lower: &[f64], upper: &[f64]) -> Result<(), Fall
     }
 }
 
-/// The first component of `a` outside `[lower, upper]`.
-pub fn outside(a: &[f64], lower: &[f64], upper: &[f64]) -> Option<usize> {
-    a.iter().zip(lower.iter().zip(upper)).position(|(m, (lo, hi))| m < lo || m > hi)
-}
 
 /// A draw from N(mu_f, diag(var_f)) (Eq. 36), with standard normal draws `eps`.
 pub fn sample(f: &Fused, eps: impl IntoIterator<Item = f64>) -> Vec<f64> {

@@ -132,6 +132,12 @@ impl EvalReport {
         self.archives.iter().find(|a| a.cells == c)
     }
 
+    /// Steps taken over all evaluations (an episode that ends at once counts one), at least 1:
+    /// the denominator of the fallback shares.
+    pub fn steps(&self) -> u64 {
+        self.records.iter().map(|r| r.survival_steps.max(1)).sum::<u64>().max(1)
+    }
+
     pub fn mean_survival(&self) -> f64 {
         self.records.iter().map(|r| r.survival_steps as f64).sum::<f64>() / self.records.len().max(1) as f64
     }

@@ -265,37 +265,25 @@ impl SweepResult {
                 let _ = writeln!(out, "{line}");
             }
         }
-        let _ = writeln!(out, "mean survival steps / fallback steps (share of all steps)");
-        for row in self.rows() {
-            let mut line = format!("{:<16}", row.label());
-            for t in &tasks {
-                let v = self
-                    .entry(t, &row)
-                    .map(|e| {
-                        let steps: u64 = e.report.records.iter().map(|r| r.survival_steps.max(1)).sum();
-                        format!("{:.0} / {:.1}%", e.report.mean_survival(), 100.0 * e.report.fallbacks.steps as f64 / steps.max(1) as f64)
-                    })
-                    .unwrap_or_else(|| "-".into());
-                let _ = write!(line, "| {v:<block$}");
+        // One cell per task: the report's own line, or "-".
+        let per_task = |out: &mut String, title: &str, cell: &dyn Fn(&EvalReport) -> Option<String>| {
+            let _ = writeln!(out, "{title}");
+            for row in self.rows() {
+                let mut line = format!("{:<16}", row.label());
+                for t in &tasks {
+                    let v = self.entry(t, &row).and_then(|e| cell(&e.report)).unwrap_or_else(|| "-".into());
+                    let _ = write!(line, "| {v:<block$}");
+                }
+                let _ = writeln!(out, "{line}");
             }
-            let _ = writeln!(out, "{line}");
-        }
-        let _ = writeln!(out, "joint most often past its limit when falling back (share of all steps)");
-        for row in self.rows() {
-            let mut line = format!("{:<16}", row.label());
-            for t in &tasks {
-                let v = self
-                    .entry(t, &row)
-                    .and_then(|e| {
-                        let steps: u64 = e.report.records.iter().map(|r| r.survival_steps.max(1)).sum();
-                        let (joint, n) = *e.report.fallbacks.worst_joints(1).first()?;
-                        Some(format!("{} {:.1}%", short_joint(joint), 100.0 * n as f64 / steps.max(1) as f64))
-                    })
-                    .unwrap_or_else(|| "-".into());
-                let _ = write!(line, "| {v:<block$}");
-            }
-            let _ = writeln!(out, "{line}");
-        }
+        };
+        per_task(&mut out, "mean survival steps / fallback steps (share of all steps)", &|r| {
+            Some(format!("{:.0} / {:.1}%", r.mean_survival(), 100.0 * r.fallbacks.steps as f64 / r.steps() as f64))
+        });
+        per_task(&mut out, "joint most often past its limit when falling back (share of all steps)", &|r| {
+            let (joint, n) = *r.fallbacks.worst_joints(1).first()?;
+            Some(format!("{} {:.1}%", short_joint(joint), 100.0 * n as f64 / r.steps() as f64))
+        });
         out
     }
 

@@ -49,7 +49,7 @@ pub struct LatentLibrary {
     /// The same with one random latent z ~ U(-1, 1)^d per episode (what `eval --latents random` draws).
     #[serde(default)]
     pub random_fit: Option<LatentFit>,
-    /// Share of transitions whose data action has a component within 0.02 action units of a
+    /// Share of transitions whose data action has a component within [`AT_LIMIT`] of a
     /// joint limit (Phi drives a joint to its limit there); None without limits.
     #[serde(default)]
     pub data_at_limits: Option<f64>,
@@ -70,6 +70,9 @@ pub struct LatentFit {
 
 /// Joint limits in action units (lower, upper), in the dataset's action order.
 pub type ActionLimits = (Vec<f64>, Vec<f64>);
+
+/// How close to a joint limit (action units) a data action counts as at it.
+pub const AT_LIMIT: f64 = 0.02;
 
 /// Seed of the random latents of [`LatentLibrary::random_fit`].
 const RANDOM_FIT_SEED: u64 = 0;
@@ -145,7 +148,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
     let mut rng = ChaCha8Rng::seed_from_u64(RANDOM_FIT_SEED);
     let random: Vec<Vec<f32>> = (0..n_ep).map(|_| (0..z_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
     let fit_of = |latents: &[Vec<f32>]| fit_with_latents(ckpt, &policy, &states, dataset, &row_episode, latents, limits, device);
-    let data_at_limits = limits.map(|lim| share(dataset.action.chunks_exact(a_dim).map(|a| near_limit(a, lim, 0.02))));
+    let data_at_limits = limits.map(|lim| share(dataset.action.chunks_exact(a_dim).map(|a| near_limit(a, lim, AT_LIMIT))));
     Ok(LatentLibrary {
         library_fit: Some(fit_of(&library)),
         random_fit: Some(fit_of(&random)),
@@ -178,7 +181,7 @@ fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], datase
             abs_sum += m.iter().zip(a).map(|(p, t)| (p - t).abs() as f64).sum::<f64>();
             if let Some((lower, upper)) = limits {
                 let m: Vec<f64> = m.iter().map(|&v| v as f64).collect();
-                outside.push(poe::outside(&m, lower, upper).is_some());
+                outside.push(poe::within_bounds(&m, lower, upper).is_err());
             }
         }
     }
