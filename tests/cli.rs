@@ -34,6 +34,9 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     // A port nothing listens on.
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let viewer = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let never_made = dir.path().join("no-such-dir");
+    let train_out = never_made.join("x").to_string_lossy().to_string();
+    let g1_model = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors");
     for args in [
         vec!["record", "--seconds", "0.1", "--connect", viewer.as_str()],
         vec!["robot", "info", "--urdf", bad.as_str()],
@@ -41,14 +44,16 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         vec!["record", "--task", "roof", "--seconds", "0.1"],
         vec!["record", "--seconds", "0.1", "--dt", "0.003"],
         vec!["record", "--seconds", "0.1", "--out", "x.txt"],
-        vec!["train", "--dataset", "no-such.mcap", "--out", "no-such-dir/x"],
+        vec!["train", "--dataset", "no-such.mcap", "--out", train_out.as_str()],
         vec!["encode", "--checkpoint", bad.as_str(), "--dataset", "no-such.mcap"],
+        vec!["record", "--checkpoint", g1_model, "--robot", "h1_2", "--seconds", "0.1"],
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
         assert!(err.starts_with("error:") && !err.contains("panicked"), "{args:?}: {err}");
     }
+    assert!(!never_made.exists(), "a failed train left its output folder behind");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
 }

@@ -18,9 +18,9 @@ use crate::viz::{self, Sink};
 
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
-    /// Robot: g1 or h1_2.
-    #[arg(long, default_value = "g1")]
-    pub robot: String,
+    /// Robot: g1 or h1_2 (default: the checkpoint's, else g1).
+    #[arg(long)]
+    pub robot: Option<String>,
     /// Task (zone) to start in: open, side or sneak (default: the checkpoint's, else sneak).
     #[arg(long)]
     pub task: Option<String>,
@@ -113,7 +113,11 @@ pub fn record(a: RecordArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
     let model = a.checkpoint.as_deref().map(crate::lab::model::Model::load).transpose()?;
     let task = a.task.clone().or_else(|| model.as_ref().map(|m| m.task.clone())).unwrap_or_else(|| "sneak".into());
-    let robot_name = model.as_ref().map(|m| m.robot.clone()).unwrap_or_else(|| a.robot.clone());
+    let robot_name = match (&model, &a.robot) {
+        (Some(m), Some(r)) if &m.robot != r => bail!("--robot {r}, but checkpoint {} is for the {}", m.path.display(), m.robot),
+        (Some(m), _) => m.robot.clone(),
+        (None, r) => r.clone().unwrap_or_else(|| "g1".into()),
+    };
     let sink = match (&a.out, a.spawn, &a.connect) {
         (_, true, _) => Sink::Spawn,
         (_, _, Some(addr)) => Sink::Connect(addr.clone()),
@@ -134,12 +138,12 @@ pub fn record(a: RecordArgs) -> Result<()> {
     }
     match a.controller {
         Controller::Stand => {
-            let mut sim = setup(&a.robot, &a.scene, &task, a.alone, &a.physics)?;
+            let mut sim = setup(&robot_name, &a.scene, &task, a.alone, &a.physics)?;
             let report = record_standing(&mut sim, &sink, a.seconds)?;
             print_report(&sim, &report);
         }
         Controller::Walk => {
-            let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
+            let robot = Arc::new(Robot::by_name(&robot_name)?.for_walking());
             let sim = Sim::at_task(robot.clone(), &a.scene, &task, a.alone, a.physics.params())?;
             let mut style = GaitStyle::forward(&robot, a.speed);
             style.lateral_speed = a.lateral;

@@ -83,9 +83,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads)?;
     let base = base_name(&a.out);
     let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
-    crate::fsutil::create_parent(&base)?;
     let dev = device(&a.device)?;
     let dataset = crate::data::read(&a.dataset, false)?;
+    // Only after the inputs are readable, so a failed start leaves no empty folder.
+    crate::fsutil::create_parent(&base)?;
 
     let (mut dldl, data, mut csv, kept) = if a.resume {
         ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");

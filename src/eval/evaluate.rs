@@ -147,7 +147,7 @@ impl EvalReport {
 pub fn draw_latent(latents: &Latents, dim: usize, seed: u64) -> Result<(Vec<f32>, Option<u32>)> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_1A7E_u64);
     Ok(match latents {
-        Latents::Random => ((0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect(), None),
+        Latents::Random => (crate::learn::random_latent(&mut rng, dim), None),
         Latents::Library(lib) => {
             ensure!(!lib.episodes.is_empty(), "the latent library is empty");
             ensure!(lib.latent_dim == dim, "the latent library has {}-dim latents, the policy takes {dim}", lib.latent_dim);

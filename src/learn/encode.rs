@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use burn::tensor::{Device, Tensor, TensorData};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -146,7 +146,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
         .collect::<Vec<EpisodeLatent>>();
     let row_episode: Vec<Option<usize>> = dataset.episode.iter().map(|e| index.get(e).copied()).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(RANDOM_FIT_SEED);
-    let random: Vec<Vec<f32>> = (0..n_ep).map(|_| (0..z_dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()).collect();
+    let random: Vec<Vec<f32>> = (0..n_ep).map(|_| super::random_latent(&mut rng, z_dim)).collect();
     let fit_of = |latents: &[Vec<f32>]| fit_with_latents(ckpt, &policy, &states, dataset, &row_episode, latents, limits, device);
     let data_at_limits = limits.map(|lim| share(dataset.action.chunks_exact(a_dim).map(|a| near_limit(a, lim, AT_LIMIT))));
     Ok(LatentLibrary {

@@ -21,6 +21,13 @@ pub use trainer::{Dims, Dldl, StepMetrics};
 
 use anyhow::{bail, Result};
 use burn::tensor::Device;
+use rand::Rng;
+
+/// A random latent, z ~ U(-1, 1)^dim (DESIGN section 3: how evaluation samples z): what
+/// `dldl eval --latents random` and `encode`'s random-latent fit use.
+pub fn random_latent(rng: &mut impl Rng, dim: usize) -> Vec<f32> {
+    (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+}
 
 /// The burn device a `--device` name stands for (plain, without autodiff).
 pub fn device(name: &str) -> Result<Device> {
