@@ -81,11 +81,14 @@ pub enum ModeArg {
 
 #[derive(clap::Args, Debug)]
 pub struct SweepArgs {
-    /// DLDL checkpoint per task; {task} is replaced by the task name.
-    #[arg(long, default_value = "checkpoints/g1-{task}.safetensors")]
+    /// Robot: g1 or h1_2 (fills {robot} in --checkpoints and --awac).
+    #[arg(long, default_value = "g1")]
+    pub robot: String,
+    /// DLDL checkpoint per task; {robot} and {task} are replaced by the robot and task names.
+    #[arg(long, default_value = "checkpoints/{robot}-{task}.safetensors")]
     pub checkpoints: String,
-    /// Latent-free AWAC checkpoint per task ({task} replaced); "none" leaves the AWAC rows out.
-    #[arg(long, default_value = "checkpoints/g1-{task}-awac.safetensors")]
+    /// Latent-free AWAC checkpoint per task ({robot}, {task} replaced); "none" leaves the AWAC rows out.
+    #[arg(long, default_value = "checkpoints/{robot}-{task}-awac.safetensors")]
     pub awac: String,
     /// Tasks (columns).
     #[arg(long, value_delimiter = ',', default_value = "open,side,sneak")]
@@ -218,9 +221,10 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
         if !crate::sim::scene::TASKS.contains(&t.as_str()) {
             bail!("unknown task '{t}' ({})", crate::sim::scene::TASKS.join(", "));
         }
-        cfg.checkpoints.insert(t.clone(), PathBuf::from(a.checkpoints.replace("{task}", t)));
+        let path = |template: &str| PathBuf::from(template.replace("{robot}", &a.robot).replace("{task}", t));
+        cfg.checkpoints.insert(t.clone(), path(&a.checkpoints));
         if a.awac != "none" {
-            cfg.awac.insert(t.clone(), PathBuf::from(a.awac.replace("{task}", t)));
+            cfg.awac.insert(t.clone(), path(&a.awac));
         }
     }
     cfg.baseline = !a.no_comparisons;
