@@ -54,6 +54,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(err.starts_with("error:") && !err.contains("panicked"), "{args:?}: {err}");
     }
     assert!(!never_made.exists(), "a failed train left its output folder behind");
+    let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--robot", "h1_2", "--seconds", "0.1"]).stderr).to_string();
+    assert!(err.contains("--robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
 }

@@ -285,7 +285,7 @@ fn bad_checkpoints_are_clear_errors() {
     assert!(format!("{e:#}").contains("observation layout differs (4 vs 3 components"), "{e:#}");
     other.robot = "h1_2".into();
     let e = format!("{:#}", ck.check_layout(&other, &path).unwrap_err());
-    assert!(e.contains("does not fit checkpoint") && e.contains("the dataset is for robot 'h1_2'"), "{e}");
+    assert!(e.contains("c.safetensors: the dataset is for robot 'h1_2', expected 'synthetic'"), "{e}");
 
     // A tensor of the wrong shape names the tensor.
     let mut bad = ck.clone();

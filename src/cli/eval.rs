@@ -102,8 +102,9 @@ pub struct SweepArgs {
     #[command(flatten)]
     pub common: EvalCommon,
     /// Output name: writes NAME.json, NAME.csv, NAME.txt (the table) and NAME.rrd.
-    #[arg(long, default_value = "sweeps/table3")]
-    pub out: PathBuf,
+    /// Default: sweeps/table3 (G1), sweeps/table3-h1_2 (H1-2).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -216,6 +217,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
     ensure!(!a.x.is_empty() && a.x.iter().all(|x| x.is_finite()), "--x needs finite values");
+    ensure!(crate::robot::ROBOTS.contains(&a.robot.as_str()), "unknown robot '{}' ({})", a.robot, crate::robot::ROBOTS.join(", "));
     let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
     for t in &a.tasks {
         if !crate::sim::scene::TASKS.contains(&t.as_str()) {
@@ -229,7 +231,8 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     }
     cfg.baseline = !a.no_comparisons;
     cfg.policy_only = !a.no_comparisons;
-    run_and_write(&cfg, &a.common, &a.out, "dldl sweep")?;
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if a.robot == "g1" { "sweeps/table3".to_string() } else { format!("sweeps/table3-{}", a.robot) }));
+    run_and_write(&cfg, &a.common, &out, "dldl sweep")?;
     Ok(())
 }
 

@@ -114,7 +114,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let model = a.checkpoint.as_deref().map(crate::lab::model::Model::load).transpose()?;
     let task = a.task.clone().or_else(|| model.as_ref().map(|m| m.task.clone())).unwrap_or_else(|| "sneak".into());
     let robot_name = match (&model, &a.robot) {
-        (Some(m), Some(r)) if &m.robot != r => bail!("--robot {r}, but checkpoint {} is for the {}", m.path.display(), m.robot),
+        (Some(m), Some(r)) if &m.robot != r => bail!("--robot {r}, but checkpoint {} is for robot '{}'", m.path.display(), m.robot),
         (Some(m), _) => m.robot.clone(),
         (None, r) => r.clone().unwrap_or_else(|| "g1".into()),
     };

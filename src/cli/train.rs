@@ -85,8 +85,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
     let dev = device(&a.device)?;
     let dataset = crate::data::read(&a.dataset, false)?;
-    // Only after the inputs are readable, so a failed start leaves no empty folder.
-    crate::fsutil::create_parent(&base)?;
 
     let (mut dldl, data, mut csv, kept) = if a.resume {
         ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");
@@ -116,6 +114,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
         let dims = Dims { state: data.state_dim, action: data.action_dim, latent: config.latent_dim };
         let dldl = Dldl::new(config, dims, &dev);
+        // Only once the inputs and the config are good, so a failed start leaves no empty folder.
+        crate::fsutil::create_parent(&base)?;
         (dldl, data, MetricsCsv::create(&csv_path)?, vec![])
     };
 

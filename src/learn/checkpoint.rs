@@ -200,7 +200,7 @@ impl Checkpoint {
 
     /// The checkpoint's networks must fit the dataset's observation and action layout.
     pub fn check_layout(&self, dataset: &Layout, path: &Path) -> Result<()> {
-        dataset.check_matches(&self.layout, "the dataset").with_context(|| format!("the dataset does not fit checkpoint {}", path.display()))
+        dataset.check_matches(&self.layout, "the dataset").with_context(|| format!("checkpoint {}", path.display()))
     }
 
     /// The training state, ready to continue (`--resume`).
