@@ -46,7 +46,6 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         vec!["record", "--seconds", "0.1", "--out", "x.txt"],
         vec!["train", "--dataset", "no-such.mcap", "--out", train_out.as_str()],
         vec!["encode", "--checkpoint", bad.as_str(), "--dataset", "no-such.mcap"],
-        vec!["record", "--checkpoint", g1_model, "--robot", "h1_2", "--seconds", "0.1"],
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr);
@@ -54,8 +53,11 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(err.starts_with("error:") && !err.contains("panicked"), "{args:?}: {err}");
     }
     assert!(!never_made.exists(), "a failed train left its output folder behind");
-    let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--robot", "h1_2", "--seconds", "0.1"]).stderr).to_string();
-    assert!(err.contains("--robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
+    // A robot that is not the checkpoint's: an error naming both.
+    let out = dldl(&["record", "--checkpoint", g1_model, "--robot", "h1_2", "--seconds", "0.1"]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
 }

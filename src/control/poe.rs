@@ -83,7 +83,6 @@ pub fn within_bounds(a: &[f64], lower: &[f64], upper: &[f64]) -> Result<(), Fall
     }
 }
 
-
 /// A draw from N(mu_f, diag(var_f)) (Eq. 36), with standard normal draws `eps`.
 pub fn sample(f: &Fused, eps: impl IntoIterator<Item = f64>) -> Vec<f64> {
     f.mean.iter().zip(&f.var).zip(eps).map(|((m, v), e)| m + v.sqrt() * e).collect()

@@ -56,7 +56,6 @@ fn adam_module(name: &str) -> &'static str {
     }
 }
 
-/// Writes the full training state of `dldl` to `path` (atomically).
 /// `safetensors::serialize` with the header's keys in sorted order. safetensors writes its
 /// metadata map in HashMap order, so the same checkpoint got different bytes on every
 /// write; with the header rewritten sorted (same length: the data offsets stay, and
@@ -76,6 +75,7 @@ fn serialize_sorted(views: Vec<(String, TensorView)>, meta: HashMap<String, Stri
     Ok(data)
 }
 
+/// Writes the full training state of `dldl` to `path` (atomically).
 pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Result<()> {
     let mut tensors: Vec<(String, HostTensor)> = vec![];
     let nets = export(&dldl.nets);
