@@ -84,3 +84,67 @@ fn dataset_info_plots_the_velocity_spread_to_a_recording() {
     let bad = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(["dataset", "info"]).arg(&data).arg("--plot").arg(dir.path().join("x.png")).output().unwrap();
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("should end in .rrd"));
 }
+
+/// Rows of one entity from a recording: (step, values) in row order, over all chunks.
+fn rows_of<S: for<'a> rerun::external::re_chunk::ChunkComponentSlicer<Item<'a> = &'a [T]>, T: Copy>(
+    path: &std::path::Path,
+    entity: &str,
+    component: rerun::ComponentIdentifier,
+) -> Vec<(i64, Vec<T>)> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::{Chunk, LogMsg};
+    let mut rows = vec![];
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(std::fs::File::open(path).unwrap())) {
+        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
+            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+            if store.kind() != rerun::StoreKind::Recording || chunk.entity_path().to_string() != entity || chunk.is_static() {
+                continue;
+            }
+            let steps = chunk.timelines().get(&rerun::TimelineName::from("step")).unwrap().times_raw().to_vec();
+            rows.extend(steps.into_iter().zip(chunk.iter_slices::<S>(component).map(|v| v.to_vec())));
+        }
+    }
+    rows
+}
+
+#[test]
+fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
+    use dldl::viz::series::SeriesBuffer;
+    use rerun::EntityPath;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("series.rrd");
+    let rec = rerun::RecordingStreamBuilder::new("series-test").save(&path).unwrap();
+    let (a, b, p) = (EntityPath::from("a"), EntityPath::from("b"), EntityPath::from("p"));
+    let mut buf = SeriesBuffer::default();
+    for i in 0..7i64 {
+        rec.set_time_sequence("step", i);
+        buf.begin_row(&rec).unwrap();
+        // 0, 1 or 2 values a row; `b` every other row; `p` an empty row every other row.
+        buf.scalars(&a, (0..i % 3).map(|k| (10 * i + k) as f64));
+        if i % 2 == 0 {
+            buf.scalars(&b, [i as f64]);
+        }
+        buf.points(&p, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]));
+        if i == 3 {
+            buf.send(&rec).unwrap();
+        }
+    }
+    // Another timeline: what is held goes out first, at its own times.
+    rec.set_time_sequence("other", 0);
+    buf.begin_row(&rec).unwrap();
+    buf.scalars(&a, [99.0]);
+    assert_eq!(buf.rows(), 1);
+    buf.send(&rec).unwrap();
+    assert_eq!(buf.rows(), 0);
+    drop(rec);
+
+    let scalars = rerun::Scalars::descriptor_scalars().component;
+    let a_rows = rows_of::<f64, f64>(&path, "/a", scalars);
+    let want: Vec<(i64, Vec<f64>)> =
+        vec![(0, vec![]), (1, vec![10.0]), (2, vec![20.0, 21.0]), (3, vec![]), (4, vec![40.0]), (5, vec![50.0, 51.0]), (6, vec![]), (6, vec![99.0])];
+    assert_eq!(a_rows, want);
+    assert_eq!(rows_of::<f64, f64>(&path, "/b", scalars), vec![(0, vec![0.0]), (2, vec![2.0]), (4, vec![4.0]), (6, vec![6.0])]);
+    let p_rows = rows_of::<[f32; 3], [f32; 3]>(&path, "/p", rerun::Points3D::descriptor_positions().component);
+    let want: Vec<(i64, Vec<[f32; 3]>)> = (0..7).map(|i| (i, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]).collect())).collect();
+    assert_eq!(p_rows, want);
+}

@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -26,6 +26,7 @@ use crate::viz::FileLog;
 pub type OpenViewer = Box<dyn FnMut(&str, &[String]) -> Result<RecordingStream> + Send>;
 
 /// One stream's loggers, one per robot.
+#[derive(Default)]
 struct Output {
     logs: Vec<StepLog>,
 }
@@ -33,6 +34,46 @@ struct Output {
 impl Output {
     fn rec(&self) -> Option<&RecordingStream> {
         self.logs.first().map(|l| &l.rec)
+    }
+
+    /// Sends the loggers' held series: all of them, or those due.
+    fn send_series(&mut self, all: bool) -> Result<()> {
+        self.logs.iter_mut().try_for_each(|l| if all { l.send_series() } else { l.send_series_if_due() })
+    }
+}
+
+/// The viewer's and the file's outputs, handed to the logging thread and back.
+type Outputs = (Option<Output>, Option<Output>);
+/// What the logging thread gets for one step: the outputs, the frames, the lab step.
+type LogJob = (Outputs, Vec<(usize, RolloutFrame)>, u64);
+
+/// The thread that logs step t while the sim thread takes step t + 1: the outputs go
+/// over with the frames and come back logged. The physics stays on the sim thread; a
+/// `rayon::join` per step moved it between pool threads, which cost more wall time
+/// than the logging it hid (README, "The lab").
+struct Logger {
+    jobs: mpsc::Sender<LogJob>,
+    done: mpsc::Receiver<(Outputs, Result<()>)>,
+}
+
+impl Logger {
+    fn spawn() -> Result<Self> {
+        let (jobs, rx) = mpsc::channel::<LogJob>();
+        let (tx, done) = mpsc::channel();
+        std::thread::Builder::new()
+            .name("lab-logging".into())
+            .spawn(move || {
+                // Ends when the loop drops its sender.
+                for (mut outputs, frames, lab_step) in rx {
+                    let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
+                    let result = log_frames(&mut outs, &frames, lab_step);
+                    if tx.send((outputs, result)).is_err() {
+                        break;
+                    }
+                }
+            })
+            .context("cannot start the lab's logging thread")?;
+        Ok(Self { jobs, done })
     }
 }
 
@@ -55,6 +96,8 @@ pub struct SimLoop {
     viewer: Option<Output>,
     /// The record toggle's file and its loggers.
     file: Option<(Output, FileLog)>,
+    /// Started on the first step that logs.
+    logger: Option<Logger>,
     /// Rollouts whose outcome is already in the session archive (kept in the status).
     scored: Vec<bool>,
     episode_seed: u64,
@@ -85,6 +128,7 @@ impl SimLoop {
             open_viewer,
             viewer: None,
             file: None,
+            logger: None,
             scored: vec![],
             episode_seed: 0,
             episodes: 0,
@@ -105,7 +149,7 @@ impl SimLoop {
 
     /// Waits until the viewer stream has taken everything logged so far.
     pub fn flush(&mut self) -> Result<()> {
-        self.drain()?;
+        self.drain_with(true)?;
         if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
             rec.flush_blocking().context("cannot flush the viewer stream")?;
         }
@@ -149,47 +193,57 @@ impl SimLoop {
         let requested = c.step_requests > self.steps_served;
         self.steps_served = c.step_requests;
         if !((c.playing && due) || (requested && !c.playing)) {
-            // Idle: the last step goes out now rather than with the next one.
+            // Idle: the last step goes out now rather than with the next one (its series
+            // once due).
             self.drain()?;
             return Ok(false);
         }
         self.step()?;
         if !c.playing {
-            self.drain()?;
+            self.drain_with(true)?;
         }
         Ok(true)
     }
 
-    /// Logs the pending frames (on this thread).
-    fn drain(&mut self) -> Result<()> {
+    /// Logs the pending frames (on this thread) and sends the held series that are due;
+    /// with `all`, every held series.
+    fn drain_with(&mut self, all: bool) -> Result<()> {
         let (frames, lab_step) = std::mem::take(&mut self.pending);
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-        log_frames(&mut outputs, &frames, lab_step)
+        log_frames(&mut outputs, &frames, lab_step)?;
+        outputs.iter_mut().try_for_each(|o| o.send_series(all))
+    }
+
+    /// [`Self::drain_with`] of what is due.
+    fn drain(&mut self) -> Result<()> {
+        self.drain_with(false)
     }
 
     fn step(&mut self) -> Result<()> {
         self.session_steps += 1;
         let (frames, lab_step) = std::mem::take(&mut self.pending);
-        let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-        let rollouts = &mut self.rollouts;
-        // Two robots step side by side: each rollout is independent until it is logged.
-        let mut step_all = || -> Vec<Option<Result<crate::eval::RolloutStep>>> {
-            if rollouts.len() > 1 {
-                use rayon::prelude::*;
-                rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
-            } else {
-                rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
-            }
-        };
-        // Logging step t (one core) overlaps step t + 1's physics (the other), when
-        // anything is logged at all (a hand-over per step costs a little).
-        let logging = !frames.is_empty() && outputs.iter().any(|o| o.rec().is_some_and(|r| r.is_enabled()));
+        // Logging step t (the logging thread) overlaps step t + 1's physics (this one),
+        // when anything is logged at all.
+        let enabled = |o: &Output| o.rec().is_some_and(|r| r.is_enabled());
+        let logging = !frames.is_empty() && (self.viewer.as_ref().is_some_and(enabled) || self.file.as_ref().is_some_and(|(o, _)| enabled(o)));
         let stepped = if logging {
-            let (logged, stepped) = rayon::join(|| log_frames(&mut outputs, &frames, lab_step), step_all);
+            if self.logger.is_none() {
+                self.logger = Some(Logger::spawn()?);
+            }
+            let logger = self.logger.as_ref().expect("started above");
+            let outputs = (self.viewer.take(), self.file.as_mut().map(|(o, _)| std::mem::take(o)));
+            let sent = logger.jobs.send((outputs, frames, lab_step));
+            let stepped = step_rollouts(&mut self.rollouts);
+            sent.ok().context("the lab's logging thread has stopped")?;
+            let ((viewer, file), logged) = logger.done.recv().context("the lab's logging thread has stopped")?;
+            self.viewer = viewer;
+            if let (Some((o, _)), Some(f)) = (&mut self.file, file) {
+                *o = f;
+            }
             logged?;
             stepped
         } else {
-            step_all()
+            step_rollouts(&mut self.rollouts)
         };
         let mut frames = vec![];
         for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
@@ -206,8 +260,9 @@ impl SimLoop {
             self.episodes += 1;
         }
         // Flush the file once per simulated second: a killed lab leaves a readable file.
-        if let Some((_, f)) = &self.file {
+        if let Some((o, f)) = &mut self.file {
             if self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
+                o.send_series(true)?;
                 f.flush()?;
             }
         }
@@ -292,7 +347,7 @@ impl SimLoop {
     /// Both robots from the task's start (perturbed by the episode seed); with
     /// `new_layout`, in a new viewer recording.
     fn start_episode(&mut self, c: &Controls, new_layout: bool) -> Result<()> {
-        self.drain()?;
+        self.drain_with(true)?;
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
         let choices: Vec<&LatentChoice> = std::iter::once(&c.latent).chain(c.second.as_ref()).collect();
@@ -348,7 +403,7 @@ impl SimLoop {
     }
 
     fn start_file(&mut self, c: &Controls) -> Result<()> {
-        self.drain()?;
+        self.drain_with(true)?;
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
         let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
@@ -362,7 +417,7 @@ impl SimLoop {
 
     /// Closes the file recording: flushed, then moved from `.partial` into place.
     fn stop_file(&mut self) -> Result<()> {
-        self.drain()?;
+        self.drain_with(true)?;
         let Some((out, file)) = self.file.take() else { return Ok(()) };
         drop(out);
         let path = file.path().to_path_buf();
@@ -464,6 +519,16 @@ fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab
         }
     }
     Ok(())
+}
+
+/// One control step of every rollout not over; two step side by side on two cores.
+fn step_rollouts(rollouts: &mut [Rollout]) -> Vec<Option<Result<crate::eval::RolloutStep>>> {
+    if rollouts.len() > 1 {
+        use rayon::prelude::*;
+        rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+    } else {
+        rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+    }
 }
 
 /// Principal directions the panel offers sliders for.

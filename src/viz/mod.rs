@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod eval;
 pub mod lab;
 pub mod paths;
+pub mod series;
 pub mod session;
 pub mod training;
 
@@ -154,10 +155,6 @@ fn quat(q: &UnitQuaternion<f64>) -> rerun::Quaternion {
     rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32])
 }
 
-fn transform(p: &Isometry3<f64>) -> rerun::Transform3D {
-    rerun::Transform3D::from_translation_rotation(f3(&p.translation.vector), quat(&p.rotation))
-}
-
 const KIND_COLOURS: [(&str, [u8; 3]); 5] = [
     ("door_frame", [120, 120, 130]),
     ("shutter", [200, 150, 60]),
@@ -284,10 +281,11 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Res
     Ok(())
 }
 
-/// Logs one control step of a robot (its entities `p`): timelines, link poses, joints,
-/// base velocity, contacts, CoM.
+/// Logs one control step of a robot (its entities `p`) into `series`, a row at the
+/// step's time: link poses, joints, base velocity, contacts, CoM.
 pub fn log_step(
     rec: &RecordingStream,
+    series: &mut series::SeriesBuffer,
     p: &paths::RobotPaths,
     step: u64,
     state: &SimState,
@@ -296,28 +294,19 @@ pub fn log_step(
 ) -> Result<()> {
     rec.set_time_sequence(paths::STEP, step as i64);
     rec.set_duration_secs(paths::SIM_TIME, state.time);
+    series.begin_row(rec)?;
     for (path, pose) in p.links.iter().zip(&state.link_poses) {
-        rec.log(path.clone(), &transform(pose))?;
+        series.transform(path, f3(&pose.translation.vector), quat(&pose.rotation));
     }
-    rec.log(p.joints.clone(), &rerun::Scalars::new(state.q.iter().copied()))?;
-    rec.log(p.linvel.clone(), &rerun::Scalars::new([0, 1, 2].map(|k| state.base_linvel[k])))?;
-    rec.log(p.angvel.clone(), &rerun::Scalars::new([0, 1, 2].map(|k| state.base_angvel[k])))?;
-    rec.log(p.height.clone(), &rerun::Scalars::single(state.base.translation.z))?;
-    rec.log(
-        p.contact_points.clone(),
-        &rerun::Points3D::new(contacts.points.iter().map(|c| f3(&c.position)))
-            .with_radii([0.01f32])
-            .with_colors([[255u8, 80, 40]]),
-    )?;
+    series.scalars(&p.joints, state.q.iter().copied());
+    series.scalars(&p.linvel, [0, 1, 2].map(|k| state.base_linvel[k]));
+    series.scalars(&p.angvel, [0, 1, 2].map(|k| state.base_angvel[k]));
+    series.scalars(&p.height, [state.base.translation.z]);
+    series.points(&p.contact_points, contacts.points.iter().map(|c| f3(&c.position)));
     // Arrow length: 1 m per 500 N.
-    rec.log(
-        p.contact_forces.clone(),
-        &rerun::Arrows3D::from_vectors(contacts.points.iter().map(|c| f3(&(c.force / 500.0))))
-            .with_origins(contacts.points.iter().map(|c| f3(&c.position)))
-            .with_colors([[255u8, 200, 40]]),
-    )?;
+    series.arrows(&p.contact_forces, contacts.points.iter().map(|c| (f3(&(c.force / 500.0)), f3(&c.position))));
     if let Some(b) = balance {
-        rec.log(p.com.clone(), &rerun::Points3D::new([f3(&b.com)]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
+        series.points(&p.com, [f3(&b.com)]);
     }
     Ok(())
 }

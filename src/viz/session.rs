@@ -6,6 +6,7 @@ use anyhow::Result;
 use nalgebra::Vector2;
 use rerun::RecordingStream;
 
+use super::series::SeriesBuffer;
 use super::{close_file, flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
@@ -91,14 +92,23 @@ pub struct StepLog {
     /// The library's latent map, to place the current latent on it.
     pub map: Option<Arc<LatentMap>>,
     paths: paths::RobotPaths,
+    /// The per-step data, sent by [`Self::send_series`] and when [`SERIES_MAX_ROWS`] or
+    /// [`SERIES_MAX_AGE`] is reached.
+    series: SeriesBuffer,
     seen: Vec<(usize, Other)>,
     last_latent: Vec<f32>,
 }
 
+/// Control steps held before they go out: a chunk of many rows costs the SDK and the
+/// viewer far less than many chunks of few (README, "The lab").
+pub const SERIES_MAX_ROWS: usize = 50;
+/// How long held steps wait at most (what a viewer lags by, beyond its own ingestion).
+pub const SERIES_MAX_AGE: std::time::Duration = std::time::Duration::from_millis(200);
+
 impl StepLog {
     pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
         let paths = paths::RobotPaths::new(name, robot.model.links.iter().map(|l| l.name.as_str()));
-        Self { rec, robot, scene, name: name.to_string(), map: None, paths, seen: vec![], last_latent: vec![] }
+        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![] }
     }
 
     /// Static data: the scene (or a floor tile around `base`) and the robot's shapes.
@@ -109,7 +119,8 @@ impl StepLog {
                 None => log_floor(&self.rec, base, [2.0, 2.0])?,
             }
         }
-        log_robot_shapes(&self.rec, &self.robot, &self.name)
+        log_robot_shapes(&self.rec, &self.robot, &self.name)?;
+        log_marker_styles(&self.rec, &self.paths)
     }
 
     /// Series names of a rollout's latent and PoE plots (static).
@@ -134,7 +145,7 @@ impl StepLog {
         let s = &f.s;
         self.walking(f.steps, &s.step, f.commanded, f.achieved)?;
         let name = &self.name;
-        self.rec.log(self.paths.latent.clone(), &rerun::Scalars::new(f.latent.iter().map(|z| *z as f64)))?;
+        self.series.scalars(&self.paths.latent, f.latent.iter().map(|z| *z as f64));
         if f.latent != self.last_latent {
             if let Some(map) = &self.map {
                 let p = map.project(&f.latent);
@@ -145,8 +156,8 @@ impl StepLog {
             }
             self.last_latent = f.latent.clone();
         }
-        self.rec.log(self.paths.phi_share.clone(), &rerun::Scalars::single(s.phi_share))?;
-        self.rec.log(self.paths.fallback_steps.clone(), &rerun::Scalars::single(f.fallbacks as f64))?;
+        self.series.scalars(&self.paths.phi_share, [s.phi_share]);
+        self.series.scalars(&self.paths.fallback_steps, [f.fallbacks as f64]);
         if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
             log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
         }
@@ -166,31 +177,38 @@ impl StepLog {
         let (state, contacts, info) = (&step.state, &step.contacts, &step.info);
         self.step(steps, state, contacts, None)?;
         let p = &self.paths;
-        let feet = info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]);
-        self.rec.log(p.footsteps.clone(), &rerun::Points3D::new(feet).with_radii([0.02f32]).with_colors([[80u8, 160, 255]]))?;
+        let series = &mut self.series;
+        series.points(&p.footsteps, info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]));
         let com = crate::control::statics::Measured::of(&self.robot, state).com;
-        self.rec.log(p.com.clone(), &rerun::Points3D::new([[com.x as f32, com.y as f32, com.z as f32]]).with_radii([0.02f32]).with_colors([[40u8, 200, 90]]))?;
-        match contacts.floor_cop() {
-            Some(z) => self.rec.log(p.zmp.clone(), &rerun::Points3D::new([[z.x as f32, z.y as f32, 0.006]]).with_radii([0.015f32]).with_colors([[255u8, 255, 255]]))?,
-            None => self.rec.log(p.zmp.clone(), &rerun::Clear::flat())?,
-        }
+        series.points(&p.com, [[com.x as f32, com.y as f32, com.z as f32]]);
+        // No floor contact: an empty row, nothing drawn.
+        series.points(&p.zmp, contacts.floor_cop().map(|z| [z.x as f32, z.y as f32, 0.006]));
         let mut poly: Vec<[f32; 3]> = contacts.support_polygon().iter().map(|p| [p[0] as f32, p[1] as f32, 0.004]).collect();
         if let Some(first) = poly.first().copied() {
             poly.push(first);
         }
-        self.rec.log(p.support_polygon.clone(), &rerun::LineStrips3D::new([poly]).with_colors([[120u8, 255, 120]]))?;
+        series.strip(&p.support_polygon, poly);
         for k in 0..2 {
-            self.rec.log(p.commanded[k].clone(), &rerun::Scalars::single(cmd[k]))?;
-            self.rec.log(p.achieved[k].clone(), &rerun::Scalars::single(got[k]))?;
+            self.series.scalars(&p.commanded[k], [cmd[k]]);
+            self.series.scalars(&p.achieved[k], [got[k]]);
         }
         // The heading frame turns about z only, so vz is the base's own (nothing commands it).
-        self.rec.log(p.achieved[2].clone(), &rerun::Scalars::single(state.base_linvel.z))?;
-        self.rec.log(
-            p.dcm.clone(),
-            &rerun::Points3D::new([[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]])
-                .with_radii([0.015f32])
-                .with_colors([[255u8, 60, 200], [255, 200, 40]]),
-        )?;
+        self.series.scalars(&p.achieved[2], [state.base_linvel.z]);
+        self.series.points(&p.dcm, [[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]]);
+        Ok(())
+    }
+
+    /// Sends the held series (before a flush).
+    pub fn send_series(&mut self) -> Result<()> {
+        self.series.send(&self.rec)
+    }
+
+    /// Sends the held series once there are [`SERIES_MAX_ROWS`] of them or the oldest is
+    /// [`SERIES_MAX_AGE`] old.
+    pub fn send_series_if_due(&mut self) -> Result<()> {
+        if self.series.rows() >= SERIES_MAX_ROWS || self.series.age() >= SERIES_MAX_AGE {
+            self.send_series()?;
+        }
         Ok(())
     }
 
@@ -202,7 +220,8 @@ impl StepLog {
     }
 
     pub fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
-        log_step(&self.rec, &self.paths, step, state, contacts, balance)?;
+        self.send_series_if_due()?;
+        log_step(&self.rec, &mut self.series, &self.paths, step, state, contacts, balance)?;
         for pair in &contacts.non_foot {
             // A self-contact is listed from both links: report it once.
             let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);
@@ -215,6 +234,30 @@ impl StepLog {
         }
         Ok(())
     }
+}
+
+impl Drop for StepLog {
+    /// Whatever is still held goes out with the stream (callers send before their
+    /// flushes; this covers a logger replaced or dropped on an error path).
+    fn drop(&mut self) {
+        if let Err(e) = self.send_series() {
+            log::warn!("{} series lost: {e:#}", self.name);
+        }
+    }
+}
+
+/// Sizes and colours of the per-step markers, once (static): the rows carry positions only.
+fn log_marker_styles(rec: &RecordingStream, p: &paths::RobotPaths) -> Result<()> {
+    let points = |radius: f32, colours: &[[u8; 3]]| rerun::Points3D::update_fields().with_radii([radius]).with_colors(colours.iter().copied());
+    rec.log_static(p.contact_points.clone(), &points(0.01, &[[255, 80, 40]]))?;
+    rec.log_static(p.contact_forces.clone(), &rerun::Arrows3D::update_fields().with_colors([[255u8, 200, 40]]))?;
+    rec.log_static(p.com.clone(), &points(0.02, &[[40, 200, 90]]))?;
+    rec.log_static(p.footsteps.clone(), &points(0.02, &[[80, 160, 255]]))?;
+    rec.log_static(p.zmp.clone(), &points(0.015, &[[255, 255, 255]]))?;
+    // The DCM, then the commanded CoP.
+    rec.log_static(p.dcm.clone(), &points(0.015, &[[255, 60, 200], [255, 200, 40]]))?;
+    rec.log_static(p.support_polygon.clone(), &rerun::LineStrips3D::update_fields().with_colors([[120u8, 255, 120]]))?;
+    Ok(())
 }
 
 /// The first robot blue-ish, the second orange (latent map, labels).
@@ -249,6 +292,7 @@ impl Recorder<'_> {
     fn tick(&mut self, step: u64, f: impl FnOnce(&mut StepLog) -> Result<()>) -> Result<()> {
         f(&mut self.log)?;
         if step.is_multiple_of(self.flush_every) {
+            self.log.send_series()?;
             flush(&self.log.rec, self.sink)?;
         }
         self.bar.inc(1);
@@ -283,6 +327,7 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Rec
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
         let mut r = Recorder { log, sink, flush_every: h.control_hz.round().max(1.0) as u64, bar };
         let out = body(&mut r)?;
+        r.log.send_series()?;
         r.bar.finish_and_clear();
         flush(&rec, sink)?;
         Ok(out)
