@@ -444,9 +444,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
                 seed += 1;
                 rs = new(seed)?;
             }
-            // Side by side on two cores, as the lab steps them.
-            use rayon::prelude::*;
-            rs.par_iter_mut().filter(|r| !r.is_over()).map(|r| r.step().map(|_| ())).collect::<Result<()>>()?;
+            // As the lab steps them (two side by side on two cores).
+            crate::lab::sim_loop::step_rollouts(&mut rs).into_iter().flatten().collect::<Result<Vec<_>>>()?;
         }
         totals[0].0 += t0.elapsed().as_secs_f64();
         totals[0].1 += cpu_seconds() - cpu0;

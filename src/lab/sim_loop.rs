@@ -522,7 +522,7 @@ fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab
 }
 
 /// One control step of every rollout not over; two step side by side on two cores.
-fn step_rollouts(rollouts: &mut [Rollout]) -> Vec<Option<Result<crate::eval::RolloutStep>>> {
+pub fn step_rollouts(rollouts: &mut [Rollout]) -> Vec<Option<Result<crate::eval::RolloutStep>>> {
     if rollouts.len() > 1 {
         use rayon::prelude::*;
         rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
