@@ -115,6 +115,7 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     let path = dir.path().join("series.rrd");
     let rec = rerun::RecordingStreamBuilder::new("series-test").save(&path).unwrap();
     let (a, b, p) = (EntityPath::from("a"), EntityPath::from("b"), EntityPath::from("p"));
+    let (pose, arrows) = (EntityPath::from("pose"), EntityPath::from("arrows"));
     let mut buf = SeriesBuffer::default();
     for i in 0..7i64 {
         rec.set_time_sequence("step", i);
@@ -125,6 +126,8 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
             buf.scalars(&b, [i as f64]);
         }
         buf.points(&p, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]));
+        buf.transform(&pose, [i as f32, 0.0, 0.5], rerun::Quaternion::from_xyzw([0.0, 0.0, 0.0, 1.0]));
+        buf.arrows(&arrows, (0..i % 3).map(|k| ([k as f32, 0.0, 1.0], [i as f32, 0.0, 0.0])));
         if i == 3 {
             buf.send(&rec).unwrap();
         }
@@ -147,4 +150,12 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     let p_rows = rows_of::<[f32; 3], [f32; 3]>(&path, "/p", rerun::Points3D::descriptor_positions().component);
     let want: Vec<(i64, Vec<[f32; 3]>)> = (0..7).map(|i| (i, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]).collect())).collect();
     assert_eq!(p_rows, want);
+    let translations = rows_of::<[f32; 3], [f32; 3]>(&path, "/pose", rerun::Transform3D::descriptor_translation().component);
+    assert_eq!(translations, (0..7).map(|i| (i, vec![[i as f32, 0.0, 0.5]])).collect::<Vec<_>>());
+    let quaternions = rows_of::<[f32; 4], [f32; 4]>(&path, "/pose", rerun::Transform3D::descriptor_quaternion().component);
+    assert_eq!(quaternions.len(), 7);
+    let vectors = rows_of::<[f32; 3], [f32; 3]>(&path, "/arrows", rerun::Arrows3D::descriptor_vectors().component);
+    let origins = rows_of::<[f32; 3], [f32; 3]>(&path, "/arrows", rerun::Arrows3D::descriptor_origins().component);
+    assert_eq!(vectors, (0..7).map(|i| (i, (0..i % 3).map(|k| [k as f32, 0.0, 1.0]).collect())).collect::<Vec<_>>());
+    assert_eq!(origins, (0..7).map(|i| (i, (0..i % 3).map(|_| [i as f32, 0.0, 0.0]).collect())).collect::<Vec<_>>());
 }

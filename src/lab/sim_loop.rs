@@ -36,10 +36,20 @@ impl Output {
         self.logs.first().map(|l| &l.rec)
     }
 
-    /// Sends the loggers' held series: all of them, or those due.
-    fn send_series(&mut self, all: bool) -> Result<()> {
-        self.logs.iter_mut().try_for_each(|l| if all { l.send_series() } else { l.send_series_if_due() })
+    fn send_series(&mut self, which: Held) -> Result<()> {
+        self.logs.iter_mut().try_for_each(|l| match which {
+            Held::All => l.send_series(),
+            Held::Due => l.send_series_if_due(),
+        })
     }
+}
+
+/// Which of the loggers' held series a drain sends: every one (before a flush, a new
+/// episode or file, a single step), or those due (an idle pass).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Held {
+    All,
+    Due,
 }
 
 /// The viewer's and the file's outputs, handed to the logging thread and back.
@@ -63,10 +73,15 @@ impl Logger {
         std::thread::Builder::new()
             .name("lab-logging".into())
             .spawn(move || {
-                // Ends when the loop drops its sender.
+                // Ends when the loop drops its sender. The outputs always go back, a
+                // panic in logging included (as an error).
                 for (mut outputs, frames, lab_step) in rx {
                     let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
-                    let result = log_frames(&mut outs, &frames, lab_step);
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| log_frames(&mut outs, &frames, lab_step)))
+                        .unwrap_or_else(|panic| {
+                            let why = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned());
+                            Err(anyhow::anyhow!("the lab's logging panicked: {}", why.unwrap_or_default()))
+                        });
                     if tx.send((outputs, result)).is_err() {
                         break;
                     }
@@ -149,7 +164,7 @@ impl SimLoop {
 
     /// Waits until the viewer stream has taken everything logged so far.
     pub fn flush(&mut self) -> Result<()> {
-        self.drain_with(true)?;
+        self.drain(Held::All)?;
         if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
             rec.flush_blocking().context("cannot flush the viewer stream")?;
         }
@@ -195,28 +210,22 @@ impl SimLoop {
         if !((c.playing && due) || (requested && !c.playing)) {
             // Idle: the last step goes out now rather than with the next one (its series
             // once due).
-            self.drain()?;
+            self.drain(Held::Due)?;
             return Ok(false);
         }
         self.step()?;
         if !c.playing {
-            self.drain_with(true)?;
+            self.drain(Held::All)?;
         }
         Ok(true)
     }
 
-    /// Logs the pending frames (on this thread) and sends the held series that are due;
-    /// with `all`, every held series.
-    fn drain_with(&mut self, all: bool) -> Result<()> {
+    /// Logs the pending frames (on this thread) and sends `which` held series.
+    fn drain(&mut self, which: Held) -> Result<()> {
         let (frames, lab_step) = std::mem::take(&mut self.pending);
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
         log_frames(&mut outputs, &frames, lab_step)?;
-        outputs.iter_mut().try_for_each(|o| o.send_series(all))
-    }
-
-    /// [`Self::drain_with`] of what is due.
-    fn drain(&mut self) -> Result<()> {
-        self.drain_with(false)
+        outputs.iter_mut().try_for_each(|o| o.send_series(which))
     }
 
     fn step(&mut self) -> Result<()> {
@@ -226,25 +235,7 @@ impl SimLoop {
         // when anything is logged at all.
         let enabled = |o: &Output| o.rec().is_some_and(|r| r.is_enabled());
         let logging = !frames.is_empty() && (self.viewer.as_ref().is_some_and(enabled) || self.file.as_ref().is_some_and(|(o, _)| enabled(o)));
-        let stepped = if logging {
-            if self.logger.is_none() {
-                self.logger = Some(Logger::spawn()?);
-            }
-            let logger = self.logger.as_ref().expect("started above");
-            let outputs = (self.viewer.take(), self.file.as_mut().map(|(o, _)| std::mem::take(o)));
-            let sent = logger.jobs.send((outputs, frames, lab_step));
-            let stepped = step_rollouts(&mut self.rollouts);
-            sent.ok().context("the lab's logging thread has stopped")?;
-            let ((viewer, file), logged) = logger.done.recv().context("the lab's logging thread has stopped")?;
-            self.viewer = viewer;
-            if let (Some((o, _)), Some(f)) = (&mut self.file, file) {
-                *o = f;
-            }
-            logged?;
-            stepped
-        } else {
-            step_rollouts(&mut self.rollouts)
-        };
+        let (stepped, logged) = if logging { self.step_logging(frames, lab_step)? } else { (step_rollouts(&mut self.rollouts), Ok(())) };
         let mut frames = vec![];
         for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
             let Some(s) = s else { continue };
@@ -262,12 +253,49 @@ impl SimLoop {
         // Flush the file once per simulated second: a killed lab leaves a readable file.
         if let Some((o, f)) = &mut self.file {
             if self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
-                o.send_series(true)?;
+                o.send_series(Held::All)?;
                 f.flush()?;
             }
         }
         self.publish();
-        Ok(())
+        // A logging error after this step is taken and scored: only the log missed it.
+        logged
+    }
+
+    /// Step t + 1 on this thread while the logging thread logs step t's `frames`; the
+    /// steps and the logging's result. Without a logging thread, this one logs first.
+    fn step_logging(&mut self, frames: Vec<(usize, RolloutFrame)>, lab_step: u64) -> Result<(Vec<StepResult>, Result<()>)> {
+        let logger = match self.logger.take() {
+            Some(l) => l,
+            None => Logger::spawn()?,
+        };
+        let outputs = (self.viewer.take(), self.file.as_mut().map(|(o, _)| std::mem::take(o)));
+        match logger.jobs.send((outputs, frames, lab_step)) {
+            Ok(()) => {
+                let stepped = step_rollouts(&mut self.rollouts);
+                let Ok((outputs, logged)) = logger.done.recv() else {
+                    // Not reached (the thread catches panics); its outputs are gone.
+                    return Ok((stepped, Err(anyhow::anyhow!("the lab's logging thread has stopped; the viewer and file loggers are lost"))));
+                };
+                self.put_back(outputs);
+                self.logger = Some(logger);
+                Ok((stepped, logged))
+            }
+            Err(mpsc::SendError((outputs, frames, lab_step))) => {
+                // The thread is gone (not reached): log here; the next step starts a new one.
+                self.put_back(outputs);
+                let mut outs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
+                let logged = log_frames(&mut outs, &frames, lab_step);
+                Ok((step_rollouts(&mut self.rollouts), logged))
+            }
+        }
+    }
+
+    fn put_back(&mut self, (viewer, file): Outputs) {
+        self.viewer = viewer;
+        if let (Some((o, _)), Some(f)) = (&mut self.file, file) {
+            *o = f;
+        }
     }
 
     /// Applies changed controls: a new robot, task, checkpoint, reset or second robot
@@ -347,7 +375,7 @@ impl SimLoop {
     /// Both robots from the task's start (perturbed by the episode seed); with
     /// `new_layout`, in a new viewer recording.
     fn start_episode(&mut self, c: &Controls, new_layout: bool) -> Result<()> {
-        self.drain_with(true)?;
+        self.drain(Held::All)?;
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
         let choices: Vec<&LatentChoice> = std::iter::once(&c.latent).chain(c.second.as_ref()).collect();
@@ -403,7 +431,7 @@ impl SimLoop {
     }
 
     fn start_file(&mut self, c: &Controls) -> Result<()> {
-        self.drain_with(true)?;
+        self.drain(Held::All)?;
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
         let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
@@ -417,7 +445,7 @@ impl SimLoop {
 
     /// Closes the file recording: flushed, then moved from `.partial` into place.
     fn stop_file(&mut self) -> Result<()> {
-        self.drain_with(true)?;
+        self.drain(Held::All)?;
         let Some((out, file)) = self.file.take() else { return Ok(()) };
         drop(out);
         let path = file.path().to_path_buf();
@@ -515,14 +543,18 @@ fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab
             rec.set_time_sequence(paths::LAB_STEP, lab_step as i64);
         }
         for (i, f) in frames {
-            o.logs[*i].rollout_step(f)?;
+            let log = o.logs.get_mut(*i).with_context(|| format!("no logger for robot {i} (the loggers were lost)"))?;
+            log.rollout_step(f)?;
         }
     }
     Ok(())
 }
 
+/// One rollout's step, `None` when it was already over.
+pub type StepResult = Option<Result<crate::eval::RolloutStep>>;
+
 /// One control step of every rollout not over; two step side by side on two cores.
-pub fn step_rollouts(rollouts: &mut [Rollout]) -> Vec<Option<Result<crate::eval::RolloutStep>>> {
+pub fn step_rollouts(rollouts: &mut [Rollout]) -> Vec<StepResult> {
     if rollouts.len() > 1 {
         use rayon::prelude::*;
         rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()

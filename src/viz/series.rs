@@ -1,7 +1,7 @@
 //! Per-step data held back and sent as columns (`RecordingStream::send_columns`), one
 //! chunk per entity per batch of steps. Logged row by row, every link pose, plot and
-//! marker of a control step costs the SDK a row of its own, which was most of the
-//! lab's logging time (README, "The lab"). Only the changing components go per row:
+//! marker of a control step costs the SDK a row of its own: half of the lab's
+//! logging CPU (README, "The lab"). Only the changing components go per row:
 //! sizes and colours are logged once, static (`StepLog::header`).
 
 use std::collections::HashMap;
@@ -64,52 +64,72 @@ impl SeriesBuffer {
 
     /// `values` at `path` in the current row (one plot series per value).
     pub fn scalars(&mut self, path: &EntityPath, values: impl IntoIterator<Item = f64>) {
-        let s = self.entry(path, || Values::Scalars { values: vec![], lengths: vec![] });
-        if let Values::Scalars { values: v, lengths } = s {
-            let before = v.len();
-            v.extend(values);
-            lengths.push(v.len() - before);
-        }
+        self.add(path, || Values::Scalars { values: vec![], lengths: vec![] }, |held| match held {
+            Values::Scalars { values: v, lengths } => {
+                let before = v.len();
+                v.extend(values);
+                lengths.push(v.len() - before);
+                true
+            }
+            _ => false,
+        });
     }
 
     /// A pose at `path` in the current row.
     pub fn transform(&mut self, path: &EntityPath, translation: [f32; 3], rotation: rerun::Quaternion) {
-        let s = self.entry(path, || Values::Transforms { translations: vec![], rotations: vec![] });
-        if let Values::Transforms { translations, rotations } = s {
-            translations.push(translation);
-            rotations.push(rotation);
-        }
+        self.add(path, || Values::Transforms { translations: vec![], rotations: vec![] }, |held| match held {
+            Values::Transforms { translations, rotations } => {
+                translations.push(translation);
+                rotations.push(rotation);
+                true
+            }
+            _ => false,
+        });
     }
 
     /// Points at `path` in the current row (Points3D positions).
     pub fn points(&mut self, path: &EntityPath, positions: impl IntoIterator<Item = [f32; 3]>) {
-        if let Values::Points { positions: p, lengths } = self.entry(path, || Values::Points { positions: vec![], lengths: vec![] }) {
-            let before = p.len();
-            p.extend(positions);
-            lengths.push(p.len() - before);
-        }
+        self.add(path, || Values::Points { positions: vec![], lengths: vec![] }, |held| match held {
+            Values::Points { positions: p, lengths } => {
+                let before = p.len();
+                p.extend(positions);
+                lengths.push(p.len() - before);
+                true
+            }
+            _ => false,
+        });
     }
 
     /// Arrows at `path` in the current row (Arrows3D vectors from origins).
     pub fn arrows(&mut self, path: &EntityPath, arrows: impl IntoIterator<Item = ([f32; 3], [f32; 3])>) {
-        if let Values::Arrows { vectors, origins, lengths } = self.entry(path, || Values::Arrows { vectors: vec![], origins: vec![], lengths: vec![] }) {
-            let before = vectors.len();
-            for (v, o) in arrows {
-                vectors.push(v);
-                origins.push(o);
+        self.add(path, || Values::Arrows { vectors: vec![], origins: vec![], lengths: vec![] }, |held| match held {
+            Values::Arrows { vectors, origins, lengths } => {
+                let before = vectors.len();
+                for (v, o) in arrows {
+                    vectors.push(v);
+                    origins.push(o);
+                }
+                lengths.push(vectors.len() - before);
+                true
             }
-            lengths.push(vectors.len() - before);
-        }
+            _ => false,
+        });
     }
 
     /// One line strip at `path` in the current row.
     pub fn strip(&mut self, path: &EntityPath, strip: Vec<[f32; 3]>) {
-        if let Values::Strips { strips } = self.entry(path, || Values::Strips { strips: vec![] }) {
-            strips.push(strip);
-        }
+        self.add(path, || Values::Strips { strips: vec![] }, |held| match held {
+            Values::Strips { strips } => {
+                strips.push(strip);
+                true
+            }
+            _ => false,
+        });
     }
 
-    fn entry(&mut self, path: &EntityPath, new: impl FnOnce() -> Values) -> &mut Values {
+    /// Adds the current row to `path`'s series with `fill`, which reports whether the
+    /// held values are of its kind (a path keeps one kind; a mismatch adds nothing).
+    fn add(&mut self, path: &EntityPath, new: impl FnOnce() -> Values, fill: impl FnOnce(&mut Values) -> bool) {
         assert!(!self.times.is_empty(), "begin_row before adding values");
         let row = self.times.len() - 1;
         let k = *self.index.entry(path.clone()).or_insert_with(|| {
@@ -117,51 +137,79 @@ impl SeriesBuffer {
             self.series.len() - 1
         });
         let s = &mut self.series[k];
-        s.rows.push(row);
-        &mut s.values
+        if fill(&mut s.values) {
+            s.rows.push(row);
+        } else {
+            debug_assert!(false, "{path} holds another kind of value");
+        }
     }
 
-    /// Sends every held row, one `send_columns` per entity.
+    /// Sends every held row, one `send_columns` per entity. The buffer is empty
+    /// afterwards, also on an error (which says how many rows it lost).
     pub fn send(&mut self, rec: &RecordingStream) -> Result<()> {
         if self.times.is_empty() {
             return Ok(());
         }
+        let times = std::mem::take(&mut self.times);
+        self.since = None;
+        let mut chunks = vec![];
+        let mut error = None;
         for s in &mut self.series {
-            if s.rows.is_empty() {
+            let rows = std::mem::take(&mut s.rows);
+            let empty = s.values.emptied();
+            let values = std::mem::replace(&mut s.values, empty);
+            if rows.is_empty() || error.is_some() {
                 continue;
             }
-            let indexes: Vec<TimeColumn> = self.times[s.rows[0]]
-                .iter()
-                .map(|(name, cell)| {
-                    let times: Vec<i64> = s.rows.iter().map(|r| self.times[*r].get(name).map_or(i64::MIN, |t| t.get())).collect();
-                    TimeColumn::new(None, Timeline::new(*name, cell.typ), ScalarBuffer::from(times))
-                })
-                .collect();
-            let columns: Vec<rerun::SerializedComponentColumn> = match &mut s.values {
-                Values::Scalars { values, lengths } => rerun::Scalars::new(values.drain(..)).columns(std::mem::take(lengths))?.collect(),
-                Values::Transforms { translations, rotations } => rerun::Transform3D::update_fields()
-                    .with_many_translation(translations.drain(..))
-                    .with_many_quaternion(rotations.drain(..))
-                    .columns_of_unit_batches()?
-                    .collect(),
-                Values::Points { positions, lengths } => {
-                    rerun::Points3D::update_fields().with_positions(positions.drain(..)).columns(std::mem::take(lengths))?.collect()
-                }
-                Values::Arrows { vectors, origins, lengths } => rerun::Arrows3D::update_fields()
-                    .with_vectors(vectors.drain(..))
-                    .with_origins(origins.drain(..))
-                    .columns(std::mem::take(lengths))?
-                    .collect(),
-                Values::Strips { strips } => {
-                    let n = strips.len();
-                    rerun::LineStrips3D::update_fields().with_strips(strips.drain(..)).columns(std::iter::repeat_n(1, n))?.collect()
-                }
-            };
-            rec.send_columns(s.path.clone(), indexes, columns).with_context(|| format!("cannot send the series of {}", s.path))?;
-            s.rows.clear();
+            match columns(&times, &rows, values) {
+                Ok((indexes, columns)) => chunks.push((s.path.clone(), indexes, columns)),
+                Err(e) => error = Some(e.context(format!("{}: cannot make the columns of {} rows; every held row is dropped", s.path, times.len()))),
+            }
         }
-        self.times.clear();
-        self.since = None;
+        if let Some(e) = error {
+            return Err(e);
+        }
+        for (path, indexes, columns) in chunks {
+            rec.send_columns(path.clone(), indexes, columns).with_context(|| format!("cannot send the series of {path}"))?;
+        }
         Ok(())
     }
+}
+
+impl Values {
+    /// The same kind, holding nothing.
+    fn emptied(&self) -> Values {
+        match self {
+            Values::Scalars { .. } => Values::Scalars { values: vec![], lengths: vec![] },
+            Values::Transforms { .. } => Values::Transforms { translations: vec![], rotations: vec![] },
+            Values::Points { .. } => Values::Points { positions: vec![], lengths: vec![] },
+            Values::Arrows { .. } => Values::Arrows { vectors: vec![], origins: vec![], lengths: vec![] },
+            Values::Strips { .. } => Values::Strips { strips: vec![] },
+        }
+    }
+}
+
+/// The time columns of `rows` (every held row has the same timelines: `begin_row`)
+/// and the component columns of `values`, one row each.
+fn columns(times: &[TimePoint], rows: &[usize], values: Values) -> Result<(Vec<TimeColumn>, Vec<rerun::SerializedComponentColumn>)> {
+    let indexes = times[rows[0]]
+        .iter()
+        .map(|(name, cell)| {
+            let t: Vec<i64> = rows.iter().map(|r| times[*r].get(name).expect("every held row has the same timelines").get()).collect();
+            TimeColumn::new(None, Timeline::new(*name, cell.typ), ScalarBuffer::from(t))
+        })
+        .collect();
+    let columns = match values {
+        Values::Scalars { values, lengths } => rerun::Scalars::new(values).columns(lengths)?.collect(),
+        Values::Transforms { translations, rotations } => {
+            rerun::Transform3D::update_fields().with_many_translation(translations).with_many_quaternion(rotations).columns_of_unit_batches()?.collect()
+        }
+        Values::Points { positions, lengths } => rerun::Points3D::update_fields().with_positions(positions).columns(lengths)?.collect(),
+        Values::Arrows { vectors, origins, lengths } => rerun::Arrows3D::update_fields().with_vectors(vectors).with_origins(origins).columns(lengths)?.collect(),
+        Values::Strips { strips } => {
+            let n = strips.len();
+            rerun::LineStrips3D::update_fields().with_strips(strips).columns(std::iter::repeat_n(1, n))?.collect()
+        }
+    };
+    Ok((indexes, columns))
 }

@@ -111,7 +111,8 @@ impl StepLog {
         Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![] }
     }
 
-    /// Static data: the scene (or a floor tile around `base`) and the robot's shapes.
+    /// Static data: the scene (or a floor tile around `base`), the robot's shapes and
+    /// its markers' sizes and colours.
     pub fn header(&self, with_scene: bool, base: [f64; 2]) -> Result<()> {
         if with_scene {
             match &self.scene {
@@ -189,12 +190,12 @@ impl StepLog {
         }
         series.strip(&p.support_polygon, poly);
         for k in 0..2 {
-            self.series.scalars(&p.commanded[k], [cmd[k]]);
-            self.series.scalars(&p.achieved[k], [got[k]]);
+            series.scalars(&p.commanded[k], [cmd[k]]);
+            series.scalars(&p.achieved[k], [got[k]]);
         }
         // The heading frame turns about z only, so vz is the base's own (nothing commands it).
-        self.series.scalars(&p.achieved[2], [state.base_linvel.z]);
-        self.series.points(&p.dcm, [[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]]);
+        series.scalars(&p.achieved[2], [state.base_linvel.z]);
+        series.points(&p.dcm, [[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]]);
         Ok(())
     }
 
@@ -237,8 +238,9 @@ impl StepLog {
 }
 
 impl Drop for StepLog {
-    /// Whatever is still held goes out with the stream (callers send before their
-    /// flushes; this covers a logger replaced or dropped on an error path).
+    /// Whatever is still held goes out with the stream. Callers send before their
+    /// flushes; this covers the viewer's loggers when the lab closes and any logger
+    /// dropped on an error path.
     fn drop(&mut self) {
         if let Err(e) = self.send_series() {
             log::warn!("{} series lost: {e:#}", self.name);
