@@ -47,6 +47,10 @@ pub struct TrainConfig {
     pub mi_latent_range: f64,
     pub init_kl_weight: f64,
     pub clamp_policy_actions: bool,
+    /// Self-normalised advantage weights (`losses::advantage_weight_normalized`).
+    /// Absent from older checkpoints, hence the default.
+    #[serde(default)]
+    pub normalize_weights: bool,
     /// AWAC: no latent (z held at 0) and no inference networks; the `dldl sweep`
     /// comparison row. Absent from older checkpoints, hence the default.
     #[serde(default)]

@@ -46,6 +46,17 @@ pub fn advantage_weight(advantage: Tensor<2>, alpha: f64, max: f64) -> Tensor<2>
     advantage.div_scalar(alpha).exp().clamp_max(max)
 }
 
+/// The weights of [`advantage_weight`] self-normalised over the batch (AWR practice, not
+/// the supplement's): `exp((A - max A) / alpha)` scaled to a batch mean of 1, then clamped
+/// at `max`. Only the advantages' differences count, so a critic that lifts every
+/// Q(s, a_pi) far above Q(s, a) cannot drive all weights to 0 (README, "Training DLDL").
+pub fn advantage_weight_normalized(advantage: Tensor<2>, alpha: f64, max: f64) -> Tensor<2> {
+    let top = advantage.clone().max();
+    let w = (advantage - top.unsqueeze()).div_scalar(alpha).exp();
+    let mean = w.clone().mean();
+    (w / mean.unsqueeze()).clamp_max(max)
+}
+
 /// Eq. (34): the advantage-weighted policy loss `-E[W_pi log pi(a | s, z)]`.
 pub fn policy_loss_eq34(w_pi: Tensor<2>, log_pi: Tensor<2>) -> Tensor<1> {
     (w_pi * log_pi).mean().neg()
@@ -173,6 +184,17 @@ mod tests {
         // A huge advantage overflows exp and clamps at the bound.
         let w = col(advantage_weight(t(1, 1, &[1000.0]), 1.0, 100.0));
         assert_eq!(w[0], 100.0);
+        // Normalised, alpha 1: exp(0), exp(-1) over their mean (1 + e^-1) / 2, the
+        // same for advantages shifted by -500 (plain weights would all be 0 there).
+        for shift in [0.0, -500.0] {
+            let w = col(advantage_weight_normalized(t(2, 1, &[1.0 + shift, shift]), 1.0, 100.0));
+            let mean = (1.0 + (-1f64).exp()) / 2.0;
+            close(w[0] as f64, 1.0 / mean);
+            close(w[1] as f64, (-1f64).exp() / mean);
+        }
+        // Then clamped: 4 equal-but-one weights, the large one at the bound 2.
+        let w = col(advantage_weight_normalized(t(4, 1, &[10.0, 0.0, 0.0, 0.0]), 1.0, 2.0));
+        assert_eq!(w[0], 2.0);
     }
 
     #[test]

@@ -333,8 +333,9 @@ impl Dldl {
         let adv = advantage(q1_data, q2_data, q1_pi, q2_pi);
 
         // Line 11: W_pi (Eq. 30) and W_q (Eq. 19), clamped.
-        let w_pi = advantage_weight(adv.clone(), c.alpha_pi, c.weight_max);
-        let w_q = advantage_weight(adv.clone(), c.alpha_q, c.weight_max);
+        let weight = if c.normalize_weights { advantage_weight_normalized } else { advantage_weight };
+        let w_pi = weight(adv.clone(), c.alpha_pi, c.weight_max);
+        let w_q = weight(adv.clone(), c.alpha_q, c.weight_max);
         weight_metrics(&mut m, &adv, &w_pi, &w_q, c.weight_max);
         self.lap(&mut clock, "advantage and weights");
 
