@@ -263,7 +263,7 @@ impl SimLoop {
     }
 
     /// Step t + 1 on this thread while the logging thread logs step t's `frames`; the
-    /// steps and the logging's result. Without a logging thread, this one logs first.
+    /// steps and the logging's result.
     fn step_logging(&mut self, frames: Vec<(usize, RolloutFrame)>, lab_step: u64) -> Result<(Vec<StepResult>, Result<()>)> {
         let logger = match self.logger.take() {
             Some(l) => l,
@@ -281,12 +281,10 @@ impl SimLoop {
                 self.logger = Some(logger);
                 Ok((stepped, logged))
             }
-            Err(mpsc::SendError((outputs, frames, lab_step))) => {
-                // The thread is gone (not reached): log here; the next step starts a new one.
+            Err(mpsc::SendError((outputs, _, lab_step))) => {
+                // The thread is gone (not reached): the outputs stay, the next step starts a new one.
                 self.put_back(outputs);
-                let mut outs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-                let logged = log_frames(&mut outs, &frames, lab_step);
-                Ok((step_rollouts(&mut self.rollouts), logged))
+                Ok((step_rollouts(&mut self.rollouts), Err(anyhow::anyhow!("the lab's logging thread had stopped; lab step {lab_step} was not logged"))))
             }
         }
     }

@@ -66,9 +66,7 @@ impl SeriesBuffer {
     pub fn scalars(&mut self, path: &EntityPath, values: impl IntoIterator<Item = f64>) {
         self.add(path, || Values::Scalars { values: vec![], lengths: vec![] }, |held| match held {
             Values::Scalars { values: v, lengths } => {
-                let before = v.len();
-                v.extend(values);
-                lengths.push(v.len() - before);
+                push_row(v, lengths, values);
                 true
             }
             _ => false,
@@ -91,9 +89,7 @@ impl SeriesBuffer {
     pub fn points(&mut self, path: &EntityPath, positions: impl IntoIterator<Item = [f32; 3]>) {
         self.add(path, || Values::Points { positions: vec![], lengths: vec![] }, |held| match held {
             Values::Points { positions: p, lengths } => {
-                let before = p.len();
-                p.extend(positions);
-                lengths.push(p.len() - before);
+                push_row(p, lengths, positions);
                 true
             }
             _ => false,
@@ -174,6 +170,13 @@ impl SeriesBuffer {
         }
         Ok(())
     }
+}
+
+/// Appends one row of `row` to `values`, with its length.
+fn push_row<T>(values: &mut Vec<T>, lengths: &mut Vec<usize>, row: impl IntoIterator<Item = T>) {
+    let before = values.len();
+    values.extend(row);
+    lengths.push(values.len() - before);
 }
 
 impl Values {
