@@ -87,12 +87,24 @@ fn targets_are_clamped_to_limits_and_non_finite_ones_rejected() {
 }
 
 #[test]
+fn each_robot_steps_with_its_own_solver_substeps_unless_told() {
+    // robot.toml `[physics]`: the G1 walks with 1 substep, the H1-2 needs 2.
+    for (name, own) in [("g1", 1), ("h1_2", 2)] {
+        let r = robot(name);
+        assert_eq!(Sim::new(r.clone(), None, SimParams::default()).unwrap().params.iterations, Some(own), "{name}");
+        let told = SimParams { iterations: Some(3), ..SimParams::default() };
+        assert_eq!(Sim::new(r.clone(), None, told).unwrap().params.iterations, Some(3), "{name}");
+    }
+}
+
+#[test]
 fn bad_physics_settings_are_errors() {
     let r = robot("g1");
     for p in [
         SimParams { dt: 0.003, ..SimParams::default() },
         SimParams { dt: 0.0, ..SimParams::default() },
-        SimParams { iterations: 0, ..SimParams::default() },
+        SimParams { iterations: Some(0), ..SimParams::default() },
+        SimParams { iterations: Some(65), ..SimParams::default() },
         SimParams { control_hz: f64::NAN, ..SimParams::default() },
     ] {
         assert!(Sim::new(r.clone(), None, p).is_err(), "{p:?}");
@@ -115,7 +127,8 @@ fn the_same_inputs_give_the_same_trajectory() {
 
 #[test]
 fn joint_limits_hold_when_a_limp_knee_folds() {
-    // Knees without gains: the robot sinks until the knee limit stops it.
+    // Knees without gains: the robot sinks until the knee limit stops it. With the
+    // G1's single substep the limit gives more (measured 0.077 rad past it).
     let mut r = Robot::by_name("g1").unwrap();
     let knees: Vec<usize> = ["left_knee_joint", "right_knee_joint"].iter().map(|n| r.model.joint_index(n).unwrap()).collect();
     for &k in &knees {
@@ -123,20 +136,22 @@ fn joint_limits_hold_when_a_limp_knee_folds() {
         r.table.kd[k] = 0.0;
     }
     let r = Arc::new(r);
-    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
-    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    for _ in 0..150 {
-        sim.set_targets(&r.table.q_default).unwrap();
-        sim.step_control();
-        for &k in &knees {
-            let q = sim.state().q[k];
-            lo = lo.min(q);
-            hi = hi.max(q);
+    for (iterations, give) in [(2, 0.03), (1, 0.1)] {
+        let mut sim = Sim::new(r.clone(), None, SimParams { iterations: Some(iterations), ..SimParams::default() }).unwrap();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for _ in 0..150 {
+            sim.set_targets(&r.table.q_default).unwrap();
+            sim.step_control();
+            for &k in &knees {
+                let q = sim.state().q[k];
+                lo = lo.min(q);
+                hi = hi.max(q);
+            }
         }
+        let j = &r.model.joints[knees[0]];
+        assert!(hi > j.upper - 0.3, "{iterations} substeps: the knees folded towards their limit: max {hi}");
+        assert!(hi < j.upper + give && lo > j.lower - give, "{iterations} substeps: knee range [{lo}, {hi}] vs limits [{}, {}]", j.lower, j.upper);
     }
-    let j = &r.model.joints[knees[0]];
-    assert!(hi > j.upper - 0.3, "the knees folded towards their limit: max {hi}");
-    assert!(hi < j.upper + 0.03 && lo > j.lower - 0.03, "knee range [{lo}, {hi}] vs limits [{}, {}]", j.lower, j.upper);
 }
 
 #[test]

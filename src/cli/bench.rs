@@ -209,7 +209,7 @@ fn sim(a: SimBenchArgs) -> Result<()> {
         let robot = Arc::new(Robot::by_name(name)?);
         for &dt in &a.dt {
             for &iterations in &a.iterations {
-                let params = SimParams { dt, iterations, ..SimParams::default() };
+                let params = SimParams { dt, iterations: Some(iterations), ..SimParams::default() };
                 let mut sim = Sim::new(robot.clone(), None, params)?;
                 let ctrl = StandController::new(robot.clone());
                 // The standing loop as `dldl stand` runs it; the controller's share is timed apart.

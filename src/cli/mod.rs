@@ -66,9 +66,9 @@ pub struct PhysicsArgs {
     /// Physics step (s).
     #[arg(long, default_value_t = SimParams::default().dt)]
     pub dt: f64,
-    /// Solver substeps per physics step.
-    #[arg(long, default_value_t = SimParams::default().iterations)]
-    pub iterations: usize,
+    /// Solver substeps per physics step [default: the robot's, `[physics]` in robot.toml: G1 1, H1-2 2]
+    #[arg(long)]
+    pub iterations: Option<usize>,
     /// Control rate (Hz).
     #[arg(long, default_value_t = SimParams::default().control_hz)]
     pub control_hz: f64,

@@ -23,6 +23,9 @@ pub struct RobotConfig {
     /// Top of the head in the default pose (m).
     pub nominal_height: f64,
     pub fall: FallThresholds,
+    /// Physics defaults that depend on the robot (absent: the built-in ones).
+    #[serde(default)]
+    pub physics: PhysicsDefaults,
     pub sole: Sole,
     /// First entry whose `match` is a substring of a joint name sets its pose and gains.
     pub joints: Vec<JointGroup>,
@@ -84,6 +87,21 @@ impl GaitRanges {
             ("step_duration", self.step_duration),
             ("double_support", self.double_support),
         ]
+    }
+}
+
+/// `[physics]`: what a command simulates this robot with unless told otherwise.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhysicsDefaults {
+    /// Solver substeps per physics step (rapier's `num_solver_iterations`).
+    pub solver_iterations: usize,
+}
+
+impl Default for PhysicsDefaults {
+    /// 2 substeps: what every robot walks with (README, "Physics").
+    fn default() -> Self {
+        Self { solver_iterations: 2 }
     }
 }
 
@@ -196,6 +214,9 @@ impl RobotConfig {
         }
         if !(self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
             bail!("fall: thresholds out of range");
+        }
+        if !(1..=64).contains(&self.physics.solver_iterations) {
+            bail!("physics: solver_iterations {} outside 1..=64", self.physics.solver_iterations);
         }
         for g in &self.joints {
             if !(g.kp >= 0.0 && g.kd >= 0.0 && g.q.is_finite()) {

@@ -207,7 +207,7 @@ impl World {
 
         let integration = IntegrationParameters {
             dt: params.dt as f32,
-            num_solver_iterations: params.iterations,
+            num_solver_iterations: params.solver_iterations(robot),
             ..IntegrationParameters::default()
         };
         let n = model.joints.len();

@@ -27,17 +27,18 @@ pub const GRAVITY: f64 = 9.81;
 pub struct SimParams {
     /// Physics step (s).
     pub dt: f64,
-    /// Solver substeps per physics step (rapier's `num_solver_iterations`).
-    pub iterations: usize,
+    /// Solver substeps per physics step (rapier's `num_solver_iterations`); `None`:
+    /// the robot's own (`[physics] solver_iterations` in robot.toml).
+    pub iterations: Option<usize>,
     /// Control rate (Hz): targets change this often.
     pub control_hz: f64,
 }
 
 impl Default for SimParams {
-    /// 5 ms / 2 substeps / 50 Hz: holds still and tracks (see README, "Physics");
-    /// 1 substep does too and is 1.8x faster, 2 leaves margin for contact-rich motion.
+    /// 5 ms / the robot's substeps / 50 Hz (see README, "Physics": the G1 walks as
+    /// well with 1 substep as with 2, at ~1.7x the speed; the H1-2 needs 2).
     fn default() -> Self {
-        Self { dt: 0.005, iterations: 2, control_hz: 50.0 }
+        Self { dt: 0.005, iterations: None, control_hz: 50.0 }
     }
 }
 
@@ -46,8 +47,8 @@ impl SimParams {
         if !(self.dt.is_finite() && self.dt >= 1e-4 && self.dt <= 0.02) {
             bail!("physics dt {} s is outside [0.1 ms, 20 ms]", self.dt);
         }
-        if !(1..=64).contains(&self.iterations) {
-            bail!("solver iterations {} outside 1..=64", self.iterations);
+        if let Some(n) = self.iterations.filter(|n| !(1..=64).contains(n)) {
+            bail!("solver iterations {n} outside 1..=64");
         }
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
             bail!("control rate {} Hz is not positive", self.control_hz);
@@ -57,6 +58,11 @@ impl SimParams {
             bail!("control period 1/{} s is not a whole number of physics steps of {} s", self.control_hz, self.dt);
         }
         Ok(())
+    }
+
+    /// Solver substeps for `robot`: the explicit setting, else the robot's own.
+    pub fn solver_iterations(&self, robot: &Robot) -> usize {
+        self.iterations.unwrap_or(robot.config.physics.solver_iterations)
     }
 
     fn substeps_f(&self) -> f64 {
@@ -110,6 +116,8 @@ pub struct Sim {
 impl Sim {
     pub fn new(robot: Arc<Robot>, scene: Option<Arc<Scene>>, params: SimParams) -> Result<Self> {
         params.validate()?;
+        // Resolved here, so `sim.params` says what this world steps with.
+        let params = SimParams { iterations: Some(params.solver_iterations(&robot)), ..params };
         let world = build::World::new(&robot, scene.as_deref(), &params)?;
         let links = robot.model.links.len();
         let mut sim = Self {
