@@ -88,9 +88,12 @@ fn targets_are_clamped_to_limits_and_non_finite_ones_rejected() {
 
 #[test]
 fn each_robot_steps_with_its_own_solver_substeps_unless_told() {
-    // robot.toml `[physics]`: the G1 walks with 1 substep, the H1-2 needs 2.
-    for (name, own) in [("g1", 1), ("h1_2", 2)] {
-        let r = robot(name);
+    // robot.toml `[physics] solver_iterations` (2 for both shipped robots).
+    let mut g1 = Robot::by_name("g1").unwrap();
+    assert_eq!(g1.config.physics.solver_iterations, 2);
+    g1.config.physics.solver_iterations = 1;
+    for (r, own) in [(Arc::new(g1), 1), (robot("h1_2"), 2)] {
+        let name = &r.config.name;
         assert_eq!(Sim::new(r.clone(), None, SimParams::default()).unwrap().params.iterations, Some(own), "{name}");
         let told = SimParams { iterations: Some(3), ..SimParams::default() };
         assert_eq!(Sim::new(r.clone(), None, told).unwrap().params.iterations, Some(3), "{name}");
@@ -127,8 +130,8 @@ fn the_same_inputs_give_the_same_trajectory() {
 
 #[test]
 fn joint_limits_hold_when_a_limp_knee_folds() {
-    // Knees without gains: the robot sinks until the knee limit stops it. With the
-    // G1's single substep the limit gives more (measured 0.077 rad past it).
+    // Knees without gains: the robot sinks until the knee limit stops it. With a
+    // single substep the limit gives more (measured 0.077 rad past it).
     let mut r = Robot::by_name("g1").unwrap();
     let knees: Vec<usize> = ["left_knee_joint", "right_knee_joint"].iter().map(|n| r.model.joint_index(n).unwrap()).collect();
     for &k in &knees {

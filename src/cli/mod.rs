@@ -66,7 +66,7 @@ pub struct PhysicsArgs {
     /// Physics step (s).
     #[arg(long, default_value_t = SimParams::default().dt)]
     pub dt: f64,
-    /// Solver substeps per physics step [default: the robot's, `[physics]` in robot.toml: G1 1, H1-2 2]
+    /// Solver substeps per physics step [default: the robot's, `[physics]` in robot.toml]
     #[arg(long)]
     pub iterations: Option<usize>,
     /// Control rate (Hz).

@@ -35,8 +35,8 @@ pub struct SimParams {
 }
 
 impl Default for SimParams {
-    /// 5 ms / the robot's substeps / 50 Hz (see README, "Physics": the G1 walks as
-    /// well with 1 substep as with 2, at ~1.7x the speed; the H1-2 needs 2).
+    /// 5 ms / the robot's substeps (robot.toml `[physics]`, 2 for both robots) / 50 Hz
+    /// (README, "Physics": the G1 walks as well with 1 substep, the H1-2 needs 2).
     fn default() -> Self {
         Self { dt: 0.005, iterations: None, control_hz: 50.0 }
     }
