@@ -90,6 +90,9 @@ impl GaitRanges {
     }
 }
 
+/// The solver substep counts a world may step with (robot.toml or `--iterations`).
+pub const SOLVER_ITERATIONS: std::ops::RangeInclusive<usize> = 1..=64;
+
 /// `[physics]`: what a command simulates this robot with unless told otherwise.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -215,8 +218,8 @@ impl RobotConfig {
         if !(self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
             bail!("fall: thresholds out of range");
         }
-        if !(1..=64).contains(&self.physics.solver_iterations) {
-            bail!("physics: solver_iterations {} outside 1..=64", self.physics.solver_iterations);
+        if !SOLVER_ITERATIONS.contains(&self.physics.solver_iterations) {
+            bail!("physics: solver_iterations {} outside {SOLVER_ITERATIONS:?}", self.physics.solver_iterations);
         }
         for g in &self.joints {
             if !(g.kp >= 0.0 && g.kd >= 0.0 && g.q.is_finite()) {

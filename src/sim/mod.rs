@@ -16,6 +16,7 @@ use anyhow::{bail, Result};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rapier3d::prelude::*;
 
+use crate::robot::config::SOLVER_ITERATIONS;
 use crate::robot::Robot;
 pub use contact::{ContactPoint, Contacts, Other};
 pub use scene::{Scene, SceneObject, Task};
@@ -47,8 +48,8 @@ impl SimParams {
         if !(self.dt.is_finite() && self.dt >= 1e-4 && self.dt <= 0.02) {
             bail!("physics dt {} s is outside [0.1 ms, 20 ms]", self.dt);
         }
-        if let Some(n) = self.iterations.filter(|n| !(1..=64).contains(n)) {
-            bail!("solver iterations {n} outside 1..=64");
+        if let Some(n) = self.iterations.filter(|n| !SOLVER_ITERATIONS.contains(n)) {
+            bail!("solver iterations {n} outside {SOLVER_ITERATIONS:?}");
         }
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
             bail!("control rate {} Hz is not positive", self.control_hz);
