@@ -128,6 +128,30 @@ fn the_same_inputs_give_the_same_trajectory() {
     assert_eq!(a.base, b.base);
 }
 
+/// vendor/rapier3d's mass-matrix assembly skips the Jacobian columns a link doesn't move
+/// with. It has to give the published code's bits, on a walk with contacts, for both robots.
+#[test]
+fn the_patched_mass_matrix_walks_the_same_bits_as_the_published_one() {
+    use dldl::eval::Rollout;
+    use dldl::sim::{use_mass_matrix, MassMatrix};
+    for name in ["g1", "h1_2"] {
+        let r = Arc::new(Robot::by_name(name).unwrap().for_walking());
+        let run = |m| {
+            use_mass_matrix(m);
+            let scene = dldl::sim::scene::default_scene_path();
+            let mut roll = Rollout::new(&r, &scene, "side", SimParams::default(), 1.5, 7).unwrap();
+            let out = roll.run(|_, _| Ok(())).unwrap();
+            use_mass_matrix(MassMatrix::Patched);
+            (out.survival_steps, roll.ep.sim.state())
+        };
+        let (dense, patched) = (run(MassMatrix::Dense), run(MassMatrix::Patched));
+        assert_eq!(dense.0, patched.0, "{name}");
+        assert_eq!(dense.1.q, patched.1.q, "{name}");
+        assert_eq!(dense.1.qd, patched.1.qd, "{name}");
+        assert_eq!(dense.1.base, patched.1.base, "{name}");
+    }
+}
+
 #[test]
 fn joint_limits_hold_when_a_limp_knee_folds() {
     // Knees without gains: the robot sinks until the knee limit stops it. With a

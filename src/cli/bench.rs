@@ -8,7 +8,7 @@ use anyhow::Result;
 use crate::control::stand::run_standing;
 use crate::control::StandController;
 use crate::robot::Robot;
-use crate::sim::{Sim, SimParams};
+use crate::sim::{use_mass_matrix, MassMatrix, Sim, SimParams};
 
 #[derive(clap::Subcommand, Debug)]
 pub enum BenchCommand {
@@ -109,6 +109,9 @@ pub struct SimBenchArgs {
     /// Simulated seconds per configuration.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
+    /// Mass-matrix assembly to time, each in turn: our patched rapier's and the published one's.
+    #[arg(long, value_delimiter = ',', default_value = "patched,dense")]
+    pub mass_matrix: Vec<MassMatrix>,
 }
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
@@ -204,11 +207,12 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
 
 fn sim(a: SimBenchArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
-    println!("robot  dof  dt_ms  iters  steps_per_s  controller_us  realtime_x  height_drift_mm  foot_slide_mm  result");
+    println!("robot  dof  dt_ms  iters  mass_matrix  steps_per_s  controller_us  realtime_x  height_drift_mm  foot_slide_mm  result");
     for name in &a.robots {
         let robot = Arc::new(Robot::by_name(name)?);
         for &dt in &a.dt {
-            for &iterations in &a.iterations {
+            for (&iterations, &mass_matrix) in a.iterations.iter().flat_map(|i| a.mass_matrix.iter().map(move |m| (i, m))) {
+                use_mass_matrix(mass_matrix);
                 let params = SimParams { dt, iterations: Some(iterations), ..SimParams::default() };
                 let mut sim = Sim::new(robot.clone(), None, params)?;
                 let ctrl = StandController::new(robot.clone());
@@ -227,11 +231,12 @@ fn sim(a: SimBenchArgs) -> Result<()> {
                 let physics_s = (total - ctrl_s * control_steps).max(1e-9);
                 let steps = control_steps * params.substeps() as f64;
                 println!(
-                    "{:<6} {:>4} {:>6} {:>6} {:>12.0} {:>14.1} {:>11.1} {:>16.2} {:>14.2}  {}",
+                    "{:<6} {:>4} {:>6} {:>6} {:>12} {:>12.0} {:>14.1} {:>11.1} {:>16.2} {:>14.2}  {}",
                     name,
                     robot.model.joints.len(),
                     dt * 1e3,
                     iterations,
+                    format!("{mass_matrix:?}").to_lowercase(),
                     steps / physics_s,
                     ctrl_s * 1e6,
                     rep.seconds / total,
@@ -242,6 +247,7 @@ fn sim(a: SimBenchArgs) -> Result<()> {
             }
         }
     }
+    use_mass_matrix(MassMatrix::Patched);
     Ok(())
 }
 

@@ -417,3 +417,73 @@ impl World {
         SimState { time, base, base_linvel, base_angvel, q, qd, link_poses, link_com_vel }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rapier3d::na;
+    use rapier3d::utils::AngularInertiaOps;
+
+    /// vendor/rapier3d assembles the mass matrix on each link's own and ancestors' DoF
+    /// columns only. This holds it to the two facts that rest on: the Jacobian is zero
+    /// elsewhere, and the matrix rapier factorises is the dense sum of Jᵀ M J it replaced.
+    #[test]
+    fn the_patched_mass_matrix_is_the_dense_sum_over_links() {
+        for name in ["g1", "h1_2"] {
+            let robot = Robot::by_name(name).unwrap();
+            let mut world = World::new(&robot, None, &SimParams::default()).unwrap();
+            // Joints away from zero, so the Jacobians have no accidental zeros.
+            let q: Vec<f64> = robot.table.q_default.iter().enumerate().map(|(j, q)| q + 0.1 * ((j % 5) as f64 - 2.0)).collect();
+            let base = Isometry3::from_parts(Translation3::new(0.1, -0.2, 1.0), UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3));
+            world.set_state(&robot, &base, &q);
+            // Stepping gives the bodies their world-frame mass properties.
+            for _ in 0..3 {
+                world.actuate(&robot, &q);
+                world.step();
+            }
+            let bodies = &world.bodies;
+            let mb = world.multibody_joints.get_multibody_mut(world.multibody).unwrap();
+            mb.dof_inverse_inertia(bodies); // reassembles M + armature at this pose
+            let n = mb.ndofs();
+            let mut dense = na::DMatrix::<f32>::zeros(n, n);
+            let mut skipped = 0;
+            for (i, link) in mb.links().enumerate() {
+                let mut moves_with = vec![false; n];
+                let mut up = Some(i);
+                while let Some(k) = up {
+                    let l = mb.link(k).unwrap();
+                    moves_with[l.assembly_id()..l.assembly_id() + l.joint().ndofs()].fill(true);
+                    up = l.parent_id();
+                }
+                let jac = mb.body_jacobian(i);
+                for c in (0..n).filter(|&c| !moves_with[c]) {
+                    assert!(jac.column(c).iter().all(|&v| v == 0.0), "{name}: link {i} Jacobian column {c}");
+                    skipped += 1;
+                }
+                let props = bodies[link.rigid_body_handle()].mass_properties();
+                let mass = props.effective_mass();
+                let inertia: na::Matrix3<f32> = props.effective_angular_inertia().into_matrix().into();
+                let mut m6 = na::Matrix6::<f32>::zeros();
+                m6[(0, 0)] = mass.x;
+                m6[(1, 1)] = mass.y;
+                m6[(2, 2)] = mass.z;
+                m6.fixed_view_mut::<3, 3>(3, 3).copy_from(&inertia);
+                dense += jac.transpose() * m6 * jac;
+            }
+            assert!(skipped > n * mb.num_links() / 2, "{name}: most columns are skipped ({skipped})");
+            // The base's translation DoFs carry the whole robot.
+            let total = robot.model.total_mass() as f32;
+            for d in 0..3 {
+                assert!((dense[(d, d)] - total).abs() < 1e-4 * total, "{name}: M[{d},{d}] = {} of {total} kg", dense[(d, d)]);
+            }
+            for d in 0..n {
+                dense[(d, d)] += mb.armature()[d];
+            }
+            let (p, l, u) = mb.inv_augmented_mass().clone().unpack();
+            let mut factored = l * u;
+            p.inv_permute_rows(&mut factored);
+            let err = (&factored - &dense).amax();
+            assert!(err <= 1e-5 * dense.amax(), "{name}: |M - dense| = {err} of {}", dense.amax());
+        }
+    }
+}

@@ -289,3 +289,16 @@ pub fn tilt_degrees(pose: &Isometry3<f64>) -> f64 {
     let up = pose.rotation * Vector3::z();
     up.z.clamp(-1.0, 1.0).acos().to_degrees()
 }
+
+/// How rapier assembles the multibody mass matrix, process-wide. `Patched` (the default)
+/// skips the Jacobian columns a link does not move with (vendor/rapier3d/README.md);
+/// `Dense` is the published code. Both give the same bits; `dldl bench sim` times both.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MassMatrix {
+    Patched,
+    Dense,
+}
+
+pub fn use_mass_matrix(m: MassMatrix) {
+    rapier3d::prelude::Multibody::use_dense_mass_matrix(m == MassMatrix::Dense);
+}
