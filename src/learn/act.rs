@@ -131,12 +131,17 @@ fn half_supported() -> bool {
 }
 
 /// y += sum_i x[i] * W[i, :] with W as f16 bits, widened 8 at a time (F16C).
+/// Rows whose x[i] is 0 (about half of them after a ReLU) are skipped: they add only
+/// zeros, and at batch 1 reading the weights is the cost.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,f16c")]
 unsafe fn axpy_rows_f16(y: &mut [f32], x: &[f32], w: &[u16], n: usize) {
     use std::arch::x86_64::*;
     let lanes = n / 8 * 8;
     for (xi, row) in x.iter().zip(w.chunks_exact(n)) {
+        if *xi == 0.0 {
+            continue;
+        }
         let xv = _mm256_set1_ps(*xi);
         let mut j = 0;
         while j < lanes {
@@ -164,9 +169,13 @@ fn axpy_rows(y: &mut [f32], x: &[f32], w: &[f32], n: usize) {
     axpy_rows_plain(y, x, w, n);
 }
 
+/// Zero rows skipped, as in `axpy_rows_f16`.
 #[inline(always)]
 fn axpy_rows_plain(y: &mut [f32], x: &[f32], w: &[f32], n: usize) {
     for (xi, row) in x.iter().zip(w.chunks_exact(n)) {
+        if *xi == 0.0 {
+            continue;
+        }
         for (yj, wij) in y.iter_mut().zip(row) {
             // Multiply then add (no FMA), so both compilations give the same bits.
             *yj += xi * wij;
@@ -187,7 +196,7 @@ mod tests {
 
     #[test]
     fn axpy_matches_the_definition() {
-        let (x, w) = ([1.0f32, -2.0, 0.5], [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        let (x, w) = ([1.0f32, -2.0, 0.0, 0.5], [1.0f32, 2.0, 3.0, 4.0, 7.0, 9.0, 5.0, 6.0]);
         let mut y = vec![0.5f32, -0.5];
         axpy_rows(&mut y, &x, &w, 2);
         assert_eq!(y, vec![0.5 + 1.0 - 6.0 + 2.5, -0.5 + 2.0 - 8.0 + 3.0]);
