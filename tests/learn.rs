@@ -332,6 +332,24 @@ fn sampled_policy_actions_are_held_to_the_datasets_action_range() {
     assert_eq!(off.bound(wild, &batch).into_data().try_to_vec::<f32>().unwrap(), vec![5.0, -5.0, 0.5, 0.25]);
 }
 
+#[test]
+fn a_mean_target_action_changes_the_critic_target_and_nothing_drawn_before_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, data) = modes_data(dir.path(), 16);
+    let dims = Dims { state: 3, action: 2, latent: 2 };
+    let first_step = |extra: &[&str]| {
+        let mut set = vec!["init_steps=0"];
+        set.extend_from_slice(extra);
+        Dldl::new(tiny(&set), dims, &device()).train_step(&data, true).unwrap()
+    };
+    let (sampled, mean) = (first_step(&[]), first_step(&["target_action_mean=true"]));
+    assert!(mean.loss_critic.is_finite());
+    // The same batch and latent (drawn before line 6): the same Q(s, a, z). Another
+    // bootstrap action: another TD loss.
+    assert_eq!(sampled.q_mean, mean.q_mean);
+    assert_ne!(sampled.loss_critic, mean.loss_critic);
+}
+
 fn dldl_cmd(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
 }

@@ -55,6 +55,11 @@ pub struct TrainConfig {
     /// comparison row. Absent from older checkpoints, hence the default.
     #[serde(default)]
     pub latent_free: bool,
+    /// Line 6 bootstraps from the target policy's mean instead of a sample of it
+    /// (a TD3-style deterministic target; README "Training DLDL"). Absent from older
+    /// checkpoints, hence the default.
+    #[serde(default)]
+    pub target_action_mean: bool,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,

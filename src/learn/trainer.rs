@@ -281,7 +281,10 @@ impl Dldl {
         // Line 6: a' ~ pi(a' | s', z), from the target policy (Table II's policy update rate).
         let eps_next = self.normal(rng, self.dims.action);
         let next = self.targets.policy.forward(Tensor::cat(vec![b.next_state.clone(), z.clone()], 1), std_min, std_max);
-        let a_next = self.bound(next.sample(eps_next), b);
+        // `target_action_mean`: the mean instead (eps_next is drawn either way, so the
+        // random stream, and everything else a run draws, stays the same).
+        let a_next = if c.target_action_mean { next.mean } else { next.sample(eps_next) };
+        let a_next = self.bound(a_next, b);
 
         // Line 7: y = r + gamma (1 - done) min Q'(s', a', z). Independent networks run
         // side by side (one per core: the CPU matmul kernels scale poorly past one thread
