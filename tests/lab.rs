@@ -138,13 +138,17 @@ fn pause_stops_the_sim_clock_and_step_runs_one_control_step() {
 fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readable_file() {
     let dir = tempfile::tempdir().unwrap();
     let mut sim = tiny_loop(dir.path());
+    // Every step to the logging thread: the one that stops the file finds it busy.
+    sim.handoff_every = std::time::Duration::ZERO;
     sim.tick().unwrap();
     {
         let mut c = sim.controls.lock().unwrap();
         c.second = Some(dldl::lab::LatentChoice::Library(1));
         c.record = true;
     }
-    for _ in 0..10 {
+    // Past the file's flush each simulated second (50 steps), and over several
+    // hand-offs to the logging thread.
+    for _ in 0..120 {
         sim.tick().unwrap();
     }
     assert_eq!(sim.rollouts.len(), 2);
@@ -152,13 +156,14 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert!(a.ep.steps > 0 && a.ep.steps == b.ep.steps && a.ep.sim.time() == b.ep.sim.time(), "A and B start together and step together");
     assert_ne!(sim.rollouts[0].latent, sim.rollouts[1].latent);
     let recorded = a.ep.steps;
+    assert!(recorded > 100, "the episode ended after {recorded} steps, before the part this test is for");
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
     let (temporal, statics, timelines) = decode(&saved);
     assert!(timelines.contains("lab_step"), "{timelines:?}");
-    // Each step is logged while the next one runs: stopping the recording still writes
-    // every step taken while it was on, and none after.
+    // Steps are logged while the next ones run: stopping the recording still writes
+    // every step taken while it was on, once, and none after.
     for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis"] {
         assert_eq!(temporal.get(e), Some(&(recorded as usize)), "{e}");
     }

@@ -405,6 +405,14 @@ fn train(a: TrainBenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// The calling thread's CPU time, seconds.
+fn thread_cpu_seconds() -> f64 {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime fills the timespec we pass.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
 /// Process CPU time (user + system), seconds.
 fn cpu_seconds() -> f64 {
     // SAFETY: getrusage fills the struct we pass.
@@ -436,6 +444,9 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let execution = Execution::Fused { x: -2.4, stochastic: false };
     // (wall, cpu, bytes) of the bare rollout, logging off, logging on.
     let mut totals = [(0.0, 0.0, 0u64); 3];
+    // Where the lab loop's thread spent that wall time, logging off and on.
+    let mut split = [crate::lab::sim_loop::LoopTimes::default(); 2];
+    let mut loop_cpu = [0.0; 2];
     let bar = indicatif::ProgressBar::new(3 * a.rounds as u64);
     for round in 0..a.rounds {
         // The bare rollout(s), restarted with the next seed when over, as the lab does.
@@ -470,13 +481,18 @@ fn lab(a: LabBenchArgs) -> Result<()> {
             let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), scene.clone(), params, 40.0, open);
             sim.tick()?; // loads the model and logs the header
             let start = sim.session_steps();
-            let (t0, cpu0) = (Instant::now(), cpu_seconds());
+            let (t0, cpu0, own0) = (Instant::now(), cpu_seconds(), thread_cpu_seconds());
             while sim.session_steps() < start + steps {
                 sim.tick()?;
             }
             sim.flush()?;
+            loop_cpu[k - 1] += thread_cpu_seconds() - own0;
             totals[k].0 += t0.elapsed().as_secs_f64();
             totals[k].1 += cpu_seconds() - cpu0;
+            let (s, t) = (&mut split[k - 1], sim.times);
+            s.physics += t.physics;
+            s.handoff += t.handoff;
+            s.logging_here += t.logging_here;
             drop(sim); // closes the file
             if logging {
                 totals[k].2 += std::fs::metadata(crate::viz::partial_path(&path)).map_or(0, |m| m.len());
@@ -495,5 +511,19 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let [bare, off, on] = totals;
     println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));
     println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
+    // The physics slowing down while other threads log (its thread preempted, or the
+    // cores sharing caches and memory) shows as more physics time, not as waiting. The
+    // loop thread's own CPU time leaves out rayon's pool, which steps two robots.
+    for ((t, own), (wall, ..), what) in [((split[0], loop_cpu[0]), off, "logging off"), ((split[1], loop_cpu[1]), on, "logging on ")] {
+        let s = |d: std::time::Duration| d.as_secs_f64();
+        let rest = wall - s(t.physics) - s(t.handoff) - s(t.logging_here);
+        println!(
+            "  loop thread, {what}: physics {:.2} s, hand-offs to the logging thread {:.2} s, logging on the loop thread {:.2} s, the rest {:.2} s; its own CPU time {own:.2} s",
+            s(t.physics),
+            s(t.handoff),
+            s(t.logging_here),
+            rest
+        );
+    }
     Ok(())
 }

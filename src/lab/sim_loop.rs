@@ -54,30 +54,42 @@ enum Held {
 
 /// The viewer's and the file's outputs, handed to the logging thread and back.
 type Outputs = (Option<Output>, Option<Output>);
-/// What the logging thread gets for one step: the outputs, the frames, the lab step.
-type LogJob = (Outputs, Vec<(usize, RolloutFrame)>, u64);
+/// Control steps not logged yet: each step's frames (rollout index, frame) and its lab step.
+type Steps = Vec<(Vec<(usize, RolloutFrame)>, u64)>;
 
-/// The thread that logs step t while the sim thread takes step t + 1: the outputs go
-/// over with the frames and come back logged. The physics stays on the sim thread; a
-/// `rayon::join` per step moved it between pool threads, which cost more wall time
-/// than the logging it hid (README, "The lab").
+/// How often at most the loop wakes the logging thread. Waking it cost the loop 200 us
+/// a time on this 2-core VM (`dldl bench lab`, 2026-12-17), as much as a tenth of a
+/// control step when it was woken for every step; at full speed the steps of this long
+/// go over together. At real time each step goes alone (a step is 20 ms).
+const HANDOFF_EVERY: Duration = Duration::from_millis(20);
+/// Steps held at most while the logging thread is busy; then the loop waits for it.
+const MAX_PENDING: usize = 100;
+
+/// The thread that logs the steps the loop hands it while the loop takes the next ones:
+/// the outputs go over with the steps and come back logged, the loop not waiting
+/// unless it needs them. The physics stays on the loop's thread; a `rayon::join` per
+/// step moved it between pool threads, which cost more wall time than the logging it
+/// hid (README, "The lab").
 struct Logger {
-    jobs: mpsc::Sender<LogJob>,
+    jobs: mpsc::Sender<(Outputs, Steps)>,
     done: mpsc::Receiver<(Outputs, Result<()>)>,
+    /// The outputs are with the thread.
+    busy: bool,
+    last_handoff: Instant,
 }
 
 impl Logger {
     fn spawn() -> Result<Self> {
-        let (jobs, rx) = mpsc::channel::<LogJob>();
+        let (jobs, rx) = mpsc::channel::<(Outputs, Steps)>();
         let (tx, done) = mpsc::channel();
         std::thread::Builder::new()
             .name("lab-logging".into())
             .spawn(move || {
                 // Ends when the loop drops its sender. The outputs always go back, a
                 // panic in logging included (as an error).
-                for (mut outputs, frames, lab_step) in rx {
+                for (mut outputs, steps) in rx {
                     let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
-                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| log_frames(&mut outs, &frames, lab_step)))
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| log_steps(&mut outs, &steps)))
                         .unwrap_or_else(|panic| {
                             let why = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned());
                             Err(anyhow::anyhow!("the lab's logging panicked: {}", why.unwrap_or_default()))
@@ -88,8 +100,20 @@ impl Logger {
                 }
             })
             .context("cannot start the lab's logging thread")?;
-        Ok(Self { jobs, done })
+        Ok(Self { jobs, done, busy: false, last_handoff: Instant::now() })
     }
+}
+
+/// Where the loop thread's wall time went, accumulated over the session (what
+/// `dldl bench lab` reports: logging that overlaps the physics costs the loop nothing).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LoopTimes {
+    /// Stepping the rollouts.
+    pub physics: Duration,
+    /// Handing steps to the logging thread and waiting for it to give the outputs back.
+    pub handoff: Duration,
+    /// Logging on the loop thread itself: drains, the file's flush each second, [`SimLoop::flush`].
+    pub logging_here: Duration,
 }
 
 pub struct SimLoop {
@@ -104,9 +128,11 @@ pub struct SimLoop {
     model: Option<Model>,
     robots: Vec<(String, Arc<Robot>)>,
     pub rollouts: Vec<Rollout>,
-    /// The last step's frames (rollout index, frame) and its `lab_step`, logged while the
-    /// next step runs, or by [`Self::drain`] before anything else touches the streams.
-    pending: (Vec<(usize, RolloutFrame)>, u64),
+    /// Steps not handed to the logging thread yet; logged by [`Self::drain`] before
+    /// anything else touches the streams.
+    pending: Steps,
+    /// The viewer's loggers' names (the outputs may be with the logging thread).
+    names: Vec<String>,
     open_viewer: OpenViewer,
     viewer: Option<Output>,
     /// The record toggle's file and its loggers.
@@ -123,6 +149,9 @@ pub struct SimLoop {
     /// The window over which the real-time factor is measured.
     rtf_window: (Instant, u64),
     rtf: f64,
+    pub times: LoopTimes,
+    /// How often at most steps go to the logging thread ([`HANDOFF_EVERY`]).
+    pub handoff_every: Duration,
 }
 
 impl SimLoop {
@@ -139,7 +168,8 @@ impl SimLoop {
             model: None,
             robots: vec![],
             rollouts: vec![],
-            pending: (vec![], 0),
+            pending: vec![],
+            names: vec![],
             open_viewer,
             viewer: None,
             file: None,
@@ -151,6 +181,8 @@ impl SimLoop {
             steps_served: 0,
             rtf_window: (Instant::now(), 0),
             rtf: 0.0,
+            times: LoopTimes::default(),
+            handoff_every: HANDOFF_EVERY,
         }
     }
 
@@ -165,9 +197,11 @@ impl SimLoop {
     /// Waits until the viewer stream has taken everything logged so far.
     pub fn flush(&mut self) -> Result<()> {
         self.drain(Held::All)?;
+        let t0 = Instant::now();
         if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
             rec.flush_blocking().context("cannot flush the viewer stream")?;
         }
+        self.times.logging_here += t0.elapsed();
         Ok(())
     }
 
@@ -220,22 +254,23 @@ impl SimLoop {
         Ok(true)
     }
 
-    /// Logs the pending frames (on this thread) and sends `which` held series.
+    /// Takes the outputs back from the logging thread, then logs the pending steps (on
+    /// this thread) and sends `which` held series.
     fn drain(&mut self, which: Held) -> Result<()> {
-        let (frames, lab_step) = std::mem::take(&mut self.pending);
+        let back = self.reclaim(true);
+        let t0 = Instant::now();
+        let pending = std::mem::take(&mut self.pending);
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-        log_frames(&mut outputs, &frames, lab_step)?;
-        outputs.iter_mut().try_for_each(|o| o.send_series(which))
+        let logged = log_steps(&mut outputs, &pending).and_then(|()| outputs.iter_mut().try_for_each(|o| o.send_series(which)));
+        self.times.logging_here += t0.elapsed();
+        back.and(logged)
     }
 
     fn step(&mut self) -> Result<()> {
         self.session_steps += 1;
-        let (frames, lab_step) = std::mem::take(&mut self.pending);
-        // Logging step t (the logging thread) overlaps step t + 1's physics (this one),
-        // when anything is logged at all.
-        let enabled = |o: &Output| o.rec().is_some_and(|r| r.is_enabled());
-        let logging = !frames.is_empty() && (self.viewer.as_ref().is_some_and(enabled) || self.file.as_ref().is_some_and(|(o, _)| enabled(o)));
-        let (stepped, logged) = if logging { self.step_logging(frames, lab_step)? } else { (step_rollouts(&mut self.rollouts), Ok(())) };
+        let t0 = Instant::now();
+        let stepped = step_rollouts(&mut self.rollouts);
+        self.times.physics += t0.elapsed();
         let mut frames = vec![];
         for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
             let Some(s) = s else { continue };
@@ -246,45 +281,89 @@ impl SimLoop {
                 self.scored[i] = true;
             }
         }
-        self.pending = (frames, self.session_steps);
         if self.rollouts.iter().all(|r| r.is_over()) {
             self.episodes += 1;
         }
+        // Logged while the next steps run, when anything is logged at all.
+        let enabled = |o: &Output| o.rec().is_some_and(|r| r.is_enabled());
+        let busy = self.logger.as_ref().is_some_and(|l| l.busy);
+        let logging = busy || self.viewer.as_ref().is_some_and(enabled) || self.file.as_ref().is_some_and(|(o, _)| enabled(o));
+        // A logging error after this step is taken and scored: only the log missed it.
+        let mut logged = Ok(());
+        if logging && !frames.is_empty() {
+            self.pending.push((frames, self.session_steps));
+            logged = self.hand_off();
+        }
         // Flush the file once per simulated second: a killed lab leaves a readable file.
-        if let Some((o, f)) = &mut self.file {
-            if self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
+        if self.file.is_some() && self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
+            logged = logged.and(self.reclaim(true));
+            let t0 = Instant::now();
+            if let Some((o, f)) = &mut self.file {
                 o.send_series(Held::All)?;
                 f.flush()?;
             }
+            self.times.logging_here += t0.elapsed();
         }
         self.publish();
-        // A logging error after this step is taken and scored: only the log missed it.
         logged
     }
 
-    /// Step t + 1 on this thread while the logging thread logs step t's `frames`; the
-    /// steps and the logging's result.
-    fn step_logging(&mut self, frames: Vec<(usize, RolloutFrame)>, lab_step: u64) -> Result<(Vec<StepResult>, Result<()>)> {
+    /// Hands the pending steps to the logging thread if it is free and [`HANDOFF_EVERY`]
+    /// has passed (waiting for it once [`MAX_PENDING`] steps are held); the result of
+    /// the job that came back, if one did.
+    fn hand_off(&mut self) -> Result<()> {
+        let full = self.pending.len() >= MAX_PENDING;
+        let back = self.reclaim(full);
+        let every = self.handoff_every;
         let logger = match self.logger.take() {
             Some(l) => l,
             None => Logger::spawn()?,
         };
+        let logger = self.logger.insert(logger);
+        if logger.busy || !(full || logger.last_handoff.elapsed() >= every) {
+            return back;
+        }
+        let t0 = Instant::now();
         let outputs = (self.viewer.take(), self.file.as_mut().map(|(o, _)| std::mem::take(o)));
-        match logger.jobs.send((outputs, frames, lab_step)) {
+        let sent = match logger.jobs.send((outputs, std::mem::take(&mut self.pending))) {
             Ok(()) => {
-                let stepped = step_rollouts(&mut self.rollouts);
-                let Ok((outputs, logged)) = logger.done.recv() else {
-                    // Not reached (the thread catches panics); its outputs are gone.
-                    return Ok((stepped, Err(anyhow::anyhow!("the lab's logging thread has stopped; the viewer and file loggers are lost"))));
-                };
-                self.put_back(outputs);
-                self.logger = Some(logger);
-                Ok((stepped, logged))
+                logger.busy = true;
+                logger.last_handoff = Instant::now();
+                Ok(())
             }
-            Err(mpsc::SendError((outputs, _, lab_step))) => {
-                // The thread is gone (not reached): the outputs stay, the next step starts a new one.
+            Err(mpsc::SendError((outputs, steps))) => {
+                // The thread is gone (not reached): the outputs stay, the next hand-off starts a new one.
+                self.logger = None;
                 self.put_back(outputs);
-                Ok((step_rollouts(&mut self.rollouts), Err(anyhow::anyhow!("the lab's logging thread had stopped; lab step {lab_step} was not logged"))))
+                Err(anyhow::anyhow!("the lab's logging thread had stopped; {} steps were not logged", steps.len()))
+            }
+        };
+        self.times.handoff += t0.elapsed();
+        back.and(sent)
+    }
+
+    /// Takes the outputs back if the logging thread has them and is done (or, with
+    /// `wait`, once it is); its job's result.
+    fn reclaim(&mut self, wait: bool) -> Result<()> {
+        let Some(logger) = self.logger.as_mut().filter(|l| l.busy) else { return Ok(()) };
+        let t0 = Instant::now();
+        let back = if wait {
+            logger.done.recv().map_err(|_| mpsc::TryRecvError::Disconnected)
+        } else {
+            logger.done.try_recv()
+        };
+        self.times.handoff += t0.elapsed();
+        match back {
+            Ok((outputs, result)) => {
+                logger.busy = false;
+                self.put_back(outputs);
+                result
+            }
+            Err(mpsc::TryRecvError::Empty) => Ok(()),
+            Err(mpsc::TryRecvError::Disconnected) => {
+                // Not reached (the thread catches panics); its outputs are gone.
+                self.logger = None;
+                Err(anyhow::anyhow!("the lab's logging thread has stopped; the viewer and file loggers are lost"))
             }
         }
     }
@@ -400,6 +479,7 @@ impl SimLoop {
             }
         };
         self.viewer = Some(Output { logs: viewer });
+        self.names = names.clone();
         if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
             let logs = self.loggers(&rec, &robot, &rollouts, &names, false)?;
             if let Some((o, _)) = &mut self.file {
@@ -432,7 +512,7 @@ impl SimLoop {
         self.drain(Held::All)?;
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
-        let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
+        let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
         let robot = self.robot(&c.robot)?;
         let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
@@ -468,7 +548,7 @@ impl SimLoop {
         st.session_steps = self.session_steps;
         st.episodes = self.episodes;
         st.real_time_factor = self.rtf;
-        let names: Vec<String> = self.viewer.as_ref().map(|v| v.logs.iter().map(|l| l.name.clone()).collect()).unwrap_or_default();
+        let names = &self.names;
         st.robots = self
             .rollouts
             .iter()
@@ -528,6 +608,11 @@ impl SimLoop {
             lock(&self.status).error = Some(format!("{e:#}"));
         })
     }
+}
+
+/// Logs each of `steps` into every output, in order.
+fn log_steps(outputs: &mut [&mut Output], steps: &Steps) -> Result<()> {
+    steps.iter().try_for_each(|(frames, lab_step)| log_frames(outputs, frames, *lab_step))
 }
 
 /// Logs `frames` (one per rollout that stepped) at `lab_step` into every output. The
