@@ -15,7 +15,7 @@ use dldl::lab::sim_loop::OpenViewer;
 use dldl::lab::{Controls, Panel, SimLoop};
 use dldl::sim::scene::default_scene_path;
 use egui_kittest::kittest::Queryable;
-use rerun::external::egui;
+use re_viewer::external::egui;
 use egui_kittest::Harness;
 
 /// A loop on a tiny checkpoint (with a 3-entry library) in `dir`, viewer stream off.

@@ -86,7 +86,7 @@ fn dataset_info_plots_the_velocity_spread_to_a_recording() {
 }
 
 /// Rows of one entity from a recording: (step, values) in row order, over all chunks.
-fn rows_of<S: for<'a> rerun::external::re_chunk::ChunkComponentSlicer<Item<'a> = &'a [T]>, T: Copy>(
+fn rows_of<S: for<'a> re_viewer::external::re_chunk::ChunkComponentSlicer<Item<'a> = &'a [T]>, T: Copy>(
     path: &std::path::Path,
     entity: &str,
     component: rerun::ComponentIdentifier,

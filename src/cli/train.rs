@@ -196,7 +196,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let ck = Checkpoint::read(&a.checkpoint)?;
     let dataset = crate::data::read(&a.dataset, false)?;
-    let limits = action_limits_of(&dataset.layout().robot, &dataset.layout().action_names, &a.dataset)?;
+    let limits = action_limits_of(dataset.layout(), &a.dataset)?;
     let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?)?;
     let out = a.out.unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     lib.save(&out)?;
@@ -213,14 +213,34 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     Ok(())
 }
 
-/// The joint limits in action units when the dataset is one of our robots' (its action
-/// names must then be the robot's joints); None for other data (synthetic tests).
-fn action_limits_of(robot: &str, action_names: &[String], dataset: &Path) -> Result<Option<crate::learn::encode::ActionLimits>> {
-    if !crate::robot::ROBOTS.contains(&robot) {
+/// The joint limits in action units when the dataset is one of our robots' (its layout
+/// must then be the one `dldl collect` writes for that robot); None for other data
+/// (synthetic tests).
+fn action_limits_of(layout: &crate::data::Layout, dataset: &Path) -> Result<Option<crate::learn::encode::ActionLimits>> {
+    if !crate::robot::ROBOTS.contains(&layout.robot.as_str()) {
         return Ok(None);
     }
-    let r = crate::robot::Robot::by_name(robot)?;
-    let joints: Vec<&str> = r.model.joints.iter().map(|j| j.name.as_str()).collect();
-    ensure!(action_names.iter().map(String::as_str).eq(joints.iter().copied()), "{}: its actions are not the {robot}'s joints in order", dataset.display());
+    let r = crate::robot::Robot::by_name(&layout.robot)?;
+    let params = crate::sim::SimParams { control_hz: layout.control_hz, ..Default::default() };
+    layout.check_matches(&crate::data::collect::layout(&r, &layout.task, &params), &dataset.display().to_string())?;
     Ok(Some(crate::sim::observation::action_limits(&r)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn our_robots_data_must_have_the_layout_collect_writes_and_other_data_has_no_limits() {
+        let r = crate::robot::Robot::by_name("g1").unwrap();
+        let ours = crate::data::collect::layout(&r, "open", &Default::default());
+        let path = Path::new("g1-open.mcap");
+        assert!(action_limits_of(&ours, path).unwrap().is_some());
+        let mut swapped = ours.clone();
+        swapped.action_names.swap(0, 1);
+        let e = format!("{:#}", action_limits_of(&swapped, path).unwrap_err());
+        assert!(e.contains("g1-open.mcap") && e.contains("action layout differs") && e.contains("#0"), "{e}");
+        let synthetic = crate::data::Layout { robot: "synthetic".into(), ..ours };
+        assert!(action_limits_of(&synthetic, path).unwrap().is_none());
+    }
 }

@@ -9,8 +9,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{anyhow, Context, Result};
-use rerun::external::re_log_channel::{self, LogSource};
-use rerun::external::{eframe, egui, re_viewer};
+use re_viewer::external::re_log_channel::{self, LogSource};
+use re_viewer::external::{eframe, egui};
 use rerun::log::LogMsg;
 use rerun::sink::{CallbackSink, LogSink};
 use rerun::RecordingStreamBuilder;

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use rerun::external::egui::{self, Color32, RichText, Ui};
+use re_viewer::external::egui::{self, Color32, RichText, Ui};
 
 use super::controls::{default_checkpoint, find_checkpoints, lock, Controls, LatentChoice, Mode, Status};
 use crate::robot::ROBOTS;
