@@ -201,4 +201,27 @@ mod tests {
         axpy_rows(&mut y, &x, &w, 2);
         assert_eq!(y, vec![0.5 + 1.0 - 6.0 + 2.5, -0.5 + 2.0 - 8.0 + 3.0]);
     }
+
+    /// The F16C kernel must give, bit for bit, the scalar loop's sums (zero rows skipped,
+    /// a tail past the 8 lanes): acting in f16 is then the f16 network exactly.
+    #[test]
+    fn f16_kernel_gives_the_scalar_loops_bits() {
+        if !half_supported() {
+            return; // no F16C: acting uses the f32 weights
+        }
+        let (rows, n) = (11, 21);
+        let x: Vec<f32> = (0..rows).map(|i| if i % 3 == 1 { 0.0 } else { (i as f32 * 0.37).sin() * 1.7 }).collect();
+        let w: Vec<u16> = (0..rows * n).map(|k| half::f16::from_f32((k as f32 * 0.61).cos() * 0.9).to_bits()).collect();
+        let y0: Vec<f32> = (0..n).map(|j| (j as f32 * 0.13).sin() * 1e-3).collect();
+        let mut want = y0.clone();
+        for (xi, row) in x.iter().zip(w.chunks_exact(n)) {
+            if *xi != 0.0 {
+                want.iter_mut().zip(row).for_each(|(yj, &h)| *yj += xi * half::f16::from_bits(h).to_f32());
+            }
+        }
+        let mut got = y0;
+        // SAFETY: half_supported() checked the CPU features.
+        unsafe { axpy_rows_f16(&mut got, &x, &w, n) };
+        assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    }
 }
