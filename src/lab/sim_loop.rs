@@ -85,6 +85,7 @@ impl Logger {
         std::thread::Builder::new()
             .name("lab-logging".into())
             .spawn(move || {
+                crate::viz::lower_this_threads_priority();
                 // Ends when the loop drops its sender. The outputs always go back, a
                 // panic in logging included (as an error).
                 for (mut outputs, steps) in rx {

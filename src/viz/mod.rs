@@ -61,7 +61,7 @@ pub fn open_with(sink: &Sink, recording_name: &str, blueprint: Blueprint) -> Res
         Sink::File(path) => {
             crate::fsutil::create_parent(path)?;
             let partial = partial_path(path);
-            b.save(&partial).with_context(|| format!("cannot write recording {}", partial.display()))?
+            at_background_priority(|| b.save(&partial)).with_context(|| format!("cannot write recording {}", partial.display()))?
         }
         Sink::Spawn => b.spawn().context("cannot spawn a Rerun viewer (is `rerun` on PATH?)")?,
         Sink::Connect(addr) => {
@@ -69,6 +69,31 @@ pub fn open_with(sink: &Sink, recording_name: &str, blueprint: Blueprint) -> Res
             b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?
         }
     })
+}
+
+/// Runs `f` on a thread at background priority (nice 10), so the threads it starts
+/// inherit it: rerun's chunk batcher and file writer, which encode and write a
+/// recording while the simulation runs. On a machine with few cores the scheduler then
+/// gives the simulation's thread precedence over them.
+fn at_background_priority<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            lower_this_threads_priority();
+            f()
+        })
+        .join()
+        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+    })
+}
+
+/// Nice 10 for the calling thread (Linux keeps the nice value per thread). Failing
+/// leaves the priority as it was: it only changes who waits when cores are short.
+pub fn lower_this_threads_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain system calls on the calling thread's own id.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, 10);
+    }
 }
 
 /// Where a recording is written until it is complete: `NAME.rrd.partial`, renamed
@@ -320,4 +345,41 @@ pub fn log_event(rec: &RecordingStream, text: &str) -> Result<()> {
 /// True if `path` ends in `.rrd`.
 pub fn is_rrd(path: &Path) -> bool {
     path.extension().is_some_and(|e| e == "rrd")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The nice value of each of this process's threads named `name` (Linux /proc).
+    #[cfg(target_os = "linux")]
+    fn nice_of_threads(name: &str) -> Vec<i64> {
+        let mut nice = vec![];
+        for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+            let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+            if comm.trim() != name {
+                continue;
+            }
+            let stat = std::fs::read_to_string(task.path().join("stat")).unwrap();
+            // Fields after the parenthesised command; nice is field 19 of stat(5).
+            let rest = &stat[stat.rfind(')').unwrap() + 2..];
+            nice.push(rest.split(' ').nth(16).unwrap().parse().unwrap());
+        }
+        nice
+    }
+
+    /// A file recording's writer thread runs below the caller's priority, and the
+    /// caller's own priority is untouched.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_recordings_writer_thread_runs_at_background_priority() {
+        let dir = tempfile::tempdir().unwrap();
+        let before = unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) };
+        let rec = open(&Sink::File(dir.path().join("t.rrd")), "priority").unwrap();
+        let writers = nice_of_threads("file_writer");
+        assert!(!writers.is_empty(), "rerun's file writer thread was found");
+        assert!(writers.iter().all(|&n| n >= 10), "writer nice values {writers:?}");
+        assert_eq!(unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) }, before);
+        rec.flush_blocking().unwrap();
+    }
 }
