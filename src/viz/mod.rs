@@ -360,7 +360,8 @@ mod tests {
             if comm.trim() != name {
                 continue;
             }
-            let stat = std::fs::read_to_string(task.path().join("stat")).unwrap();
+            // A thread of another test may end between the listing and this read.
+            let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else { continue };
             // Fields after the parenthesised command; nice is field 19 of stat(5).
             let rest = &stat[stat.rfind(')').unwrap() + 2..];
             nice.push(rest.split(' ').nth(16).unwrap().parse().unwrap());
