@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{ensure, Context, Result};
 
 use crate::control::stand::run_standing;
 use crate::control::StandController;
@@ -190,6 +190,20 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         t.elapsed().as_secs_f64() * 1e3,
         samples.len()
     );
+    // How far pi is from Phi on Phi's own states, the data's distribution (the dataset is
+    // Phi's actions plus noise): a policy that learned the data stays close and inside the
+    // joint limits here, before any closed-loop drift.
+    let names: Vec<&str> = robot.model.joints.iter().map(|j| j.name.as_str()).collect();
+    let (gap, past) = pi_against_phi(&policy, &z, &samples, &lower, &upper)?;
+    let worst = (0..gap.len()).max_by(|&i, &j| gap[i].total_cmp(&gap[j])).context("no joints")?;
+    println!(
+        "  on Phi's own states: pi's mean past a joint limit on {:.1} % of {} states; mean |pi - Phi| {:.3} action units over joints, largest {} {:.3}",
+        100.0 * past,
+        samples.len(),
+        gap.iter().sum::<f64>() / gap.len() as f64,
+        names[worst],
+        gap[worst]
+    );
     let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), a.seconds, 0)?.with_policy(policy, z, Execution::Fused { x: -2.4, stochastic: false })?;
     let t = Instant::now();
     let o = r.run(|_, _| Ok(()))?;
@@ -203,6 +217,21 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         o.fallbacks.total()
     );
     Ok(())
+}
+
+/// Per joint, the mean |mu_pi - mu_Phi| over `samples` (observation, Phi's mean action),
+/// and the share of them on which pi's mean is past a joint limit.
+fn pi_against_phi(policy: &crate::learn::act::Policy, z: &[f32], samples: &[(Vec<f64>, Vec<f64>)], lower: &[f64], upper: &[f64]) -> Result<(Vec<f64>, f64)> {
+    ensure!(!samples.is_empty(), "no states to compare pi and Phi on");
+    let mut gap = vec![0.0; lower.len()];
+    let mut past = 0usize;
+    for (obs, mu_phi) in samples {
+        let d = policy.act(obs, z)?;
+        gap.iter_mut().zip(d.mean.iter().zip(mu_phi)).for_each(|(g, (p, f))| *g += (p - f).abs());
+        past += usize::from(crate::control::poe::within_bounds(&d.mean, lower, upper).is_err());
+    }
+    let n = samples.len() as f64;
+    Ok((gap.into_iter().map(|g| g / n).collect(), past as f64 / n))
 }
 
 fn sim(a: SimBenchArgs) -> Result<()> {
@@ -431,7 +460,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     use crate::lab::sim_loop::OpenViewer;
     use crate::lab::{Controls, LatentChoice, SimLoop};
     crate::control::stand::check_duration(a.seconds)?;
-    anyhow::ensure!(a.rounds >= 1, "--rounds must be at least 1");
+    ensure!(a.rounds >= 1, "--rounds must be at least 1");
     let model = a.checkpoint.clone().unwrap_or_else(crate::lab::default_model);
     let m = crate::lab::model::Model::load(&model)?;
     let params = SimParams::default();
@@ -526,4 +555,34 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `pi_against_phi` on the shipped model: Phi's action set to pi's own mean, moved
+    /// by a known amount on one joint, gives that gap there and none elsewhere; the
+    /// past-limit share is the one `within_bounds` gives state by state.
+    #[test]
+    fn pi_against_phi_measures_the_gap_and_the_limit_share() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/g1-open.safetensors");
+        let policy = crate::learn::act::Policy::from_checkpoint(&crate::learn::Checkpoint::read(&path).unwrap()).unwrap();
+        let robot = Robot::by_name("g1").unwrap();
+        let (lower, upper) = crate::sim::observation::action_limits(&robot);
+        let z = vec![0.25f32; policy.latent_dim];
+        let (mut samples, mut past) = (vec![], 0);
+        for k in 0..3 {
+            let obs = vec![0.3 * k as f64 - 0.2; policy.state_dim];
+            let mut mu = policy.act(&obs, &z).unwrap().mean;
+            past += usize::from(crate::control::poe::within_bounds(&mu, &lower, &upper).is_err());
+            mu[2] += 0.5 * (k as f64 - 1.0); // gaps 0.5, 0, 0.5 on joint 2
+            samples.push((obs, mu));
+        }
+        let (gap, share) = pi_against_phi(&policy, &z, &samples, &lower, &upper).unwrap();
+        assert!((gap[2] - 1.0 / 3.0).abs() < 1e-12, "joint 2: {}", gap[2]);
+        assert!(gap.iter().enumerate().all(|(j, g)| j == 2 || *g == 0.0), "{gap:?}");
+        assert_eq!(share, past as f64 / 3.0);
+        assert!(pi_against_phi(&policy, &z, &[], &lower, &upper).is_err());
+    }
 }
