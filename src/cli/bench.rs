@@ -193,7 +193,6 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
     // How far pi is from Phi on Phi's own states, the data's distribution (the dataset is
     // Phi's actions plus noise): a policy that learned the data stays close and inside the
     // joint limits here, before any closed-loop drift.
-    let names: Vec<&str> = robot.model.joints.iter().map(|j| j.name.as_str()).collect();
     let (gap, past) = pi_against_phi(&policy, &z, &samples, &lower, &upper)?;
     let worst = (0..gap.len()).max_by(|&i, &j| gap[i].total_cmp(&gap[j])).context("no joints")?;
     println!(
@@ -201,7 +200,7 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         100.0 * past,
         samples.len(),
         gap.iter().sum::<f64>() / gap.len() as f64,
-        names[worst],
+        robot.model.joints[worst].name,
         gap[worst]
     );
     let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), a.seconds, 0)?.with_policy(policy, z, Execution::Fused { x: -2.4, stochastic: false })?;
