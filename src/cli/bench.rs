@@ -193,15 +193,21 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
     // How far pi is from Phi on Phi's own states, the data's distribution (the dataset is
     // Phi's actions plus noise): a policy that learned the data stays close and inside the
     // joint limits here, before any closed-loop drift.
-    let (gap, past) = pi_against_phi(&policy, &z, &samples, &lower, &upper)?;
-    let worst = (0..gap.len()).max_by(|&i, &j| gap[i].total_cmp(&gap[j])).context("no joints")?;
+    // pi's std decides its weight in the fused action (Eq. 38): an overconfident pi
+    // (error far beyond its std) takes the action from Phi wherever it is.
+    let m = pi_against_phi(&policy, &z, &samples, -2.4, &lower, &upper)?;
+    let worst = (0..m.gap.len()).max_by(|&i, &j| m.gap[i].total_cmp(&m.gap[j])).context("no joints")?;
     println!(
         "  on Phi's own states: pi's mean past a joint limit on {:.1} % of {} states; mean |pi - Phi| {:.3} action units over joints, largest {} {:.3}",
-        100.0 * past,
+        100.0 * m.past,
         samples.len(),
-        gap.iter().sum::<f64>() / gap.len() as f64,
+        m.gap.iter().sum::<f64>() / m.gap.len() as f64,
         robot.model.joints[worst].name,
-        gap[worst]
+        m.gap[worst]
+    );
+    println!(
+        "  pi's std {:.3} action units (mean over joints); |pi - Phi| is {:.1} of pi's stds (0.8 if its std were honest); Phi's weight in mu_f at x = -2.4: {:.3}",
+        m.std, m.error_in_stds, m.phi_weight
     );
     let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), a.seconds, 0)?.with_policy(policy, z, Execution::Fused { x: -2.4, stochastic: false })?;
     let t = Instant::now();
@@ -218,19 +224,46 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// Per joint, the mean |mu_pi - mu_Phi| over `samples` (observation, Phi's mean action),
-/// and the share of them on which pi's mean is past a joint limit.
-fn pi_against_phi(policy: &crate::learn::act::Policy, z: &[f32], samples: &[(Vec<f64>, Vec<f64>)], lower: &[f64], upper: &[f64]) -> Result<(Vec<f64>, f64)> {
+/// How pi's action compares with Phi's on the same states (`pi_against_phi`).
+#[derive(Debug)]
+struct PiVsPhi {
+    /// Per joint, the mean |mu_pi - mu_Phi|.
+    gap: Vec<f64>,
+    /// Share of the states on which pi's mean is past a joint limit.
+    past: f64,
+    /// pi's standard deviation, mean over joints and states.
+    std: f64,
+    /// The mean of |mu_pi - mu_Phi| / sigma_pi: about 0.8 for a policy whose std is
+    /// honest about its error (the mean |N(0, 1)|), far more for an overconfident one.
+    error_in_stds: f64,
+    /// Phi's weight in the fused mean (Eq. 38), mean over joints and states, at `x`.
+    phi_weight: f64,
+}
+
+/// pi against Phi on `samples` (observation, Phi's mean action), with the PoE at `x`.
+fn pi_against_phi(policy: &crate::learn::act::Policy, z: &[f32], samples: &[(Vec<f64>, Vec<f64>)], x: f64, lower: &[f64], upper: &[f64]) -> Result<PiVsPhi> {
     ensure!(!samples.is_empty(), "no states to compare pi and Phi on");
     let mut gap = vec![0.0; lower.len()];
-    let mut past = 0usize;
+    let (mut past, mut std, mut error_in_stds, mut phi_weight) = (0usize, 0.0, 0.0, 0.0);
     for (obs, mu_phi) in samples {
         let d = policy.act(obs, z)?;
-        gap.iter_mut().zip(d.mean.iter().zip(mu_phi)).for_each(|(g, (p, f))| *g += (p - f).abs());
+        for (j, (p, f)) in d.mean.iter().zip(mu_phi).enumerate() {
+            let sigma = d.var[j].sqrt();
+            gap[j] += (p - f).abs();
+            std += sigma;
+            error_in_stds += (p - f).abs() / sigma;
+        }
+        phi_weight += crate::control::poe::fuse(mu_phi, x, &d.mean, &d.var)?.phi_share();
         past += usize::from(crate::control::poe::within_bounds(&d.mean, lower, upper).is_err());
     }
-    let n = samples.len() as f64;
-    Ok((gap.into_iter().map(|g| g / n).collect(), past as f64 / n))
+    let (n, values) = (samples.len() as f64, (samples.len() * lower.len()) as f64);
+    Ok(PiVsPhi {
+        gap: gap.into_iter().map(|g| g / n).collect(),
+        past: past as f64 / n,
+        std: std / values,
+        error_in_stds: error_in_stds / values,
+        phi_weight: phi_weight / n,
+    })
 }
 
 fn sim(a: SimBenchArgs) -> Result<()> {
@@ -578,10 +611,26 @@ mod tests {
             mu[2] += 0.5 * (k as f64 - 1.0); // gaps 0.5, 0, 0.5 on joint 2
             samples.push((obs, mu));
         }
-        let (gap, share) = pi_against_phi(&policy, &z, &samples, &lower, &upper).unwrap();
-        assert!((gap[2] - 1.0 / 3.0).abs() < 1e-12, "joint 2: {}", gap[2]);
-        assert!(gap.iter().enumerate().all(|(j, g)| j == 2 || *g == 0.0), "{gap:?}");
-        assert_eq!(share, past as f64 / 3.0);
-        assert!(pi_against_phi(&policy, &z, &[], &lower, &upper).is_err());
+        let m = pi_against_phi(&policy, &z, &samples, -2.4, &lower, &upper).unwrap();
+        assert!((m.gap[2] - 1.0 / 3.0).abs() < 1e-12, "joint 2: {}", m.gap[2]);
+        assert!(m.gap.iter().enumerate().all(|(j, g)| j == 2 || *g == 0.0), "{:?}", m.gap);
+        assert_eq!(m.past, past as f64 / 3.0);
+        // The std, the error in stds and Phi's weight (Eq. 38), worked out from pi's own
+        // outputs on the three states.
+        let (mut std, mut err, mut w) = (0.0, 0.0, 0.0);
+        for (obs, mu) in &samples {
+            let d = policy.act(obs, &z).unwrap();
+            for j in 0..mu.len() {
+                let s = d.var[j].sqrt();
+                std += s;
+                err += (d.mean[j] - mu[j]).abs() / s;
+                w += d.var[j] / (d.var[j] + (-2.4f64).exp()) / mu.len() as f64;
+            }
+        }
+        let values = (3 * lower.len()) as f64;
+        assert!((m.std - std / values).abs() < 1e-12 && m.std > 0.0);
+        assert!((m.error_in_stds - err / values).abs() < 1e-9 && m.error_in_stds > 0.0, "the 0.5 gaps count");
+        assert!((m.phi_weight - w / 3.0).abs() < 1e-12 && m.phi_weight > 0.0 && m.phi_weight < 1.0);
+        assert!(pi_against_phi(&policy, &z, &[], -2.4, &lower, &upper).is_err());
     }
 }

@@ -60,6 +60,11 @@ pub struct TrainConfig {
     /// checkpoints, hence the default.
     #[serde(default)]
     pub target_action_mean: bool,
+    /// Eq. (34)'s log pi weighted per dimension by sg(sigma^(2 beta))
+    /// (`losses::gaussian_log_prob_beta`); 0 is Eq. (34) as printed. Absent from older
+    /// checkpoints, hence the default.
+    #[serde(default)]
+    pub policy_nll_beta: f64,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,
@@ -140,6 +145,7 @@ impl TrainConfig {
         }
         ensure!(self.lambda_mi >= 0.0 && self.init_kl_weight >= 0.0, "lambda_mi and init_kl_weight must be >= 0");
         ensure!(self.log_std_min < self.log_std_max, "log_std_min must be below log_std_max");
+        ensure!((0.0..=1.0).contains(&self.policy_nll_beta), "policy_nll_beta must be in [0, 1] (got {})", self.policy_nll_beta);
         ensure!(
             !self.latent_free || self.init_steps == 0,
             "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"

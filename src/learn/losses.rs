@@ -15,6 +15,23 @@ pub fn gaussian_log_prob(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> T
     (standardized.powi_scalar(2).mul_scalar(-0.5) - log_std).sub_scalar(LN_SQRT_2PI).sum_dim(1)
 }
 
+/// [`gaussian_log_prob`] with each dimension's term weighted by its variance to the
+/// power `beta`, held constant (beta-NLL, Seitzer et al. 2022): `sum_d sg(sigma_d^(2 beta))
+/// log N(x_d; mu_d, sigma_d)`. The plain log-density's gradient on a mean is
+/// `(x - mu) / sigma^2`, so a dimension whose std grew early stops fitting its mean
+/// (README "Training DLDL" measured means 2.7 units off a constant target that way);
+/// at `beta` = 1 the mean's gradient is the squared error's, whatever the std.
+/// `beta` = 0 is [`gaussian_log_prob`] itself.
+pub fn gaussian_log_prob_beta(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>, beta: f64) -> Tensor<2> {
+    if beta == 0.0 {
+        return gaussian_log_prob(x, mean, log_std);
+    }
+    let weight = log_std.clone().mul_scalar(2.0 * beta).exp().detach();
+    let standardized = (x - mean) * log_std.clone().neg().exp();
+    let per_dim = (standardized.powi_scalar(2).mul_scalar(-0.5) - log_std).sub_scalar(LN_SQRT_2PI);
+    (per_dim * weight).sum_dim(1)
+}
+
 /// Algorithm 1, line 7: the critic target
 /// `y = r + gamma (1 - done) min(Q1'(s', a', z), Q2'(s', a', z))`, with the next state
 /// and the target networks (DESIGN §3; the supplement prints `s` for `s'`).
@@ -157,6 +174,28 @@ mod tests {
         ));
         close(lp[0] as f64, -2.337877);
         close(lp[1] as f64, -3.474172);
+    }
+
+    #[test]
+    fn beta_weighted_log_prob() {
+        let (x, mean, log_std) = (t(1, 2, &[1.0, 0.0]), t(1, 2, &[0.0, 0.0]), t(1, 2, &[0.0, 2f32.ln()]));
+        // beta 0 is the plain log-density: -0.5 - 0.918939 + (-ln 2 - 0.918939) = -3.031025.
+        close(col(gaussian_log_prob_beta(x.clone(), mean.clone(), log_std.clone(), 0.0))[0] as f64, -3.031025);
+        // beta 1: the second term weighted by sigma^2 = 4: -1.418939 + 4 (-1.612086) = -7.867284.
+        close(col(gaussian_log_prob_beta(x, mean, log_std, 1.0))[0] as f64, -7.867284);
+        // The weight is held constant: at beta 1 the gradient on a mean is the squared
+        // error's, -(mu - x), whatever the std (the plain form gives -(mu - x) / sigma^2).
+        let grad_on_mean = |beta: f64| {
+            let d = Device::flex().autodiff();
+            let m = Tensor::<2>::from_data(TensorData::new(vec![0.5f32], [1, 1]), &d).require_grad();
+            let s = Tensor::<2>::from_data(TensorData::new(vec![3f32.ln()], [1, 1]), &d);
+            let x = Tensor::<2>::from_data(TensorData::new(vec![2.0f32], [1, 1]), &d);
+            let g = gaussian_log_prob_beta(x, m.clone(), s, beta).sum().backward();
+            m.grad(&g).unwrap().into_data().try_to_vec::<f32>().unwrap()[0] as f64
+        };
+        close(grad_on_mean(0.0), 1.5 / 9.0);
+        close(grad_on_mean(1.0), 1.5);
+        close(grad_on_mean(0.5), 1.5 / 3.0);
     }
 
     #[test]

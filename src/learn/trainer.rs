@@ -342,7 +342,7 @@ impl Dldl {
         weight_metrics(&mut m, &adv, &w_pi, &w_q, c.weight_max);
         self.lap(&mut clock, "advantage and weights");
 
-        let log_pi = gaussian_log_prob(b.action.clone(), pi.mean.clone(), pi.log_std.clone());
+        let log_pi = gaussian_log_prob_beta(b.action.clone(), pi.mean.clone(), pi.log_std.clone(), c.policy_nll_beta);
         let loss_pi = policy_loss_eq34(w_pi, log_pi);
         let Some(q) = q else {
             // AWAC: line 12 alone, then the target updates.
