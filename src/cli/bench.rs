@@ -151,6 +151,8 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
     let robot = Arc::new(Robot::by_name(&ck.layout.robot)?.for_walking());
     let policy = Arc::new(Policy::from_checkpoint(&ck)?);
     let z = vec![0.25f32; policy.latent_dim];
+    // The supplement's x, for the timed fusion, the comparison and the rollout alike.
+    let x = -2.4;
     let task = ck.layout.task.clone();
     let scene = crate::sim::scene::default_scene_path();
     // Observations and Phi's actions from the baseline walking the task.
@@ -167,7 +169,7 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         let (obs, mu_phi) = &samples[i % samples.len()];
         let t = Instant::now();
         let d = policy.act(obs, &z)?;
-        let f = crate::control::poe::fuse_checked(mu_phi, -2.4, &d.mean, &d.var, &lower, &upper);
+        let f = crate::control::poe::fuse_checked(mu_phi, x, &d.mean, &d.var, &lower, &upper);
         std::hint::black_box(&f);
         times.push(t.elapsed().as_secs_f64() * 1e6);
     }
@@ -192,10 +194,9 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
     );
     // How far pi is from Phi on Phi's own states, the data's distribution (the dataset is
     // Phi's actions plus noise): a policy that learned the data stays close and inside the
-    // joint limits here, before any closed-loop drift.
-    // pi's std decides its weight in the fused action (Eq. 38): an overconfident pi
-    // (error far beyond its std) takes the action from Phi wherever it is.
-    let m = pi_against_phi(&policy, &z, &samples, -2.4, &lower, &upper)?;
+    // joint limits here, before any closed-loop drift. pi's std decides its weight in the
+    // fused action (Eq. 38): an overconfident pi takes the action from Phi wherever it is.
+    let m = pi_against_phi(&policy, &z, &samples, x, &lower, &upper)?;
     let worst = (0..m.gap.len()).max_by(|&i, &j| m.gap[i].total_cmp(&m.gap[j])).context("no joints")?;
     println!(
         "  on Phi's own states: pi's mean past a joint limit on {:.1} % of {} states; mean |pi - Phi| {:.3} action units over joints, largest {} {:.3}",
@@ -206,10 +207,10 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         m.gap[worst]
     );
     println!(
-        "  pi's std {:.3} action units (mean over joints); |pi - Phi| is {:.1} of pi's stds (0.8 if its std were honest); Phi's weight in mu_f at x = -2.4: {:.3}",
+        "  pi's std {:.3} action units (mean over joints); |pi - Phi| is {:.1} of pi's stds (0.8 if its std were honest); Phi's weight in mu_f at x = {x}: {:.3}",
         m.std, m.error_in_stds, m.phi_weight
     );
-    let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), a.seconds, 0)?.with_policy(policy, z, Execution::Fused { x: -2.4, stochastic: false })?;
+    let mut r = Rollout::new(&robot, &scene, &task, SimParams::default(), a.seconds, 0)?.with_policy(policy, z, Execution::Fused { x, stochastic: false })?;
     let t = Instant::now();
     let o = r.run(|_, _| Ok(()))?;
     let wall = t.elapsed().as_secs_f64();

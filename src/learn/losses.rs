@@ -11,15 +11,14 @@ const LN_SQRT_2PI: f64 = 0.918_938_533_204_672_7;
 /// Log-density of `x` under the diagonal Gaussian (`mean`, `log_std`), summed over
 /// the last dimension: `[B, D] -> [B, 1]`.
 pub fn gaussian_log_prob(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
-    let standardized = (x - mean) * log_std.clone().neg().exp();
-    (standardized.powi_scalar(2).mul_scalar(-0.5) - log_std).sub_scalar(LN_SQRT_2PI).sum_dim(1)
+    gaussian_log_prob_per_dim(x, mean, log_std).sum_dim(1)
 }
 
 /// [`gaussian_log_prob`] with each dimension's term weighted by its variance to the
 /// power `beta`, held constant (beta-NLL, Seitzer et al. 2022): `sum_d sg(sigma_d^(2 beta))
 /// log N(x_d; mu_d, sigma_d)`. The plain log-density's gradient on a mean is
 /// `(x - mu) / sigma^2`, so a dimension whose std grew early stops fitting its mean
-/// (README "Training DLDL" measured means 2.7 units off a constant target that way);
+/// (README "Training DLDL" measured a mean 2.2 units off a constant target that way);
 /// at `beta` = 1 the mean's gradient is the squared error's, whatever the std.
 /// `beta` = 0 is [`gaussian_log_prob`] itself.
 pub fn gaussian_log_prob_beta(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>, beta: f64) -> Tensor<2> {
@@ -27,9 +26,13 @@ pub fn gaussian_log_prob_beta(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>,
         return gaussian_log_prob(x, mean, log_std);
     }
     let weight = log_std.clone().mul_scalar(2.0 * beta).exp().detach();
+    (gaussian_log_prob_per_dim(x, mean, log_std) * weight).sum_dim(1)
+}
+
+/// Each dimension's log-density, `[B, D] -> [B, D]`.
+fn gaussian_log_prob_per_dim(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
     let standardized = (x - mean) * log_std.clone().neg().exp();
-    let per_dim = (standardized.powi_scalar(2).mul_scalar(-0.5) - log_std).sub_scalar(LN_SQRT_2PI);
-    (per_dim * weight).sum_dim(1)
+    (standardized.powi_scalar(2).mul_scalar(-0.5) - log_std).sub_scalar(LN_SQRT_2PI)
 }
 
 /// Algorithm 1, line 7: the critic target
