@@ -47,7 +47,7 @@ fn moving_the_x_slider_changes_the_x_the_loop_uses() {
     let dir = tempfile::tempdir().unwrap();
     let mut sim = tiny_loop(dir.path());
     sim.tick().unwrap();
-    assert_eq!(x_of(&sim), -2.4);
+    assert_eq!(x_of(&sim), dldl::lab::controls::DEFAULT_X);
     let mut h = harness(&sim);
     h.run();
     h.get_by_role_and_label(egui::accesskit::Role::Slider, X_SLIDER).focus();
@@ -57,8 +57,8 @@ fn moving_the_x_slider_changes_the_x_the_loop_uses() {
         h.run();
     }
     let x = sim.controls.lock().unwrap().x;
-    assert!(x > -2.4, "the slider did not move: x {x}");
-    assert_eq!(x_of(&sim), -2.4, "not before the next control step");
+    assert!(x > dldl::lab::controls::DEFAULT_X, "the slider did not move: x {x}");
+    assert_eq!(x_of(&sim), dldl::lab::controls::DEFAULT_X, "not before the next control step");
     sim.tick().unwrap();
     assert_eq!(x_of(&sim), x);
     // "baseline only" runs Phi, "policy only" is the x -> +inf limit.

@@ -32,9 +32,10 @@ pub struct CollectArgs {
     /// Episode length (s).
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
-    /// Std of the Gaussian noise on Phi's action (action units; 0.05 = 0.0125 rad).
-    #[arg(long, default_value_t = 0.05)]
-    pub action_noise: f64,
+    /// Std of the Gaussian noise on Phi's action (action units; 0.1 = 0.025 rad).
+    /// Default: the task's, 0.3 for open and 0.15 for side and sneak.
+    #[arg(long)]
+    pub action_noise: Option<f64>,
     /// Chance of switching to a second style mid-episode.
     #[arg(long, default_value_t = 0.5)]
     pub switch_probability: f64,
@@ -57,7 +58,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
         episodes: a.episodes,
         seconds: a.seconds,
         seed: a.seed,
-        action_noise: a.action_noise,
+        action_noise: a.action_noise.unwrap_or_else(|| crate::data::collect::default_action_noise(&a.task)),
         switch_probability: a.switch_probability,
         params: a.physics.params(),
     };
@@ -73,11 +74,12 @@ pub fn run(a: CollectArgs) -> Result<()> {
     let survived = d.episodes.iter().filter(|e| e.termination == "time_limit").count();
     let bytes = std::fs::metadata(&out)?.len();
     println!(
-        "wrote {}: {} episodes ({} survived the {} s), {} transitions in {:.1} s on {} threads: {:.0} transitions/s, {:.0} bytes/transition",
+        "wrote {}: {} episodes ({} survived the {} s, action noise {}), {} transitions in {:.1} s on {} threads: {:.0} transitions/s, {:.0} bytes/transition",
         out.display(),
         d.episodes.len(),
         survived,
         a.seconds,
+        cfg.action_noise,
         d.len(),
         secs,
         pool.current_num_threads(),

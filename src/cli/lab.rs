@@ -32,7 +32,7 @@ pub struct LabArgs {
     #[arg(long)]
     pub second: Option<String>,
     /// The baseline covariance exponent x (Sigma_Phi = exp(x) I).
-    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = crate::lab::controls::DEFAULT_X, allow_hyphen_values = true)]
     pub x: f64,
     /// Episode length (simulated seconds; 40 s is `dldl eval`'s 2000 steps).
     #[arg(long, default_value_t = 40.0)]
@@ -109,7 +109,7 @@ pub fn default_run() -> Result<()> {
             no_checkpoint: false,
             latent: "0".into(),
             second: None,
-            x: -2.4,
+            x: crate::lab::controls::DEFAULT_X,
             seconds: 40.0,
             speed: 1.0,
             record: false,
@@ -128,8 +128,9 @@ pub fn default_run() -> Result<()> {
         args: super::record::RecordArgs,
     }
     let out = "recordings/lab-default.rrd";
-    println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent 0, x -2.4) instead", model.display());
-    let argv = ["record", "--checkpoint", &model.display().to_string(), "--task", "open", "--latent", "0", "--x", "-2.4", "--seconds", "10", "--out", out];
+    let x = crate::lab::controls::DEFAULT_X.to_string();
+    println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent 0, x {x}) instead", model.display());
+    let argv = ["record", "--checkpoint", &model.display().to_string(), "--task", "open", "--latent", "0", "--x", &x, "--seconds", "10", "--out", out];
     let Record { args } = <Record as clap::Parser>::try_parse_from(argv).context("the default recording's arguments")?;
     super::record::record(args)
 }

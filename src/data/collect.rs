@@ -31,11 +31,24 @@ pub struct CollectConfig {
     pub seconds: f64,
     pub seed: u64,
     /// Standard deviation of the Gaussian noise added to Phi's action (action units:
-    /// 0.05 is 0.0125 rad on the joint target).
+    /// 0.05 is 0.0125 rad on the joint target); `default_action_noise` per task.
     pub action_noise: f64,
     /// Chance that an episode switches to a second style at a random time in its middle half.
     pub switch_probability: f64,
     pub params: SimParams,
+}
+
+/// The action noise a task's data is collected with by default (action units). The
+/// executed noise is what puts states off Phi's path, with Phi's correction as the
+/// label, into the data: a policy cloned from 0.05-noise data fell within seconds once
+/// it acted, from 0.3-noise data it walked (README, "Action noise"). 0.3 is as much
+/// as the open zone allows (half the episodes still run their 20 s); in the side
+/// corridor and the door frame it ends nearly every episode on a contact, 0.15 does not.
+pub fn default_action_noise(task: &str) -> f64 {
+    match task {
+        "open" => 0.3,
+        _ => 0.15,
+    }
 }
 
 impl CollectConfig {
@@ -46,7 +59,7 @@ impl CollectConfig {
             episodes,
             seconds: 20.0,
             seed: 0,
-            action_noise: 0.05,
+            action_noise: default_action_noise(task),
             switch_probability: 0.5,
             params: SimParams::default(),
         }

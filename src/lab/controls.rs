@@ -81,13 +81,18 @@ pub struct Controls {
     pub seed: u64,
 }
 
+/// The lab's starting x. The shipped G1 models act on every step and walk the open
+/// zone for 40 s at -3.6 with the first library latent; at the evaluation's -2.4 that
+/// latent falls within about a second (README, "The lab").
+pub const DEFAULT_X: f64 = -3.6;
+
 impl Controls {
     pub fn new(robot: &str, task: &str, checkpoint: Option<PathBuf>) -> Self {
         Self {
             robot: robot.into(),
             task: task.into(),
             checkpoint,
-            x: -2.4,
+            x: DEFAULT_X,
             mode: Mode::Fused,
             stochastic: false,
             latent: LatentChoice::Library(0),
