@@ -503,7 +503,9 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let robot = Arc::new(crate::robot::Robot::by_name(&m.robot)?.for_walking());
     let choices: Vec<LatentChoice> = std::iter::once(LatentChoice::Library(0)).chain(a.second.then_some(LatentChoice::Library(1))).collect();
     let latents = choices.iter().map(|c| m.latent(c)).collect::<Result<Vec<_>>>()?;
-    let execution = Execution::Fused { x: -2.4, stochastic: false };
+    // The lab's own default, so this times what the lab runs.
+    let x = crate::lab::controls::DEFAULT_X;
+    let execution = Execution::Fused { x, stochastic: false };
     // (wall, cpu, bytes) of the bare rollout, logging off, logging on.
     let mut totals = [(0.0, 0.0, 0u64); 3];
     // Where the lab loop's thread spent that wall time, logging off and on.
@@ -566,7 +568,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let _ = std::fs::remove_dir_all(&dir);
     let simulated = (steps * a.rounds as u64) as f64 / params.control_hz;
     let robots = if a.second { "two robots" } else { "one robot" };
-    println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x -2.4, library latent 0):", model.display(), a.rounds);
+    println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x {x}, library latent 0):", model.display(), a.rounds);
     for ((wall, cpu, bytes), what) in totals.iter().zip(["bare rollout (eval's loop)", "lab loop, logging off", "lab loop, logging on (.rrd)"]) {
         println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if *bytes > 0 { format!(", {:.1} MB", *bytes as f64 / 1e6) } else { String::new() });
     }
