@@ -233,6 +233,13 @@ fn the_shipped_models_load_and_fit_the_current_network_layout() {
         ck.layout.check_matches(&layout, "shipped model").unwrap();
         let lib = m.library.as_ref().unwrap_or_else(|| panic!("{} ships without its latent library", path.display()));
         assert!(!lib.episodes.is_empty());
+        // The lab starts on the first entry of an episode that ran its full length.
+        let k = dldl::lab::default_latent(Some(lib));
+        assert_eq!(lib.episodes[k].termination, "time_limit", "{}", path.display());
+        assert!(lib.episodes[..k].iter().all(|e| e.termination != "time_limit"), "{}", path.display());
+        let mut none_whole = lib.clone();
+        none_whole.episodes.iter_mut().for_each(|e| e.termination = "fall".into());
+        assert_eq!(dldl::lab::default_latent(Some(&none_whole)), 0);
         seen += 1;
     }
     assert!(dldl::lab::default_model().exists(), "the lab's default model {} is missing", dldl::lab::default_model().display());

@@ -88,11 +88,8 @@ fn targets_are_clamped_to_limits_and_non_finite_ones_rejected() {
 
 #[test]
 fn each_robot_steps_with_its_own_solver_substeps_unless_told() {
-    // robot.toml `[physics] solver_iterations` (2 for both shipped robots).
-    let mut g1 = Robot::by_name("g1").unwrap();
-    assert_eq!(g1.config.physics.solver_iterations, 2);
-    g1.config.physics.solver_iterations = 1;
-    for (r, own) in [(Arc::new(g1), 1), (robot("h1_2"), 2)] {
+    // robot.toml `[physics] solver_iterations`: 1 for the G1, 2 for the H1-2.
+    for (r, own) in [(robot("g1"), 1), (robot("h1_2"), 2)] {
         let name = &r.config.name;
         assert_eq!(Sim::new(r.clone(), None, SimParams::default()).unwrap().params.iterations, Some(own), "{name}");
         let told = SimParams { iterations: Some(3), ..SimParams::default() };

@@ -186,7 +186,7 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("nominal_pelvis_height = 0.784", "nominal_pelvis_height = 2.0", "nominal_pelvis_height"),
         ("bottom = -0.035", "bottom = inf", "sole"),
         ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
-        ("solver_iterations = 2", "solver_iterations = 0", "solver_iterations"),
+        ("solver_iterations = 1", "solver_iterations = 0", "solver_iterations"),
         ("step_duration = [0.36, 0.5]", "step_duration = [0.5, 0.36]", "gait.step_duration"),
         ("double_support = [0.1, 0.3]", "double_support = [0.1, 0.9]", "gait.double_support"),
     ] {

@@ -501,7 +501,9 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let steps = (a.seconds / a.rounds as f64 * params.control_hz).round().max(1.0) as u64;
     let dir = std::env::temp_dir().join(format!("dldl-bench-lab-{}", std::process::id()));
     let robot = Arc::new(crate::robot::Robot::by_name(&m.robot)?.for_walking());
-    let choices: Vec<LatentChoice> = std::iter::once(LatentChoice::Library(0)).chain(a.second.then_some(LatentChoice::Library(1))).collect();
+    // The lab's own default latent (and the next entry for the second robot).
+    let k = crate::lab::default_latent(m.library.as_ref());
+    let choices: Vec<LatentChoice> = std::iter::once(LatentChoice::Library(k)).chain(a.second.then_some(LatentChoice::Library(k + 1))).collect();
     let latents = choices.iter().map(|c| m.latent(c)).collect::<Result<Vec<_>>>()?;
     // The lab's own default, so this times what the lab runs.
     let x = crate::lab::controls::DEFAULT_X;
@@ -568,7 +570,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let _ = std::fs::remove_dir_all(&dir);
     let simulated = (steps * a.rounds as u64) as f64 / params.control_hz;
     let robots = if a.second { "two robots" } else { "one robot" };
-    println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x {x}, library latent 0):", model.display(), a.rounds);
+    println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x {x}, library latent {k}):", model.display(), a.rounds);
     for ((wall, cpu, bytes), what) in totals.iter().zip(["bare rollout (eval's loop)", "lab loop, logging off", "lab loop, logging on (.rrd)"]) {
         println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if *bytes > 0 { format!(", {:.1} MB", *bytes as f64 / 1e6) } else { String::new() });
     }

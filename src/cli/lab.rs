@@ -25,9 +25,10 @@ pub struct LabArgs {
     /// Start with Phi alone, no policy.
     #[arg(long)]
     pub no_checkpoint: bool,
-    /// `random` or the index of a latent-library entry.
-    #[arg(long, default_value = "0")]
-    pub latent: String,
+    /// `random` or the index of a latent-library entry [default: the first entry of an
+    /// episode that ran its full length]
+    #[arg(long)]
+    pub latent: Option<String>,
     /// Start a second robot from the same start with this latent (`random` or an index).
     #[arg(long)]
     pub second: Option<String>,
@@ -82,7 +83,11 @@ pub fn lab(a: LabArgs) -> Result<()> {
     c.x = a.x;
     c.speed = a.speed;
     c.record = a.record;
-    c.latent = LatentChoice::parse(&a.latent, 0)?;
+    c.latent = match (&a.latent, &c.checkpoint) {
+        (Some(s), _) => LatentChoice::parse(s, 0)?,
+        (None, Some(p)) => LatentChoice::Library(crate::lab::default_latent_of(p)?),
+        (None, None) => LatentChoice::Library(0),
+    };
     c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
     if !crate::lab::has_display() {
         bail!("no display (DISPLAY / WAYLAND_DISPLAY unset): use `dldl record --checkpoint ...` for a headless recording, or run under Xvfb");
@@ -100,14 +105,15 @@ pub fn lab(a: LabArgs) -> Result<()> {
 /// display, a short recording of the same thing.
 pub fn default_run() -> Result<()> {
     let model = crate::lab::default_model();
+    let k = crate::lab::default_latent_of(&model)?;
     if crate::lab::has_display() {
-        println!("opening the lab: G1, open zone, {}, library latent 0 (`dldl lab --help` for more)", model.display());
+        println!("opening the lab: G1, open zone, {}, library latent {k} (`dldl lab --help` for more)", model.display());
         return lab(LabArgs {
             robot: "g1".into(),
             task: "open".into(),
             checkpoint: Some(model),
             no_checkpoint: false,
-            latent: "0".into(),
+            latent: None,
             second: None,
             x: crate::lab::controls::DEFAULT_X,
             seconds: 40.0,
@@ -129,8 +135,8 @@ pub fn default_run() -> Result<()> {
     }
     let out = "recordings/lab-default.rrd";
     let x = crate::lab::controls::DEFAULT_X.to_string();
-    println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent 0, x {x}) instead", model.display());
-    let argv = ["record", "--checkpoint", &model.display().to_string(), "--task", "open", "--latent", "0", "--x", &x, "--seconds", "10", "--out", out];
+    println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent {k}, x {x}) instead", model.display());
+    let argv = ["record", "--checkpoint", &model.display().to_string(), "--task", "open", "--latent", &k.to_string(), "--x", &x, "--seconds", "10", "--out", out];
     let Record { args } = <Record as clap::Parser>::try_parse_from(argv).context("the default recording's arguments")?;
     super::record::record(args)
 }

@@ -81,9 +81,9 @@ pub struct Controls {
     pub seed: u64,
 }
 
-/// The lab's starting x. The shipped G1 models act on every step and walk the open
-/// zone for 40 s at -3.6 with the first library latent; at the evaluation's -2.4 that
-/// latent falls within about a second (README, "The lab").
+/// The lab's starting x. The shipped G1 open model walks the zone for 40 s with no
+/// fallback at -3.6 and at the evaluation's -2.4 with the lab's default latent; at
+/// -2.4 more of its library latents fall (README, "The lab").
 pub const DEFAULT_X: f64 = -3.6;
 
 impl Controls {

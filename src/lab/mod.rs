@@ -26,6 +26,20 @@ pub fn default_model() -> PathBuf {
     models_dir().join("g1-open.safetensors")
 }
 
+/// The library entry the lab starts with: the first of an episode that ran its full
+/// length (the first entry may be an episode that fell within a second, and its
+/// latent falls again); entry 0 without one.
+pub fn default_latent(library: Option<&crate::learn::encode::LatentLibrary>) -> usize {
+    library.and_then(|l| l.first_whole_episode()).unwrap_or(0)
+}
+
+/// [`default_latent`] of the library beside `model` (none there: entry 0).
+pub fn default_latent_of(model: &std::path::Path) -> anyhow::Result<usize> {
+    let path = crate::eval::sweep::library_path(model);
+    let library = if path.exists() { Some(crate::learn::encode::LatentLibrary::load(&path)?) } else { None };
+    Ok(default_latent(library.as_ref()))
+}
+
 /// True when a window can be opened (an X11 or Wayland display is set).
 pub fn has_display() -> bool {
     ["DISPLAY", "WAYLAND_DISPLAY"].iter().any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))

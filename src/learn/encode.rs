@@ -204,6 +204,11 @@ fn share(flags: impl Iterator<Item = bool>) -> f64 {
 }
 
 impl LatentLibrary {
+    /// The first entry whose episode ran to its time limit (no fall, no contact).
+    pub fn first_whole_episode(&self) -> Option<usize> {
+        self.episodes.iter().position(|e| e.termination == "time_limit")
+    }
+
     pub fn save(&self, path: &Path) -> Result<()> {
         write_atomic(path, &serde_json::to_string_pretty(self)?)
     }

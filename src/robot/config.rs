@@ -102,7 +102,7 @@ pub struct PhysicsDefaults {
 }
 
 impl Default for PhysicsDefaults {
-    /// 2 substeps: what every robot walks with (README, "Physics").
+    /// 2 substeps: every robot walks with 2 (the G1 also with 1; README, "Physics").
     fn default() -> Self {
         Self { solver_iterations: 2 }
     }

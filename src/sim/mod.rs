@@ -36,7 +36,7 @@ pub struct SimParams {
 }
 
 impl Default for SimParams {
-    /// 5 ms / the robot's substeps (robot.toml `[physics]`, 2 for both robots) / 50 Hz
+    /// 5 ms / the robot's substeps (robot.toml `[physics]`: 1 for the G1, 2 for the H1-2) / 50 Hz
     /// (README, "Physics": the G1 walks as well with 1 substep, the H1-2 needs 2).
     fn default() -> Self {
         Self { dt: 0.005, iterations: None, control_hz: 50.0 }
