@@ -34,6 +34,8 @@ fn the_same_seed_gives_the_same_dataset_whatever_the_thread_count() {
     assert_eq!(a.episodes, b.episodes);
     assert_eq!((&a.obs, &a.action, &a.reward, &a.next_obs, &a.done), (&b.obs, &b.action, &b.reward, &b.next_obs, &b.done));
     assert_eq!(a.episodes.len(), 3);
+    // The file says what physics made it: the G1's own 1 substep at 5 ms.
+    assert_eq!(a.layout().physics, Some(dldl::data::Physics { dt: 0.005, solver_iterations: 1 }));
     // Another seed is another dataset.
     let other = collect_episode(&r, &CollectConfig { seed: 12, ..cfg.clone() }, 0).unwrap();
     assert_ne!(other.0.style_values, a.episodes[0].style_values);

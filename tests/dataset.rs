@@ -9,6 +9,7 @@ fn layout() -> Layout {
         control_hz: 50.0,
         obs_names: (0..5).map(|i| format!("o{i}")).collect(),
         action_names: (0..3).map(|i| format!("a{i}")).collect(),
+        physics: Some(dldl::data::Physics { dt: 0.005, solver_iterations: 1 }),
     }
 }
 
@@ -188,6 +189,7 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
     let d = read(&out, false).unwrap();
     let l = d.layout();
     assert_eq!((l.robot.as_str(), l.task.as_str(), d.len()), ("g1", "real", 99));
+    assert_eq!(l.physics, None, "a bag is not our simulation");
     let (od, ad) = (l.obs_names.len(), l.action_names.len());
     let n = robot.model.joints.len();
     for k in [0usize, 10, 98] {
@@ -230,4 +232,23 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
         assert!((d.action[10 * ad + j] as f64 - (q_next - robot.table.q_default[j]) / 0.25).abs() < 1e-4);
     }
     assert!(import(&bag, &robot, &Ros2Topics::default(), 0.0, "real", &out).is_err());
+}
+
+#[test]
+fn the_physics_a_dataset_was_made_with_round_trips_and_a_different_one_is_named() {
+    use dldl::data::Physics;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.mcap");
+    write(&path, 1, 3, 2);
+    let recorded = dldl::data::read(&path, false).unwrap().layout().physics;
+    assert_eq!(recorded, Some(Physics { dt: 0.005, solver_iterations: 1 }));
+    let same = Physics { dt: 0.005, solver_iterations: 1 };
+    assert_eq!(same.differs_from(recorded), None);
+    let two = Physics { solver_iterations: 2, ..same };
+    let d = two.differs_from(recorded).expect("1 against 2 substeps");
+    assert!(d.contains("dt 5 ms, 1 solver substep,") && d.contains("dt 5 ms, 2 solver substeps"), "{d}");
+    // Files that did not say (imported, or written before the field) are not compared.
+    assert_eq!(two.differs_from(None), None);
+    let old = r#"{"robot":"g1","task":"open","control_hz":50.0,"obs_names":["o"],"action_names":["a"]}"#;
+    assert_eq!(serde_json::from_str::<Layout>(old).unwrap().physics, None);
 }

@@ -42,6 +42,27 @@ fn x_of(sim: &SimLoop) -> f64 {
     }
 }
 
+/// The tiny checkpoint's data says 1 substep (the G1's own): a loop simulating 2 names
+/// the difference in the panel's status line, and the model still acts.
+#[test]
+fn a_model_trained_on_other_physics_is_named_in_the_status_and_still_acts() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_checkpoint(&walking_g1(), dir.path());
+    tiny_library(dir.path(), 3);
+    for (iterations, warned) in [(None, false), (Some(2), true)] {
+        let controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
+        let off: OpenViewer = Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()));
+        let params = dldl::sim::SimParams { iterations, ..Default::default() };
+        let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), params, 5.0, off);
+        sim.tick().unwrap();
+        let st = sim.status.lock().unwrap();
+        let said = st.error.clone().unwrap_or_default();
+        assert_eq!(said.contains("simulated with dt 5 ms, 1 solver substep, this run simulates dt 5 ms, 2 solver substeps"), warned, "{said:?}");
+        assert_eq!(st.latent_dim, 2, "the policy acts either way");
+        assert!(sim.rollouts[0].ep.steps > 0);
+    }
+}
+
 #[test]
 fn moving_the_x_slider_changes_the_x_the_loop_uses() {
     let dir = tempfile::tempdir().unwrap();

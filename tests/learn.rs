@@ -44,6 +44,7 @@ fn write_modes(path: &Path, steps: u32) {
         control_hz: 50.0,
         obs_names: vec!["s0".into(), "s1".into(), "s2".into()],
         action_names: vec!["a0".into(), "a1".into()],
+        physics: None,
     };
     let mut w = DatasetWriter::create(path, layout).unwrap();
     let mut noise = 0x2545_F491_4F6C_DD1Du64;

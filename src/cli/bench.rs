@@ -325,7 +325,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     let obs_names = crate::sim::observation::layout(&robot);
     let action_names: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
     let (od, ad) = (obs_names.len(), action_names.len());
-    let layout = Layout { robot: "g1".into(), task: "open".into(), control_hz: 50.0, obs_names, action_names };
+    let layout = Layout { robot: "g1".into(), task: "open".into(), control_hz: 50.0, obs_names, action_names, physics: None };
     let per_episode = 1000;
     let episodes = a.transitions.div_ceil(per_episode);
     let t = Instant::now();

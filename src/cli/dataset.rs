@@ -80,6 +80,10 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
     let l = d.layout();
     let bytes = std::fs::metadata(file)?.len();
     println!("{}: robot {}, task {}, {} Hz", file.display(), l.robot, l.task, l.control_hz);
+    match &l.physics {
+        Some(p) => println!("  physics: {p}"),
+        None => println!("  physics: not recorded (imported, or collected before the file said)"),
+    }
     println!("  layout: {} observation, {} action components", l.obs_names.len(), l.action_names.len());
     println!(
         "  {} episodes, {} transitions, {:.0} bytes/transition on disk",

@@ -181,6 +181,7 @@ fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: 
         bail!("--x is NaN");
     }
     let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
+    m.warn_if_physics_differs(&robot, &a.physics.params());
     let choice = crate::lab::LatentChoice::parse(&a.latent, a.seed)?;
     let latent = m.latent(&choice)?;
     let execution = Execution::Fused { x: a.x, stochastic: a.stochastic };

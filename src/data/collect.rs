@@ -14,7 +14,7 @@ use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 
 use super::messages::{Episode as EpisodeMsg, Transition};
-use super::store::{DatasetWriter, Layout, Stats};
+use super::store::{DatasetWriter, Layout, Physics, Stats};
 use crate::control::episode::{Ending, Episode};
 use crate::control::navigate::Navigator;
 use crate::control::walk::GaitStyle;
@@ -210,7 +210,13 @@ pub fn layout(robot: &Robot, task: &str, params: &SimParams) -> Layout {
         control_hz: params.control_hz,
         obs_names: observation::layout(robot),
         action_names: robot.model.joints.iter().map(|j| j.name.clone()).collect(),
+        physics: Some(physics(robot, params)),
     }
+}
+
+/// The physics `params` simulate `robot` with (its own substeps unless told).
+pub fn physics(robot: &Robot, params: &SimParams) -> Physics {
+    Physics { dt: params.dt, solver_iterations: params.solver_iterations(robot) }
 }
 
 /// Collects `cfg.episodes` episodes into `out` (MCAP), in parallel on the current

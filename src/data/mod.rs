@@ -6,4 +6,4 @@ pub mod ros2;
 pub mod store;
 
 pub use messages::{Episode, Transition};
-pub use store::{read, Dataset, DatasetWriter, Layout, Stats};
+pub use store::{read, Dataset, DatasetWriter, Layout, Physics, Stats};

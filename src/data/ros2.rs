@@ -288,7 +288,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         prev_action = action.clone();
         actions.push(action);
     }
-    let lay = crate::data::collect::layout(robot, task, &crate::sim::SimParams { control_hz, ..Default::default() });
+    // Recorded on a robot (or another simulator): not our physics.
+    let lay = crate::data::Layout { physics: None, ..crate::data::collect::layout(robot, task, &crate::sim::SimParams { control_hz, ..Default::default() }) };
     debug_assert_eq!(lay.obs_names.len(), obs_rows[0].len());
     let mut writer = DatasetWriter::create(out, lay)?;
     let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();

@@ -30,6 +30,26 @@ pub struct Layout {
     pub control_hz: f64,
     pub obs_names: Vec<String>,
     pub action_names: Vec<String>,
+    /// The physics the data was simulated with (`dldl collect`). None for imported
+    /// data, and in files written before 2026-12-18 (later), which did not say.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub physics: Option<Physics>,
+}
+
+/// The simulation settings behind a dataset: a policy cloned from it saw these dynamics.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Physics {
+    /// Physics step (s).
+    pub dt: f64,
+    /// Solver substeps per physics step.
+    pub solver_iterations: usize,
+}
+
+impl std::fmt::Display for Physics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.solver_iterations;
+        write!(f, "dt {} ms, {n} solver substep{}", self.dt * 1e3, if n == 1 { "" } else { "s" })
+    }
 }
 
 /// Per-component mean and standard deviation (normalisation statistics).
@@ -39,6 +59,14 @@ pub struct Stats {
     pub obs_std: Vec<f64>,
     pub action_mean: Vec<f64>,
     pub action_std: Vec<f64>,
+}
+
+impl Physics {
+    /// How a run simulating `self` differs from `recorded`, the physics of a dataset
+    /// (or of a model's training data); None when they agree or it did not say.
+    pub fn differs_from(&self, recorded: Option<Physics>) -> Option<String> {
+        recorded.filter(|p| p != self).map(|p| format!("its data was simulated with {p}, this run simulates {self}"))
+    }
 }
 
 impl Layout {

@@ -125,6 +125,10 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
         }
         let robot = Arc::new(Robot::by_name(&ckpt.layout.robot)?.for_walking());
+        let physics = crate::data::collect::physics(&robot, &cfg.params);
+        if let Some(d) = physics.differs_from(ckpt.layout.physics) {
+            log::warn!("{}: {d} (`--iterations` / `--dt` give the data's)", path.display());
+        }
         if let Some(r) = &robot_name {
             ensure!(*r == ckpt.layout.robot, "the checkpoints are for different robots ({r}, {})", ckpt.layout.robot);
         }
@@ -168,6 +172,9 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             let ck = Checkpoint::read(awac_path).with_context(|| format!("train it with `dldl train --awac --dataset ... --out {}`", awac_path.with_extension("").display()))?;
             ensure!(ck.config.latent_free, "{} is not a latent-free (AWAC) checkpoint", awac_path.display());
             ensure!(ck.layout.robot == ckpt.layout.robot, "{} is for robot {}, not {}", awac_path.display(), ck.layout.robot, ckpt.layout.robot);
+            if let Some(d) = physics.differs_from(ck.layout.physics) {
+                log::warn!("{}: {d} (`--iterations` / `--dt` give the data's)", awac_path.display());
+            }
             let awac = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", awac_path.display()))?);
             for &x in &cfg.xs {
                 add(Row { kind: RowKind::Awac, x: Some(x) }, fused(x), Some(awac.clone()));

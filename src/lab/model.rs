@@ -20,6 +20,8 @@ pub struct Model {
     /// `NAME.latents.json` beside the checkpoint, when `dldl encode` made one.
     pub library: Option<LatentLibrary>,
     pub map: Option<Arc<LatentMap>>,
+    /// The physics its training data was simulated with, when the checkpoint says.
+    pub physics: Option<crate::data::Physics>,
 }
 
 impl Model {
@@ -39,7 +41,18 @@ impl Model {
             );
         }
         let map = library.as_ref().filter(|l| !l.episodes.is_empty()).map(LatentMap::of).transpose()?.map(Arc::new);
-        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, map })
+        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, map, physics: ck.layout.physics })
+    }
+
+    /// A warning (logged) when `params` simulate `robot` with other physics than the
+    /// model's data had: it acts in dynamics it never saw. Its text, if any.
+    pub fn warn_if_physics_differs(&self, robot: &crate::robot::Robot, params: &crate::sim::SimParams) -> Option<String> {
+        let now = crate::data::collect::physics(robot, params);
+        let differs = now.differs_from(self.physics).map(|d| format!("{}: {d} (`--iterations` / `--dt` give the data's)", self.path.display()));
+        if let Some(d) = &differs {
+            log::warn!("{d}");
+        }
+        differs
     }
 
     /// The latent `choice` stands for.

@@ -418,6 +418,8 @@ impl SimLoop {
     }
 
     fn load_model(&mut self, c: &Controls) {
+        // A robot that fails to load is reported when the episode starts.
+        let robot = self.robot(&c.robot).ok();
         let mut st = lock(&self.status);
         st.error = None;
         self.model = None;
@@ -428,6 +430,10 @@ impl SimLoop {
             }
             Ok(m) => {
                 st.model = m.as_ref().map_or("none: Phi alone".into(), |m| m.describe());
+                // Shown in the panel's status line; the model still acts.
+                if let (Some(m), Some(r)) = (&m, &robot) {
+                    st.error = m.warn_if_physics_differs(r, &self.params);
+                }
                 self.model = m;
             }
             Err(e) => {
