@@ -97,7 +97,11 @@ fn moving_the_x_slider_changes_the_x_the_loop_uses() {
 fn picking_a_latent_changes_the_policy_input() {
     let dir = tempfile::tempdir().unwrap();
     let mut sim = tiny_loop(dir.path());
-    let lib = dldl::learn::encode::LatentLibrary::load(&dir.path().join("tiny.latents.json")).unwrap();
+    // Entry 0 an episode that fell: the "library" button goes to entry 1.
+    let path = dir.path().join("tiny.latents.json");
+    let mut lib = dldl::learn::encode::LatentLibrary::load(&path).unwrap();
+    lib.episodes[0].termination = "fall".into();
+    lib.save(&path).unwrap();
     sim.tick().unwrap();
     assert_eq!(sim.rollouts[0].latent, lib.episodes[0].latent);
     let mut h = harness(&sim);
@@ -124,6 +128,10 @@ fn picking_a_latent_changes_the_policy_input() {
     sim.tick().unwrap();
     let map = dldl::learn::latent_map::LatentMap::of(&lib).unwrap();
     assert_eq!(sim.rollouts[0].latent, map.mean, "manual starts at the library mean");
+    h.get_by_label("library").click();
+    h.run();
+    sim.tick().unwrap();
+    assert_eq!(sim.rollouts[0].latent, lib.episodes[1].latent, "the first entry of a whole episode");
 }
 
 #[test]

@@ -136,6 +136,8 @@ pub struct Status {
     pub model: String,
     /// The library's entries, labelled with their gait styles (empty without one).
     pub library: Vec<String>,
+    /// The entry the "library" button picks: `lab::default_latent`.
+    pub default_entry: usize,
     pub latent_dim: usize,
     /// Principal directions available for manual latents.
     pub manual_axes: usize,
@@ -158,6 +160,7 @@ impl Default for Status {
             robots: vec![],
             model: String::new(),
             library: vec![],
+            default_entry: 0,
             latent_dim: 0,
             manual_axes: 0,
             recording: None,

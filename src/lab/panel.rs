@@ -135,7 +135,7 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
     ui.horizontal(|ui| {
         let is_lib = matches!(choice, LatentChoice::Library(_));
         if ui.selectable_label(is_lib, "library").clicked() && !is_lib {
-            *choice = LatentChoice::Library(0);
+            *choice = LatentChoice::Library(st.default_entry);
         }
         let is_rand = matches!(choice, LatentChoice::Random(_));
         if ui.selectable_label(is_rand, "random").clicked() && !is_rand {

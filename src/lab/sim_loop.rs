@@ -443,6 +443,7 @@ impl SimLoop {
         }
         let lib = self.model.as_ref().and_then(|m| m.map.as_ref());
         st.library = lib.map(|m| m.labels.clone()).unwrap_or_default();
+        st.default_entry = crate::lab::default_latent(self.model.as_ref().and_then(|m| m.library.as_ref()));
         st.manual_axes = lib.map_or(0, |m| m.axes.len().min(MANUAL_AXES));
         st.latent_dim = self.model.as_ref().map_or(0, |m| m.policy.latent_dim);
     }
