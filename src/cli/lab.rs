@@ -113,7 +113,7 @@ pub fn default_run() -> Result<()> {
             task: "open".into(),
             checkpoint: Some(model),
             no_checkpoint: false,
-            latent: None,
+            latent: Some(k.to_string()),
             second: None,
             x: crate::lab::controls::DEFAULT_X,
             seconds: 40.0,

@@ -63,9 +63,12 @@ pub struct Stats {
 
 impl Physics {
     /// How a run simulating `self` differs from `recorded`, the physics of a dataset
-    /// (or of a model's training data); None when they agree or it did not say.
+    /// (or of a model's training data), with how to get the recorded one; None when
+    /// they agree or it did not say.
     pub fn differs_from(&self, recorded: Option<Physics>) -> Option<String> {
-        recorded.filter(|p| p != self).map(|p| format!("its data was simulated with {p}, this run simulates {self}"))
+        recorded
+            .filter(|p| p != self)
+            .map(|p| format!("its data was simulated with {p}, this run simulates {self} (`--iterations` / `--dt` give the data's)"))
     }
 }
 

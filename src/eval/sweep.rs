@@ -127,7 +127,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         let robot = Arc::new(Robot::by_name(&ckpt.layout.robot)?.for_walking());
         let physics = crate::data::collect::physics(&robot, &cfg.params);
         if let Some(d) = physics.differs_from(ckpt.layout.physics) {
-            log::warn!("{}: {d} (`--iterations` / `--dt` give the data's)", path.display());
+            log::warn!("{}: {d}", path.display());
         }
         if let Some(r) = &robot_name {
             ensure!(*r == ckpt.layout.robot, "the checkpoints are for different robots ({r}, {})", ckpt.layout.robot);
@@ -173,7 +173,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             ensure!(ck.config.latent_free, "{} is not a latent-free (AWAC) checkpoint", awac_path.display());
             ensure!(ck.layout.robot == ckpt.layout.robot, "{} is for robot {}, not {}", awac_path.display(), ck.layout.robot, ckpt.layout.robot);
             if let Some(d) = physics.differs_from(ck.layout.physics) {
-                log::warn!("{}: {d} (`--iterations` / `--dt` give the data's)", awac_path.display());
+                log::warn!("{}: {d}", awac_path.display());
             }
             let awac = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", awac_path.display()))?);
             for &x in &cfg.xs {

@@ -48,7 +48,7 @@ impl Model {
     /// model's data had: it acts in dynamics it never saw. Its text, if any.
     pub fn warn_if_physics_differs(&self, robot: &crate::robot::Robot, params: &crate::sim::SimParams) -> Option<String> {
         let now = crate::data::collect::physics(robot, params);
-        let differs = now.differs_from(self.physics).map(|d| format!("{}: {d} (`--iterations` / `--dt` give the data's)", self.path.display()));
+        let differs = now.differs_from(self.physics).map(|d| format!("{}: {d}", self.path.display()));
         if let Some(d) = &differs {
             log::warn!("{d}");
         }

@@ -206,7 +206,8 @@ fn share(flags: impl Iterator<Item = bool>) -> f64 {
 impl LatentLibrary {
     /// The first entry whose episode ran to its time limit (no fall, no contact).
     pub fn first_whole_episode(&self) -> Option<usize> {
-        self.episodes.iter().position(|e| e.termination == "time_limit")
+        let whole = crate::control::episode::Ending::TimeLimit.label();
+        self.episodes.iter().position(|e| e.termination == whole)
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
