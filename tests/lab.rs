@@ -7,7 +7,7 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 
 mod common;
-use common::{decode, tiny_checkpoint, tiny_library, walking_g1};
+use common::{decode, decode_partial, tiny_checkpoint, tiny_library, walking_g1};
 
 use dldl::eval::Execution;
 use dldl::lab::panel::{PAUSE, PLAY, STEP, X_SLIDER};
@@ -186,6 +186,21 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert_ne!(sim.rollouts[0].latent, sim.rollouts[1].latent);
     let recorded = a.ep.steps;
     assert!(recorded > 100, "the episode ended after {recorded} steps, before the part this test is for");
+    // While it records, the `.partial` is readable and holds the steps up to the file's
+    // last flush (each simulated second, 50 steps; rerun's own batching writes them
+    // sooner still): what a killed lab leaves. Read once rerun's writer has caught up.
+    let recording: PathBuf = sim.status.lock().unwrap().recording.clone().expect("recording");
+    let partial = dldl::viz::partial_path(&recording);
+    let last_flush = recorded as usize - 25;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let flushed = loop {
+        let n = decode_partial(&partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
+        if n >= last_flush || std::time::Instant::now() > deadline {
+            break n;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert!((last_flush..=recorded as usize).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
@@ -223,6 +238,37 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     }
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
     assert!(statics.contains("/latent_map/library"));
+}
+
+/// A `record` killed mid-run leaves its `.partial`, readable up to the last steps written.
+#[test]
+fn a_killed_record_leaves_a_readable_partial_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = walking_g1();
+    tiny_checkpoint(&robot, dir.path());
+    tiny_library(dir.path(), 3);
+    let out = dir.path().join("r.rrd");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dldl"))
+        .args(["record", "--checkpoint"])
+        .arg(dir.path().join("tiny.safetensors"))
+        .args(["--task", "open", "--latent", "1", "--seconds", "600", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let partial = dldl::viz::partial_path(&out);
+    let rows = |p: &Path| decode_partial(p).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
+    // Past two of its once-a-second flushes (50 steps each).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while rows(&partial) < 100 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(!out.exists(), "a killed run is not moved into place");
+    let left = rows(&partial);
+    assert!(left >= 100, "{left} steps readable in {}", partial.display());
 }
 
 #[test]

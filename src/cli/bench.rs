@@ -40,8 +40,13 @@ pub struct LabBenchArgs {
     pub second: bool,
     /// Rounds, each running the bare rollout, the loop logging off and logging on for
     /// seconds/rounds: interleaved so a machine's drift in speed hits all three alike.
+    /// Each keeps its state (and its recording) from round to round.
     #[arg(long, default_value_t = 4)]
     pub rounds: usize,
+    /// Also record to a file with the panel's record toggle (a second stream, flushed
+    /// once per simulated second), as the lab does while recording.
+    #[arg(long)]
+    pub record: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -485,12 +490,15 @@ fn cpu_seconds() -> f64 {
 }
 
 /// The lab's loop (`lab::SimLoop`, as the window runs it, at full speed) with the
-/// viewer stream disabled, then logging everything to an .rrd file; and, as the
-/// ceiling, the bare fused rollout it steps (`eval::Rollout`, restarted the same way).
+/// viewer stream disabled, then logging everything to an .rrd file (and with
+/// `--record` also to the record toggle's file); and, as the ceiling, the bare fused
+/// rollout it steps (`eval::Rollout`, restarted the same way). Each loop runs on
+/// through the rounds, as the lab runs one session with one recording; a logging
+/// round ends with a flush, so its writer's backlog is timed in that round.
 fn lab(a: LabBenchArgs) -> Result<()> {
     use std::sync::Mutex;
     use crate::eval::{Execution, Rollout};
-    use crate::lab::sim_loop::OpenViewer;
+    use crate::lab::sim_loop::{LoopTimes, OpenViewer};
     use crate::lab::{Controls, LatentChoice, SimLoop};
     crate::control::stand::check_duration(a.seconds)?;
     ensure!(a.rounds >= 1, "--rounds must be at least 1");
@@ -508,71 +516,83 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     // The lab's own default, so this times what the lab runs.
     let x = crate::lab::controls::DEFAULT_X;
     let execution = Execution::Fused { x, stochastic: false };
-    // (wall, cpu, bytes) of the bare rollout, logging off, logging on.
-    let mut totals = [(0.0, 0.0, 0u64); 3];
+    let new = |seed| -> Result<Vec<Rollout>> {
+        latents.iter().map(|z| Rollout::new(&robot, &scene, &m.task, params, 40.0, seed)?.with_policy(m.policy.clone(), z.clone(), execution)).collect()
+    };
+    let (mut bare, mut seed) = (new(0)?, 0);
+    let viewer_file = dir.join("viewer.rrd");
+    let mut loops = vec![];
+    for logging in [false, true] {
+        let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
+        c.speed = f64::INFINITY;
+        c.second = choices.get(1).cloned();
+        c.record = logging && a.record;
+        let open: OpenViewer = if logging {
+            let path = viewer_file.clone();
+            Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
+        } else {
+            Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()))
+        };
+        let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), scene.clone(), params, 40.0, open);
+        sim.recordings = dir.clone();
+        sim.tick()?; // loads the model and logs the header (not timed)
+        sim.flush()?;
+        loops.push(sim);
+    }
+    // (wall, cpu) of the bare rollout, logging off, logging on.
+    let mut totals = [(0.0, 0.0); 3];
     // Where the lab loop's thread spent that wall time, logging off and on.
-    let mut split = [crate::lab::sim_loop::LoopTimes::default(); 2];
+    let mut split = [LoopTimes::default(); 2];
     let mut loop_cpu = [0.0; 2];
     let bar = indicatif::ProgressBar::new(3 * a.rounds as u64);
-    for round in 0..a.rounds {
+    for _ in 0..a.rounds {
         // The bare rollout(s), restarted with the next seed when over, as the lab does.
         let (t0, cpu0) = (Instant::now(), cpu_seconds());
-        let mut seed = 0;
-        let new = |seed| -> Result<Vec<Rollout>> {
-            latents.iter().map(|z| Rollout::new(&robot, &scene, &m.task, params, 40.0, seed)?.with_policy(m.policy.clone(), z.clone(), execution)).collect()
-        };
-        let mut rs = new(seed)?;
         for _ in 0..steps {
-            if rs.iter().all(|r| r.is_over()) {
+            if bare.iter().all(|r| r.is_over()) {
                 seed += 1;
-                rs = new(seed)?;
+                bare = new(seed)?;
             }
             // As the lab steps them (two side by side on two cores).
-            crate::lab::sim_loop::step_rollouts(&mut rs).into_iter().flatten().collect::<Result<Vec<_>>>()?;
+            crate::lab::sim_loop::step_rollouts(&mut bare).into_iter().flatten().collect::<Result<Vec<_>>>()?;
         }
         totals[0].0 += t0.elapsed().as_secs_f64();
         totals[0].1 += cpu_seconds() - cpu0;
         bar.inc(1);
-        for (k, logging) in [(1, false), (2, true)] {
-            let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
-            c.speed = f64::INFINITY;
-            c.second = choices.get(1).cloned();
-            let path = dir.join(format!("lab-{round}.rrd"));
-            let open: OpenViewer = if logging {
-                let path = path.clone();
-                Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
-            } else {
-                Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()))
-            };
-            let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), scene.clone(), params, 40.0, open);
-            sim.tick()?; // loads the model and logs the header
-            let start = sim.session_steps();
+        for (k, sim) in loops.iter_mut().enumerate() {
+            let (before, start) = (sim.times, sim.session_steps());
             let (t0, cpu0, own0) = (Instant::now(), cpu_seconds(), thread_cpu_seconds());
             while sim.session_steps() < start + steps {
                 sim.tick()?;
             }
             sim.flush()?;
-            loop_cpu[k - 1] += thread_cpu_seconds() - own0;
-            totals[k].0 += t0.elapsed().as_secs_f64();
-            totals[k].1 += cpu_seconds() - cpu0;
-            let (s, t) = (&mut split[k - 1], sim.times);
-            s.physics += t.physics;
-            s.handoff += t.handoff;
-            s.logging_here += t.logging_here;
-            drop(sim); // closes the file
-            if logging {
-                totals[k].2 += std::fs::metadata(crate::viz::partial_path(&path)).map_or(0, |m| m.len());
-            }
+            loop_cpu[k] += thread_cpu_seconds() - own0;
+            totals[k + 1].0 += t0.elapsed().as_secs_f64();
+            totals[k + 1].1 += cpu_seconds() - cpu0;
+            let (s, t) = (&mut split[k], sim.times);
+            s.physics += t.physics - before.physics;
+            s.handoff += t.handoff - before.handoff;
+            s.logging_here += t.logging_here - before.logging_here;
             bar.inc(1);
         }
     }
     bar.finish_and_clear();
+    drop(loops); // closes the files
+    let size = |p: &std::path::Path| std::fs::metadata(p).map_or(0, |m| m.len());
+    let viewer_bytes = size(&crate::viz::partial_path(&viewer_file));
+    let record_bytes: u64 = std::fs::read_dir(&dir).map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with("lab-")).map(|e| size(&e.path())).sum()).unwrap_or(0);
     let _ = std::fs::remove_dir_all(&dir);
     let simulated = (steps * a.rounds as u64) as f64 / params.control_hz;
     let robots = if a.second { "two robots" } else { "one robot" };
     println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x {x}, library latent {k}):", model.display(), a.rounds);
-    for ((wall, cpu, bytes), what) in totals.iter().zip(["bare rollout (eval's loop)", "lab loop, logging off", "lab loop, logging on (.rrd)"]) {
-        println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if *bytes > 0 { format!(", {:.1} MB", *bytes as f64 / 1e6) } else { String::new() });
+    let logged = if a.record {
+        format!(", {:.1} MB to the viewer's stand-in .rrd, {:.1} MB to the record toggle's", viewer_bytes as f64 / 1e6, record_bytes as f64 / 1e6)
+    } else {
+        format!(", {:.1} MB", viewer_bytes as f64 / 1e6)
+    };
+    let on = if a.record { "lab loop, logging + record" } else { "lab loop, logging on (.rrd)" };
+    for (i, ((wall, cpu), what)) in totals.iter().zip(["bare rollout (eval's loop)", "lab loop, logging off", on]).enumerate() {
+        println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if i == 2 { logged.as_str() } else { "" });
     }
     let [bare, off, on] = totals;
     println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));

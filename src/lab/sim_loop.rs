@@ -56,6 +56,8 @@ enum Held {
 type Outputs = (Option<Output>, Option<Output>);
 /// Control steps not logged yet: each step's frames (rollout index, frame) and its lab step.
 type Steps = Vec<(Vec<(usize, RolloutFrame)>, u64)>;
+/// The record toggle's file flush, started by the logging thread after a job's steps.
+type Flush = Box<dyn FnOnce() -> Result<()> + Send>;
 
 /// How often at most the loop wakes the logging thread. Waking it cost the loop 200 us
 /// a time on this 2-core VM (`dldl bench lab`, 2026-12-17), as much as a tenth of a
@@ -71,7 +73,7 @@ const MAX_PENDING: usize = 100;
 /// step moved it between pool threads, which cost more wall time than the logging it
 /// hid (README, "The lab").
 struct Logger {
-    jobs: mpsc::Sender<(Outputs, Steps)>,
+    jobs: mpsc::Sender<(Outputs, Steps, Option<Flush>)>,
     done: mpsc::Receiver<(Outputs, Result<()>)>,
     /// The outputs are with the thread.
     busy: bool,
@@ -80,7 +82,7 @@ struct Logger {
 
 impl Logger {
     fn spawn() -> Result<Self> {
-        let (jobs, rx) = mpsc::channel::<(Outputs, Steps)>();
+        let (jobs, rx) = mpsc::channel::<(Outputs, Steps, Option<Flush>)>();
         let (tx, done) = mpsc::channel();
         std::thread::Builder::new()
             .name("lab-logging".into())
@@ -88,9 +90,18 @@ impl Logger {
                 crate::viz::lower_this_threads_priority();
                 // Ends when the loop drops its sender. The outputs always go back, a
                 // panic in logging included (as an error).
-                for (mut outputs, steps) in rx {
-                    let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
-                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| log_steps(&mut outs, &steps)))
+                for (mut outputs, steps, flush) in rx {
+                    let job = || -> Result<()> {
+                        let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
+                        log_steps(&mut outs, &steps)?;
+                        // The file's held series go out before it is flushed, as on the loop thread.
+                        if let Some(flush) = flush {
+                            outputs.1.iter_mut().try_for_each(|o| o.send_series(Held::All))?;
+                            flush()?;
+                        }
+                        Ok(())
+                    };
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job))
                         .unwrap_or_else(|panic| {
                             let why = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned());
                             Err(anyhow::anyhow!("the lab's logging panicked: {}", why.unwrap_or_default()))
@@ -113,7 +124,7 @@ pub struct LoopTimes {
     pub physics: Duration,
     /// Handing steps to the logging thread and waiting for it to give the outputs back.
     pub handoff: Duration,
-    /// Logging on the loop thread itself: drains, the file's flush each second, [`SimLoop::flush`].
+    /// Logging on the loop thread itself: drains and [`SimLoop::flush`].
     pub logging_here: Duration,
 }
 
@@ -138,6 +149,9 @@ pub struct SimLoop {
     viewer: Option<Output>,
     /// The record toggle's file and its loggers.
     file: Option<(Output, FileLog)>,
+    /// A simulated second has passed since the file was last flushed: the next
+    /// hand-off takes the flush to the logging thread.
+    file_flush_due: bool,
     /// Started on the first step that logs.
     logger: Option<Logger>,
     /// Rollouts whose outcome is already in the session archive (kept in the status).
@@ -183,6 +197,7 @@ impl SimLoop {
             rtf_window: (Instant::now(), 0),
             rtf: 0.0,
             times: LoopTimes::default(),
+            file_flush_due: false,
             handoff_every: HANDOFF_EVERY,
         }
     }
@@ -289,29 +304,26 @@ impl SimLoop {
         let enabled = |o: &Output| o.rec().is_some_and(|r| r.is_enabled());
         let busy = self.logger.as_ref().is_some_and(|l| l.busy);
         let logging = busy || self.viewer.as_ref().is_some_and(enabled) || self.file.as_ref().is_some_and(|(o, _)| enabled(o));
-        // A logging error after this step is taken and scored: only the log missed it.
-        let mut logged = Ok(());
-        if logging && !frames.is_empty() {
-            self.pending.push((frames, self.session_steps));
-            logged = self.hand_off();
-        }
-        // Flush the file once per simulated second: a killed lab leaves a readable file.
+        // Flush the file once per simulated second, so a killed lab leaves a readable
+        // file: on the logging thread, after the steps it takes with it, and not
+        // waited for (`viz::flush_regularly`).
         if self.file.is_some() && self.session_steps.is_multiple_of(self.params.control_hz.round().max(1.0) as u64) {
-            logged = logged.and(self.reclaim(true));
-            let t0 = Instant::now();
-            if let Some((o, f)) = &mut self.file {
-                o.send_series(Held::All)?;
-                f.flush()?;
-            }
-            self.times.logging_here += t0.elapsed();
+            self.file_flush_due = true;
         }
+        // A logging error after this step is taken and scored: only the log missed it.
+        let logged = if logging && !frames.is_empty() {
+            self.pending.push((frames, self.session_steps));
+            self.hand_off()
+        } else {
+            Ok(())
+        };
         self.publish();
         logged
     }
 
     /// Hands the pending steps to the logging thread if it is free and [`HANDOFF_EVERY`]
-    /// has passed (waiting for it once [`MAX_PENDING`] steps are held); the result of
-    /// the job that came back, if one did.
+    /// has passed or the file's flush is due (waiting for it once [`MAX_PENDING`] steps
+    /// are held), with the flush if due; the result of the job that came back, if one did.
     fn hand_off(&mut self) -> Result<()> {
         let full = self.pending.len() >= MAX_PENDING;
         let back = self.reclaim(full);
@@ -321,18 +333,19 @@ impl SimLoop {
             None => Logger::spawn()?,
         };
         let logger = self.logger.insert(logger);
-        if logger.busy || !(full || logger.last_handoff.elapsed() >= every) {
+        if logger.busy || !(full || self.file_flush_due || logger.last_handoff.elapsed() >= every) {
             return back;
         }
         let t0 = Instant::now();
         let outputs = (self.viewer.take(), self.file.as_mut().map(|(o, _)| std::mem::take(o)));
-        let sent = match logger.jobs.send((outputs, std::mem::take(&mut self.pending))) {
+        let flush = if std::mem::take(&mut self.file_flush_due) { self.file.as_ref().map(|(_, f)| Box::new(f.flusher()) as Flush) } else { None };
+        let sent = match logger.jobs.send((outputs, std::mem::take(&mut self.pending), flush)) {
             Ok(()) => {
                 logger.busy = true;
                 logger.last_handoff = Instant::now();
                 Ok(())
             }
-            Err(mpsc::SendError((outputs, steps))) => {
+            Err(mpsc::SendError((outputs, steps, _))) => {
                 // The thread is gone (not reached): the outputs stay, the next hand-off starts a new one.
                 self.logger = None;
                 self.put_back(outputs);

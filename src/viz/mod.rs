@@ -128,6 +128,13 @@ impl FileLog {
         self.rec.flush_blocking().with_context(|| format!("cannot write {}", self.partial.display()))
     }
 
+    /// [`flush_regularly`] of this file, to run on another thread (the stream is shared,
+    /// not moved).
+    pub fn flusher(&self) -> impl FnOnce() -> Result<()> + Send + 'static {
+        let (rec, sink) = (self.rec.clone(), Sink::File(self.out.clone()));
+        move || flush_regularly(&rec, &sink)
+    }
+
     /// Flushes and moves the recording into place.
     pub fn finish(self) -> Result<()> {
         self.flush()?;
@@ -158,6 +165,17 @@ fn check_listening(url: &str) -> Result<()> {
         }
     }
     anyhow::bail!("no Rerun viewer is listening at {url} (start one with `rerun --serve-grpc --port PORT`)")
+}
+
+/// The flush a long recording makes once per simulated second, so a killed run
+/// leaves a readable file: a file's is started and not waited for (waiting for rerun's
+/// writer cost the loop ~20 ms a time on a 2-core VM, `dldl bench lab --record`); a
+/// viewer's is [`flush`].
+pub fn flush_regularly(rec: &RecordingStream, sink: &Sink) -> Result<()> {
+    match sink {
+        Sink::File(path) => rec.flush_async().with_context(|| format!("cannot write recording {}", path.display())),
+        Sink::Spawn | Sink::Connect(_) => flush(rec, sink),
+    }
 }
 
 /// Flushes a stream: blocking for a file; for a viewer at most a few seconds, so a

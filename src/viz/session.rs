@@ -7,7 +7,7 @@ use nalgebra::Vector2;
 use rerun::RecordingStream;
 
 use super::series::SeriesBuffer;
-use super::{close_file, flush, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
+use super::{close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
@@ -295,7 +295,7 @@ impl Recorder<'_> {
         f(&mut self.log)?;
         if step.is_multiple_of(self.flush_every) {
             self.log.send_series()?;
-            flush(&self.log.rec, self.sink)?;
+            flush_regularly(&self.log.rec, self.sink)?;
         }
         self.bar.inc(1);
         Ok(())

@@ -47,6 +47,23 @@ pub fn tiny_library(dir: &Path, n: usize) -> dldl::learn::encode::LatentLibrary 
 }
 
 /// Per entity: temporal rows, the static entities, the timelines.
+/// Rows per temporal entity in a recording still being written (or left by a killed
+/// process): the messages up to the first that does not decode, as a viewer loads it.
+pub fn decode_partial(path: &std::path::Path) -> BTreeMap<String, usize> {
+    let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
+    let Ok(file) = std::fs::File::open(path) else { return temporal };
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        let Ok(msg) = msg else { break };
+        if let LogMsg::ArrowMsg(store, arrow) = msg {
+            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+            if store.kind() == rerun::StoreKind::Recording && !chunk.is_static() {
+                *temporal.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
+            }
+        }
+    }
+    temporal
+}
+
 pub fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
     let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
     let mut statics: BTreeSet<String> = BTreeSet::new();
