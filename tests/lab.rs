@@ -43,7 +43,7 @@ fn x_of(sim: &SimLoop) -> f64 {
 }
 
 /// The tiny checkpoint's data says 1 substep (the G1's own): a loop simulating 2 names
-/// the difference in the panel's status line, and the model still acts.
+/// the difference in the panel's warning (not as an error), and the model still acts.
 #[test]
 fn a_model_trained_on_other_physics_is_named_in_the_status_and_still_acts() {
     let dir = tempfile::tempdir().unwrap();
@@ -56,7 +56,8 @@ fn a_model_trained_on_other_physics_is_named_in_the_status_and_still_acts() {
         let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), params, 5.0, off);
         sim.tick().unwrap();
         let st = sim.status.lock().unwrap();
-        let said = st.error.clone().unwrap_or_default();
+        assert_eq!(st.error, None);
+        let said = st.warning.clone().unwrap_or_default();
         assert_eq!(said.contains("simulated with dt 5 ms, 1 solver substep, this run simulates dt 5 ms, 2 solver substeps"), warned, "{said:?}");
         assert_eq!(st.latent_dim, 2, "the policy acts either way");
         assert!(sim.rollouts[0].ep.steps > 0);

@@ -71,7 +71,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
     bar.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
     let d = crate::data::read(&out, false)?;
-    let survived = d.episodes.iter().filter(|e| e.termination == "time_limit").count();
+    let survived = d.episodes.iter().filter(|e| e.ran_its_length()).count();
     let bytes = std::fs::metadata(&out)?.len();
     println!(
         "wrote {}: {} episodes ({} survived the {} s, action noise {}), {} transitions in {:.1} s on {} threads: {:.0} transitions/s, {:.0} bytes/transition",

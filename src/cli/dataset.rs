@@ -111,7 +111,7 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
         let t = by_task.entry(e.task.as_str()).or_default();
         t.0 += 1;
         // Survived: ran to the time limit (or to the end of an imported log).
-        if e.termination == "time_limit" || e.termination == "log_end" {
+        if e.ran_its_length() {
             t.1 += 1;
         }
         t.2 += returns.get(&e.episode).copied().unwrap_or(0.0);

@@ -64,6 +64,22 @@ pub struct Episode {
     pub style_values: Vec<f64>,
 }
 
+/// The termination of an imported log's one episode: it ends where the log does.
+pub const LOG_END: &str = "log_end";
+
+/// Whether an episode with this termination ran its whole length: to the time limit
+/// (no fall, no contact), or to the end of an imported log.
+pub fn ran_its_length(termination: &str) -> bool {
+    termination == crate::control::episode::Ending::TimeLimit.label() || termination == LOG_END
+}
+
+impl Episode {
+    /// [`ran_its_length`] for this episode.
+    pub fn ran_its_length(&self) -> bool {
+        ran_its_length(&self.termination)
+    }
+}
+
 fn field(name: &str, number: i32, ty: Type, repeated: bool) -> FieldDescriptorProto {
     FieldDescriptorProto {
         name: Some(name.to_string()),
@@ -115,4 +131,16 @@ pub fn descriptor_set() -> Vec<u8> {
         ..Default::default()
     };
     FileDescriptorSet { file: vec![file] }.encode_to_vec()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::episode::Ending;
+
+    #[test]
+    fn an_episode_ran_its_length_at_the_time_limit_or_the_logs_end_only() {
+        assert!(ran_its_length(Ending::TimeLimit.label()) && ran_its_length(LOG_END));
+        assert!(!ran_its_length(Ending::Contact.label()) && !ran_its_length("fall") && !ran_its_length(""));
+    }
 }

@@ -315,7 +315,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         task: task.into(),
         seed: 0,
         steps: steps as u32,
-        termination: "log_end".into(),
+        termination: super::messages::LOG_END.into(),
         style_names: vec![],
         style_values: vec![],
     };

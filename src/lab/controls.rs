@@ -147,6 +147,9 @@ pub struct Status {
     /// The session's QD archive (c = 10) over every finished episode of both robots.
     pub archive: Archive,
     pub error: Option<String>,
+    /// Something the loop runs on regardless (a checkpoint of another robot, a model
+    /// trained on other physics), shown apart from errors.
+    pub warning: Option<String>,
 }
 
 impl Default for Status {
@@ -167,6 +170,7 @@ impl Default for Status {
             saved: None,
             archive: Archive::velocity(SESSION_CELLS),
             error: None,
+            warning: None,
         }
     }
 }

@@ -115,6 +115,9 @@ impl Panel {
             }
         });
         ui.label(RichText::new(&st.model).small());
+        if let Some(w) = &st.warning {
+            ui.label(RichText::new(w).color(Color32::from_rgb(230, 180, 60)));
+        }
         if let Some(e) = &st.error {
             ui.label(RichText::new(e).color(Color32::from_rgb(255, 110, 90)));
         }

@@ -434,18 +434,18 @@ impl SimLoop {
         // A robot that fails to load is reported when the episode starts.
         let robot = self.robot(&c.robot).ok();
         let mut st = lock(&self.status);
-        st.error = None;
+        (st.error, st.warning) = (None, None);
         self.model = None;
         match c.checkpoint.as_deref().map(Model::load).transpose() {
             Ok(Some(m)) if m.robot != c.robot => {
-                st.error = Some(format!("{} is a {} checkpoint; running Phi alone on {}", m.path.display(), m.robot, c.robot));
+                st.warning = Some(format!("{} is a {} checkpoint; running Phi alone on {}", m.path.display(), m.robot, c.robot));
                 st.model = "none".into();
             }
             Ok(m) => {
                 st.model = m.as_ref().map_or("none: Phi alone".into(), |m| m.describe());
-                // Shown in the panel's status line; the model still acts.
+                // Shown in the panel; the model still acts.
                 if let (Some(m), Some(r)) = (&m, &robot) {
-                    st.error = m.warn_if_physics_differs(r, &self.params);
+                    st.warning = m.warn_if_physics_differs(r, &self.params);
                 }
                 self.model = m;
             }

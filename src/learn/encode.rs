@@ -204,10 +204,10 @@ fn share(flags: impl Iterator<Item = bool>) -> f64 {
 }
 
 impl LatentLibrary {
-    /// The first entry whose episode ran to its time limit (no fall, no contact).
+    /// The first entry whose episode ran its whole length (to its time limit, with no
+    /// fall or contact, or to the end of an imported log).
     pub fn first_whole_episode(&self) -> Option<usize> {
-        let whole = crate::control::episode::Ending::TimeLimit.label();
-        self.episodes.iter().position(|e| e.termination == whole)
+        self.episodes.iter().position(|e| crate::data::messages::ran_its_length(&e.termination))
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {

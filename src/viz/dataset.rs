@@ -17,7 +17,7 @@ pub struct EpisodePoint {
 
 fn colour(termination: &str) -> [u8; 3] {
     match termination {
-        "time_limit" | "log_end" => [80, 200, 120],
+        t if crate::data::messages::ran_its_length(t) => [80, 200, 120],
         "fall" => [230, 70, 60],
         "contact" => [240, 170, 40],
         _ => [160, 160, 160],
