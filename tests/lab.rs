@@ -218,20 +218,23 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert!(statics.contains("/latent_map/library"));
 }
 
+/// `dldl record` of `seconds` on a tiny checkpoint (library latent 1, x -2.4) written
+/// in `dir`, and where it records to.
+fn tiny_record(dir: &Path, seconds: &str) -> (Command, PathBuf) {
+    tiny_checkpoint(&walking_g1(), dir);
+    tiny_library(dir, 3);
+    let out = dir.join("r.rrd");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dldl"));
+    cmd.args(["record", "--checkpoint"]).arg(dir.join("tiny.safetensors"));
+    cmd.args(["--task", "open", "--latent", "1", "--x", "-2.4", "--seconds", seconds, "--out"]).arg(&out);
+    (cmd, out)
+}
+
 #[test]
 fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     let dir = tempfile::tempdir().unwrap();
-    let robot = walking_g1();
-    tiny_checkpoint(&robot, dir.path());
-    tiny_library(dir.path(), 3);
-    let out = dir.path().join("r.rrd");
-    let status = Command::new(env!("CARGO_BIN_EXE_dldl"))
-        .args(["record", "--checkpoint"])
-        .arg(dir.path().join("tiny.safetensors"))
-        .args(["--task", "open", "--latent", "1", "--x", "-2.4", "--seconds", "0.5", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let (mut cmd, out) = tiny_record(dir.path(), "0.5");
+    let status = cmd.output().unwrap();
     assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     let (temporal, statics, _) = decode(&out);
     for e in ["/plots/latent/g1", "/plots/poe/g1/phi_share", "/plots/velocity/g1/achieved/vz", "/world/robot/g1/pelvis"] {
@@ -245,19 +248,8 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
 #[test]
 fn a_killed_record_leaves_a_readable_partial_file() {
     let dir = tempfile::tempdir().unwrap();
-    let robot = walking_g1();
-    tiny_checkpoint(&robot, dir.path());
-    tiny_library(dir.path(), 3);
-    let out = dir.path().join("r.rrd");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dldl"))
-        .args(["record", "--checkpoint"])
-        .arg(dir.path().join("tiny.safetensors"))
-        .args(["--task", "open", "--latent", "1", "--seconds", "600", "--out"])
-        .arg(&out)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let (mut cmd, out) = tiny_record(dir.path(), "600");
+    let mut child = cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
     let partial = dldl::viz::partial_path(&out);
     let rows = |p: &Path| decode_partial(p).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
     // Past two of its once-a-second flushes (50 steps each).
