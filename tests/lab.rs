@@ -189,18 +189,24 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert!(recorded > 100, "the episode ended after {recorded} steps, before the part this test is for");
     // While it records, the `.partial` is readable and holds the steps up to the file's
     // last flush (each simulated second, 50 steps; rerun's own batching writes them
-    // sooner still): what a killed lab leaves. Read once rerun's writer has caught up.
+    // sooner still): what a killed lab leaves. Paused, as a lab the user stops to look:
+    // its idle passes hand on what the loop still holds (the logging thread may have
+    // been busy through the last steps on a loaded machine), the due flush with it.
+    // Read once rerun's writer has caught up.
+    sim.controls.lock().unwrap().playing = false;
     let recording: PathBuf = sim.status.lock().unwrap().recording.clone().expect("recording");
     let partial = dldl::viz::partial_path(&recording);
     let last_flush = recorded as usize - 25;
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
     let flushed = loop {
+        sim.tick().unwrap();
         let n = decode_partial(&partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
         if n >= last_flush || std::time::Instant::now() > deadline {
             break n;
         }
         std::thread::sleep(std::time::Duration::from_millis(50));
     };
+    assert_eq!(sim.rollouts[0].ep.steps, recorded, "paused, no step is taken");
     assert!((last_flush..=recorded as usize).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
@@ -276,8 +282,18 @@ fn an_exported_model_acts_like_its_checkpoint_and_cannot_be_resumed() {
     let (a, b) = (dldl::learn::act::Policy::from_checkpoint(&ck).unwrap(), dldl::learn::act::Policy::from_checkpoint(&small).unwrap());
     let obs: Vec<f64> = (0..ck.dims.state).map(|k| (k as f64 * 0.37).sin()).collect();
     let (da, db) = (a.act(&obs, &[0.3, -0.6]).unwrap(), b.act(&obs, &[0.3, -0.6]).unwrap());
-    let diff = da.mean.iter().zip(&db.mean).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-    assert!(diff < 5e-3, "exported policy differs by {diff}");
+    #[cfg(target_arch = "x86_64")]
+    let acts_in_f16 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c");
+    #[cfg(not(target_arch = "x86_64"))]
+    let acts_in_f16 = false;
+    if acts_in_f16 {
+        // The checkpoint acts with f16 weights and f32 biases, and so does its export.
+        assert_eq!((&da.mean, &da.var), (&db.mean, &db.var), "the export acts differently from its checkpoint");
+    } else {
+        // The checkpoint acts in f32 here, its export with f16 weights.
+        let diff = da.mean.iter().zip(&db.mean).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+        assert!(diff < 5e-3, "exported policy differs by {diff}");
+    }
     let Err(err) = small.into_trainer(&dldl::learn::device("cpu").unwrap()) else { panic!("an exported model resumed") };
     assert!(format!("{err:#}").contains("holds only the policy"), "{err:#}");
     assert!(std::fs::metadata(&out).unwrap().len() < std::fs::metadata(dir.path().join("tiny.safetensors")).unwrap().len() / 4);

@@ -159,7 +159,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
-    println!("wrote {} ({:.1} MB: the policy in f16 and the normaliser)", a.out.display(), bytes as f64 / 1e6);
+    println!("wrote {} ({:.1} MB: the policy, its weights in f16, and the normaliser)", a.out.display(), bytes as f64 / 1e6);
     let lib = crate::eval::sweep::library_path(&a.checkpoint);
     if lib.exists() {
         let mut library = crate::learn::encode::LatentLibrary::load(&lib)?;

@@ -277,7 +277,14 @@ impl SimLoop {
         let t0 = Instant::now();
         let pending = std::mem::take(&mut self.pending);
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-        let logged = log_steps(&mut outputs, &pending).and_then(|()| outputs.iter_mut().try_for_each(|o| o.send_series(which)));
+        let mut logged = log_steps(&mut outputs, &pending).and_then(|()| outputs.iter_mut().try_for_each(|o| o.send_series(which)));
+        // A file flush that fell due while the logging thread was busy, and no step
+        // followed to carry it (paused, or the episode over), goes out with these steps.
+        if std::mem::take(&mut self.file_flush_due) {
+            if let (Ok(()), Some((o, f))) = (&logged, &mut self.file) {
+                logged = o.send_series(Held::All).and_then(|()| f.flusher()());
+            }
+        }
         self.times.logging_here += t0.elapsed();
         back.and(logged)
     }

@@ -149,7 +149,7 @@ impl Checkpoint {
         for (name, view) in st.tensors() {
             let values = match view.dtype() {
                 Dtype::F32 => view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-                // Exported policies keep their weights in f16.
+                // Exported policies keep their weights (and, before 2026-12-18, biases) in f16.
                 Dtype::F16 if acting_only => view.data().chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect(),
                 other => bail!("{what}: tensor {name} is {other:?}, expected F32"),
             };
@@ -164,13 +164,20 @@ impl Checkpoint {
         Ok(Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only })
     }
 
-    /// Writes what acting needs, the policy (weights as f16, as the acting policy
-    /// holds them anyway) and the state normaliser, with the same metadata: a model
-    /// small enough to ship. It cannot be resumed or encoded with.
+    /// Writes what acting needs, the policy and the state normaliser, with the same
+    /// metadata: a model small enough to ship. It cannot be resumed or encoded with.
+    /// Weight matrices go as f16, as the acting policy holds them anyway; biases stay
+    /// f32, as it holds those, so the export acts with the checkpoint's bits (models
+    /// exported before 2026-12-18 have f16 biases too).
     pub fn export_acting(&self, path: &Path) -> Result<()> {
         let mut bytes: Vec<(String, Dtype, Vec<u8>, Vec<usize>)> = vec![];
         for (name, t) in self.tensors.iter().filter(|(n, _)| n.starts_with("nets.policy.")) {
-            bytes.push((name.clone(), Dtype::F16, t.values.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect(), t.shape.clone()));
+            let data = if name.ends_with("weight") {
+                (Dtype::F16, t.values.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect())
+            } else {
+                (Dtype::F32, t.values.iter().flat_map(|&v| v.to_le_bytes()).collect())
+            };
+            bytes.push((name.clone(), data.0, data.1, t.shape.clone()));
         }
         ensure!(!bytes.is_empty(), "the checkpoint has no policy to export");
         for (name, v) in [("norm.mean", &self.norm.mean), ("norm.std", &self.norm.std)] {
