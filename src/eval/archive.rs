@@ -95,7 +95,8 @@ impl Archive {
 
     /// Eq. 35: the sum of the scores of filled cells.
     pub fn qd_score(&self) -> f64 {
-        self.scores.iter().flatten().sum()
+        // Folded from +0: `sum()` of no f64s is -0.0, which the lab's panel showed as "QD -0".
+        self.scores.iter().flatten().fold(0.0, |qd, s| qd + s)
     }
 
     pub fn filled(&self) -> usize {
@@ -160,6 +161,8 @@ mod tests {
     #[test]
     fn cells_keep_the_strictly_greater_score_and_qd_sums_them() {
         let mut a = Archive::new(vec![-0.5, -0.5], vec![0.5, 0.5], 2).unwrap();
+        assert_eq!(a.qd_score().to_bits(), 0.0f64.to_bits(), "an empty archive's QD is +0");
+        assert_eq!(format!("{:.0}", a.qd_score()), "0");
         assert_eq!(a.add(&[-0.1, -0.1], 100.0).unwrap(), Added::New);
         assert_eq!(a.add(&[-0.2, -0.3], 100.0).unwrap(), Added::NotAdded, "equal is not greater");
         assert_eq!(a.add(&[-0.2, -0.3], 99.0).unwrap(), Added::NotAdded);
