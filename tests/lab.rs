@@ -282,11 +282,7 @@ fn an_exported_model_acts_like_its_checkpoint_and_cannot_be_resumed() {
     let (a, b) = (dldl::learn::act::Policy::from_checkpoint(&ck).unwrap(), dldl::learn::act::Policy::from_checkpoint(&small).unwrap());
     let obs: Vec<f64> = (0..ck.dims.state).map(|k| (k as f64 * 0.37).sin()).collect();
     let (da, db) = (a.act(&obs, &[0.3, -0.6]).unwrap(), b.act(&obs, &[0.3, -0.6]).unwrap());
-    #[cfg(target_arch = "x86_64")]
-    let acts_in_f16 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c");
-    #[cfg(not(target_arch = "x86_64"))]
-    let acts_in_f16 = false;
-    if acts_in_f16 {
+    if dldl::learn::act::acts_in_f16() {
         // The checkpoint acts with f16 weights and f32 biases, and so does its export.
         assert_eq!((&da.mean, &da.var), (&db.mean, &db.var), "the export acts differently from its checkpoint");
     } else {

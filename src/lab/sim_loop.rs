@@ -59,6 +59,13 @@ type Steps = Vec<(Vec<(usize, RolloutFrame)>, u64)>;
 /// The record toggle's file flush, started by the logging thread after a job's steps.
 type Flush = Box<dyn FnOnce() -> Result<()> + Send>;
 
+/// The record toggle's file flush, on whichever thread holds the file's output: its
+/// held series go out first, so the flush covers every step logged to it.
+fn flush_file(file: &mut Output, flush: impl FnOnce() -> Result<()>) -> Result<()> {
+    file.send_series(Held::All)?;
+    flush()
+}
+
 /// How often at most the loop wakes the logging thread. Waking it cost the loop 200 us
 /// a time on this 2-core VM (`dldl bench lab`, 2026-12-17), as much as a tenth of a
 /// control step when it was woken for every step; at full speed the steps of this long
@@ -94,12 +101,10 @@ impl Logger {
                     let job = || -> Result<()> {
                         let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
                         log_steps(&mut outs, &steps)?;
-                        // The file's held series go out before it is flushed, as on the loop thread.
-                        if let Some(flush) = flush {
-                            outputs.1.iter_mut().try_for_each(|o| o.send_series(Held::All))?;
-                            flush()?;
+                        match (flush, outputs.1.as_mut()) {
+                            (Some(flush), Some(file)) => flush_file(file, flush),
+                            _ => Ok(()),
                         }
-                        Ok(())
                     };
                     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job))
                         .unwrap_or_else(|panic| {
@@ -282,7 +287,7 @@ impl SimLoop {
         // followed to carry it (paused, or the episode over), goes out with these steps.
         if std::mem::take(&mut self.file_flush_due) {
             if let (Ok(()), Some((o, f))) = (&logged, &mut self.file) {
-                logged = o.send_series(Held::All).and_then(|()| f.flusher()());
+                logged = flush_file(o, f.flusher());
             }
         }
         self.times.logging_here += t0.elapsed();

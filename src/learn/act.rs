@@ -57,7 +57,7 @@ impl Policy {
             ensure!(pair.len() == 2 && pair[0].0.ends_with("weight") && pair[1].0.ends_with("bias"), "policy parameters are not weight/bias pairs");
             let (w, b) = (&pair[0].1, &pair[1].1);
             ensure!(w.shape.len() == 2 && b.shape == [w.shape[1]], "policy layer {} has shapes {:?} and {:?}", pair[0].0, w.shape, b.shape);
-            let weight_f16 = half_supported().then(|| w.values.iter().map(|&v| half::f16::from_f32(v).to_bits()).collect());
+            let weight_f16 = acts_in_f16().then(|| w.values.iter().map(|&v| half::f16::from_f32(v).to_bits()).collect());
             layers.push(Layer { input: w.shape[0], output: w.shape[1], weight: w.values.clone(), weight_f16, bias: b.values.clone() });
         }
         let d = ckpt.dims;
@@ -107,7 +107,7 @@ impl Layer {
         let mut y = self.bias.clone();
         match &self.weight_f16 {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `weight_f16` is only built where `half_supported()`.
+            // SAFETY: `weight_f16` is only built where `acts_in_f16()`.
             Some(w) => unsafe { axpy_rows_f16(&mut y, x, w, self.output) },
             _ => axpy_rows(&mut y, x, &self.weight, self.output),
         }
@@ -123,7 +123,9 @@ impl Policy {
     }
 }
 
-fn half_supported() -> bool {
+/// Whether acting holds the weights as f16 on this CPU (AVX2 and F16C); elsewhere
+/// it uses the f32 weights.
+pub fn acts_in_f16() -> bool {
     #[cfg(target_arch = "x86_64")]
     return std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c");
     #[allow(unreachable_code)]
@@ -206,7 +208,7 @@ mod tests {
     /// a tail past the 8 lanes): acting in f16 is then the f16 network exactly.
     #[test]
     fn f16_kernel_gives_the_scalar_loops_bits() {
-        if !half_supported() {
+        if !acts_in_f16() {
             return; // no F16C: acting uses the f32 weights
         }
         let (rows, n) = (11, 21);
@@ -220,7 +222,7 @@ mod tests {
             }
         }
         let mut got = y0;
-        // SAFETY: half_supported() checked the CPU features.
+        // SAFETY: acts_in_f16() checked the CPU features.
         unsafe { axpy_rows_f16(&mut got, &x, &w, n) };
         assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), want.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
     }

@@ -172,12 +172,12 @@ impl Checkpoint {
     pub fn export_acting(&self, path: &Path) -> Result<()> {
         let mut bytes: Vec<(String, Dtype, Vec<u8>, Vec<usize>)> = vec![];
         for (name, t) in self.tensors.iter().filter(|(n, _)| n.starts_with("nets.policy.")) {
-            let data = if name.ends_with("weight") {
+            let (dtype, raw) = if name.ends_with("weight") {
                 (Dtype::F16, t.values.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect())
             } else {
                 (Dtype::F32, t.values.iter().flat_map(|&v| v.to_le_bytes()).collect())
             };
-            bytes.push((name.clone(), data.0, data.1, t.shape.clone()));
+            bytes.push((name.clone(), dtype, raw, t.shape.clone()));
         }
         ensure!(!bytes.is_empty(), "the checkpoint has no policy to export");
         for (name, v) in [("norm.mean", &self.norm.mean), ("norm.std", &self.norm.std)] {

@@ -46,44 +46,55 @@ pub fn tiny_library(dir: &Path, n: usize) -> dldl::learn::encode::LatentLibrary 
     lib
 }
 
-/// Per entity: temporal rows, the static entities, the timelines.
+/// The recording store's chunks in `path`, in file order. `whole`: the file must
+/// decode to its end (a panic otherwise); else the chunks up to the first message
+/// that does not decode, as a viewer loads a file still being written.
+fn for_each_chunk(path: &std::path::Path, whole: bool, mut f: impl FnMut(Chunk)) {
+    let file = match std::fs::File::open(path) {
+        Ok(file) => file,
+        Err(e) if whole => panic!("{}: {e}", path.display()),
+        Err(_) => return,
+    };
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
+        let msg = match msg {
+            Ok(msg) => msg,
+            Err(e) if whole => panic!("{}: {e}", path.display()),
+            Err(_) => break,
+        };
+        if let LogMsg::ArrowMsg(store, arrow) = msg {
+            if store.kind() == rerun::StoreKind::Recording {
+                f(Chunk::from_arrow_msg(&arrow).unwrap());
+            }
+        }
+    }
+}
+
 /// Rows per temporal entity in a recording still being written (or left by a killed
 /// process): the messages up to the first that does not decode, as a viewer loads it.
 pub fn decode_partial(path: &std::path::Path) -> BTreeMap<String, usize> {
     let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
-    let Ok(file) = std::fs::File::open(path) else { return temporal };
-    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
-        let Ok(msg) = msg else { break };
-        if let LogMsg::ArrowMsg(store, arrow) = msg {
-            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
-            if store.kind() == rerun::StoreKind::Recording && !chunk.is_static() {
-                *temporal.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
-            }
+    for_each_chunk(path, false, |chunk| {
+        if !chunk.is_static() {
+            *temporal.entry(chunk.entity_path().to_string()).or_default() += chunk.num_rows();
         }
-    }
+    });
     temporal
 }
 
+/// Per entity: temporal rows, the static entities, the timelines.
 pub fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
     let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
     let mut statics: BTreeSet<String> = BTreeSet::new();
     let mut timelines: BTreeSet<String> = BTreeSet::new();
-    let reader = std::io::BufReader::new(std::fs::File::open(path).unwrap());
-    for msg in DecoderApp::decode_lazy(reader) {
-        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
-            if store.kind() != rerun::StoreKind::Recording {
-                continue;
-            }
-            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
-            let entity = chunk.entity_path().to_string();
-            if chunk.is_static() {
-                statics.insert(entity);
-            } else {
-                *temporal.entry(entity).or_default() += chunk.num_rows();
-                timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_string()));
-            }
+    for_each_chunk(path, true, |chunk| {
+        let entity = chunk.entity_path().to_string();
+        if chunk.is_static() {
+            statics.insert(entity);
+        } else {
+            *temporal.entry(entity).or_default() += chunk.num_rows();
+            timelines.extend(chunk.timelines().keys().map(|t| t.as_str().to_string()));
         }
-    }
+    });
     (temporal, statics, timelines)
 }
 
