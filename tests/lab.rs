@@ -337,13 +337,19 @@ fn the_lab_window_opens_under_xvfb_and_takes_a_screenshot() {
         .arg(env!("CARGO_BIN_EXE_dldl"))
         .args(["lab", "--screenshot"])
         .arg(&png)
-        .args(["--screenshot-after", "6", "--seconds", "5"])
+        .args(["--screenshot-after", "6", "--seconds", "5", "--quit-after", "7", "--size", "1400x900"])
         .env("WGPU_BACKEND", "vulkan")
+        // eframe's kept state (window size, viewer settings) stays in the test's folder.
+        .env("XDG_DATA_HOME", dir.path())
         .output()
         .expect("xvfb-run (Debian package xvfb; .ci/run installs it)");
-    assert!(out.status.success(), "dldl lab failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "dldl lab failed:\n{stdout}\n{stderr}");
     let img = image::open(&png).unwrap().to_rgba8();
-    assert!(img.width() >= 1000 && img.height() >= 600, "{}x{}", img.width(), img.height());
+    assert_eq!((img.width(), img.height()), (1400, 900), "the window is --size");
+    // lavapipe is a CPU adapter: `--msaa auto` turns multisampling off and says so.
+    assert!(stderr.contains("software rasterizer") && stderr.contains("without MSAA"), "{stderr}");
+    assert!(stdout.contains("frame time") && stdout.contains("UI work"), "{stdout}");
     // Not a blank frame: many distinct colours (panel text, 3-D view, plots).
     let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
     assert!(colours.len() > 200, "only {} distinct colours", colours.len());

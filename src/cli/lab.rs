@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 
 use super::PhysicsArgs;
-use crate::lab::app::{run_window, Viewer, WindowOptions};
+use crate::lab::app::{run_window, Msaa, Viewer, WindowOptions};
 use crate::lab::controls::{check_exists, default_checkpoint};
 use crate::lab::{Controls, LatentChoice};
 use crate::sim::scene::default_scene_path;
@@ -59,6 +59,13 @@ pub struct LabArgs {
     /// Close after this many seconds and print the frame times.
     #[arg(long)]
     pub quit_after: Option<f64>,
+    /// The lab window's size with the embedded viewer, WIDTHxHEIGHT in logical points
+    /// [default: the size it had when last closed; 1600x1000 the first time]
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<[f32; 2]>,
+    /// The viewer's multisampling (auto: off on a software rasterizer such as lavapipe).
+    #[arg(long, value_enum, default_value_t = Msaa::Auto)]
+    pub msaa: Msaa,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -98,7 +105,15 @@ pub fn lab(a: LabArgs) -> Result<()> {
         ViewerArg::Connect => Viewer::External(Sink::Connect(a.connect.clone())),
     };
     let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
-    run_window(c, WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds })
+    run_window(c, WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa })
+}
+
+/// `--size`: WIDTHxHEIGHT, each 200-10000.
+fn parse_size(s: &str) -> Result<[f32; 2], String> {
+    let bad = || format!("'{s}' is not WIDTHxHEIGHT with each 200-10000, e.g. 1280x800");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let side = |v: &str| v.trim().parse::<u32>().ok().filter(|v| (200..=10_000).contains(v)).map(|v| v as f32);
+    Ok([side(w).ok_or_else(bad)?, side(h).ok_or_else(bad)?])
 }
 
 /// `cargo run --release` with no arguments: the lab on the shipped default; with no
@@ -124,6 +139,8 @@ pub fn default_run() -> Result<()> {
             screenshot: None,
             screenshot_after: 10.0,
             quit_after: None,
+            size: None,
+            msaa: Msaa::Auto,
             physics: PhysicsArgs::default(),
         });
     }
@@ -171,4 +188,17 @@ pub fn export(a: ExportArgs) -> Result<()> {
         println!("no latent library at {} (run `dldl encode` first to ship one)", lib.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn window_sizes_parse_or_say_why() {
+        assert_eq!(super::parse_size("1280x800"), Ok([1280.0, 800.0]));
+        assert_eq!(super::parse_size("960X600"), Ok([960.0, 600.0]));
+        for bad in ["1280", "1280x", "x800", "12x800", "1280x-800", "wide x tall", "1280x800x2"] {
+            let e = super::parse_size(bad).unwrap_err();
+            assert!(e.contains(bad) && e.contains("WIDTHxHEIGHT"), "{bad}: {e}");
+        }
+    }
 }

@@ -16,6 +16,7 @@ use rerun::sink::{CallbackSink, LogSink};
 use rerun::RecordingStreamBuilder;
 
 use super::controls::{lock, Controls};
+use super::frames::FrameSummary;
 use super::panel::Panel;
 use super::sim_loop::{OpenViewer, SimLoop};
 use crate::sim::SimParams;
@@ -40,6 +41,20 @@ pub struct WindowOptions {
     pub scene: PathBuf,
     pub params: SimParams,
     pub episode_seconds: f64,
+    /// The window's inner size (logical points); None: the size it had when last
+    /// closed (eframe keeps it), 1600x1000 the first time.
+    pub size: Option<[f32; 2]>,
+    pub msaa: Msaa,
+}
+
+/// Multisampling of the viewer's 3-D and 2-D views.
+#[derive(Clone, Copy, Debug, PartialEq, clap::ValueEnum)]
+pub enum Msaa {
+    /// 4x, except on a software rasterizer (lavapipe, llvmpipe), where it is off.
+    Auto,
+    /// 4x, as the Rerun viewer draws.
+    On,
+    Off,
 }
 
 /// Opens the lab window on `controls` and runs until it is closed.
@@ -85,17 +100,19 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     // under X servers without a compositor (Xvfb).
     // eframe keeps each app id's window size: the panel alone must not come back at
     // the embedded window's size.
-    native.viewport = native.viewport.with_app_id(if embedded { "dldl-lab" } else { "dldl-lab-panel" }).with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { [1600.0, 1000.0] } else { [380.0, 900.0] });
+    native.viewport = native.viewport.with_app_id(if embedded { "dldl-lab" } else { "dldl-lab-panel" }).with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { opts.size.unwrap_or([1600.0, 1000.0]) } else { [380.0, 900.0] });
     let frames = Arc::new(Mutex::new(None));
     let frames_out = frames.clone();
-    let (screenshot, quit_after) = (opts.screenshot.clone(), opts.quit_after);
+    let (screenshot, quit_after, msaa) = (opts.screenshot.clone(), opts.quit_after, opts.msaa);
+    // eframe opens at the size it kept over the one asked for: an asked size is set once open.
+    let resize = opts.size.filter(|_| embedded);
     let result = eframe::run_native(
         "dldl lab",
         native,
         Box::new(move |cc| {
             let viewer = if embedded {
                 let token = re_viewer::MainThreadToken::i_promise_i_am_on_the_main_thread();
-                re_viewer::customize_eframe_and_setup_renderer(cc)?;
+                setup_renderer(cc, msaa)?;
                 let mut app = re_viewer::App::new(
                     token,
                     re_viewer::build_info(),
@@ -110,23 +127,16 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
             } else {
                 None
             };
-            Ok(Box::new(LabApp { viewer, panel, opened: Instant::now(), screenshot, shot_asked: false, quit_after, frames: frames_out }) as Box<dyn eframe::App>)
+            Ok(Box::new(LabApp { viewer, panel, opened: Instant::now(), update_began: None, resize, screenshot, shot_asked: false, quit_after, frames: frames_out }) as Box<dyn eframe::App>)
         }),
     );
     stop.store(true, Ordering::Relaxed);
     let sim_result = sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
     result.map_err(|e| anyhow!("the lab window failed: {e}"))?;
     sim_result?;
-    if let Some((mean, p95)) = *lock(&frames) {
+    if let Some(f) = *lock(&frames) {
         let st = lock(&status);
-        println!(
-            "frame time {:.1} ms mean, {:.1} ms p95 ({:.0} fps); sim {:.1}x real time, {} control steps",
-            mean * 1e3,
-            p95 * 1e3,
-            1.0 / mean.max(1e-6),
-            st.real_time_factor,
-            st.session_steps
-        );
+        println!("{f}; sim {:.1}x real time, {} control steps", st.real_time_factor, st.session_steps);
     }
     if let Some(p) = &lock(&status).saved {
         println!("wrote {}", p.display());
@@ -138,11 +148,15 @@ struct LabApp {
     viewer: Option<re_viewer::App>,
     panel: Panel,
     opened: Instant,
+    /// When this frame's update (`logic`, then `ui`) began.
+    update_began: Option<Instant>,
+    /// `--size`, sent to the window on the first frame.
+    resize: Option<[f32; 2]>,
     screenshot: Option<(PathBuf, f64)>,
     shot_asked: bool,
     quit_after: Option<f64>,
-    /// The panel's frame times, handed out when the window closes.
-    frames: Arc<Mutex<Option<(f64, f64)>>>,
+    /// The recent frames' figures, handed out when the window closes.
+    frames: Arc<Mutex<Option<FrameSummary>>>,
 }
 
 impl eframe::App for LabApp {
@@ -153,6 +167,7 @@ impl eframe::App for LabApp {
     }
 
     fn logic(&mut self, ctx: &egui::Context, frame: &mut eframe::Frame) {
+        self.update_began = Some(Instant::now());
         if let Some(v) = &mut self.viewer {
             v.logic(ctx, frame);
         }
@@ -166,8 +181,15 @@ impl eframe::App for LabApp {
                 egui::CentralPanel::default().show(ui, |ui| ui.label("streaming to the Rerun viewer"));
             }
         }
-        *lock(&self.frames) = self.panel.frame_times();
+        if let Some(began) = self.update_began.take() {
+            self.panel.frames.started(began);
+            self.panel.frames.finished(Instant::now());
+        }
+        *lock(&self.frames) = self.panel.frames.summary();
         let ctx = ui.ctx().clone();
+        if let Some([w, h]) = self.resize.take() {
+            ctx.send_viewport_cmd(egui::ViewportCommand::InnerSize(egui::vec2(w, h)));
+        }
         // The sim streams continuously: keep drawing.
         ctx.request_repaint();
         let t = self.opened.elapsed().as_secs_f64();
@@ -202,4 +224,28 @@ fn save_png(path: &std::path::Path, image: &egui::ColorImage) -> Result<()> {
     image::save_buffer_with_format(&partial, &bytes, w as u32, h as u32, image::ColorType::Rgba8, image::ImageFormat::Png)
         .with_context(|| format!("cannot write {}", partial.display()))?;
     std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))
+}
+
+/// re_viewer's renderer setup (`re_viewer::customize_eframe_and_setup_renderer`), with
+/// the views' multisampling chosen here: under lavapipe 4x MSAA cost 17-23 % of the
+/// frame time (README, "The lab"), and a software rasterizer is where frames are dear.
+fn setup_renderer(cc: &eframe::CreationContext<'_>, msaa: Msaa) -> Result<(), re_viewer::external::re_renderer::RenderContextError> {
+    use re_viewer::external::re_renderer::{external::wgpu, MsaaMode, RenderConfig, RenderContext};
+    if let Some(rs) = &cc.wgpu_render_state {
+        let info = rs.adapter.get_info();
+        let software = info.device_type == wgpu::DeviceType::Cpu;
+        let msaa_mode = match msaa {
+            Msaa::On => MsaaMode::Msaa4x,
+            Msaa::Auto if !software => MsaaMode::Msaa4x,
+            Msaa::Auto | Msaa::Off => MsaaMode::Off,
+        };
+        if software && msaa == Msaa::Auto {
+            eprintln!("note: software rasterizer ({}): the viewer draws without MSAA (--msaa on keeps it)", info.name);
+        }
+        let ctx = RenderContext::new(&rs.adapter, rs.device.clone(), rs.queue.clone(), rs.target_format, move |_| RenderConfig { msaa_mode })?;
+        // The viewer finds its renderer among the paint callbacks' resources.
+        rs.renderer.write().callback_resources.insert(ctx);
+    }
+    re_viewer::external::re_ui::apply_style_and_install_loaders(&cc.egui_ctx);
+    Ok(())
 }

@@ -1,11 +1,12 @@
 //! The lab: one window with the Rerun viewer embedded and a control panel beside it
 //! (`app`), the simulation-and-inference loop in its own thread (`sim_loop`), the
-//! state they share (`controls`), the checkpoint it acts with (`model`) and the panel
-//! (`panel`). Without a display, `cargo run --release` records what the lab would
+//! state they share (`controls`), the checkpoint it acts with (`model`), the panel
+//! (`panel`) and the window's frame times (`frames`). Without a display, `cargo run --release` records what the lab would
 //! show instead.
 
 pub mod app;
 pub mod controls;
+pub mod frames;
 pub mod model;
 pub mod panel;
 pub mod sim_loop;

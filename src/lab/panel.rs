@@ -3,14 +3,13 @@
 //! baseline-only / policy-only modes; play, pause, step, reset and speed; a second
 //! robot; recording; and what the loop reports, with the session's QD archive.
 
-use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
 
 use re_viewer::external::egui::{self, Color32, RichText, Ui};
 
 use super::controls::{default_checkpoint, find_checkpoints, lock, Controls, LatentChoice, Mode, Status};
+use super::frames::FrameStats;
 use crate::robot::ROBOTS;
 use crate::sim::scene::TASKS;
 
@@ -24,36 +23,18 @@ pub const RESET: &str = "reset";
 pub struct Panel {
     pub controls: Arc<Mutex<Controls>>,
     pub status: Arc<Mutex<Status>>,
-    /// Recent frame intervals (s), for the frame time shown.
-    frames: VecDeque<f64>,
-    last_frame: Option<Instant>,
+    /// The window's recent frames, recorded by the app around each update, shown here.
+    pub frames: FrameStats,
     /// Checkpoints on offer for (robot, task), looked up when those change.
     choices: (String, String, Vec<PathBuf>),
 }
 
 impl Panel {
     pub fn new(controls: Arc<Mutex<Controls>>, status: Arc<Mutex<Status>>) -> Self {
-        Self { controls, status, frames: VecDeque::new(), last_frame: None, choices: (String::new(), String::new(), vec![]) }
-    }
-
-    /// Mean and 95th-percentile frame interval over the recent frames (s).
-    pub fn frame_times(&self) -> Option<(f64, f64)> {
-        if self.frames.is_empty() {
-            return None;
-        }
-        let mut v: Vec<f64> = self.frames.iter().copied().collect();
-        v.sort_by(f64::total_cmp);
-        Some((v.iter().sum::<f64>() / v.len() as f64, v[(v.len() * 95 / 100).min(v.len() - 1)]))
+        Self { controls, status, frames: FrameStats::default(), choices: (String::new(), String::new(), vec![]) }
     }
 
     pub fn ui(&mut self, ui: &mut Ui) {
-        let now = Instant::now();
-        if let Some(t) = self.last_frame.replace(now) {
-            self.frames.push_back((now - t).as_secs_f64());
-            if self.frames.len() > 240 {
-                self.frames.pop_front();
-            }
-        }
         let st = lock(&self.status).clone();
         let before = lock(&self.controls).clone();
         let mut c = before.clone();
@@ -74,9 +55,9 @@ impl Panel {
             robots_ui(ui, &st);
             ui.separator();
             archive_ui(ui, &st);
-            if let Some((mean, p95)) = self.frame_times() {
+            if let Some(f) = self.frames.summary() {
                 ui.separator();
-                ui.label(format!("UI frame time {:.1} ms (p95 {:.1} ms), {:.0} fps", mean * 1e3, p95 * 1e3, 1.0 / mean.max(1e-6)));
+                ui.label(RichText::new(format!("UI {f}")).small());
             }
         });
         if c != before {
