@@ -85,7 +85,12 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let sim_thread = {
         let stop = stop.clone();
-        std::thread::Builder::new().name("dldl-lab-sim".into()).spawn(move || sim.run(stop)).context("cannot start the simulation thread")?
+        std::thread::Builder::new().name("dldl-lab-sim".into()).spawn(move || {
+            // The window comes first: where cores are few, a sim at full speed gets what
+            // the UI and the rasterizer leave (README, "The lab": 14 % less frame time).
+            viz::lower_this_threads_priority();
+            sim.run(stop)
+        }).context("cannot start the simulation thread")?
     };
 
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().context("cannot start the viewer's async runtime")?;
