@@ -61,3 +61,17 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
 }
+
+#[test]
+fn bench_lab_times_the_embedded_viewers_channel() {
+    // One short round: the lab loop logging to the window's channel, a thread taking
+    // what it sends in the viewer's place.
+    let out = dldl(&["bench", "lab", "--seconds", "1", "--rounds", "1", "--to", "viewer"]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let line = stdout.lines().find(|l| l.contains("logging on (viewer)")).unwrap_or_else(|| panic!("{stdout}"));
+    let n: usize = line.split(", ").last().and_then(|s| s.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("{line}"));
+    // 50 steps of some fifty entities, sent as columns, and the header: many messages.
+    assert!(n > 20 && line.ends_with("messages to the viewer's channel"), "{line}");
+    assert!(stdout.contains("logging share:"), "{stdout}");
+}

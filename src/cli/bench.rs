@@ -47,6 +47,17 @@ pub struct LabBenchArgs {
     /// once per simulated second), as the lab does while recording.
     #[arg(long)]
     pub record: bool,
+    /// Where the logging loop's stream goes: an .rrd file (as `dldl record` writes), or
+    /// the embedded viewer's in-process channel (as the lab window sends; a thread takes
+    /// the messages and drops them, so the viewer's own ingestion is not timed).
+    #[arg(long, value_enum, default_value_t = LogTo::Rrd)]
+    pub to: LogTo,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
+pub enum LogTo {
+    Rrd,
+    Viewer,
 }
 
 #[derive(clap::Args, Debug)]
@@ -490,8 +501,8 @@ fn cpu_seconds() -> f64 {
 }
 
 /// The lab's loop (`lab::SimLoop`, as the window runs it, at full speed) with the
-/// viewer stream disabled, then logging everything to an .rrd file (and with
-/// `--record` also to the record toggle's file); and, as the ceiling, the bare fused
+/// viewer stream disabled, then logging everything to an .rrd file or (`--to viewer`)
+/// the embedded viewer's channel (and with `--record` also to the record toggle's file); and, as the ceiling, the bare fused
 /// rollout it steps (`eval::Rollout`, restarted the same way). Each loop runs on
 /// through the rounds, as the lab runs one session with one recording; a logging
 /// round ends with a flush, so its writer's backlog is timed in that round.
@@ -521,13 +532,23 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     };
     let (mut bare, mut seed) = (new(0)?, 0);
     let viewer_file = dir.join("viewer.rrd");
+    // With `--to viewer`: the lab window's channel, and a thread in the viewer's place.
+    let (channel, taker) = if a.to == LogTo::Viewer {
+        let (tx, rx) = re_viewer::external::re_log_channel::log_channel(re_viewer::external::re_log_channel::LogSource::Sdk);
+        let taker = std::thread::Builder::new().name("viewer-stand-in".into()).spawn(move || std::iter::from_fn(|| rx.recv().ok()).count()).context("cannot start the viewer's stand-in thread")?;
+        (Some(tx), Some(taker))
+    } else {
+        (None, None)
+    };
     let mut loops = vec![];
     for logging in [false, true] {
         let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
         c.speed = f64::INFINITY;
         c.second = choices.get(1).cloned();
         c.record = logging && a.record;
-        let open: OpenViewer = if logging {
+        let open: OpenViewer = if let (true, Some(tx)) = (logging, &channel) {
+            crate::lab::app::embedded_viewer_stream(tx.clone())
+        } else if logging {
             let path = viewer_file.clone();
             Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
         } else {
@@ -578,6 +599,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     drop(loops); // closes the files
+    drop(channel);
+    let messages = taker.map(|t| t.join().map_err(|_| anyhow::anyhow!("the viewer's stand-in thread panicked"))).transpose()?;
     let size = |p: &std::path::Path| std::fs::metadata(p).map_or(0, |m| m.len());
     let viewer_bytes = size(&crate::viz::partial_path(&viewer_file));
     let record_bytes: u64 = std::fs::read_dir(&dir).map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with("lab-")).map(|e| size(&e.path())).sum()).unwrap_or(0);
@@ -585,12 +608,16 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let simulated = (steps * a.rounds as u64) as f64 / params.control_hz;
     let robots = if a.second { "two robots" } else { "one robot" };
     println!("lab loop ({robots}, {}, {simulated} s simulated in {} interleaved rounds, fused x {x}, library latent {k}):", model.display(), a.rounds);
-    let logged = if a.record {
-        format!(", {:.1} MB to the viewer's stand-in .rrd, {:.1} MB to the record toggle's", viewer_bytes as f64 / 1e6, record_bytes as f64 / 1e6)
-    } else {
-        format!(", {:.1} MB", viewer_bytes as f64 / 1e6)
+    let to_viewer = match messages {
+        Some(n) => format!("{n} messages to the viewer's channel"),
+        None => format!("{:.1} MB to the viewer's stand-in .rrd", viewer_bytes as f64 / 1e6),
     };
-    let on = if a.record { "lab loop, logging + record" } else { "lab loop, logging on (.rrd)" };
+    let logged = if a.record { format!(", {to_viewer}, {:.1} MB to the record toggle's", record_bytes as f64 / 1e6) } else { format!(", {to_viewer}") };
+    let on = match (a.record, a.to) {
+        (true, _) => "lab loop, logging + record",
+        (false, LogTo::Rrd) => "lab loop, logging on (.rrd)",
+        (false, LogTo::Viewer) => "lab loop, logging on (viewer)",
+    };
     for (i, ((wall, cpu), what)) in totals.iter().zip(["bare rollout (eval's loop)", "lab loop, logging off", on]).enumerate() {
         println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if i == 2 { logged.as_str() } else { "" });
     }

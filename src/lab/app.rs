@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{anyhow, Context, Result};
-use re_viewer::external::re_log_channel::{self, LogSource};
+use re_viewer::external::re_log_channel::{self, LogSender, LogSource};
 use re_viewer::external::{eframe, egui};
 use rerun::log::LogMsg;
 use rerun::sink::{CallbackSink, LogSink};
@@ -57,6 +57,23 @@ pub enum Msaa {
     Off,
 }
 
+/// The sim loop's streams for the embedded viewer: every message goes over `tx`, the
+/// in-process channel the viewer reads on the UI thread. `dldl bench lab --to viewer`
+/// times the loop on this path.
+pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
+    Box::new(move |title: &str, names: &[String]| {
+        let tx = tx.clone();
+        let sink = CallbackSink::new(move |msgs: &[LogMsg]| {
+            for m in msgs {
+                // The receiver goes away only when the window closes.
+                tx.send(m.clone().into()).ok();
+            }
+        });
+        let sinks: Vec<Box<dyn LogSink>> = vec![Box::new(sink)];
+        Ok(RecordingStreamBuilder::new(viz::APP_ID).recording_name(title).with_blueprint(viz::lab::blueprint(names)).set_sinks(sinks)?)
+    })
+}
+
 /// Opens the lab window on `controls` and runs until it is closed.
 pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     let controls = Arc::new(Mutex::new(controls));
@@ -64,17 +81,7 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     // The viewer's data arrives over this channel (embedded) or over the network.
     let (tx, rx) = re_log_channel::log_channel(LogSource::Sdk);
     let open: OpenViewer = match &opts.viewer {
-        Viewer::Embedded => Box::new(move |title: &str, names: &[String]| {
-            let tx = tx.clone();
-            let sink = CallbackSink::new(move |msgs: &[LogMsg]| {
-                for m in msgs {
-                    // The receiver goes away only when the window closes.
-                    tx.send(m.clone().into()).ok();
-                }
-            });
-            let sinks: Vec<Box<dyn LogSink>> = vec![Box::new(sink)];
-            Ok(RecordingStreamBuilder::new(viz::APP_ID).recording_name(title).with_blueprint(viz::lab::blueprint(names)).set_sinks(sinks)?)
-        }),
+        Viewer::Embedded => embedded_viewer_stream(tx),
         Viewer::External(sink) => {
             let sink = sink.clone();
             Box::new(move |title: &str, names: &[String]| viz::open_with(&sink, title, viz::lab::blueprint(names)))
