@@ -565,6 +565,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     // Where the lab loop's thread spent that wall time, logging off and on.
     let mut split = [LoopTimes::default(); 2];
     let mut loop_cpu = [0.0; 2];
+    // The rounds' closing flushes (wall s), logging off and on.
+    let mut closing = [0.0; 2];
     let bar = indicatif::ProgressBar::new(3 * a.rounds as u64);
     for _ in 0..a.rounds {
         // The bare rollout(s), restarted with the next seed when over, as the lab does.
@@ -586,7 +588,9 @@ fn lab(a: LabBenchArgs) -> Result<()> {
             while sim.session_steps() < start + steps {
                 sim.tick()?;
             }
+            let tf = Instant::now();
             sim.flush()?;
+            closing[k] += tf.elapsed().as_secs_f64();
             loop_cpu[k] += thread_cpu_seconds() - own0;
             totals[k + 1].0 += t0.elapsed().as_secs_f64();
             totals[k + 1].1 += cpu_seconds() - cpu0;
@@ -624,6 +628,13 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let [bare, off, on] = totals;
     println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));
     println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
+    // A round's closing flush logs what the logging thread would have overlapped with
+    // the next steps, and waits for the writer: a lab that plays on never makes one.
+    println!(
+        "  without the rounds' closing flushes ({:.2} s logging on, which a playing lab does not make): {:.1} % of wall time",
+        closing[1],
+        100.0 * (1.0 - (off.0 - closing[0]) / (on.0 - closing[1]))
+    );
     // The physics slowing down while other threads log (its thread preempted, or the
     // cores sharing caches and memory) shows as more physics time, not as waiting. The
     // loop thread's own CPU time leaves out rayon's pool, which steps two robots.
