@@ -64,9 +64,9 @@ fn bad_input_is_a_clear_error_not_a_panic() {
 
 #[test]
 fn bench_lab_times_the_embedded_viewers_channel() {
-    // One short round: the lab loop logging to the window's channel, a thread taking
+    // Two short rounds: the lab loop logging to the window's channel, a thread taking
     // what it sends in the viewer's place.
-    let out = dldl(&["bench", "lab", "--seconds", "1", "--rounds", "1", "--to", "viewer"]);
+    let out = dldl(&["bench", "lab", "--seconds", "4", "--rounds", "2", "--to", "viewer"]);
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{stdout}\n{stderr}");
     let line = stdout.lines().find(|l| l.contains("logging on (viewer)")).unwrap_or_else(|| panic!("{stdout}"));
@@ -74,4 +74,9 @@ fn bench_lab_times_the_embedded_viewers_channel() {
     // 50 steps of some fifty entities, sent as columns, and the header: many messages.
     assert!(n > 20 && line.ends_with("messages to the viewer's channel"), "{line}");
     assert!(stdout.contains("logging share:"), "{stdout}");
+    // The three loops run one workload: the lab loops once ran the lab's entry 0, which
+    // falls within a second, against the bare rollout's walking entry.
+    let episodes = stdout.lines().find(|l| l.contains("episodes finished:")).unwrap_or_else(|| panic!("{stdout}"));
+    let counts: Vec<&str> = episodes.split(", ").map(|p| p.rsplit(' ').next().unwrap()).collect();
+    assert!(counts.len() == 3 && counts.iter().all(|c| *c == counts[0]), "{episodes}");
 }

@@ -544,6 +544,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     for logging in [false, true] {
         let mut c = Controls::new(&m.robot, &m.task, Some(model.clone()));
         c.speed = f64::INFINITY;
+        // The same latents as the bare rollout: the lab's default entry 0 falls within a second.
+        c.latent = choices[0].clone();
         c.second = choices.get(1).cloned();
         c.record = logging && a.record;
         let open: OpenViewer = if let (true, Some(tx)) = (logging, &channel) {
@@ -602,6 +604,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    // Episodes finished in each loop: alike when the three run the same workload.
+    let loops_done: Vec<u64> = loops.iter().map(|l| crate::lab::controls::lock(&l.status).episodes).collect();
     drop(loops); // closes the files
     drop(channel);
     let messages = taker.map(|t| t.join().map_err(|_| anyhow::anyhow!("the viewer's stand-in thread panicked"))).transpose()?;
@@ -626,6 +630,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if i == 2 { logged.as_str() } else { "" });
     }
     let [bare, off, on] = totals;
+    println!("  episodes finished: bare rollout {seed}, logging off {}, logging on {}", loops_done[0], loops_done[1]);
     println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));
     println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
     // A round's closing flush logs what the logging thread would have overlapped with
