@@ -100,8 +100,11 @@ pub struct StepLog {
 }
 
 /// Control steps held before they go out: a chunk of many rows costs the SDK and the
-/// viewer far less than many chunks of few (README, "The lab").
-pub const SERIES_MAX_ROWS: usize = 50;
+/// viewer far less than many chunks of few. 250 rather than 50 halved the logging CPU
+/// of the lab loop at full speed, and made its .rrd 30 % smaller (README, "The lab");
+/// at real time [`SERIES_MAX_AGE`] comes first, and a file's flush every simulated
+/// second sends what is held.
+pub const SERIES_MAX_ROWS: usize = 250;
 /// How long held steps wait at most (what a viewer lags by, beyond its own ingestion).
 pub const SERIES_MAX_AGE: std::time::Duration = std::time::Duration::from_millis(200);
 
