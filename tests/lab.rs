@@ -347,8 +347,10 @@ fn the_lab_window_opens_under_xvfb_and_takes_a_screenshot() {
     assert!(out.status.success(), "dldl lab failed:\n{stdout}\n{stderr}");
     let img = image::open(&png).unwrap().to_rgba8();
     assert_eq!((img.width(), img.height()), (1400, 900), "the window is --size");
-    // lavapipe is a CPU adapter: `--msaa auto` turns multisampling off and says so.
-    assert!(stderr.contains("software rasterizer") && stderr.contains("without MSAA"), "{stderr}");
+    // `--msaa auto` turns multisampling off on a CPU adapter (lavapipe here, which
+    // egui-wgpu names a software rasterizer) and says so; on a GPU it keeps it.
+    let software = stderr.contains("Software rasterizer detected");
+    assert_eq!(stderr.contains("the viewer draws without MSAA"), software, "{stderr}");
     assert!(stdout.contains("frame time") && stdout.contains("UI work"), "{stdout}");
     // Not a blank frame: many distinct colours (panel text, 3-D view, plots).
     let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();

@@ -562,6 +562,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         sim.flush()?;
         loops.push(sim);
     }
+    // Each lab loop's first tick ran one step: so does the bare rollout (not timed).
+    crate::lab::sim_loop::step_rollouts(&mut bare).into_iter().flatten().collect::<Result<Vec<_>>>()?;
     // (wall, cpu) of the bare rollout, logging off, logging on.
     let mut totals = [(0.0, 0.0); 3];
     // Where the lab loop's thread spent that wall time, logging off and on.
@@ -604,6 +606,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    // Restarted `seed` times, and the last may have just finished.
+    let bare_done = seed + u64::from(bare.iter().all(|r| r.is_over()));
     // Episodes finished in each loop: alike when the three run the same workload.
     let loops_done: Vec<u64> = loops.iter().map(|l| crate::lab::controls::lock(&l.status).episodes).collect();
     drop(loops); // closes the files
@@ -630,7 +634,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         println!("  {what:28} {:6.1}x real time (wall {wall:.2} s, CPU {cpu:.2} s){}", simulated / wall, if i == 2 { logged.as_str() } else { "" });
     }
     let [bare, off, on] = totals;
-    println!("  episodes finished: bare rollout {seed}, logging off {}, logging on {}", loops_done[0], loops_done[1]);
+    println!("  episodes finished: bare rollout {bare_done}, logging off {}, logging on {}", loops_done[0], loops_done[1]);
     println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));
     println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
     // A round's closing flush logs what the logging thread would have overlapped with

@@ -108,12 +108,12 @@ pub fn lab(a: LabArgs) -> Result<()> {
     run_window(c, WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa })
 }
 
-/// `--size`: WIDTHxHEIGHT, each 200-10000.
+/// `--size`: WIDTHxHEIGHT, at least re_viewer's smallest window (320x450).
 fn parse_size(s: &str) -> Result<[f32; 2], String> {
-    let bad = || format!("'{s}' is not WIDTHxHEIGHT with each 200-10000, e.g. 1280x800");
+    let bad = || format!("'{s}' is not WIDTHxHEIGHT with width 320-10000 and height 450-10000, e.g. 1280x800");
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
-    let side = |v: &str| v.trim().parse::<u32>().ok().filter(|v| (200..=10_000).contains(v)).map(|v| v as f32);
-    Ok([side(w).ok_or_else(bad)?, side(h).ok_or_else(bad)?])
+    let side = |v: &str, min: u32| v.trim().parse::<u32>().ok().filter(|v| (min..=10_000).contains(v)).map(|v| v as f32);
+    Ok([side(w, 320).ok_or_else(bad)?, side(h, 450).ok_or_else(bad)?])
 }
 
 /// `cargo run --release` with no arguments: the lab on the shipped default; with no
@@ -196,7 +196,8 @@ mod tests {
     fn window_sizes_parse_or_say_why() {
         assert_eq!(super::parse_size("1280x800"), Ok([1280.0, 800.0]));
         assert_eq!(super::parse_size("960X600"), Ok([960.0, 600.0]));
-        for bad in ["1280", "1280x", "x800", "12x800", "1280x-800", "wide x tall", "1280x800x2"] {
+        assert_eq!(super::parse_size("320x450"), Ok([320.0, 450.0]));
+        for bad in ["1280", "1280x", "x800", "12x800", "800x300", "1280x-800", "wide x tall", "1280x800x2"] {
             let e = super::parse_size(bad).unwrap_err();
             assert!(e.contains(bad) && e.contains("WIDTHxHEIGHT"), "{bad}: {e}");
         }

@@ -90,6 +90,10 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     let sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
     let status = sim.status.clone();
     let stop = Arc::new(AtomicBool::new(false));
+    // rayon's global pool (the sim steps two robots on it, and the viewer uses it)
+    // takes the nice value of the thread that starts it: start it here, not from the
+    // sim thread below. Already started is fine.
+    rayon::ThreadPoolBuilder::new().build_global().ok();
     let sim_thread = {
         let stop = stop.clone();
         std::thread::Builder::new().name("dldl-lab-sim".into()).spawn(move || {
@@ -179,7 +183,10 @@ impl eframe::App for LabApp {
     }
 
     fn logic(&mut self, ctx: &egui::Context, frame: &mut eframe::Frame) {
-        self.update_began = Some(Instant::now());
+        if self.update_began.replace(Instant::now()).is_some() {
+            // The last update drew nothing (`ui` did not run): the window is hidden.
+            self.panel.frames.hidden();
+        }
         if let Some(v) = &mut self.viewer {
             v.logic(ctx, frame);
         }
@@ -193,12 +200,11 @@ impl eframe::App for LabApp {
                 egui::CentralPanel::default().show(ui, |ui| ui.label("streaming to the Rerun viewer"));
             }
         }
+        let ctx = ui.ctx().clone();
         if let Some(began) = self.update_began.take() {
-            self.panel.frames.started(began);
-            self.panel.frames.finished(Instant::now());
+            self.panel.frames.pass(ctx.cumulative_frame_nr(), began, Instant::now());
         }
         *lock(&self.frames) = self.panel.frames.summary();
-        let ctx = ui.ctx().clone();
         if let Some([w, h]) = self.resize.take() {
             ctx.send_viewport_cmd(egui::ViewportCommand::InnerSize(egui::vec2(w, h)));
         }

@@ -14,7 +14,10 @@ const KEPT: usize = 240;
 pub struct FrameStats {
     intervals: VecDeque<f64>,
     work: VecDeque<f64>,
-    last_start: Option<Instant>,
+    /// When the last frame's first pass began, and that frame's number.
+    last: Option<(Instant, u64)>,
+    /// The interval to the next frame is not counted (the window was hidden).
+    gap: bool,
 }
 
 /// Mean and 95th percentile (s) of the recent frames' intervals and work.
@@ -27,21 +30,32 @@ pub struct FrameSummary {
 }
 
 impl FrameStats {
-    /// A frame's update began at `now`.
-    pub fn started(&mut self, now: Instant) {
-        if let Some(t) = self.last_start.replace(now) {
-            push(&mut self.intervals, (now - t).as_secs_f64());
+    /// One pass of the window's update (`logic`, then `ui`) of frame `frame` (egui's
+    /// `cumulative_frame_nr`), from `began` to `ended`. A frame egui runs twice (a
+    /// pass discarded and run again) counts once, from its first pass to its last.
+    pub fn pass(&mut self, frame: u64, began: Instant, ended: Instant) {
+        match self.last {
+            Some((first, nr)) if nr == frame => {
+                if let Some(w) = self.work.back_mut() {
+                    *w = (ended - first).as_secs_f64();
+                }
+                return;
+            }
+            Some((prev, _)) if !self.gap => push(&mut self.intervals, (began - prev).as_secs_f64()),
+            _ => {}
         }
+        self.last = Some((began, frame));
+        self.gap = false;
+        push(&mut self.work, (ended - began).as_secs_f64());
     }
 
-    /// The frame that began at the last [`FrameStats::started`] finished its update now.
-    pub fn finished(&mut self, now: Instant) {
-        if let Some(t) = self.last_start {
-            push(&mut self.work, (now - t).as_secs_f64());
-        }
+    /// The window updated without drawing (hidden): the time until it draws again is
+    /// not a frame interval.
+    pub fn hidden(&mut self) {
+        self.gap = true;
     }
 
-    /// None until two frames have begun and one has finished.
+    /// None until two frames have been drawn.
     pub fn summary(&self) -> Option<FrameSummary> {
         let (interval_mean, interval_p95) = mean_p95(&self.intervals)?;
         let (work_mean, work_p95) = mean_p95(&self.work)?;
@@ -85,6 +99,8 @@ mod tests {
     use super::*;
     use std::time::Duration;
 
+    const MS: Duration = Duration::from_millis(1);
+
     #[test]
     fn intervals_and_work_are_kept_apart() {
         let mut f = FrameStats::default();
@@ -92,24 +108,40 @@ mod tests {
         assert_eq!(f.summary(), None);
         // 100 frames 50 ms apart, each updating for 10 ms; then one slow frame.
         for i in 0..100 {
-            let start = t0 + Duration::from_millis(50 * i);
-            f.started(start);
-            f.finished(start + Duration::from_millis(10));
+            let start = t0 + 50 * i * MS;
+            f.pass(i as u64, start, start + 10 * MS);
         }
         let s = f.summary().unwrap();
         assert!((s.interval_mean - 0.050).abs() < 1e-9 && (s.work_mean - 0.010).abs() < 1e-9, "{s:?}");
         assert!(s.to_string().starts_with("frame time 50.0 ms mean, 50.0 ms p95 (20 fps); UI work 10.0 ms"), "{s}");
-        f.started(t0 + Duration::from_millis(50 * 100 + 500));
-        f.finished(t0 + Duration::from_millis(50 * 100 + 900));
+        f.pass(100, t0 + 5500 * MS, t0 + 5900 * MS);
         let s = f.summary().unwrap();
         assert!(s.interval_mean > 0.050 && s.work_mean > 0.010 && s.interval_p95 == 0.050, "{s:?}");
         // Only the recent frames count.
-        for i in 0..=KEPT as u64 {
-            let start = t0 + Duration::from_secs(10) + Duration::from_millis(20 * i);
-            f.started(start);
-            f.finished(start + Duration::from_millis(5));
+        for i in 0..=KEPT as u32 {
+            let start = t0 + 10_000 * MS + 20 * i * MS;
+            f.pass(1000 + i as u64, start, start + 5 * MS);
         }
         let s = f.summary().unwrap();
         assert!((s.interval_mean - 0.020).abs() < 1e-9 && (s.work_mean - 0.005).abs() < 1e-9, "{s:?}");
+    }
+
+    #[test]
+    fn a_frame_run_twice_counts_once_and_a_hidden_spell_is_not_an_interval() {
+        let mut f = FrameStats::default();
+        let t0 = Instant::now();
+        f.pass(0, t0, t0 + 10 * MS);
+        // Frame 1 is discarded and run again: one frame, its work from first to last pass.
+        f.pass(1, t0 + 50 * MS, t0 + 58 * MS);
+        f.pass(1, t0 + 58 * MS, t0 + 64 * MS);
+        let s = f.summary().unwrap();
+        assert!((s.interval_mean - 0.050).abs() < 1e-9, "{s:?}");
+        assert!((s.work_p95 - 0.014).abs() < 1e-9 && (s.work_mean - 0.012).abs() < 1e-9, "{s:?}");
+        // Hidden for 10 s: the next frame starts the intervals afresh.
+        f.hidden();
+        f.pass(2, t0 + 10_000 * MS, t0 + 10_010 * MS);
+        f.pass(3, t0 + 10_050 * MS, t0 + 10_060 * MS);
+        let s = f.summary().unwrap();
+        assert!((s.interval_mean - 0.050).abs() < 1e-9 && s.interval_p95 == 0.050, "{s:?}");
     }
 }
