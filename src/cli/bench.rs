@@ -548,13 +548,13 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         c.latent = choices[0].clone();
         c.second = choices.get(1).cloned();
         c.record = logging && a.record;
-        let open: OpenViewer = if let (true, Some(tx)) = (logging, &channel) {
-            crate::lab::app::embedded_viewer_stream(tx.clone())
-        } else if logging {
-            let path = viewer_file.clone();
-            Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
-        } else {
-            Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()))
+        let open: OpenViewer = match (logging, &channel) {
+            (false, _) => Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled())),
+            (true, Some(tx)) => crate::lab::app::embedded_viewer_stream(tx.clone()),
+            (true, None) => {
+                let path = viewer_file.clone();
+                Box::new(move |title: &str, names: &[String]| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names)))
+            }
         };
         let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), scene.clone(), params, 40.0, open);
         sim.recordings = dir.clone();
