@@ -6,23 +6,32 @@ fn dldl(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
 }
 
+/// The subcommands `dldl <path> --help` lists (without `help`).
+fn subcommands(path: &[String]) -> Vec<String> {
+    let out = dldl(&[path.iter().map(String::as_str).collect::<Vec<_>>(), vec!["--help"]].concat());
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let Some(list) = text.split("Commands:\n").nth(1) else { return vec![] };
+    list.lines().take_while(|l| !l.trim().is_empty()).filter_map(|l| l.split_whitespace().next()).filter(|c| *c != "help").map(String::from).collect()
+}
+
 #[test]
 fn every_command_has_help() {
-    for args in [
-        vec!["--help"],
-        vec!["record", "--help"],
-        vec!["stand", "--help"],
-        vec!["bench", "sim", "--help"],
-        vec!["robot", "info", "--help"],
-        vec!["robot", "convert", "--help"],
-        vec!["train", "--help"],
-        vec!["encode", "--help"],
-        vec!["bench", "train", "--help"],
-    ] {
+    // Walk the command tree from `dldl --help`, so a new command is covered too.
+    let mut todo = vec![vec![]];
+    let mut seen = 0;
+    while let Some(path) = todo.pop() {
+        let mut args: Vec<&str> = path.iter().map(String::as_str).collect();
+        args.push("--help");
         let out = dldl(&args);
         assert!(out.status.success(), "{args:?}");
         assert!(String::from_utf8_lossy(&out.stdout).contains("Usage"), "{args:?}");
+        seen += 1;
+        for c in subcommands(&path) {
+            todo.push([path.clone(), vec![c]].concat());
+        }
     }
+    // The top level, 14 commands and their subcommands (bench's 6, robot's, ...).
+    assert!(seen >= 25, "only {seen} commands found: did the help format change?");
 }
 
 #[test]
@@ -60,6 +69,46 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
+}
+
+#[test]
+fn commands_never_write_over_what_they_did_not_make() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = |name: &str, bytes: &[u8]| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, bytes).unwrap();
+        p.to_string_lossy().to_string()
+    };
+    let g1_model = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors");
+    let model = std::fs::read(g1_model).unwrap();
+    // The dataset bench removes its scratch file: never one that was there.
+    let precious = keep("precious.mcap", b"someone's data");
+    let out = dldl(&["bench", "dataset", "--transitions", "10", "--out", &precious]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("exists"));
+    // Export writes over an exported model, not over anything else (a training
+    // checkpoint, the one it reads included).
+    let other = keep("notes.safetensors", b"not a model");
+    let out = dldl(&["export", "--checkpoint", g1_model, "--out", &other]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not an exported model"), "{}", String::from_utf8_lossy(&out.stderr));
+    let exported = keep("exported.safetensors", &model);
+    let out = dldl(&["export", "--checkpoint", &exported, "--out", &exported]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
+    assert_eq!(std::fs::read(&other).unwrap(), b"not a model");
+}
+
+#[test]
+fn a_latent_library_entry_of_the_wrong_size_names_the_library_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models");
+    let model = dir.path().join("m.safetensors");
+    std::fs::copy(format!("{models}/g1-open.safetensors"), &model).unwrap();
+    let mut lib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap();
+    lib["episodes"][3]["latent"].as_array_mut().unwrap().truncate(5);
+    std::fs::write(dir.path().join("m.latents.json"), lib.to_string()).unwrap();
+    let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "0", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("m.latents.json: entry 3") && err.contains("has 5 values"), "{err}");
 }
 
 #[test]

@@ -252,3 +252,116 @@ fn the_physics_a_dataset_was_made_with_round_trips_and_a_different_one_is_named(
     let old = r#"{"robot":"g1","task":"open","control_hz":50.0,"obs_names":["o"],"action_names":["a"]}"#;
     assert_eq!(serde_json::from_str::<Layout>(old).unwrap().physics, None);
 }
+
+#[test]
+fn a_record_length_past_the_end_of_the_file_is_an_error_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("l.mcap");
+    write(&path, 2, 20, 16 << 10);
+    let good = std::fs::read(&path).unwrap();
+    // The first record's length follows the 8 magic bytes and its opcode. mcap 0.25's
+    // own reader panicked on u64::MAX and asked for 32 TB on 2^45.
+    for len in [u64::MAX, 1 << 45, good.len() as u64] {
+        let mut bytes = good.clone();
+        bytes[9..17].copy_from_slice(&len.to_le_bytes());
+        let bad = dir.path().join("badlen.mcap");
+        std::fs::write(&bad, &bytes).unwrap();
+        for salvage in [false, true] {
+            let e = format!("{:#}", read(&bad, salvage).unwrap_err());
+            assert!(e.contains("badlen.mcap") && e.contains("truncated or corrupt"), "{len}: {e}");
+        }
+    }
+    // The magic, then nothing but 0xff.
+    let junk = dir.path().join("ff.mcap");
+    std::fs::write(&junk, [&good[..8], &[0xff; 64][..]].concat()).unwrap();
+    assert!(format!("{:#}", read(&junk, false).unwrap_err()).contains("ff.mcap"));
+}
+
+/// A dataset written by hand (not by `DatasetWriter`, which refuses these): `layout`
+/// as its layout record, then `transitions`.
+fn write_raw(path: &std::path::Path, layout: &str, transitions: &[Transition]) {
+    use prost::Message;
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
+    let meta = [("format".to_string(), dldl::data::store::FORMAT.to_string()), ("layout".to_string(), layout.to_string())].into();
+    w.write_metadata(&mcap::records::Metadata { name: "dldl.layout".into(), metadata: meta }).unwrap();
+    let schema = w.add_schema("dldl.Transition", "protobuf", &[]).unwrap();
+    let channel = w.add_channel(schema, dldl::data::store::TRANSITION_TOPIC, "protobuf", &Default::default()).unwrap();
+    for (k, t) in transitions.iter().enumerate() {
+        let header = mcap::records::MessageHeader { channel_id: channel, sequence: k as u32, log_time: k as u64, publish_time: k as u64 };
+        w.write_to_known_channel(&header, &t.encode_to_vec()).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_layout_or_a_row_that_does_not_fit_is_an_error_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("raw.mcap");
+    let layout_json = serde_json::to_string(&layout()).unwrap();
+    let (_, ts) = episode(0, 4);
+    write_raw(&p, &layout_json, &ts);
+    assert_eq!(read(&p, false).unwrap().len(), 4, "the hand-written file itself reads");
+    // No names: training divided by zero on this.
+    let empty = serde_json::to_string(&Layout { obs_names: vec![], action_names: vec![], ..layout() }).unwrap();
+    write_raw(&p, &empty, &[]);
+    let e = format!("{:#}", read(&p, false).unwrap_err());
+    assert!(e.contains("raw.mcap") && e.contains("0 observation and 0 action"), "{e}");
+    let no_rate = serde_json::to_string(&Layout { control_hz: 0.0, ..layout() }).unwrap();
+    write_raw(&p, &no_rate, &[]);
+    assert!(format!("{:#}", read(&p, false).unwrap_err()).contains("control rate 0 Hz"));
+    // One row a value short, one a value long: the rest must not shift.
+    let mut odd = ts.clone();
+    odd[1].obs.pop();
+    odd[2].obs.push(0.5);
+    write_raw(&p, &layout_json, &odd);
+    let e = format!("{:#}", read(&p, false).unwrap_err());
+    assert!(e.contains("raw.mcap") && e.contains("transition 0/1: sizes 4/5/3/7/6"), "{e}");
+    let mut short_pose = ts.clone();
+    short_pose[3].base_pose.truncate(3);
+    write_raw(&p, &layout_json, &short_pose);
+    assert!(format!("{:#}", read(&p, false).unwrap_err()).contains("transition 0/3"));
+}
+
+#[test]
+fn a_truncated_file_says_so_even_before_its_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.mcap");
+    write(&path, 1, 10, 16 << 10);
+    let bytes = std::fs::read(&path).unwrap();
+    for (name, keep) in [("empty.mcap", 0), ("head.mcap", 20)] {
+        let cut = dir.path().join(name);
+        std::fs::write(&cut, &bytes[..keep]).unwrap();
+        let e = format!("{:#}", read(&cut, false).unwrap_err());
+        assert!(e.contains(name) && e.contains("truncated"), "{e}");
+    }
+}
+
+#[test]
+fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
+    use dldl::data::ros2::{import, Ros2Topics};
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/g1_ros2_bag.mcap");
+    let bytes = std::fs::read(&fixture).unwrap();
+    let robot = dldl::robot::Robot::by_name("g1").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("real.mcap");
+    // The fixture's messages again, less the IMU's between 0.3 s and 0.3 s + `gap`.
+    let with_gap = |gap: f64| {
+        let p = dir.path().join(format!("gap{gap}.mcap"));
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+        let mut first = None;
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            let t = (m.log_time - *first.get_or_insert(m.log_time)) as f64 * 1e-9;
+            if !(m.channel.topic == "/imu" && t > 0.3 && t < 0.3 + gap) {
+                w.write(&m).unwrap();
+            }
+        }
+        w.finish().unwrap();
+        p
+    };
+    let e = format!("{:#}", import(&with_gap(1.5), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
+    assert!(e.contains("/imu has no message for 1.5") && e.contains("split the bag"), "{e}");
+    assert!(!out.exists());
+    let rep = import(&with_gap(0.3), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
+    assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
+}

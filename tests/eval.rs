@@ -69,6 +69,20 @@ fn unusable_policy_outputs_fall_back_to_phi_and_are_counted() {
     }
     assert_eq!((r.fallbacks.non_finite, r.fallbacks.out_of_bounds), (10, 0));
 
+    // NaN in a hidden unit: the ReLU must pass it on (f32::max(NaN, 0) is 0).
+    let mut hidden_nan = ck.clone();
+    hidden_nan.tensors.get_mut("nets.policy.net.layers.0.bias").unwrap().values[0] = f32::NAN;
+    let mut r = rollout(&robot, Policy::from_checkpoint(&hidden_nan).unwrap(), -2.4);
+    for _ in 0..3 {
+        assert_eq!(r.step().unwrap().fallback, Some(dldl::control::poe::Fallback::NonFinitePolicy));
+    }
+
+    // A policy trained at another control rate does not act at this one.
+    let mut slow = Policy::from_checkpoint(&ck).unwrap();
+    slow.control_hz = 25.0;
+    let e = Rollout::new(&robot, &default_scene_path(), "open", Default::default(), 1.0, 3).unwrap().with_policy(Arc::new(slow), vec![0.5, -0.5], Execution::Baseline).err().unwrap();
+    assert!(e.to_string().contains("trained at 25 Hz control, this run steps at 50 Hz"), "{e}");
+
     // A mean far past the joint limits (1000 action units on the last joint).
     let mut far = ck.clone();
     far.tensors.get_mut(out_bias).unwrap().values[a - 1] = 1000.0;
@@ -172,4 +186,13 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     // Merging a shard with itself is refused (an evaluation in two shards).
     let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d("s0.json"), &d("s0.json"), "--out", &d("bad")]).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("in two shards"));
+    // Two shards of three are not a whole result, nor are shards of different splits.
+    sweep(&["--shard", "0/3"], &d("t0"));
+    sweep(&["--shard", "1/3"], &d("t1"));
+    for (inputs, why) in [(["t0.json", "t1.json"], "shard 2/3 of the 3 missing"), (["s0.json", "t1.json"], "different splits: 0/2, 1/3")] {
+        let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d(inputs[0]), &d(inputs[1]), "--out", &d("part")]).output().unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && e.contains(why), "{inputs:?}: {e}");
+    }
+    assert!(!dir.path().join("part.json").exists());
 }

@@ -294,6 +294,29 @@ fn bad_checkpoints_are_clear_errors() {
     let e = bad.into_trainer(&device()).err().unwrap();
     assert!(format!("{e:#}").contains("tensor `nets.q1.layers.0.weight` has shape [1, 1]"), "{e:#}");
 
+    // A normaliser that divides by zero, and a config naming layers the file does not
+    // hold (read before anything is built: 2^40 units would not fit in memory).
+    let mut zero_std = ck.clone();
+    zero_std.norm.std[1] = 0.0;
+    let p = dir.path().join("zero-std.safetensors");
+    zero_std.export_acting(&p).unwrap();
+    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    assert!(e.contains("zero-std.safetensors") && e.contains("`norm.std` component 1"), "{e}");
+    let mut huge = ck.clone();
+    huge.config.policy_hidden = 1 << 40;
+    let p = dir.path().join("huge.safetensors");
+    huge.export_acting(&p).unwrap();
+    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    assert!(e.contains("huge.safetensors: its config and its tensors disagree") && e.contains("nets.policy.net.layers.0.weight"), "{e}");
+    // A full checkpoint's other networks are checked too.
+    let mut wide = Dldl::new(tiny(&[]), Dims { state: 3, action: 2, latent: 2 }, &device());
+    wide.config.critic_hidden += 1;
+    let p = dir.path().join("wide.safetensors");
+    checkpoint::save(&wide, &data.layout, &data.norm, &p).unwrap();
+    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    assert!(e.contains("`nets.q1.layers.0.weight` is ["), "{e}");
+    assert!(Checkpoint::read(&path).is_ok());
+
     // Truncated and foreign files name the file.
     let bytes = std::fs::read(&path).unwrap();
     let cut = dir.path().join("cut.safetensors");

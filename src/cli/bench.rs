@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 
 use crate::control::stand::run_standing;
 use crate::control::StandController;
@@ -106,7 +106,7 @@ pub struct ControllerBenchArgs {
 pub struct DatasetBenchArgs {
     #[arg(long, default_value_t = 1_000_000)]
     pub transitions: usize,
-    /// Where to write the file (removed afterwards).
+    /// Where to write the scratch file (removed afterwards; must not exist).
     #[arg(long, default_value = "datasets/bench.mcap")]
     pub out: std::path::PathBuf,
 }
@@ -185,7 +185,7 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         let (obs, mu_phi) = &samples[i % samples.len()];
         let t = Instant::now();
         let d = policy.act(obs, &z)?;
-        let f = crate::control::poe::fuse_checked(mu_phi, x, &d.mean, &d.var, &lower, &upper);
+        let f = crate::control::poe::fuse_checked(mu_phi, x, &d.mean, &d.var, &lower, &upper)?;
         std::hint::black_box(&f);
         times.push(t.elapsed().as_secs_f64() * 1e6);
     }
@@ -344,6 +344,10 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     let layout = Layout { robot: "g1".into(), task: "open".into(), control_hz: 50.0, obs_names, action_names, physics: None };
     let per_episode = 1000;
     let episodes = a.transitions.div_ceil(per_episode);
+    // The file is removed afterwards: never one that was there before.
+    if a.out.exists() {
+        bail!("--out {} exists; the bench writes a scratch file there and removes it, so give a new path", a.out.display());
+    }
     let t = Instant::now();
     let mut w = DatasetWriter::create(&a.out, layout)?;
     let mut written = 0;

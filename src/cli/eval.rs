@@ -137,8 +137,11 @@ fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
 }
 
 fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<SweepConfig> {
-    ensure!(common.c.iter().all(|&c| c >= 1), "--c values must be at least 1");
+    let max_c = (crate::eval::archive::MAX_CELLS as f64).cbrt().round() as usize;
+    ensure!(common.c.iter().all(|&c| (1..=max_c).contains(&c)), "--c values must be in 1..={max_c} (cells per velocity dimension), got {:?}", common.c);
+    ensure!(common.steps >= 1, "--steps must be at least 1");
     common.physics.params().validate()?;
+    crate::control::stand::check_duration(common.steps as f64 / common.physics.params().control_hz).context("--steps")?;
     Ok(SweepConfig {
         tasks,
         xs,
@@ -244,6 +247,7 @@ pub fn archive(c: ArchiveCommand) -> Result<()> {
                 let r = SweepResult::load_json(p)?;
                 merged.merge(&r).with_context(|| format!("cannot merge {} into {}", p.display(), inputs[0].display()))?;
             }
+            merged.check_complete().context("cannot merge these results")?;
             let table = merged.table();
             print!("{table}");
             write_outputs(&merged, &out, &table)?;

@@ -174,6 +174,14 @@ pub fn export(a: ExportArgs) -> Result<()> {
         bail!("--out {} should end in .safetensors", a.out.display());
     }
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
+    // Export drops what training needs: it never writes over a training checkpoint
+    // (the one it reads included).
+    if a.out.exists() {
+        let held = crate::learn::Checkpoint::read(&a.out).map(|c| c.acting_only);
+        if !matches!(held, Ok(true)) {
+            bail!("--out {} exists and is not an exported model (`dldl export` writes only over one); choose another path", a.out.display());
+        }
+    }
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     println!("wrote {} ({:.1} MB: the policy, its weights in f16, and the normaliser)", a.out.display(), bytes as f64 / 1e6);

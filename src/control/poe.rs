@@ -58,11 +58,21 @@ pub struct PastLimit {
 
 /// The fused distribution, or why Phi's mean must be executed alone instead: the
 /// policy output is unusable, or the fused mean leaves `[lower, upper]` (the joint
-/// limits in action units). Never passes garbage to the physics.
-pub fn fuse_checked(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower: &[f64], upper: &[f64]) -> Result<Fused, Fallback> {
-    let f = fuse(mu_phi, x, mu_pi, var_pi).map_err(|_| Fallback::NonFinitePolicy)?;
-    within_bounds(&f.mean, lower, upper)?;
-    Ok(f)
+/// limits in action units). Never passes garbage to the physics. What no fallback
+/// mends (sizes that differ, a NaN x, a non-finite baseline) is the outer error.
+pub fn fuse_checked(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower: &[f64], upper: &[f64]) -> Result<Result<Fused, Fallback>> {
+    let n = mu_phi.len();
+    if [mu_pi.len(), var_pi.len(), lower.len(), upper.len()] != [n; 4] {
+        bail!("PoE: {n} baseline means, {} policy means, {} variances, {} and {} bounds", mu_pi.len(), var_pi.len(), lower.len(), upper.len());
+    }
+    if let Some(k) = mu_phi.iter().position(|m| !m.is_finite()) {
+        bail!("PoE: the baseline's mean is not finite at component {k} ({})", mu_phi[k]);
+    }
+    if !(mu_pi.iter().all(|m| m.is_finite()) && var_pi.iter().all(|v| v.is_finite() && *v > 0.0)) {
+        return Ok(Err(Fallback::NonFinitePolicy));
+    }
+    let f = fuse(mu_phi, x, mu_pi, var_pi)?;
+    Ok(within_bounds(&f.mean, lower, upper).map(|()| f))
 }
 
 /// `Ok` when every component of `a` lies in `[lower, upper]`, else the ones that don't.
@@ -130,23 +140,29 @@ mod tests {
     #[test]
     fn unusable_policy_outputs_fall_back_to_phi() {
         let (lo, hi) = ([-1.0; 2], [1.0; 2]);
-        let why = fuse_checked(&[0.1, 0.2], -2.4, &[f64::NAN, 0.0], &[0.1, 0.1], &lo, &hi).unwrap_err();
+        let checked = |phi: &[f64], x: f64, pi: &[f64], var: &[f64]| fuse_checked(phi, x, pi, var, &lo, &hi).unwrap();
+        let why = checked(&[0.1, 0.2], -2.4, &[f64::NAN, 0.0], &[0.1, 0.1]).unwrap_err();
         assert_eq!(why, Fallback::NonFinitePolicy);
-        let why = fuse_checked(&[0.1, 0.2], -2.4, &[0.0, 0.0], &[0.0, 0.1], &lo, &hi).unwrap_err();
+        let why = checked(&[0.1, 0.2], -2.4, &[0.0, 0.0], &[0.0, 0.1]).unwrap_err();
         assert_eq!(why, Fallback::NonFinitePolicy, "zero variance");
-        let why = fuse_checked(&[0.1, 0.2], -2.4, &[0.0, f64::INFINITY], &[0.1, 0.1], &lo, &hi).unwrap_err();
+        let why = checked(&[0.1, 0.2], -2.4, &[0.0, f64::INFINITY], &[0.1, 0.1]).unwrap_err();
         assert_eq!(why, Fallback::NonFinitePolicy, "infinite mean");
-        let why = fuse_checked(&[0.1, 0.2], 5.0, &[0.0, 9.0], &[0.1, 0.1], &lo, &hi).unwrap_err();
+        let why = checked(&[0.1, 0.2], 5.0, &[0.0, 9.0], &[0.1, 0.1]).unwrap_err();
         // x = 5: Phi's weight 0.1 / (0.1 + e^5); the mean is ~9, 8 past the bound of 1.
         let w = 0.1 / (0.1 + 5f64.exp());
         assert_eq!(why, Fallback::OutOfBounds(vec![PastLimit { joint: 1, by: w * 0.2 + (1.0 - w) * 9.0 - 1.0 }]));
         let both = within_bounds(&[-1.5, 3.0], &lo, &hi).unwrap_err();
         assert_eq!(both, Fallback::OutOfBounds(vec![PastLimit { joint: 0, by: 0.5 }, PastLimit { joint: 1, by: 2.0 }]));
         assert!(within_bounds(&[-1.0, 1.0], &lo, &hi).is_ok(), "the bounds themselves are in");
-        let f = fuse_checked(&[0.1, 0.2], 0.0, &[0.1, 0.2], &[1.0, 1.0], &lo, &hi).unwrap();
+        let f = checked(&[0.1, 0.2], 0.0, &[0.1, 0.2], &[1.0, 1.0]).unwrap();
         assert_eq!(f.mean, vec![0.1, 0.2]);
         assert!((f.phi_share() - 0.5).abs() < 1e-12);
         assert!(fuse(&[0.0], f64::NAN, &[0.0], &[1.0]).is_err());
+        // What a fallback would hide is an error: not the policy's fault.
+        for (phi, x, pi) in [(&[0.1, 0.2][..], f64::NAN, &[0.0, 0.0][..]), (&[0.1, f64::NAN], -2.4, &[0.0, 0.0]), (&[0.1, 0.2], -2.4, &[0.0])] {
+            let e = fuse_checked(phi, x, pi, &[0.1, 0.1], &lo, &hi).unwrap_err().to_string();
+            assert!(e.starts_with("PoE:"), "{e}");
+        }
     }
 
     #[test]

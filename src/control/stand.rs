@@ -88,13 +88,20 @@ pub struct StandReport {
     pub non_foot_steps: usize,
 }
 
-/// A run length must be a positive number of seconds.
+/// A run length must be a positive number of seconds, at most [`MAX_SECONDS`].
 pub fn check_duration(seconds: f64) -> anyhow::Result<()> {
     if !(seconds.is_finite() && seconds > 0.0) {
         anyhow::bail!("duration {seconds} s must be positive");
     }
+    // Episodes hold their steps in memory: a typo of 1e12 s must not ask for petabytes.
+    if seconds > MAX_SECONDS {
+        anyhow::bail!("duration {seconds} s is over a day ({MAX_SECONDS} s), the longest this runs");
+    }
     Ok(())
 }
+
+/// The longest episode or run (s).
+pub const MAX_SECONDS: f64 = 86_400.0;
 
 /// Runs the balance loop for `seconds` from the sim's current state; `on_step` sees
 /// every control step (for logging). This is the loop `record` and `stand` share.

@@ -145,7 +145,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     ep.end_on_contact = true;
     let mut style = first;
     let mut due_at_step: Option<u64> = None;
-    let mut transitions = Vec::with_capacity(ep.max_steps as usize);
+    let mut transitions = Vec::with_capacity((ep.max_steps as usize).min(1 << 16));
     let ending = loop {
         // The second style takes over when the first step after its time begins:
         // changing step duration or stance width mid-step tipped the robot over.

@@ -9,6 +9,9 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
+use mcap::records::Record;
+
+use super::mcap_read::{chunk_records, read_top_level, TopLevel};
 use super::messages::{Episode, Transition};
 use super::store::{DatasetWriter, Stats};
 use crate::control::episode::Reward;
@@ -144,6 +147,11 @@ impl Default for Ros2Topics {
     }
 }
 
+/// The longest time without a message on a topic that resampling bridges (s).
+const MAX_GAP_S: f64 = 1.0;
+/// The most control steps one import makes (a day at 50 Hz is 4.3 million).
+const MAX_TICKS: usize = 10_000_000;
+
 /// What an import did, for the command's report.
 #[derive(Clone, Debug)]
 pub struct ImportReport {
@@ -155,7 +163,6 @@ pub struct ImportReport {
 
 /// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
 pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, task: &str, out: &Path) -> Result<ImportReport> {
-    let bytes = std::fs::read(bag).with_context(|| format!("cannot read {}", bag.display()))?;
     if !(control_hz.is_finite() && control_hz > 0.0 && control_hz <= 10_000.0) {
         bail!("control rate {control_hz} Hz must be in (0, 10000]");
     }
@@ -164,15 +171,33 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     // stamped on a control tick to the tick before.
     let mut raw: BTreeMap<String, Vec<(u64, Vec<u8>)>> = BTreeMap::new();
     let wanted: Vec<&String> = [Some(&topics.joints), Some(&topics.imu), topics.command.as_ref(), topics.odometry.as_ref()].into_iter().flatten().collect();
-    for m in mcap::MessageStream::new(&bytes).with_context(|| format!("{} is not an MCAP file", bag.display()))? {
-        let m = m.with_context(|| format!("{}: unreadable MCAP", bag.display()))?;
-        if !wanted.contains(&&m.channel.topic) {
-            continue;
+    // Channel id -> (topic, message encoding).
+    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
+    let mut on_record = |r: Record<'_>| -> Result<()> {
+        match r {
+            Record::Channel(c) => {
+                channels.insert(c.id, (c.topic, c.message_encoding));
+            }
+            Record::Message { header, data } => {
+                let (topic, encoding) = channels.get(&header.channel_id).with_context(|| format!("a message on channel {} before that channel's record", header.channel_id))?;
+                if wanted.contains(&topic) {
+                    if encoding != "cdr" {
+                        bail!("topic {topic} is '{encoding}', expected ROS 2 CDR");
+                    }
+                    raw.entry(topic.clone()).or_default().push((header.log_time, data.into_owned()));
+                }
+            }
+            _ => {}
         }
-        if m.channel.message_encoding != "cdr" {
-            bail!("{}: topic {} is '{}', expected ROS 2 CDR", bag.display(), m.channel.topic, m.channel.message_encoding);
-        }
-        raw.entry(m.channel.topic.clone()).or_default().push((m.log_time, m.data.to_vec()));
+        Ok(())
+    };
+    let stopped = read_top_level(bag, |item| match item {
+        TopLevel::Record(r) => on_record(r),
+        TopLevel::Chunk(body) => chunk_records(body, &mut on_record),
+    })
+    .with_context(|| format!("cannot import {}", bag.display()))?;
+    if let Some(e) = stopped {
+        bail!("{} is not a readable MCAP file: {e}", bag.display());
     }
     let t_first = raw.values().flat_map(|v| v.iter().map(|(t, _)| *t)).min().unwrap_or(0);
     let mut series: BTreeMap<String, Vec<(f64, Vec<u8>)>> =
@@ -184,6 +209,18 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     }
     for s in series.values_mut() {
         s.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    // Zero-order hold bridges a short dropout; a long one would hold one sample for
+    // seconds (and a gap of years asked for terabytes), so it is refused.
+    let mut warnings = Vec::new();
+    for (topic, s) in &series {
+        let Some((gap, at)) = s.windows(2).map(|w| (w[1].0 - w[0].0, w[0].0)).max_by(|a, b| a.0.total_cmp(&b.0)) else { continue };
+        if gap > MAX_GAP_S {
+            bail!("{}: {topic} has no message for {gap:.3} s after {at:.3} s (at most {MAX_GAP_S} s is bridged); split the bag at the gap", bag.display());
+        }
+        if gap > 2.0 / control_hz {
+            warnings.push(format!("{topic}: the longest gap, {:.0} ms after {at:.3} s, is held at its last sample", gap * 1e3));
+        }
     }
     let decode_js = |topic: &str| -> Result<Vec<(f64, JointState)>> {
         series[topic].iter().map(|(t, d)| Ok((*t, joint_state(d).with_context(|| format!("{}: bad JointState on {topic} at {t:.3} s", bag.display()))?))).collect()
@@ -206,7 +243,6 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
             .map(|j| js.name.iter().position(|n| *n == j.name).with_context(|| format!("{}: {what} has no joint '{}' of robot {}", bag.display(), j.name, robot.config.name)))
             .collect()
     };
-    let mut warnings = Vec::new();
     if commands.is_none() {
         warnings.push("no command topic: the action is the next sample's measured joint position".to_string());
     }
@@ -225,10 +261,13 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         start = start.max(o[0].0);
     }
     let end = joints.last().expect("non-empty").0.min(imus.last().expect("non-empty").0);
-    let ticks = ((end - start) / dt).floor() as usize + 1;
-    if end < start || ticks < 3 {
+    if end < start || (end - start) / dt < 2.0 {
         bail!("{}: the topics overlap for less than 3 control steps", bag.display());
     }
+    if (end - start) / dt >= MAX_TICKS as f64 {
+        bail!("{}: {:.0} s of log is over {MAX_TICKS} control steps at {control_hz} Hz; split the bag", bag.display(), end - start);
+    }
+    let ticks = ((end - start) / dt).floor() as usize + 1;
     // The latest sample at tick t; one stamped on the tick belongs to it, within a
     // thousandth of a period.
     let tol = dt * 1e-3;

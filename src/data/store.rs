@@ -5,15 +5,15 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Read};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use mcap::records::{MessageHeader, Metadata, Record};
-use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use prost::Message;
 use serde::{Deserialize, Serialize};
 
+use super::mcap_read::{chunk_records, read_top_level, TopLevel};
 use super::messages::{descriptor_set, Episode, Transition, EPISODE, TRANSITION};
 
 pub const FORMAT: &str = "dldl-dataset/1";
@@ -73,6 +73,29 @@ impl Physics {
 }
 
 impl Layout {
+    /// A layout a dataset can hold: names for both sides and a control rate.
+    pub fn validate(&self) -> Result<()> {
+        if self.obs_names.is_empty() || self.action_names.is_empty() {
+            bail!("the layout names {} observation and {} action components; both need at least one", self.obs_names.len(), self.action_names.len());
+        }
+        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
+            bail!("the layout's control rate {} Hz is not a positive number", self.control_hz);
+        }
+        Ok(())
+    }
+
+    /// Why `t` does not fit this layout, if it does not.
+    fn misfit(&self, t: &Transition) -> Option<String> {
+        let (od, ad) = (self.obs_names.len(), self.action_names.len());
+        let sizes = [t.obs.len(), t.next_obs.len(), t.action.len(), t.base_pose.len(), t.base_velocity.len()];
+        (sizes != [od, od, ad, 7, 6]).then(|| {
+            format!(
+                "transition {}/{}: sizes {}/{}/{}/{}/{} (obs, next obs, action, base pose, base velocity) do not fit the layout ({od}/{od}/{ad}/7/6)",
+                t.episode, t.step, sizes[0], sizes[1], sizes[2], sizes[3], sizes[4]
+            )
+        })
+    }
+
     /// A dataset made for another robot or observation/action layout is an error.
     pub fn check_matches(&self, expected: &Layout, what: &str) -> Result<()> {
         if self.robot != expected.robot {
@@ -153,9 +176,7 @@ impl DatasetWriter {
 
     /// As [`DatasetWriter::create`], with chunks of about `chunk_bytes` uncompressed.
     pub fn with_chunk_size(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
-        if layout.obs_names.is_empty() || layout.action_names.is_empty() || !(layout.control_hz.is_finite() && layout.control_hz > 0.0) {
-            bail!("dataset layout needs observation and action names and a control rate");
-        }
+        layout.validate().with_context(|| format!("cannot write dataset {}", path.display()))?;
         crate::fsutil::create_parent(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
         let file = File::create(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
@@ -191,10 +212,9 @@ impl DatasetWriter {
 
     /// Appends one episode: its description, then its transitions in order.
     pub fn write_episode(&mut self, episode: &Episode, transitions: &[Transition]) -> Result<()> {
-        let (od, ad) = (self.layout.obs_names.len(), self.layout.action_names.len());
         for t in transitions {
-            if t.obs.len() != od || t.next_obs.len() != od || t.action.len() != ad {
-                bail!("transition {}/{}: sizes {}/{}/{} do not fit the layout ({od} obs, {ad} actions)", t.episode, t.step, t.obs.len(), t.next_obs.len(), t.action.len());
+            if let Some(why) = self.layout.misfit(t) {
+                bail!(why);
             }
             let finite = t.obs.iter().chain(&t.next_obs).chain(&t.action).chain([&t.reward]).all(|v| v.is_finite());
             if !finite {
@@ -290,87 +310,49 @@ impl Dataset {
 /// Reads a dataset. A truncated or corrupt file is an error naming it; with
 /// `salvage`, the complete, intact chunks are kept and `lost` says what was not.
 pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
-    let mut file = File::open(path).with_context(|| format!("cannot open dataset {}", path.display()))?;
-    let options = LinearReaderOptions::default().with_emit_chunks(true).with_validate_chunk_crcs(true);
-    let mut reader = LinearReader::new_with_options(options);
     let mut data = Dataset::default();
     let mut channels: BTreeMap<u16, String> = BTreeMap::new();
     let (mut chunks_ok, mut chunks_bad) = (0usize, 0usize);
-    let mut failure: Option<String> = None;
-    while let Some(event) = reader.next_event() {
-        let event = match event {
-            Ok(e) => e,
-            Err(e) => {
-                failure = Some(format!("unreadable after {chunks_ok} chunks ({} transitions): {e}", data.len()));
-                break;
-            }
-        };
-        match event {
-            LinearReadEvent::ReadRequest(n) => {
-                let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
-                reader.notify_read(got);
-            }
-            LinearReadEvent::Record { opcode, data: bytes } => {
-                let record = match mcap::parse_record(opcode, bytes) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        failure = Some(format!("bad record after {chunks_ok} chunks: {e}"));
-                        break;
+    let stopped = read_top_level(path, |item| {
+        let mut rows = Vec::new();
+        match item {
+            TopLevel::Chunk(body) => {
+                // Parse the whole chunk before keeping any of it.
+                match chunk_records(body, |r| handle(r, &mut channels, &mut rows, &mut data.layout)) {
+                    Ok(()) => chunks_ok += 1,
+                    Err(e) if salvage => {
+                        chunks_bad += 1;
+                        log::warn!("{}: skipping a corrupt chunk: {e:#}", path.display());
+                        return Ok(());
                     }
-                };
-                match record {
-                    Record::Chunk { header, data: compressed } => {
-                        // Parse the whole chunk before keeping any of it.
-                        let mut rows = Vec::new();
-                        let parsed: Result<()> = (|| {
-                            for r in mcap::read::ChunkReader::new(header, &compressed)? {
-                                handle(r?, &mut channels, &mut rows, &mut data.layout)?;
-                            }
-                            Ok(())
-                        })();
-                        match parsed {
-                            Ok(()) => {
-                                chunks_ok += 1;
-                                for row in rows {
-                                    match row {
-                                        Row::Transition(t) => data.push(t),
-                                        Row::Episode(e) => data.episodes.push(e),
-                                    }
-                                }
-                            }
-                            Err(e) if salvage => {
-                                chunks_bad += 1;
-                                log::warn!("{}: skipping a corrupt chunk: {e:#}", path.display());
-                            }
-                            Err(e) => bail!(
-                                "dataset {} has a corrupt chunk (#{}): {e:#}; `--salvage` keeps the intact ones",
-                                path.display(),
-                                chunks_ok + 1
-                            ),
-                        }
-                    }
-                    other => {
-                        let mut rows = Vec::new();
-                        if let Record::Metadata(m) = &other {
-                            if m.name == STATS_RECORD {
-                                let s = m.metadata.get("stats").context("stats record without stats")?;
-                                data.stats = Some(serde_json::from_str(s).with_context(|| format!("{}: bad stats record", path.display()))?);
-                            }
-                        }
-                        handle(other, &mut channels, &mut rows, &mut data.layout)
-                            .with_context(|| format!("dataset {}", path.display()))?;
-                        for row in rows {
-                            match row {
-                                Row::Transition(t) => data.push(t),
-                                Row::Episode(e) => data.episodes.push(e),
-                            }
-                        }
-                    }
+                    Err(e) => bail!("dataset {} has a corrupt chunk (#{}): {e:#}; `--salvage` keeps the intact ones", path.display(), chunks_ok + 1),
                 }
             }
+            TopLevel::Record(record) => {
+                if let Record::Metadata(m) = &record {
+                    if m.name == STATS_RECORD {
+                        let s = m.metadata.get("stats").with_context(|| format!("{}: stats record without stats", path.display()))?;
+                        data.stats = Some(serde_json::from_str(s).with_context(|| format!("{}: bad stats record", path.display()))?);
+                    }
+                }
+                handle(record, &mut channels, &mut rows, &mut data.layout).with_context(|| format!("dataset {}", path.display()))?;
+            }
         }
-    }
-    let layout = data.layout.clone().with_context(|| format!("{} is not a dldl dataset (no layout record)", path.display()))?;
+        for row in rows {
+            match row {
+                Row::Transition(t) => data.push(t),
+                Row::Episode(e) => data.episodes.push(e),
+            }
+        }
+        Ok(())
+    })?;
+    let failure = stopped.map(|e| format!("unreadable after {chunks_ok} chunks ({} transitions): {e}", data.len()));
+    let Some(layout) = data.layout.clone() else {
+        match failure {
+            Some(f) => bail!("{} is truncated or corrupt before its layout record: {f}", path.display()),
+            None => bail!("{} is not a dldl dataset (no layout record)", path.display()),
+        }
+    };
     let mut lost = Vec::new();
     if let Some(f) = failure {
         if !salvage {
@@ -381,11 +363,9 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     if chunks_bad > 0 {
         lost.push(format!("{chunks_bad} corrupt chunk(s)"));
     }
-    // Each row must fit the layout.
-    let (od, ad, n) = (layout.obs_names.len(), layout.action_names.len(), data.len());
-    if data.obs.len() != n * od || data.next_obs.len() != n * od || data.action.len() != n * ad {
-        bail!("dataset {}: transitions do not fit its layout ({od} obs, {ad} actions)", path.display());
-    }
+    // `handle` checked each row against the layout.
+    let n = data.len();
+    debug_assert_eq!(data.obs.len(), n * layout.obs_names.len());
     if !lost.is_empty() {
         let what = format!("kept {n} transitions of {} episodes; lost {}", data.episodes.len(), lost.join(" and "));
         log::warn!("{}: {what}", path.display());
@@ -410,10 +390,19 @@ fn handle(record: Record<'_>, channels: &mut BTreeMap<u16, String>, rows: &mut V
                 bail!("unsupported dataset format '{format}' (this build reads {FORMAT})");
             }
             let l = m.metadata.get("layout").context("layout record without layout")?;
-            *layout = Some(serde_json::from_str(l).context("bad layout record")?);
+            let parsed: Layout = serde_json::from_str(l).context("bad layout record")?;
+            parsed.validate().context("bad layout record")?;
+            *layout = Some(parsed);
         }
         Record::Message { header, data } => match channels.get(&header.channel_id).map(String::as_str) {
-            Some(TRANSITION_TOPIC) => rows.push(Row::Transition(Transition::decode(&*data).context("bad transition message")?)),
+            Some(TRANSITION_TOPIC) => {
+                let t = Transition::decode(&*data).context("bad transition message")?;
+                match layout.as_ref().map(|l| l.misfit(&t)) {
+                    None => bail!("transition {}/{} before the layout record", t.episode, t.step),
+                    Some(Some(why)) => bail!(why),
+                    Some(None) => rows.push(Row::Transition(t)),
+                }
+            }
             Some(EPISODE_TOPIC) => rows.push(Row::Episode(Episode::decode(&*data).context("bad episode message")?)),
             Some(_) => {}
             None => bail!("message on unknown channel {}", header.channel_id),

@@ -12,6 +12,9 @@ use serde::{Deserialize, Serialize};
 /// pyribs' GridArchive epsilon: a value exactly on a cell boundary lands in the upper cell.
 pub const EPSILON: f64 = 1e-6;
 
+/// The most cells an archive holds (16 bytes each): c = 256 in three dimensions.
+pub const MAX_CELLS: usize = 1 << 24;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Archive {
     pub lower: Vec<f64>,
@@ -43,7 +46,7 @@ impl Archive {
         if cells == 0 {
             bail!("archive needs at least one cell per dimension");
         }
-        let total = cells.checked_pow(lower.len() as u32).context("archive too large")?;
+        let total = cells.checked_pow(lower.len() as u32).filter(|&t| t <= MAX_CELLS).with_context(|| format!("an archive of {cells}^{} cells is over the {MAX_CELLS} this build holds", lower.len()))?;
         Ok(Self { lower, upper, cells, scores: vec![None; total] })
     }
 

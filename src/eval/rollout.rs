@@ -159,6 +159,10 @@ impl Rollout {
             robot.config.name
         );
         ensure!(latent.len() == policy.latent_dim, "latent has {} values, the policy takes {}", latent.len(), policy.latent_dim);
+        // Its observations (the previous action, the gait clock) and its actions are per
+        // control step: at another rate it sees and does something else.
+        let hz = self.ep.sim.params.control_hz;
+        ensure!((policy.control_hz - hz).abs() <= 1e-9 * hz, "the policy was trained at {} Hz control, this run steps at {hz} Hz (`--control-hz {}`)", policy.control_hz, policy.control_hz);
         self.policy = Some(policy);
         self.latent = latent;
         self.execution = execution;
@@ -183,17 +187,24 @@ impl Rollout {
         let mut mu_pi = None;
         let mut fallback = None;
         let mut phi_share = 1.0;
-        let mut policy_error = None;
+        let mut step_error = None;
         let step = self.ep.step(|obs, mu_phi| {
             let (Execution::Fused { x, stochastic }, Some(policy)) = (execution, policy) else { return mu_phi.to_vec() };
             let dist = match policy.act(obs, latent) {
                 Ok(d) => d,
                 Err(e) => {
-                    policy_error = Some(e);
+                    step_error = Some(e);
                     return mu_phi.to_vec();
                 }
             };
-            let chosen = poe::fuse_checked(mu_phi, x, &dist.mean, &dist.var, lower, upper).and_then(|f| {
+            let checked = match poe::fuse_checked(mu_phi, x, &dist.mean, &dist.var, lower, upper) {
+                Ok(c) => c,
+                Err(e) => {
+                    step_error = Some(e);
+                    return mu_phi.to_vec();
+                }
+            };
+            let chosen = checked.and_then(|f| {
                 let share = f.phi_share();
                 if !stochastic {
                     return Ok((f.mean, share));
@@ -213,7 +224,7 @@ impl Rollout {
                 }
             }
         })?;
-        if let Some(e) = policy_error {
+        if let Some(e) = step_error {
             return Err(e);
         }
         if let Some(why) = &fallback {

@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::archive::Archive;
@@ -353,6 +353,18 @@ impl SweepResult {
             }
         }
         self.shards.extend(other.shards.iter().cloned());
+        Ok(())
+    }
+
+    /// The shards held are all of one split (`k/n`, the same n) and every k is there
+    /// once: otherwise the table would report fewer evaluations than it says.
+    pub fn check_complete(&self) -> Result<()> {
+        let parsed: Vec<Shard> = self.shards.iter().map(|s| Shard::parse(s)).collect::<Result<_>>()?;
+        let Some(n) = parsed.first().map(|s| s.count) else { bail!("the results name no shard") };
+        ensure!(parsed.iter().all(|s| s.count == n), "the shards are of different splits: {}", self.shards.join(", "));
+        let missing: Vec<String> = (0..n).filter(|k| !parsed.iter().any(|s| s.part == *k)).map(|k| format!("{k}/{n}")).collect();
+        ensure!(missing.is_empty(), "shard{} {} of the {n} missing (held: {})", if missing.len() == 1 { "" } else { "s" }, missing.join(", "), self.shards.join(", "));
+        ensure!(parsed.len() == n, "a shard is held twice: {}", self.shards.join(", "));
         Ok(())
     }
 }

@@ -38,6 +38,8 @@ pub struct Policy {
     log_std_max: f32,
     /// Trained latent-free (AWAC): z is held at 0, whatever the caller passes.
     pub latent_free: bool,
+    /// The control rate of its training data (Hz): the rate it must act at.
+    pub control_hz: f64,
 }
 
 /// Mean and variance of pi(. | s, z), per action component.
@@ -73,6 +75,7 @@ impl Policy {
             log_std_min: ckpt.config.log_std_min as f32,
             log_std_max: ckpt.config.log_std_max as f32,
             latent_free: ckpt.config.latent_free,
+            control_hz: ckpt.layout.control_hz,
         })
     }
 
@@ -91,7 +94,9 @@ impl Policy {
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(&x);
             if i < last {
-                x.iter_mut().for_each(|v| *v = v.max(0.0));
+                // Not `v.max(0.0)`: that turns a NaN into 0, and a NaN must reach the
+                // fallback check rather than pass as an action.
+                x.iter_mut().filter(|v| **v < 0.0).for_each(|v| *v = 0.0);
             }
         }
         let (mean, log_std) = x.split_at(self.action_dim);

@@ -46,7 +46,8 @@ impl Adam {
     /// differentiated separately).
     pub fn step_sum<M: Module>(&mut self, module: M, parts: &[&Gradients], lr: f64) -> M {
         self.steps += 1;
-        let t = self.steps as i32;
+        // Past i32::MAX steps beta^t is 0 in f64 anyway; `as` would wrap negative.
+        let t = i32::try_from(self.steps).unwrap_or(i32::MAX);
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
         let mut mapper = Step {

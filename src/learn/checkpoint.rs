@@ -135,6 +135,7 @@ impl Checkpoint {
         ensure!(get("format")? == FORMAT, "{what}: checkpoint format {} is not {FORMAT}", get("format")?);
         let config = TrainConfig::from_toml(get("config")?, &format!("{what} (config)"))?;
         let layout: Layout = serde_json::from_str(get("layout")?).with_context(|| format!("{what}: bad layout"))?;
+        layout.validate().with_context(|| format!("{what}: bad layout"))?;
         let d: Vec<usize> = get("dims")?.split(' ').map(|v| v.parse()).collect::<Result<_, _>>().with_context(|| format!("{what}: bad dims"))?;
         ensure!(d.len() == 3, "{what}: bad dims");
         let dims = Dims { state: d[0], action: d[1], latent: d[2] };
@@ -161,7 +162,48 @@ impl Checkpoint {
             Ok(t.values.clone())
         };
         let norm = Normalizer { mean: norm_of("norm.mean")?, std: norm_of("norm.std")? };
-        Ok(Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only })
+        // Dividing by a zero, negative or non-finite std gives the policy inf or NaN inputs.
+        if let Some((i, s)) = norm.std.iter().enumerate().find(|(_, s)| !(s.is_finite() && **s > 0.0)) {
+            bail!("{what}: `norm.std` component {i} ({}) is {s}, not a positive number", layout.obs_names.get(i).map(String::as_str).unwrap_or("?"));
+        }
+        if let Some(i) = norm.mean.iter().position(|m| !m.is_finite()) {
+            bail!("{what}: `norm.mean` component {i} is not finite");
+        }
+        let ck = Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only };
+        ck.check_network_shapes().with_context(|| format!("{what}: its config and its tensors disagree"))?;
+        Ok(ck)
+    }
+
+    /// Every network's layer shapes as its config says, before any is built: a config
+    /// naming absurd sizes must not allocate them.
+    fn check_network_shapes(&self) -> Result<()> {
+        let (c, d) = (&self.config, &self.dims);
+        let (s, a, z) = (d.state, d.action, d.latent);
+        // (layers' tensor prefix, input, output, hidden, layers), as in `Dldl::new`.
+        let mut nets = vec![("nets.policy.net.layers", s + z, 2 * a, c.policy_hidden, c.policy_layers)];
+        if !self.acting_only {
+            nets.extend([
+                ("nets.q1.layers", s + a + z, 1, c.critic_hidden, c.critic_layers),
+                ("nets.q2.layers", s + a + z, 1, c.critic_hidden, c.critic_layers),
+                ("nets.posterior.net.layers", s + a, 2 * z, c.posterior_hidden, c.posterior_layers),
+                ("nets.likelihood.layers", z, s + a, c.likelihood_hidden, c.likelihood_layers),
+            ]);
+        }
+        for (prefix, input, output, hidden, layers) in nets {
+            let mut widths = vec![input];
+            widths.extend(std::iter::repeat_n(hidden, layers));
+            widths.push(output);
+            for (i, w) in widths.windows(2).enumerate() {
+                for (part, shape) in [("weight", vec![w[0], w[1]]), ("bias", vec![w[1]])] {
+                    let name = format!("{prefix}.{i}.{part}");
+                    let t = self.tensors.get(&name).with_context(|| format!("no `{name}` tensor for a {layers}-hidden-layer network of width {hidden}"))?;
+                    ensure!(t.shape == shape, "`{name}` is {:?}, the config makes it {shape:?}", t.shape);
+                }
+            }
+            let extra = format!("{prefix}.{}.weight", widths.len() - 1);
+            ensure!(!self.tensors.contains_key(&extra), "`{extra}`: the network has more layers than the config's {layers} hidden ones");
+        }
+        Ok(())
     }
 
     /// Writes what acting needs, the policy and the state normaliser, with the same

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -216,6 +216,11 @@ impl LatentLibrary {
 
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read latent library {}", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("{}: not a latent library", path.display()))
+        let lib: Self = serde_json::from_str(&text).with_context(|| format!("{}: not a latent library", path.display()))?;
+        let d = lib.latent_dim;
+        if let Some((i, e)) = lib.episodes.iter().enumerate().find(|(_, e)| e.latent.len() != d || e.latent.iter().any(|v| !v.is_finite())) {
+            bail!("latent library {}: entry {i} (episode {}) has {} values{}, the library says latent_dim {d}", path.display(), e.episode, e.latent.len(), if e.latent.iter().all(|v| v.is_finite()) { "" } else { " (some not finite)" });
+        }
+        Ok(lib)
     }
 }

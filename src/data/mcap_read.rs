@@ -1,0 +1,86 @@
+//! MCAP records read with every length bounded. mcap's readers trust a record's
+//! length by default: a corrupt one panicked (an overflow in mcap 0.25) or asked for
+//! terabytes. Here a top-level record is at most the file's size, a record inside a
+//! chunk at most the chunk's stated uncompressed size (and 1 GiB), so a damaged file
+//! is an error.
+
+use std::fs::File;
+use std::io::Read;
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use mcap::records::{op, Record};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+/// The largest record inside a chunk we unpack.
+const CHUNK_RECORD_LIMIT: u64 = 1 << 30;
+
+/// A top-level record, or a chunk still packed (its body after the opcode and length).
+pub enum TopLevel<'a> {
+    Record(Record<'a>),
+    Chunk(&'a [u8]),
+}
+
+/// Reads the file at `path` record by record, in order, handing each to `f`; chunks are
+/// handed packed, for [`chunk_records`]. Returns where the file stopped being readable
+/// (truncated or corrupt), or None when it read to the end; an error from `f` or from
+/// reading the file is returned as is.
+pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>) -> Result<Option<String>> {
+    let mut file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let file_len = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
+    let options = LinearReaderOptions::default()
+        .with_emit_chunks(true)
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
+    let mut reader = LinearReader::new_with_options(options);
+    while let Some(event) = reader.next_event() {
+        match event {
+            Err(e) => return Ok(Some(e.to_string())),
+            Ok(LinearReadEvent::ReadRequest(n)) => {
+                let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
+                reader.notify_read(got);
+            }
+            Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => f(TopLevel::Chunk(data))?,
+            Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
+                Ok(r) => f(TopLevel::Record(r))?,
+                Err(e) => return Ok(Some(format!("bad record (opcode {opcode:#04x}): {e}"))),
+            },
+        }
+    }
+    Ok(None)
+}
+
+/// The records of a packed chunk (`body`, as [`TopLevel::Chunk`] gives it), unpacked
+/// and handed to `f` in order. A chunk that is damaged (bad lengths, bad compressed
+/// data, a CRC that does not match) is an error, possibly after some of its records.
+pub fn chunk_records(body: &[u8], mut f: impl FnMut(Record<'_>) -> Result<()>) -> Result<()> {
+    let uncompressed = match mcap::parse_record(op::CHUNK, body).context("bad chunk header")? {
+        Record::Chunk { header, .. } => header.uncompressed_size,
+        _ => bail!("not a chunk"),
+    };
+    if uncompressed > CHUNK_RECORD_LIMIT {
+        bail!("a chunk of {uncompressed} bytes uncompressed (this reader unpacks at most {CHUNK_RECORD_LIMIT})");
+    }
+    // The chunk as a file of one record: mcap's reader then unpacks it with our limit.
+    let options = LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(uncompressed.max(1) as usize);
+    let mut reader = LinearReader::new_with_options(options);
+    let head: Vec<u8> = std::iter::once(op::CHUNK).chain((body.len() as u64).to_le_bytes()).collect();
+    let (mut head, mut rest) = (&head[..], body);
+    while let Some(event) = reader.next_event() {
+        match event.context("bad chunk")? {
+            LinearReadEvent::ReadRequest(n) => {
+                let from = if head.is_empty() { &mut rest } else { &mut head };
+                let k = n.min(from.len());
+                reader.insert(k).copy_from_slice(&from[..k]);
+                reader.notify_read(k);
+                *from = &from[k..];
+            }
+            LinearReadEvent::Record { opcode, data } => f(mcap::parse_record(opcode, data).with_context(|| format!("bad record (opcode {opcode:#04x}) in a chunk"))?)?,
+        }
+    }
+    Ok(())
+}
