@@ -101,7 +101,7 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
         *returns.entry(d.episode[i]).or_default() += d.reward[i] as f64;
         let v = velocity.entry(d.episode[i]).or_default();
         for k in 0..3 {
-            v.0[k] += d.base_velocity.get(i * 6 + k).copied().unwrap_or(0.0) as f64;
+            v.0[k] += d.base_velocity[i * 6 + k] as f64; // `read` checked 6 per row
         }
         v.1 += 1;
     }
