@@ -280,6 +280,11 @@ fn a_record_length_past_the_end_of_the_file_is_an_error_not_a_panic() {
 /// A dataset written by hand (not by `DatasetWriter`, which refuses these): `layout`
 /// as its layout record, then `transitions`.
 fn write_raw(path: &std::path::Path, layout: &str, transitions: &[Transition]) {
+    write_raw_then(path, layout, transitions, None)
+}
+
+/// As [`write_raw`], with another layout record after the transitions.
+fn write_raw_then(path: &std::path::Path, layout: &str, transitions: &[Transition], then: Option<&str>) {
     use prost::Message;
     let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
     let meta = [("format".to_string(), dldl::data::store::FORMAT.to_string()), ("layout".to_string(), layout.to_string())].into();
@@ -289,6 +294,10 @@ fn write_raw(path: &std::path::Path, layout: &str, transitions: &[Transition]) {
     for (k, t) in transitions.iter().enumerate() {
         let header = mcap::records::MessageHeader { channel_id: channel, sequence: k as u32, log_time: k as u64, publish_time: k as u64 };
         w.write_to_known_channel(&header, &t.encode_to_vec()).unwrap();
+    }
+    if let Some(second) = then {
+        let meta = [("format".to_string(), dldl::data::store::FORMAT.to_string()), ("layout".to_string(), second.to_string())].into();
+        w.write_metadata(&mcap::records::Metadata { name: "dldl.layout".into(), metadata: meta }).unwrap();
     }
     w.finish().unwrap();
 }
@@ -320,6 +329,11 @@ fn a_layout_or_a_row_that_does_not_fit_is_an_error_naming_the_file() {
     short_pose[3].base_pose.truncate(3);
     write_raw(&p, &layout_json, &short_pose);
     assert!(format!("{:#}", read(&p, false).unwrap_err()).contains("transition 0/3"));
+    // A second layout after the rows would have given the arrays another meaning.
+    let wider = serde_json::to_string(&Layout { obs_names: (0..6).map(|i| format!("o{i}")).collect(), ..layout() }).unwrap();
+    write_raw_then(&p, &layout_json, &ts, Some(&wider));
+    let e = format!("{:#}", read(&p, false).unwrap_err());
+    assert!(e.contains("raw.mcap") && e.contains("a second layout record"), "{e}");
 }
 
 #[test]
@@ -344,24 +358,30 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let robot = dldl::robot::Robot::by_name("g1").unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("real.mcap");
-    // The fixture's messages again, less the IMU's between 0.3 s and 0.3 s + `gap`.
-    let with_gap = |gap: f64| {
-        let p = dir.path().join(format!("gap{gap}.mcap"));
+    // The fixture's messages again, less `topic`'s between `from` and `to` (s).
+    let cut = |topic: &str, from: f64, to: f64| {
+        let p = dir.path().join(format!("cut{from}-{to}.mcap"));
         let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
         let mut first = None;
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let m = m.unwrap();
             let t = (m.log_time - *first.get_or_insert(m.log_time)) as f64 * 1e-9;
-            if !(m.channel.topic == "/imu" && t > 0.3 && t < 0.3 + gap) {
+            if !(m.channel.topic == topic && t > from && t < to) {
                 w.write(&m).unwrap();
             }
         }
         w.finish().unwrap();
         p
     };
+    let with_gap = |gap: f64| cut("/imu", 0.3, 0.3 + gap);
     let e = format!("{:#}", import(&with_gap(1.5), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
     assert!(e.contains("/imu has no message for 1.5") && e.contains("split the bag"), "{e}");
     assert!(!out.exists());
+    // A command topic that stops early ends the import there: its last command is not
+    // held over the rest of the log.
+    let topics = Ros2Topics { command: Some("/joint_commands".into()), ..Ros2Topics::default() };
+    let rep = import(&cut("/joint_commands", 0.5, 9.0), &robot, &topics, 50.0, "real", &out).unwrap();
+    assert!((20..=25).contains(&rep.transitions), "{} transitions", rep.transitions);
     let rep = import(&with_gap(0.3), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
 }

@@ -308,6 +308,12 @@ fn bad_checkpoints_are_clear_errors() {
     huge.export_acting(&p).unwrap();
     let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
     assert!(e.contains("huge.safetensors: its config and its tensors disagree") && e.contains("nets.policy.net.layers.0.weight"), "{e}");
+    let mut deep = ck.clone();
+    deep.config.policy_layers = 1 << 40;
+    let p = dir.path().join("deep.safetensors");
+    deep.export_acting(&p).unwrap();
+    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    assert!(e.contains("deep.safetensors: its config and its tensors disagree"), "{e}");
     // A full checkpoint's other networks are checked too.
     let mut wide = Dldl::new(tiny(&[]), Dims { state: 3, action: 2, latent: 2 }, &device());
     wide.config.critic_hidden += 1;

@@ -68,6 +68,9 @@ pub fn fuse_checked(mu_phi: &[f64], x: f64, mu_pi: &[f64], var_pi: &[f64], lower
     if let Some(k) = mu_phi.iter().position(|m| !m.is_finite()) {
         bail!("PoE: the baseline's mean is not finite at component {k} ({})", mu_phi[k]);
     }
+    if x.is_nan() {
+        bail!("PoE: covariance exponent x is NaN");
+    }
     if !(mu_pi.iter().all(|m| m.is_finite()) && var_pi.iter().all(|v| v.is_finite() && *v > 0.0)) {
         return Ok(Err(Fallback::NonFinitePolicy));
     }
@@ -159,7 +162,7 @@ mod tests {
         assert!((f.phi_share() - 0.5).abs() < 1e-12);
         assert!(fuse(&[0.0], f64::NAN, &[0.0], &[1.0]).is_err());
         // What a fallback would hide is an error: not the policy's fault.
-        for (phi, x, pi) in [(&[0.1, 0.2][..], f64::NAN, &[0.0, 0.0][..]), (&[0.1, f64::NAN], -2.4, &[0.0, 0.0]), (&[0.1, 0.2], -2.4, &[0.0])] {
+        for (phi, x, pi) in [(&[0.1, 0.2][..], f64::NAN, &[0.0, 0.0][..]), (&[0.1, 0.2], f64::NAN, &[f64::NAN, 0.0]), (&[0.1, f64::NAN], -2.4, &[0.0, 0.0]), (&[0.1, 0.2], -2.4, &[0.0])] {
             let e = fuse_checked(phi, x, pi, &[0.1, 0.1], &lo, &hi).unwrap_err().to_string();
             assert!(e.starts_with("PoE:"), "{e}");
         }

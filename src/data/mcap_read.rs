@@ -1,7 +1,7 @@
 //! MCAP records read with every length bounded. mcap's readers trust a record's
 //! length by default: a corrupt one panicked (an overflow in mcap 0.25) or asked for
 //! terabytes. Here a top-level record is at most the file's size, a record inside a
-//! chunk at most the chunk's stated uncompressed size (and 1 GiB), so a damaged file
+//! chunk at most the chunk's stated size (and 1 GiB uncompressed), so a damaged file
 //! is an error.
 
 use std::fs::File;
@@ -54,19 +54,21 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
 /// and handed to `f` in order. A chunk that is damaged (bad lengths, bad compressed
 /// data, a CRC that does not match) is an error, possibly after some of its records.
 pub fn chunk_records(body: &[u8], mut f: impl FnMut(Record<'_>) -> Result<()>) -> Result<()> {
-    let uncompressed = match mcap::parse_record(op::CHUNK, body).context("bad chunk header")? {
-        Record::Chunk { header, .. } => header.uncompressed_size,
+    let (uncompressed, compressed) = match mcap::parse_record(op::CHUNK, body).context("bad chunk header")? {
+        Record::Chunk { header, .. } => (header.uncompressed_size, header.compressed_size),
         _ => bail!("not a chunk"),
     };
     if uncompressed > CHUNK_RECORD_LIMIT {
         bail!("a chunk of {uncompressed} bytes uncompressed (this reader unpacks at most {CHUNK_RECORD_LIMIT})");
     }
     // The chunk as a file of one record: mcap's reader then unpacks it with our limit.
+    // The limit also applies to the compressed bytes (an empty zstd chunk is 9 of them),
+    // which the top-level reader already held to the file's size.
     let options = LinearReaderOptions::default()
         .with_skip_start_magic(true)
         .with_skip_end_magic(true)
         .with_validate_chunk_crcs(true)
-        .with_record_length_limit(uncompressed.max(1) as usize);
+        .with_record_length_limit(uncompressed.max(compressed).max(1) as usize);
     let mut reader = LinearReader::new_with_options(options);
     let head: Vec<u8> = std::iter::once(op::CHUNK).chain((body.len() as u64).to_le_bytes()).collect();
     let (mut head, mut rest) = (&head[..], body);

@@ -210,15 +210,24 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     for s in series.values_mut() {
         s.sort_by(|a, b| a.0.total_cmp(&b.0));
     }
-    // Zero-order hold bridges a short dropout; a long one would hold one sample for
-    // seconds (and a gap of years asked for terabytes), so it is refused.
+    // Resampled on the control grid from where every topic has begun to where the
+    // first one ends (zero-order hold).
+    let start = series.values().map(|s| s[0].0).fold(f64::NEG_INFINITY, f64::max);
+    let end = series.values().map(|s| s[s.len() - 1].0).fold(f64::INFINITY, f64::min);
+    // The hold bridges a short dropout; a long one would repeat one sample for seconds
+    // (and a clock jump of years asked for terabytes), so it is refused.
     let mut warnings = Vec::new();
     for (topic, s) in &series {
-        let Some((gap, at)) = s.windows(2).map(|w| (w[1].0 - w[0].0, w[0].0)).max_by(|a, b| a.0.total_cmp(&b.0)) else { continue };
+        let within = s.windows(2).filter(|w| w[1].0 > start && w[0].0 < end).map(|w| (w[1].0 - w[0].0, w[0].0));
+        let Some((gap, at)) = within.max_by(|a, b| a.0.total_cmp(&b.0)) else { continue };
         if gap > MAX_GAP_S {
             bail!("{}: {topic} has no message for {gap:.3} s after {at:.3} s (at most {MAX_GAP_S} s is bridged); split the bag at the gap", bag.display());
         }
-        if gap > 2.0 / control_hz {
+        // Named when it is longer than two control periods and than three of the topic's own.
+        let mut periods: Vec<f64> = s.windows(2).map(|w| w[1].0 - w[0].0).collect();
+        periods.sort_by(f64::total_cmp);
+        let median = periods.get(periods.len() / 2).copied().unwrap_or(0.0);
+        if gap > (2.0 / control_hz).max(3.0 * median) {
             warnings.push(format!("{topic}: the longest gap, {:.0} ms after {at:.3} s, is held at its last sample", gap * 1e3));
         }
     }
@@ -251,16 +260,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     }
     warnings.push("no gait clock in a real log: clock_sin/cos are 0/1".to_string());
 
-    // Resample on the control grid where every topic has begun (zero-order hold).
     let dt = 1.0 / control_hz;
-    let mut start = joints[0].0.max(imus[0].0);
-    if let Some(c) = &commands {
-        start = start.max(c[0].0);
-    }
-    if let Some(o) = &odom {
-        start = start.max(o[0].0);
-    }
-    let end = joints.last().expect("non-empty").0.min(imus.last().expect("non-empty").0);
     if end < start || (end - start) / dt < 2.0 {
         bail!("{}: the topics overlap for less than 3 control steps", bag.display());
     }

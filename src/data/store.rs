@@ -363,9 +363,12 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     if chunks_bad > 0 {
         lost.push(format!("{chunks_bad} corrupt chunk(s)"));
     }
-    // `handle` checked each row against the layout.
-    let n = data.len();
-    debug_assert_eq!(data.obs.len(), n * layout.obs_names.len());
+    // `handle` checked each row against the layout; the arrays as a whole, again.
+    let (od, ad, n) = (layout.obs_names.len(), layout.action_names.len(), data.len());
+    let sizes = [data.obs.len(), data.next_obs.len(), data.action.len(), data.base_pose.len(), data.base_velocity.len()];
+    if sizes != [n * od, n * od, n * ad, n * 7, n * 6] {
+        bail!("dataset {}: its {n} transitions do not fit its layout ({od} obs, {ad} actions)", path.display());
+    }
     if !lost.is_empty() {
         let what = format!("kept {n} transitions of {} episodes; lost {}", data.episodes.len(), lost.join(" and "));
         log::warn!("{}: {what}", path.display());
@@ -392,6 +395,11 @@ fn handle(record: Record<'_>, channels: &mut BTreeMap<u16, String>, rows: &mut V
             let l = m.metadata.get("layout").context("layout record without layout")?;
             let parsed: Layout = serde_json::from_str(l).context("bad layout record")?;
             parsed.validate().context("bad layout record")?;
+            // Rows are checked against the layout held when they come: a second one
+            // would give the arrays another meaning halfway.
+            if layout.is_some() {
+                bail!("a second layout record");
+            }
             *layout = Some(parsed);
         }
         Record::Message { header, data } => match channels.get(&header.channel_id).map(String::as_str) {

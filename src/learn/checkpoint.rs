@@ -190,17 +190,17 @@ impl Checkpoint {
             ]);
         }
         for (prefix, input, output, hidden, layers) in nets {
-            let mut widths = vec![input];
-            widths.extend(std::iter::repeat_n(hidden, layers));
-            widths.push(output);
-            for (i, w) in widths.windows(2).enumerate() {
-                for (part, shape) in [("weight", vec![w[0], w[1]]), ("bias", vec![w[1]])] {
+            // Layer by layer, stopping at the first missing tensor: a layer count of 2^40
+            // must not be walked (or collected) either.
+            for i in 0..=layers {
+                let (from, to) = (if i == 0 { input } else { hidden }, if i == layers { output } else { hidden });
+                for (part, shape) in [("weight", vec![from, to]), ("bias", vec![to])] {
                     let name = format!("{prefix}.{i}.{part}");
                     let t = self.tensors.get(&name).with_context(|| format!("no `{name}` tensor for a {layers}-hidden-layer network of width {hidden}"))?;
                     ensure!(t.shape == shape, "`{name}` is {:?}, the config makes it {shape:?}", t.shape);
                 }
             }
-            let extra = format!("{prefix}.{}.weight", widths.len() - 1);
+            let extra = format!("{prefix}.{}.weight", layers + 1);
             ensure!(!self.tensors.contains_key(&extra), "`{extra}`: the network has more layers than the config's {layers} hidden ones");
         }
         Ok(())
