@@ -296,23 +296,19 @@ fn bad_checkpoints_are_clear_errors() {
 
     // A normaliser that divides by zero, and a config naming layers the file does not
     // hold (read before anything is built: 2^40 units would not fit in memory).
-    let mut zero_std = ck.clone();
-    zero_std.norm.std[1] = 0.0;
-    let p = dir.path().join("zero-std.safetensors");
-    zero_std.export_acting(&p).unwrap();
-    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    // Each as an exported model written by `export_acting`; the error reading it back.
+    let read_back = |edit: &dyn Fn(&mut Checkpoint), name: &str| {
+        let mut c = ck.clone();
+        edit(&mut c);
+        let p = dir.path().join(name);
+        c.export_acting(&p).unwrap();
+        format!("{:#}", Checkpoint::read(&p).unwrap_err())
+    };
+    let e = read_back(&|c| c.norm.std[1] = 0.0, "zero-std.safetensors");
     assert!(e.contains("zero-std.safetensors") && e.contains("`norm.std` component 1"), "{e}");
-    let mut huge = ck.clone();
-    huge.config.policy_hidden = 1 << 40;
-    let p = dir.path().join("huge.safetensors");
-    huge.export_acting(&p).unwrap();
-    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    let e = read_back(&|c| c.config.policy_hidden = 1 << 40, "huge.safetensors");
     assert!(e.contains("huge.safetensors: its config and its tensors disagree") && e.contains("nets.policy.net.layers.0.weight"), "{e}");
-    let mut deep = ck.clone();
-    deep.config.policy_layers = 1 << 40;
-    let p = dir.path().join("deep.safetensors");
-    deep.export_acting(&p).unwrap();
-    let e = format!("{:#}", Checkpoint::read(&p).unwrap_err());
+    let e = read_back(&|c| c.config.policy_layers = 1 << 40, "deep.safetensors");
     assert!(e.contains("deep.safetensors: its config and its tensors disagree"), "{e}");
     // A full checkpoint's other networks are checked too.
     let mut wide = Dldl::new(tiny(&[]), Dims { state: 3, action: 2, latent: 2 }, &device());
