@@ -20,12 +20,17 @@ use egui_kittest::Harness;
 
 /// A loop on a tiny checkpoint (with a 3-entry library) in `dir`, viewer stream off.
 fn tiny_loop(dir: &Path) -> SimLoop {
+    tiny_loop_of(dir, 5.0)
+}
+
+/// [`tiny_loop`] with episodes of `seconds`.
+fn tiny_loop_of(dir: &Path, seconds: f64) -> SimLoop {
     let robot = walking_g1();
     tiny_checkpoint(&robot, dir);
     tiny_library(dir, 3);
     let controls = Controls::new("g1", "open", Some(dir.join("tiny.safetensors")));
     let off: OpenViewer = Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()));
-    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), 5.0, off);
+    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), seconds, off);
     sim.recordings = dir.join("recordings");
     sim
 }
@@ -224,6 +229,43 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert!(statics.contains("/latent_map/library"));
 }
 
+/// With "restart when the episode ends" off, the ended episode's last steps still
+/// reach the recording (they once waited for a reset or quit).
+#[test]
+fn an_episode_that_ends_without_restart_sends_its_last_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    // 123 steps: the file's flush each 50 steps hands the steps to 100 on; the rest wait.
+    let mut sim = tiny_loop_of(dir.path(), 2.46);
+    // No hand-off to the logging thread on its own: steps wait for a flush or a drain.
+    sim.handoff_every = std::time::Duration::from_secs(3600);
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.auto_restart = false;
+        c.record = true;
+        c.seed = 3;
+    }
+    let mut ticks = 0;
+    while sim.rollouts.is_empty() || !sim.rollouts[0].is_over() {
+        sim.tick().unwrap();
+        ticks += 1;
+        assert!(ticks < 2000, "the episode did not end");
+    }
+    let steps = sim.rollouts[0].ep.steps as usize;
+    assert!(!steps.is_multiple_of(50), "{steps} steps: the last flush would carry them all");
+    let partial = dldl::viz::partial_path(&sim.status.lock().unwrap().recording.clone().expect("recording"));
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let rows = loop {
+        sim.tick().unwrap();
+        let n = decode_partial(&partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
+        if n >= steps || std::time::Instant::now() > deadline {
+            break n;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert_eq!(rows, steps, "the ended episode's steps in {}", partial.display());
+    assert_eq!(sim.rollouts[0].ep.steps as usize, steps, "not restarted");
+}
+
 /// `dldl record` of `seconds` on a tiny checkpoint (library latent 1, x -2.4) written
 /// in `dir`, and where it records to.
 fn tiny_record(dir: &Path, seconds: &str) -> (Command, PathBuf) {
@@ -263,11 +305,18 @@ fn a_killed_record_leaves_a_readable_partial_file() {
     while rows(&partial) < 100 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
+    // A second run given the same --out is refused: the two streams would interleave.
+    let second = tiny_record(dir.path(), "0.5").0.output().unwrap();
+    let e = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success() && e.contains("is being written by another recording"), "{e}");
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(!out.exists(), "a killed run is not moved into place");
     let left = rows(&partial);
     assert!(left >= 100, "{left} steps readable in {}", partial.display());
+    // The killed run's lock went with it: the next run takes the path over.
+    let again = tiny_record(dir.path(), "0.5").0.output().unwrap();
+    assert!(again.status.success() && out.exists(), "{}", String::from_utf8_lossy(&again.stderr));
 }
 
 #[test]

@@ -257,6 +257,9 @@ impl SimLoop {
             if c.auto_restart && c.playing {
                 self.episode_seed += 1;
                 self.start_episode(&c, false)?;
+            } else {
+                // The episode's last steps and series go out, as when paused.
+                self.drain(Held::Due)?;
             }
             return Ok(false);
         }
@@ -409,6 +412,12 @@ impl SimLoop {
         let layout = changed(&|p| p.robot != c.robot || p.task != c.task || p.second.is_some() != c.second.is_some());
         let model = changed(&|p| p.checkpoint != c.checkpoint);
         let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);
+        // A new layout starts a new file: the old one is closed first, so it gets
+        // nothing of the new robots.
+        let refile = changed(&|p| p.record != c.record) || (layout && c.record);
+        if refile {
+            self.stop_file()?;
+        }
         if model {
             self.load_model(c);
         }
@@ -429,11 +438,8 @@ impl SimLoop {
                 }
             }
         }
-        if changed(&|p| p.record != c.record) || (layout && c.record) {
-            self.stop_file()?;
-            if c.record {
-                self.start_file(c)?;
-            }
+        if refile && c.record {
+            self.start_file(c)?;
         }
         if prev.as_ref() != Some(c) {
             self.publish();
@@ -445,10 +451,12 @@ impl SimLoop {
     fn load_model(&mut self, c: &Controls) {
         // A robot that fails to load is reported when the episode starts.
         let robot = self.robot(&c.robot).ok();
+        self.model = None;
+        // Loaded before the status is locked: the panel reads it every frame.
+        let loaded = c.checkpoint.as_deref().map(Model::load).transpose();
         let mut st = lock(&self.status);
         (st.error, st.warning) = (None, None);
-        self.model = None;
-        match c.checkpoint.as_deref().map(Model::load).transpose() {
+        match loaded {
             Ok(Some(m)) if m.robot != c.robot => {
                 st.warning = Some(format!("{} is a {} checkpoint; running Phi alone on {}", m.path.display(), m.robot, c.robot));
                 st.model = "none".into();
@@ -514,7 +522,9 @@ impl SimLoop {
         self.viewer = Some(Output { logs: viewer });
         self.names = names.clone();
         if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
-            let logs = self.loggers(&rec, &robot, &rollouts, &names, false)?;
+            // A file begun with no rollout (after an error) has no scene or shapes yet.
+            let header = self.file.as_ref().is_some_and(|(o, _)| o.logs.is_empty());
+            let logs = self.loggers(&rec, &robot, &rollouts, &names, header)?;
             if let Some((o, _)) = &mut self.file {
                 o.logs = logs;
             }
@@ -543,8 +553,8 @@ impl SimLoop {
 
     fn start_file(&mut self, c: &Controls) -> Result<()> {
         self.drain(Held::All)?;
-        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-        let path = self.recordings.join(format!("lab-{}-{}-{stamp}.rrd", c.robot, c.task));
+        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
+        let path = unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
         let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
         let robot = self.robot(&c.robot)?;
@@ -560,11 +570,14 @@ impl SimLoop {
         let Some((out, file)) = self.file.take() else { return Ok(()) };
         drop(out);
         let path = file.path().to_path_buf();
-        file.finish()?;
+        let finished = file.finish();
+        // Not recording any more either way; saved only if it was.
         let mut st = lock(&self.status);
         st.recording = None;
-        st.saved = Some(path);
-        Ok(())
+        if finished.is_ok() {
+            st.saved = Some(path);
+        }
+        finished
     }
 
     /// Copies the loop's state into the shared status.
@@ -625,7 +638,11 @@ impl SimLoop {
                 if due - self.session_steps as f64 > 0.25 * speed * self.params.control_hz {
                     clock = (Instant::now(), self.session_steps);
                 }
-                let _ = self.pass_or_pause(true); // shown in the panel
+                // An error is shown in the panel. Nothing to run (the episode over, not
+                // restarting) must not spin a core the window needs.
+                if !self.pass_or_pause(true).unwrap_or(false) {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
             } else {
                 let _ = self.pass_or_pause(false);
                 std::thread::sleep(Duration::from_millis(1));
@@ -641,6 +658,16 @@ impl SimLoop {
             lock(&self.status).error = Some(format!("{e:#}"));
         })
     }
+}
+
+/// `dir/STEM.rrd`, or `STEM-2.rrd`, `STEM-3.rrd`, ...: the first no recording has (nor
+/// a `.partial` of one), so a recording started within the same stamp as another
+/// never replaces it.
+fn unused_recording_path(dir: &std::path::Path, stem: &str) -> PathBuf {
+    (1..)
+        .map(|k| dir.join(if k == 1 { format!("{stem}.rrd") } else { format!("{stem}-{k}.rrd") }))
+        .find(|p| !p.exists() && !crate::viz::partial_path(p).exists())
+        .expect("an unbounded range of names")
 }
 
 /// Logs each of `steps` into every output, in order.
@@ -688,5 +715,19 @@ pub fn execution(c: &Controls, has_policy: bool) -> Execution {
         (_, false) | (Mode::BaselineOnly, _) => Execution::Baseline,
         (Mode::PolicyOnly, true) => Execution::Fused { x: f64::INFINITY, stochastic: c.stochastic },
         (Mode::Fused, true) => Execution::Fused { x: c.x, stochastic: c.stochastic },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_recording_name_in_use_gets_the_next_number() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7.rrd"));
+        std::fs::write(d.join("lab-g1-open-7.rrd"), b"").unwrap();
+        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-2.rrd"));
+        std::fs::write(d.join("lab-g1-open-7-2.rrd.partial"), b"").unwrap();
+        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-3.rrd"), "one being written counts");
     }
 }

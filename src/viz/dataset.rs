@@ -3,11 +3,10 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use rerun::blueprint::{Blueprint, Horizontal, Spatial2DView, Spatial3DView, Vertical};
-use rerun::RecordingStreamBuilder;
 
-use super::{partial_path, paths, APP_ID};
+use super::{partial_path, paths};
 
 /// One episode for the plot.
 pub struct EpisodePoint {
@@ -29,7 +28,6 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
     if out.extension().is_none_or(|e| e != "rrd") {
         bail!("--plot {} should end in .rrd", out.display());
     }
-    crate::fsutil::create_parent(out)?;
     let blueprint = Blueprint::new(Horizontal::new([
         Spatial3DView::new("Episode mean velocity (vx, vy, vz), m/s").with_origin(paths::DATASET_VELOCITY_3D).into(),
         Vertical::new([
@@ -38,8 +36,7 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
         ])
         .into(),
     ]));
-    let partial = partial_path(out);
-    let rec = RecordingStreamBuilder::new(APP_ID).recording_name(title).with_blueprint(blueprint).save(&partial).with_context(|| format!("cannot write {}", partial.display()))?;
+    let rec = super::open_with(&super::Sink::File(out.to_path_buf()), title, blueprint)?;
     let colours: Vec<[u8; 3]> = points.iter().map(|p| colour(&p.termination)).collect();
     let v: Vec<[f32; 3]> = points.iter().map(|p| p.velocity.map(|x| x as f32)).collect();
     rec.log_static(paths::DATASET_VELOCITY_3D, &rerun::Points3D::new(v.clone()).with_colors(colours.clone()).with_radii([0.008f32]))?;
@@ -51,8 +48,6 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
     for view in [paths::DATASET_VELOCITY_XY, paths::DATASET_VELOCITY_XZ] {
         rec.log_static(format!("{view}/bounds"), &rerun::Boxes2D::from_mins_and_sizes([[-0.5f32, -0.5]], [[1.0f32, 1.0]]).with_colors([[90u8, 90, 90]]))?;
     }
-    rec.flush_blocking().map_err(|e| anyhow::anyhow!("cannot flush {}: {e}", partial.display()))?;
-    drop(rec);
-    std::fs::rename(&partial, out).with_context(|| format!("cannot move {} to {}", partial.display(), out.display()))?;
-    Ok(())
+    rec.flush_blocking().map_err(|e| anyhow::anyhow!("cannot flush {}: {e}", partial_path(out).display()))?;
+    super::close_file(rec, out)
 }

@@ -61,7 +61,8 @@ pub fn open_with(sink: &Sink, recording_name: &str, blueprint: Blueprint) -> Res
         Sink::File(path) => {
             crate::fsutil::create_parent(path)?;
             let partial = partial_path(path);
-            at_background_priority(|| b.save(&partial)).with_context(|| format!("cannot write recording {}", partial.display()))?
+            claim(&partial)?;
+            at_background_priority(|| b.save(&partial)).with_context(|| format!("cannot write recording {}", partial.display())).inspect_err(|_| release(&partial))?
         }
         Sink::Spawn => b.spawn().context("cannot spawn a Rerun viewer (is `rerun` on PATH?)")?,
         Sink::Connect(addr) => {
@@ -147,7 +148,34 @@ impl FileLog {
 pub fn close_file(rec: RecordingStream, path: &Path) -> Result<()> {
     drop(rec);
     let partial = partial_path(path);
-    std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))
+    let moved = std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()));
+    release(&partial);
+    moved
+}
+
+/// The `.partial`s this process writes, each held with an exclusive lock (`flock`):
+/// two runs given one `--out` would otherwise write into one file, each truncating
+/// the other's stream. The lock goes with the process, so a killed run's file is
+/// taken over by the next.
+static WRITING: std::sync::Mutex<std::collections::BTreeMap<std::path::PathBuf, std::fs::File>> = std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+/// Locks `partial` for this run, or says who holds it.
+fn claim(partial: &Path) -> Result<()> {
+    let file = std::fs::OpenOptions::new().write(true).create(true).truncate(false).open(partial).with_context(|| format!("cannot write recording {}", partial.display()))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            anyhow::bail!("{} is being written by another recording (the same output path); wait for it or choose another", partial.display())
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", partial.display())),
+    }
+    WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(partial.to_path_buf(), file);
+    Ok(())
+}
+
+/// Lets `partial` go (after it was moved into place, or given up).
+fn release(partial: &Path) {
+    WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(partial);
 }
 
 /// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).
@@ -400,5 +428,19 @@ mod tests {
         assert!(writers.iter().all(|&n| n >= 10), "writer nice values {writers:?}");
         assert_eq!(unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) }, before);
         rec.flush_blocking().unwrap();
+    }
+
+    #[test]
+    fn a_recording_path_being_written_is_refused_until_it_is_closed() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("r.rrd");
+        let sink = Sink::File(out.clone());
+        let first = open(&sink, "first").unwrap();
+        let e = format!("{:#}", open(&sink, "second").unwrap_err());
+        assert!(e.contains("r.rrd.partial is being written by another recording"), "{e}");
+        close_file(first, &out).unwrap();
+        let again = open(&sink, "again").unwrap();
+        close_file(again, &out).unwrap();
+        assert!(out.exists());
     }
 }

@@ -339,7 +339,11 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Rec
     })();
     match (sink, &result) {
         (Sink::File(path), Ok(_)) => close_file(rec, path)?,
-        (Sink::File(path), Err(_)) => log::warn!("incomplete recording left in {}", partial_path(path).display()),
+        (Sink::File(path), Err(_)) => {
+            log::warn!("incomplete recording left in {}", partial_path(path).display());
+            drop(rec);
+            super::release(&partial_path(path));
+        }
         // Dropping a stream whose viewer went away blocks on its retries; we are exiting anyway.
         (_, Err(_)) => std::mem::forget(rec),
         (_, Ok(_)) => {}
