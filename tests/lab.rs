@@ -35,6 +35,20 @@ fn tiny_loop_of(dir: &Path, seconds: f64) -> SimLoop {
     sim
 }
 
+/// The G1 pelvis rows readable in `partial`, read as the loop idles until there are
+/// `at_least` (rerun's writer may lag on a loaded machine) or 30 s have passed.
+fn pelvis_rows_once_written(sim: &mut SimLoop, partial: &Path, at_least: usize) -> usize {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        sim.tick().unwrap();
+        let n = decode_partial(partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
+        if n >= at_least || std::time::Instant::now() > deadline {
+            return n;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
 fn harness(sim: &SimLoop) -> Harness<'static, Panel> {
     let panel = Panel::new(sim.controls.clone(), sim.status.clone());
     Harness::builder().with_size(egui::vec2(420.0, 1600.0)).build_ui_state(|ui, p: &mut Panel| p.ui(ui), panel)
@@ -202,15 +216,7 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     let recording: PathBuf = sim.status.lock().unwrap().recording.clone().expect("recording");
     let partial = dldl::viz::partial_path(&recording);
     let last_flush = recorded as usize - 25;
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    let flushed = loop {
-        sim.tick().unwrap();
-        let n = decode_partial(&partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
-        if n >= last_flush || std::time::Instant::now() > deadline {
-            break n;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let flushed = pelvis_rows_once_written(&mut sim, &partial, last_flush);
     assert_eq!(sim.rollouts[0].ep.steps, recorded, "paused, no step is taken");
     assert!((last_flush..=recorded as usize).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
     sim.controls.lock().unwrap().record = false;
@@ -253,15 +259,7 @@ fn an_episode_that_ends_without_restart_sends_its_last_steps() {
     let steps = sim.rollouts[0].ep.steps as usize;
     assert!(!steps.is_multiple_of(50), "{steps} steps: the last flush would carry them all");
     let partial = dldl::viz::partial_path(&sim.status.lock().unwrap().recording.clone().expect("recording"));
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    let rows = loop {
-        sim.tick().unwrap();
-        let n = decode_partial(&partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
-        if n >= steps || std::time::Instant::now() > deadline {
-            break n;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    };
+    let rows = pelvis_rows_once_written(&mut sim, &partial, steps);
     assert_eq!(rows, steps, "the ended episode's steps in {}", partial.display());
     assert_eq!(sim.rollouts[0].ep.steps as usize, steps, "not restarted");
 }
