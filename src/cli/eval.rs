@@ -140,8 +140,9 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     let max_c = (crate::eval::archive::MAX_CELLS as f64).cbrt().round() as usize;
     ensure!(common.c.iter().all(|&c| (1..=max_c).contains(&c)), "--c values must be in 1..={max_c} (cells per velocity dimension), got {:?}", common.c);
     ensure!(common.steps >= 1, "--steps must be at least 1");
-    common.physics.params().validate()?;
-    crate::control::stand::check_duration(common.steps as f64 / common.physics.params().control_hz).context("--steps")?;
+    let params = common.physics.params();
+    params.validate()?;
+    crate::control::stand::check_duration(common.steps as f64 / params.control_hz).context("--steps")?;
     Ok(SweepConfig {
         tasks,
         xs,
@@ -156,7 +157,7 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
         library: common.latents == LatentArg::Library,
         stochastic: common.stochastic,
         scene: common.scene.clone(),
-        params: common.physics.params(),
+        params,
     })
 }
 

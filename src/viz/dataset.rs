@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{bail, Result};
 use rerun::blueprint::{Blueprint, Horizontal, Spatial2DView, Spatial3DView, Vertical};
 
-use super::{partial_path, paths};
+use super::paths;
 
 /// One episode for the plot.
 pub struct EpisodePoint {
@@ -36,7 +36,8 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
         ])
         .into(),
     ]));
-    let rec = super::open_with(&super::Sink::File(out.to_path_buf()), title, blueprint)?;
+    let file = super::FileLog::create(out, title, blueprint)?;
+    let rec = &file.rec;
     let colours: Vec<[u8; 3]> = points.iter().map(|p| colour(&p.termination)).collect();
     let v: Vec<[f32; 3]> = points.iter().map(|p| p.velocity.map(|x| x as f32)).collect();
     rec.log_static(paths::DATASET_VELOCITY_3D, &rerun::Points3D::new(v.clone()).with_colors(colours.clone()).with_radii([0.008f32]))?;
@@ -48,6 +49,5 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
     for view in [paths::DATASET_VELOCITY_XY, paths::DATASET_VELOCITY_XZ] {
         rec.log_static(format!("{view}/bounds"), &rerun::Boxes2D::from_mins_and_sizes([[-0.5f32, -0.5]], [[1.0f32, 1.0]]).with_colors([[90u8, 90, 90]]))?;
     }
-    rec.flush_blocking().map_err(|e| anyhow::anyhow!("cannot flush {}: {e}", partial_path(out).display()))?;
-    super::close_file(rec, out)
+    file.finish()
 }
