@@ -8,6 +8,7 @@ pub mod control;
 pub mod data;
 pub mod eval;
 pub mod fsutil;
+pub mod interrupt;
 pub mod lab;
 pub mod learn;
 pub mod robot;

@@ -9,6 +9,10 @@ fn main() {
     }
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     if let Err(e) = dldl::cli::run(dldl::cli::Cli::parse()) {
+        if dldl::interrupt::is_interrupted(&e) {
+            eprintln!("{e:#}");
+            std::process::exit(130);
+        }
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

@@ -7,7 +7,7 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 
 mod common;
-use common::{decode, decode_partial, tiny_checkpoint, tiny_library, walking_g1};
+use common::{decode, tiny_checkpoint, tiny_library, walking_g1};
 
 use dldl::eval::Execution;
 use dldl::lab::panel::{PAUSE, PLAY, STEP, X_SLIDER};
@@ -35,18 +35,36 @@ fn tiny_loop_of(dir: &Path, seconds: f64) -> SimLoop {
     sim
 }
 
-/// The G1 pelvis rows readable in `partial`, read as the loop idles until there are
+/// The G1's control steps readable in `partial`, read as the loop idles until there are
 /// `at_least` (rerun's writer may lag on a loaded machine) or 30 s have passed.
-fn pelvis_rows_once_written(sim: &mut SimLoop, partial: &Path, at_least: usize) -> usize {
+fn steps_once_written(sim: &mut SimLoop, partial: &Path, at_least: usize) -> usize {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
     loop {
         sim.tick().unwrap();
-        let n = decode_partial(partial).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
+        let n = g1_steps_partial(partial);
         if n >= at_least || std::time::Instant::now() > deadline {
             return n;
         }
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
+}
+
+/// The G1's links (each control step logs one pose per link).
+fn g1_links() -> usize {
+    static N: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *N.get_or_init(|| walking_g1().model.links.len())
+}
+
+/// Robot `name`'s control steps in a decoded recording: its `link_poses` rows, one per link a step.
+fn steps_of(temporal: &std::collections::BTreeMap<String, usize>, name: &str) -> Option<usize> {
+    let rows = *temporal.get(&format!("/world/robot/{name}/link_poses"))?;
+    assert_eq!(rows % g1_links(), 0, "{name}: {rows} link poses is not a whole number of steps");
+    Some(rows / g1_links())
+}
+
+/// The G1's control steps readable in a `.partial` (0 before there are any).
+fn g1_steps_partial(partial: &Path) -> usize {
+    common::pose_steps_partial(partial, "g1", g1_links())
 }
 
 fn harness(sim: &SimLoop) -> Harness<'static, Panel> {
@@ -216,7 +234,7 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     let recording: PathBuf = sim.status.lock().unwrap().recording.clone().expect("recording");
     let partial = dldl::viz::partial_path(&recording);
     let last_flush = recorded as usize - 25;
-    let flushed = pelvis_rows_once_written(&mut sim, &partial, last_flush);
+    let flushed = steps_once_written(&mut sim, &partial, last_flush);
     assert_eq!(sim.rollouts[0].ep.steps, recorded, "paused, no step is taken");
     assert!((last_flush..=recorded as usize).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
     sim.controls.lock().unwrap().record = false;
@@ -226,10 +244,10 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert!(timelines.contains("lab_step"), "{timelines:?}");
     // Steps are logged while the next ones run: stopping the recording still writes
     // every step taken while it was on, once, and none after.
-    for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis"] {
-        assert_eq!(temporal.get(e), Some(&(recorded as usize)), "{e}");
+    for name in ["g1", "g1_b"] {
+        assert_eq!(steps_of(&temporal, name), Some(recorded as usize), "{name}");
     }
-    for e in ["/world/robot/g1/pelvis", "/world/robot/g1_b/pelvis", "/plots/latent/g1_b", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
+    for e in ["/plots/latent/g1_b", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
         assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
     }
     assert!(statics.contains("/latent_map/library"));
@@ -259,9 +277,65 @@ fn an_episode_that_ends_without_restart_sends_its_last_steps() {
     let steps = sim.rollouts[0].ep.steps as usize;
     assert!(!steps.is_multiple_of(50), "{steps} steps: the last flush would carry them all");
     let partial = dldl::viz::partial_path(&sim.status.lock().unwrap().recording.clone().expect("recording"));
-    let rows = pelvis_rows_once_written(&mut sim, &partial, steps);
+    let rows = steps_once_written(&mut sim, &partial, steps);
     assert_eq!(rows, steps, "the ended episode's steps in {}", partial.display());
     assert_eq!(sim.rollouts[0].ep.steps as usize, steps, "not restarted");
+}
+
+/// A robot whose control step fails pauses the loop, but the other robot's step of
+/// that pass is still logged (and the pause's error clears once stepping resumes).
+#[test]
+fn one_robots_failed_step_keeps_the_others_and_its_error_clears_on_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.second = Some(dldl::lab::LatentChoice::Library(1));
+        c.record = true;
+    }
+    for _ in 0..10 {
+        sim.tick().unwrap();
+    }
+    let before = sim.rollouts[1].ep.steps as usize;
+    // Robot A's policy input of the wrong size: its next step is an error.
+    let good = std::mem::replace(&mut sim.rollouts[0].latent, vec![0.0]);
+    let err = sim.tick().unwrap_err();
+    assert!(format!("{err:#}").contains("g1's control step failed"), "{err:#}");
+    assert_eq!(sim.rollouts[1].ep.steps as usize, before + 1, "B stepped");
+    assert!(!sim.controls.lock().unwrap().playing, "the error paused the loop");
+    assert!(sim.status.lock().unwrap().error.is_some());
+    sim.rollouts[0].latent = good;
+    sim.controls.lock().unwrap().playing = true;
+    assert!(sim.tick().unwrap());
+    assert_eq!(sim.status.lock().unwrap().error, None, "stepping again clears what paused it");
+    sim.controls.lock().unwrap().record = false;
+    sim.tick().unwrap();
+    let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let (temporal, _, _) = decode(&saved);
+    // The failed pass's B step is in the file, A's is not; then one more step each.
+    assert_eq!(steps_of(&temporal, "g1_b"), Some(before + 2), "B's steps");
+    assert_eq!(steps_of(&temporal, "g1"), Some(before + 1), "A's steps");
+}
+
+/// A latent the model cannot give is shown, the robot keeps its latent, and the
+/// message goes once a latent it can give is picked.
+#[test]
+fn a_latent_that_cannot_be_had_is_shown_until_one_that_can_is_picked() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    sim.tick().unwrap();
+    let before = sim.rollouts[0].latent.clone();
+    sim.controls.lock().unwrap().latent = dldl::lab::LatentChoice::Library(9);
+    sim.tick().unwrap();
+    let shown = sim.status.lock().unwrap().latent_error.clone();
+    assert!(shown.as_deref().is_some_and(|e| e.contains("latent 9") && e.contains("3 entries")), "{shown:?}");
+    assert_eq!(sim.rollouts[0].latent, before, "kept its latent");
+    assert!(sim.controls.lock().unwrap().playing, "not an error that pauses");
+    sim.controls.lock().unwrap().latent = dldl::lab::LatentChoice::Library(2);
+    sim.tick().unwrap();
+    assert_eq!(sim.status.lock().unwrap().latent_error, None);
+    let lib = dldl::learn::encode::LatentLibrary::load(&dir.path().join("tiny.latents.json")).unwrap();
+    assert_eq!(sim.rollouts[0].latent, lib.episodes[2].latent);
 }
 
 /// `dldl record` of `seconds` on a tiny checkpoint (library latent 1, x -2.4) written
@@ -283,9 +357,10 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     let status = cmd.output().unwrap();
     assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     let (temporal, statics, _) = decode(&out);
-    for e in ["/plots/latent/g1", "/plots/poe/g1/phi_share", "/plots/velocity/g1/achieved/vz", "/world/robot/g1/pelvis"] {
+    for e in ["/plots/latent/g1", "/plots/poe/g1/phi_share", "/plots/velocity/g1/achieved/vz"] {
         assert_eq!(temporal.get(e), Some(&25), "{e}");
     }
+    assert_eq!(steps_of(&temporal, "g1"), Some(25));
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
     assert!(statics.contains("/latent_map/library"));
 }
@@ -297,7 +372,7 @@ fn a_killed_record_leaves_a_readable_partial_file() {
     let (mut cmd, out) = tiny_record(dir.path(), "600");
     let mut child = cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
     let partial = dldl::viz::partial_path(&out);
-    let rows = |p: &Path| decode_partial(p).get("/world/robot/g1/pelvis").copied().unwrap_or(0);
+    let rows = |p: &Path| g1_steps_partial(p);
     // Past two of its once-a-second flushes (50 steps each).
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
     while rows(&partial) < 100 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
@@ -315,6 +390,36 @@ fn a_killed_record_leaves_a_readable_partial_file() {
     // The killed run's lock went with it: the next run takes the path over.
     let again = tiny_record(dir.path(), "0.5").0.output().unwrap();
     assert!(again.status.success() && out.exists(), "{}", String::from_utf8_lossy(&again.stderr));
+}
+
+/// Ctrl-C ends a `record` after the step under way: the file is closed under its own
+/// name (no `.partial`) with every step taken, and the exit status is 130.
+#[test]
+fn ctrl_c_ends_a_record_with_its_file_in_place() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cmd, out) = tiny_record(dir.path(), "600");
+    let child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let partial = dldl::viz::partial_path(&out);
+    let rows = |p: &Path| g1_steps_partial(p);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while rows(&partial) < 50 && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    // SAFETY: a signal to our own child, which has not been waited for (its pid is live).
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let done = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    assert!(out.exists() && !partial.exists(), "{stderr}");
+    let said: usize = stderr
+        .split("stopped by Ctrl-C after ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no step count in: {stderr}"));
+    assert!((50..30_000).contains(&said), "{said} steps");
+    let (temporal, _, _) = decode(&out);
+    assert_eq!(steps_of(&temporal, "g1"), Some(said), "every step taken is in {}", out.display());
 }
 
 #[test]
@@ -375,23 +480,40 @@ fn the_shipped_models_load_and_fit_the_current_network_layout() {
 
 /// The lab window under Xvfb (Vulkan through lavapipe): it opens, streams, and its
 /// screenshot is a real picture (the panel beside the viewer; README describes one).
+/// Then Ctrl-C closes it as its close button would: the record toggle's file is closed
+/// under its name, and the exit status is 130.
 #[test]
-fn the_lab_window_opens_under_xvfb_and_takes_a_screenshot() {
+fn the_lab_window_opens_under_xvfb_takes_a_screenshot_and_closes_on_ctrl_c() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("lab.png");
-    let out = Command::new("xvfb-run")
+    let child = Command::new("xvfb-run")
         .args(["-a", "-s", "-screen 0 1600x1000x24"])
         .arg(env!("CARGO_BIN_EXE_dldl"))
-        .args(["lab", "--screenshot"])
+        .args(["lab", "--record", "--screenshot"])
         .arg(&png)
-        .args(["--screenshot-after", "6", "--seconds", "5", "--quit-after", "7", "--size", "1400x900"])
+        .args(["--screenshot-after", "6", "--seconds", "5", "--quit-after", "120", "--size", "1400x900"])
         .env("WGPU_BACKEND", "vulkan")
         // eframe's kept state (window size, viewer settings) stays in the test's folder.
         .env("XDG_DATA_HOME", dir.path())
-        .output()
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .expect("xvfb-run (Debian package xvfb; .ci/run installs it)");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(100);
+    while !png.exists() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    // xvfb-run's shell runs dldl as its child.
+    let lab = children_of(child.id()).into_iter().find(|(_, name)| name == "dldl").map(|(pid, _)| pid);
+    if let Some(pid) = lab {
+        // SAFETY: a signal to a live process of this test's.
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGINT) }, 0);
+    }
+    let out = child.wait_with_output().unwrap();
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "dldl lab failed:\n{stdout}\n{stderr}");
+    assert!(lab.is_some(), "no dldl under xvfb-run:\n{stdout}\n{stderr}");
+    assert_eq!(out.status.code(), Some(130), "dldl lab, then Ctrl-C:\n{stdout}\n{stderr}");
     let img = image::open(&png).unwrap().to_rgba8();
     assert_eq!((img.width(), img.height()), (1400, 900), "the window is --size");
     // `--msaa auto` turns multisampling off on a CPU adapter (lavapipe here, which
@@ -402,6 +524,26 @@ fn the_lab_window_opens_under_xvfb_and_takes_a_screenshot() {
     // Not a blank frame: many distinct colours (panel text, 3-D view, plots).
     let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
     assert!(colours.len() > 200, "only {} distinct colours", colours.len());
+    // The recording, in place and readable.
+    let files: Vec<PathBuf> = std::fs::read_dir(dir.path().join("recordings")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert!(files.len() == 1 && files[0].extension().is_some_and(|e| e == "rrd"), "{files:?}");
+    let (temporal, _, _) = decode(&files[0]);
+    assert!(steps_of(&temporal, "g1").is_some_and(|n| n > 0), "{:?}", temporal.keys().collect::<Vec<_>>());
+}
+
+/// The processes whose parent is `pid`, with their names (Linux `/proc`).
+fn children_of(pid: u32) -> Vec<(i32, String)> {
+    let Ok(entries) = std::fs::read_dir("/proc") else { return vec![] };
+    entries
+        .filter_map(|e| {
+            let stat = std::fs::read_to_string(e.ok()?.path().join("stat")).ok()?;
+            // `pid (name) state ppid ...`; the name may hold spaces, so split at the last ')'.
+            let (head, tail) = stat.rsplit_once(')')?;
+            let (child, name) = head.split_once(" (")?;
+            let ppid: u32 = tail.split_whitespace().nth(1)?.parse().ok()?;
+            (ppid == pid).then(|| Some((child.trim().parse().ok()?, name.to_string())))?
+        })
+        .collect()
 }
 
 #[test]

@@ -23,10 +23,20 @@ fn a_recording_holds_the_expected_entities_and_rows() {
 
     let (temporal, statics, timelines) = decode(&path);
     assert!(timelines.contains("step") && timelines.contains("sim_time"), "{timelines:?}");
+    // Every link's pose at every step, on one entity (one chunk per batch of steps), and
+    // its shapes drawn in that link's frame.
+    let links = robot.model.links.len();
+    assert_eq!(temporal.get("/world/robot/g1/link_poses"), Some(&(steps * links)));
+    let (poses, drawn_in) = common::frames(&path);
+    assert_eq!(poses.len(), links, "{poses:?}");
     for link in &robot.model.links {
-        let e = format!("/world/robot/g1/{}", link.name);
-        assert_eq!(temporal.get(&e), Some(&steps), "{e}");
-        assert!(statics.iter().any(|s| s.starts_with(&format!("{e}/"))), "shapes of {e}");
+        let (e, frame) = (format!("/world/robot/g1/{}", link.name), format!("g1/{}", link.name));
+        assert_eq!(poses.get(&frame), Some(&steps), "{frame}");
+        let shapes: Vec<_> = statics.iter().filter(|s| s.starts_with(&format!("{e}/"))).collect();
+        assert!(!shapes.is_empty(), "shapes of {e}");
+        for s in shapes {
+            assert_eq!(drawn_in.get(s.as_str()), Some(&frame), "{s}");
+        }
     }
     // One entity per plot, one series per joint / axis, named statically.
     for e in ["/plots/joints/g1", "/plots/base/g1/linvel", "/plots/base/g1/angvel"] {
@@ -126,7 +136,10 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
             buf.scalars(&b, [i as f64]);
         }
         buf.points(&p, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]));
-        buf.transform(&pose, [i as f32, 0.0, 0.5], rerun::Quaternion::from_xyzw([0.0, 0.0, 0.0, 1.0]));
+        // Two child frames a row: two chunk rows at the row's time.
+        for (k, frame) in ["f0", "f1"].iter().enumerate() {
+            buf.frame_transform(&pose, frame, [i as f32, k as f32, 0.5], rerun::Quaternion::from_xyzw([0.0, 0.0, 0.0, 1.0]));
+        }
         buf.arrows(&arrows, (0..i % 3).map(|k| ([k as f32, 0.0, 1.0], [i as f32, 0.0, 0.0])));
         if i == 3 {
             buf.send(&rec).unwrap();
@@ -151,9 +164,9 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     let want: Vec<(i64, Vec<[f32; 3]>)> = (0..7).map(|i| (i, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]).collect())).collect();
     assert_eq!(p_rows, want);
     let translations = rows_of::<[f32; 3], [f32; 3]>(&path, "/pose", rerun::Transform3D::descriptor_translation().component);
-    assert_eq!(translations, (0..7).map(|i| (i, vec![[i as f32, 0.0, 0.5]])).collect::<Vec<_>>());
+    assert_eq!(translations, (0..7).flat_map(|i| [(i, vec![[i as f32, 0.0, 0.5]]), (i, vec![[i as f32, 1.0, 0.5]])]).collect::<Vec<_>>());
     let quaternions = rows_of::<[f32; 4], [f32; 4]>(&path, "/pose", rerun::Transform3D::descriptor_quaternion().component);
-    assert_eq!(quaternions.len(), 7);
+    assert_eq!(quaternions.len(), 14);
     let vectors = rows_of::<[f32; 3], [f32; 3]>(&path, "/arrows", rerun::Arrows3D::descriptor_vectors().component);
     let origins = rows_of::<[f32; 3], [f32; 3]>(&path, "/arrows", rerun::Arrows3D::descriptor_origins().component);
     assert_eq!(vectors, (0..7).map(|i| (i, (0..i % 3).map(|k| [k as f32, 0.0, 1.0]).collect())).collect::<Vec<_>>());

@@ -129,6 +129,8 @@ pub fn record(a: RecordArgs) -> Result<()> {
             bail!("--out {} should end in .rrd", p.display());
         }
     }
+    // The first Ctrl-C ends the recording at the next step, closed under its name.
+    crate::interrupt::watch()?;
     if let Some(model) = model {
         record_fused(&a, &model, &task, &sink)?;
         if let Sink::File(p) = &sink {

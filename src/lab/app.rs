@@ -74,8 +74,9 @@ pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
     })
 }
 
-/// Opens the lab window on `controls` and runs until it is closed.
+/// Opens the lab window on `controls` and runs until it is closed (or Ctrl-C).
 pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
+    crate::interrupt::watch()?;
     let controls = Arc::new(Mutex::new(controls));
     let embedded = opts.viewer == Viewer::Embedded;
     // The viewer's data arrives over this channel (embedded) or over the network.
@@ -157,6 +158,9 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     if let Some(p) = &lock(&status).saved {
         println!("wrote {}", p.display());
     }
+    if crate::interrupt::requested() {
+        return Err(crate::interrupt::Interrupted.into());
+    }
     Ok(())
 }
 
@@ -228,7 +232,9 @@ impl eframe::App for LabApp {
                 }
             }
         }
-        if self.quit_after.is_some_and(|q| t >= q) && self.screenshot.is_none() {
+        // Ctrl-C in the terminal closes the window as its close button does: the
+        // sim thread stops and the record toggle's file is closed under its name.
+        if crate::interrupt::requested() || (self.quit_after.is_some_and(|q| t >= q) && self.screenshot.is_none()) {
             ctx.send_viewport_cmd(egui::ViewportCommand::Close);
         }
     }

@@ -146,7 +146,13 @@ pub struct Status {
     pub saved: Option<PathBuf>,
     /// The session's QD archive (c = 10) over every finished episode of both robots.
     pub archive: Archive,
+    /// What paused the loop; cleared once a control step runs again.
     pub error: Option<String>,
+    /// Why the checkpoint did not load (the loop runs Phi alone); cleared by the next load.
+    pub model_error: Option<String>,
+    /// Why a robot's latent choice could not be used (it keeps its latent, or starts
+    /// with a zero latent); cleared once every robot's choice applies.
+    pub latent_error: Option<String>,
     /// Something the loop runs on regardless (a checkpoint of another robot, a model
     /// trained on other physics), shown apart from errors.
     pub warning: Option<String>,
@@ -170,6 +176,8 @@ impl Default for Status {
             saved: None,
             archive: Archive::velocity(SESSION_CELLS),
             error: None,
+            model_error: None,
+            latent_error: None,
             warning: None,
         }
     }

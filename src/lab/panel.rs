@@ -99,7 +99,7 @@ impl Panel {
         if let Some(w) = &st.warning {
             ui.label(RichText::new(w).color(Color32::from_rgb(230, 180, 60)));
         }
-        if let Some(e) = &st.error {
+        for e in [&st.model_error, &st.latent_error, &st.error].into_iter().flatten() {
             ui.label(RichText::new(e).color(Color32::from_rgb(255, 110, 90)));
         }
     }

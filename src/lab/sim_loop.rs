@@ -303,9 +303,20 @@ impl SimLoop {
         let stepped = step_rollouts(&mut self.rollouts);
         self.times.physics += t0.elapsed();
         let mut frames = vec![];
+        // One robot's failed step does not lose the other's: it is logged and scored,
+        // then the error pauses the loop.
+        let mut failed = None;
         for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
-            let Some(s) = s else { continue };
-            frames.push((i, RolloutFrame::of(r, s?)));
+            let s = match s {
+                None => continue,
+                Some(Ok(s)) => s,
+                Some(Err(e)) => {
+                    let name = self.names.get(i).map_or("a robot", |n| n.as_str());
+                    failed = failed.or(Some(e.context(format!("{name}'s control step failed"))));
+                    continue;
+                }
+            };
+            frames.push((i, RolloutFrame::of(r, s)));
             if r.is_over() && !self.scored[i] {
                 let out = r.outcome();
                 lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
@@ -333,6 +344,13 @@ impl SimLoop {
             Ok(())
         };
         self.publish();
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        if logged.is_ok() {
+            // The loop runs again: what paused it is past.
+            lock(&self.status).error = None;
+        }
         logged
     }
 
@@ -427,16 +445,19 @@ impl SimLoop {
             }
             self.start_episode(c, layout)?;
         } else if prev.as_ref() != Some(c) {
+            let mut latent_error = None;
             for (i, r) in self.rollouts.iter_mut().enumerate() {
                 r.execution = execution(c, self.model.is_some());
                 let choice = if i == 0 { Some(&c.latent) } else { c.second.as_ref() };
                 if let (Some(m), Some(choice)) = (&self.model, choice) {
+                    // A latent that cannot be had leaves the robot on the one it has.
                     match m.latent(choice) {
                         Ok(z) => r.latent = z,
-                        Err(e) => lock(&self.status).error = Some(format!("{e:#}")),
+                        Err(e) => latent_error = latent_error.or(Some(format!("{e:#}"))),
                     }
                 }
             }
+            lock(&self.status).latent_error = latent_error;
         }
         if refile && c.record {
             self.start_file(c)?;
@@ -455,7 +476,7 @@ impl SimLoop {
         // Loaded before the status is locked: the panel reads it every frame.
         let loaded = c.checkpoint.as_deref().map(Model::load).transpose();
         let mut st = lock(&self.status);
-        (st.error, st.warning) = (None, None);
+        (st.model_error, st.warning) = (None, None);
         match loaded {
             Ok(Some(m)) if m.robot != c.robot => {
                 st.warning = Some(format!("{} is a {} checkpoint; running Phi alone on {}", m.path.display(), m.robot, c.robot));
@@ -470,7 +491,7 @@ impl SimLoop {
                 self.model = m;
             }
             Err(e) => {
-                st.error = Some(format!("{e:#}"));
+                st.model_error = Some(format!("{e:#}"));
                 st.model = "none".into();
             }
         }
@@ -497,13 +518,14 @@ impl SimLoop {
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
         let choices: Vec<&LatentChoice> = std::iter::once(&c.latent).chain(c.second.as_ref()).collect();
+        let mut latent_error = None;
         for choice in &choices {
             let mut r = Rollout::new(&robot, &self.scene, &c.task, self.params, self.episode_seconds, self.episode_seed)?;
             if let Some(m) = &self.model {
                 let z = match m.latent(choice) {
                     Ok(z) => z,
                     Err(e) => {
-                        lock(&self.status).error = Some(format!("{e:#}"));
+                        latent_error = latent_error.or(Some(format!("{e:#}")));
                         vec![0.0; m.policy.latent_dim]
                     }
                 };
@@ -511,6 +533,7 @@ impl SimLoop {
             }
             rollouts.push(r);
         }
+        lock(&self.status).latent_error = latent_error;
         let names: Vec<String> = (0..rollouts.len()).map(|i| if i == 0 { robot.config.name.clone() } else { paths::second_robot(&robot.config.name) }).collect();
         let viewer = match self.viewer.as_ref().and_then(|v| v.rec()) {
             Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false)?,

@@ -278,6 +278,9 @@ pub fn log_scene(rec: &RecordingStream, scene: &Scene) -> Result<()> {
 /// (the robot's own, or another for a second robot in the same recording).
 pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Result<()> {
     for (i, link) in robot.model.links.iter().enumerate() {
+        // Drawn in the link's frame, which each step's `link_poses` row places.
+        let frame = rerun::CoordinateFrame::new(paths::link_frame(name, &link.name));
+        let log = |kind: &str, shapes: &dyn rerun::AsComponents| rec.log_static(paths::link_shapes(name, &link.name, kind), &[shapes, &frame as &dyn rerun::AsComponents]);
         let colour: [u8; 3] = if robot.feet.contains(&i) { [40, 40, 40] } else { [200, 200, 210] };
         let (mut boxes, mut cyls, mut caps, mut balls) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for s in &link.collisions {
@@ -298,8 +301,8 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Res
             }
         }
         if !boxes.is_empty() {
-            rec.log_static(
-                paths::link_shapes(name, &link.name, "boxes"),
+            log(
+                "boxes",
                 &rerun::Boxes3D::from_centers_and_half_sizes(
                     boxes.iter().map(|(p, _)| f3(&p.translation.vector)),
                     boxes.iter().map(|(_, h)| f3(h)),
@@ -310,8 +313,8 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Res
             )?;
         }
         if !cyls.is_empty() {
-            rec.log_static(
-                paths::link_shapes(name, &link.name, "cylinders"),
+            log(
+                "cylinders",
                 &rerun::Cylinders3D::from_lengths_and_radii(
                     cyls.iter().map(|(_, h, _)| (2.0 * h) as f32),
                     cyls.iter().map(|(_, _, r)| *r as f32),
@@ -323,8 +326,8 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Res
         }
         if !caps.is_empty() {
             // Rerun capsules start at their origin and run along +z.
-            rec.log_static(
-                paths::link_shapes(name, &link.name, "capsules"),
+            log(
+                "capsules",
                 &rerun::Capsules3D::from_lengths_and_radii(
                     caps.iter().map(|(_, h, _)| (2.0 * h) as f32),
                     caps.iter().map(|(_, _, r)| *r as f32),
@@ -335,8 +338,8 @@ pub fn log_robot_shapes(rec: &RecordingStream, robot: &Robot, name: &str) -> Res
             )?;
         }
         if !balls.is_empty() {
-            rec.log_static(
-                paths::link_shapes(name, &link.name, "spheres"),
+            log(
+                "spheres",
                 &rerun::Ellipsoids3D::from_centers_and_radii(
                     balls.iter().map(|(p, _)| f3(&p.translation.vector)),
                     balls.iter().map(|(_, r)| *r as f32),
@@ -366,8 +369,8 @@ pub fn log_step(
     rec.set_time_sequence(paths::STEP, step as i64);
     rec.set_duration_secs(paths::SIM_TIME, state.time);
     series.begin_row(rec)?;
-    for (path, pose) in p.links.iter().zip(&state.link_poses) {
-        series.transform(path, f3(&pose.translation.vector), quat(&pose.rotation));
+    for (frame, pose) in p.link_frames.iter().zip(&state.link_poses) {
+        series.frame_transform(&p.link_poses, frame, f3(&pose.translation.vector), quat(&pose.rotation));
     }
     series.scalars(&p.joints, state.q.iter().copied());
     series.scalars(&p.linvel, [0, 1, 2].map(|k| state.base_linvel[k]));

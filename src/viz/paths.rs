@@ -18,14 +18,29 @@ pub fn scene_object(name: &str) -> String {
     format!("{SCENE}/{name}")
 }
 
-/// Carries the link's world pose (Transform3D); its shapes are children.
+/// A link's shapes live under it (see [`link_shapes`]).
 pub fn link(robot: &str, link: &str) -> String {
     format!("{WORLD}/robot/{robot}/{link}")
 }
 
-/// Shapes of one kind (`boxes`, `cylinders`, `capsules`, `spheres`) under a link.
+/// Shapes of one kind (`boxes`, `cylinders`, `capsules`, `spheres`) under a link, drawn
+/// in the link's transform frame ([`link_frame`]).
 pub fn link_shapes(robot: &str, link: &str, kind: &str) -> String {
     format!("{}/{kind}", self::link(robot, link))
+}
+
+/// Carries every link's pose of one robot: per control step a Transform3D row for each
+/// link, into its [`link_frame`] from this entity's parent frame (the world's). So a
+/// step's whole pose goes in one chunk per batch of steps, and the viewer, which takes
+/// in a few chunks per frame when the loop outruns it, never draws one link a batch
+/// apart from the others (it did with an entity per link: README, "The lab").
+pub fn link_poses(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/link_poses")
+}
+
+/// The transform frame of one link.
+pub fn link_frame(robot: &str, link: &str) -> String {
+    format!("{robot}/{link}")
 }
 
 pub fn contact_points(robot: &str) -> String {
@@ -163,7 +178,9 @@ pub fn robot_entities(robot: &str) -> [String; 2] {
 /// One robot's per-step entities, parsed once: a control step logs ~50 entities and
 /// building each path from a string every time was a measurable share of logging.
 pub struct RobotPaths {
-    pub links: Vec<rerun::EntityPath>,
+    pub link_poses: rerun::EntityPath,
+    /// Each link's transform frame, in the model's link order.
+    pub link_frames: Vec<String>,
     pub joints: rerun::EntityPath,
     pub linvel: rerun::EntityPath,
     pub angvel: rerun::EntityPath,
@@ -189,7 +206,8 @@ impl RobotPaths {
     pub fn new<'a>(robot: &str, links: impl IntoIterator<Item = &'a str>) -> Self {
         let p = |s: String| rerun::EntityPath::from(s);
         Self {
-            links: links.into_iter().map(|l| p(link(robot, l))).collect(),
+            link_poses: p(link_poses(robot)),
+            link_frames: links.into_iter().map(|l| link_frame(robot, l)).collect(),
             joints: p(joint_positions(robot)),
             linvel: p(base_velocity(robot, "linvel")),
             angvel: p(base_velocity(robot, "angvel")),

@@ -14,7 +14,8 @@ use rerun::{EntityPath, RecordingStream, TimeColumn, TimePoint, Timeline};
 enum Values {
     /// `lengths[i]` values per row (a plot with that many series).
     Scalars { values: Vec<f64>, lengths: Vec<usize> },
-    Transforms { translations: Vec<[f32; 3]>, rotations: Vec<rerun::Quaternion> },
+    /// Poses into named child frames, one per row (several rows share a time).
+    Transforms { translations: Vec<[f32; 3]>, rotations: Vec<rerun::Quaternion>, frames: Vec<String> },
     /// `lengths[i]` points per row (0: nothing drawn at that time).
     Points { positions: Vec<[f32; 3]>, lengths: Vec<usize> },
     Arrows { vectors: Vec<[f32; 3]>, origins: Vec<[f32; 3]>, lengths: Vec<usize> },
@@ -24,7 +25,8 @@ enum Values {
 
 struct Series {
     path: EntityPath,
-    /// The buffer's rows (time points) this entity has a value at.
+    /// The buffer's rows (time points) this entity has a value at (a row repeats for
+    /// each child frame of [`SeriesBuffer::frame_transform`]).
     rows: Vec<usize>,
     values: Values,
 }
@@ -73,12 +75,14 @@ impl SeriesBuffer {
         });
     }
 
-    /// A pose at `path` in the current row.
-    pub fn transform(&mut self, path: &EntityPath, translation: [f32; 3], rotation: rerun::Quaternion) {
-        self.add(path, || Values::Transforms { translations: vec![], rotations: vec![] }, |held| match held {
-            Values::Transforms { translations, rotations } => {
+    /// The pose of child frame `frame` at `path` in the current row; each frame of a
+    /// row is a row of its own in the chunk, at the row's time.
+    pub fn frame_transform(&mut self, path: &EntityPath, frame: &str, translation: [f32; 3], rotation: rerun::Quaternion) {
+        self.add(path, || Values::Transforms { translations: vec![], rotations: vec![], frames: vec![] }, |held| match held {
+            Values::Transforms { translations, rotations, frames } => {
                 translations.push(translation);
                 rotations.push(rotation);
+                frames.push(frame.to_string());
                 true
             }
             _ => false,
@@ -184,7 +188,7 @@ impl Values {
     fn emptied(&self) -> Values {
         match self {
             Values::Scalars { .. } => Values::Scalars { values: vec![], lengths: vec![] },
-            Values::Transforms { .. } => Values::Transforms { translations: vec![], rotations: vec![] },
+            Values::Transforms { .. } => Values::Transforms { translations: vec![], rotations: vec![], frames: vec![] },
             Values::Points { .. } => Values::Points { positions: vec![], lengths: vec![] },
             Values::Arrows { .. } => Values::Arrows { vectors: vec![], origins: vec![], lengths: vec![] },
             Values::Strips { .. } => Values::Strips { strips: vec![] },
@@ -204,9 +208,12 @@ fn columns(times: &[TimePoint], rows: &[usize], values: Values) -> Result<(Vec<T
         .collect();
     let columns = match values {
         Values::Scalars { values, lengths } => rerun::Scalars::new(values).columns(lengths)?.collect(),
-        Values::Transforms { translations, rotations } => {
-            rerun::Transform3D::update_fields().with_many_translation(translations).with_many_quaternion(rotations).columns_of_unit_batches()?.collect()
-        }
+        Values::Transforms { translations, rotations, frames } => rerun::Transform3D::update_fields()
+            .with_many_translation(translations)
+            .with_many_quaternion(rotations)
+            .with_many_child_frame(frames)
+            .columns_of_unit_batches()?
+            .collect(),
         Values::Points { positions, lengths } => rerun::Points3D::update_fields().with_positions(positions).columns(lengths)?.collect(),
         Values::Arrows { vectors, origins, lengths } => rerun::Arrows3D::update_fields().with_vectors(vectors).with_origins(origins).columns(lengths)?.collect(),
         Values::Strips { strips } => {

@@ -294,6 +294,7 @@ struct Recorder<'a> {
 impl Recorder<'_> {
     /// Logs one step with `f`, flushing once per simulated second so a killed run leaves
     /// a readable file.
+    /// After a Ctrl-C ([`crate::interrupt`]) the step is logged, then the run ends.
     fn tick(&mut self, step: u64, f: impl FnOnce(&mut StepLog) -> Result<()>) -> Result<()> {
         f(&mut self.log)?;
         if step.is_multiple_of(self.flush_every) {
@@ -301,6 +302,9 @@ impl Recorder<'_> {
             flush_regularly(&self.log.rec, self.sink)?;
         }
         self.bar.inc(1);
+        if crate::interrupt::requested() {
+            return Err(crate::interrupt::Interrupted.into());
+        }
         Ok(())
     }
 }
@@ -321,7 +325,8 @@ impl Header {
 }
 
 /// Opens the recording, logs the scene and robot, runs `body`, then closes the
-/// recording (a file is renamed from `.partial` only when all went well).
+/// recording (a file is renamed from `.partial` only when all went well, or when
+/// Ctrl-C ended it: then it holds the steps taken).
 fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
     let name = h.robot.config.name.clone();
     let rec = open(sink, &format!("{name} {what}"))?;
@@ -331,14 +336,26 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Rec
         let bar = indicatif::ProgressBar::new(h.steps);
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
         let mut r = Recorder { log, sink, flush_every: h.control_hz.round().max(1.0) as u64, bar };
-        let out = body(&mut r)?;
-        r.log.send_series()?;
-        r.bar.finish_and_clear();
-        flush(&rec, sink)?;
-        Ok(out)
+        let out = body(&mut r);
+        let stopped = out.as_ref().err().is_some_and(crate::interrupt::is_interrupted);
+        // Read before the bar is finished (which sets it to its length).
+        let steps = r.bar.position();
+        if out.is_ok() || stopped {
+            r.log.send_series()?;
+            r.bar.finish_and_clear();
+            flush(&rec, sink)?;
+        }
+        if stopped {
+            eprintln!("stopped by Ctrl-C after {steps} of {} control steps", h.steps);
+        }
+        out
     })();
     match (sink, &result) {
         (Sink::File(path), Ok(_)) => close_file(rec, path)?,
+        (Sink::File(path), Err(e)) if crate::interrupt::is_interrupted(e) => {
+            close_file(rec, path)?;
+            eprintln!("wrote {} (the steps before Ctrl-C)", path.display());
+        }
         (Sink::File(path), Err(_)) => {
             log::warn!("incomplete recording left in {}", partial_path(path).display());
             drop(rec);

@@ -69,6 +69,37 @@ fn for_each_chunk(path: &std::path::Path, whole: bool, mut f: impl FnMut(Chunk))
     }
 }
 
+/// The robots' link poses in a recording: rows per child frame of every `link_poses`
+/// entity (each control step gives each link one), and the transform frame each
+/// static entity is drawn in (`CoordinateFrame`).
+pub fn frames(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeMap<String, String>) {
+    use rerun::components::TransformFrameId;
+    let (mut poses, mut drawn_in) = (BTreeMap::new(), BTreeMap::new());
+    let child = rerun::Transform3D::descriptor_child_frame().component;
+    let frame = rerun::CoordinateFrame::descriptor_frame().component;
+    for_each_chunk(path, true, |chunk| {
+        if !chunk.is_static() && chunk.entity_path().to_string().ends_with("/link_poses") {
+            for row in chunk.iter_component::<TransformFrameId>(child) {
+                for f in row.as_slice() {
+                    *poses.entry(f.to_string()).or_default() += 1;
+                }
+            }
+        }
+        if chunk.is_static() {
+            if let Some(f) = chunk.iter_component::<TransformFrameId>(frame).next().and_then(|row| row.as_slice().first().map(|f| f.to_string())) {
+                drawn_in.insert(chunk.entity_path().to_string(), f);
+            }
+        }
+    });
+    (poses, drawn_in)
+}
+
+/// Control steps of robot `name` in a recording still being written: the rows of its
+/// `link_poses` entity over its links.
+pub fn pose_steps_partial(path: &std::path::Path, name: &str, links: usize) -> usize {
+    decode_partial(path).get(&format!("/world/robot/{name}/link_poses")).copied().unwrap_or(0) / links
+}
+
 /// Rows per temporal entity in a recording still being written (or left by a killed
 /// process): the messages up to the first that does not decode, as a viewer loads it.
 pub fn decode_partial(path: &std::path::Path) -> BTreeMap<String, usize> {
