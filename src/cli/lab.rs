@@ -44,8 +44,10 @@ pub struct LabArgs {
     /// Start recording to recordings/lab-*.rrd right away.
     #[arg(long)]
     pub record: bool,
-    /// The viewer: embedded in the lab window, or a Rerun viewer outside it (`spawn`
-    /// starts `rerun` from PATH; `connect` streams to --connect).
+    /// The viewer: embedded in the lab window, or a Rerun viewer outside it, the panel
+    /// then in a window of its own (`spawn`, also called `external`: the viewer already
+    /// listening on Rerun's default port, else `rerun` started from PATH; `connect`:
+    /// the one at --connect).
     #[arg(long, value_enum, default_value_t = ViewerArg::Embedded)]
     pub viewer: ViewerArg,
     /// With `--viewer connect`: the viewer's address.
@@ -73,6 +75,7 @@ pub struct LabArgs {
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
 pub enum ViewerArg {
     Embedded,
+    #[value(alias = "external")]
     Spawn,
     Connect,
 }
@@ -209,5 +212,18 @@ mod tests {
             let e = super::parse_size(bad).unwrap_err();
             assert!(e.contains(bad) && e.contains("WIDTHxHEIGHT"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn viewer_external_is_another_name_for_spawn() {
+        #[derive(clap::Parser)]
+        struct Lab {
+            #[command(flatten)]
+            args: super::LabArgs,
+        }
+        let viewer = |v: &str| <Lab as clap::Parser>::try_parse_from(["lab", "--viewer", v]).map(|l| l.args.viewer);
+        assert_eq!(viewer("external").unwrap(), super::ViewerArg::Spawn);
+        assert_eq!(viewer("connect").unwrap(), super::ViewerArg::Connect);
+        assert!(viewer("elsewhere").is_err());
     }
 }
