@@ -302,19 +302,44 @@ fn one_robots_failed_step_keeps_the_others_and_its_error_clears_on_resume() {
     let err = sim.tick().unwrap_err();
     assert!(format!("{err:#}").contains("g1's control step failed"), "{err:#}");
     assert_eq!(sim.rollouts[1].ep.steps as usize, before + 1, "B stepped");
+    assert_eq!(sim.rollouts[0].ep.steps as usize, before, "A's bad latent is caught before its physics steps");
     assert!(!sim.controls.lock().unwrap().playing, "the error paused the loop");
     assert!(sim.status.lock().unwrap().error.is_some());
     sim.rollouts[0].latent = good;
     sim.controls.lock().unwrap().playing = true;
     assert!(sim.tick().unwrap());
-    assert_eq!(sim.status.lock().unwrap().error, None, "stepping again clears what paused it");
+    assert_eq!(sim.status.lock().unwrap().error, None, "play clears what paused it");
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
     let (temporal, _, _) = decode(&saved);
-    // The failed pass's B step is in the file, A's is not; then one more step each.
+    // The failed pass's B step is in the file (A took none); then one more step each.
     assert_eq!(steps_of(&temporal, "g1_b"), Some(before + 2), "B's steps");
     assert_eq!(steps_of(&temporal, "g1"), Some(before + 1), "A's steps");
+}
+
+/// A record toggle whose file cannot be made turns itself off and says why beside it,
+/// while the loop runs on; the message goes once a file starts.
+#[test]
+fn a_recording_that_cannot_be_made_turns_the_toggle_off_and_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    // Where the recordings would go is a file.
+    std::fs::write(dir.path().join("recordings"), b"").unwrap();
+    sim.tick().unwrap();
+    sim.controls.lock().unwrap().record = true;
+    for _ in 0..3 {
+        assert!(sim.tick().unwrap(), "the loop runs on");
+    }
+    assert!(!sim.controls.lock().unwrap().record, "the toggle is off");
+    let st = sim.status.lock().unwrap().clone();
+    assert!(st.record_error.as_deref().is_some_and(|e| e.contains("recordings")) && st.recording.is_none() && st.error.is_none(), "{st:?}");
+    // Once recordings can be made, the next try starts one and the message goes.
+    std::fs::remove_file(dir.path().join("recordings")).unwrap();
+    sim.controls.lock().unwrap().record = true;
+    sim.tick().unwrap();
+    let st = sim.status.lock().unwrap().clone();
+    assert!(st.recording.is_some() && st.record_error.is_none(), "{st:?}");
 }
 
 /// A latent the model cannot give is shown, the robot keeps its latent, and the
@@ -398,11 +423,11 @@ fn a_killed_record_leaves_a_readable_partial_file() {
 fn ctrl_c_ends_a_record_with_its_file_in_place() {
     let dir = tempfile::tempdir().unwrap();
     let (mut cmd, out) = tiny_record(dir.path(), "600");
-    let child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let mut child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
     let partial = dldl::viz::partial_path(&out);
     let rows = |p: &Path| g1_steps_partial(p);
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while rows(&partial) < 50 && std::time::Instant::now() < deadline {
+    while rows(&partial) < 50 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
     // SAFETY: a signal to our own child, which has not been waited for (its pid is live).

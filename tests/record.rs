@@ -29,9 +29,13 @@ fn a_recording_holds_the_expected_entities_and_rows() {
     assert_eq!(temporal.get("/world/robot/g1/link_poses"), Some(&(steps * links)));
     let (poses, drawn_in) = common::frames(&path);
     assert_eq!(poses.len(), links, "{poses:?}");
-    for link in &robot.model.links {
+    for (link, pose) in robot.model.links.iter().zip(&sim.state().link_poses) {
         let (e, frame) = (format!("/world/robot/g1/{}", link.name), format!("g1/{}", link.name));
-        assert_eq!(poses.get(&frame), Some(&steps), "{frame}");
+        let given = &poses[&frame];
+        assert_eq!(given.len(), steps, "{frame}");
+        // The last step's pose is the sim's last state, into this link's own frame.
+        let (last, want) = (given[steps - 1], pose.translation.vector.cast::<f32>());
+        assert_eq!(last, [want.x, want.y, want.z], "{frame}");
         let shapes: Vec<_> = statics.iter().filter(|s| s.starts_with(&format!("{e}/"))).collect();
         assert!(!shapes.is_empty(), "shapes of {e}");
         for s in shapes {
@@ -125,7 +129,7 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     let path = dir.path().join("series.rrd");
     let rec = rerun::RecordingStreamBuilder::new("series-test").save(&path).unwrap();
     let (a, b, p) = (EntityPath::from("a"), EntityPath::from("b"), EntityPath::from("p"));
-    let (pose, arrows) = (EntityPath::from("pose"), EntityPath::from("arrows"));
+    let (pose, arrows) = (EntityPath::from("r/link_poses"), EntityPath::from("arrows"));
     let mut buf = SeriesBuffer::default();
     for i in 0..7i64 {
         rec.set_time_sequence("step", i);
@@ -138,7 +142,7 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
         buf.points(&p, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]));
         // Two child frames a row: two chunk rows at the row's time.
         for (k, frame) in ["f0", "f1"].iter().enumerate() {
-            buf.frame_transform(&pose, frame, [i as f32, k as f32, 0.5], rerun::Quaternion::from_xyzw([0.0, 0.0, 0.0, 1.0]));
+            buf.frame_transform(&pose, &(*frame).into(), [i as f32, k as f32, 0.5], rerun::Quaternion::from_xyzw([0.0, 0.0, 0.0, 1.0]));
         }
         buf.arrows(&arrows, (0..i % 3).map(|k| ([k as f32, 0.0, 1.0], [i as f32, 0.0, 0.0])));
         if i == 3 {
@@ -163,10 +167,15 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     let p_rows = rows_of::<[f32; 3], [f32; 3]>(&path, "/p", rerun::Points3D::descriptor_positions().component);
     let want: Vec<(i64, Vec<[f32; 3]>)> = (0..7).map(|i| (i, (0..i % 2).map(|_| [i as f32, 1.0, 2.0]).collect())).collect();
     assert_eq!(p_rows, want);
-    let translations = rows_of::<[f32; 3], [f32; 3]>(&path, "/pose", rerun::Transform3D::descriptor_translation().component);
+    let translations = rows_of::<[f32; 3], [f32; 3]>(&path, "/r/link_poses", rerun::Transform3D::descriptor_translation().component);
     assert_eq!(translations, (0..7).flat_map(|i| [(i, vec![[i as f32, 0.0, 0.5]]), (i, vec![[i as f32, 1.0, 0.5]])]).collect::<Vec<_>>());
-    let quaternions = rows_of::<[f32; 4], [f32; 4]>(&path, "/pose", rerun::Transform3D::descriptor_quaternion().component);
+    let quaternions = rows_of::<[f32; 4], [f32; 4]>(&path, "/r/link_poses", rerun::Transform3D::descriptor_quaternion().component);
     assert_eq!(quaternions.len(), 14);
+    // Each pose went into its own frame.
+    let (poses, _) = common::frames(&path);
+    for (k, frame) in ["f0", "f1"].iter().enumerate() {
+        assert_eq!(poses[*frame], (0..7).map(|i| [i as f32, k as f32, 0.5]).collect::<Vec<_>>(), "{frame}");
+    }
     let vectors = rows_of::<[f32; 3], [f32; 3]>(&path, "/arrows", rerun::Arrows3D::descriptor_vectors().component);
     let origins = rows_of::<[f32; 3], [f32; 3]>(&path, "/arrows", rerun::Arrows3D::descriptor_origins().component);
     assert_eq!(vectors, (0..7).map(|i| (i, (0..i % 3).map(|k| [k as f32, 0.0, 1.0]).collect())).collect::<Vec<_>>());

@@ -181,6 +181,10 @@ impl Rollout {
     /// One control step: steer Phi along the task line, fuse, step the physics.
     pub fn step(&mut self) -> Result<RolloutStep> {
         ensure!(self.ending.is_none(), "the rollout is over ({:?})", self.ending);
+        if let Some(p) = &self.policy {
+            // Before the physics: a latent of the wrong size fails with no step taken.
+            ensure!(self.latent.len() == p.latent_dim, "latent has {} values, the policy takes {}", self.latent.len(), p.latent_dim);
+        }
         self.ep.walker.style = self.navigator.steer(&self.style, &self.ep.sim.state().base);
         let (policy, latent, execution) = (self.policy.clone(), &self.latent, self.execution);
         let (lower, upper, rng) = (&self.lower, &self.upper, &mut self.rng);
@@ -224,9 +228,6 @@ impl Rollout {
                 }
             }
         })?;
-        if let Some(e) = step_error {
-            return Err(e);
-        }
         if let Some(why) = &fallback {
             self.fallbacks.count(why);
         }
@@ -237,8 +238,13 @@ impl Rollout {
                 self.velocity_sum += step.state.base_linvel;
             }
         }
+        // Kept even when the policy failed mid-step: the physics has stepped (with
+        // Phi's action), so the rollout counts the step and knows if it ended.
         self.ending = step.ending.clone();
         self.last_phi_share = phi_share;
+        if let Some(e) = step_error {
+            return Err(e.context("the policy failed in this step; it went ahead with Phi's action"));
+        }
         Ok(RolloutStep { step, mu_pi, phi_share, fallback })
     }
 

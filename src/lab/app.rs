@@ -194,6 +194,14 @@ impl eframe::App for LabApp {
         if let Some(v) = &mut self.viewer {
             v.logic(ctx, frame);
         }
+        // Ctrl-C in the terminal closes the window as its close button does: the sim
+        // thread stops and the record toggle's file is closed under its name. Checked
+        // here, not in `ui`: eframe skips `ui` while the window is hidden or covered.
+        if crate::interrupt::requested() {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
+        // Woken at least this often, so a Ctrl-C is seen when nothing else asks for a frame.
+        ctx.request_repaint_after(std::time::Duration::from_millis(250));
     }
 
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
@@ -232,9 +240,7 @@ impl eframe::App for LabApp {
                 }
             }
         }
-        // Ctrl-C in the terminal closes the window as its close button does: the
-        // sim thread stops and the record toggle's file is closed under its name.
-        if crate::interrupt::requested() || (self.quit_after.is_some_and(|q| t >= q) && self.screenshot.is_none()) {
+        if self.quit_after.is_some_and(|q| t >= q) && self.screenshot.is_none() {
             ctx.send_viewport_cmd(egui::ViewportCommand::Close);
         }
     }

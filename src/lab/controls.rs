@@ -146,10 +146,13 @@ pub struct Status {
     pub saved: Option<PathBuf>,
     /// The session's QD archive (c = 10) over every finished episode of both robots.
     pub archive: Archive,
-    /// What paused the loop; cleared once a control step runs again.
+    /// What paused the loop; cleared when play is pressed again.
     pub error: Option<String>,
     /// Why the checkpoint did not load (the loop runs Phi alone); cleared by the next load.
     pub model_error: Option<String>,
+    /// Why the record toggle's file could not be made (the toggle turns itself off) or
+    /// closed; the loop runs on. Cleared when a file starts.
+    pub record_error: Option<String>,
     /// Why a robot's latent choice could not be used (it keeps its latent, or starts
     /// with a zero latent); cleared once every robot's choice applies.
     pub latent_error: Option<String>,
@@ -178,6 +181,7 @@ impl Default for Status {
             error: None,
             model_error: None,
             latent_error: None,
+            record_error: None,
             warning: None,
         }
     }

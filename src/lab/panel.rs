@@ -62,9 +62,13 @@ impl Panel {
         });
         if c != before {
             let mut shared = lock(&self.controls);
-            // The loop may have paused itself (an error) since `before`: keep that.
+            // The loop may have paused itself (an error), or turned the record toggle
+            // off (the file could not be made), since `before`: keep that.
             if shared.playing != before.playing {
                 c.playing = shared.playing && c.playing;
+            }
+            if shared.record != before.record {
+                c.record = shared.record && c.record;
             }
             *shared = c;
         }
@@ -214,6 +218,9 @@ fn record_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         ui.label(format!("recording {}", p.display()));
     } else if let Some(p) = &st.saved {
         ui.label(format!("saved {}", p.display()));
+    }
+    if let Some(e) = &st.record_error {
+        ui.label(RichText::new(e).color(Color32::from_rgb(255, 110, 90)));
     }
 }
 

@@ -237,6 +237,11 @@ impl SimLoop {
     /// pacing says the next step is not due yet).
     fn pass(&mut self, due: bool) -> Result<bool> {
         let c = lock(&self.controls).clone();
+        if c.playing && self.applied.as_ref().is_some_and(|p| !p.playing) {
+            // Play after a pause: what paused it has been seen (if it still holds, it
+            // pauses the loop again and shows again).
+            lock(&self.status).error = None;
+        }
         if let Err(e) = self.apply(&c) {
             // Not retried on every pass (the error would flicker and the model reload
             // each millisecond): these controls count as applied, nothing runs, and the
@@ -347,10 +352,6 @@ impl SimLoop {
         if let Some(e) = failed {
             return Err(e);
         }
-        if logged.is_ok() {
-            // The loop runs again: what paused it is past.
-            lock(&self.status).error = None;
-        }
         logged
     }
 
@@ -434,7 +435,10 @@ impl SimLoop {
         // nothing of the new robots.
         let refile = changed(&|p| p.record != c.record) || (layout && c.record);
         if refile {
-            self.stop_file()?;
+            // A file that cannot be closed is reported beside the toggle; the loop runs on.
+            if let Err(e) = self.stop_file() {
+                lock(&self.status).record_error = Some(format!("{e:#}"));
+            }
         }
         if model {
             self.load_model(c);
@@ -460,7 +464,14 @@ impl SimLoop {
             lock(&self.status).latent_error = latent_error;
         }
         if refile && c.record {
-            self.start_file(c)?;
+            match self.start_file(c) {
+                Ok(()) => lock(&self.status).record_error = None,
+                Err(e) => {
+                    // Not recording: the toggle says so, and why beside it; the loop runs on.
+                    lock(&self.controls).record = false;
+                    lock(&self.status).record_error = Some(format!("{e:#}"));
+                }
+            }
         }
         if prev.as_ref() != Some(c) {
             self.publish();
@@ -678,6 +689,10 @@ impl SimLoop {
     fn pass_or_pause(&mut self, due: bool) -> Result<bool> {
         self.pass(due).inspect_err(|e| {
             lock(&self.controls).playing = false;
+            // Paused as applied too, so the next play is seen as one (it clears the error).
+            if let Some(a) = &mut self.applied {
+                a.playing = false;
+            }
             lock(&self.status).error = Some(format!("{e:#}"));
         })
     }

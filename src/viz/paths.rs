@@ -179,8 +179,8 @@ pub fn robot_entities(robot: &str) -> [String; 2] {
 /// building each path from a string every time was a measurable share of logging.
 pub struct RobotPaths {
     pub link_poses: rerun::EntityPath,
-    /// Each link's transform frame, in the model's link order.
-    pub link_frames: Vec<String>,
+    /// Each link's transform frame, in the model's link order (a clone shares the name).
+    pub link_frames: Vec<rerun::components::TransformFrameId>,
     pub joints: rerun::EntityPath,
     pub linvel: rerun::EntityPath,
     pub angvel: rerun::EntityPath,
@@ -207,7 +207,7 @@ impl RobotPaths {
         let p = |s: String| rerun::EntityPath::from(s);
         Self {
             link_poses: p(link_poses(robot)),
-            link_frames: links.into_iter().map(|l| link_frame(robot, l)).collect(),
+            link_frames: links.into_iter().map(|l| rerun::components::TransformFrameId::new(&link_frame(robot, l))).collect(),
             joints: p(joint_positions(robot)),
             linvel: p(base_velocity(robot, "linvel")),
             angvel: p(base_velocity(robot, "angvel")),

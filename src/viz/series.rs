@@ -15,7 +15,7 @@ enum Values {
     /// `lengths[i]` values per row (a plot with that many series).
     Scalars { values: Vec<f64>, lengths: Vec<usize> },
     /// Poses into named child frames, one per row (several rows share a time).
-    Transforms { translations: Vec<[f32; 3]>, rotations: Vec<rerun::Quaternion>, frames: Vec<String> },
+    Transforms { translations: Vec<[f32; 3]>, rotations: Vec<rerun::Quaternion>, frames: Vec<rerun::components::TransformFrameId> },
     /// `lengths[i]` points per row (0: nothing drawn at that time).
     Points { positions: Vec<[f32; 3]>, lengths: Vec<usize> },
     Arrows { vectors: Vec<[f32; 3]>, origins: Vec<[f32; 3]>, lengths: Vec<usize> },
@@ -77,12 +77,12 @@ impl SeriesBuffer {
 
     /// The pose of child frame `frame` at `path` in the current row; each frame of a
     /// row is a row of its own in the chunk, at the row's time.
-    pub fn frame_transform(&mut self, path: &EntityPath, frame: &str, translation: [f32; 3], rotation: rerun::Quaternion) {
+    pub fn frame_transform(&mut self, path: &EntityPath, frame: &rerun::components::TransformFrameId, translation: [f32; 3], rotation: rerun::Quaternion) {
         self.add(path, || Values::Transforms { translations: vec![], rotations: vec![], frames: vec![] }, |held| match held {
             Values::Transforms { translations, rotations, frames } => {
                 translations.push(translation);
                 rotations.push(rotation);
-                frames.push(frame.to_string());
+                frames.push(frame.clone());
                 true
             }
             _ => false,

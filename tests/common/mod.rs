@@ -69,20 +69,25 @@ fn for_each_chunk(path: &std::path::Path, whole: bool, mut f: impl FnMut(Chunk))
     }
 }
 
-/// The robots' link poses in a recording: rows per child frame of every `link_poses`
-/// entity (each control step gives each link one), and the transform frame each
-/// static entity is drawn in (`CoordinateFrame`).
-pub fn frames(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeMap<String, String>) {
+/// Per child frame, its translations in file order.
+pub type PosesByFrame = BTreeMap<String, Vec<[f32; 3]>>;
+
+/// The robots' link poses in a recording: per child frame of every `link_poses`
+/// entity, the translations it was given in file order (each control step gives each
+/// link one); and the transform frame each static entity is drawn in (`CoordinateFrame`).
+pub fn frames(path: &std::path::Path) -> (PosesByFrame, BTreeMap<String, String>) {
     use rerun::components::TransformFrameId;
-    let (mut poses, mut drawn_in) = (BTreeMap::new(), BTreeMap::new());
+    let (mut poses, mut drawn_in) = (PosesByFrame::new(), BTreeMap::new());
     let child = rerun::Transform3D::descriptor_child_frame().component;
+    let translation = rerun::Transform3D::descriptor_translation().component;
     let frame = rerun::CoordinateFrame::descriptor_frame().component;
     for_each_chunk(path, true, |chunk| {
         if !chunk.is_static() && chunk.entity_path().to_string().ends_with("/link_poses") {
-            for row in chunk.iter_component::<TransformFrameId>(child) {
-                for f in row.as_slice() {
-                    *poses.entry(f.to_string()).or_default() += 1;
-                }
+            let frames = chunk.iter_component::<TransformFrameId>(child);
+            let translations = chunk.iter_slices::<[f32; 3]>(translation);
+            for (f, t) in frames.zip(translations) {
+                assert_eq!((f.as_slice().len(), t.len()), (1, 1), "one pose into one frame a row");
+                poses.entry(f.as_slice()[0].to_string()).or_default().push(t[0]);
             }
         }
         if chunk.is_static() {
