@@ -567,7 +567,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         loops.push(sim);
     }
     // Each lab loop's first tick ran one step: so does the bare rollout (not timed).
-    crate::lab::sim_loop::step_rollouts(&mut bare).into_iter().flatten().collect::<Result<Vec<_>>>()?;
+    let mut pool = None;
+    crate::lab::sim_loop::step_rollouts(&mut bare, &mut pool)?.into_iter().flatten().collect::<Result<Vec<_>>>()?;
     // (wall, cpu) of the bare rollout, logging off, logging on.
     let mut totals = [(0.0, 0.0); 3];
     // Where the lab loop's thread spent that wall time, logging off and on.
@@ -585,7 +586,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
                 bare = new(seed)?;
             }
             // As the lab steps them (two side by side on two cores).
-            crate::lab::sim_loop::step_rollouts(&mut bare).into_iter().flatten().collect::<Result<Vec<_>>>()?;
+            crate::lab::sim_loop::step_rollouts(&mut bare, &mut pool)?.into_iter().flatten().collect::<Result<Vec<_>>>()?;
         }
         totals[0].0 += t0.elapsed().as_secs_f64();
         totals[0].1 += cpu_seconds() - cpu0;

@@ -91,9 +91,9 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     let sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
     let status = sim.status.clone();
     let stop = Arc::new(AtomicBool::new(false));
-    // rayon's global pool (the sim steps two robots on it, and the viewer uses it)
-    // takes the nice value of the thread that starts it: start it here, not from the
-    // sim thread below. Already started is fine.
+    // rayon's global pool (the viewer uses it) takes the nice value of the thread that
+    // starts it: start it here, not from the sim thread below. Already started is fine.
+    // Two robots step on a pool of the sim thread's own, at its nice 10 (`step_rollouts`).
     rayon::ThreadPoolBuilder::new().build_global().ok();
     let sim_thread = {
         let stop = stop.clone();

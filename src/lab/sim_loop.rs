@@ -145,6 +145,8 @@ pub struct SimLoop {
     model: Option<Model>,
     robots: Vec<(String, Arc<Robot>)>,
     pub rollouts: Vec<Rollout>,
+    /// Steps two robots side by side ([`step_rollouts`]).
+    pool: Option<rayon::ThreadPool>,
     /// Steps not handed to the logging thread yet; logged by [`Self::drain`] before
     /// anything else touches the streams.
     pending: Steps,
@@ -188,6 +190,7 @@ impl SimLoop {
             model: None,
             robots: vec![],
             rollouts: vec![],
+            pool: None,
             pending: vec![],
             names: vec![],
             open_viewer,
@@ -305,7 +308,7 @@ impl SimLoop {
     fn step(&mut self) -> Result<()> {
         self.session_steps += 1;
         let t0 = Instant::now();
-        let stepped = step_rollouts(&mut self.rollouts);
+        let stepped = step_rollouts(&mut self.rollouts, &mut self.pool)?;
         self.times.physics += t0.elapsed();
         let mut frames = vec![];
         // One robot's failed step does not lose the other's: it is logged and scored,
@@ -734,13 +737,25 @@ fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab
 /// One rollout's step, `None` when it was already over.
 pub type StepResult = Option<Result<crate::eval::RolloutStep>>;
 
-/// One control step of every rollout not over; two step side by side on two cores.
-pub fn step_rollouts(rollouts: &mut [Rollout]) -> Vec<StepResult> {
+/// One control step of every rollout not over; two step side by side on two cores, on
+/// `pool` (made on first use, by the calling thread).
+///
+/// The pool is the loop's own, not rayon's global one: its threads take the nice value
+/// of the thread that makes them, the window's sim thread (nice 10), so two robots at
+/// full speed yield to the UI and the rasterizer as one does. The viewer's work on the
+/// global pool keeps the UI's priority.
+pub fn step_rollouts(rollouts: &mut [Rollout], pool: &mut Option<rayon::ThreadPool>) -> Result<Vec<StepResult>> {
     if rollouts.len() > 1 {
         use rayon::prelude::*;
-        rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+        let pool = match pool {
+            Some(p) => p,
+            None => pool.insert(
+                rayon::ThreadPoolBuilder::new().num_threads(rollouts.len()).thread_name(|i| format!("lab-sim-{i}")).build().context("cannot start the threads that step two robots")?,
+            ),
+        };
+        Ok(pool.install(|| rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()))
     } else {
-        rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()
+        Ok(rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect())
     }
 }
 
@@ -758,6 +773,37 @@ pub fn execution(c: &Controls, has_policy: bool) -> Execution {
 
 #[cfg(test)]
 mod tests {
+    /// Two robots step on threads at the priority of the thread that first steps them
+    /// (the window's sim thread: nice 10), not on rayon's global pool.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn two_robots_step_on_threads_of_the_calling_threads_priority() {
+        let robot = std::sync::Arc::new(crate::robot::Robot::by_name("g1").unwrap().for_walking());
+        let scene = crate::sim::scene::default_scene_path();
+        let pool = std::thread::spawn(move || {
+            crate::viz::lower_this_threads_priority();
+            let mut rollouts: Vec<_> = (0..2).map(|seed| crate::eval::Rollout::new(&robot, &scene, "open", Default::default(), 1.0, seed).unwrap()).collect();
+            let mut pool = None;
+            let stepped = super::step_rollouts(&mut rollouts, &mut pool).unwrap();
+            assert!(stepped.into_iter().all(|s| s.is_some_and(|s| s.is_ok())));
+            pool
+        })
+        .join()
+        .unwrap();
+        assert!(pool.is_some());
+        // A thread takes its name when it first runs: one that had no work yet may not have.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let nice = loop {
+            let nice: Vec<i64> = ["lab-sim-0", "lab-sim-1"].iter().flat_map(|n| crate::viz::nice_of_threads(n)).collect();
+            if nice.len() == 2 || std::time::Instant::now() > deadline {
+                break nice;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        };
+        assert_eq!(nice.len(), 2, "the pool's two threads, alive while it is");
+        assert!(nice.iter().all(|&n| n >= 10), "nice values {nice:?}");
+    }
+
     #[test]
     fn a_recording_name_in_use_gets_the_next_number() {
         let dir = tempfile::tempdir().unwrap();

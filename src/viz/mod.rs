@@ -396,27 +396,27 @@ pub fn is_rrd(path: &Path) -> bool {
     path.extension().is_some_and(|e| e == "rrd")
 }
 
+/// The nice value of each of this process's threads named `name` (Linux /proc), for tests.
+#[cfg(all(test, target_os = "linux"))]
+pub(crate) fn nice_of_threads(name: &str) -> Vec<i64> {
+    let mut nice = vec![];
+    for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+        let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+        if comm.trim() != name {
+            continue;
+        }
+        // A thread of another test may end between the listing and this read.
+        let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else { continue };
+        // Fields after the parenthesised command; nice is field 19 of stat(5).
+        let rest = &stat[stat.rfind(')').unwrap() + 2..];
+        nice.push(rest.split(' ').nth(16).unwrap().parse().unwrap());
+    }
+    nice
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// The nice value of each of this process's threads named `name` (Linux /proc).
-    #[cfg(target_os = "linux")]
-    fn nice_of_threads(name: &str) -> Vec<i64> {
-        let mut nice = vec![];
-        for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
-            let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
-            if comm.trim() != name {
-                continue;
-            }
-            // A thread of another test may end between the listing and this read.
-            let Ok(stat) = std::fs::read_to_string(task.path().join("stat")) else { continue };
-            // Fields after the parenthesised command; nice is field 19 of stat(5).
-            let rest = &stat[stat.rfind(')').unwrap() + 2..];
-            nice.push(rest.split(' ').nth(16).unwrap().parse().unwrap());
-        }
-        nice
-    }
 
     /// A file recording's writer thread runs below the caller's priority, and the
     /// caller's own priority is untouched.
