@@ -10,6 +10,7 @@ use crate::lab::controls::{check_exists, default_checkpoint};
 use crate::lab::{Controls, LatentChoice};
 use crate::sim::scene::default_scene_path;
 use crate::viz::Sink;
+use re_viewer::external::re_memory::MemoryLimit;
 
 #[derive(clap::Args, Debug)]
 pub struct LabArgs {
@@ -68,6 +69,12 @@ pub struct LabArgs {
     /// The viewer's multisampling (auto: off on a software rasterizer such as lavapipe).
     #[arg(long, value_enum, default_value_t = Msaa::Auto)]
     pub msaa: Msaa,
+    /// The embedded viewer's memory limit for this run, e.g. `4GB` or `25%` of RAM:
+    /// past it the viewer drops data, the oldest first (README, "The lab": a plot can
+    /// go blank). One G1 at full speed fills about 2 GB a minute [default: the
+    /// viewer's own setting, 75 % of RAM unless changed in its settings]
+    #[arg(long, value_parser = parse_memory_limit)]
+    pub memory_limit: Option<MemoryLimit>,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -81,6 +88,9 @@ pub enum ViewerArg {
 }
 
 pub fn lab(a: LabArgs) -> Result<()> {
+    if a.memory_limit.is_some() && a.viewer != ViewerArg::Embedded {
+        bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
+    }
     crate::control::stand::check_duration(a.seconds)?;
     if a.x.is_nan() || a.speed.is_nan() || a.speed <= 0.0 {
         bail!("--x must be a number and --speed positive");
@@ -108,7 +118,15 @@ pub fn lab(a: LabArgs) -> Result<()> {
         ViewerArg::Connect => Viewer::External(Sink::Connect(a.connect.clone())),
     };
     let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
-    run_window(c, WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa })
+    run_window(
+        c,
+        WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit },
+    )
+}
+
+/// `--memory-limit`: what the Rerun viewer's own `--memory-limit` takes (`4GB`, `25%`).
+fn parse_memory_limit(s: &str) -> Result<MemoryLimit, String> {
+    MemoryLimit::parse(s).map_err(|e| format!("'{s}': {e}"))
 }
 
 /// `--size`: WIDTHxHEIGHT, at least re_viewer's smallest window (320x450).
@@ -144,6 +162,7 @@ pub fn default_run() -> Result<()> {
             quit_after: None,
             size: None,
             msaa: Msaa::Auto,
+            memory_limit: None,
             physics: PhysicsArgs::default(),
         });
     }
@@ -225,5 +244,22 @@ mod tests {
         assert_eq!(viewer("external").unwrap(), super::ViewerArg::Spawn);
         assert_eq!(viewer("connect").unwrap(), super::ViewerArg::Connect);
         assert!(viewer("elsewhere").is_err());
+    }
+
+    #[test]
+    fn a_memory_limit_parses_as_the_viewer_takes_it_and_is_the_embedded_viewers() {
+        #[derive(clap::Parser)]
+        struct Lab {
+            #[command(flatten)]
+            args: super::LabArgs,
+        }
+        let parse = |argv: &[&str]| <Lab as clap::Parser>::try_parse_from(std::iter::once("lab").chain(argv.iter().copied())).map(|l| l.args);
+        let a = parse(&["--memory-limit", "4GB"]).unwrap();
+        assert_eq!(a.memory_limit.map(|m| m.as_bytes()), Some(4_000_000_000));
+        assert!(parse(&["--memory-limit", "25%"]).unwrap().memory_limit.is_some());
+        let e = parse(&["--memory-limit", "lots"]).err().unwrap().to_string();
+        assert!(e.contains("'lots'"), "{e}");
+        let e = super::lab(parse(&["--memory-limit", "4GB", "--viewer", "spawn"]).unwrap()).unwrap_err();
+        assert!(format!("{e}").contains("embedded viewer's"), "{e}");
     }
 }

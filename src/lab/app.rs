@@ -45,6 +45,8 @@ pub struct WindowOptions {
     /// closed (eframe keeps it), 1600x1000 the first time.
     pub size: Option<[f32; 2]>,
     pub msaa: Msaa,
+    /// The embedded viewer's memory limit (None: its own setting).
+    pub memory_limit: Option<re_viewer::external::re_memory::MemoryLimit>,
 }
 
 /// Multisampling of the viewer's 3-D and 2-D views.
@@ -120,13 +122,15 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     native.viewport = native.viewport.with_app_id(if embedded { "dldl-lab" } else { "dldl-lab-panel" }).with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { opts.size.unwrap_or([1600.0, 1000.0]) } else { [380.0, 900.0] });
     let frames = Arc::new(Mutex::new(None));
     let frames_out = frames.clone();
-    let (screenshot, quit_after, msaa) = (opts.screenshot.clone(), opts.quit_after, opts.msaa);
+    let (screenshot, quit_after, msaa, memory_limit) = (opts.screenshot.clone(), opts.quit_after, opts.msaa, opts.memory_limit);
     // eframe opens at the size it kept over the one asked for: an asked size is set once open.
     let resize = opts.size.filter(|_| embedded);
     let result = eframe::run_native(
         "dldl lab",
         native,
         Box::new(move |cc| {
+            // The viewer's own memory limit, put back in its settings when they are saved.
+            let mut saved_limit = None;
             let viewer = if embedded {
                 let token = re_viewer::MainThreadToken::i_promise_i_am_on_the_main_thread();
                 setup_renderer(cc, msaa)?;
@@ -140,11 +144,14 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
                     re_viewer::AsyncRuntimeHandle::from_current_tokio_runtime_or_wasmbindgen()?,
                 );
                 app.add_log_receiver(rx);
+                if let Some(limit) = memory_limit {
+                    saved_limit = Some(std::mem::replace(&mut app.app_options_mut().memory_limit, limit));
+                }
                 Some(app)
             } else {
                 None
             };
-            Ok(Box::new(LabApp { viewer, panel, opened: Instant::now(), update_began: None, resize, screenshot, shot_asked: false, quit_after, frames: frames_out }) as Box<dyn eframe::App>)
+            Ok(Box::new(LabApp { viewer, panel, opened: Instant::now(), update_began: None, resize, screenshot, shot_asked: false, quit_after, frames: frames_out, saved_limit }) as Box<dyn eframe::App>)
         }),
     );
     stop.store(true, Ordering::Relaxed);
@@ -177,12 +184,22 @@ struct LabApp {
     quit_after: Option<f64>,
     /// The recent frames' figures, handed out when the window closes.
     frames: Arc<Mutex<Option<FrameSummary>>>,
+    /// With `--memory-limit`, the viewer's own setting, which is what its saved
+    /// settings keep (the flag is for this run).
+    saved_limit: Option<re_viewer::external::re_memory::MemoryLimit>,
 }
 
 impl eframe::App for LabApp {
     fn save(&mut self, storage: &mut dyn eframe::Storage) {
         if let Some(v) = &mut self.viewer {
-            v.save(storage);
+            match self.saved_limit {
+                Some(own) => {
+                    let this_run = std::mem::replace(&mut v.app_options_mut().memory_limit, own);
+                    v.save(storage);
+                    v.app_options_mut().memory_limit = this_run;
+                }
+                None => v.save(storage),
+            }
         }
     }
 
