@@ -342,6 +342,48 @@ fn a_recording_that_cannot_be_made_turns_the_toggle_off_and_says_why() {
     assert!(st.recording.is_some() && st.record_error.is_none(), "{st:?}");
 }
 
+/// A new layout with the record toggle on closes the old file and starts another:
+/// when the old one cannot be closed, that stays said beside the toggle; when the new
+/// layout fails to start, the next play starts the file.
+#[test]
+fn a_layout_change_while_recording_reports_a_lost_file_and_records_again_after_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = walking_g1();
+    tiny_checkpoint(&robot, dir.path());
+    let mut controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
+    controls.record = true;
+    // The third viewer recording (the second layout change) fails to open.
+    let opened = Arc::new(Mutex::new(0));
+    let count = opened.clone();
+    let flaky: OpenViewer = Box::new(move |_: &str, _: &[String]| {
+        let mut n = count.lock().unwrap();
+        *n += 1;
+        if *n == 3 { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
+    });
+    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), 5.0, flaky);
+    sim.recordings = dir.path().join("recordings");
+    sim.tick().unwrap();
+    let first: PathBuf = sim.status.lock().unwrap().recording.clone().expect("recording");
+    // The first file cannot be moved into place: a folder has its name.
+    std::fs::create_dir_all(&first).unwrap();
+    sim.controls.lock().unwrap().second = Some(dldl::lab::LatentChoice::Library(1));
+    sim.tick().unwrap();
+    let st = sim.status.lock().unwrap().clone();
+    assert!(st.record_error.as_deref().is_some_and(|e| e.contains("cannot move")), "{st:?}");
+    let second = st.recording.clone().expect("the new layout records");
+    assert_ne!(second, first);
+    // The next layout fails to start after closing the second file: play starts a third.
+    sim.controls.lock().unwrap().second = None;
+    assert!(sim.tick().is_err());
+    assert_eq!(sim.status.lock().unwrap().recording, None);
+    assert!(sim.controls.lock().unwrap().record, "still asked for");
+    sim.controls.lock().unwrap().playing = true;
+    sim.tick().unwrap();
+    sim.tick().unwrap();
+    let third = sim.status.lock().unwrap().recording.clone().expect("recording again");
+    assert!(third != first && third != second);
+}
+
 /// A latent the model cannot give is shown, the robot keeps its latent, and the
 /// message goes once a latent it can give is picked.
 #[test]

@@ -126,7 +126,12 @@ pub fn lab(a: LabArgs) -> Result<()> {
 
 /// `--memory-limit`: what the Rerun viewer's own `--memory-limit` takes (`4GB`, `25%`).
 fn parse_memory_limit(s: &str) -> Result<MemoryLimit, String> {
-    MemoryLimit::parse(s).map_err(|e| format!("'{s}': {e}"))
+    match MemoryLimit::parse(s) {
+        // Zero is no budget at all (the viewer would purge on every frame).
+        Ok(m) if m.as_bytes() == 0 => Err(format!("'{s}': the limit must be more than 0")),
+        Ok(m) => Ok(m),
+        Err(e) => Err(format!("'{s}': {e}")),
+    }
 }
 
 /// `--size`: WIDTHxHEIGHT, at least re_viewer's smallest window (320x450).
@@ -257,8 +262,10 @@ mod tests {
         let a = parse(&["--memory-limit", "4GB"]).unwrap();
         assert_eq!(a.memory_limit.map(|m| m.as_bytes()), Some(4_000_000_000));
         assert!(parse(&["--memory-limit", "25%"]).unwrap().memory_limit.is_some());
-        let e = parse(&["--memory-limit", "lots"]).err().unwrap().to_string();
-        assert!(e.contains("'lots'"), "{e}");
+        for bad in ["lots", "0", "0%", "101%"] {
+            let e = parse(&["--memory-limit", bad]).err().unwrap().to_string();
+            assert!(e.contains(&format!("'{bad}'")), "{e}");
+        }
         let e = super::lab(parse(&["--memory-limit", "4GB", "--viewer", "spawn"]).unwrap()).unwrap_err();
         assert!(format!("{e}").contains("embedded viewer's"), "{e}");
     }

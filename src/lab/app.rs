@@ -145,7 +145,7 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
                 );
                 app.add_log_receiver(rx);
                 if let Some(limit) = memory_limit {
-                    saved_limit = Some(std::mem::replace(&mut app.app_options_mut().memory_limit, limit));
+                    saved_limit = Some((std::mem::replace(&mut app.app_options_mut().memory_limit, limit), limit));
                 }
                 Some(app)
             } else {
@@ -164,6 +164,10 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     }
     if let Some(p) = &lock(&status).saved {
         println!("wrote {}", p.display());
+    }
+    // Said in the panel when it happened; a run that lost a recording does not end well.
+    if let Some(e) = &lock(&status).record_error {
+        return Err(anyhow!("the record toggle: {e}"));
     }
     if crate::interrupt::requested() {
         return Err(crate::interrupt::Interrupted.into());
@@ -184,21 +188,22 @@ struct LabApp {
     quit_after: Option<f64>,
     /// The recent frames' figures, handed out when the window closes.
     frames: Arc<Mutex<Option<FrameSummary>>>,
-    /// With `--memory-limit`, the viewer's own setting, which is what its saved
-    /// settings keep (the flag is for this run).
-    saved_limit: Option<re_viewer::external::re_memory::MemoryLimit>,
+    /// With `--memory-limit`: the viewer's own setting, which its saved settings keep
+    /// (the flag is for this run), and the flag's.
+    saved_limit: Option<(re_viewer::external::re_memory::MemoryLimit, re_viewer::external::re_memory::MemoryLimit)>,
 }
 
 impl eframe::App for LabApp {
     fn save(&mut self, storage: &mut dyn eframe::Storage) {
         if let Some(v) = &mut self.viewer {
             match self.saved_limit {
-                Some(own) => {
-                    let this_run = std::mem::replace(&mut v.app_options_mut().memory_limit, own);
+                // Unless the user changed it in the viewer's settings during the run.
+                Some((own, flag)) if v.app_options().memory_limit == flag => {
+                    v.app_options_mut().memory_limit = own;
                     v.save(storage);
-                    v.app_options_mut().memory_limit = this_run;
+                    v.app_options_mut().memory_limit = flag;
                 }
-                None => v.save(storage),
+                _ => v.save(storage),
             }
         }
     }

@@ -35,8 +35,10 @@ impl Panel {
     }
 
     pub fn ui(&mut self, ui: &mut Ui) {
-        let st = lock(&self.status).clone();
+        // Controls first: the loop writes its error before it pauses itself, so a frame
+        // that shows the pause shows why.
         let before = lock(&self.controls).clone();
+        let st = lock(&self.status).clone();
         let mut c = before.clone();
         egui::ScrollArea::vertical().auto_shrink([false, false]).show(ui, |ui| {
             ui.heading("dldl lab");

@@ -248,8 +248,11 @@ impl SimLoop {
         if let Err(e) = self.apply(&c) {
             // Not retried on every pass (the error would flicker and the model reload
             // each millisecond): these controls count as applied, nothing runs, and the
-            // next change, reset or play tries again.
-            self.applied = Some(c);
+            // next change, reset or play tries again. The record toggle counts as applied
+            // only if a file is open (the error may have come between closing the old
+            // one and starting the new): otherwise the next pass starts one.
+            let record = self.file.is_some();
+            self.applied = Some(Controls { record, ..c });
             self.rollouts.clear();
             return Err(e);
         }
@@ -325,10 +328,13 @@ impl SimLoop {
                 }
             };
             frames.push((i, RolloutFrame::of(r, s)));
-            if r.is_over() && !self.scored[i] {
+        }
+        // Scored once over, a step that failed after the physics moved included.
+        for (r, scored) in self.rollouts.iter().zip(self.scored.iter_mut()) {
+            if r.is_over() && !*scored {
                 let out = r.outcome();
                 lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
-                self.scored[i] = true;
+                *scored = true;
             }
         }
         if self.rollouts.iter().all(|r| r.is_over()) {
@@ -437,10 +443,13 @@ impl SimLoop {
         // A new layout starts a new file: the old one is closed first, so it gets
         // nothing of the new robots.
         let refile = changed(&|p| p.record != c.record) || (layout && c.record);
+        // A file that cannot be closed is reported beside the toggle (and kept there
+        // when the next one starts in this pass); the loop runs on.
+        let mut closed = true;
         if refile {
-            // A file that cannot be closed is reported beside the toggle; the loop runs on.
             if let Err(e) = self.stop_file() {
-                lock(&self.status).record_error = Some(format!("{e:#}"));
+                record_failed(&self.status, e);
+                closed = false;
             }
         }
         if model {
@@ -468,11 +477,12 @@ impl SimLoop {
         }
         if refile && c.record {
             match self.start_file(c) {
-                Ok(()) => lock(&self.status).record_error = None,
+                Ok(()) if closed => lock(&self.status).record_error = None,
+                Ok(()) => {}
                 Err(e) => {
                     // Not recording: the toggle says so, and why beside it; the loop runs on.
                     lock(&self.controls).record = false;
-                    lock(&self.status).record_error = Some(format!("{e:#}"));
+                    record_failed(&self.status, e);
                 }
             }
         }
@@ -602,9 +612,11 @@ impl SimLoop {
     }
 
     /// Closes the file recording: flushed, then moved from `.partial` into place.
+    /// Closed even when the pending steps failed to log (the error is returned after):
+    /// a file left open would keep its lock and take the next layout's steps.
     fn stop_file(&mut self) -> Result<()> {
-        self.drain(Held::All)?;
-        let Some((out, file)) = self.file.take() else { return Ok(()) };
+        let drained = self.drain(Held::All);
+        let Some((out, file)) = self.file.take() else { return drained };
         drop(out);
         let path = file.path().to_path_buf();
         let finished = file.finish();
@@ -614,7 +626,7 @@ impl SimLoop {
         if finished.is_ok() {
             st.saved = Some(path);
         }
-        finished
+        drained.and(finished)
     }
 
     /// Copies the loop's state into the shared status.
@@ -691,14 +703,23 @@ impl SimLoop {
     /// A pass whose error pauses the loop (and is shown) instead of ending it.
     fn pass_or_pause(&mut self, due: bool) -> Result<bool> {
         self.pass(due).inspect_err(|e| {
+            // The error before the pause: the panel reads the controls, then the status.
+            lock(&self.status).error = Some(format!("{e:#}"));
             lock(&self.controls).playing = false;
             // Paused as applied too, so the next play is seen as one (it clears the error).
             if let Some(a) = &mut self.applied {
                 a.playing = false;
             }
-            lock(&self.status).error = Some(format!("{e:#}"));
         })
     }
+}
+
+/// The record toggle's file failed to start or close: shown beside the toggle, and said
+/// on the terminal at once (the window may be all the user is not looking at).
+fn record_failed(status: &Mutex<Status>, e: anyhow::Error) {
+    let text = format!("{e:#}");
+    eprintln!("error: the record toggle: {text}");
+    lock(status).record_error = Some(text);
 }
 
 /// `dir/STEM.rrd`, or `STEM-2.rrd`, `STEM-3.rrd`, ...: the first no recording has (nor
