@@ -372,16 +372,28 @@ fn a_layout_change_while_recording_reports_a_lost_file_and_records_again_after_a
     assert!(st.record_error.as_deref().is_some_and(|e| e.contains("cannot move")), "{st:?}");
     let second = st.recording.clone().expect("the new layout records");
     assert_ne!(second, first);
-    // The next layout fails to start after closing the second file: play starts a third.
+    // The next layout fails to start after closing the second file: paused, nothing
+    // records; play starts the episode, and the next pass its file.
     sim.controls.lock().unwrap().second = None;
     assert!(sim.tick().is_err());
-    assert_eq!(sim.status.lock().unwrap().recording, None);
-    assert!(sim.controls.lock().unwrap().record, "still asked for");
+    for _ in 0..3 {
+        sim.tick().unwrap();
+        assert_eq!(sim.status.lock().unwrap().recording, None, "paused after the error");
+    }
     sim.controls.lock().unwrap().playing = true;
     sim.tick().unwrap();
     sim.tick().unwrap();
-    let third = sim.status.lock().unwrap().recording.clone().expect("recording again");
-    assert!(third != first && third != second);
+    let st = sim.status.lock().unwrap().clone();
+    assert!(st.recording.is_some(), "recording again");
+    // The lost first file is still counted (the lab's exit names it); the message went.
+    assert_eq!(st.unclosed, vec![dldl::viz::partial_path(&first)]);
+    assert_eq!(st.record_error, None);
+    // With the one-robot layout: a file of one robot.
+    let third = st.recording.unwrap();
+    sim.controls.lock().unwrap().record = false;
+    sim.tick().unwrap();
+    let (temporal, _, _) = decode(&third);
+    assert!(steps_of(&temporal, "g1").is_some() && steps_of(&temporal, "g1_b").is_none(), "{:?}", temporal.keys().collect::<Vec<_>>());
 }
 
 /// A latent the model cannot give is shown, the robot keeps its latent, and the

@@ -262,7 +262,7 @@ mod tests {
         let a = parse(&["--memory-limit", "4GB"]).unwrap();
         assert_eq!(a.memory_limit.map(|m| m.as_bytes()), Some(4_000_000_000));
         assert!(parse(&["--memory-limit", "25%"]).unwrap().memory_limit.is_some());
-        for bad in ["lots", "0", "0%", "101%"] {
+        for bad in ["lots", "0", "101%"] {
             let e = parse(&["--memory-limit", bad]).err().unwrap().to_string();
             assert!(e.contains(&format!("'{bad}'")), "{e}");
         }

@@ -157,7 +157,6 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     stop.store(true, Ordering::Relaxed);
     let sim_result = sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
     result.map_err(|e| anyhow!("the lab window failed: {e}"))?;
-    sim_result?;
     if let Some(f) = *lock(&frames) {
         let st = lock(&status);
         println!("{f}; sim {:.1}x real time, {} control steps", st.real_time_factor, st.session_steps);
@@ -165,9 +164,12 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     if let Some(p) = &lock(&status).saved {
         println!("wrote {}", p.display());
     }
-    // Said in the panel when it happened; a run that lost a recording does not end well.
-    if let Some(e) = &lock(&status).record_error {
-        return Err(anyhow!("the record toggle: {e}"));
+    sim_result?;
+    // Each was said when it happened; a run that lost a recording does not end well.
+    let unclosed = lock(&status).unclosed.clone();
+    if !unclosed.is_empty() {
+        let names: Vec<String> = unclosed.iter().map(|p| p.display().to_string()).collect();
+        return Err(anyhow!("recordings not closed, left as they were written: {}", names.join(", ")));
     }
     if crate::interrupt::requested() {
         return Err(crate::interrupt::Interrupted.into());

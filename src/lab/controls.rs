@@ -153,6 +153,8 @@ pub struct Status {
     /// Why the record toggle's file could not be made (the toggle turns itself off) or
     /// closed; the loop runs on. Cleared when a file starts.
     pub record_error: Option<String>,
+    /// Recordings that could not be closed, left as `.partial`s (the lab's exit names them).
+    pub unclosed: Vec<PathBuf>,
     /// Why a robot's latent choice could not be used (it keeps its latent, or starts
     /// with a zero latent); cleared once every robot's choice applies.
     pub latent_error: Option<String>,
@@ -182,6 +184,7 @@ impl Default for Status {
             model_error: None,
             latent_error: None,
             record_error: None,
+            unclosed: vec![],
             warning: None,
         }
     }

@@ -444,13 +444,16 @@ impl SimLoop {
         // nothing of the new robots.
         let refile = changed(&|p| p.record != c.record) || (layout && c.record);
         // A file that cannot be closed is reported beside the toggle (and kept there
-        // when the next one starts in this pass); the loop runs on.
-        let mut closed = true;
+        // when the next one starts in this pass); the loop runs on. Steps that failed
+        // to log pause it, as any logging error does, once the file is closed.
+        let mut close_failed = false;
         if refile {
-            if let Err(e) = self.stop_file() {
+            let (drained, closed) = self.stop_file();
+            if let Err(e) = closed {
                 record_failed(&self.status, e);
-                closed = false;
+                close_failed = true;
             }
+            drained?;
         }
         if model {
             self.load_model(c);
@@ -475,21 +478,26 @@ impl SimLoop {
             }
             lock(&self.status).latent_error = latent_error;
         }
-        if refile && c.record {
+        // With no rollouts (after an error) the file waits for the episode that play
+        // starts, so that it gets that episode's layout.
+        if refile && c.record && !self.rollouts.is_empty() {
             match self.start_file(c) {
-                Ok(()) if closed => lock(&self.status).record_error = None,
+                Ok(()) if !close_failed => lock(&self.status).record_error = None,
                 Ok(()) => {}
                 Err(e) => {
-                    // Not recording: the toggle says so, and why beside it; the loop runs on.
-                    lock(&self.controls).record = false;
+                    // Not recording: why beside the toggle, then the toggle off (the panel
+                    // reads the controls first); the loop runs on.
                     record_failed(&self.status, e);
+                    lock(&self.controls).record = false;
                 }
             }
         }
         if prev.as_ref() != Some(c) {
             self.publish();
         }
-        self.applied = Some(c.clone());
+        // The record toggle counts as applied only with a file open: one that waits
+        // for an episode starts on the pass after it.
+        self.applied = Some(Controls { record: self.file.is_some(), ..c.clone() });
         Ok(())
     }
 
@@ -611,22 +619,24 @@ impl SimLoop {
         Ok(())
     }
 
-    /// Closes the file recording: flushed, then moved from `.partial` into place.
-    /// Closed even when the pending steps failed to log (the error is returned after):
-    /// a file left open would keep its lock and take the next layout's steps.
-    fn stop_file(&mut self) -> Result<()> {
+    /// Closes the file recording: flushed, then moved from `.partial` into place. Gives
+    /// the pending steps' logging result (to every output, the viewer's included) and
+    /// the close's apart: the file is closed even when the logging failed, since one
+    /// left open would keep its lock and take the next layout's steps.
+    fn stop_file(&mut self) -> (Result<()>, Result<()>) {
         let drained = self.drain(Held::All);
-        let Some((out, file)) = self.file.take() else { return drained };
+        let Some((out, file)) = self.file.take() else { return (drained, Ok(())) };
         drop(out);
         let path = file.path().to_path_buf();
         let finished = file.finish();
         // Not recording any more either way; saved only if it was.
         let mut st = lock(&self.status);
         st.recording = None;
-        if finished.is_ok() {
-            st.saved = Some(path);
+        match &finished {
+            Ok(()) => st.saved = Some(path),
+            Err(_) => st.unclosed.push(crate::viz::partial_path(&path)),
         }
-        drained.and(finished)
+        (drained, finished)
     }
 
     /// Copies the loop's state into the shared status.
@@ -697,7 +707,8 @@ impl SimLoop {
                 std::thread::sleep(Duration::from_millis(1));
             }
         }
-        self.stop_file()
+        let (drained, closed) = self.stop_file();
+        closed.and(drained)
     }
 
     /// A pass whose error pauses the loop (and is shown) instead of ending it.
