@@ -67,6 +67,19 @@ fn g1_steps_partial(partial: &Path) -> usize {
     common::pose_steps_partial(partial, "g1", g1_links())
 }
 
+/// A viewer stream (off) whose `k`-th opening fails with "no viewer listening", and
+/// the count of openings.
+fn viewer_failing_at(k: usize) -> (OpenViewer, Arc<Mutex<usize>>) {
+    let opened = Arc::new(Mutex::new(0));
+    let count = opened.clone();
+    let open: OpenViewer = Box::new(move |_: &str, _: &[String]| {
+        let mut n = count.lock().unwrap();
+        *n += 1;
+        if *n == k { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
+    });
+    (open, opened)
+}
+
 fn harness(sim: &SimLoop) -> Harness<'static, Panel> {
     let panel = Panel::new(sim.controls.clone(), sim.status.clone());
     Harness::builder().with_size(egui::vec2(420.0, 1600.0)).build_ui_state(|ui, p: &mut Panel| p.ui(ui), panel)
@@ -353,13 +366,7 @@ fn a_layout_change_while_recording_reports_a_lost_file_and_records_again_after_a
     let mut controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
     controls.record = true;
     // The third viewer recording (the second layout change) fails to open.
-    let opened = Arc::new(Mutex::new(0));
-    let count = opened.clone();
-    let flaky: OpenViewer = Box::new(move |_: &str, _: &[String]| {
-        let mut n = count.lock().unwrap();
-        *n += 1;
-        if *n == 3 { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
-    });
+    let (flaky, _) = viewer_failing_at(3);
     let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), 5.0, flaky);
     sim.recordings = dir.path().join("recordings");
     sim.tick().unwrap();
@@ -429,6 +436,19 @@ fn tiny_record(dir: &Path, seconds: &str) -> (Command, PathBuf) {
     (cmd, out)
 }
 
+/// A 600 s [`tiny_record`] started with its output to `stdio`, once `steps` steps are
+/// readable in its `.partial` (or it has exited, or 120 s have passed).
+fn long_record_past(dir: &Path, steps: usize, stdio: fn() -> std::process::Stdio) -> (std::process::Child, PathBuf) {
+    let (mut cmd, out) = tiny_record(dir, "600");
+    let mut child = cmd.stdout(stdio()).stderr(stdio()).spawn().unwrap();
+    let partial = dldl::viz::partial_path(&out);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while g1_steps_partial(&partial) < steps && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    (child, out)
+}
+
 #[test]
 fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     let dir = tempfile::tempdir().unwrap();
@@ -448,15 +468,10 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
 #[test]
 fn a_killed_record_leaves_a_readable_partial_file() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut cmd, out) = tiny_record(dir.path(), "600");
-    let mut child = cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    // Past two of its once-a-second flushes (50 steps each).
+    let (mut child, out) = long_record_past(dir.path(), 100, std::process::Stdio::null);
     let partial = dldl::viz::partial_path(&out);
     let rows = |p: &Path| g1_steps_partial(p);
-    // Past two of its once-a-second flushes (50 steps each).
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while rows(&partial) < 100 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
     // A second run given the same --out is refused: the two streams would interleave.
     let second = tiny_record(dir.path(), "0.5").0.output().unwrap();
     let e = String::from_utf8_lossy(&second.stderr);
@@ -476,14 +491,8 @@ fn a_killed_record_leaves_a_readable_partial_file() {
 #[test]
 fn ctrl_c_ends_a_record_with_its_file_in_place() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut cmd, out) = tiny_record(dir.path(), "600");
-    let mut child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let (child, out) = long_record_past(dir.path(), 50, std::process::Stdio::piped);
     let partial = dldl::viz::partial_path(&out);
-    let rows = |p: &Path| g1_steps_partial(p);
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while rows(&partial) < 50 && std::time::Instant::now() < deadline && child.try_wait().unwrap().is_none() {
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
     // SAFETY: a signal to our own child, which has not been waited for (its pid is live).
     assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
     let done = child.wait_with_output().unwrap();
@@ -631,13 +640,7 @@ fn a_viewer_that_fails_to_open_pauses_the_loop_with_the_error_until_play_tries_a
     let robot = walking_g1();
     tiny_checkpoint(&robot, dir.path());
     let controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
-    let opened = Arc::new(Mutex::new(0));
-    let count = opened.clone();
-    let flaky: OpenViewer = Box::new(move |_: &str, _: &[String]| {
-        let mut n = count.lock().unwrap();
-        *n += 1;
-        if *n == 1 { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
-    });
+    let (flaky, opened) = viewer_failing_at(1);
     let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), 5.0, flaky);
     assert!(sim.tick().is_err());
     for _ in 0..5 {
