@@ -25,6 +25,9 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run the simulation (standing balance or the walking controller) and write or stream a Rerun recording.
+    ///
+    /// Ctrl-C ends it after the step under way, with the file closed under its name
+    /// (exit status 130); a second Ctrl-C exits at once.
     Record(record::RecordArgs),
     /// Run the walking controller's acceptance scenarios over seeds and print the table.
     CheckController(check::CheckArgs),
@@ -51,6 +54,8 @@ pub enum Command {
     Archive(eval::ArchiveCommand),
     /// The lab: the Rerun viewer with a control panel for latents and x, the fused
     /// controller running live (the default when no subcommand is given).
+    ///
+    /// Ctrl-C in the terminal closes the window as its close button does (exit status 130).
     Lab(lab::LabArgs),
     /// Write a checkpoint's acting part (policy in f16, normaliser, latent library):
     /// the small model the lab ships with.
