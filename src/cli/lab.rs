@@ -238,14 +238,19 @@ mod tests {
         }
     }
 
-    #[test]
-    fn viewer_external_is_another_name_for_spawn() {
+    /// `dldl lab ARGV...` parsed.
+    fn parse(argv: &[&str]) -> Result<super::LabArgs, clap::Error> {
         #[derive(clap::Parser)]
         struct Lab {
             #[command(flatten)]
             args: super::LabArgs,
         }
-        let viewer = |v: &str| <Lab as clap::Parser>::try_parse_from(["lab", "--viewer", v]).map(|l| l.args.viewer);
+        <Lab as clap::Parser>::try_parse_from(std::iter::once("lab").chain(argv.iter().copied())).map(|l| l.args)
+    }
+
+    #[test]
+    fn viewer_external_is_another_name_for_spawn() {
+        let viewer = |v: &str| parse(&["--viewer", v]).map(|a| a.viewer);
         assert_eq!(viewer("external").unwrap(), super::ViewerArg::Spawn);
         assert_eq!(viewer("connect").unwrap(), super::ViewerArg::Connect);
         assert!(viewer("elsewhere").is_err());
@@ -253,12 +258,6 @@ mod tests {
 
     #[test]
     fn a_memory_limit_parses_as_the_viewer_takes_it_and_is_the_embedded_viewers() {
-        #[derive(clap::Parser)]
-        struct Lab {
-            #[command(flatten)]
-            args: super::LabArgs,
-        }
-        let parse = |argv: &[&str]| <Lab as clap::Parser>::try_parse_from(std::iter::once("lab").chain(argv.iter().copied())).map(|l| l.args);
         let a = parse(&["--memory-limit", "4GB"]).unwrap();
         assert_eq!(a.memory_limit.map(|m| m.as_bytes()), Some(4_000_000_000));
         assert!(parse(&["--memory-limit", "25%"]).unwrap().memory_limit.is_some());

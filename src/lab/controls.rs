@@ -108,6 +108,13 @@ impl Controls {
     }
 }
 
+impl Controls {
+    /// Each robot's latent choice: robot A's, then B's when there is a second robot.
+    pub fn latent_choices(&self) -> impl Iterator<Item = &LatentChoice> {
+        std::iter::once(&self.latent).chain(self.second.as_ref())
+    }
+}
+
 /// One robot's state as the panel shows it.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RobotStatus {

@@ -14,6 +14,10 @@ use crate::robot::ROBOTS;
 use crate::sim::scene::TASKS;
 
 /// Labels the tests find widgets by.
+/// Text colours of the panel's problems.
+const ERROR: Color32 = Color32::from_rgb(255, 110, 90);
+const WARNING: Color32 = Color32::from_rgb(230, 180, 60);
+
 pub const X_SLIDER: &str = "baseline covariance exponent x";
 pub const PLAY: &str = "play";
 pub const PAUSE: &str = "pause";
@@ -103,10 +107,10 @@ impl Panel {
         });
         ui.label(RichText::new(&st.model).small());
         if let Some(w) = &st.warning {
-            ui.label(RichText::new(w).color(Color32::from_rgb(230, 180, 60)));
+            ui.label(RichText::new(w).color(WARNING));
         }
         for e in [&st.model_error, &st.latent_error, &st.error].into_iter().flatten() {
-            ui.label(RichText::new(e).color(Color32::from_rgb(255, 110, 90)));
+            ui.label(RichText::new(e).color(ERROR));
         }
     }
 }
@@ -222,7 +226,7 @@ fn record_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         ui.label(format!("saved {}", p.display()));
     }
     if let Some(e) = &st.record_error {
-        ui.label(RichText::new(e).color(Color32::from_rgb(255, 110, 90)));
+        ui.label(RichText::new(e).color(ERROR));
     }
 }
 

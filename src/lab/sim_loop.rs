@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use rerun::RecordingStream;
 
-use super::controls::{lock, Controls, LatentChoice, Mode, RobotStatus, Status};
+use super::controls::{lock, Controls, Mode, RobotStatus, Status};
 use super::model::Model;
 use crate::eval::{Execution, Rollout};
 use crate::robot::Robot;
@@ -465,10 +465,10 @@ impl SimLoop {
             self.start_episode(c, layout)?;
         } else if prev.as_ref() != Some(c) {
             let mut latent_error = None;
-            for (i, r) in self.rollouts.iter_mut().enumerate() {
+            // The layout is unchanged: one rollout per latent choice.
+            for (r, choice) in self.rollouts.iter_mut().zip(c.latent_choices()) {
                 r.execution = execution(c, self.model.is_some());
-                let choice = if i == 0 { Some(&c.latent) } else { c.second.as_ref() };
-                if let (Some(m), Some(choice)) = (&self.model, choice) {
+                if let Some(m) = &self.model {
                     // A latent that cannot be had leaves the robot on the one it has.
                     match m.latent(choice) {
                         Ok(z) => r.latent = z,
@@ -549,9 +549,8 @@ impl SimLoop {
         self.drain(Held::All)?;
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
-        let choices: Vec<&LatentChoice> = std::iter::once(&c.latent).chain(c.second.as_ref()).collect();
         let mut latent_error = None;
-        for choice in &choices {
+        for choice in c.latent_choices() {
             let mut r = Rollout::new(&robot, &self.scene, &c.task, self.params, self.episode_seconds, self.episode_seed)?;
             if let Some(m) = &self.model {
                 let z = match m.latent(choice) {
