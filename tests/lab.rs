@@ -25,12 +25,16 @@ fn tiny_loop(dir: &Path) -> SimLoop {
 
 /// [`tiny_loop`] with episodes of `seconds`.
 fn tiny_loop_of(dir: &Path, seconds: f64) -> SimLoop {
+    tiny_loop_viewed(dir, seconds, Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled())))
+}
+
+/// [`tiny_loop_of`] with the viewer stream `open` makes.
+fn tiny_loop_viewed(dir: &Path, seconds: f64, open: OpenViewer) -> SimLoop {
     let robot = walking_g1();
     tiny_checkpoint(&robot, dir);
     tiny_library(dir, 3);
     let controls = Controls::new("g1", "open", Some(dir.join("tiny.safetensors")));
-    let off: OpenViewer = Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()));
-    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), seconds, off);
+    let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), seconds, open);
     sim.recordings = dir.join("recordings");
     sim
 }
@@ -264,6 +268,57 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
         assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
     }
     assert!(statics.contains("/latent_map/library"));
+}
+
+/// At full speed the viewer is sent the rows of one step in a few (the last before a
+/// pause among them) and every event; the record toggle's file every step.
+#[test]
+fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let viewer = dir.path().join("viewer.rrd");
+    let to = viewer.clone();
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, Box::new(move |title: &str, names: &[String]| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names))));
+    // One robot step a second: thinned once the loop's rate is measured (after half a
+    // second of play), by far more than the 5 waited for.
+    sim.viewer_rate = Some(1.0);
+    {
+        let mut c = sim.controls.lock().unwrap();
+        // The file and the viewer's loggers start with the same episode, so they see the same events.
+        c.record = true;
+        // The untrained policy alone: it falls, and episodes end and restart.
+        c.mode = dldl::lab::Mode::PolicyOnly;
+    }
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while sim.status.lock().unwrap().viewer_stride < 5 {
+        sim.tick().unwrap();
+        assert!(std::time::Instant::now() < deadline, "not thinned: {:?}", sim.status.lock().unwrap().viewer_stride);
+    }
+    // Steps logged from here on are thinned (the viewer's stride is set as steps go to be logged).
+    let thinned_from = sim.session_steps();
+    while sim.session_steps() < thinned_from + 500 {
+        sim.tick().unwrap();
+    }
+    sim.controls.lock().unwrap().playing = false;
+    sim.tick().unwrap();
+    sim.flush().unwrap();
+    let last = sim.session_steps() as i64;
+    sim.controls.lock().unwrap().record = false;
+    sim.tick().unwrap();
+    let file: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let steps = |path: &Path| {
+        let mut t = common::times_of(path, "/world/robot/g1/link_poses", "lab_step");
+        t.dedup();
+        t
+    };
+    let (all, shown) = (steps(&file), steps(&dldl::viz::partial_path(&viewer)));
+    assert_eq!(all, (1..=last).collect::<Vec<_>>(), "the file takes every step");
+    assert_eq!(shown.last(), Some(&last), "the viewer shows the step the loop paused at");
+    let late = shown.iter().filter(|&&t| t > thinned_from as i64).count();
+    assert!(late > 0 && late < 250, "the viewer took {late} of the last 500 steps");
+    let events = |path: &Path| common::times_of(path, &format!("/{}", dldl::viz::paths::events()), "lab_step");
+    let (in_file, in_viewer) = (events(&file), events(&dldl::viz::partial_path(&viewer)));
+    assert!(!in_file.is_empty(), "no event in 600+ steps of an untrained policy alone");
+    assert_eq!(in_viewer, in_file, "every step's events reach the viewer");
 }
 
 /// With "restart when the episode ends" off, the ended episode's last steps still

@@ -75,8 +75,44 @@ pub struct LabArgs {
     /// viewer's own setting, 75 % of RAM unless changed in its settings]
     #[arg(long, value_parser = parse_memory_limit)]
     pub memory_limit: Option<MemoryLimit>,
+    /// How many robot steps a wall second the viewer gets in full (poses, markers,
+    /// plots), or `all`. When the loop runs over twice this (full speed, or two robots
+    /// fast), the viewer gets one step in k (k = the loop's robot steps a second over
+    /// this, rounded down) and every step's events. The session's scores and the
+    /// record toggle's file always take every step.
+    #[arg(long, default_value_t = ViewerRate::default(), value_parser = parse_viewer_rate)]
+    pub viewer_rate: ViewerRate,
     #[command(flatten)]
     pub physics: PhysicsArgs,
+}
+
+/// `--viewer-rate`: robot steps a wall second, `None` for `all`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewerRate(pub Option<f64>);
+
+impl Default for ViewerRate {
+    fn default() -> Self {
+        Self(Some(crate::lab::sim_loop::VIEWER_RATE))
+    }
+}
+
+impl std::fmt::Display for ViewerRate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            Some(r) => write!(f, "{r}"),
+            None => f.write_str("all"),
+        }
+    }
+}
+
+fn parse_viewer_rate(s: &str) -> Result<ViewerRate, String> {
+    match s.trim() {
+        "all" => Ok(ViewerRate(None)),
+        v => match v.parse::<f64>() {
+            Ok(r) if r.is_finite() && r > 0.0 => Ok(ViewerRate(Some(r))),
+            _ => Err(format!("'{s}' is not a positive number of robot steps a second, nor `all`")),
+        },
+    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
@@ -120,7 +156,7 @@ pub fn lab(a: LabArgs) -> Result<()> {
     let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
     run_window(
         c,
-        WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit },
+        WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 },
     )
 }
 
@@ -168,6 +204,7 @@ pub fn default_run() -> Result<()> {
             size: None,
             msaa: Msaa::Auto,
             memory_limit: None,
+            viewer_rate: ViewerRate::default(),
             physics: PhysicsArgs::default(),
         });
     }
@@ -267,5 +304,16 @@ mod tests {
         }
         let e = super::lab(parse(&["--memory-limit", "4GB", "--viewer", "spawn"]).unwrap()).unwrap_err();
         assert!(format!("{e}").contains("embedded viewer's"), "{e}");
+    }
+
+    #[test]
+    fn the_viewer_rate_defaults_to_the_labs_and_takes_all_or_a_positive_number() {
+        assert_eq!(parse(&[]).unwrap().viewer_rate, super::ViewerRate::default());
+        assert_eq!(parse(&["--viewer-rate", "all"]).unwrap().viewer_rate.0, None);
+        assert_eq!(parse(&["--viewer-rate", "120"]).unwrap().viewer_rate.0, Some(120.0));
+        for bad in ["0", "-5", "fast", "inf"] {
+            let e = parse(&["--viewer-rate", bad]).err().unwrap().to_string();
+            assert!(e.contains(&format!("'{bad}'")), "{e}");
+        }
     }
 }

@@ -47,6 +47,8 @@ pub struct WindowOptions {
     pub msaa: Msaa,
     /// The embedded viewer's memory limit (None: its own setting).
     pub memory_limit: Option<re_viewer::external::re_memory::MemoryLimit>,
+    /// Robot steps a wall second the viewer is sent whole (`SimLoop::viewer_rate`).
+    pub viewer_rate: Option<f64>,
 }
 
 /// Multisampling of the viewer's 3-D and 2-D views.
@@ -90,7 +92,8 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
             Box::new(move |title: &str, names: &[String]| viz::open_with(&sink, title, viz::lab::blueprint(names)))
         }
     };
-    let sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
+    let mut sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
+    sim.viewer_rate = opts.viewer_rate;
     let status = sim.status.clone();
     let stop = Arc::new(AtomicBool::new(false));
     // rayon's global pool (the viewer uses it) takes the nice value of the thread that

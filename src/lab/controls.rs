@@ -138,6 +138,8 @@ pub struct Status {
     pub episodes: u64,
     /// Simulated seconds per wall second over the last stretch of play.
     pub real_time_factor: f64,
+    /// The viewer is sent the rows of one step in this many (`sim_loop::viewer_stride`).
+    pub viewer_stride: u64,
     pub robots: Vec<RobotStatus>,
     /// What is loaded: checkpoint and library, or why not.
     pub model: String,
@@ -178,6 +180,7 @@ impl Default for Status {
             session_steps: 0,
             episodes: 0,
             real_time_factor: 0.0,
+            viewer_stride: 1,
             robots: vec![],
             model: String::new(),
             library: vec![],

@@ -203,6 +203,10 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         "t = {:.2} s, step {}, episodes done {}, {:.1}x real time",
         st.sim_time, st.episode_steps, st.episodes, st.real_time_factor
     ));
+    if st.viewer_stride > 1 {
+        // What the viewer draws and plots at this speed; the file keeps every step.
+        ui.label(format!("the viewer gets 1 step in {} (every event; the record toggle's file every step)", st.viewer_stride));
+    }
 }
 
 fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {

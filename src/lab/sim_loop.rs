@@ -25,10 +25,16 @@ use crate::viz::FileLog;
 /// layout: a new layout starts a new recording rather than clearing an old one).
 pub type OpenViewer = Box<dyn FnMut(&str, &[String]) -> Result<RecordingStream> + Send>;
 
-/// One stream's loggers, one per robot.
+/// One stream's loggers, one per robot, and how much of each step it takes.
 #[derive(Default)]
 struct Output {
     logs: Vec<StepLog>,
+    /// Takes the rows (poses, markers, plots) of one step in `stride` (0 and 1: every
+    /// step), and of the last step of each hand-off and of each episode; every step's
+    /// events. The viewer's at full speed ([`viewer_stride`]); the file's always 1.
+    stride: u64,
+    /// Steps since the last one whose rows it took.
+    skipped: u64,
 }
 
 impl Output {
@@ -73,6 +79,24 @@ fn flush_file(file: &mut Output, flush: impl FnOnce() -> Result<()>) -> Result<(
 const HANDOFF_EVERY: Duration = Duration::from_millis(20);
 /// Steps held at most while the logging thread is busy; then the loop waits for it.
 const MAX_PENDING: usize = 100;
+
+/// The robot steps a wall second (rows of one robot's poses, markers and plots) the
+/// window's viewer is to be sent: five times real time for one robot, so below 10x
+/// nothing is thinned, and one G1 at full speed (~25x here) or two at ~15x each are
+/// still drawn and plotted at 10-12 Hz of simulated time. The viewer's intake and
+/// drawing grow with the rows it is sent: at full speed this cut the UI's work per
+/// frame by about a third against every step (README, "The lab").
+pub const VIEWER_RATE: f64 = 250.0;
+
+/// The viewer takes one step's rows in this many when the loop runs `robot_steps` robot
+/// steps a wall second and is to be sent `rate` (`None`: every step): 1 below twice
+/// `rate`, then their ratio rounded down, so that it is sent between `rate` and twice it.
+pub fn viewer_stride(rate: Option<f64>, robot_steps: f64) -> u64 {
+    match rate {
+        Some(r) if r > 0.0 && robot_steps.is_finite() => ((robot_steps / r).floor() as u64).max(1),
+        _ => 1,
+    }
+}
 
 /// The thread that logs the steps the loop hands it while the loop takes the next ones:
 /// the outputs go over with the steps and come back logged, the loop not waiting
@@ -174,6 +198,11 @@ pub struct SimLoop {
     pub times: LoopTimes,
     /// How often at most steps go to the logging thread ([`HANDOFF_EVERY`]).
     pub handoff_every: Duration,
+    /// Robot steps a wall second the viewer is to be sent the rows of
+    /// ([`viewer_stride`]; `None`, the default: every step). The window sets
+    /// [`VIEWER_RATE`]; the record toggle's file always takes every step.
+    pub viewer_rate: Option<f64>,
+    viewer_stride: u64,
 }
 
 impl SimLoop {
@@ -207,6 +236,8 @@ impl SimLoop {
             times: LoopTimes::default(),
             file_flush_due: false,
             handoff_every: HANDOFF_EVERY,
+            viewer_rate: None,
+            viewer_stride: 1,
         }
     }
 
@@ -295,6 +326,7 @@ impl SimLoop {
         let back = self.reclaim(true);
         let t0 = Instant::now();
         let pending = std::mem::take(&mut self.pending);
+        self.thin_viewer();
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
         let mut logged = log_steps(&mut outputs, &pending).and_then(|()| outputs.iter_mut().try_for_each(|o| o.send_series(which)));
         // A file flush that fell due while the logging thread was busy, and no step
@@ -370,6 +402,7 @@ impl SimLoop {
     fn hand_off(&mut self) -> Result<()> {
         let full = self.pending.len() >= MAX_PENDING;
         let back = self.reclaim(full);
+        self.thin_viewer();
         let every = self.handoff_every;
         let logger = match self.logger.take() {
             Some(l) => l,
@@ -422,6 +455,14 @@ impl SimLoop {
                 self.logger = None;
                 Err(anyhow::anyhow!("the lab's logging thread has stopped; the viewer and file loggers are lost"))
             }
+        }
+    }
+
+    /// The viewer's stride as the last measured rate asks ([`viewer_stride`]), while
+    /// its output is with the loop.
+    fn thin_viewer(&mut self) {
+        if let Some(v) = &mut self.viewer {
+            v.stride = self.viewer_stride;
         }
     }
 
@@ -573,7 +614,7 @@ impl SimLoop {
                 self.loggers(&rec, &robot, &rollouts, &names, true)?
             }
         };
-        self.viewer = Some(Output { logs: viewer });
+        self.viewer = Some(Output { logs: viewer, stride: self.viewer_stride, skipped: 0 });
         self.names = names.clone();
         if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
             // A file begun with no rollout (after an error) has no scene or shapes yet.
@@ -613,7 +654,7 @@ impl SimLoop {
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
         let robot = self.robot(&c.robot)?;
         let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
-        self.file = Some((Output { logs }, file));
+        self.file = Some((Output { logs, ..Output::default() }, file));
         lock(&self.status).recording = Some(path);
         Ok(())
     }
@@ -645,8 +686,10 @@ impl SimLoop {
         if wall >= 0.5 {
             self.rtf = (self.session_steps - s0) as f64 / self.params.control_hz / wall;
             self.rtf_window = (Instant::now(), self.session_steps);
+            self.viewer_stride = viewer_stride(self.viewer_rate, self.rtf * self.params.control_hz * self.rollouts.len() as f64);
         }
         let mut st = lock(&self.status);
+        st.viewer_stride = self.viewer_stride;
         st.sim_time = self.sim_time();
         st.episode_steps = self.rollouts.first().map_or(0, |r| r.ep.steps);
         st.session_steps = self.session_steps;
@@ -742,24 +785,30 @@ fn unused_recording_path(dir: &std::path::Path, stem: &str) -> PathBuf {
         .expect("an unbounded range of names")
 }
 
-/// Logs each of `steps` into every output, in order.
+/// Logs each of `steps` into every output, in order: the last one's rows in full
+/// whatever an output's stride, so a viewer shows where the loop stands when it pauses.
 fn log_steps(outputs: &mut [&mut Output], steps: &Steps) -> Result<()> {
-    steps.iter().try_for_each(|(frames, lab_step)| log_frames(outputs, frames, *lab_step))
+    let last = steps.len().saturating_sub(1);
+    steps.iter().enumerate().try_for_each(|(k, (frames, lab_step))| log_frames(outputs, frames, *lab_step, k == last))
 }
 
-/// Logs `frames` (one per rollout that stepped) at `lab_step` into every output. The
-/// timeline is set here because a stream's time is per thread.
-fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab_step: u64) -> Result<()> {
+/// Logs `frames` (one per rollout that stepped) at `lab_step` into every output, with
+/// their rows where the output's stride takes them, or `whole`, or a rollout ended
+/// there. The timeline is set here because a stream's time is per thread.
+fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab_step: u64, whole: bool) -> Result<()> {
     if frames.is_empty() {
         return Ok(());
     }
+    let ended = frames.iter().any(|(_, f)| f.ending.is_some());
     for o in outputs.iter_mut() {
         if let Some(rec) = o.rec() {
             rec.set_time_sequence(paths::LAB_STEP, lab_step as i64);
         }
+        let rows = whole || ended || o.skipped + 1 >= o.stride;
+        o.skipped = if rows { 0 } else { o.skipped + 1 };
         for (i, f) in frames {
             let log = o.logs.get_mut(*i).with_context(|| format!("no logger for robot {i} (the loggers were lost)"))?;
-            log.rollout_step(f)?;
+            log.rollout_step_thinned(f, rows)?;
         }
     }
     Ok(())
@@ -804,6 +853,8 @@ pub fn execution(c: &Controls, has_policy: bool) -> Execution {
 
 #[cfg(test)]
 mod tests {
+    use super::viewer_stride;
+
     /// Two robots step on threads at the priority of the thread that first steps them
     /// (the window's sim thread: nice 10), not on rayon's global pool.
     #[cfg(target_os = "linux")]
@@ -833,6 +884,14 @@ mod tests {
         };
         assert_eq!(nice.len(), 2, "the pool's two threads, alive while it is");
         assert!(nice.iter().all(|&n| n >= 10), "nice values {nice:?}");
+    }
+
+    #[test]
+    fn the_viewer_is_thinned_only_past_twice_its_rate() {
+        assert_eq!(viewer_stride(None, 1e6), 1);
+        for (steps, stride) in [(0.0, 1), (50.0, 1), (999.0, 1), (1000.0, 2), (1499.0, 2), (2100.0, 4), (f64::NAN, 1)] {
+            assert_eq!(viewer_stride(Some(500.0), steps), stride, "{steps} robot steps a second");
+        }
     }
 
     #[test]

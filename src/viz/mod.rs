@@ -366,8 +366,7 @@ pub fn log_step(
     contacts: &Contacts,
     balance: Option<&BalanceInfo>,
 ) -> Result<()> {
-    rec.set_time_sequence(paths::STEP, step as i64);
-    rec.set_duration_secs(paths::SIM_TIME, state.time);
+    set_step_time(rec, step, state.time);
     series.begin_row(rec)?;
     for (frame, pose) in p.link_frames.iter().zip(&state.link_poses) {
         series.frame_transform(&p.link_poses, frame, f3(&pose.translation.vector), quat(&pose.rotation));
@@ -383,6 +382,12 @@ pub fn log_step(
         series.points(&p.com, [f3(&b.com)]);
     }
     Ok(())
+}
+
+/// The time a control step's data is logged at, on this thread: its step and simulated time.
+pub fn set_step_time(rec: &RecordingStream, step: u64, time: f64) {
+    rec.set_time_sequence(paths::STEP, step as i64);
+    rec.set_duration_secs(paths::SIM_TIME, time);
 }
 
 /// Writes a one-line event into the recording's log.

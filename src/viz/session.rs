@@ -7,7 +7,7 @@ use nalgebra::Vector2;
 use rerun::RecordingStream;
 
 use super::series::SeriesBuffer;
-use super::{close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, Sink};
+use super::{close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, set_step_time, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
@@ -143,13 +143,28 @@ impl StepLog {
     /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks;
     /// on the last step, how the rollout ended.
     pub fn rollout_step(&mut self, f: &RolloutFrame) -> Result<()> {
+        self.rollout_step_thinned(f, true)
+    }
+
+    /// [`Self::rollout_step`]; with `rows` false only what happened at the step (a new
+    /// contact, the first fallback, a fall, a latent moved on the map), not its rows of
+    /// poses, markers and plots: the lab's viewer at full speed takes one step's rows
+    /// in a few (`lab::sim_loop`), and no event is lost.
+    pub fn rollout_step_thinned(&mut self, f: &RolloutFrame, rows: bool) -> Result<()> {
         if !self.rec.is_enabled() {
             return Ok(());
         }
         let s = &f.s;
-        self.walking(f.steps, &s.step, f.commanded, f.achieved)?;
+        if rows {
+            self.walking(f.steps, &s.step, f.commanded, f.achieved)?;
+            self.series.scalars(&self.paths.latent, f.latent.iter().map(|z| *z as f64));
+            self.series.scalars(&self.paths.phi_share, [s.phi_share]);
+            self.series.scalars(&self.paths.fallback_steps, [f.fallbacks as f64]);
+        } else {
+            set_step_time(&self.rec, f.steps, s.step.state.time);
+            self.contact_events(&s.step.state, &s.step.contacts)?;
+        }
         let name = &self.name;
-        self.series.scalars(&self.paths.latent, f.latent.iter().map(|z| *z as f64));
         if f.latent != self.last_latent {
             if let Some(map) = &self.map {
                 let p = map.project(&f.latent);
@@ -160,8 +175,6 @@ impl StepLog {
             }
             self.last_latent = f.latent.clone();
         }
-        self.series.scalars(&self.paths.phi_share, [s.phi_share]);
-        self.series.scalars(&self.paths.fallback_steps, [f.fallbacks as f64]);
         if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
             log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
         }
@@ -226,6 +239,11 @@ impl StepLog {
     pub fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
         self.send_series_if_due()?;
         log_step(&self.rec, &mut self.series, &self.paths, step, state, contacts, balance)?;
+        self.contact_events(state, contacts)
+    }
+
+    /// Each contact of a link with something other than the floor, the first time it is seen.
+    fn contact_events(&mut self, state: &SimState, contacts: &Contacts) -> Result<()> {
         for pair in &contacts.non_foot {
             // A self-contact is listed from both links: report it once.
             let mirrored = matches!(pair.1, Other::Link(m) if m < pair.0);

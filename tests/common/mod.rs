@@ -99,6 +99,20 @@ pub fn frames(path: &std::path::Path) -> (PosesByFrame, BTreeMap<String, String>
     (poses, drawn_in)
 }
 
+/// The `timeline` times of `entity`'s rows, in file order, in a recording (one still
+/// being written included: up to its first message that does not decode).
+pub fn times_of(path: &std::path::Path, entity: &str, timeline: &'static str) -> Vec<i64> {
+    let (mut times, name) = (vec![], rerun::TimelineName::from(timeline));
+    for_each_chunk(path, false, |chunk| {
+        if chunk.entity_path().to_string() == entity {
+            if let Some(t) = chunk.timelines().get(&name) {
+                times.extend(t.times_raw().iter().copied());
+            }
+        }
+    });
+    times
+}
+
 /// Control steps of robot `name` in a recording still being written: the rows of its
 /// `link_poses` entity over its links.
 pub fn pose_steps_partial(path: &std::path::Path, name: &str, links: usize) -> usize {
