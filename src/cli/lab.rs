@@ -75,10 +75,11 @@ pub struct LabArgs {
     /// viewer's own setting, 75 % of RAM unless changed in its settings]
     #[arg(long, value_parser = parse_memory_limit)]
     pub memory_limit: Option<MemoryLimit>,
-    /// How many robot steps a wall second the viewer gets in full (poses, markers,
-    /// plots), or `all`. When the loop runs over twice this (full speed, or two robots
-    /// fast), the viewer gets one step in k (k = the loop's robot steps a second over
-    /// this, rounded down) and every step's events. The session's scores and the
+    /// About how many robot steps a wall second the viewer gets in full (poses,
+    /// markers, plots), or `all`. When the loop runs over twice this (full speed, or
+    /// two robots fast), the viewer gets one step in k (k = the loop's robot steps a
+    /// second over this, rounded down; so between this and twice it) and every step's
+    /// events. The session's scores and the
     /// record toggle's file always take every step.
     #[arg(long, default_value_t = ViewerRate::default(), value_parser = parse_viewer_rate)]
     pub viewer_rate: ViewerRate,

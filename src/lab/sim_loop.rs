@@ -83,7 +83,8 @@ const MAX_PENDING: usize = 100;
 /// The robot steps a wall second (rows of one robot's poses, markers and plots) the
 /// window's viewer is to be sent: five times real time for one robot, so below 10x
 /// nothing is thinned, and one G1 at full speed (~25x here) or two at ~15x each are
-/// still drawn and plotted at 10-12 Hz of simulated time. The viewer's intake and
+/// still drawn and plotted at 8-12 Hz of simulated time, or more with the last step
+/// of each hand-off. The viewer's intake and
 /// drawing grow with the rows it is sent: at full speed this cut the UI's work per
 /// frame by about a third against every step (README, "The lab").
 pub const VIEWER_RATE: f64 = 250.0;
@@ -686,7 +687,9 @@ impl SimLoop {
         if wall >= 0.5 {
             self.rtf = (self.session_steps - s0) as f64 / self.params.control_hz / wall;
             self.rtf_window = (Instant::now(), self.session_steps);
-            self.viewer_stride = viewer_stride(self.viewer_rate, self.rtf * self.params.control_hz * self.rollouts.len() as f64);
+            // The robots still stepping: one that ended leaves the other to run alone.
+            let stepping = self.rollouts.iter().filter(|r| !r.is_over()).count().max(1);
+            self.viewer_stride = viewer_stride(self.viewer_rate, self.rtf * self.params.control_hz * stepping as f64);
         }
         let mut st = lock(&self.status);
         st.viewer_stride = self.viewer_stride;
