@@ -310,25 +310,27 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
         t.dedup();
         t
     };
-    let (all, shown) = (steps(&file), steps(&dldl::viz::partial_path(&viewer)));
+    // The viewer's stream is still open: read as the viewer would, from its `.partial`.
+    let viewer = dldl::viz::partial_path(&viewer);
+    let (all, shown) = (steps(&file), steps(&viewer));
     assert_eq!(all, (1..=last).collect::<Vec<_>>(), "the file takes every step");
     assert_eq!(shown.last(), Some(&last), "the viewer shows the step the loop paused at");
     let late = shown.iter().filter(|&&t| t > thinned_from as i64).count();
     assert!(late > 0 && late < 250, "the viewer took {late} of the last 500 steps");
     let events = |path: &Path, timeline| common::times_of(path, &format!("/{}", dldl::viz::paths::events()), timeline);
-    let (in_file, in_viewer) = (events(&file, "lab_step"), events(&dldl::viz::partial_path(&viewer), "lab_step"));
+    let (in_file, in_viewer) = (events(&file, "lab_step"), events(&viewer, "lab_step"));
     assert_eq!(in_viewer, in_file, "every step's events reach the viewer");
     assert!(!in_file.is_empty(), "no event in 600+ steps of an untrained policy alone");
     // A contact or a fall ends the episode, and its last step is sent whole. The
     // latent's place on the map is logged at each episode's first step, which the
     // viewer mostly does not take whole: there it shows what the events-only path logs.
     let map = |path: &Path, timeline| common::times_of(path, "/latent_map/g1", timeline);
-    let on_map = map(&dldl::viz::partial_path(&viewer), "lab_step");
+    let on_map = map(&viewer, "lab_step");
     assert_eq!(on_map, map(&file, "lab_step"), "the latent's moves on the map reach the viewer");
     assert!(on_map.iter().any(|t| shown.binary_search(t).is_err()), "none on a thinned step in {on_map:?}");
     // At their own episode steps, not those of the last step sent whole.
-    assert_eq!(map(&dldl::viz::partial_path(&viewer), "step"), map(&file, "step"));
-    assert_eq!(events(&dldl::viz::partial_path(&viewer), "step"), events(&file, "step"));
+    assert_eq!(map(&viewer, "step"), map(&file, "step"));
+    assert_eq!(events(&viewer, "step"), events(&file, "step"));
 }
 
 /// With "restart when the episode ends" off, the ended episode's last steps still

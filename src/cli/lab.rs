@@ -79,8 +79,7 @@ pub struct LabArgs {
     /// markers, plots), or `all`. When the loop runs over twice this (full speed, or
     /// two robots fast), the viewer gets one step in k (k = the loop's robot steps a
     /// second over this, rounded down; so between this and twice it) and every step's
-    /// events. The session's scores and the
-    /// record toggle's file always take every step.
+    /// events. The session's scores and the record toggle's file always take every step.
     #[arg(long, default_value_t = ViewerRate::default(), value_parser = parse_viewer_rate)]
     pub viewer_rate: ViewerRate,
     #[command(flatten)]

@@ -84,9 +84,9 @@ const MAX_PENDING: usize = 100;
 /// window's viewer is to be sent: five times real time for one robot, so below 10x
 /// nothing is thinned, and one G1 at full speed (~25x here) or two at ~15x each are
 /// still drawn and plotted at 8-12 Hz of simulated time, or more with the last step
-/// of each hand-off. The viewer's intake and
-/// drawing grow with the rows it is sent: at full speed this cut the UI's work per
-/// frame by about a third against every step (README, "The lab").
+/// of each hand-off. The viewer's intake and drawing grow with the rows it is sent:
+/// at full speed this cut the UI's work per frame by about a third against every
+/// step (README, "The lab").
 pub const VIEWER_RATE: f64 = 250.0;
 
 /// The viewer takes one step's rows in this many when the loop runs `robot_steps` robot
@@ -615,7 +615,8 @@ impl SimLoop {
                 self.loggers(&rec, &robot, &rollouts, &names, true)?
             }
         };
-        self.viewer = Some(Output { logs: viewer, stride: self.viewer_stride, skipped: 0 });
+        // Its stride is set before anything is logged to it (`thin_viewer`).
+        self.viewer = Some(Output { logs: viewer, ..Output::default() });
         self.names = names.clone();
         if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
             // A file begun with no rollout (after an error) has no scene or shapes yet.
