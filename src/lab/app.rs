@@ -299,10 +299,46 @@ fn setup_renderer(cc: &eframe::CreationContext<'_>, msaa: Msaa) -> Result<(), re
         if software && msaa == Msaa::Auto {
             eprintln!("note: software rasterizer ({}): the viewer draws without MSAA (--msaa on keeps it)", info.name);
         }
+        if let Some(warning) = leaky_lavapipe(&info.driver, &info.driver_info) {
+            eprintln!("warning: {warning}");
+        }
         let ctx = RenderContext::new(&rs.adapter, rs.device.clone(), rs.queue.clone(), rs.target_format, move |_| RenderConfig { msaa_mode })?;
         // The viewer finds its renderer among the paint callbacks' resources.
         rs.renderer.write().callback_resources.insert(ctx);
     }
     re_viewer::external::re_ui::apply_style_and_install_loaders(&cc.egui_ctx);
     Ok(())
+}
+
+/// Mesa 22.3.6's lavapipe (Debian 12's) keeps ~2.7 MB for every frame the viewer's
+/// 3-D view draws, 1-2 GB a minute; Mesa 25.0.7's keeps none, same binary and
+/// flags (README, "The lab"). Versions between were not measured, so any lavapipe
+/// before 25 is named.
+fn leaky_lavapipe(driver: &str, driver_info: &str) -> Option<String> {
+    if driver != "llvmpipe" {
+        return None;
+    }
+    let version = driver_info.split_whitespace().skip_while(|w| *w != "Mesa").nth(1)?;
+    let major: u32 = version.split('.').next()?.parse().ok()?;
+    (major < 25).then(|| {
+        format!(
+            "lavapipe from Mesa {version} was measured to grow the lab's memory by ~2.7 MB a frame \
+             (Mesa 25.0.7's does not); on Debian 12, with bookworm-backports among apt's sources: apt-get install -t bookworm-backports mesa-vulkan-drivers"
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::leaky_lavapipe;
+
+    #[test]
+    fn only_a_lavapipe_older_than_mesa_25_is_warned_of() {
+        let old = leaky_lavapipe("llvmpipe", "Mesa 22.3.6 (LLVM 15.0.6)").expect("Mesa 22.3.6 is the leaky one");
+        assert!(old.contains("Mesa 22.3.6"), "{old}");
+        assert_eq!(leaky_lavapipe("llvmpipe", "Mesa 25.0.7-2~bpo12+1 (LLVM 15.0.6)"), None);
+        assert_eq!(leaky_lavapipe("NVIDIA", "580.95.05"), None);
+        // A version it cannot read is not guessed at.
+        assert_eq!(leaky_lavapipe("llvmpipe", "unknown"), None);
+    }
 }
