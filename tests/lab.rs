@@ -331,6 +331,14 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     // At their own episode steps, not those of the last step sent whole.
     assert_eq!(map(&viewer, "step"), map(&file, "step"));
     assert_eq!(events(&viewer, "step"), events(&file, "step"));
+    // Paused, the rate falls to 0 within its half-second window, and the thinning goes.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while sim.status.lock().unwrap().viewer_stride > 1 {
+        sim.tick().unwrap();
+        assert!(std::time::Instant::now() < deadline, "still thinned while paused");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert_eq!(sim.status.lock().unwrap().real_time_factor, 0.0);
 }
 
 /// With "restart when the episode ends" off, the ended episode's last steps still

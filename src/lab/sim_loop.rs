@@ -303,6 +303,7 @@ impl SimLoop {
             } else {
                 // The episode's last steps and series go out, as when paused.
                 self.drain(Held::Due)?;
+                self.publish_if_rate_due();
             }
             return Ok(false);
         }
@@ -312,6 +313,7 @@ impl SimLoop {
             // Idle: the last step goes out now rather than with the next one (its series
             // once due).
             self.drain(Held::Due)?;
+            self.publish_if_rate_due();
             return Ok(false);
         }
         self.step()?;
@@ -679,6 +681,14 @@ impl SimLoop {
             Err(_) => st.unclosed.push(crate::viz::partial_path(&path)),
         }
         (drained, finished)
+    }
+
+    /// [`Self::publish`] once the rate's window is over, with no step to do it: paused,
+    /// the panel's rate falls to 0x and the viewer's "1 step in k" goes.
+    fn publish_if_rate_due(&mut self) {
+        if self.rtf_window.0.elapsed().as_secs_f64() >= 0.5 {
+            self.publish();
+        }
     }
 
     /// Copies the loop's state into the shared status.
