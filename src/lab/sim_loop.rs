@@ -254,7 +254,8 @@ impl SimLoop {
     pub fn flush(&mut self) -> Result<()> {
         self.drain(Held::All)?;
         let t0 = Instant::now();
-        if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
+        // A disabled stream (logging off) has nothing to flush, and rerun warns if asked.
+        if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()).filter(|r| r.is_enabled()) {
             rec.flush_blocking().context("cannot flush the viewer stream")?;
         }
         self.times.logging_here += t0.elapsed();
