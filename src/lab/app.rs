@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use anyhow::{anyhow, Context, Result};
 use re_viewer::external::re_log_channel::{self, LogSender, LogSource};
+use re_viewer::external::egui::RichText;
 use re_viewer::external::{eframe, egui};
 use rerun::log::LogMsg;
 use rerun::sink::{CallbackSink, LogSink};
@@ -232,11 +233,18 @@ impl eframe::App for LabApp {
     }
 
     fn ui(&mut self, ui: &mut egui::Ui, frame: &mut eframe::Frame) {
-        egui::Panel::left("dldl-lab-panel").default_size(340.0).show(ui, |ui| self.panel.ui(ui));
         match &mut self.viewer {
-            Some(v) => v.ui(ui, frame),
+            Some(v) => {
+                egui::Panel::left("dldl-lab-panel").default_size(340.0).show(ui, |ui| self.panel.ui(ui));
+                v.ui(ui, frame);
+            }
+            // The viewer is outside: the panel has the window to itself (beside an
+            // empty central panel it was squeezed to a column a letter wide).
             None => {
-                egui::CentralPanel::default().show(ui, |ui| ui.label("streaming to the Rerun viewer"));
+                egui::CentralPanel::default().show(ui, |ui| {
+                    ui.label(RichText::new("streaming to the Rerun viewer").small());
+                    self.panel.ui(ui);
+                });
             }
         }
         let ctx = ui.ctx().clone();
