@@ -33,13 +33,14 @@ pub struct LabArgs {
     /// Start a second robot from the same start with this latent (`random` or an index).
     #[arg(long)]
     pub second: Option<String>,
-    /// The baseline covariance exponent x (Sigma_Phi = exp(x) I).
+    /// The baseline covariance exponent x (Sigma_Phi = exp(x) I), -6..0 as the panel's slider.
     #[arg(long, default_value_t = crate::lab::controls::DEFAULT_X, allow_hyphen_values = true)]
     pub x: f64,
     /// Episode length (simulated seconds; 40 s is `dldl eval`'s 2000 steps).
     #[arg(long, default_value_t = 40.0)]
     pub seconds: f64,
-    /// Simulated seconds per wall second at the start (`inf`: as fast as it runs).
+    /// Simulated seconds per wall second at the start, 0.1..10 as the panel's slider (`inf`:
+    /// as fast as it runs).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     /// Start recording to recordings/lab-*.rrd right away.
@@ -128,8 +129,12 @@ pub fn lab(a: LabArgs) -> Result<()> {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
     crate::control::stand::check_duration(a.seconds)?;
-    if a.x.is_nan() || a.speed.is_nan() || a.speed <= 0.0 {
-        bail!("--x must be a number and --speed positive");
+    use crate::lab::panel::{SPEED_RANGE, X_RANGE};
+    if !X_RANGE.contains(&a.x) {
+        bail!("--x {} is outside the panel's slider, {}..{} (Sigma_Phi = exp(x) I)", a.x, X_RANGE.start(), X_RANGE.end());
+    }
+    if !(SPEED_RANGE.contains(&a.speed) || a.speed == f64::INFINITY) {
+        bail!("--speed {} is outside the panel's slider, {}..{} x real time, or `inf` (as fast as it runs)", a.speed, SPEED_RANGE.start(), SPEED_RANGE.end());
     }
     let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
     if let Some(p) = &checkpoint {
@@ -283,6 +288,14 @@ mod tests {
             args: super::LabArgs,
         }
         <Lab as clap::Parser>::try_parse_from(std::iter::once("lab").chain(argv.iter().copied())).map(|l| l.args)
+    }
+
+    #[test]
+    fn an_x_or_speed_the_panels_sliders_cannot_show_is_an_error() {
+        for (flag, value, says) in [("--x", "5", "-6..0"), ("--x", "-7", "-6..0"), ("--x", "NaN", "-6..0"), ("--speed", "50", "0.1..10"), ("--speed", "0", "0.1..10")] {
+            let e = super::lab(parse(&[flag, value]).unwrap()).unwrap_err().to_string();
+            assert!(e.contains(flag) && e.contains(says), "{flag} {value}: {e}");
+        }
     }
 
     #[test]

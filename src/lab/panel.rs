@@ -13,11 +13,17 @@ use super::frames::FrameStats;
 use crate::robot::ROBOTS;
 use crate::sim::scene::TASKS;
 
-/// Labels the tests find widgets by.
 /// Text colours of the panel's problems.
 const ERROR: Color32 = Color32::from_rgb(255, 110, 90);
 const WARNING: Color32 = Color32::from_rgb(230, 180, 60);
 
+/// The x slider's range (the issue's -6..0); `dldl lab --x` must be in it, or the
+/// slider would clamp it without a word.
+pub const X_RANGE: std::ops::RangeInclusive<f64> = -6.0..=0.0;
+/// The speed slider's range, x real time; past it only "as fast as it runs" (`inf`).
+pub const SPEED_RANGE: std::ops::RangeInclusive<f64> = 0.1..=10.0;
+
+/// Labels the tests find widgets by.
 pub const X_SLIDER: &str = "baseline covariance exponent x";
 pub const PLAY: &str = "play";
 pub const PAUSE: &str = "pause";
@@ -171,7 +177,7 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
 
 fn execution_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     ui.strong("Execution (PoE, Eqs. 36-38)");
-    ui.add_enabled(st.latent_dim > 0 && c.mode == Mode::Fused, egui::Slider::new(&mut c.x, -6.0..=0.0).text(X_SLIDER));
+    ui.add_enabled(st.latent_dim > 0 && c.mode == Mode::Fused, egui::Slider::new(&mut c.x, X_RANGE).text(X_SLIDER));
     ui.horizontal(|ui| {
         ui.radio_value(&mut c.mode, Mode::Fused, "fused");
         ui.radio_value(&mut c.mode, Mode::BaselineOnly, "baseline only");
@@ -195,7 +201,7 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     });
     let mut fastest = !c.speed.is_finite();
     let mut speed = if fastest { 1.0 } else { c.speed };
-    ui.add_enabled(!fastest, egui::Slider::new(&mut speed, 0.1..=10.0).logarithmic(true).text("speed (x real time)"));
+    ui.add_enabled(!fastest, egui::Slider::new(&mut speed, SPEED_RANGE).logarithmic(true).text("speed (x real time)"));
     ui.checkbox(&mut fastest, "as fast as it runs");
     c.speed = if fastest { f64::INFINITY } else { speed };
     ui.checkbox(&mut c.auto_restart, "restart when the episode ends");
