@@ -25,7 +25,7 @@ fn tiny_loop(dir: &Path) -> SimLoop {
 
 /// [`tiny_loop`] with episodes of `seconds`.
 fn tiny_loop_of(dir: &Path, seconds: f64) -> SimLoop {
-    tiny_loop_viewed(dir, seconds, Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled())))
+    tiny_loop_viewed(dir, seconds, Box::new(|_: &str, _: &[String], _: Option<dldl::viz::Eye>| Ok(rerun::RecordingStream::disabled())))
 }
 
 /// [`tiny_loop_of`] with the viewer stream `open` makes.
@@ -76,7 +76,7 @@ fn g1_steps_partial(partial: &Path) -> usize {
 fn viewer_failing_at(k: usize) -> (OpenViewer, Arc<Mutex<usize>>) {
     let opened = Arc::new(Mutex::new(0));
     let count = opened.clone();
-    let open: OpenViewer = Box::new(move |_: &str, _: &[String]| {
+    let open: OpenViewer = Box::new(move |_: &str, _: &[String], _: Option<dldl::viz::Eye>| {
         let mut n = count.lock().unwrap();
         *n += 1;
         if *n == k { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
@@ -105,7 +105,7 @@ fn a_model_trained_on_other_physics_is_named_in_the_status_and_still_acts() {
     tiny_library(dir.path(), 3);
     for (iterations, warned) in [(None, false), (Some(2), true)] {
         let controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
-        let off: OpenViewer = Box::new(|_: &str, _: &[String]| Ok(rerun::RecordingStream::disabled()));
+        let off: OpenViewer = Box::new(|_: &str, _: &[String], _: Option<dldl::viz::Eye>| Ok(rerun::RecordingStream::disabled()));
         let params = dldl::sim::SimParams { iterations, ..Default::default() };
         let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), params, 5.0, off);
         sim.tick().unwrap();
@@ -277,7 +277,7 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     let dir = tempfile::tempdir().unwrap();
     let viewer = dir.path().join("viewer.rrd");
     let to = viewer.clone();
-    let mut sim = tiny_loop_viewed(dir.path(), 5.0, Box::new(move |title: &str, names: &[String]| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names))));
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, Box::new(move |title: &str, names: &[String], eye: Option<dldl::viz::Eye>| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names, eye))));
     // One robot step a second: thinned once the loop's rate is measured (after half a
     // second of play), by far more than the 5 waited for.
     sim.viewer_rate = Some(1.0);

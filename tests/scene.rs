@@ -70,7 +70,17 @@ fn each_zone_loads_alone_and_the_warehouse_has_all_three() {
         assert_eq!(one.tasks.len(), 1);
         assert!(one.objects.iter().all(|o| o.zone == task));
         assert!(one.task(task).unwrap().goal_distance > 0.0);
+        // Each zone says where the viewer's camera starts, in the same frame as its task.
+        let (t, in_all) = (one.task(task).unwrap(), all.task(task).unwrap());
+        let ((eye, target), (eye_all, _)) = (t.view.unwrap(), in_all.view.unwrap());
+        assert!((eye - target).norm() > 1.0, "{task}: {eye} looks at {target}");
+        let shift = in_all.start.translation.vector - t.start.translation.vector;
+        assert!((eye_all - eye - shift).norm() < 1e-9, "{task}: moves with its zone");
     }
+    // Down the passage: level with the start across it, so neither side hides the legs.
+    let side = Scene::load(&path, 1.3, Some("side")).unwrap();
+    let (t, (eye, _)) = (side.task("side").unwrap(), side.task("side").unwrap().view.unwrap());
+    assert!((eye.y - t.start.translation.y).abs() < 1e-9);
     // Lengths scale with the robot's height.
     let tall = Scene::load(&path, 2.6, Some("sneak")).unwrap();
     let short = Scene::load(&path, 1.3, Some("sneak")).unwrap();
@@ -94,6 +104,8 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         ("goal_distance = 4.0", "goal_distance = inf", "finite"),
         ("direction = [1.0, 0.0], goal_distance = 4.0", "direction = [0.0, 0.0], goal_distance = 4.0", "direction"),
         ("name = \"open\"", "name = \"side\"", "two zones"),
+        ("target = [1.0, 0.0, 0.3]", "target = [-3.2, -2.6, 1.8]", "apart"),
+        ("view = { eye = [-3.2, -2.6, 1.8]", "view = { eye = [-3.2, -2.6, nan]", "finite"),
     ] {
         assert!(good.contains(from), "{from}");
         std::fs::write(&p, good.replace(from, to)).unwrap();

@@ -66,7 +66,7 @@ pub enum Msaa {
 /// in-process channel the viewer reads on the UI thread. `dldl bench lab --to viewer`
 /// times the loop on this path.
 pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
-    Box::new(move |title: &str, names: &[String]| {
+    Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| {
         let tx = tx.clone();
         let sink = CallbackSink::new(move |msgs: &[LogMsg]| {
             for m in msgs {
@@ -75,7 +75,9 @@ pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
             }
         });
         let sinks: Vec<Box<dyn LogSink>> = vec![Box::new(sink)];
-        Ok(RecordingStreamBuilder::new(viz::APP_ID).recording_name(title).with_blueprint(viz::lab::blueprint(names)).set_sinks(sinks)?)
+        let rec = RecordingStreamBuilder::new(viz::APP_ID).recording_name(title).set_sinks(sinks)?;
+        viz::send_layout(&rec, viz::lab::blueprint(names, eye))?;
+        Ok(rec)
     })
 }
 
@@ -90,7 +92,7 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
         Viewer::Embedded => embedded_viewer_stream(tx),
         Viewer::External(sink) => {
             let sink = sink.clone();
-            Box::new(move |title: &str, names: &[String]| viz::open_with(&sink, title, viz::lab::blueprint(names)))
+            Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| viz::open_with(&sink, title, viz::lab::blueprint(names, eye)))
         }
     };
     let mut sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);

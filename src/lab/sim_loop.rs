@@ -23,7 +23,7 @@ use crate::viz::FileLog;
 
 /// Opens a viewer recording named by its argument (one per robot/task/second-robot
 /// layout: a new layout starts a new recording rather than clearing an old one).
-pub type OpenViewer = Box<dyn FnMut(&str, &[String]) -> Result<RecordingStream> + Send>;
+pub type OpenViewer = Box<dyn FnMut(&str, &[String], Option<crate::viz::Eye>) -> Result<RecordingStream> + Send>;
 
 /// One stream's loggers, one per robot, and how much of each step it takes.
 #[derive(Default)]
@@ -177,6 +177,8 @@ pub struct SimLoop {
     pending: Steps,
     /// The viewer's loggers' names (the outputs may be with the logging thread).
     names: Vec<String>,
+    /// The task's camera for the views (`viz::Eye::of_task`).
+    eye: Option<crate::viz::Eye>,
     open_viewer: OpenViewer,
     viewer: Option<Output>,
     /// The record toggle's file and its loggers.
@@ -223,6 +225,7 @@ impl SimLoop {
             pool: None,
             pending: vec![],
             names: vec![],
+            eye: None,
             open_viewer,
             viewer: None,
             file: None,
@@ -611,10 +614,12 @@ impl SimLoop {
         }
         lock(&self.status).latent_error = latent_error;
         let names: Vec<String> = (0..rollouts.len()).map(|i| if i == 0 { robot.config.name.clone() } else { paths::second_robot(&robot.config.name) }).collect();
+        // The task's camera, for each robot's view (they start alike).
+        self.eye = rollouts.first().and_then(|r| r.ep.sim.scene.as_ref()?.task(&c.task).ok().and_then(crate::viz::Eye::of_task));
         let viewer = match self.viewer.as_ref().and_then(|v| v.rec()) {
             Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false)?,
             _ => {
-                let rec = (self.open_viewer)(&format!("lab {} {}", c.robot, c.task), &names)?;
+                let rec = (self.open_viewer)(&format!("lab {} {}", c.robot, c.task), &names, self.eye)?;
                 self.loggers(&rec, &robot, &rollouts, &names, true)?
             }
         };
@@ -656,7 +661,7 @@ impl SimLoop {
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
         let path = unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
         let names = self.names.clone();
-        let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names))?;
+        let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names, self.eye))?;
         let robot = self.robot(&c.robot)?;
         let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
         self.file = Some((Output { logs, ..Output::default() }, file));

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
 use serde::Deserialize;
 
 #[derive(Clone, Debug, Deserialize)]
@@ -24,8 +24,20 @@ pub struct ZoneSpec {
     /// Zone origin in the warehouse, (x, y) in H.
     pub origin: [f64; 2],
     pub task: TaskSpec,
+    /// Where the viewer's 3-D camera starts (else the viewer's own choice, which in
+    /// the narrow passage looked from behind the cargo stacks).
+    #[serde(default)]
+    pub view: Option<ViewSpec>,
     #[serde(default)]
     pub objects: Vec<ObjectSpec>,
+}
+
+/// A camera: its position and the point it looks at, (x, y, z) in H in the zone frame.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ViewSpec {
+    pub eye: [f64; 3],
+    pub target: [f64; 3],
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -71,6 +83,8 @@ pub struct Task {
     pub start: Isometry3<f64>,
     pub direction: Vector2<f64>,
     pub goal_distance: f64,
+    /// The zone's camera (eye, target), world frame, metres.
+    pub view: Option<(Point3<f64>, Point3<f64>)>,
 }
 
 #[derive(Clone, Debug)]
@@ -120,6 +134,11 @@ impl Scene {
             if !numbers.into_iter().all(|v| v.is_finite()) {
                 bail!("zone '{}': origin and task numbers must be finite", z.name);
             }
+            if let Some(v) = &z.view {
+                if !v.eye.iter().chain(&v.target).all(|x| x.is_finite()) || v.eye == v.target {
+                    bail!("zone '{}': the view's eye and target must be finite and apart", z.name);
+                }
+            }
         }
         if let Some(name) = only {
             if !spec.zones.iter().any(|z| z.name == name) {
@@ -152,6 +171,10 @@ impl Scene {
                 ),
                 direction: d.normalize(),
                 goal_distance: z.task.goal_distance * scale,
+                view: z.view.as_ref().map(|v| {
+                    let world = |p: [f64; 3]| Point3::new(origin.x + p[0] * scale, origin.y + p[1] * scale, p[2] * scale);
+                    (world(v.eye), world(v.target))
+                }),
             });
             for o in &z.objects {
                 if !o.size.iter().all(|v| v.is_finite() && *v > 0.0) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite()) {

@@ -5,11 +5,13 @@
 use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, TextLogView, TimePanel, TimeSeriesView, Vertical};
 
-use super::paths;
+use super::{paths, view_with_eye, Eye, Layout};
 
-/// The layout for robots `names` (the first robot, then the second if there is one).
-pub fn blueprint(names: &[String]) -> Blueprint {
+/// The layout for robots `names` (the first robot, then the second if there is one),
+/// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice).
+pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
     let mut views = vec![];
+    let mut eyes = vec![];
     for (i, name) in names.iter().enumerate() {
         // Each view shows the scene and its own robot, not the other.
         let mut contents = vec![format!("+ /{}/**", paths::WORLD)];
@@ -17,9 +19,9 @@ pub fn blueprint(names: &[String]) -> Blueprint {
             contents.extend(paths::robot_entities(other).iter().map(|e| format!("- /{e}")));
         }
         let title = format!("Robot {} ({name})", if i == 0 { "A" } else { "B" });
-        views.push(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents).into());
+        views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye, &mut eyes));
     }
-    Blueprint::new(Horizontal::new([
+    let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
         Vertical::new([
             TimeSeriesView::new("Commanded vs achieved velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
@@ -34,5 +36,6 @@ pub fn blueprint(names: &[String]) -> Blueprint {
     .with_time_panel(TimePanel::new().with_timeline(paths::LAB_STEP))
     // The lab's panel is the control surface: the viewer's own side panels start folded.
     .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
-    .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+    .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed));
+    Layout { blueprint, eyes }
 }

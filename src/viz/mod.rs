@@ -32,11 +32,13 @@ pub enum Sink {
     Connect(String),
 }
 
-/// The default layout: 3-D scene left; commanded vs achieved velocity, base
-/// velocity, height and joints right.
-pub fn blueprint() -> Blueprint {
-    Blueprint::new(Horizontal::new([
-        Spatial3DView::new("Warehouse").with_origin(paths::WORLD).into(),
+/// The default layout: 3-D scene left, its camera starting at `eye` (else the
+/// viewer's choice); commanded vs achieved velocity, base velocity, height and
+/// joints right.
+pub fn blueprint(eye: Option<Eye>) -> Layout {
+    let mut eyes = vec![];
+    let blueprint = Blueprint::new(Horizontal::new([
+        view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), eye, &mut eyes),
         Vertical::new([
             TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into(),
             TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
@@ -47,16 +49,102 @@ pub fn blueprint() -> Blueprint {
         .into(),
     ])
     .with_column_shares([3.0, 2.0]))
-    .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME))
+    .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME));
+    Layout { blueprint, eyes }
 }
 
 pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
-    open_with(sink, recording_name, blueprint())
+    open_with(sink, recording_name, blueprint(None))
+}
+
+/// Where a 3-D view's camera starts: its position and the point it looks at (and
+/// orbits), world frame, metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Eye {
+    pub position: [f32; 3],
+    pub target: [f32; 3],
+}
+
+impl Eye {
+    /// A task's camera (`sim::Task::view`).
+    pub fn of_task(task: &crate::sim::scene::Task) -> Option<Self> {
+        let p = |v: &nalgebra::Point3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        task.view.as_ref().map(|(eye, target)| Eye { position: p(eye), target: p(target) })
+    }
+}
+
+/// A blueprint and where its 3-D views' cameras start. re_sdk 0.36's blueprint builder
+/// sets no 3-D view property, so [`send_layout`] adds the eyes as rows of the
+/// blueprint's own store, where the viewer reads a view's properties.
+pub struct Layout {
+    pub blueprint: Blueprint,
+    /// Each view's blueprint path and its eye.
+    pub eyes: Vec<(rerun::EntityPath, Eye)>,
+}
+
+impl From<Blueprint> for Layout {
+    fn from(blueprint: Blueprint) -> Self {
+        Layout { blueprint, eyes: vec![] }
+    }
+}
+
+/// `view` as a layout's entry, its `eye` (if any) noted in `eyes`.
+pub fn view_with_eye(view: impl Into<rerun::blueprint::ContainerLike>, eye: Option<Eye>, eyes: &mut Vec<(rerun::EntityPath, Eye)>) -> rerun::blueprint::ContainerLike {
+    let view = view.into();
+    if let (Some(eye), rerun::blueprint::ContainerLike::View(v)) = (eye, &view) {
+        eyes.push((v.blueprint_path(), eye));
+    }
+    view
+}
+
+/// Sends `layout` to `rec` as the default blueprint, made active (as
+/// `RecordingStreamBuilder::with_blueprint` does), its eyes with it.
+pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
+    use rerun::blueprint::BlueprintActivation;
+    use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
+    use rerun::log::LogMsg;
+    let activation = BlueprintActivation { make_active: true, make_default: true };
+    if layout.eyes.is_empty() {
+        return layout.blueprint.send(rec, activation).context("cannot send the blueprint");
+    }
+    // The blueprint's messages as rerun makes them, caught in memory.
+    let (mem, storage) = RecordingStreamBuilder::new(APP_ID).memory().context("cannot make the blueprint")?;
+    layout.blueprint.send(&mem, activation).context("cannot make the blueprint")?;
+    mem.flush_blocking().context("cannot make the blueprint")?;
+    let mut msgs = storage.take();
+    let cmd = msgs.iter().position(|m| matches!(m, LogMsg::BlueprintActivationCommand(_))).map(|i| msgs.remove(i));
+    let Some(LogMsg::BlueprintActivationCommand(cmd)) = cmd else {
+        anyhow::bail!("rerun made a blueprint without its activation command");
+    };
+    let id = cmd.blueprint_id.clone();
+    // The memory stream's own recording is not the blueprint's.
+    msgs.retain(|m| m.store_id() == &id);
+    // The eyes, in the same blueprint store, at the time rerun logs the blueprint at.
+    let (eyes, eye_rows) = RecordingStreamBuilder::new(id.application_id().clone())
+        .recording_id(id.recording_id().clone())
+        .blueprint()
+        .memory()
+        .context("cannot make the blueprint")?;
+    eyes.set_time_sequence("blueprint", 0);
+    for (view, eye) in &layout.eyes {
+        eyes.log(format!("{view}/EyeControls3D"), &EyeControls3D::new().with_position(eye.position).with_look_target(eye.target))?;
+    }
+    eyes.flush_blocking().context("cannot make the blueprint")?;
+    msgs.extend(eye_rows.take().into_iter().filter(|m| matches!(m, LogMsg::ArrowMsg(..))));
+    rec.send_blueprint(msgs, cmd);
+    Ok(())
 }
 
 /// [`open`] with another default layout.
-pub fn open_with(sink: &Sink, recording_name: &str, blueprint: Blueprint) -> Result<RecordingStream> {
-    let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name).with_blueprint(blueprint);
+pub fn open_with(sink: &Sink, recording_name: &str, layout: impl Into<Layout>) -> Result<RecordingStream> {
+    let rec = open_bare(sink, recording_name)?;
+    send_layout(&rec, layout.into())?;
+    Ok(rec)
+}
+
+/// A stream to `sink`, no blueprint sent yet.
+fn open_bare(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
+    let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name);
     Ok(match sink {
         Sink::File(path) => {
             crate::fsutil::create_parent(path)?;
@@ -113,8 +201,8 @@ pub struct FileLog {
 }
 
 impl FileLog {
-    pub fn create(out: &Path, title: &str, blueprint: Blueprint) -> Result<Self> {
-        let rec = open_with(&Sink::File(out.to_path_buf()), title, blueprint)?;
+    pub fn create(out: &Path, title: &str, layout: impl Into<Layout>) -> Result<Self> {
+        let rec = open_with(&Sink::File(out.to_path_buf()), title, layout)?;
         Ok(Self { rec, partial: partial_path(out), out: out.to_path_buf() })
     }
 
@@ -422,6 +510,48 @@ pub(crate) fn nice_of_threads(name: &str) -> Vec<i64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each 3-D view's eye is a row of the blueprint's own store, at the view's path,
+    /// before the command that makes the blueprint active.
+    #[test]
+    fn a_layouts_eyes_go_into_its_blueprint_store_before_it_is_activated() {
+        use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
+        use rerun::log::{Chunk, LogMsg};
+        let eye = Eye { position: [1.0, -2.0, 3.0], target: [0.5, 0.0, 0.4] };
+        let layout = lab::blueprint(&["g1".into(), paths::second_robot("g1")], Some(eye));
+        let views: Vec<String> = layout.eyes.iter().map(|(v, _)| v.to_string()).collect();
+        assert_eq!(views.len(), 2, "one eye per robot's view");
+        let (rec, storage) = RecordingStreamBuilder::new(APP_ID).memory().unwrap();
+        send_layout(&rec, layout).unwrap();
+        rec.flush_blocking().unwrap();
+        let msgs = storage.take();
+        let last = msgs.iter().rposition(|m| matches!(m, LogMsg::BlueprintActivationCommand(_))).expect("an activation command");
+        let LogMsg::BlueprintActivationCommand(cmd) = &msgs[last] else { unreachable!() };
+        let (mut eyes, mut blueprint_views) = (vec![], vec![]);
+        for (i, m) in msgs.iter().enumerate() {
+            let LogMsg::ArrowMsg(store, arrow) = m else { continue };
+            if store != &cmd.blueprint_id {
+                continue;
+            }
+            assert!(i < last, "a blueprint row after the activation");
+            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+            let path = chunk.entity_path().to_string();
+            if let Some(view) = path.strip_suffix("/EyeControls3D") {
+                let at: Vec<[f32; 3]> = chunk.iter_slices::<[f32; 3]>(EyeControls3D::descriptor_position().component).flat_map(|r| r.to_vec()).collect();
+                let looks: Vec<[f32; 3]> = chunk.iter_slices::<[f32; 3]>(EyeControls3D::descriptor_look_target().component).flat_map(|r| r.to_vec()).collect();
+                eyes.push((view.to_string(), at, looks));
+            } else if views.contains(&path) {
+                blueprint_views.push(path);
+            }
+        }
+        eyes.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut want: Vec<_> = views.iter().map(|v| (v.clone(), vec![eye.position], vec![eye.target])).collect();
+        want.sort_by(|a, b| a.0.cmp(&b.0));
+        assert_eq!(eyes, want);
+        blueprint_views.sort();
+        blueprint_views.dedup();
+        assert_eq!(blueprint_views.len(), 2, "the eyes' views are the blueprint's: {views:?}");
+    }
 
     /// A file recording's writer thread runs below the caller's priority, and the
     /// caller's own priority is untouched.

@@ -7,7 +7,7 @@ use nalgebra::Vector2;
 use rerun::RecordingStream;
 
 use super::series::SeriesBuffer;
-use super::{close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open, partial_path, paths, set_step_time, Sink};
+use super::{blueprint, close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
@@ -340,6 +340,13 @@ impl Header {
     fn of(sim: &Sim, steps: u64) -> Self {
         Self { robot: sim.robot.clone(), scene: sim.scene.clone(), base: sim.state().base.translation.vector, control_hz: sim.params.control_hz, steps }
     }
+
+    /// The camera of the task the robot starts at: the one whose start is nearest
+    /// (zones lie metres apart; a start is perturbed by centimetres).
+    fn eye(&self) -> Option<Eye> {
+        let away = |t: &&crate::sim::scene::Task| (t.start.translation.vector - self.base).xy().norm();
+        self.scene.as_ref()?.tasks.iter().min_by(|a, b| away(a).total_cmp(&away(b))).and_then(Eye::of_task)
+    }
 }
 
 /// Opens the recording, logs the scene and robot, runs `body`, then closes the
@@ -347,7 +354,7 @@ impl Header {
 /// Ctrl-C ended it: then it holds the steps taken).
 fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
     let name = h.robot.config.name.clone();
-    let rec = open(sink, &format!("{name} {what}"))?;
+    let rec = open_with(sink, &format!("{name} {what}"), blueprint(h.eye()))?;
     let result = (|| {
         let log = StepLog::new(rec.clone(), h.robot.clone(), h.scene.clone(), &name);
         log.header(true, [h.base.x, h.base.y])?;
