@@ -129,3 +129,15 @@ fn bench_lab_times_the_embedded_viewers_channel() {
     let counts: Vec<&str> = episodes.split(", ").map(|p| p.rsplit(' ').next().unwrap()).collect();
     assert!(counts.len() == 3 && counts.iter().all(|c| *c == counts[0]), "{episodes}");
 }
+
+/// rerun's `RERUN=off` would leave an empty file reported as written: it is an error
+/// instead, and no file is left.
+#[test]
+fn with_reruns_logging_off_record_says_so_and_leaves_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("off.rrd");
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).env("RERUN", "off").args(["record", "--seconds", "0.1", "--out", path.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("RERUN=off") && !err.contains("panicked"), "{err}");
+    assert!(!path.exists() && !dldl::viz::partial_path(&path).exists());
+}

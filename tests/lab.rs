@@ -331,7 +331,8 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     // At their own episode steps, not those of the last step sent whole.
     assert_eq!(map(&viewer, "step"), map(&file, "step"));
     assert_eq!(events(&viewer, "step"), events(&file, "step"));
-    // Paused, the rate falls to 0 within its half-second window, and the thinning goes.
+    // Paused, the rate falls to 0 within a second (two half-second windows), and the
+    // thinning goes.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     while sim.status.lock().unwrap().viewer_stride > 1 {
         sim.tick().unwrap();

@@ -124,7 +124,8 @@ pub enum ViewerArg {
     Connect,
 }
 
-pub fn lab(a: LabArgs) -> Result<()> {
+/// The flags' values that no window could take: said before one opens.
+fn check_args(a: &LabArgs) -> Result<()> {
     if a.memory_limit.is_some() && a.viewer != ViewerArg::Embedded {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
@@ -136,6 +137,11 @@ pub fn lab(a: LabArgs) -> Result<()> {
     if !(SPEED_RANGE.contains(&a.speed) || a.speed == f64::INFINITY) {
         bail!("--speed {} is outside the panel's slider, {}..{} x real time, or `inf` (as fast as it runs)", a.speed, SPEED_RANGE.start(), SPEED_RANGE.end());
     }
+    Ok(())
+}
+
+pub fn lab(a: LabArgs) -> Result<()> {
+    check_args(&a)?;
     let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
     if let Some(p) = &checkpoint {
         check_exists(p)?;
@@ -293,8 +299,11 @@ mod tests {
     #[test]
     fn an_x_or_speed_the_panels_sliders_cannot_show_is_an_error() {
         for (flag, value, says) in [("--x", "5", "-6..0"), ("--x", "-7", "-6..0"), ("--x", "NaN", "-6..0"), ("--speed", "50", "0.1..10"), ("--speed", "0", "0.1..10")] {
-            let e = super::lab(parse(&[flag, value]).unwrap()).unwrap_err().to_string();
+            let e = super::check_args(&parse(&[flag, value]).unwrap()).unwrap_err().to_string();
             assert!(e.contains(flag) && e.contains(says), "{flag} {value}: {e}");
+        }
+        for ok in [["--x", "-6"], ["--x", "0"], ["--speed", "inf"], ["--speed", "0.1"]] {
+            super::check_args(&parse(&ok).unwrap()).unwrap();
         }
     }
 
@@ -315,7 +324,7 @@ mod tests {
             let e = parse(&["--memory-limit", bad]).err().unwrap().to_string();
             assert!(e.contains(&format!("'{bad}'")), "{e}");
         }
-        let e = super::lab(parse(&["--memory-limit", "4GB", "--viewer", "spawn"]).unwrap()).unwrap_err();
+        let e = super::check_args(&parse(&["--memory-limit", "4GB", "--viewer", "spawn"]).unwrap()).unwrap_err();
         assert!(format!("{e}").contains("embedded viewer's"), "{e}");
     }
 

@@ -67,6 +67,7 @@ pub enum Msaa {
 /// times the loop on this path.
 pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
     Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| {
+        viz::check_logging_on()?;
         let tx = tx.clone();
         let sink = CallbackSink::new(move |msgs: &[LogMsg]| {
             for m in msgs {

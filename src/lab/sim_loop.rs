@@ -296,6 +296,8 @@ impl SimLoop {
             // After an error: play tries again.
             if c.playing {
                 self.start_episode(&c, true)?;
+            } else {
+                self.publish_if_rate_due();
             }
             return Ok(false);
         }
@@ -690,7 +692,8 @@ impl SimLoop {
     }
 
     /// [`Self::publish`] once the rate's window is over, with no step to do it: paused,
-    /// the panel's rate falls to 0x and the viewer's "1 step in k" goes.
+    /// the panel's rate falls to 0x and the viewer's "1 step in k" goes (within a
+    /// second: the window the pause began in still counts its steps).
     fn publish_if_rate_due(&mut self) {
         if self.rtf_window.0.elapsed().as_secs_f64() >= 0.5 {
             self.publish();

@@ -103,6 +103,10 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
     use rerun::blueprint::BlueprintActivation;
     use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
     use rerun::log::LogMsg;
+    // Logging off (`RERUN=off`): rerun's blueprint maker makes nothing and then panics.
+    if !rec.is_enabled() {
+        return Ok(());
+    }
     let activation = BlueprintActivation { make_active: true, make_default: true };
     if layout.eyes.is_empty() {
         return layout.blueprint.send(rec, activation).context("cannot send the blueprint");
@@ -144,6 +148,7 @@ pub fn open_with(sink: &Sink, recording_name: &str, layout: impl Into<Layout>) -
 
 /// A stream to `sink`, no blueprint sent yet.
 fn open_bare(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
+    check_logging_on()?;
     let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name);
     Ok(match sink {
         Sink::File(path) => {
@@ -158,6 +163,16 @@ fn open_bare(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
             b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?
         }
     })
+}
+
+/// rerun's `RERUN` environment variable (`off`, `0`, `false`) makes every stream a
+/// disabled one that takes everything and keeps nothing: an empty file, a blank
+/// viewer. Said instead.
+pub fn check_logging_on() -> Result<()> {
+    if !rerun::decide_logging_enabled(true) {
+        anyhow::bail!("rerun's logging is off in this environment (RERUN={}): nothing would be recorded or shown; unset RERUN", std::env::var("RERUN").unwrap_or_default());
+    }
+    Ok(())
 }
 
 /// Runs `f` on a thread at background priority (nice 10), so the threads it starts

@@ -341,11 +341,11 @@ impl Header {
         Self { robot: sim.robot.clone(), scene: sim.scene.clone(), base: sim.state().base.translation.vector, control_hz: sim.params.control_hz, steps }
     }
 
-    /// The camera of the task the robot starts at: the one whose start is nearest
-    /// (zones lie metres apart; a start is perturbed by centimetres).
+    /// The camera of the task the robot starts at: the one whose start is within a
+    /// metre (zones lie metres apart; a start is perturbed by centimetres).
     fn eye(&self) -> Option<Eye> {
         let away = |t: &&crate::sim::scene::Task| (t.start.translation.vector - self.base).xy().norm();
-        self.scene.as_ref()?.tasks.iter().min_by(|a, b| away(a).total_cmp(&away(b))).and_then(Eye::of_task)
+        self.scene.as_ref()?.tasks.iter().filter(|t| away(t) < 1.0).min_by(|a, b| away(a).total_cmp(&away(b))).and_then(Eye::of_task)
     }
 }
 
