@@ -217,6 +217,15 @@ impl eframe::App for LabApp {
         }
     }
 
+    /// In the last second before a `--screenshot`, the pointer is gone: Xvfb leaves it
+    /// over the 3-D view, whose hover card then covered part of the picture.
+    fn raw_input_hook(&mut self, _ctx: &egui::Context, raw_input: &mut egui::RawInput) {
+        if self.screenshot.as_ref().is_some_and(|(_, after)| self.opened.elapsed().as_secs_f64() >= after - 1.0) {
+            raw_input.events.retain(|e| !matches!(e, egui::Event::PointerMoved(_)));
+            raw_input.events.push(egui::Event::PointerGone);
+        }
+    }
+
     fn logic(&mut self, ctx: &egui::Context, frame: &mut eframe::Frame) {
         if self.update_began.replace(Instant::now()).is_some() {
             // The last update drew nothing (`ui` did not run): the window is hidden.
