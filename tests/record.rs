@@ -49,6 +49,17 @@ fn a_recording_holds_the_expected_entities_and_rows() {
     for e in ["/plots/joints/g1", "/plots/base/g1/linvel", "/plots/base/g1/angvel", "/plots/height/g1", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
         assert_eq!(temporal.get(e), Some(&steps), "{e}");
     }
+    // At a task's start the view follows the robot's camera: a pose each step, a Pinhole once.
+    assert_eq!(temporal.get("/world/robot/g1/camera"), Some(&steps));
+    assert!(statics.contains("/world/robot/g1/camera"), "the camera's Pinhole");
+    // It starts at the task's view; a standing robot barely moves it.
+    let view = dldl::viz::Eye::of_task(sim.scene.as_ref().unwrap().task("sneak").unwrap()).unwrap();
+    let at = rows_of::<[f32; 3], [f32; 3]>(&path, "/world/robot/g1/camera", rerun::Transform3D::descriptor_translation().component);
+    assert_eq!(at.len(), steps);
+    for (_, p) in &at {
+        let off = (0..3).map(|k| (p[0][k] - view.position[k]).abs()).fold(0.0f32, f32::max);
+        assert!(off < 0.01, "camera at {p:?}, the view's eye {:?}", view.position);
+    }
     for e in ["/world/scene/floor", "/world/scene/shutter_curtain", "/world/scene/conveyor_belt", "/world/scene/cargo_obstacle"] {
         assert!(statics.contains(e), "{e} in {statics:?}");
     }

@@ -652,6 +652,9 @@ impl SimLoop {
                 let b = r.ep.sim.state().base.translation.vector;
                 log.header(name == &names[0], [b.x, b.y])?;
             }
+            if let Some(eye) = self.eye {
+                log.follow(eye)?;
+            }
             log.rollout_header(r)?;
             logs.push(log);
         }

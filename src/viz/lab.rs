@@ -8,7 +8,8 @@ use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Sp
 use super::{paths, view_with_eye, Eye, Layout};
 
 /// The layout for robots `names` (the first robot, then the second if there is one),
-/// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice).
+/// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice) and
+/// following its robot's camera ([`super::follow`]).
 pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
     let mut views = vec![];
     let mut eyes = vec![];
@@ -19,7 +20,7 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
             contents.extend(paths::robot_entities(other).iter().map(|e| format!("- /{e}")));
         }
         let title = format!("Robot {} ({name})", if i == 0 { "A" } else { "B" });
-        views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye, &mut eyes));
+        views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye.map(|e| (e, paths::camera(name))), &mut eyes));
     }
     let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),

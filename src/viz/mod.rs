@@ -3,6 +3,7 @@
 
 pub mod dataset;
 pub mod eval;
+pub mod follow;
 pub mod lab;
 pub mod paths;
 pub mod series;
@@ -32,13 +33,13 @@ pub enum Sink {
     Connect(String),
 }
 
-/// The default layout: 3-D scene left, its camera starting at `eye` (else the
-/// viewer's choice); commanded vs achieved velocity, base velocity, height and
-/// joints right.
-pub fn blueprint(eye: Option<Eye>) -> Layout {
+/// The default layout: 3-D scene left, its `camera` an eye to start at and the
+/// camera entity to follow then ([`follow`]; with none, the viewer's choice);
+/// commanded vs achieved velocity, base velocity, height and joints right.
+pub fn blueprint(camera: Option<(Eye, String)>) -> Layout {
     let mut eyes = vec![];
     let blueprint = Blueprint::new(Horizontal::new([
-        view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), eye, &mut eyes),
+        view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), camera, &mut eyes),
         Vertical::new([
             TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into(),
             TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
@@ -78,8 +79,18 @@ impl Eye {
 /// blueprint's own store, where the viewer reads a view's properties.
 pub struct Layout {
     pub blueprint: Blueprint,
-    /// Each view's blueprint path and its eye.
-    pub eyes: Vec<(rerun::EntityPath, Eye)>,
+    pub eyes: Vec<ViewEye>,
+}
+
+/// A 3-D view's camera: where it starts and the camera entity it then tracks.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ViewEye {
+    /// The view's blueprint path.
+    pub view: rerun::EntityPath,
+    pub eye: Eye,
+    /// The logged camera the view looks through until the user moves it
+    /// ([`follow::log_camera`]).
+    pub follows: String,
 }
 
 impl From<Blueprint> for Layout {
@@ -88,11 +99,12 @@ impl From<Blueprint> for Layout {
     }
 }
 
-/// `view` as a layout's entry, its `eye` (if any) noted in `eyes`.
-pub fn view_with_eye(view: impl Into<rerun::blueprint::ContainerLike>, eye: Option<Eye>, eyes: &mut Vec<(rerun::EntityPath, Eye)>) -> rerun::blueprint::ContainerLike {
+/// `view` as a layout's entry, its `camera` (an eye and the camera entity it follows;
+/// if any) noted in `eyes`.
+pub fn view_with_eye(view: impl Into<rerun::blueprint::ContainerLike>, camera: Option<(Eye, String)>, eyes: &mut Vec<ViewEye>) -> rerun::blueprint::ContainerLike {
     let view = view.into();
-    if let (Some(eye), rerun::blueprint::ContainerLike::View(v)) = (eye, &view) {
-        eyes.push((v.blueprint_path(), eye));
+    if let (Some((eye, follows)), rerun::blueprint::ContainerLike::View(v)) = (camera, &view) {
+        eyes.push(ViewEye { view: v.blueprint_path(), eye, follows });
     }
     view
 }
@@ -130,8 +142,9 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
         .memory()
         .context("cannot make the blueprint")?;
     eyes.set_time_sequence("blueprint", 0);
-    for (view, eye) in &layout.eyes {
-        eyes.log(format!("{view}/EyeControls3D"), &EyeControls3D::new().with_position(eye.position).with_look_target(eye.target))?;
+    for v in &layout.eyes {
+        let controls = EyeControls3D::new().with_position(v.eye.position).with_look_target(v.eye.target).with_tracking_entity(v.follows.as_str());
+        eyes.log(format!("{}/EyeControls3D", v.view), &controls)?;
     }
     eyes.flush_blocking().context("cannot make the blueprint")?;
     msgs.extend(eye_rows.take().into_iter().filter(|m| matches!(m, LogMsg::ArrowMsg(..))));
@@ -526,16 +539,18 @@ pub(crate) fn nice_of_threads(name: &str) -> Vec<i64> {
 mod tests {
     use super::*;
 
-    /// Each 3-D view's eye is a row of the blueprint's own store, at the view's path,
-    /// before the command that makes the blueprint active.
+    /// Each 3-D view's eye, and the camera it follows, is a row of the blueprint's own
+    /// store, at the view's path, before the command that makes the blueprint active.
     #[test]
     fn a_layouts_eyes_go_into_its_blueprint_store_before_it_is_activated() {
         use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
         use rerun::log::{Chunk, LogMsg};
         let eye = Eye { position: [1.0, -2.0, 3.0], target: [0.5, 0.0, 0.4] };
-        let layout = lab::blueprint(&["g1".into(), paths::second_robot("g1")], Some(eye));
-        let views: Vec<String> = layout.eyes.iter().map(|(v, _)| v.to_string()).collect();
+        let names = ["g1".to_string(), paths::second_robot("g1")];
+        let layout = lab::blueprint(&names, Some(eye));
+        let views: Vec<String> = layout.eyes.iter().map(|v| v.view.to_string()).collect();
         assert_eq!(views.len(), 2, "one eye per robot's view");
+        let follows: Vec<String> = layout.eyes.iter().map(|v| v.follows.clone()).collect();
         let (rec, storage) = RecordingStreamBuilder::new(APP_ID).memory().unwrap();
         send_layout(&rec, layout).unwrap();
         rec.flush_blocking().unwrap();
@@ -554,15 +569,22 @@ mod tests {
             if let Some(view) = path.strip_suffix("/EyeControls3D") {
                 let at: Vec<[f32; 3]> = chunk.iter_slices::<[f32; 3]>(EyeControls3D::descriptor_position().component).flat_map(|r| r.to_vec()).collect();
                 let looks: Vec<[f32; 3]> = chunk.iter_slices::<[f32; 3]>(EyeControls3D::descriptor_look_target().component).flat_map(|r| r.to_vec()).collect();
-                eyes.push((view.to_string(), at, looks));
+                let tracks: Vec<String> = chunk.iter_slices::<String>(EyeControls3D::descriptor_tracking_entity().component).flat_map(|r| r.into_iter().map(|s| s.to_string())).collect();
+                eyes.push((view.to_string(), at, looks, tracks));
             } else if views.contains(&path) {
                 blueprint_views.push(path);
             }
         }
         eyes.sort_by(|a, b| a.0.cmp(&b.0));
-        let mut want: Vec<_> = views.iter().map(|v| (v.clone(), vec![eye.position], vec![eye.target])).collect();
+        let mut want: Vec<_> = views.iter().zip(&follows).map(|(v, f)| (v.clone(), vec![eye.position], vec![eye.target], vec![f.clone()])).collect();
         want.sort_by(|a, b| a.0.cmp(&b.0));
         assert_eq!(eyes, want);
+        // Each view follows its own robot's camera.
+        let mut want_follows: Vec<String> = names.iter().map(|n| paths::camera(n)).collect();
+        let mut follows = follows;
+        follows.sort();
+        want_follows.sort();
+        assert_eq!(follows, want_follows);
         blueprint_views.sort();
         blueprint_views.dedup();
         assert_eq!(blueprint_views.len(), 2, "the eyes' views are the blueprint's: {views:?}");

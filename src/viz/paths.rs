@@ -43,6 +43,11 @@ pub fn link_frame(robot: &str, link: &str) -> String {
     format!("{robot}/{link}")
 }
 
+/// The camera its 3-D view follows it with (`viz::follow`).
+pub fn camera(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/camera")
+}
+
 pub fn contact_points(robot: &str) -> String {
     format!("{WORLD}/contacts/{robot}/points")
 }
@@ -200,6 +205,7 @@ pub struct RobotPaths {
     pub latent_map: rerun::EntityPath,
     pub phi_share: rerun::EntityPath,
     pub fallback_steps: rerun::EntityPath,
+    pub camera: rerun::EntityPath,
 }
 
 impl RobotPaths {
@@ -225,6 +231,7 @@ impl RobotPaths {
             latent_map: p(latent_map_current(robot)),
             phi_share: p(poe(robot, "phi_share")),
             fallback_steps: p(poe(robot, "fallback_steps")),
+            camera: p(camera(robot)),
         }
     }
 }

@@ -6,6 +6,7 @@ use anyhow::Result;
 use nalgebra::Vector2;
 use rerun::RecordingStream;
 
+use super::follow::{log_camera, FollowCamera};
 use super::series::SeriesBuffer;
 use super::{blueprint, close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
@@ -97,6 +98,8 @@ pub struct StepLog {
     series: SeriesBuffer,
     seen: Vec<(usize, Other)>,
     last_latent: Vec<f32>,
+    /// The camera the robot's 3-D view follows it with, if it has one ([`Self::follow`]).
+    camera: Option<FollowCamera>,
 }
 
 /// Control steps held before they go out: a chunk of many rows costs the SDK and the
@@ -111,7 +114,7 @@ pub const SERIES_MAX_AGE: std::time::Duration = std::time::Duration::from_millis
 impl StepLog {
     pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
         let paths = paths::RobotPaths::new(name, robot.model.links.iter().map(|l| l.name.as_str()));
-        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![] }
+        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None }
     }
 
     /// Static data: the scene (or a floor tile around `base`), the robot's shapes and
@@ -125,6 +128,14 @@ impl StepLog {
         }
         log_robot_shapes(&self.rec, &self.robot, &self.name)?;
         log_marker_styles(&self.rec, &self.paths)
+    }
+
+    /// From now on each logged step also places the robot's camera
+    /// ([`paths::camera`]): `eye` (the task's view) carried along with the base.
+    pub fn follow(&mut self, eye: Eye) -> Result<()> {
+        log_camera(&self.rec, &self.paths.camera)?;
+        self.camera = Some(FollowCamera::new(eye));
+        Ok(())
     }
 
     /// Series names of a rollout's latent and PoE plots (static).
@@ -239,6 +250,11 @@ impl StepLog {
     pub fn step(&mut self, step: u64, state: &SimState, contacts: &Contacts, balance: Option<&BalanceInfo>) -> Result<()> {
         self.send_series_if_due()?;
         log_step(&self.rec, &mut self.series, &self.paths, step, state, contacts, balance)?;
+        if let Some(cam) = &mut self.camera {
+            let (at, rotation) = cam.pose(state.time, state.base.translation.vector.xy());
+            let q = rotation.quaternion();
+            self.series.pose(&self.paths.camera, at, rerun::Quaternion::from_xyzw([q.i, q.j, q.k, q.w]));
+        }
         self.contact_events(state, contacts)
     }
 
@@ -354,10 +370,14 @@ impl Header {
 /// Ctrl-C ended it: then it holds the steps taken).
 fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
     let name = h.robot.config.name.clone();
-    let rec = open_with(sink, &format!("{name} {what}"), blueprint(h.eye()))?;
+    let eye = h.eye();
+    let rec = open_with(sink, &format!("{name} {what}"), blueprint(eye.map(|e| (e, paths::camera(&name)))))?;
     let result = (|| {
-        let log = StepLog::new(rec.clone(), h.robot.clone(), h.scene.clone(), &name);
+        let mut log = StepLog::new(rec.clone(), h.robot.clone(), h.scene.clone(), &name);
         log.header(true, [h.base.x, h.base.y])?;
+        if let Some(eye) = eye {
+            log.follow(eye)?;
+        }
         let bar = indicatif::ProgressBar::new(h.steps);
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
         let mut r = Recorder { log, sink, flush_every: h.control_hz.round().max(1.0) as u64, bar };
