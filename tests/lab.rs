@@ -730,3 +730,36 @@ fn a_viewer_that_fails_to_open_pauses_the_loop_with_the_error_until_play_tries_a
     assert!(sim.tick().unwrap(), "play opened the viewer again and stepped");
     assert_eq!(*opened.lock().unwrap(), 2);
 }
+
+/// The record toggle turned on mid-episode: the file's view anchor goes on from where
+/// the viewer's has come to (the robot has walked on), not from the task's view.
+#[test]
+fn a_file_begun_mid_episode_places_the_view_anchor_where_the_walk_has_brought_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let to = dir.path().join("viewer.rrd");
+    let mut sim = tiny_loop_viewed(dir.path(), 20.0, Box::new(move |title: &str, names: &[String], eye: Option<dldl::viz::Eye>| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names, eye))));
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.mode = dldl::lab::Mode::BaselineOnly;
+        c.speed = f64::INFINITY;
+    }
+    while sim.rollouts.first().is_none_or(|r| r.ep.sim.time() < 4.0) {
+        sim.tick().unwrap();
+    }
+    let walked = sim.rollouts[0].ep.sim.state().base.translation.x - sim.rollouts[0].ep.sim.scene.as_ref().unwrap().task("open").unwrap().start.translation.x;
+    assert!(walked > 0.5, "Phi walked {walked} m in 4 s");
+    sim.controls.lock().unwrap().record = true;
+    for _ in 0..20 {
+        sim.tick().unwrap();
+    }
+    sim.controls.lock().unwrap().record = false;
+    sim.tick().unwrap();
+    let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let at = common::rows_of::<[f32; 3], [f32; 3]>(&saved, "/world/robot/g1/view_anchor", rerun::Transform3D::descriptor_translation().component);
+    let target = dldl::viz::Eye::of_task(sim.rollouts[0].ep.sim.scene.as_ref().unwrap().task("open").unwrap()).unwrap().target;
+    let (step, first) = at.first().expect("anchor rows in the file");
+    assert!(*step > 150, "the file began at episode step {step}");
+    // A 1 s low-pass of a walk at ~0.3 m/s, 4 s on: well past the start, behind the base.
+    let moved = first[0][0] - target[0];
+    assert!(moved > 0.25 && (moved as f64) < walked, "the anchor moved {moved} m, the base {walked} m");
+}

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 
 mod common;
-use common::decode;
+use common::{decode, rows_of};
 
 use dldl::robot::Robot;
 use dldl::sim::scene::default_scene_path;
@@ -49,16 +49,19 @@ fn a_recording_holds_the_expected_entities_and_rows() {
     for e in ["/plots/joints/g1", "/plots/base/g1/linvel", "/plots/base/g1/angvel", "/plots/height/g1", "/world/contacts/g1/points", "/world/contacts/g1/forces", "/world/robot/g1/com"] {
         assert_eq!(temporal.get(e), Some(&steps), "{e}");
     }
-    // At a task's start the view follows the robot's camera: a pose each step, a Pinhole once.
-    assert_eq!(temporal.get("/world/robot/g1/camera"), Some(&steps));
-    assert!(statics.contains("/world/robot/g1/camera"), "the camera's Pinhole");
-    // It starts at the task's view; a standing robot barely moves it.
+    // At a task's start the view follows the robot's anchor: a place each step, its
+    // shape once.
+    assert_eq!(temporal.get("/world/robot/g1/view_anchor"), Some(&steps));
+    assert!(statics.contains("/world/robot/g1/view_anchor"), "the anchor's shape");
+    // It starts at the task view's target; a standing robot barely moves it.
     let view = dldl::viz::Eye::of_task(sim.scene.as_ref().unwrap().task("sneak").unwrap()).unwrap();
-    let at = rows_of::<[f32; 3], [f32; 3]>(&path, "/world/robot/g1/camera", rerun::Transform3D::descriptor_translation().component);
+    let at = rows_of::<[f32; 3], [f32; 3]>(&path, "/world/robot/g1/view_anchor", rerun::Transform3D::descriptor_translation().component);
     assert_eq!(at.len(), steps);
+    // The first row is the target itself, after one step of the base (micrometres).
+    assert!((0..3).all(|k| (at[0].1[0][k] - view.target[k]).abs() < 1e-4), "{:?} vs {:?}", at[0], view.target);
     for (_, p) in &at {
-        let off = (0..3).map(|k| (p[0][k] - view.position[k]).abs()).fold(0.0f32, f32::max);
-        assert!(off < 0.01, "camera at {p:?}, the view's eye {:?}", view.position);
+        let off = (0..3).map(|k| (p[0][k] - view.target[k]).abs()).fold(0.0f32, f32::max);
+        assert!(off < 0.01, "anchor at {p:?}, the view's target {:?}", view.target);
     }
     for e in ["/world/scene/floor", "/world/scene/shutter_curtain", "/world/scene/conveyor_belt", "/world/scene/cargo_obstacle"] {
         assert!(statics.contains(e), "{e} in {statics:?}");
@@ -110,27 +113,6 @@ fn dataset_info_plots_the_velocity_spread_to_a_recording() {
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("should end in .rrd"));
 }
 
-/// Rows of one entity from a recording: (step, values) in row order, over all chunks.
-fn rows_of<S: for<'a> re_viewer::external::re_chunk::ChunkComponentSlicer<Item<'a> = &'a [T]>, T: Copy>(
-    path: &std::path::Path,
-    entity: &str,
-    component: rerun::ComponentIdentifier,
-) -> Vec<(i64, Vec<T>)> {
-    use rerun::external::re_log_encoding::DecoderApp;
-    use rerun::log::{Chunk, LogMsg};
-    let mut rows = vec![];
-    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(std::fs::File::open(path).unwrap())) {
-        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
-            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
-            if store.kind() != rerun::StoreKind::Recording || chunk.entity_path().to_string() != entity || chunk.is_static() {
-                continue;
-            }
-            let steps = chunk.timelines().get(&rerun::TimelineName::from("step")).unwrap().times_raw().to_vec();
-            rows.extend(steps.into_iter().zip(chunk.iter_slices::<S>(component).map(|v| v.to_vec())));
-        }
-    }
-    rows
-}
 
 #[test]
 fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {

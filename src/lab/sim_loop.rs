@@ -653,7 +653,7 @@ impl SimLoop {
                 log.header(name == &names[0], [b.x, b.y])?;
             }
             if let Some(eye) = self.eye {
-                log.follow(eye)?;
+                log.follow(crate::viz::follow::FollowCamera::new(eye));
             }
             log.rollout_header(r)?;
             logs.push(log);
@@ -668,7 +668,13 @@ impl SimLoop {
         let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names, self.eye))?;
         let robot = self.robot(&c.robot)?;
-        let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
+        let mut logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
+        // The episode is under way: the file's anchors go on from the viewer's.
+        for (log, viewed) in logs.iter_mut().zip(self.viewer.iter().flat_map(|o| &o.logs)) {
+            if let Some(cam) = viewed.camera() {
+                log.follow(cam.clone());
+            }
+        }
         self.file = Some((Output { logs, ..Output::default() }, file));
         lock(&self.status).recording = Some(path);
         Ok(())

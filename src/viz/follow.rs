@@ -1,86 +1,95 @@
-//! The 3-D views' follow camera: the task's view, carried along as the robot walks.
-//! A fixed eye lost the robot: in the open zone it is a few pixels tall by the end of
-//! a 40 s episode. Rerun's own entity tracking frames the entity at 1.5x its box, too
-//! close to see the obstacles, so we log a camera (a Pinhole with a pose per step) and
-//! the view tracks it; dragging the view hands the camera back to the user.
+//! The 3-D views follow their robot: a fixed eye lost it (in the open zone a 40 s
+//! episode walks it out of the picture). Each step logs an anchor, the task view's
+//! target carried along with the robot's low-passed base, and the view tracks it
+//! (`EyeControls3D` tracking_entity). Rerun then keeps the view's direction and
+//! distance, which the user may orbit and zoom while it follows; panning hands the
+//! camera over.
+//!
+//! Rerun's tracking puts the eye at 1.5x the tracked entity's bounding sphere from its
+//! centre when it begins, so the anchor is a line, drawn nowhere (no width, no
+//! colour), across a box whose sphere gives the task view's own distance. Tracking
+//! the robot's link entities instead put the eye 1 m from the pelvis, too close to see
+//! the obstacles; tracking a logged Pinhole camera lets the user take it only whole,
+//! orbiting a point 1 m before the eye with the horizon tilted.
 
 use anyhow::Result;
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Vector2, Vector3};
 use rerun::RecordingStream;
 
 use super::Eye;
 
-/// Time constant of the camera's low-pass on the base's position (s): a camera on the
-/// base itself would sway with every step of the gait.
+/// Time constant of the anchor's low-pass on the base's position (s): on the base
+/// itself the view would sway with every step of the gait.
 pub const FOLLOW_TAU: f64 = 1.0;
 
-/// The camera's vertical field of view: the viewer's own default eye's (55 degrees).
-pub const FOV_Y: f32 = 55.0 * std::f32::consts::PI / 180.0;
+/// How far rerun's tracking puts the eye from the tracked entity's centre, in its
+/// bounding sphere's radii (`re_view_spatial` 0.36.3, `eye.rs`).
+const TRACKING_RADII: f32 = 1.5;
 
-/// Where the camera is at a control step, from the task's view and the base's path.
+/// Where the view's anchor is at a control step, from the task's view and the base's path.
 #[derive(Clone, Debug)]
 pub struct FollowCamera {
     eye: Eye,
-    anchor: Option<Anchor>,
+    filter: Option<Filter>,
 }
 
 #[derive(Clone, Debug)]
-struct Anchor {
+struct Filter {
     /// The base where the episode began (the view is the task's there).
     start: Vector2<f64>,
     /// The low-passed base.
     at: Vector2<f64>,
+    /// The last base sample and its time.
+    base: Vector2<f64>,
     time: f64,
 }
 
 impl FollowCamera {
     pub fn new(eye: Eye) -> Self {
-        Self { eye, anchor: None }
+        Self { eye, filter: None }
     }
 
-    /// The camera's position and its rotation (RDF camera axes into the world) at
-    /// simulated time `time` with the base at `base` (x, y): the task's view moved by
-    /// as far as the low-passed base has come from where it began. The filter runs on
-    /// time, not on calls, so a viewer that takes one step in k sees the same path. A
-    /// time before the last one starts again (a new episode).
-    pub fn pose(&mut self, time: f64, base: Vector2<f64>) -> ([f32; 3], UnitQuaternion<f32>) {
-        let a = match &mut self.anchor {
-            Some(a) if time >= a.time => {
-                let k = 1.0 - (-(time - a.time) / FOLLOW_TAU).exp();
-                a.at += (base - a.at) * k;
-                a.time = time;
-                a
+    /// The anchor at simulated time `time` with the base at `base` (x, y): the task
+    /// view's target moved by as far as the low-passed base has come from where it
+    /// began. The filter is exact for a base moving linearly between samples, so a
+    /// viewer that takes one step in k sees the same path. A time before the last one
+    /// starts again (a new episode).
+    pub fn target(&mut self, time: f64, base: Vector2<f64>) -> [f32; 3] {
+        let f = match &mut self.filter {
+            Some(f) if time >= f.time => {
+                let dt = time - f.time;
+                if dt > 0.0 {
+                    // First-order low-pass of a ramp from f.base to base over dt.
+                    let slope = (base - f.base) / dt;
+                    let a = (-dt / FOLLOW_TAU).exp();
+                    f.at = base - slope * FOLLOW_TAU + (f.at - f.base + slope * FOLLOW_TAU) * a;
+                }
+                f.base = base;
+                f.time = time;
+                f
             }
-            slot => slot.insert(Anchor { start: base, at: base, time }),
+            slot => slot.insert(Filter { start: base, at: base, base, time }),
         };
-        let d = a.at - a.start;
-        let moved = |p: [f32; 3]| [p[0] + d.x as f32, p[1] + d.y as f32, p[2]];
-        let (position, target) = (moved(self.eye.position), moved(self.eye.target));
-        (position, look_at(position, target))
+        let d = f.at - f.start;
+        let t = self.eye.target;
+        [t[0] + d.x as f32, t[1] + d.y as f32, t[2]]
+    }
+
+    /// Half the side of the anchor's box: its bounding sphere at [`TRACKING_RADII`]
+    /// radii is the task view's distance from eye to target.
+    pub fn half_size(&self) -> f32 {
+        let distance = (Vector3::from(self.eye.position) - Vector3::from(self.eye.target)).norm();
+        distance / (TRACKING_RADII * 3f32.sqrt())
     }
 }
 
-/// The rotation of a camera at `eye` looking at `target`, z up: its axes right, down
-/// and forward (RDF, the Pinhole's default) as world directions.
-pub fn look_at(eye: [f32; 3], target: [f32; 3]) -> UnitQuaternion<f32> {
-    let forward = (Vector3::from(target) - Vector3::from(eye)).normalize();
-    let across = forward.cross(&Vector3::z());
-    // Straight down or up: any horizontal right will do.
-    let right = if across.norm() < 1e-6 { Vector3::x() } else { across.normalize() };
-    let down = forward.cross(&right);
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, forward])))
-}
-
-/// The camera at `path` (static): a Pinhole with the viewer's field of view, its
-/// frustum drawn nowhere (transparent, no width, before the near plane), since the
-/// view that tracks it looks through it.
-pub fn log_camera(rec: &RecordingStream, path: &rerun::EntityPath) -> Result<()> {
+/// The anchor's shape at `path` (static): one line from corner to corner of its box,
+/// with no width and no colour.
+pub fn log_anchor(rec: &RecordingStream, path: &rerun::EntityPath, half_size: f32) -> Result<()> {
+    let h = half_size;
     rec.log_static(
         path.clone(),
-        &rerun::Pinhole::from_fov_and_aspect_ratio(FOV_Y, 16.0 / 10.0)
-            .with_image_plane_distance(0.001)
-            .with_color(rerun::Color::from_unmultiplied_rgba(0, 0, 0, 0))
-            .with_line_width(0.0),
+        &rerun::LineStrips3D::new([[[-h, -h, -h], [h, h, h]]]).with_radii([0.0f32]).with_colors([rerun::Color::from_unmultiplied_rgba(0, 0, 0, 0)]),
     )?;
     Ok(())
 }
@@ -94,52 +103,55 @@ mod tests {
     }
 
     #[test]
-    fn the_camera_looks_at_its_target_with_the_image_upright() {
-        let (e, t) = ([-3.0f32, -2.0, 1.8], [1.0f32, 0.0, 0.3]);
-        let q = look_at(e, t);
-        let forward = q * Vector3::z();
-        let want = (Vector3::from(t) - Vector3::from(e)).normalize();
-        assert!((forward - want).norm() < 1e-5, "{forward:?} vs {want:?}");
-        // Image right is level, image down points down.
-        assert!((q * Vector3::x()).z.abs() < 1e-6);
-        assert!((q * Vector3::y()).z < 0.0);
-        // Straight down still gives a rotation.
-        let down = look_at([0.0, 0.0, 2.0], [0.0, 0.0, 0.0]) * Vector3::z();
-        assert!((down + Vector3::z()).norm() < 1e-5, "{down:?}");
+    fn the_anchors_sphere_puts_rerun_at_the_views_own_distance() {
+        let cam = FollowCamera::new(eye());
+        let h = cam.half_size();
+        let sphere = (3.0 * h * h).sqrt();
+        let distance = (Vector3::from(eye().position) - Vector3::from(eye().target)).norm();
+        assert!((TRACKING_RADII * sphere - distance).abs() < 1e-5, "{h} {distance}");
     }
 
     #[test]
-    fn the_camera_starts_at_the_tasks_view_and_catches_up_with_the_base_at_its_time_constant() {
+    fn the_anchor_starts_at_the_tasks_target_and_catches_up_with_the_base_at_its_time_constant() {
         let mut cam = FollowCamera::new(eye());
         let start = Vector2::new(-1.0, 0.0);
-        let (p, q) = cam.pose(0.0, start);
-        assert_eq!(p, eye().position);
-        assert!((q * Vector3::z() - look_at(eye().position, eye().target) * Vector3::z()).norm() < 1e-6);
-        // The base jumps 1 m ahead: after one time constant the camera has come 63 % of it.
+        assert_eq!(cam.target(0.0, start), eye().target);
+        // The base steps 1 m ahead over one 20 ms control step and stays: at one time
+        // constant the anchor has come 1 - e^-0.98 of it, less the ramp's 10 ms
+        // (0.628; 0.632 for a jump).
         let ahead = start + Vector2::new(1.0, 0.0);
-        let (p, _) = cam.pose(FOLLOW_TAU, ahead);
-        assert!((p[0] - (eye().position[0] + 0.632)).abs() < 1e-3, "{p:?}");
-        assert_eq!((p[1], p[2]), (eye().position[1], eye().position[2]), "only x moved");
-        // Steps of 20 ms reach the same point as one step of the same time.
-        let mut fine = FollowCamera::new(eye());
-        fine.pose(0.0, start);
-        let mut p2 = [0.0; 3];
-        for i in 1..=50 {
-            p2 = fine.pose(i as f64 * 0.02, ahead).0;
-        }
-        assert!((p2[0] - p[0]).abs() < 1e-4, "{p2:?} vs {p:?}");
-        // Long after, it sits 1 m on, looking the same way.
-        let (p, q) = cam.pose(30.0, ahead);
-        assert!((p[0] - (eye().position[0] + 1.0)).abs() < 1e-4, "{p:?}");
-        assert!((q * Vector3::z() - look_at(eye().position, eye().target) * Vector3::z()).norm() < 1e-5);
+        cam.target(0.02, ahead);
+        let p = cam.target(FOLLOW_TAU, ahead);
+        assert!((p[0] - (eye().target[0] + 0.6284)).abs() < 1e-3, "{p:?}");
+        assert_eq!((p[1], p[2]), (eye().target[1], eye().target[2]), "only x moved");
+        // Long after, it sits 1 m on.
+        let p = cam.target(30.0, ahead);
+        assert!((p[0] - (eye().target[0] + 1.0)).abs() < 1e-4, "{p:?}");
     }
 
     #[test]
-    fn a_time_before_the_last_begins_again_at_the_tasks_view() {
+    fn a_walking_base_sampled_every_step_or_one_in_eight_gives_the_same_anchor() {
+        // 0.5 m/s along x with a sway in y, sampled at 50 Hz and at 50 / 8 Hz.
+        let base = |t: f64| Vector2::new(0.5 * t, 0.05 * (t * std::f64::consts::PI).sin());
+        let (mut every, mut thinned) = (FollowCamera::new(eye()), FollowCamera::new(eye()));
+        let (mut a, mut b) = ([0.0; 3], [0.0; 3]);
+        for k in 0..=400 {
+            let t = k as f64 * 0.02;
+            a = every.target(t, base(t));
+            if k % 8 == 0 {
+                b = thinned.target(t, base(t));
+            }
+        }
+        // After 8 s at 0.5 m/s: about 3.5 m on (4 m less the ~0.5 m lag of a 1 s filter).
+        assert!((a[0] - eye().target[0] - 3.5).abs() < 0.05, "{a:?}");
+        assert!((a[0] - b[0]).abs() < 2e-3 && (a[1] - b[1]).abs() < 5e-3, "{a:?} vs {b:?}");
+    }
+
+    #[test]
+    fn a_time_before_the_last_begins_again_at_the_tasks_target() {
         let mut cam = FollowCamera::new(eye());
-        cam.pose(0.0, Vector2::new(0.0, 0.0));
-        cam.pose(10.0, Vector2::new(4.0, 1.0));
-        let (p, _) = cam.pose(0.02, Vector2::new(7.0, 7.0));
-        assert_eq!(p, eye().position);
+        cam.target(0.0, Vector2::new(0.0, 0.0));
+        cam.target(10.0, Vector2::new(4.0, 1.0));
+        assert_eq!(cam.target(0.02, Vector2::new(7.0, 7.0)), eye().target);
     }
 }

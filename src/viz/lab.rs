@@ -20,7 +20,7 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
             contents.extend(paths::robot_entities(other).iter().map(|e| format!("- /{e}")));
         }
         let title = format!("Robot {} ({name})", if i == 0 { "A" } else { "B" });
-        views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye.map(|e| (e, paths::camera(name))), &mut eyes));
+        views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye.map(|e| (e, paths::view_anchor(name))), &mut eyes));
     }
     let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),

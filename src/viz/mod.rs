@@ -34,7 +34,7 @@ pub enum Sink {
 }
 
 /// The default layout: 3-D scene left, its `camera` an eye to start at and the
-/// camera entity to follow then ([`follow`]; with none, the viewer's choice);
+/// entity to follow then ([`follow`]; with none, the viewer's choice);
 /// commanded vs achieved velocity, base velocity, height and joints right.
 pub fn blueprint(camera: Option<(Eye, String)>) -> Layout {
     let mut eyes = vec![];
@@ -82,14 +82,13 @@ pub struct Layout {
     pub eyes: Vec<ViewEye>,
 }
 
-/// A 3-D view's camera: where it starts and the camera entity it then tracks.
+/// A 3-D view's camera: where it starts and the entity it then tracks.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ViewEye {
     /// The view's blueprint path.
     pub view: rerun::EntityPath,
     pub eye: Eye,
-    /// The logged camera the view looks through until the user moves it
-    /// ([`follow::log_camera`]).
+    /// The anchor the view follows (its robot's [`paths::view_anchor`], see [`follow`]).
     pub follows: String,
 }
 
@@ -99,8 +98,8 @@ impl From<Blueprint> for Layout {
     }
 }
 
-/// `view` as a layout's entry, its `camera` (an eye and the camera entity it follows;
-/// if any) noted in `eyes`.
+/// `view` as a layout's entry, its `camera` (an eye and the entity it follows; if
+/// any) noted in `eyes`.
 pub fn view_with_eye(view: impl Into<rerun::blueprint::ContainerLike>, camera: Option<(Eye, String)>, eyes: &mut Vec<ViewEye>) -> rerun::blueprint::ContainerLike {
     let view = view.into();
     if let (Some((eye, follows)), rerun::blueprint::ContainerLike::View(v)) = (camera, &view) {
@@ -580,7 +579,7 @@ mod tests {
         want.sort_by(|a, b| a.0.cmp(&b.0));
         assert_eq!(eyes, want);
         // Each view follows its own robot's camera.
-        let mut want_follows: Vec<String> = names.iter().map(|n| paths::camera(n)).collect();
+        let mut want_follows: Vec<String> = names.iter().map(|n| paths::view_anchor(n)).collect();
         let mut follows = follows;
         follows.sort();
         want_follows.sort();

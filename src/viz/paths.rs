@@ -43,9 +43,9 @@ pub fn link_frame(robot: &str, link: &str) -> String {
     format!("{robot}/{link}")
 }
 
-/// The camera its 3-D view follows it with (`viz::follow`).
-pub fn camera(robot: &str) -> String {
-    format!("{WORLD}/robot/{robot}/camera")
+/// What its 3-D view tracks to follow it (`viz::follow`).
+pub fn view_anchor(robot: &str) -> String {
+    format!("{WORLD}/robot/{robot}/view_anchor")
 }
 
 pub fn contact_points(robot: &str) -> String {
@@ -205,7 +205,7 @@ pub struct RobotPaths {
     pub latent_map: rerun::EntityPath,
     pub phi_share: rerun::EntityPath,
     pub fallback_steps: rerun::EntityPath,
-    pub camera: rerun::EntityPath,
+    pub view_anchor: rerun::EntityPath,
 }
 
 impl RobotPaths {
@@ -231,7 +231,7 @@ impl RobotPaths {
             latent_map: p(latent_map_current(robot)),
             phi_share: p(poe(robot, "phi_share")),
             fallback_steps: p(poe(robot, "fallback_steps")),
-            camera: p(camera(robot)),
+            view_anchor: p(view_anchor(robot)),
         }
     }
 }

@@ -16,8 +16,8 @@ enum Values {
     Scalars { values: Vec<f64>, lengths: Vec<usize> },
     /// Poses into named child frames, one per row (several rows share a time).
     Transforms { translations: Vec<[f32; 3]>, rotations: Vec<rerun::Quaternion>, frames: Vec<rerun::components::TransformFrameId> },
-    /// An entity's own pose (into its implicit frame), one per row.
-    Poses { translations: Vec<[f32; 3]>, rotations: Vec<rerun::Quaternion> },
+    /// An entity's own translation (into its implicit frame), one per row.
+    Translations { translations: Vec<[f32; 3]> },
     /// `lengths[i]` points per row (0: nothing drawn at that time).
     Points { positions: Vec<[f32; 3]>, lengths: Vec<usize> },
     Arrows { vectors: Vec<[f32; 3]>, origins: Vec<[f32; 3]>, lengths: Vec<usize> },
@@ -91,12 +91,11 @@ impl SeriesBuffer {
         });
     }
 
-    /// The pose of the entity at `path` in the current row (a Transform3D of its own).
-    pub fn pose(&mut self, path: &EntityPath, translation: [f32; 3], rotation: rerun::Quaternion) {
-        self.add(path, || Values::Poses { translations: vec![], rotations: vec![] }, |held| match held {
-            Values::Poses { translations, rotations } => {
+    /// The translation of the entity at `path` in the current row (a Transform3D of its own).
+    pub fn translation(&mut self, path: &EntityPath, translation: [f32; 3]) {
+        self.add(path, || Values::Translations { translations: vec![] }, |held| match held {
+            Values::Translations { translations } => {
                 translations.push(translation);
-                rotations.push(rotation);
                 true
             }
             _ => false,
@@ -203,7 +202,7 @@ impl Values {
         match self {
             Values::Scalars { .. } => Values::Scalars { values: vec![], lengths: vec![] },
             Values::Transforms { .. } => Values::Transforms { translations: vec![], rotations: vec![], frames: vec![] },
-            Values::Poses { .. } => Values::Poses { translations: vec![], rotations: vec![] },
+            Values::Translations { .. } => Values::Translations { translations: vec![] },
             Values::Points { .. } => Values::Points { positions: vec![], lengths: vec![] },
             Values::Arrows { .. } => Values::Arrows { vectors: vec![], origins: vec![], lengths: vec![] },
             Values::Strips { .. } => Values::Strips { strips: vec![] },
@@ -229,9 +228,7 @@ fn columns(times: &[TimePoint], rows: &[usize], values: Values) -> Result<(Vec<T
             .with_many_child_frame(frames)
             .columns_of_unit_batches()?
             .collect(),
-        Values::Poses { translations, rotations } => {
-            rerun::Transform3D::update_fields().with_many_translation(translations).with_many_quaternion(rotations).columns_of_unit_batches()?.collect()
-        }
+        Values::Translations { translations } => rerun::Transform3D::update_fields().with_many_translation(translations).columns_of_unit_batches()?.collect(),
         Values::Points { positions, lengths } => rerun::Points3D::update_fields().with_positions(positions).columns(lengths)?.collect(),
         Values::Arrows { vectors, origins, lengths } => rerun::Arrows3D::update_fields().with_vectors(vectors).with_origins(origins).columns(lengths)?.collect(),
         Values::Strips { strips } => {

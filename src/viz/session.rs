@@ -6,7 +6,7 @@ use anyhow::Result;
 use nalgebra::Vector2;
 use rerun::RecordingStream;
 
-use super::follow::{log_camera, FollowCamera};
+use super::follow::{log_anchor, FollowCamera};
 use super::series::SeriesBuffer;
 use super::{blueprint, close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
@@ -98,8 +98,10 @@ pub struct StepLog {
     series: SeriesBuffer,
     seen: Vec<(usize, Other)>,
     last_latent: Vec<f32>,
-    /// The camera the robot's 3-D view follows it with, if it has one ([`Self::follow`]).
+    /// What the robot's 3-D view tracks to follow it, if it does ([`Self::follow`]), and
+    /// whether the anchor's shape is logged yet.
     camera: Option<FollowCamera>,
+    anchor_shown: bool,
 }
 
 /// Control steps held before they go out: a chunk of many rows costs the SDK and the
@@ -114,7 +116,7 @@ pub const SERIES_MAX_AGE: std::time::Duration = std::time::Duration::from_millis
 impl StepLog {
     pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
         let paths = paths::RobotPaths::new(name, robot.model.links.iter().map(|l| l.name.as_str()));
-        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None }
+        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None, anchor_shown: false }
     }
 
     /// Static data: the scene (or a floor tile around `base`), the robot's shapes and
@@ -130,12 +132,17 @@ impl StepLog {
         log_marker_styles(&self.rec, &self.paths)
     }
 
-    /// From now on each logged step also places the robot's camera
-    /// ([`paths::camera`]): `eye` (the task's view) carried along with the base.
-    pub fn follow(&mut self, eye: Eye) -> Result<()> {
-        log_camera(&self.rec, &self.paths.camera)?;
-        self.camera = Some(FollowCamera::new(eye));
-        Ok(())
+    /// From now on each logged step also places the anchor the robot's 3-D view
+    /// tracks ([`paths::view_anchor`]): `camera`'s target, carried along with the base.
+    /// A new episode's logger takes `FollowCamera::new(task eye)`; one that joins an
+    /// episode (the record toggle) a copy of the viewer's ([`Self::camera`]).
+    pub fn follow(&mut self, camera: FollowCamera) {
+        self.camera = Some(camera);
+    }
+
+    /// What [`Self::follow`] was given, as it stands now.
+    pub fn camera(&self) -> Option<&FollowCamera> {
+        self.camera.as_ref()
     }
 
     /// Series names of a rollout's latent and PoE plots (static).
@@ -162,10 +169,16 @@ impl StepLog {
     /// poses, markers and plots: the lab's viewer at full speed takes one step's rows
     /// in a few (`lab::sim_loop`), and no event is lost.
     pub fn rollout_step_thinned(&mut self, f: &RolloutFrame, rows: bool) -> Result<()> {
+        let s = &f.s;
+        // The anchor's filter takes every step handed here, its rows logged or not: a
+        // file that joins the episode goes on from it (`lab::sim_loop`). Again at this
+        // step (in `step`) is a no-op.
+        if let Some(cam) = &mut self.camera {
+            cam.target(s.step.state.time, s.step.state.base.translation.vector.xy());
+        }
         if !self.rec.is_enabled() {
             return Ok(());
         }
-        let s = &f.s;
         if rows {
             self.walking(f.steps, &s.step, f.commanded, f.achieved)?;
             self.series.scalars(&self.paths.latent, f.latent.iter().map(|z| *z as f64));
@@ -251,9 +264,16 @@ impl StepLog {
         self.send_series_if_due()?;
         log_step(&self.rec, &mut self.series, &self.paths, step, state, contacts, balance)?;
         if let Some(cam) = &mut self.camera {
-            let (at, rotation) = cam.pose(state.time, state.base.translation.vector.xy());
-            let q = rotation.quaternion();
-            self.series.pose(&self.paths.camera, at, rerun::Quaternion::from_xyzw([q.i, q.j, q.k, q.w]));
+            let at = cam.target(state.time, state.base.translation.vector.xy());
+            if self.anchor_shown {
+                self.series.translation(&self.paths.view_anchor, at);
+            } else {
+                // The first place goes out before the shape: a shape with no place yet is
+                // at the origin, and the view would fly there.
+                self.rec.log(self.paths.view_anchor.clone(), &rerun::Transform3D::from_translation(at))?;
+                log_anchor(&self.rec, &self.paths.view_anchor, cam.half_size())?;
+                self.anchor_shown = true;
+            }
         }
         self.contact_events(state, contacts)
     }
@@ -371,12 +391,12 @@ impl Header {
 fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
     let name = h.robot.config.name.clone();
     let eye = h.eye();
-    let rec = open_with(sink, &format!("{name} {what}"), blueprint(eye.map(|e| (e, paths::camera(&name)))))?;
+    let rec = open_with(sink, &format!("{name} {what}"), blueprint(eye.map(|e| (e, paths::view_anchor(&name)))))?;
     let result = (|| {
         let mut log = StepLog::new(rec.clone(), h.robot.clone(), h.scene.clone(), &name);
         log.header(true, [h.base.x, h.base.y])?;
         if let Some(eye) = eye {
-            log.follow(eye)?;
+            log.follow(FollowCamera::new(eye));
         }
         let bar = indicatif::ProgressBar::new(h.steps);
         bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));

@@ -148,3 +148,24 @@ pub fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<Stri
     (temporal, statics, timelines)
 }
 
+/// Rows of one entity from a recording: (step, values) in row order, over all chunks.
+pub fn rows_of<S: for<'a> re_viewer::external::re_chunk::ChunkComponentSlicer<Item<'a> = &'a [T]>, T: Copy>(
+    path: &std::path::Path,
+    entity: &str,
+    component: rerun::ComponentIdentifier,
+) -> Vec<(i64, Vec<T>)> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::{Chunk, LogMsg};
+    let mut rows = vec![];
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(std::fs::File::open(path).unwrap())) {
+        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
+            let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+            if store.kind() != rerun::StoreKind::Recording || chunk.entity_path().to_string() != entity || chunk.is_static() {
+                continue;
+            }
+            let steps = chunk.timelines().get(&rerun::TimelineName::from("step")).unwrap().times_raw().to_vec();
+            rows.extend(steps.into_iter().zip(chunk.iter_slices::<S>(component).map(|v| v.to_vec())));
+        }
+    }
+    rows
+}
