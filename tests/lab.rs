@@ -732,12 +732,24 @@ fn a_viewer_that_fails_to_open_pauses_the_loop_with_the_error_until_play_tries_a
 }
 
 /// The record toggle turned on mid-episode: the file's view anchor goes on from where
-/// the viewer's has come to (the robot has walked on), not from the task's view.
+/// the viewer's has come to (the robot has walked on), not from the task's view; with
+/// the viewer's stream off, from where the robot has come to.
 #[test]
 fn a_file_begun_mid_episode_places_the_view_anchor_where_the_walk_has_brought_it() {
     let dir = tempfile::tempdir().unwrap();
     let to = dir.path().join("viewer.rrd");
-    let mut sim = tiny_loop_viewed(dir.path(), 20.0, Box::new(move |title: &str, names: &[String], eye: Option<dldl::viz::Eye>| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names, eye))));
+    let viewed = tiny_loop_viewed(dir.path(), 20.0, Box::new(move |title: &str, names: &[String], eye: Option<dldl::viz::Eye>| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names, eye))));
+    let (moved, walked) = anchor_of_a_file_begun_after_4_s(viewed);
+    // A 1 s low-pass of a walk at ~0.3 m/s, 4 s on: well past the start, behind the base.
+    assert!(moved > 0.25 && moved < walked, "the anchor moved {moved} m, the base {walked} m");
+    let other = tempfile::tempdir().unwrap();
+    let (moved, walked) = anchor_of_a_file_begun_after_4_s(tiny_loop_of(other.path(), 20.0));
+    assert!((moved - walked).abs() < 0.05, "with no viewer the anchor moved {moved} m, the base {walked} m");
+}
+
+/// Phi walks 4 s, then a file records 20 steps: how far its first view anchor is past
+/// the task view's target, and how far the base had come from the task's start.
+fn anchor_of_a_file_begun_after_4_s(mut sim: SimLoop) -> (f64, f64) {
     {
         let mut c = sim.controls.lock().unwrap();
         c.mode = dldl::lab::Mode::BaselineOnly;
@@ -746,7 +758,8 @@ fn a_file_begun_mid_episode_places_the_view_anchor_where_the_walk_has_brought_it
     while sim.rollouts.first().is_none_or(|r| r.ep.sim.time() < 4.0) {
         sim.tick().unwrap();
     }
-    let walked = sim.rollouts[0].ep.sim.state().base.translation.x - sim.rollouts[0].ep.sim.scene.as_ref().unwrap().task("open").unwrap().start.translation.x;
+    let task = sim.rollouts[0].ep.sim.scene.as_ref().unwrap().task("open").unwrap().clone();
+    let walked = sim.rollouts[0].ep.sim.state().base.translation.x - task.start.translation.x;
     assert!(walked > 0.5, "Phi walked {walked} m in 4 s");
     sim.controls.lock().unwrap().record = true;
     for _ in 0..20 {
@@ -756,10 +769,8 @@ fn a_file_begun_mid_episode_places_the_view_anchor_where_the_walk_has_brought_it
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
     let at = common::rows_of::<[f32; 3], [f32; 3]>(&saved, "/world/robot/g1/view_anchor", rerun::Transform3D::descriptor_translation().component);
-    let target = dldl::viz::Eye::of_task(sim.rollouts[0].ep.sim.scene.as_ref().unwrap().task("open").unwrap()).unwrap().target;
+    let target = dldl::viz::Eye::of_task(&task).unwrap().target;
     let (step, first) = at.first().expect("anchor rows in the file");
     assert!(*step > 150, "the file began at episode step {step}");
-    // A 1 s low-pass of a walk at ~0.3 m/s, 4 s on: well past the start, behind the base.
-    let moved = first[0][0] - target[0];
-    assert!(moved > 0.25 && (moved as f64) < walked, "the anchor moved {moved} m, the base {walked} m");
+    ((first[0][0] - target[0]) as f64, walked)
 }

@@ -17,6 +17,7 @@ use super::model::Model;
 use crate::eval::{Execution, Rollout};
 use crate::robot::Robot;
 use crate::sim::SimParams;
+use crate::viz::follow::FollowCamera;
 use crate::viz::paths;
 use crate::viz::session::{RolloutFrame, StepLog};
 use crate::viz::FileLog;
@@ -653,7 +654,7 @@ impl SimLoop {
                 log.header(name == &names[0], [b.x, b.y])?;
             }
             if let Some(eye) = self.eye {
-                log.follow(crate::viz::follow::FollowCamera::new(eye));
+                log.follow(FollowCamera::new(eye));
             }
             log.rollout_header(r)?;
             logs.push(log);
@@ -669,10 +670,19 @@ impl SimLoop {
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names, self.eye))?;
         let robot = self.robot(&c.robot)?;
         let mut logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
-        // The episode is under way: the file's anchors go on from the viewer's.
-        for (log, viewed) in logs.iter_mut().zip(self.viewer.iter().flat_map(|o| &o.logs)) {
-            if let Some(cam) = viewed.camera() {
-                log.follow(cam.clone());
+        // The episode is under way: the file's anchors go on from the viewer's (which
+        // took every step while it was on), or else from where each robot has come to
+        // since the task's start.
+        let on = |o: &&Output| o.rec().is_some_and(|r| r.is_enabled());
+        let viewed: Vec<Option<FollowCamera>> = self.viewer.iter().filter(on).flat_map(|o| &o.logs).map(|l| l.camera().cloned()).collect();
+        for (i, (log, r)) in logs.iter_mut().zip(&self.rollouts).enumerate() {
+            let joined = || {
+                let (eye, scene) = (self.eye?, r.ep.sim.scene.as_ref()?);
+                let start = scene.task(&c.task).ok()?.start.translation.vector.xy();
+                Some(FollowCamera::joined(eye, start, r.ep.sim.state().base.translation.vector.xy(), r.ep.sim.time()))
+            };
+            if let Some(cam) = viewed.get(i).cloned().flatten().or_else(joined) {
+                log.follow(cam);
             }
         }
         self.file = Some((Output { logs, ..Output::default() }, file));

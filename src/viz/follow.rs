@@ -6,8 +6,9 @@
 //! camera over.
 //!
 //! Rerun's tracking puts the eye at 1.5x the tracked entity's bounding sphere from its
-//! centre when it begins, so the anchor is a line, drawn nowhere (no width, no
-//! colour), across a box whose sphere gives the task view's own distance. Tracking
+//! centre when it begins, so the anchor is a line of zero width (which draws nothing;
+//! rerun's lines ignore alpha) across a box whose sphere gives the task view's own
+//! distance. Tracking
 //! the robot's link entities instead put the eye 1 m from the pelvis, too close to see
 //! the obstacles; tracking a logged Pinhole camera lets the user take it only whole,
 //! orbiting a point 1 m before the eye with the horizon tilted.
@@ -49,6 +50,13 @@ impl FollowCamera {
         Self { eye, filter: None }
     }
 
+    /// One that joins an episode under way at `time`, the base at `base` after it began
+    /// at `start`, with no history to say how far behind the low-pass would be: it
+    /// starts on the base.
+    pub fn joined(eye: Eye, start: Vector2<f64>, base: Vector2<f64>, time: f64) -> Self {
+        Self { eye, filter: Some(Filter { start, at: base, base, time }) }
+    }
+
     /// The anchor at simulated time `time` with the base at `base` (x, y): the task
     /// view's target moved by as far as the low-passed base has come from where it
     /// began. The filter is exact for a base moving linearly between samples, so a
@@ -84,7 +92,7 @@ impl FollowCamera {
 }
 
 /// The anchor's shape at `path` (static): one line from corner to corner of its box,
-/// with no width and no colour.
+/// of zero width (drawn nowhere; the transparent colour is for viewers that blend).
 pub fn log_anchor(rec: &RecordingStream, path: &rerun::EntityPath, half_size: f32) -> Result<()> {
     let h = half_size;
     rec.log_static(
@@ -117,8 +125,8 @@ mod tests {
         let start = Vector2::new(-1.0, 0.0);
         assert_eq!(cam.target(0.0, start), eye().target);
         // The base steps 1 m ahead over one 20 ms control step and stays: at one time
-        // constant the anchor has come 1 - e^-0.98 of it, less the ramp's 10 ms
-        // (0.628; 0.632 for a jump).
+        // constant the anchor has come 1 - 0.990 e^-0.98 of it (0.628; 1 - e^-1 =
+        // 0.632 for a jump).
         let ahead = start + Vector2::new(1.0, 0.0);
         cam.target(0.02, ahead);
         let p = cam.target(FOLLOW_TAU, ahead);
@@ -144,7 +152,16 @@ mod tests {
         }
         // After 8 s at 0.5 m/s: about 3.5 m on (4 m less the ~0.5 m lag of a 1 s filter).
         assert!((a[0] - eye().target[0] - 3.5).abs() < 0.05, "{a:?}");
-        assert!((a[0] - b[0]).abs() < 2e-3 && (a[1] - b[1]).abs() < 5e-3, "{a:?} vs {b:?}");
+        // Exact in x (a ramp); the sway is not linear between the thinned samples. A
+        // filter taking each sample as held over the gap was 0.034 m off in x.
+        assert!((a[0] - b[0]).abs() < 1e-5 && (a[1] - b[1]).abs() < 6e-4, "{a:?} vs {b:?}");
+    }
+
+    #[test]
+    fn one_joining_an_episode_starts_on_the_base_moved_from_the_start() {
+        let mut cam = FollowCamera::joined(eye(), Vector2::new(-1.0, 0.0), Vector2::new(1.5, 0.25), 8.0);
+        let p = cam.target(8.0, Vector2::new(1.5, 0.25));
+        assert!((p[0] - (eye().target[0] + 2.5)).abs() < 1e-6 && (p[1] - (eye().target[1] + 0.25)).abs() < 1e-6, "{p:?}");
     }
 
     #[test]
