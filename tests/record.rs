@@ -113,7 +113,6 @@ fn dataset_info_plots_the_velocity_spread_to_a_recording() {
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("should end in .rrd"));
 }
 
-
 #[test]
 fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     use dldl::viz::series::SeriesBuffer;

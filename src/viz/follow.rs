@@ -8,10 +8,9 @@
 //! Rerun's tracking puts the eye at 1.5x the tracked entity's bounding sphere from its
 //! centre when it begins, so the anchor is a line of zero width (which draws nothing;
 //! rerun's lines ignore alpha) across a box whose sphere gives the task view's own
-//! distance. Tracking
-//! the robot's link entities instead put the eye 1 m from the pelvis, too close to see
-//! the obstacles; tracking a logged Pinhole camera lets the user take it only whole,
-//! orbiting a point 1 m before the eye with the horizon tilted.
+//! distance. Tracking the robot's link entities instead put the eye 1 m from the
+//! pelvis, too close to see the obstacles; tracking a logged Pinhole camera lets the
+//! user take it only whole, orbiting a point 1 m before the eye with the horizon tilted.
 
 use anyhow::Result;
 use nalgebra::{Vector2, Vector3};

@@ -9,7 +9,7 @@ use super::{paths, view_with_eye, Eye, Layout};
 
 /// The layout for robots `names` (the first robot, then the second if there is one),
 /// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice) and
-/// following its robot's camera ([`super::follow`]).
+/// following its robot's view anchor ([`super::follow`]).
 pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
     let mut views = vec![];
     let mut eyes = vec![];

@@ -538,7 +538,7 @@ pub(crate) fn nice_of_threads(name: &str) -> Vec<i64> {
 mod tests {
     use super::*;
 
-    /// Each 3-D view's eye, and the camera it follows, is a row of the blueprint's own
+    /// Each 3-D view's eye, and the anchor it follows, is a row of the blueprint's own
     /// store, at the view's path, before the command that makes the blueprint active.
     #[test]
     fn a_layouts_eyes_go_into_its_blueprint_store_before_it_is_activated() {
@@ -578,7 +578,7 @@ mod tests {
         let mut want: Vec<_> = views.iter().zip(&follows).map(|(v, f)| (v.clone(), vec![eye.position], vec![eye.target], vec![f.clone()])).collect();
         want.sort_by(|a, b| a.0.cmp(&b.0));
         assert_eq!(eyes, want);
-        // Each view follows its own robot's camera.
+        // Each view follows its own robot's anchor.
         let mut want_follows: Vec<String> = names.iter().map(|n| paths::view_anchor(n)).collect();
         let mut follows = follows;
         follows.sort();
