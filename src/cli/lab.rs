@@ -71,7 +71,7 @@ pub struct LabArgs {
     #[arg(long, value_enum, default_value_t = Msaa::Auto)]
     pub msaa: Msaa,
     /// The embedded viewer's memory limit for this run, e.g. `4GB` or `25%` of RAM:
-    /// past it the viewer drops data, the oldest first (README, "The lab": a plot can
+    /// past it the viewer drops data, the oldest first (docs/lab.md: a plot can
     /// go blank). One G1 at full speed fills about 2 GB a minute [default: the
     /// viewer's own setting, 75 % of RAM unless changed in its settings]
     #[arg(long, value_parser = parse_memory_limit)]

@@ -41,7 +41,7 @@ pub struct CollectConfig {
 /// The action noise a task's data is collected with by default (action units). The
 /// executed noise is what puts states off Phi's path, with Phi's correction as the
 /// label, into the data: a policy cloned from 0.05-noise data fell within seconds once
-/// it acted, from 0.3-noise data it walked (README, "Action noise"). 0.3 is as much
+/// it acted, from 0.3-noise data it walked (docs/training.md, "Action noise in the data"). 0.3 is as much
 /// as the open zone allows (half the episodes still run their 20 s); in the side
 /// corridor and the door frame it ends nearly every episode on a contact, 0.15 does not.
 pub fn default_action_noise(task: &str) -> f64 {

@@ -108,7 +108,7 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
         let stop = stop.clone();
         std::thread::Builder::new().name("dldl-lab-sim".into()).spawn(move || {
             // The window comes first: where cores are few, a sim at full speed gets what
-            // the UI and the rasterizer leave (README, "The lab": 14 % less frame time).
+            // the UI and the rasterizer leave (docs/lab.md: 14 % less frame time).
             viz::lower_this_threads_priority();
             sim.run(stop)
         }).context("cannot start the simulation thread")?
@@ -305,7 +305,7 @@ fn save_png(path: &std::path::Path, image: &egui::ColorImage) -> Result<()> {
 
 /// re_viewer's renderer setup (`re_viewer::customize_eframe_and_setup_renderer`), with
 /// the views' multisampling chosen here: under lavapipe 4x MSAA cost 17-23 % of the
-/// frame time (README, "The lab"), and a software rasterizer is where frames are dear.
+/// frame time (docs/lab.md), and a software rasterizer is where frames are dear.
 fn setup_renderer(cc: &eframe::CreationContext<'_>, msaa: Msaa) -> Result<(), re_viewer::external::re_renderer::RenderContextError> {
     use re_viewer::external::re_renderer::{external::wgpu, MsaaMode, RenderConfig, RenderContext};
     if let Some(rs) = &cc.wgpu_render_state {
@@ -332,7 +332,7 @@ fn setup_renderer(cc: &eframe::CreationContext<'_>, msaa: Msaa) -> Result<(), re
 
 /// Mesa 22.3.6's lavapipe (Debian 12's) keeps ~2.7 MB for every frame the viewer's
 /// 3-D view draws, 1-2 GB a minute; Mesa 25.0.7's keeps none, same binary and
-/// flags (README, "The lab"). Versions between were not measured, so any lavapipe
+/// flags (docs/lab.md). Versions between were not measured, so any lavapipe
 /// before 25 is named.
 fn leaky_lavapipe(driver: &str, driver_info: &str) -> Option<String> {
     if driver != "llvmpipe" {

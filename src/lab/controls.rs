@@ -83,7 +83,7 @@ pub struct Controls {
 
 /// The lab's starting x. The shipped G1 open model walks the zone for 40 s with no
 /// fallback at -3.6 and at the evaluation's -2.4 with the lab's default latent; at
-/// -2.4 more of its library latents fall (README, "The lab").
+/// -2.4 more of its library latents fall (README, "The lab"; docs/training.md).
 pub const DEFAULT_X: f64 = -3.6;
 
 impl Controls {

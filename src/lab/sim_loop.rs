@@ -87,7 +87,7 @@ const MAX_PENDING: usize = 100;
 /// still drawn and plotted at 8-12 Hz of simulated time, or more with the last step
 /// of each hand-off. The viewer's intake and drawing grow with the rows it is sent:
 /// at full speed this cut the UI's work per frame by about a third against every
-/// step (README, "The lab").
+/// step (docs/lab.md).
 pub const VIEWER_RATE: f64 = 250.0;
 
 /// The viewer takes one step's rows in this many when the loop runs `robot_steps` robot
@@ -104,7 +104,7 @@ pub fn viewer_stride(rate: Option<f64>, robot_steps: f64) -> u64 {
 /// the outputs go over with the steps and come back logged, the loop not waiting
 /// unless it needs them. The physics stays on the loop's thread; a `rayon::join` per
 /// step moved it between pool threads, which cost more wall time than the logging it
-/// hid (README, "The lab").
+/// hid (docs/lab.md).
 struct Logger {
     jobs: mpsc::Sender<(Outputs, Steps, Option<Flush>)>,
     done: mpsc::Receiver<(Outputs, Result<()>)>,

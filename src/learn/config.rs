@@ -56,7 +56,7 @@ pub struct TrainConfig {
     #[serde(default)]
     pub latent_free: bool,
     /// Line 6 bootstraps from the target policy's mean instead of a sample of it
-    /// (a TD3-style deterministic target; README "Training DLDL"). Absent from older
+    /// (a TD3-style deterministic target; docs/training.md). Absent from older
     /// checkpoints, hence the default.
     #[serde(default)]
     pub target_action_mean: bool,

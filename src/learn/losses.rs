@@ -18,7 +18,7 @@ pub fn gaussian_log_prob(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> T
 /// power `beta`, held constant (beta-NLL, Seitzer et al. 2022): `sum_d sg(sigma_d^(2 beta))
 /// log N(x_d; mu_d, sigma_d)`. The plain log-density's gradient on a mean is
 /// `(x - mu) / sigma^2`, so a dimension whose std grew early stops fitting its mean
-/// (README "Training DLDL" measured a mean 2.2 units off a constant target that way);
+/// (docs/training.md measured a mean 2.2 units off a constant target that way);
 /// at `beta` = 1 the mean's gradient is the squared error's, whatever the std.
 /// `beta` = 0 is [`gaussian_log_prob`] itself.
 pub fn gaussian_log_prob_beta(x: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>, beta: f64) -> Tensor<2> {
@@ -69,7 +69,7 @@ pub fn advantage_weight(advantage: Tensor<2>, alpha: f64, max: f64) -> Tensor<2>
 /// The weights of [`advantage_weight`] self-normalised over the batch (AWR practice, not
 /// the supplement's): `exp((A - max A) / alpha)` scaled to a batch mean of 1, then clamped
 /// at `max`. Only the advantages' differences count, so a critic that lifts every
-/// Q(s, a_pi) far above Q(s, a) cannot drive all weights to 0 (README, "Training DLDL").
+/// Q(s, a_pi) far above Q(s, a) cannot drive all weights to 0 (docs/training.md).
 pub fn advantage_weight_normalized(advantage: Tensor<2>, alpha: f64, max: f64) -> Tensor<2> {
     let top = advantage.clone().max();
     let w = (advantage - top.unsqueeze()).div_scalar(alpha).exp();

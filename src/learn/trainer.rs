@@ -288,7 +288,7 @@ impl Dldl {
 
         // Line 7: y = r + gamma (1 - done) min Q'(s', a', z). Independent networks run
         // side by side (one per core: the CPU matmul kernels scale poorly past one thread
-        // at these sizes, measured in README).
+        // at these sizes: docs/benchmarks.md, "Training step").
         let x_next = Tensor::cat(vec![b.next_state.clone(), a_next, z.clone()], 1);
         let (t1, t2) = (&self.targets.q1, &self.targets.q2);
         let (q1_next, q2_next) = rayon::join(|| t1.forward(x_next.clone()), || t2.forward(x_next.clone()));

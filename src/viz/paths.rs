@@ -33,7 +33,7 @@ pub fn link_shapes(robot: &str, link: &str, kind: &str) -> String {
 /// link, into its [`link_frame`] from this entity's parent frame (the world's). So a
 /// step's whole pose goes in one chunk per batch of steps, and the viewer, which takes
 /// in a few chunks per frame when the loop outruns it, never draws one link a batch
-/// apart from the others (it did with an entity per link: README, "The lab").
+/// apart from the others (it did with an entity per link: docs/lab.md).
 pub fn link_poses(robot: &str) -> String {
     format!("{WORLD}/robot/{robot}/link_poses")
 }

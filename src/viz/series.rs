@@ -1,7 +1,7 @@
 //! Per-step data held back and sent as columns (`RecordingStream::send_columns`), one
 //! chunk per entity per batch of steps. Logged row by row, every link pose, plot and
 //! marker of a control step costs the SDK a row of its own: half of the lab's
-//! logging CPU (README, "The lab"). Only the changing components go per row:
+//! logging CPU (docs/lab.md). Only the changing components go per row:
 //! sizes and colours are logged once, static (`StepLog::header`).
 
 use std::collections::HashMap;

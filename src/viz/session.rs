@@ -106,7 +106,7 @@ pub struct StepLog {
 
 /// Control steps held before they go out: a chunk of many rows costs the SDK and the
 /// viewer far less than many chunks of few. 250 rather than 50 halved the logging CPU
-/// of the lab loop at full speed, and made its .rrd 30 % smaller (README, "The lab");
+/// of the lab loop at full speed, and made its .rrd 30 % smaller (docs/lab.md);
 /// at real time [`SERIES_MAX_AGE`] comes first, and a file's flush every simulated
 /// second sends what is held.
 pub const SERIES_MAX_ROWS: usize = 250;
