@@ -695,6 +695,43 @@ fn the_lab_window_opens_under_xvfb_takes_a_screenshot_and_closes_on_ctrl_c() {
     assert!(steps_of(&temporal, "g1").is_some_and(|n| n > 0), "{:?}", temporal.keys().collect::<Vec<_>>());
 }
 
+/// `dldl lab --offscreen`: the same app drawn with no display at all (no X server,
+/// Vulkan through lavapipe here): it steps and draws frames, says on what, prints the
+/// frame times with the drawing's, and its screenshot is the whole window's picture.
+#[test]
+fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("offscreen.png");
+    let lab = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_dldl"))
+            .arg("lab")
+            .args(args)
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .env("WGPU_BACKEND", "vulkan")
+            .env("XDG_DATA_HOME", dir.path())
+            .current_dir(dir.path())
+            .output()
+            .unwrap()
+    };
+    let out = lab(&["--offscreen", "--quit-after", "5", "--size", "900x600", "--seconds", "5", "--screenshot", png.to_str().unwrap(), "--screenshot-after", "3"]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "dldl lab --offscreen:\n{stdout}\n{stderr}");
+    assert!(stdout.contains("drawing offscreen at 900x600 on "), "{stdout}");
+    let frames: usize = stdout.split(" frames; the last").next().and_then(|s| s.rsplit('\n').next()).and_then(|n| n.trim().parse().ok()).unwrap_or_else(|| panic!("no frame count:\n{stdout}"));
+    assert!(frames >= 3, "{frames} frames in 5 s");
+    assert!(stdout.contains("drawing (until the device is done)") && stdout.contains("frame time") && stdout.contains("UI work"), "{stdout}");
+    let img = image::open(&png).unwrap().to_rgba8();
+    assert_eq!((img.width(), img.height()), (900, 600), "the picture is --size");
+    let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
+    assert!(colours.len() > 200, "only {} distinct colours", colours.len());
+    // What it cannot do is said, not tried.
+    let out = lab(&["--offscreen"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = lab(&["--offscreen", "--quit-after", "1", "--viewer", "spawn"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--offscreen draws the embedded viewer"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
 /// The processes whose parent is `pid`, with their names (Linux `/proc`).
 fn children_of(pid: u32) -> Vec<(i32, String)> {
     let Ok(entries) = std::fs::read_dir("/proc") else { return vec![] };

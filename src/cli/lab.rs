@@ -6,6 +6,7 @@ use anyhow::{bail, Context, Result};
 
 use super::PhysicsArgs;
 use crate::lab::app::{run_window, Msaa, Viewer, WindowOptions};
+use crate::lab::offscreen::run_offscreen;
 use crate::lab::controls::{check_exists, default_checkpoint};
 use crate::lab::{Controls, LatentChoice};
 use crate::sim::scene::default_scene_path;
@@ -83,6 +84,12 @@ pub struct LabArgs {
     /// events. The session's scores and the record toggle's file always take every step.
     #[arg(long, default_value_t = ViewerRate::default(), value_parser = parse_viewer_rate)]
     pub viewer_rate: ViewerRate,
+    /// Draw the lab offscreen, with no window and no display: the same app, its frames
+    /// drawn back to back on the GPU (or lavapipe) and waited for, for --quit-after
+    /// seconds; then the frame times, with the drawing's own. For measuring the
+    /// window's frame time where no display can be had.
+    #[arg(long, requires = "quit_after")]
+    pub offscreen: bool,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -126,6 +133,9 @@ pub enum ViewerArg {
 
 /// The flags' values that no window could take: said before one opens.
 fn check_args(a: &LabArgs) -> Result<()> {
+    if a.offscreen && a.viewer != ViewerArg::Embedded {
+        bail!("--offscreen draws the embedded viewer; with --viewer {:?} there is only the panel's window", a.viewer);
+    }
     if a.memory_limit.is_some() && a.viewer != ViewerArg::Embedded {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
@@ -156,15 +166,19 @@ pub fn lab(a: LabArgs) -> Result<()> {
         (None, None) => LatentChoice::Library(0),
     };
     c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
+    let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
+    if a.offscreen {
+        let opts = WindowOptions { viewer: Viewer::Embedded, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 };
+        return run_offscreen(c, opts);
+    }
     if !crate::lab::has_display() {
-        bail!("no display (DISPLAY / WAYLAND_DISPLAY unset): use `dldl record --checkpoint ...` for a headless recording, or run under Xvfb");
+        bail!("no display (DISPLAY / WAYLAND_DISPLAY unset): use `dldl record --checkpoint ...` for a headless recording, run under Xvfb, or `dldl lab --offscreen --quit-after S` for the frame times with no window");
     }
     let viewer = match a.viewer {
         ViewerArg::Embedded => Viewer::Embedded,
         ViewerArg::Spawn => Viewer::External(Sink::Spawn),
         ViewerArg::Connect => Viewer::External(Sink::Connect(a.connect.clone())),
     };
-    let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
     run_window(
         c,
         WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 },
@@ -216,6 +230,7 @@ pub fn default_run() -> Result<()> {
             msaa: Msaa::Auto,
             memory_limit: None,
             viewer_rate: ViewerRate::default(),
+            offscreen: false,
             physics: PhysicsArgs::default(),
         });
     }

@@ -9,14 +9,14 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::{anyhow, Context, Result};
-use re_viewer::external::re_log_channel::{self, LogSender, LogSource};
+use re_viewer::external::re_log_channel::{self, LogReceiver, LogSender, LogSource};
 use re_viewer::external::egui::RichText;
 use re_viewer::external::{eframe, egui};
 use rerun::log::LogMsg;
 use rerun::sink::{CallbackSink, LogSink};
 use rerun::RecordingStreamBuilder;
 
-use super::controls::{lock, Controls};
+use super::controls::{lock, Controls, Status};
 use super::frames::FrameSummary;
 use super::panel::Panel;
 use super::sim_loop::{OpenViewer, SimLoop};
@@ -82,18 +82,29 @@ pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
     })
 }
 
-/// Opens the lab window on `controls` and runs until it is closed (or Ctrl-C).
-pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
+/// The sim loop running in its own thread, and what the lab's app needs to show it:
+/// what the window and the offscreen lab share.
+pub(super) struct Started {
+    pub controls: Arc<Mutex<Controls>>,
+    pub status: Arc<Mutex<Status>>,
+    stop: Arc<AtomicBool>,
+    sim_thread: std::thread::JoinHandle<Result<()>>,
+    pub runtime: tokio::runtime::Runtime,
+    /// The embedded viewer's end of the loop's stream.
+    pub rx: Option<LogReceiver>,
+}
+
+/// Starts the sim loop on `controls`, streaming to `opts.viewer`.
+pub(super) fn start(controls: Controls, opts: &WindowOptions) -> Result<Started> {
     crate::interrupt::watch()?;
     let controls = Arc::new(Mutex::new(controls));
-    let embedded = opts.viewer == Viewer::Embedded;
     // The viewer's data arrives over this channel (embedded) or over the network.
     let (tx, rx) = re_log_channel::log_channel(LogSource::Sdk);
-    let open: OpenViewer = match &opts.viewer {
-        Viewer::Embedded => embedded_viewer_stream(tx),
+    let (open, rx): (OpenViewer, _) = match &opts.viewer {
+        Viewer::Embedded => (embedded_viewer_stream(tx), Some(rx)),
         Viewer::External(sink) => {
             let sink = sink.clone();
-            Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| viz::open_with(&sink, title, viz::lab::blueprint(names, eye)))
+            (Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| viz::open_with(&sink, title, viz::lab::blueprint(names, eye))), None)
         }
     };
     let mut sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
@@ -113,10 +124,84 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
             sim.run(stop)
         }).context("cannot start the simulation thread")?
     };
-
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().context("cannot start the viewer's async runtime")?;
-    let _guard = runtime.enter();
-    let panel = Panel::new(controls.clone(), status.clone());
+    Ok(Started { controls, status, stop, sim_thread, runtime, rx })
+}
+
+/// Stops the sim loop once the UI has ended (`ui`: how it ended), then says what the
+/// session left: the frame times, the record toggle's file, recordings not closed.
+pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSummary>>) -> Result<()> {
+    s.stop.store(true, Ordering::Relaxed);
+    let sim_result = s.sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
+    ui?;
+    if let Some(f) = *lock(frames) {
+        let st = lock(&s.status);
+        println!("{f}; sim {:.1}x real time, {} control steps", st.real_time_factor, st.session_steps);
+    }
+    if let Some(p) = &lock(&s.status).saved {
+        println!("wrote {}", p.display());
+    }
+    sim_result?;
+    // Each was said when it happened; a run that lost a recording does not end well.
+    let unclosed = lock(&s.status).unclosed.clone();
+    if !unclosed.is_empty() {
+        let names: Vec<String> = unclosed.iter().map(|p| p.display().to_string()).collect();
+        return Err(anyhow!("recordings not closed, left as they were written: {}", names.join(", ")));
+    }
+    if crate::interrupt::requested() {
+        return Err(crate::interrupt::Interrupted.into());
+    }
+    Ok(())
+}
+
+/// What a [`LabApp`] is made of, besides the viewer it makes.
+pub(super) struct AppParts {
+    pub panel: Panel,
+    /// The embedded viewer's stream; None: the viewer is outside.
+    pub rx: Option<LogReceiver>,
+    pub msaa: Msaa,
+    pub memory_limit: Option<re_viewer::external::re_memory::MemoryLimit>,
+    pub screenshot: Option<(PathBuf, f64)>,
+    pub quit_after: Option<f64>,
+    pub resize: Option<[f32; 2]>,
+    pub frames: Arc<Mutex<Option<FrameSummary>>>,
+}
+
+/// The lab's app on `cc`: the embedded viewer (when `parts.rx` is its stream) and the panel.
+pub(super) fn lab_app(cc: &eframe::CreationContext<'_>, parts: AppParts) -> Result<LabApp> {
+    let AppParts { panel, rx, msaa, memory_limit, screenshot, quit_after, resize, frames } = parts;
+    // The viewer's own memory limit, put back in its settings when they are saved.
+    let mut saved_limit = None;
+    let viewer = match rx {
+        Some(rx) => {
+            let token = re_viewer::MainThreadToken::i_promise_i_am_on_the_main_thread();
+            setup_renderer(cc, msaa).context("cannot set up the viewer's renderer")?;
+            let mut app = re_viewer::App::new(
+                token,
+                re_viewer::build_info(),
+                re_viewer::AppEnvironment::Custom("dldl lab".into()),
+                re_viewer::StartupOptions::default(),
+                cc,
+                None,
+                re_viewer::AsyncRuntimeHandle::from_current_tokio_runtime_or_wasmbindgen().map_err(|e| anyhow!("the viewer's async runtime: {e}"))?,
+            );
+            app.add_log_receiver(rx);
+            if let Some(limit) = memory_limit {
+                saved_limit = Some((std::mem::replace(&mut app.app_options_mut().memory_limit, limit), limit));
+            }
+            Some(app)
+        }
+        None => None,
+    };
+    Ok(LabApp { viewer, panel, opened: Instant::now(), update_began: None, resize, screenshot, shot_asked: false, quit_after, frames, saved_limit })
+}
+
+/// Opens the lab window on `controls` and runs until it is closed (or Ctrl-C).
+pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
+    let embedded = opts.viewer == Viewer::Embedded;
+    let mut s = start(controls, &opts)?;
+    let _guard = s.runtime.enter();
+    let panel = Panel::new(s.controls.clone(), s.status.clone());
     let mut native = if embedded {
         re_viewer::native::eframe_options(None)
     } else {
@@ -128,63 +213,14 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     // the embedded window's size.
     native.viewport = native.viewport.with_app_id(if embedded { "dldl-lab" } else { "dldl-lab-panel" }).with_title("dldl lab").with_transparent(false).with_decorations(true).with_inner_size(if embedded { opts.size.unwrap_or([1600.0, 1000.0]) } else { [380.0, 900.0] });
     let frames = Arc::new(Mutex::new(None));
-    let frames_out = frames.clone();
-    let (screenshot, quit_after, msaa, memory_limit) = (opts.screenshot.clone(), opts.quit_after, opts.msaa, opts.memory_limit);
     // eframe opens at the size it kept over the one asked for: an asked size is set once open.
-    let resize = opts.size.filter(|_| embedded);
-    let result = eframe::run_native(
-        "dldl lab",
-        native,
-        Box::new(move |cc| {
-            // The viewer's own memory limit, put back in its settings when they are saved.
-            let mut saved_limit = None;
-            let viewer = if embedded {
-                let token = re_viewer::MainThreadToken::i_promise_i_am_on_the_main_thread();
-                setup_renderer(cc, msaa)?;
-                let mut app = re_viewer::App::new(
-                    token,
-                    re_viewer::build_info(),
-                    re_viewer::AppEnvironment::Custom("dldl lab".into()),
-                    re_viewer::StartupOptions::default(),
-                    cc,
-                    None,
-                    re_viewer::AsyncRuntimeHandle::from_current_tokio_runtime_or_wasmbindgen()?,
-                );
-                app.add_log_receiver(rx);
-                if let Some(limit) = memory_limit {
-                    saved_limit = Some((std::mem::replace(&mut app.app_options_mut().memory_limit, limit), limit));
-                }
-                Some(app)
-            } else {
-                None
-            };
-            Ok(Box::new(LabApp { viewer, panel, opened: Instant::now(), update_began: None, resize, screenshot, shot_asked: false, quit_after, frames: frames_out, saved_limit }) as Box<dyn eframe::App>)
-        }),
-    );
-    stop.store(true, Ordering::Relaxed);
-    let sim_result = sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
-    result.map_err(|e| anyhow!("the lab window failed: {e}"))?;
-    if let Some(f) = *lock(&frames) {
-        let st = lock(&status);
-        println!("{f}; sim {:.1}x real time, {} control steps", st.real_time_factor, st.session_steps);
-    }
-    if let Some(p) = &lock(&status).saved {
-        println!("wrote {}", p.display());
-    }
-    sim_result?;
-    // Each was said when it happened; a run that lost a recording does not end well.
-    let unclosed = lock(&status).unclosed.clone();
-    if !unclosed.is_empty() {
-        let names: Vec<String> = unclosed.iter().map(|p| p.display().to_string()).collect();
-        return Err(anyhow!("recordings not closed, left as they were written: {}", names.join(", ")));
-    }
-    if crate::interrupt::requested() {
-        return Err(crate::interrupt::Interrupted.into());
-    }
-    Ok(())
+    let parts = AppParts { panel, rx: s.rx.take(), msaa: opts.msaa, memory_limit: opts.memory_limit, screenshot: opts.screenshot.clone(), quit_after: opts.quit_after, resize: opts.size.filter(|_| embedded), frames: frames.clone() };
+    let result = eframe::run_native("dldl lab", native, Box::new(move |cc| Ok(Box::new(lab_app(cc, parts)?) as Box<dyn eframe::App>)));
+    drop(_guard);
+    finish(s, result.map_err(|e| anyhow!("the lab window failed: {e}")), &frames)
 }
 
-struct LabApp {
+pub(super) struct LabApp {
     viewer: Option<re_viewer::App>,
     panel: Panel,
     opened: Instant,
@@ -200,6 +236,14 @@ struct LabApp {
     /// With `--memory-limit`: the viewer's own setting, which its saved settings keep
     /// (the flag is for this run), and the flag's.
     saved_limit: Option<(re_viewer::external::re_memory::MemoryLimit, re_viewer::external::re_memory::MemoryLimit)>,
+}
+
+impl LabApp {
+    /// The panel alone, no viewer: what stands in where an app must be had and the
+    /// viewer's could not be made.
+    pub(super) fn panel_only(panel: Panel) -> Self {
+        Self { viewer: None, panel, opened: Instant::now(), update_began: None, resize: None, screenshot: None, shot_asked: false, quit_after: None, frames: Default::default(), saved_limit: None }
+    }
 }
 
 impl eframe::App for LabApp {

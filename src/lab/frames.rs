@@ -8,7 +8,7 @@ use std::fmt;
 use std::time::Instant;
 
 /// Frames kept for the figures (a few seconds at 30-60 fps).
-const KEPT: usize = 240;
+pub const KEPT: usize = 240;
 
 #[derive(Default)]
 pub struct FrameStats {
@@ -85,11 +85,12 @@ fn push(v: &mut VecDeque<f64>, x: f64) {
     }
 }
 
-fn mean_p95(v: &VecDeque<f64>) -> Option<(f64, f64)> {
-    if v.is_empty() {
+/// Mean and 95th percentile of `v`; None when empty.
+pub fn mean_p95<'a>(v: impl IntoIterator<Item = &'a f64>) -> Option<(f64, f64)> {
+    let mut s: Vec<f64> = v.into_iter().copied().collect();
+    if s.is_empty() {
         return None;
     }
-    let mut s: Vec<f64> = v.iter().copied().collect();
     s.sort_by(f64::total_cmp);
     Some((s.iter().sum::<f64>() / s.len() as f64, s[(s.len() * 95 / 100).min(s.len() - 1)]))
 }

@@ -1,5 +1,5 @@
 //! The lab: one window with the Rerun viewer embedded and a control panel beside it
-//! (`app`), the simulation-and-inference loop in its own thread (`sim_loop`), the
+//! (`app`; `offscreen` draws the same app with no window), the simulation-and-inference loop in its own thread (`sim_loop`), the
 //! state they share (`controls`), the checkpoint it acts with (`model`), the panel
 //! (`panel`) and the window's frame times (`frames`). Without a display, `cargo run --release` records what the lab would
 //! show instead.
@@ -8,6 +8,7 @@ pub mod app;
 pub mod controls;
 pub mod frames;
 pub mod model;
+pub mod offscreen;
 pub mod panel;
 pub mod sim_loop;
 
