@@ -697,13 +697,14 @@ fn the_lab_window_opens_under_xvfb_takes_a_screenshot_and_closes_on_ctrl_c() {
 
 /// `dldl lab --offscreen`: the same app drawn with no display at all (no X server,
 /// Vulkan through lavapipe here): it steps and draws frames, says on what, prints the
-/// frame times with the drawing's, and its screenshot is the whole window's picture.
+/// frame times with the drawing's, and its screenshot, read back from the texture the
+/// frames are drawn into, is the whole window's picture.
 #[test]
 fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("offscreen.png");
     let lab = |args: &[&str]| {
-        Command::new(env!("CARGO_BIN_EXE_dldl"))
+        let mut child = Command::new(env!("CARGO_BIN_EXE_dldl"))
             .arg("lab")
             .args(args)
             .env_remove("DISPLAY")
@@ -711,8 +712,20 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
             .env("WGPU_BACKEND", "vulkan")
             .env("XDG_DATA_HOME", dir.path())
             .current_dir(dir.path())
-            .output()
-            .unwrap()
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // A lab that does not end by itself fails the test rather than hanging it.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        while child.try_wait().unwrap().is_none() {
+            if std::time::Instant::now() > deadline {
+                child.kill().ok();
+                panic!("dldl lab {args:?} still running after 120 s: {:?}", child.wait_with_output().unwrap());
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        child.wait_with_output().unwrap()
     };
     let out = lab(&["--offscreen", "--quit-after", "5", "--size", "900x600", "--seconds", "5", "--screenshot", png.to_str().unwrap(), "--screenshot-after", "3"]);
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -730,6 +743,9 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
     let out = lab(&["--offscreen", "--quit-after", "1", "--viewer", "spawn"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--offscreen draws the embedded viewer"), "{}", String::from_utf8_lossy(&out.stderr));
+    // The screenshot's default 10 s would come after the end.
+    let out = lab(&["--offscreen", "--quit-after", "2", "--screenshot", "late.png"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not before --quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// The processes whose parent is `pid`, with their names (Linux `/proc`).

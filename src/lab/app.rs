@@ -215,7 +215,8 @@ pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
     let frames = Arc::new(Mutex::new(None));
     // eframe opens at the size it kept over the one asked for: an asked size is set once open.
     let parts = AppParts { panel, rx: s.rx.take(), msaa: opts.msaa, memory_limit: opts.memory_limit, screenshot: opts.screenshot.clone(), quit_after: opts.quit_after, resize: opts.size.filter(|_| embedded), frames: frames.clone() };
-    let result = eframe::run_native("dldl lab", native, Box::new(move |cc| Ok(Box::new(lab_app(cc, parts)?) as Box<dyn eframe::App>)));
+    // eframe shows an app's error by its top line: the whole chain goes into it.
+    let result = eframe::run_native("dldl lab", native, Box::new(move |cc| lab_app(cc, parts).map(|app| Box::new(app) as Box<dyn eframe::App>).map_err(|e| format!("{e:#}").into())));
     drop(_guard);
     finish(s, result.map_err(|e| anyhow!("the lab window failed: {e}")), &frames)
 }
@@ -243,6 +244,16 @@ impl LabApp {
     /// viewer's could not be made.
     pub(super) fn panel_only(panel: Panel) -> Self {
         Self { viewer: None, panel, opened: Instant::now(), update_began: None, resize: None, screenshot: None, shot_asked: false, quit_after: None, frames: Default::default(), saved_limit: None }
+    }
+
+    /// The frame figures start over (the frames before were not drawn).
+    pub(super) fn restart_frame_stats(&mut self) {
+        self.panel.frames = Default::default();
+    }
+
+    /// The time to the next frame is not a frame's (it was spent on something else).
+    pub(super) fn skip_next_interval(&mut self) {
+        self.panel.frames.hidden();
     }
 }
 
@@ -338,11 +349,16 @@ impl eframe::App for LabApp {
 }
 
 fn save_png(path: &std::path::Path, image: &egui::ColorImage) -> Result<()> {
-    crate::fsutil::create_parent(path)?;
     let [w, h] = image.size;
     let bytes: Vec<u8> = image.pixels.iter().flat_map(|c| c.to_array()).collect();
+    save_rgba_png(path, w, h, &bytes)
+}
+
+/// An RGBA8 picture `w` x `h` to `path`, through a `.partial` beside it.
+pub(super) fn save_rgba_png(path: &std::path::Path, w: usize, h: usize, bytes: &[u8]) -> Result<()> {
+    crate::fsutil::create_parent(path)?;
     let partial = crate::fsutil::with_suffix(path, ".partial");
-    image::save_buffer_with_format(&partial, &bytes, w as u32, h as u32, image::ColorType::Rgba8, image::ImageFormat::Png)
+    image::save_buffer_with_format(&partial, bytes, w as u32, h as u32, image::ColorType::Rgba8, image::ImageFormat::Png)
         .with_context(|| format!("cannot write {}", partial.display()))?;
     std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()))
 }

@@ -35,7 +35,7 @@ pub fn device(name: &str) -> Result<Device> {
         "cpu" | "flex" => Ok(Device::flex()),
         #[cfg(feature = "cuda")]
         "cuda" => Ok(Device::cuda(0)),
-        // burn marks its LibTorch backend deprecated; it still builds and trains (README).
+        // burn marks its LibTorch backend deprecated; it still builds and trains (docs/benchmarks.md, "Training step").
         #[cfg(feature = "tch")]
         #[allow(deprecated)]
         "libtorch" => Ok(Device::libtorch()),
