@@ -187,6 +187,13 @@ fn picking_a_latent_changes_the_policy_input() {
     h.run();
     sim.tick().unwrap();
     assert_eq!(sim.rollouts[0].latent, lib.episodes[1].latent, "the first entry of a whole episode");
+    // Robot B starts on another entry than A's: the same latent from the same start
+    // would walk the same walk.
+    h.get_by_label("second robot B, same start, its own latent").click();
+    h.run();
+    sim.tick().unwrap();
+    assert_eq!(sim.rollouts.len(), 2);
+    assert_eq!(sim.rollouts[1].latent, lib.episodes[2].latent);
 }
 
 #[test]
@@ -761,6 +768,35 @@ fn children_of(pid: u32) -> Vec<(i32, String)> {
             (ppid == pid).then(|| Some((child.trim().parse().ok()?, name.to_string())))?
         })
         .collect()
+}
+
+/// Paused on an ended episode, "step" starts the next one (at its start); the request
+/// is served then, not kept to fire after a later reset.
+#[test]
+fn a_step_asked_for_on_an_ended_episode_starts_the_next_and_is_served_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop_of(dir.path(), 0.1);
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.mode = dldl::lab::Mode::BaselineOnly;
+        c.auto_restart = false;
+        c.speed = f64::INFINITY;
+    }
+    while !sim.rollouts.first().is_some_and(|r| r.is_over()) {
+        sim.tick().unwrap();
+    }
+    assert_eq!(sim.rollouts[0].ep.steps, 5, "0.1 s at 50 Hz");
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.playing = false;
+        c.step_requests += 1;
+    }
+    assert!(!sim.tick().unwrap(), "starting the next episode is not a step");
+    assert_eq!(sim.rollouts[0].ep.steps, 0, "the next episode, at its start");
+    assert!(!sim.tick().unwrap(), "nothing more was asked for");
+    sim.controls.lock().unwrap().step_requests += 1;
+    assert!(sim.tick().unwrap());
+    assert_eq!(sim.rollouts[0].ep.steps, 1);
 }
 
 #[test]

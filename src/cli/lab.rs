@@ -140,6 +140,15 @@ fn check_args(a: &LabArgs) -> Result<()> {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
     crate::control::stand::check_duration(a.seconds)?;
+    let step = 1.0 / a.physics.params().control_hz;
+    if a.seconds < step / 2.0 {
+        bail!("--seconds {} is shorter than one control step ({step} s)", a.seconds);
+    }
+    for (flag, v) in [("--quit-after", a.quit_after), ("--screenshot-after", Some(a.screenshot_after))] {
+        if v.is_some_and(|s| !(s.is_finite() && s >= 0.0)) {
+            bail!("{flag} {} is not a number of seconds", v.unwrap_or_default());
+        }
+    }
     use crate::lab::panel::{SPEED_RANGE, X_RANGE};
     if !X_RANGE.contains(&a.x) {
         bail!("--x {} is outside the panel's slider, {}..{} (Sigma_Phi = exp(x) I)", a.x, X_RANGE.start(), X_RANGE.end());

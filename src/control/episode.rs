@@ -100,6 +100,9 @@ impl Episode {
         let prev_action = vec![0.0; robot.model.joints.len()];
         let obs = observe(&robot, &state, &prev_action, walker.gait_phase());
         let max_steps = (seconds * sim.params.control_hz).round() as u64;
+        if max_steps == 0 {
+            bail!("an episode of {seconds} s is shorter than one control step ({} s)", 1.0 / sim.params.control_hz);
+        }
         let direction = if direction.norm() > 1e-9 { direction.normalize() } else { bail!("episode direction is zero") };
         Ok(Self { reward: Reward::for_robot(&robot), sim, walker, direction, end_on_contact: false, max_steps, steps: 0, obs })
     }

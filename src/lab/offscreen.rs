@@ -44,16 +44,18 @@ pub fn run_offscreen(controls: Controls, opts: WindowOptions) -> Result<()> {
         rx: s.rx.take(),
         msaa: opts.msaa,
         memory_limit: opts.memory_limit,
-        // Taken here from the drawn texture, not by the app through the harness's renderer.
+        // Both kept here, on the drawing's clock: the screenshot is read from the drawn
+        // texture (not by the app through the harness's renderer), and the run ends once
+        // it is taken and the time is up.
         screenshot: None,
-        quit_after: Some(quit_after),
+        quit_after: None,
         resize: None,
         frames: frames.clone(),
     };
     let spare_panel = Panel::new(s.controls.clone(), s.status.clone());
     let drawn = {
         let _guard = s.runtime.enter();
-        draw_frames(&s.runtime, parts, spare_panel, egui::vec2(w, h), opts.screenshot.clone())
+        draw_frames(&s.runtime, parts, spare_panel, egui::vec2(w, h), opts.screenshot.clone(), quit_after)
     };
     let ui = drawn.map(|d| {
         // Over the frames the frame times below are over.
@@ -65,8 +67,9 @@ pub fn run_offscreen(controls: Controls, opts: WindowOptions) -> Result<()> {
 }
 
 /// The app's frames, each stepped and drawn, until it closes itself; the drawing's
-/// durations (s). `screenshot`: a PNG of the first frame drawn that many seconds in.
-fn draw_frames(runtime: &tokio::runtime::Runtime, parts: AppParts, spare_panel: Panel, size: egui::Vec2, mut screenshot: Option<(PathBuf, f64)>) -> Result<Vec<f64>> {
+/// durations (s). `screenshot`: a PNG of the first frame drawn that many seconds in;
+/// the frames end at `quit_after` s, or when the app closes (Ctrl-C).
+fn draw_frames(runtime: &tokio::runtime::Runtime, parts: AppParts, spare_panel: Panel, size: egui::Vec2, mut screenshot: Option<(PathBuf, f64)>, quit_after: f64) -> Result<Vec<f64>> {
     let rs = render_state(runtime)?;
     let info = rs.adapter.get_info();
     println!("drawing offscreen at {}x{} on {} ({:?}, {:?}; driver {} {})", size.x, size.y, info.name, info.backend, info.device_type, info.driver, info.driver_info);
@@ -112,7 +115,7 @@ fn draw_frames(runtime: &tokio::runtime::Runtime, parts: AppParts, spare_panel: 
             // The read-back and the PNG are not a frame's time.
             harness.state_mut().skip_next_interval();
         }
-        if crate::interrupt::requested() {
+        if crate::interrupt::requested() || (screenshot.is_none() && began.elapsed().as_secs_f64() >= quit_after) {
             return Ok(drawing);
         }
     }

@@ -127,15 +127,24 @@ fn latent_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         ui.label("no policy: Phi alone");
         return;
     }
-    latent_choice_ui(ui, &mut c.latent, st, "a");
+    latent_choice_ui(ui, &mut c.latent, st, "a", st.default_entry);
 }
 
-/// Library / random / manual for one robot's latent.
-fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str) {
+/// The library entry robot B starts on: another than robot A's, so that the two
+/// differ (the same latent from the same start walks the same walk).
+fn other_entry(a: &LatentChoice, st: &Status) -> usize {
+    match a {
+        LatentChoice::Library(k) if st.library.len() > 1 => (k + 1) % st.library.len(),
+        _ => st.default_entry,
+    }
+}
+
+/// Library / random / manual for one robot's latent; "library" picks `entry`.
+fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str, entry: usize) {
     ui.horizontal(|ui| {
         let is_lib = matches!(choice, LatentChoice::Library(_));
         if ui.selectable_label(is_lib, "library").clicked() && !is_lib {
-            *choice = LatentChoice::Library(st.default_entry);
+            *choice = LatentChoice::Library(entry);
         }
         let is_rand = matches!(choice, LatentChoice::Random(_));
         if ui.selectable_label(is_rand, "random").clicked() && !is_rand {
@@ -219,12 +228,13 @@ fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     let mut on = c.second.is_some();
     ui.checkbox(&mut on, "second robot B, same start, its own latent");
     match (on, &mut c.second) {
-        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(1) } else { LatentChoice::Random(1) }),
+        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(other_entry(&c.latent, st)) } else { LatentChoice::Random(1) }),
         (false, Some(_)) => c.second = None,
         _ => {}
     }
+    let entry = other_entry(&c.latent, st);
     if let (Some(choice), true) = (&mut c.second, st.latent_dim > 0) {
-        latent_choice_ui(ui, choice, st, "b");
+        latent_choice_ui(ui, choice, st, "b", entry);
     }
 }
 

@@ -246,8 +246,10 @@ impl SimLoop {
         }
     }
 
+    /// The episode's simulated time: the longest-running robot's (one that ended
+    /// leaves the other to run on).
     pub fn sim_time(&self) -> f64 {
-        self.rollouts.first().map_or(0.0, |r| r.ep.sim.time())
+        self.rollouts.iter().map(|r| r.ep.sim.time()).fold(0.0, f64::max)
     }
 
     pub fn session_steps(&self) -> u64 {
@@ -302,9 +304,13 @@ impl SimLoop {
             }
             return Ok(false);
         }
+        let requested = c.step_requests > self.steps_served;
+        self.steps_served = c.step_requests;
         let over = self.rollouts.iter().all(|r| r.is_over());
         if over {
-            if c.auto_restart && c.playing {
+            // Paused, a step asked for on an ended episode starts the next (it is not
+            // kept for after a reset).
+            if (c.auto_restart && c.playing) || (requested && !c.playing) {
                 self.episode_seed += 1;
                 self.start_episode(&c, false)?;
             } else {
@@ -314,8 +320,6 @@ impl SimLoop {
             }
             return Ok(false);
         }
-        let requested = c.step_requests > self.steps_served;
-        self.steps_served = c.step_requests;
         if !((c.playing && due) || (requested && !c.playing)) {
             // Idle: the last step goes out now rather than with the next one (its series
             // once due).
@@ -351,9 +355,9 @@ impl SimLoop {
     }
 
     fn step(&mut self) -> Result<()> {
-        self.session_steps += 1;
         let t0 = Instant::now();
         let stepped = step_rollouts(&mut self.rollouts, &mut self.pool)?;
+        self.session_steps += 1;
         self.times.physics += t0.elapsed();
         let mut frames = vec![];
         // One robot's failed step does not lose the other's: it is logged and scored,
@@ -656,6 +660,10 @@ impl SimLoop {
             if let Some(eye) = self.eye {
                 log.follow(FollowCamera::new(eye));
             }
+            if !header && log.map.is_none() {
+                // The recording goes on from a model that had a map.
+                log.clear_latent_map()?;
+            }
             log.rollout_header(r)?;
             logs.push(log);
         }
@@ -733,7 +741,7 @@ impl SimLoop {
         let mut st = lock(&self.status);
         st.viewer_stride = self.viewer_stride;
         st.sim_time = self.sim_time();
-        st.episode_steps = self.rollouts.first().map_or(0, |r| r.ep.steps);
+        st.episode_steps = self.rollouts.iter().map(|r| r.ep.steps).max().unwrap_or(0);
         st.session_steps = self.session_steps;
         st.episodes = self.episodes;
         st.real_time_factor = self.rtf;

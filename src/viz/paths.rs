@@ -204,7 +204,8 @@ pub struct RobotPaths {
     pub latent: rerun::EntityPath,
     pub latent_map: rerun::EntityPath,
     pub phi_share: rerun::EntityPath,
-    pub fallback_steps: rerun::EntityPath,
+    /// The episode's steps so far that fell back to Phi, as a share (0..1, beside Phi's share).
+    pub fallback_share: rerun::EntityPath,
     pub view_anchor: rerun::EntityPath,
 }
 
@@ -230,7 +231,7 @@ impl RobotPaths {
             latent: p(latent(robot)),
             latent_map: p(latent_map_current(robot)),
             phi_share: p(poe(robot, "phi_share")),
-            fallback_steps: p(poe(robot, "fallback_steps")),
+            fallback_share: p(poe(robot, "fallback_share")),
             view_anchor: p(view_anchor(robot)),
         }
     }

@@ -145,12 +145,21 @@ impl StepLog {
         self.camera.as_ref()
     }
 
+    /// The latent map emptied, the library's and this robot's point: a model without a
+    /// library follows one with in a recording that goes on.
+    pub fn clear_latent_map(&self) -> Result<()> {
+        let none = || rerun::Points2D::new(Vec::<[f32; 2]>::new());
+        self.rec.log_static(paths::LATENT_MAP_LIBRARY, &none())?;
+        self.rec.log(self.paths.latent_map.clone(), &none())?;
+        Ok(())
+    }
+
     /// Series names of a rollout's latent and PoE plots (static).
     pub fn rollout_header(&mut self, r: &Rollout) -> Result<()> {
         let name = &self.name;
         self.rec.log_static(self.paths.latent.clone(), &rerun::SeriesLines::new().with_names((0..r.latent.len()).map(|k| format!("{name} z{k}"))))?;
         self.rec.log_static(self.paths.phi_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]))?;
-        self.rec.log_static(self.paths.fallback_steps.clone(), &rerun::SeriesLines::new().with_names([format!("{name} fallback steps")]))?;
+        self.rec.log_static(self.paths.fallback_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} fallback share")]))?;
         if let Some(map) = &self.map {
             log_latent_map(&self.rec, map)?;
         }
@@ -183,7 +192,8 @@ impl StepLog {
             self.walking(f.steps, &s.step, f.commanded, f.achieved)?;
             self.series.scalars(&self.paths.latent, f.latent.iter().map(|z| *z as f64));
             self.series.scalars(&self.paths.phi_share, [s.phi_share]);
-            self.series.scalars(&self.paths.fallback_steps, [f.fallbacks as f64]);
+            // A share, not a count: it goes on the same 0..1 axis as Phi's share.
+            self.series.scalars(&self.paths.fallback_share, [f.fallbacks as f64 / f.steps.max(1) as f64]);
         } else {
             set_step_time(&self.rec, f.steps, s.step.state.time);
             self.contact_events(&s.step.state, &s.step.contacts)?;
@@ -194,7 +204,7 @@ impl StepLog {
                 let p = map.project(&f.latent);
                 self.rec.log(
                     self.paths.latent_map.clone(),
-                    &rerun::Points2D::new([p]).with_radii([0.08f32]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
+                    &rerun::Points2D::new([p]).with_radii([rerun::components::Radius::new_ui_points(6.0)]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
                 )?;
             }
             self.last_latent = f.latent.clone();
@@ -330,7 +340,8 @@ pub fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
     rec.log_static(
         paths::LATENT_MAP_LIBRARY,
         &rerun::Points2D::new(map.points.iter().copied())
-            .with_radii([0.04f32])
+            // In UI points: libraries span from about 1 to 20 latent units across.
+            .with_radii([rerun::components::Radius::new_ui_points(2.5)])
             .with_colors([[170u8, 170, 170]])
             .with_labels(map.labels.iter().map(|l| l.as_str())),
     )?;
