@@ -770,6 +770,53 @@ fn children_of(pid: u32) -> Vec<(i32, String)> {
         .collect()
 }
 
+/// Phi alone after a model with a library, the viewer's recording going on: the map's
+/// library and the robot's point on it are emptied, not left as the old model's.
+#[test]
+fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
+    use rerun::log::{Chunk, LogMsg};
+    let dir = tempfile::tempdir().unwrap();
+    let storage = Arc::new(Mutex::new(None));
+    let kept = storage.clone();
+    let mut sim = tiny_loop_viewed(
+        dir.path(),
+        5.0,
+        Box::new(move |_: &str, _: &[String], _: Option<dldl::viz::Eye>| {
+            let (rec, mem) = rerun::RecordingStreamBuilder::new(dldl::viz::APP_ID).memory()?;
+            *kept.lock().unwrap() = Some(mem);
+            Ok(rec)
+        }),
+    );
+    for _ in 0..3 {
+        sim.tick().unwrap();
+    }
+    sim.controls.lock().unwrap().checkpoint = None;
+    for _ in 0..3 {
+        sim.tick().unwrap();
+    }
+    sim.flush().unwrap();
+    let msgs = storage.lock().unwrap().as_ref().expect("the viewer's stream").take();
+    // Points on the map, in the order logged (by row id: the batcher may send chunks
+    // out of order), the library's (static) and the robot's.
+    let (mut library, mut robot) = (vec![], vec![]);
+    for m in &msgs {
+        let LogMsg::ArrowMsg(_, arrow) = m else { continue };
+        let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+        let rows = || chunk.row_ids().zip(chunk.iter_slices::<[f32; 2]>(rerun::Points2D::descriptor_positions().component).map(|r| r.len())).collect::<Vec<_>>();
+        match chunk.entity_path().to_string().as_str() {
+            "/latent_map/library" => library.extend(rows()),
+            "/latent_map/g1" => robot.extend(rows()),
+            _ => {}
+        }
+    }
+    library.sort();
+    robot.sort();
+    let counts = |v: &[(re_viewer::external::re_chunk::RowId, usize)]| v.iter().map(|(_, n)| *n).collect::<Vec<_>>();
+    let (library, robot) = (counts(&library), counts(&robot));
+    assert_eq!((library.first(), library.last()), (Some(&3), Some(&0)), "the library's points: {library:?}");
+    assert_eq!((robot.first(), robot.last()), (Some(&1), Some(&0)), "the robot's point: {robot:?}");
+}
+
 /// Paused on an ended episode, "step" starts the next one (at its start); the request
 /// is served then, not kept to fire after a later reset.
 #[test]
