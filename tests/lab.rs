@@ -802,17 +802,21 @@ fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     for m in &msgs {
         let LogMsg::ArrowMsg(_, arrow) = m else { continue };
         let chunk = Chunk::from_arrow_msg(arrow).unwrap();
-        let rows = || chunk.row_ids().zip(chunk.iter_slices::<[f32; 2]>(rerun::Points2D::descriptor_positions().component).map(|r| r.len())).collect::<Vec<_>>();
+        let points = || chunk.iter_slices::<[f32; 2]>(rerun::Points2D::descriptor_positions().component).map(|r| r.len());
         match chunk.entity_path().to_string().as_str() {
-            "/latent_map/library" => library.extend(rows()),
-            "/latent_map/g1" => robot.extend(rows()),
+            "/latent_map/library" => library.extend(chunk.row_ids().zip(points())),
+            // The robot's point by the lab's step (the view's timeline), then row id.
+            "/latent_map/g1" => {
+                let steps = chunk.timelines().get(&rerun::TimelineName::from("lab_step")).expect("the point at a lab step").times_raw().to_vec();
+                robot.extend(steps.into_iter().zip(chunk.row_ids()).zip(points()));
+            }
             _ => {}
         }
     }
     library.sort();
     robot.sort();
-    let counts = |v: &[(re_viewer::external::re_chunk::RowId, usize)]| v.iter().map(|(_, n)| *n).collect::<Vec<_>>();
-    let (library, robot) = (counts(&library), counts(&robot));
+    let library: Vec<usize> = library.iter().map(|(_, n)| *n).collect();
+    let robot: Vec<usize> = robot.iter().map(|(_, n)| *n).collect();
     assert_eq!((library.first(), library.last()), (Some(&3), Some(&0)), "the library's points: {library:?}");
     assert_eq!((robot.first(), robot.last()), (Some(&1), Some(&0)), "the robot's point: {robot:?}");
 }

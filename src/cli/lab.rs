@@ -140,7 +140,9 @@ fn check_args(a: &LabArgs) -> Result<()> {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
     crate::control::stand::check_duration(a.seconds)?;
-    let step = 1.0 / a.physics.params().control_hz;
+    let params = a.physics.params();
+    params.validate()?;
+    let step = 1.0 / params.control_hz;
     if a.seconds < step / 2.0 {
         bail!("--seconds {} is shorter than one control step ({step} s)", a.seconds);
     }

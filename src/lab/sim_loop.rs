@@ -295,6 +295,9 @@ impl SimLoop {
             self.rollouts.clear();
             return Err(e);
         }
+        // Served here whatever follows: a request is not kept to fire after a reset.
+        let requested = c.step_requests > self.steps_served;
+        self.steps_served = c.step_requests;
         if self.rollouts.is_empty() {
             // After an error: play tries again.
             if c.playing {
@@ -304,8 +307,6 @@ impl SimLoop {
             }
             return Ok(false);
         }
-        let requested = c.step_requests > self.steps_served;
-        self.steps_served = c.step_requests;
         let over = self.rollouts.iter().all(|r| r.is_over());
         if over {
             // Paused, a step asked for on an ended episode starts the next (it is not

@@ -28,7 +28,7 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
             TimeSeriesView::new("Commanded vs achieved velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
             TimeSeriesView::new("Latent z").with_origin(paths::LATENT_PLOTS).into(),
             Spatial2DView::new("Latent map (library, principal directions)").with_origin(paths::LATENT_MAP).into(),
-            TimeSeriesView::new("PoE: Phi's share of the action").with_origin(paths::POE_PLOTS).into(),
+            TimeSeriesView::new("PoE: Phi's share of the action, fallback share").with_origin(paths::POE_PLOTS).into(),
         ])
         .with_row_shares([2.0, 2.0, 2.0, 1.0])
         .into(),

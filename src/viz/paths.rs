@@ -163,7 +163,8 @@ pub fn latent_map_current(robot: &str) -> String {
     format!("{LATENT_MAP}/{robot}")
 }
 
-/// The fused action's split: Phi's mean weight (1: all Phi, 0: all pi) and fallback steps.
+/// The fused action's split: Phi's mean weight (1: all Phi, 0: all pi) and the share of
+/// the episode's steps so far that fell back to Phi.
 pub const POE_PLOTS: &str = "plots/poe";
 
 pub fn poe(robot: &str, series: &str) -> String {

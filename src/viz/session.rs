@@ -102,6 +102,9 @@ pub struct StepLog {
     /// whether the anchor's shape is logged yet.
     camera: Option<FollowCamera>,
     anchor_shown: bool,
+    /// The robot's point on the latent map is to be emptied at the next step logged
+    /// (at that step's time: [`Self::clear_latent_map`]).
+    clear_point: bool,
 }
 
 /// Control steps held before they go out: a chunk of many rows costs the SDK and the
@@ -116,7 +119,7 @@ pub const SERIES_MAX_AGE: std::time::Duration = std::time::Duration::from_millis
 impl StepLog {
     pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
         let paths = paths::RobotPaths::new(name, robot.model.links.iter().map(|l| l.name.as_str()));
-        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None, anchor_shown: false }
+        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None, anchor_shown: false, clear_point: false }
     }
 
     /// Static data: the scene (or a floor tile around `base`), the robot's shapes and
@@ -145,12 +148,13 @@ impl StepLog {
         self.camera.as_ref()
     }
 
-    /// The latent map emptied, the library's and this robot's point: a model without a
-    /// library follows one with in a recording that goes on.
-    pub fn clear_latent_map(&self) -> Result<()> {
-        let none = || rerun::Points2D::new(Vec::<[f32; 2]>::new());
-        self.rec.log_static(paths::LATENT_MAP_LIBRARY, &none())?;
-        self.rec.log(self.paths.latent_map.clone(), &none())?;
+    /// The latent map emptied, the library's (static, now) and this robot's point (at
+    /// the next step logged, whose time is set then; rerun's time is per thread, so
+    /// now it could land before the point): a model without a library follows one
+    /// with in a recording that goes on.
+    pub fn clear_latent_map(&mut self) -> Result<()> {
+        self.rec.log_static(paths::LATENT_MAP_LIBRARY, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+        self.clear_point = true;
         Ok(())
     }
 
@@ -199,6 +203,9 @@ impl StepLog {
             self.contact_events(&s.step.state, &s.step.contacts)?;
         }
         let name = &self.name;
+        if std::mem::take(&mut self.clear_point) {
+            self.rec.log(self.paths.latent_map.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+        }
         if f.latent != self.last_latent {
             if let Some(map) = &self.map {
                 let p = map.project(&f.latent);
