@@ -663,12 +663,7 @@ fn the_lab_window_opens_under_xvfb_takes_a_screenshot_and_closes_on_ctrl_c() {
         .args(["lab", "--record", "--screenshot"])
         .arg(&png)
         .args(["--screenshot-after", "6", "--seconds", "5", "--quit-after", "120", "--size", "1400x900"])
-        .env("WGPU_BACKEND", "vulkan")
-        // eframe's kept state (window size, viewer settings) stays in the test's folder.
-        .env("XDG_DATA_HOME", dir.path())
-        .current_dir(dir.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
+        .lab_in(dir.path())
         .spawn()
         .expect("xvfb-run (Debian package xvfb; .ci/run installs it)");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(100);
@@ -711,18 +706,7 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("offscreen.png");
     let lab = |args: &[&str]| {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_dldl"))
-            .arg("lab")
-            .args(args)
-            .env_remove("DISPLAY")
-            .env_remove("WAYLAND_DISPLAY")
-            .env("WGPU_BACKEND", "vulkan")
-            .env("XDG_DATA_HOME", dir.path())
-            .current_dir(dir.path())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_dldl")).arg("lab").args(args).env_remove("DISPLAY").env_remove("WAYLAND_DISPLAY").lab_in(dir.path()).spawn().unwrap();
         // A lab that does not end by itself fails the test rather than hanging it.
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
         while child.try_wait().unwrap().is_none() {
@@ -753,6 +737,22 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     // The screenshot's default 10 s would come after the end.
     let out = lab(&["--offscreen", "--quit-after", "2", "--screenshot", "late.png"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not before --quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// How the lab tests run `dldl lab`: Vulkan (lavapipe here), in `dir`, output caught.
+trait LabIn {
+    fn lab_in(&mut self, dir: &Path) -> &mut Self;
+}
+
+impl LabIn for Command {
+    fn lab_in(&mut self, dir: &Path) -> &mut Self {
+        self.env("WGPU_BACKEND", "vulkan")
+            // eframe's kept state (window size, viewer settings) stays in the test's folder.
+            .env("XDG_DATA_HOME", dir)
+            .current_dir(dir)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+    }
 }
 
 /// The processes whose parent is `pid`, with their names (Linux `/proc`).

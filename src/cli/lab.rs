@@ -142,10 +142,7 @@ fn check_args(a: &LabArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
     let params = a.physics.params();
     params.validate()?;
-    let step = 1.0 / params.control_hz;
-    if a.seconds < step / 2.0 {
-        bail!("--seconds {} is shorter than one control step ({step} s)", a.seconds);
-    }
+    crate::control::episode::control_steps(a.seconds, params.control_hz).context("--seconds")?;
     for (flag, v) in [("--quit-after", a.quit_after), ("--screenshot-after", Some(a.screenshot_after))] {
         if v.is_some_and(|s| !(s.is_finite() && s >= 0.0)) {
             bail!("{flag} {} is not a number of seconds", v.unwrap_or_default());
@@ -177,23 +174,20 @@ pub fn lab(a: LabArgs) -> Result<()> {
         (None, None) => LatentChoice::Library(0),
     };
     c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
-    let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
-    if a.offscreen {
-        let opts = WindowOptions { viewer: Viewer::Embedded, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 };
-        return run_offscreen(c, opts);
-    }
-    if !crate::lab::has_display() {
-        bail!("no display (DISPLAY / WAYLAND_DISPLAY unset): use `dldl record --checkpoint ...` for a headless recording, run under Xvfb, or `dldl lab --offscreen --quit-after S` for the frame times with no window");
-    }
     let viewer = match a.viewer {
         ViewerArg::Embedded => Viewer::Embedded,
         ViewerArg::Spawn => Viewer::External(Sink::Spawn),
         ViewerArg::Connect => Viewer::External(Sink::Connect(a.connect.clone())),
     };
-    run_window(
-        c,
-        WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 },
-    )
+    let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
+    let opts = WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 };
+    if a.offscreen {
+        return run_offscreen(c, opts);
+    }
+    if !crate::lab::has_display() {
+        bail!("no display (DISPLAY / WAYLAND_DISPLAY unset): use `dldl record --checkpoint ...` for a headless recording, run under Xvfb, or `dldl lab --offscreen --quit-after S` for the frame times with no window");
+    }
+    run_window(c, opts)
 }
 
 /// `--memory-limit`: what the Rerun viewer's own `--memory-limit` takes (`4GB`, `25%`).

@@ -90,6 +90,15 @@ pub struct Episode {
     obs: Vec<f64>,
 }
 
+/// The control steps an episode of `seconds` runs at `control_hz`: at least one.
+pub fn control_steps(seconds: f64, control_hz: f64) -> Result<u64> {
+    let steps = (seconds * control_hz).round() as u64;
+    if steps == 0 {
+        bail!("an episode of {seconds} s is shorter than one control step ({} s)", 1.0 / control_hz);
+    }
+    Ok(steps)
+}
+
 impl Episode {
     /// An episode from the sim's current state, the walker started with `style`.
     pub fn new(sim: Sim, style: GaitStyle, direction: Vector2<f64>, seconds: f64) -> Result<Self> {
@@ -99,10 +108,7 @@ impl Episode {
         let walker = Walker::new(robot.clone(), &state, style, 1.0 / sim.params.control_hz)?;
         let prev_action = vec![0.0; robot.model.joints.len()];
         let obs = observe(&robot, &state, &prev_action, walker.gait_phase());
-        let max_steps = (seconds * sim.params.control_hz).round() as u64;
-        if max_steps == 0 {
-            bail!("an episode of {seconds} s is shorter than one control step ({} s)", 1.0 / sim.params.control_hz);
-        }
+        let max_steps = control_steps(seconds, sim.params.control_hz)?;
         let direction = if direction.norm() > 1e-9 { direction.normalize() } else { bail!("episode direction is zero") };
         Ok(Self { reward: Reward::for_robot(&robot), sim, walker, direction, end_on_contact: false, max_steps, steps: 0, obs })
     }

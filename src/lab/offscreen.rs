@@ -68,7 +68,7 @@ pub fn run_offscreen(controls: Controls, opts: WindowOptions) -> Result<()> {
 
 /// The app's frames, each stepped and drawn, until it closes itself; the drawing's
 /// durations (s). `screenshot`: a PNG of the first frame drawn that many seconds in;
-/// the frames end at `quit_after` s, or when the app closes (Ctrl-C).
+/// the frames end at `quit_after` s, or when the app asks to close (Ctrl-C).
 fn draw_frames(runtime: &tokio::runtime::Runtime, parts: AppParts, spare_panel: Panel, size: egui::Vec2, mut screenshot: Option<(PathBuf, f64)>, quit_after: f64) -> Result<Vec<f64>> {
     let rs = render_state(runtime)?;
     let info = rs.adapter.get_info();
@@ -115,7 +115,8 @@ fn draw_frames(runtime: &tokio::runtime::Runtime, parts: AppParts, spare_panel: 
             // The read-back and the PNG are not a frame's time.
             harness.state_mut().skip_next_interval();
         }
-        if crate::interrupt::requested() || (screenshot.is_none() && began.elapsed().as_secs_f64() >= quit_after) {
+        // Ctrl-C: the app asks to close (`LabApp::logic`), seen at the next step.
+        if screenshot.is_none() && began.elapsed().as_secs_f64() >= quit_after {
             return Ok(drawing);
         }
     }

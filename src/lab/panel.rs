@@ -227,12 +227,12 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
 fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     let mut on = c.second.is_some();
     ui.checkbox(&mut on, "second robot B, same start, its own latent");
+    let entry = other_entry(&c.latent, st);
     match (on, &mut c.second) {
-        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(other_entry(&c.latent, st)) } else { LatentChoice::Random(1) }),
+        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(entry) } else { LatentChoice::Random(1) }),
         (false, Some(_)) => c.second = None,
         _ => {}
     }
-    let entry = other_entry(&c.latent, st);
     if let (Some(choice), true) = (&mut c.second, st.latent_dim > 0) {
         latent_choice_ui(ui, choice, st, "b", entry);
     }
