@@ -14,6 +14,7 @@ use dldl::lab::panel::{PAUSE, PLAY, STEP, X_SLIDER};
 use dldl::lab::sim_loop::OpenViewer;
 use dldl::lab::{Controls, Panel, SimLoop};
 use dldl::sim::scene::default_scene_path;
+use dldl::viz::Layout;
 use egui_kittest::kittest::Queryable;
 use re_viewer::external::egui;
 use egui_kittest::Harness;
@@ -25,7 +26,7 @@ fn tiny_loop(dir: &Path) -> SimLoop {
 
 /// [`tiny_loop`] with episodes of `seconds`.
 fn tiny_loop_of(dir: &Path, seconds: f64) -> SimLoop {
-    tiny_loop_viewed(dir, seconds, Box::new(|_: &str, _: &[String], _: Option<dldl::viz::Eye>| Ok(rerun::RecordingStream::disabled())))
+    tiny_loop_viewed(dir, seconds, Box::new(|_: &str, _: Layout| Ok(rerun::RecordingStream::disabled())))
 }
 
 /// [`tiny_loop_of`] with the viewer stream `open` makes.
@@ -37,6 +38,11 @@ fn tiny_loop_viewed(dir: &Path, seconds: f64, open: OpenViewer) -> SimLoop {
     let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), Default::default(), seconds, open);
     sim.recordings = dir.join("recordings");
     sim
+}
+
+/// A viewer stream written to the file `to`.
+fn viewer_file(to: PathBuf) -> OpenViewer {
+    Box::new(move |title: &str, layout: Layout| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, layout))
 }
 
 /// The G1's control steps readable in `partial`, read as the loop idles until there are
@@ -76,7 +82,7 @@ fn g1_steps_partial(partial: &Path) -> usize {
 fn viewer_failing_at(k: usize) -> (OpenViewer, Arc<Mutex<usize>>) {
     let opened = Arc::new(Mutex::new(0));
     let count = opened.clone();
-    let open: OpenViewer = Box::new(move |_: &str, _: &[String], _: Option<dldl::viz::Eye>| {
+    let open: OpenViewer = Box::new(move |_: &str, _: Layout| {
         let mut n = count.lock().unwrap();
         *n += 1;
         if *n == k { anyhow::bail!("no viewer listening") } else { Ok(rerun::RecordingStream::disabled()) }
@@ -105,7 +111,7 @@ fn a_model_trained_on_other_physics_is_named_in_the_status_and_still_acts() {
     tiny_library(dir.path(), 3);
     for (iterations, warned) in [(None, false), (Some(2), true)] {
         let controls = Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")));
-        let off: OpenViewer = Box::new(|_: &str, _: &[String], _: Option<dldl::viz::Eye>| Ok(rerun::RecordingStream::disabled()));
+        let off: OpenViewer = Box::new(|_: &str, _: Layout| Ok(rerun::RecordingStream::disabled()));
         let params = dldl::sim::SimParams { iterations, ..Default::default() };
         let mut sim = SimLoop::new(Arc::new(Mutex::new(controls)), default_scene_path(), params, 5.0, off);
         sim.tick().unwrap();
@@ -284,7 +290,7 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     let dir = tempfile::tempdir().unwrap();
     let viewer = dir.path().join("viewer.rrd");
     let to = viewer.clone();
-    let mut sim = tiny_loop_viewed(dir.path(), 5.0, Box::new(move |title: &str, names: &[String], eye: Option<dldl::viz::Eye>| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names, eye))));
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, viewer_file(to));
     // One robot step a second: thinned once the loop's rate is measured (after half a
     // second of play), by far more than the 5 waited for.
     sim.viewer_rate = Some(1.0);
@@ -338,8 +344,8 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     // At their own episode steps, not those of the last step sent whole.
     assert_eq!(map(&viewer, "step"), map(&file, "step"));
     assert_eq!(events(&viewer, "step"), events(&file, "step"));
-    // Paused, the rate falls to 0 within a second (two half-second windows), and the
-    // thinning goes.
+    // Paused, the rate falls to 0 within half a second (the pause restarts it), and
+    // the thinning goes.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     while sim.status.lock().unwrap().viewer_stride > 1 {
         sim.tick().unwrap();
@@ -781,7 +787,7 @@ fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     let mut sim = tiny_loop_viewed(
         dir.path(),
         5.0,
-        Box::new(move |_: &str, _: &[String], _: Option<dldl::viz::Eye>| {
+        Box::new(move |_: &str, _: Layout| {
             let (rec, mem) = rerun::RecordingStreamBuilder::new(dldl::viz::APP_ID).memory()?;
             *kept.lock().unwrap() = Some(mem);
             Ok(rec)
@@ -819,6 +825,69 @@ fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     let robot: Vec<usize> = robot.iter().map(|(_, n)| *n).collect();
     assert_eq!((library.first(), library.last()), (Some(&3), Some(&0)), "the library's points: {library:?}");
     assert_eq!((robot.first(), robot.last()), (Some(&1), Some(&0)), "the robot's point: {robot:?}");
+}
+
+/// "reset views" (clicked in the panel) sends the lab's layout again to the viewer
+/// recording it has, each view's camera following its robot's anchor again; no new
+/// recording is opened, and the episode goes on.
+#[test]
+fn reset_views_sends_the_layout_again_and_the_episode_goes_on() {
+    use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
+    use rerun::log::{Chunk, LogMsg};
+    let dir = tempfile::tempdir().unwrap();
+    let storage = Arc::new(Mutex::new(vec![]));
+    let kept = storage.clone();
+    let mut sim = tiny_loop_viewed(
+        dir.path(),
+        5.0,
+        Box::new(move |_: &str, layout: Layout| {
+            let (rec, mem) = rerun::RecordingStreamBuilder::new(dldl::viz::APP_ID).memory()?;
+            dldl::viz::send_layout(&rec, layout)?;
+            kept.lock().unwrap().push(mem);
+            Ok(rec)
+        }),
+    );
+    sim.controls.lock().unwrap().second = Some(dldl::lab::LatentChoice::Library(1));
+    for _ in 0..5 {
+        sim.tick().unwrap();
+    }
+    let mut panel = harness(&sim);
+    panel.get_by_label(dldl::lab::panel::RESET_VIEWS).click();
+    panel.run();
+    assert_eq!(sim.controls.lock().unwrap().view_resets, 1);
+    for _ in 0..5 {
+        sim.tick().unwrap();
+    }
+    sim.flush().unwrap();
+    assert_eq!(sim.rollouts[0].ep.steps, 10, "the episode went on");
+    let opened = storage.lock().unwrap();
+    assert_eq!(opened.len(), 1, "one viewer recording");
+    let msgs = opened[0].take();
+    let activations: Vec<_> = msgs
+        .iter()
+        .filter_map(|m| match m {
+            LogMsg::BlueprintActivationCommand(c) => Some(c.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(activations.len(), 2, "the layout at the start, and again");
+    assert!(activations[1].make_active && activations[1].blueprint_id != activations[0].blueprint_id);
+    // The second blueprint's cameras track the two robots' anchors.
+    let mut tracked = vec![];
+    for m in &msgs {
+        let LogMsg::ArrowMsg(store, arrow) = m else { continue };
+        if store != &activations[1].blueprint_id {
+            continue;
+        }
+        let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+        if chunk.entity_path().to_string().ends_with("/EyeControls3D") {
+            tracked.extend(chunk.iter_slices::<String>(EyeControls3D::descriptor_tracking_entity().component).flat_map(|r| r.into_iter().map(|s| s.to_string())));
+        }
+    }
+    tracked.sort();
+    let mut want = vec![dldl::viz::paths::view_anchor("g1"), dldl::viz::paths::view_anchor(&dldl::viz::paths::second_robot("g1"))];
+    want.sort();
+    assert_eq!(tracked, want);
 }
 
 /// Paused on an ended episode, "step" starts the next one (at its start); the request
@@ -878,7 +947,7 @@ fn a_viewer_that_fails_to_open_pauses_the_loop_with_the_error_until_play_tries_a
 fn a_file_begun_mid_episode_places_the_view_anchor_where_the_walk_has_brought_it() {
     let dir = tempfile::tempdir().unwrap();
     let to = dir.path().join("viewer.rrd");
-    let viewed = tiny_loop_viewed(dir.path(), 20.0, Box::new(move |title: &str, names: &[String], eye: Option<dldl::viz::Eye>| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, dldl::viz::lab::blueprint(names, eye))));
+    let viewed = tiny_loop_viewed(dir.path(), 20.0, viewer_file(to));
     let (moved, walked) = anchor_of_a_file_begun_after_4_s(viewed);
     // A 1 s low-pass of a walk at ~0.3 m/s, 4 s on: well past the start, behind the base.
     assert!(moved > 0.25 && moved < walked, "the anchor moved {moved} m, the base {walked} m");

@@ -553,11 +553,11 @@ fn lab(a: LabBenchArgs) -> Result<()> {
         c.second = choices.get(1).cloned();
         c.record = logging && a.record;
         let open: OpenViewer = match (logging, &channel) {
-            (false, _) => Box::new(|_: &str, _: &[String], _: Option<crate::viz::Eye>| Ok(rerun::RecordingStream::disabled())),
+            (false, _) => Box::new(|_: &str, _: crate::viz::Layout| Ok(rerun::RecordingStream::disabled())),
             (true, Some(tx)) => crate::lab::app::embedded_viewer_stream(tx.clone()),
             (true, None) => {
                 let path = viewer_file.clone();
-                Box::new(move |title: &str, names: &[String], eye: Option<crate::viz::Eye>| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, crate::viz::lab::blueprint(names, eye)))
+                Box::new(move |title: &str, layout: crate::viz::Layout| crate::viz::open_with(&crate::viz::Sink::File(path.clone()), title, layout))
             }
         };
         let mut sim = SimLoop::new(Arc::new(Mutex::new(c)), scene.clone(), params, 40.0, open);

@@ -66,7 +66,7 @@ pub enum Msaa {
 /// in-process channel the viewer reads on the UI thread. `dldl bench lab --to viewer`
 /// times the loop on this path.
 pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
-    Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| {
+    Box::new(move |title: &str, layout: viz::Layout| {
         viz::check_logging_on()?;
         let tx = tx.clone();
         let sink = CallbackSink::new(move |msgs: &[LogMsg]| {
@@ -77,7 +77,7 @@ pub fn embedded_viewer_stream(tx: LogSender) -> OpenViewer {
         });
         let sinks: Vec<Box<dyn LogSink>> = vec![Box::new(sink)];
         let rec = RecordingStreamBuilder::new(viz::APP_ID).recording_name(title).set_sinks(sinks)?;
-        viz::send_layout(&rec, viz::lab::blueprint(names, eye))?;
+        viz::send_layout(&rec, layout)?;
         Ok(rec)
     })
 }
@@ -104,7 +104,7 @@ pub(super) fn start(controls: Controls, opts: &WindowOptions) -> Result<Started>
         Viewer::Embedded => (embedded_viewer_stream(tx), Some(rx)),
         Viewer::External(sink) => {
             let sink = sink.clone();
-            (Box::new(move |title: &str, names: &[String], eye: Option<viz::Eye>| viz::open_with(&sink, title, viz::lab::blueprint(names, eye))), None)
+            (Box::new(move |title: &str, layout: viz::Layout| viz::open_with(&sink, title, layout)), None)
         }
     };
     let mut sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);

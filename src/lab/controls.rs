@@ -71,6 +71,9 @@ pub struct Controls {
     pub step_requests: u64,
     /// Bumped by "reset".
     pub reset_requests: u64,
+    /// Bumped by "reset views": the viewer's layout and cameras as the lab began them,
+    /// each view following its robot again (after a pan, say); the episode goes on.
+    pub view_resets: u64,
     /// Simulated seconds per wall second; infinite runs as fast as it can.
     pub speed: f64,
     /// Start the next episode by itself when one ends.
@@ -100,6 +103,7 @@ impl Controls {
             playing: true,
             step_requests: 0,
             reset_requests: 0,
+            view_resets: 0,
             speed: 1.0,
             auto_restart: true,
             record: false,
@@ -136,7 +140,8 @@ pub struct Status {
     /// Control steps since the lab started (all episodes).
     pub session_steps: u64,
     pub episodes: u64,
-    /// Simulated seconds per wall second over the last stretch of play.
+    /// Simulated seconds per wall second over the last two seconds of play at the
+    /// speed set now (`sim_loop::SHOWN_RATE_WINDOWS`).
     pub real_time_factor: f64,
     /// The viewer is sent the rows of one step in this many (`sim_loop::viewer_stride`).
     pub viewer_stride: u64,

@@ -29,6 +29,7 @@ pub const PLAY: &str = "play";
 pub const PAUSE: &str = "pause";
 pub const STEP: &str = "step";
 pub const RESET: &str = "reset";
+pub const RESET_VIEWS: &str = "reset views";
 
 pub struct Panel {
     pub controls: Arc<Mutex<Controls>>,
@@ -206,6 +207,10 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         }
         if ui.button(RESET).clicked() {
             c.reset_requests += 1;
+        }
+        let views = ui.button(RESET_VIEWS).on_hover_text("the viewer's layout and cameras as the lab began them, each view following its robot again; the episode goes on");
+        if views.clicked() {
+            c.view_resets += 1;
         }
     });
     let mut fastest = !c.speed.is_finite();

@@ -4,6 +4,7 @@
 //! QD archive. It runs in its own thread ([`SimLoop::run`]); [`SimLoop::tick`] is one
 //! pass (apply the controls, maybe one control step), which tests call directly.
 
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -20,11 +21,12 @@ use crate::sim::SimParams;
 use crate::viz::follow::FollowCamera;
 use crate::viz::paths;
 use crate::viz::session::{RolloutFrame, StepLog};
-use crate::viz::FileLog;
+use crate::viz::{FileLog, Layout};
 
-/// Opens a viewer recording named by its argument (one per robot/task/second-robot
-/// layout: a new layout starts a new recording rather than clearing an old one).
-pub type OpenViewer = Box<dyn FnMut(&str, &[String], Option<crate::viz::Eye>) -> Result<RecordingStream> + Send>;
+/// Opens a viewer recording named by its first argument, laid out as the second says
+/// (one per robot/task/second-robot layout: a new layout starts a new recording rather
+/// than clearing an old one).
+pub type OpenViewer = Box<dyn FnMut(&str, Layout) -> Result<RecordingStream> + Send>;
 
 /// One stream's loggers, one per robot, and how much of each step it takes.
 #[derive(Default)]
@@ -78,6 +80,11 @@ fn flush_file(file: &mut Output, flush: impl FnOnce() -> Result<()>) -> Result<(
 /// control step when it was woken for every step; at full speed the steps of this long
 /// go over together. At real time each step goes alone (a step is 20 ms).
 const HANDOFF_EVERY: Duration = Duration::from_millis(20);
+
+/// The panel's rate is over the last this many half-second windows at the speed set:
+/// over one it read up to a tenth above the set speed while the pacing caught up a
+/// slow frame.
+pub const SHOWN_RATE_WINDOWS: usize = 4;
 /// Steps held at most while the logging thread is busy; then the loop waits for it.
 const MAX_PENDING: usize = 100;
 
@@ -199,6 +206,8 @@ pub struct SimLoop {
     /// The window over which the real-time factor is measured.
     rtf_window: (Instant, u64),
     rtf: f64,
+    /// The last windows' (steps, wall seconds) at the speed set now, for the rate shown.
+    rate_windows: VecDeque<(u64, f64)>,
     pub times: LoopTimes,
     /// How often at most steps go to the logging thread ([`HANDOFF_EVERY`]).
     pub handoff_every: Duration,
@@ -238,6 +247,7 @@ impl SimLoop {
             steps_served: 0,
             rtf_window: (Instant::now(), 0),
             rtf: 0.0,
+            rate_windows: VecDeque::new(),
             times: LoopTimes::default(),
             file_flush_due: false,
             handoff_every: HANDOFF_EVERY,
@@ -279,6 +289,9 @@ impl SimLoop {
     /// pacing says the next step is not due yet).
     fn pass(&mut self, due: bool) -> Result<bool> {
         let c = lock(&self.controls).clone();
+        if self.applied.as_ref().is_some_and(|p| (p.playing, p.speed) != (c.playing, c.speed)) {
+            self.restart_rate();
+        }
         if c.playing && self.applied.as_ref().is_some_and(|p| !p.playing) {
             // Play after a pause: what paused it has been seen (if it still holds, it
             // pauses the loop again and shows again).
@@ -496,6 +509,8 @@ impl SimLoop {
         let layout = changed(&|p| p.robot != c.robot || p.task != c.task || p.second.is_some() != c.second.is_some());
         let model = changed(&|p| p.checkpoint != c.checkpoint);
         let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);
+        // A new layout is sent with the new recording anyway.
+        let views = changed(&|p| p.view_resets != c.view_resets) && !layout;
         // A new layout starts a new file: the old one is closed first, so it gets
         // nothing of the new robots.
         let refile = changed(&|p| p.record != c.record) || (layout && c.record);
@@ -546,6 +561,11 @@ impl SimLoop {
                     record_failed(&self.status, e);
                     lock(&self.controls).record = false;
                 }
+            }
+        }
+        if views {
+            if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
+                crate::viz::send_layout(rec, self.layout(&self.names)).context("cannot reset the views")?;
             }
         }
         if prev.as_ref() != Some(c) {
@@ -627,7 +647,8 @@ impl SimLoop {
         let viewer = match self.viewer.as_ref().and_then(|v| v.rec()) {
             Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false)?,
             _ => {
-                let rec = (self.open_viewer)(&format!("lab {} {}", c.robot, c.task), &names, self.eye)?;
+                let layout = self.layout(&names);
+                let rec = (self.open_viewer)(&format!("lab {} {}", c.robot, c.task), layout)?;
                 self.loggers(&rec, &robot, &rollouts, &names, true)?
             }
         };
@@ -646,6 +667,11 @@ impl SimLoop {
         self.rollouts = rollouts;
         self.publish();
         Ok(())
+    }
+
+    /// The layout of the views of robots `names`, each camera starting at the task's.
+    fn layout(&self, names: &[String]) -> Layout {
+        crate::viz::lab::blueprint(names, self.eye)
     }
 
     /// Step loggers for `rec`, one per rollout; `header` logs the scene and shapes.
@@ -676,7 +702,7 @@ impl SimLoop {
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
         let path = unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
         let names = self.names.clone();
-        let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), crate::viz::lab::blueprint(&names, self.eye))?;
+        let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), self.layout(&names))?;
         let robot = self.robot(&c.robot)?;
         let mut logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
         // The episode is under way: the file's anchors go on from the viewer's (which
@@ -720,12 +746,19 @@ impl SimLoop {
     }
 
     /// [`Self::publish`] once the rate's window is over, with no step to do it: paused,
-    /// the panel's rate falls to 0x and the viewer's "1 step in k" goes (within a
-    /// second: the window the pause began in still counts its steps).
+    /// the panel's rate falls to 0x and the viewer's "1 step in k" goes (within half a
+    /// second: the pause restarts the rate).
     fn publish_if_rate_due(&mut self) {
         if self.rtf_window.0.elapsed().as_secs_f64() >= 0.5 {
             self.publish();
         }
+    }
+
+    /// The rate is measured afresh from now: the speed was changed, or play or pause
+    /// pressed.
+    fn restart_rate(&mut self) {
+        self.rtf_window = (Instant::now(), self.session_steps);
+        self.rate_windows.clear();
     }
 
     /// Copies the loop's state into the shared status.
@@ -733,8 +766,13 @@ impl SimLoop {
         let (t0, s0) = self.rtf_window;
         let wall = t0.elapsed().as_secs_f64();
         if wall >= 0.5 {
-            self.rtf = (self.session_steps - s0) as f64 / self.params.control_hz / wall;
+            let steps = self.session_steps - s0;
+            self.rtf = steps as f64 / self.params.control_hz / wall;
             self.rtf_window = (Instant::now(), self.session_steps);
+            if self.rate_windows.len() == SHOWN_RATE_WINDOWS {
+                self.rate_windows.pop_front();
+            }
+            self.rate_windows.push_back((steps, wall));
             // The robots still stepping: one that ended leaves the other to run alone.
             let stepping = self.rollouts.iter().filter(|r| !r.is_over()).count().max(1);
             self.viewer_stride = viewer_stride(self.viewer_rate, self.rtf * self.params.control_hz * stepping as f64);
@@ -745,7 +783,8 @@ impl SimLoop {
         st.episode_steps = self.rollouts.iter().map(|r| r.ep.steps).max().unwrap_or(0);
         st.session_steps = self.session_steps;
         st.episodes = self.episodes;
-        st.real_time_factor = self.rtf;
+        let (steps, wall) = self.rate_windows.iter().fold((0, 0.0), |(n, w), (dn, dw)| (n + dn, w + dw));
+        st.real_time_factor = if wall > 0.0 { steps as f64 / self.params.control_hz / wall } else { 0.0 };
         let names = &self.names;
         st.robots = self
             .rollouts
