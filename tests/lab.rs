@@ -102,6 +102,41 @@ fn x_of(sim: &SimLoop) -> f64 {
     }
 }
 
+/// Picking the G1's side zone in the panel starts x where its model walks (-4.8); an
+/// x the user has moved stays where they put it when the zone changes again.
+#[test]
+fn a_zone_picked_in_the_panel_starts_at_its_x_unless_x_was_moved() {
+    use dldl::lab::controls::{DEFAULT_X, G1_SIDE_X};
+    use egui::accesskit::Role;
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    // The x slider is on once a policy is loaded.
+    sim.tick().unwrap();
+    let mut h = harness(&sim);
+    h.run();
+    let pick = |h: &mut Harness<'static, Panel>, task: &str| {
+        h.get_by_role_and_label(Role::ComboBox, "task").click();
+        h.run();
+        h.get_by_label(task).click();
+        h.run();
+    };
+    pick(&mut h, "side");
+    let x = || sim.controls.lock().unwrap().x;
+    let task = sim.controls.lock().unwrap().task.clone();
+    assert_eq!((task.as_str(), x()), ("side", G1_SIDE_X));
+    pick(&mut h, "sneak");
+    assert_eq!(x(), DEFAULT_X);
+    pick(&mut h, "side");
+    h.get_by_role_and_label(Role::Slider, X_SLIDER).focus();
+    h.run();
+    h.key_press(egui::Key::ArrowRight);
+    h.run();
+    let moved = x();
+    assert!(moved > G1_SIDE_X, "the slider did not move: x {moved}");
+    pick(&mut h, "open");
+    assert_eq!(x(), moved, "a moved x stays");
+}
+
 /// The tiny checkpoint's data says 1 substep (the G1's own): a loop simulating 2 names
 /// the difference in the panel's warning (not as an error), and the model still acts.
 #[test]

@@ -529,7 +529,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let choices: Vec<LatentChoice> = std::iter::once(LatentChoice::Library(k)).chain(a.second.then_some(LatentChoice::Library(k + 1))).collect();
     let latents = choices.iter().map(|c| m.latent(c)).collect::<Result<Vec<_>>>()?;
     // The lab's own default, so this times what the lab runs.
-    let x = crate::lab::controls::DEFAULT_X;
+    let x = crate::lab::controls::starting_x(&m.robot, &m.task);
     let execution = Execution::Fused { x, stochastic: false };
     let new = |seed| -> Result<Vec<Rollout>> {
         latents.iter().map(|z| Rollout::new(&robot, &scene, &m.task, params, 40.0, seed)?.with_policy(m.policy.clone(), z.clone(), execution)).collect()

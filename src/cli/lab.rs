@@ -34,9 +34,10 @@ pub struct LabArgs {
     /// Start a second robot from the same start with this latent (`random` or an index).
     #[arg(long)]
     pub second: Option<String>,
-    /// The baseline covariance exponent x (Sigma_Phi = exp(x) I), -6..0 as the panel's slider.
-    #[arg(long, default_value_t = crate::lab::controls::DEFAULT_X, allow_hyphen_values = true)]
-    pub x: f64,
+    /// The baseline covariance exponent x (Sigma_Phi = exp(x) I), -6..0 as the panel's slider
+    /// [default: -3.6; -4.8 for the G1 on side, where its model falls at -3.6]
+    #[arg(long, allow_hyphen_values = true)]
+    pub x: Option<f64>,
     /// Episode length (simulated seconds; 40 s is `dldl eval`'s 2000 steps).
     #[arg(long, default_value_t = 40.0)]
     pub seconds: f64,
@@ -149,8 +150,8 @@ fn check_args(a: &LabArgs) -> Result<()> {
         }
     }
     use crate::lab::panel::{SPEED_RANGE, X_RANGE};
-    if !X_RANGE.contains(&a.x) {
-        bail!("--x {} is outside the panel's slider, {}..{} (Sigma_Phi = exp(x) I)", a.x, X_RANGE.start(), X_RANGE.end());
+    if let Some(x) = a.x.filter(|x| !X_RANGE.contains(x)) {
+        bail!("--x {x} is outside the panel's slider, {}..{} (Sigma_Phi = exp(x) I)", X_RANGE.start(), X_RANGE.end());
     }
     if !(SPEED_RANGE.contains(&a.speed) || a.speed == f64::INFINITY) {
         bail!("--speed {} is outside the panel's slider, {}..{} x real time, or `inf` (as fast as it runs)", a.speed, SPEED_RANGE.start(), SPEED_RANGE.end());
@@ -165,7 +166,7 @@ pub fn lab(a: LabArgs) -> Result<()> {
         check_exists(p)?;
     }
     let mut c = Controls::new(&a.robot, &a.task, checkpoint);
-    c.x = a.x;
+    c.x = a.x.unwrap_or(c.x);
     c.speed = a.speed;
     c.record = a.record;
     c.latent = match (&a.latent, &c.checkpoint) {
@@ -222,7 +223,7 @@ pub fn default_run() -> Result<()> {
             no_checkpoint: false,
             latent: Some(k.to_string()),
             second: None,
-            x: crate::lab::controls::DEFAULT_X,
+            x: None,
             seconds: 40.0,
             speed: 1.0,
             record: false,
@@ -246,7 +247,7 @@ pub fn default_run() -> Result<()> {
         args: super::record::RecordArgs,
     }
     let out = "recordings/lab-default.rrd";
-    let x = crate::lab::controls::DEFAULT_X.to_string();
+    let x = crate::lab::controls::starting_x("g1", "open").to_string();
     println!("no display: recording 10 s of the lab's default (G1, open zone, {}, library latent {k}, x {x}) instead", model.display());
     let argv = ["record", "--checkpoint", &model.display().to_string(), "--task", "open", "--latent", &k.to_string(), "--x", &x, "--seconds", "10", "--out", out];
     let Record { args } = <Record as clap::Parser>::try_parse_from(argv).context("the default recording's arguments")?;

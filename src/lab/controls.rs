@@ -89,13 +89,24 @@ pub struct Controls {
 /// -2.4 more of its library latents fall (README, "The lab"; docs/training.md).
 pub const DEFAULT_X: f64 = -3.6;
 
+/// The G1 side model's starting x: at -3.6 its library latents 0-3 end 118-145 steps
+/// in, at -4.8 they walk the corridor's 20 s (`dldl record --task side --latent K
+/// --x X --seconds 20`, 2026-12-24); the library sweep says the same.
+pub const G1_SIDE_X: f64 = -4.8;
+
+/// The x the lab starts `robot` on `task` with: [`DEFAULT_X`], but for the one shipped
+/// model that falls there.
+pub fn starting_x(robot: &str, task: &str) -> f64 {
+    if (robot, task) == ("g1", "side") { G1_SIDE_X } else { DEFAULT_X }
+}
+
 impl Controls {
     pub fn new(robot: &str, task: &str, checkpoint: Option<PathBuf>) -> Self {
         Self {
             robot: robot.into(),
             task: task.into(),
             checkpoint,
-            x: DEFAULT_X,
+            x: starting_x(robot, task),
             mode: Mode::Fused,
             stochastic: false,
             latent: LatentChoice::Library(0),

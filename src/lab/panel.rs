@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 
 use re_viewer::external::egui::{self, Color32, RichText, Ui};
 
-use super::controls::{default_checkpoint, find_checkpoints, lock, Controls, LatentChoice, Mode, Status};
+use super::controls::{default_checkpoint, find_checkpoints, lock, starting_x, Controls, LatentChoice, Mode, Status};
 use super::frames::FrameStats;
 use crate::robot::ROBOTS;
 use crate::sim::scene::TASKS;
@@ -101,6 +101,10 @@ impl Panel {
         });
         if c.robot != robot || c.task != task {
             c.checkpoint = default_checkpoint(&c.robot, &c.task);
+            // An x the user has moved stays where they put it.
+            if c.x == starting_x(&robot, &task) {
+                c.x = starting_x(&c.robot, &c.task);
+            }
         }
         if self.choices.0 != c.robot || self.choices.1 != c.task {
             self.choices = (c.robot.clone(), c.task.clone(), find_checkpoints(&c.robot, &c.task));
