@@ -26,6 +26,19 @@ pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// An output path given as `flag` must end in `.ext` and must not be one of the
+/// command's `inputs` (writing it would replace what is being read).
+pub fn check_output(flag: &str, out: &Path, ext: &str, inputs: &[&Path]) -> Result<()> {
+    if out.extension().is_none_or(|e| e != ext) {
+        anyhow::bail!("{flag} {} should end in .{ext}", out.display());
+    }
+    let same = |a: &Path, b: &Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
+    if let Some(input) = inputs.iter().find(|i| same(out, i)) {
+        anyhow::bail!("{flag} {} is the input {}; writing it would replace what is being read", out.display(), input.display());
+    }
+    Ok(())
+}
+
 /// Creates the folder `path` will be written into, if it has one.
 pub fn create_parent(path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

@@ -1,5 +1,6 @@
 //! The `dldl` binary: help for every command, clear errors instead of panics.
 
+use std::path::Path;
 use std::process::Command;
 
 fn dldl(args: &[&str]) -> std::process::Output {
@@ -95,6 +96,31 @@ fn commands_never_write_over_what_they_did_not_make() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
     assert_eq!(std::fs::read(&other).unwrap(), b"not a model");
+    // An output that is the command's own input is refused before anything runs.
+    let before = std::fs::read(&exported).unwrap();
+    let bag = keep("bag.mcap", &std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/g1_ros2_bag.mcap")).unwrap());
+    for (args, says) in [
+        (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
+        (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
+    ] {
+        let out = dldl(&args);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.code() == Some(1) && err.contains(says), "{args:?}: {err}");
+    }
+    assert!(std::fs::read(&exported).unwrap() == before, "encode wrote over its checkpoint");
+    // Export reads the library before it writes: a bad one leaves the old model and
+    // its library; none beside the checkpoint removes the replaced model's.
+    let library = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.latents.json")).unwrap();
+    let old_library = keep("exported.latents.json", &library);
+    let source = keep("source.safetensors", &model);
+    let bad_library = keep("source.latents.json", b"{not json");
+    let out = dldl(&["export", "--checkpoint", &source, "--out", &exported]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("source.latents.json"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::read(&exported).unwrap() == before && std::fs::read(&old_library).unwrap() == library, "a failed export changed the old model or its library");
+    std::fs::remove_file(&bad_library).unwrap();
+    let out = dldl(&["export", "--checkpoint", &source, "--out", &exported]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!Path::new(&old_library).exists(), "the replaced model's library is left beside the new model");
 }
 
 #[test]

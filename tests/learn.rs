@@ -307,9 +307,14 @@ fn bad_checkpoints_are_clear_errors() {
     let e = read_back(&|c| c.norm.std[1] = 0.0, "zero-std.safetensors");
     assert!(e.contains("zero-std.safetensors") && e.contains("`norm.std` component 1"), "{e}");
     let e = read_back(&|c| c.config.policy_hidden = 1 << 40, "huge.safetensors");
-    assert!(e.contains("huge.safetensors: its config and its tensors disagree") && e.contains("nets.policy.net.layers.0.weight"), "{e}");
+    assert!(e.contains("huge.safetensors") && e.contains("hidden width 1099511627776"), "{e}");
     let e = read_back(&|c| c.config.policy_layers = 1 << 40, "deep.safetensors");
-    assert!(e.contains("deep.safetensors: its config and its tensors disagree"), "{e}");
+    assert!(e.contains("deep.safetensors") && e.contains("layer count 1099511627776"), "{e}");
+    // Within the config's bounds, the tensors are checked against it.
+    let e = read_back(&|c| c.config.policy_hidden += 1, "wider.safetensors");
+    assert!(e.contains("wider.safetensors: its config and its tensors disagree") && e.contains("nets.policy.net.layers.0.weight"), "{e}");
+    let e = read_back(&|c| c.config.policy_layers += 1, "deeper.safetensors");
+    assert!(e.contains("deeper.safetensors: its config and its tensors disagree"), "{e}");
     // A full checkpoint's other networks are checked too.
     let mut wide = Dldl::new(tiny(&[]), Dims { state: 3, action: 2, latent: 2 }, &device());
     wide.config.critic_hidden += 1;

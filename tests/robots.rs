@@ -148,6 +148,12 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     assert!(e.contains("duplicate link 'a'"), "{e}");
     let e = err(&TWO_LINKS.replace("type=\"revolute\"", "type=\"prismatic\""));
     assert!(e.contains("unsupported joint type"), "{e}");
+    // parry's contact query panicked on a link scaled to 1e20 m.
+    let boxed = TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, r#"<box size="1e20 0.1 0.1"/>"#);
+    let e = err(&boxed);
+    assert!(e.contains("bad.urdf") && e.contains("box size must be positive and at most 10 m"), "{e}");
+    let e = err(&TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, r#"<mesh filename="nope.STL" scale="0 0 0"/>"#));
+    assert!(e.contains("bad.urdf") && e.contains("scale [0.0, 0.0, 0.0] must be positive"), "{e}");
     let e = err(&TWO_LINKS.replace("effort=\"10\"", "effort=\"0\""));
     assert!(e.contains("effort"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 0 0"/>"#));

@@ -101,6 +101,9 @@ fn a_bad_scene_file_is_an_error_naming_it() {
     for (from, to, says) in [
         ("floor_friction = 1.0", "floor_friction = -1.0", "floor_friction"),
         ("size = [0.4, 0.4, 0.4]", "size = [0.4, 0.0, 0.4]", "size"),
+        // parry's contact query panicked on this box (an index out of bounds in EPA).
+        ("size = [0.4, 0.4, 0.4]", "size = [1e20, 0.4, 0.4]", "within 10000 robot heights"),
+        ("origin = [0.0, 12.0]", "origin = [0.0, 1e30]", "within 10000 robot heights"),
         ("goal_distance = 4.0", "goal_distance = inf", "finite"),
         ("direction = [1.0, 0.0], goal_distance = 4.0", "direction = [0.0, 0.0], goal_distance = 4.0", "direction"),
         ("name = \"open\"", "name = \"side\"", "two zones"),

@@ -53,6 +53,7 @@ pub enum DatasetCommand {
 pub fn run(cmd: DatasetCommand) -> Result<()> {
     match cmd {
         DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task } => {
+            crate::fsutil::check_output("--out", &out, "mcap", &[&bag])?;
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry };
             let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out)?;

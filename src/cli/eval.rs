@@ -176,11 +176,15 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     write_outputs(&result, out, &table)?;
     let rrd = crate::fsutil::with_suffix(out, ".rrd");
     if let Some(first) = result.entries.first() {
-        let log = EvalLog::create(&rrd, title, (&first.task, &first.row.slug()), &cfg.cells)?;
-        for e in &result.entries {
-            log.log(&e.task, &e.row.slug(), &e.report, cfg.steps)?;
-        }
-        log.finish()?;
+        let log = || -> Result<()> {
+            let log = EvalLog::create(&rrd, title, (&first.task, &first.row.slug()), &cfg.cells)?;
+            for e in &result.entries {
+                log.log(&e.task, &e.row.slug(), &e.report, cfg.steps)?;
+            }
+            log.finish()
+        };
+        // The results are kept: say which of the files are this run's.
+        log().with_context(|| format!("{}.json, .csv and .txt hold this run's results, but its recording {} could not be written", out.display(), rrd.display()))?;
     }
     println!(
         "{} episodes in {secs:.1} s on {} threads; wrote {}.json, .csv, .txt and .rrd",

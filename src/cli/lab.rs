@@ -266,10 +266,13 @@ pub struct ExportArgs {
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
-    if a.out.extension().is_none_or(|e| e != "safetensors") {
-        bail!("--out {} should end in .safetensors", a.out.display());
-    }
+    // Over the exported model it reads is fine: it is read whole first.
+    crate::fsutil::check_output("--out", &a.out, "safetensors", &[])?;
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
+    // The library is read before anything is written: a model must not land beside
+    // a library it cannot have.
+    let lib = crate::eval::sweep::library_path(&a.checkpoint);
+    let library = lib.exists().then(|| crate::learn::encode::LatentLibrary::load(&lib)).transpose()?;
     // Export drops what training needs: it never writes over a training checkpoint
     // (the one it reads included).
     if a.out.exists() {
@@ -281,15 +284,18 @@ pub fn export(a: ExportArgs) -> Result<()> {
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     println!("wrote {} ({:.1} MB: the policy, its weights in f16, and the normaliser)", a.out.display(), bytes as f64 / 1e6);
-    let lib = crate::eval::sweep::library_path(&a.checkpoint);
-    if lib.exists() {
-        let mut library = crate::learn::encode::LatentLibrary::load(&lib)?;
+    let out = crate::eval::sweep::library_path(&a.out);
+    if let Some(mut library) = library {
         library.checkpoint = a.out.display().to_string();
-        let out = crate::eval::sweep::library_path(&a.out);
         library.save(&out)?;
         println!("wrote {} ({} latents)", out.display(), library.episodes.len());
     } else {
         println!("no latent library at {} (run `dldl encode` first to ship one)", lib.display());
+        // One left from the model this export replaced is that model's, not this one's.
+        if out.exists() {
+            std::fs::remove_file(&out).with_context(|| format!("cannot remove {}, the replaced model's latent library", out.display()))?;
+            println!("removed {}: it was the replaced model's latent library", out.display());
+        }
     }
     Ok(())
 }

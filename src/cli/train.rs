@@ -194,11 +194,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
 }
 
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
+    let out = a.out.clone().unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
+    crate::fsutil::check_output("--out", &out, "json", &[&a.checkpoint, &a.dataset])?;
     let ck = Checkpoint::read(&a.checkpoint)?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;
     let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?)?;
-    let out = a.out.unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
     println!("policy fit: mean |mu_pi(s, mu_q(s, a)) - a| = {:.3} action units over the dataset", lib.policy_fit);

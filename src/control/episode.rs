@@ -133,8 +133,14 @@ impl Episode {
         let (targets, info, status) = self.walker.act(&state);
         let mu_phi = action_of_targets(&robot, &targets);
         let chosen = choose(&self.obs, &mu_phi);
-        if chosen.len() != mu_phi.len() || chosen.iter().any(|a| !a.is_finite()) {
-            bail!("chosen action has {} components (expected {}) or a non-finite one", chosen.len(), mu_phi.len());
+        if chosen.len() != mu_phi.len() {
+            bail!("chosen action has {} components, expected {}", chosen.len(), mu_phi.len());
+        }
+        if let Some(k) = chosen.iter().position(|a| !a.is_finite()) {
+            // Phi's own too: its targets come from the state, so a state blown up (a scene
+            // far out of range, say) shows here.
+            let whose = if mu_phi.iter().any(|a| !a.is_finite()) { "the walking controller's action is not finite either (the robot's state is not)" } else { "Phi's action is finite" };
+            bail!("chosen action component {k} is {} ({whose})", chosen[k]);
         }
         self.sim.set_targets(&targets_of_action(&robot, &chosen))?;
         // What the physics runs: the targets after the joint-limit clamp.

@@ -187,14 +187,14 @@ impl DatasetWriter {
             .library(concat!("dldl-lab ", env!("CARGO_PKG_VERSION")));
         let mut writer = options.create(BufWriter::new(file)).with_context(|| format!("cannot write {}", partial.display()))?;
         let schema = descriptor_set();
-        let transition_schema = writer.add_schema(TRANSITION, "protobuf", &schema)?;
-        let episode_schema = writer.add_schema(EPISODE, "protobuf", &schema)?;
-        let transition_channel = writer.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new())?;
-        let episode_channel = writer.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new())?;
+        let transition_schema = writer.add_schema(TRANSITION, "protobuf", &schema).with_context(|| format!("cannot write {}", partial.display()))?;
+        let episode_schema = writer.add_schema(EPISODE, "protobuf", &schema).with_context(|| format!("cannot write {}", partial.display()))?;
+        let transition_channel = writer.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new()).with_context(|| format!("cannot write {}", partial.display()))?;
+        let episode_channel = writer.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new()).with_context(|| format!("cannot write {}", partial.display()))?;
         let mut meta = BTreeMap::new();
         meta.insert("format".to_string(), FORMAT.to_string());
         meta.insert("layout".to_string(), serde_json::to_string(&layout)?);
-        writer.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta })?;
+        writer.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta }).with_context(|| format!("cannot write {}", partial.display()))?;
         Ok(Self {
             writer,
             path: path.to_path_buf(),
@@ -250,10 +250,10 @@ impl DatasetWriter {
         meta.insert("stats".to_string(), serde_json::to_string(&stats)?);
         meta.insert("transitions".to_string(), self.transitions.to_string());
         meta.insert("episodes".to_string(), self.episodes.to_string());
-        self.writer.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta })?;
+        self.writer.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta }).with_context(|| format!("cannot write {}", self.partial.display()))?;
         self.writer.finish().with_context(|| format!("cannot finish {}", self.partial.display()))?;
         let inner = self.writer.into_inner();
-        inner.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.partial.display(), e.error()))?.sync_all()?;
+        inner.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.partial.display(), e.error()))?.sync_all().with_context(|| format!("cannot flush {}", self.partial.display()))?;
         std::fs::rename(&self.partial, &self.path)
             .with_context(|| format!("cannot move {} to {}", self.partial.display(), self.path.display()))?;
         Ok(stats)

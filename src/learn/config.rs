@@ -12,6 +12,11 @@ use serde::{Deserialize, Serialize};
 /// The shipped defaults (Table II plus the documented extras).
 pub const DEFAULT_TOML: &str = include_str!("../../assets/configs/dldl.toml");
 
+/// Bounds on the sizes a config may ask for (`TrainConfig::validate`).
+pub const MAX_BATCH: usize = 1 << 16;
+pub const MAX_WIDTH: usize = 8192;
+pub const MAX_LAYERS: usize = 32;
+
 /// Every hyperparameter of the DLDL trainer. Field docs live in `assets/configs/dldl.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -112,8 +117,10 @@ impl TrainConfig {
     }
 
     fn validate(&self) -> Result<()> {
-        ensure!(self.batch_size >= 2, "batch_size must be at least 2");
-        ensure!(self.latent_dim >= 1, "latent_dim must be at least 1");
+        // The upper bounds catch typos before the allocator does: `batch_size=100000000`
+        // asked for 32 GB and aborted the process. They are far above Table II's sizes.
+        ensure!((2..=MAX_BATCH).contains(&self.batch_size), "batch_size must be 2..={MAX_BATCH} (got {})", self.batch_size);
+        ensure!((1..=MAX_WIDTH).contains(&self.latent_dim), "latent_dim must be 1..={MAX_WIDTH} (got {})", self.latent_dim);
         ensure!(self.policy_update_every >= 1, "policy_update_every must be at least 1");
         for (name, hidden, layers) in [
             ("policy", self.policy_hidden, self.policy_layers),
@@ -122,6 +129,7 @@ impl TrainConfig {
             ("likelihood", self.likelihood_hidden, self.likelihood_layers),
         ] {
             ensure!(hidden >= 1 && layers >= 1, "{name}: hidden width and layer count must be at least 1");
+            ensure!(hidden <= MAX_WIDTH && layers <= MAX_LAYERS, "{name}: hidden width {hidden} and layer count {layers} must be at most {MAX_WIDTH} and {MAX_LAYERS}");
         }
         for (name, v) in [
             ("lr_policy", self.lr_policy),
@@ -194,5 +202,10 @@ mod tests {
         assert!(format!("{e:#}").contains("gamma must be in [0, 1]"), "{e:#}");
         let e = TrainConfig::load(None, &["batch_size=many".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("not a valid DLDL config"), "{e:#}");
+        // Sizes that would abort on allocation are refused first.
+        let e = TrainConfig::load(None, &["batch_size=100000000".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("batch_size must be 2..=65536"), "{e:#}");
+        let e = TrainConfig::load(None, &["policy_hidden=100000".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("policy: hidden width 100000"), "{e:#}");
     }
 }

@@ -69,6 +69,11 @@ fn inertial(link: &urdf_rs::Link) -> Result<Inertial> {
     })
 }
 
+/// The largest size a link's shape may have, or its mesh reach from the link's frame
+/// (m): parry's contact query panicked on a mesh scaled by 1e20, and a humanoid's link
+/// this large is a typo.
+const MAX_LINK_SIZE: f64 = 10.0;
+
 fn geom(
     g: &urdf_rs::Geometry,
     dir: &Path,
@@ -77,10 +82,10 @@ fn geom(
     warnings: &mut Vec<String>,
 ) -> Result<Option<(Geom, Isometry3<f64>)>> {
     let positive = |v: f64, what: &str| -> Result<f64> {
-        if v.is_finite() && v > 0.0 {
+        if v.is_finite() && v > 0.0 && v <= MAX_LINK_SIZE {
             Ok(v)
         } else {
-            bail!("link '{}': {what} must be positive, got {v}", link.name)
+            bail!("link '{}': {what} must be positive and at most {MAX_LINK_SIZE} m, got {v}", link.name)
         }
     };
     let id = Isometry3::identity();
@@ -110,8 +115,12 @@ fn geom(
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let path = mesh::resolve(dir, filename);
             let scale = scale.as_ref().map(|s| s.0).unwrap_or([1.0; 3]);
+            if !scale.iter().all(|s| s.is_finite() && *s > 0.0) {
+                bail!("link '{}': mesh {filename} scale {scale:?} must be positive", link.name);
+            }
             match mesh::load_stl_points(&path, scale) {
-                Ok(points) => (Geom::Hull { points, source: path }, id),
+                Ok(points) if points.iter().all(|p| p.coords.amax() <= MAX_LINK_SIZE) => (Geom::Hull { points, source: path }, id),
+                Ok(_) => bail!("link '{}': mesh {} at scale {scale:?} reaches past {MAX_LINK_SIZE} m from the link", link.name, path.display()),
                 Err(e) => {
                     let proxy = proxy_box(link)?;
                     let instead = if proxy.is_some() { "an inertia-equivalent box" } else { "no shape (massless link)" };

@@ -101,6 +101,10 @@ pub struct Scene {
 /// The warehouse's tasks (zones), as the tools offer them.
 pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
 
+/// The largest size or distance a scene may give, in robot heights: parry's contact
+/// query panicked on a box 1e20 across, and a scene this large is a typo.
+pub const MAX_EXTENT: f64 = 1e4;
+
 /// `assets/scenes/warehouse.toml` (see `fsutil::shipped`).
 pub fn default_scene_path() -> PathBuf {
     crate::fsutil::shipped("assets/scenes/warehouse.toml")
@@ -131,8 +135,8 @@ impl Scene {
             }
             let t = &z.task;
             let numbers = z.origin.iter().chain(&t.start).chain(&t.direction).chain([&t.goal_distance]);
-            if !numbers.into_iter().all(|v| v.is_finite()) {
-                bail!("zone '{}': origin and task numbers must be finite", z.name);
+            if !numbers.into_iter().all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
+                bail!("zone '{}': origin and task numbers must be finite and within {MAX_EXTENT} robot heights", z.name);
             }
             if let Some(v) = &z.view {
                 if !v.eye.iter().chain(&v.target).all(|x| x.is_finite()) || v.eye == v.target {
@@ -177,8 +181,8 @@ impl Scene {
                 }),
             });
             for o in &z.objects {
-                if !o.size.iter().all(|v| v.is_finite() && *v > 0.0) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite()) {
-                    bail!("zone '{}' object '{}': size must be positive and numbers finite", z.name, o.name);
+                if !o.size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= MAX_EXTENT) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
+                    bail!("zone '{}' object '{}': size must be positive, and numbers finite, all within {MAX_EXTENT} robot heights", z.name, o.name);
                 }
                 let c = Vector3::from(o.center) * scale;
                 scene.objects.push(SceneObject {

@@ -241,7 +241,7 @@ impl FileLog {
     /// Writes out everything logged so far (the `.partial` stays readable if the
     /// process dies after this).
     pub fn flush(&self) -> Result<()> {
-        self.rec.flush_blocking().with_context(|| format!("cannot write {}", self.partial.display()))
+        flush_file(&self.rec, &self.partial, FILE_FLUSH_TIMEOUT)
     }
 
     /// [`flush_regularly`] of this file, to run on another thread (the stream is shared,
@@ -325,10 +325,31 @@ pub fn flush_regularly(rec: &RecordingStream, sink: &Sink) -> Result<()> {
 /// viewer that isn't there is an error instead of a hang.
 pub fn flush(rec: &RecordingStream, sink: &Sink) -> Result<()> {
     match sink {
-        Sink::File(path) => rec.flush_blocking().with_context(|| format!("cannot write recording {}", path.display())),
+        Sink::File(path) => flush_file(rec, &partial_path(path), FILE_FLUSH_TIMEOUT),
         Sink::Spawn | Sink::Connect(_) => rec
             .flush_with_timeout(std::time::Duration::from_secs(5))
             .with_context(|| format!("the Rerun viewer ({sink:?}) did not take the data within 5 s; is it running?")),
+    }
+}
+
+/// How long a file recording's flush may take before it counts as stuck. rerun 0.36's
+/// file writer, stopped by a write error (a full disk), can leave a flush queued that
+/// nothing answers, and a blocking flush then waits for ever (seen with `ulimit -f`:
+/// about one run in two of `dldl eval` hung). Writing what one flush has pending takes
+/// well under a second here.
+pub const FILE_FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Flushes a file recording (written to `partial`), waiting at most `timeout`.
+fn flush_file(rec: &RecordingStream, partial: &Path, timeout: std::time::Duration) -> Result<()> {
+    match rec.flush_with_timeout(timeout) {
+        Ok(()) => Ok(()),
+        Err(rerun::sink::SinkFlushError::Timeout) => {
+            // The stream's sending thread waits on for ever, and dropping the stream's
+            // last handle would join it: this one is never dropped.
+            std::mem::forget(rec.clone());
+            anyhow::bail!("cannot write recording {}: its writer did not finish within {} s (stopped by a write error, such as a full disk?)", partial.display(), timeout.as_secs_f64())
+        }
+        Err(e) => Err(e).with_context(|| format!("cannot write recording {}", partial.display())),
     }
 }
 
@@ -587,6 +608,29 @@ mod tests {
         blueprint_views.sort();
         blueprint_views.dedup();
         assert_eq!(blueprint_views.len(), 2, "the eyes' views are the blueprint's: {views:?}");
+    }
+
+    /// A flush that nothing answers (rerun's file writer stopped by a write error) is
+    /// an error naming the file after the timeout, and the stream can then be dropped
+    /// without joining its stuck sending thread.
+    #[test]
+    fn a_flush_that_never_finishes_is_an_error_not_a_hang() {
+        struct Stuck;
+        impl rerun::sink::LogSink for Stuck {
+            fn send(&self, _: rerun::log::LogMsg) {}
+            fn flush_blocking(&self, _: std::time::Duration) -> Result<(), rerun::sink::SinkFlushError> {
+                loop {
+                    std::thread::sleep(std::time::Duration::from_secs(3600));
+                }
+            }
+        }
+        let sinks: Vec<Box<dyn rerun::sink::LogSink>> = vec![Box::new(Stuck)];
+        let rec = RecordingStreamBuilder::new(APP_ID).set_sinks(sinks).unwrap();
+        rec.log("x", &rerun::Points2D::new([[0.0, 0.0]])).unwrap();
+        let partial = Path::new("out.rrd.partial");
+        let err = flush_file(&rec, partial, std::time::Duration::from_millis(200)).unwrap_err();
+        assert!(format!("{err:#}").contains("cannot write recording out.rrd.partial: its writer did not finish within 0.2 s"), "{err:#}");
+        drop(rec);
     }
 
     /// A file recording's writer thread runs below the caller's priority, and the
