@@ -195,4 +195,28 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
         assert!(!out.status.success() && e.contains(why), "{inputs:?}: {e}");
     }
     assert!(!dir.path().join("part.json").exists());
+    // A shard cut short or edited is refused, not averaged as whole.
+    let s1: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d("s1.json")).unwrap()).unwrap();
+    let edit = |f: &dyn Fn(&mut serde_json::Value)| {
+        let mut v = s1.clone();
+        f(&mut v);
+        std::fs::write(d("edited.json"), serde_json::to_string(&v).unwrap()).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d("s0.json"), &d("edited.json"), "--out", &d("part")]).output().unwrap();
+        assert!(!out.status.success(), "merged an edited shard");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let e = edit(&|v| v["entries"] = serde_json::json!([]));
+    assert!(e.contains("evaluations [0, 2] held, not 0..3 once each"), "{e}");
+    let e = edit(&|v| v["entries"][0]["task"] = serde_json::json!("side"));
+    assert!(e.contains("held, not 0..3 once each"), "{e}");
+    let e = edit(&|v| v["entries"][0]["report"]["records"][0]["survival_steps"] = serde_json::json!(1_000_000_000));
+    assert!(e.contains("survived 1000000000 steps of an episode of 25"), "{e}");
+    assert!(!dir.path().join("part.json").exists());
+    // A sweep's models must be there and be --robot's, before any evaluation runs.
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]).output().unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("none-open.safetensors not found") && e.contains("assets/models/{robot}-{task}.safetensors"), "{e}");
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["sweep", "--robot", "h1_2", "--checkpoints", &format!("{ck}.safetensors"), "--awac", "none", "--tasks", "open"]).output().unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("is a model of robot g1, not --robot h1_2"), "{e}");
 }

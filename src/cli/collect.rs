@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{ensure, Context, Result};
 
 use super::PhysicsArgs;
 use crate::data::collect::{collect, CollectConfig};
@@ -63,6 +63,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
         params: a.physics.params(),
     };
     cfg.validate()?;
+    ensure!(a.jobs != Some(0), "--jobs must be at least 1");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.jobs.unwrap_or(0)).build().context("cannot start the worker threads")?;
     let bar = indicatif::ProgressBar::new(a.episodes as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed} (eta {eta})").expect("valid template"));

@@ -86,12 +86,8 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
         None => println!("  physics: not recorded (imported, or collected before the file said)"),
     }
     println!("  layout: {} observation, {} action components", l.obs_names.len(), l.action_names.len());
-    println!(
-        "  {} episodes, {} transitions, {:.0} bytes/transition on disk",
-        d.episodes.len(),
-        d.len(),
-        bytes as f64 / d.len().max(1) as f64
-    );
+    let per = if d.is_empty() { "no transitions".to_string() } else { format!("{:.0} bytes/transition", bytes as f64 / d.len() as f64) };
+    println!("  {} episodes, {} transitions, {per} on disk", d.episodes.len(), d.len());
     if let Some(lost) = &d.lost {
         println!("  SALVAGED: {lost}");
     }

@@ -164,6 +164,8 @@ pub fn lab(a: LabArgs) -> Result<()> {
     let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
     if let Some(p) = &checkpoint {
         check_exists(p)?;
+        // A checkpoint named at the start must load: the panel would run Phi alone.
+        crate::lab::model::Model::load(p)?;
     }
     let mut c = Controls::new(&a.robot, &a.task, checkpoint);
     c.x = a.x.unwrap_or(c.x);

@@ -365,6 +365,17 @@ impl SweepResult {
         let missing: Vec<String> = (0..n).filter(|k| !parsed.iter().any(|s| s.part == *k)).map(|k| format!("{k}/{n}")).collect();
         ensure!(missing.is_empty(), "shard{} {} of the {n} missing (held: {})", if missing.len() == 1 { "" } else { "s" }, missing.join(", "), self.shards.join(", "));
         ensure!(parsed.len() == n, "a shard is held twice: {}", self.shards.join(", "));
+        // Each setting holds every evaluation once, each within the episode's length:
+        // a shard edited or cut would otherwise be averaged as whole.
+        ensure!(!self.entries.is_empty(), "the results hold no settings");
+        for e in &self.entries {
+            let mut held: Vec<usize> = e.report.records.iter().map(|r| r.index).collect();
+            held.sort_unstable();
+            ensure!(held.iter().copied().eq(0..self.evals), "{} {}: evaluations {held:?} held, not 0..{} once each", e.task, e.row.label(), self.evals);
+            if let Some(r) = e.report.records.iter().find(|r| r.survival_steps > self.steps) {
+                bail!("{} {}: evaluation {} survived {} steps of an episode of {}", e.task, e.row.label(), r.index, r.survival_steps, self.steps);
+            }
+        }
         Ok(())
     }
 }

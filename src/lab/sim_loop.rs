@@ -599,6 +599,8 @@ impl SimLoop {
                 self.model = m;
             }
             Err(e) => {
+                // Said on the terminal too: the window may not be where the user looks.
+                eprintln!("error: {e:#} (the lab runs Phi alone)");
                 st.model_error = Some(format!("{e:#}"));
                 st.model = "none".into();
             }
