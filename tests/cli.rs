@@ -135,6 +135,13 @@ fn a_latent_library_entry_of_the_wrong_size_names_the_library_file() {
     let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "0", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("m.latents.json: entry 3") && err.contains("has 5 values"), "{err}");
+    // Another robot's library beside the model is refused, naming both.
+    let mut lib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap();
+    lib["robot"] = serde_json::json!("h1_2");
+    std::fs::write(dir.path().join("m.latents.json"), lib.to_string()).unwrap();
+    let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "0", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("m.latents.json: a library of robot h1_2, but") && err.contains("m.safetensors is g1's"), "{err}");
 }
 
 #[test]

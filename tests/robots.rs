@@ -192,6 +192,8 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("nominal_pelvis_height = 0.784", "nominal_pelvis_height = 2.0", "nominal_pelvis_height"),
         ("bottom = -0.035", "bottom = inf", "sole"),
         ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
+        ("min_base_height = 0.30", "min_base_height = inf", "fall"),
+        ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),
         ("solver_iterations = 1", "solver_iterations = 0", "solver_iterations"),
         ("step_duration = [0.36, 0.5]", "step_duration = [0.5, 0.36]", "gait.step_duration"),
         ("double_support = [0.1, 0.3]", "double_support = [0.1, 0.9]", "gait.double_support"),
@@ -201,4 +203,22 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         let e = format!("{:#}", Robot::from_config(&cfg).unwrap_err());
         assert!(e.contains("robot.toml") && e.contains(says), "{to}: {e}");
     }
+}
+
+/// A robots folder whose g1 file names itself h1_2 is refused: files, checkpoints and
+/// datasets would carry the wrong name.
+#[test]
+fn a_robot_file_must_carry_its_folders_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let g1 = dir.path().join("g1");
+    std::fs::create_dir(&g1).unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1");
+    for f in ["robot.toml", "g1.urdf"] {
+        std::fs::copy(shipped.join(f), g1.join(f)).unwrap();
+    }
+    let text = std::fs::read_to_string(g1.join("robot.toml")).unwrap();
+    std::fs::write(g1.join("robot.toml"), text.replace("name = \"g1\"", "name = \"h1_2\"")).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(["robot", "info", "--robot", "g1"]).env("DLDL_ROBOTS", dir.path()).output().unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("its name is 'h1_2', but it is robot 'g1's file"), "{e}");
 }

@@ -153,7 +153,7 @@ impl Rollout {
         let (s, a) = (crate::sim::observation::layout(robot).len(), robot.model.joints.len());
         ensure!(
             policy.state_dim == s && policy.action_dim == a,
-            "the policy acts on s {} a {}, robot {} has s {s} a {a}",
+            "the policy acts on s {} a {} (a model of another robot?), robot {} has s {s} a {a}",
             policy.state_dim,
             policy.action_dim,
             robot.config.name

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -212,6 +212,15 @@ impl LatentLibrary {
 
     pub fn save(&self, path: &Path) -> Result<()> {
         write_atomic(path, &serde_json::to_string_pretty(self)?)
+    }
+
+    /// The library at `path` (beside `model`), which must be of `robot` and hold
+    /// latents of `latent_dim`: the model's own.
+    pub fn load_for(path: &Path, model: &Path, robot: &str, latent_dim: usize) -> Result<Self> {
+        let lib = Self::load(path)?;
+        ensure!(lib.robot == robot, "{}: a library of robot {}, but {} is {robot}'s", path.display(), lib.robot, model.display());
+        ensure!(lib.latent_dim == latent_dim, "{}: {}-dim latents, but {} takes {latent_dim}", path.display(), lib.latent_dim, model.display());
+        Ok(lib)
     }
 
     pub fn load(path: &Path) -> Result<Self> {

@@ -215,15 +215,15 @@ impl RobotConfig {
         if !(s.x[0] < s.x[1] && s.half_width > 0.0 && s.thickness > 0.0 && s.friction >= 0.0) {
             bail!("sole: need x[0] < x[1], positive half_width and thickness, friction >= 0");
         }
-        if !(self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
+        if !(self.fall.min_base_height.is_finite() && self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
             bail!("fall: thresholds out of range");
         }
         if !SOLVER_ITERATIONS.contains(&self.physics.solver_iterations) {
             bail!("physics: solver_iterations {} outside {SOLVER_ITERATIONS:?}", self.physics.solver_iterations);
         }
         for g in &self.joints {
-            if !(g.kp >= 0.0 && g.kd >= 0.0 && g.q.is_finite()) {
-                bail!("joint group '{}': gains must be >= 0 and q finite", g.pattern);
+            if !([g.kp, g.kd, g.q].iter().all(|v| v.is_finite()) && g.kp >= 0.0 && g.kd >= 0.0) {
+                bail!("joint group '{}': gains must be finite and >= 0, and q finite", g.pattern);
             }
         }
         for o in self.convert.iter().flat_map(|c| &c.shapes) {

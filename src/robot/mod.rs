@@ -42,7 +42,10 @@ impl Robot {
         if !path.exists() {
             anyhow::bail!("unknown robot '{name}': no {} (shipped: {})", path.display(), ROBOTS.join(", "));
         }
-        Self::from_config(&path)
+        let robot = Self::from_config(&path)?;
+        // Files, checkpoints and datasets are labelled with this name.
+        anyhow::ensure!(robot.config.name == name, "{}: its name is '{}', but it is robot '{name}'s file", path.display(), robot.config.name);
+        Ok(robot)
     }
 
     pub fn from_config(path: &Path) -> Result<Self> {
