@@ -180,6 +180,12 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         samples.push((obs, s.step.mu_phi.clone()));
     }
     let (lower, upper) = crate::sim::observation::action_limits(&robot);
+    // NaN weights would time a fallback and compare NaN with NaN as "no change".
+    let name = a.checkpoint.as_ref().map_or("the untrained policy".to_string(), |p| p.display().to_string());
+    for (k, (obs, _)) in samples.iter().enumerate() {
+        let d = policy.act(obs, &z)?;
+        anyhow::ensure!(d.mean.iter().chain(&d.var).all(|v| v.is_finite()), "{name}: pi's output is not finite on state {k} of the baseline walk (NaN or infinite weights?)");
+    }
     let mut times = Vec::with_capacity(a.iters);
     for i in 0..a.iters {
         let (obs, mu_phi) = &samples[i % samples.len()];
