@@ -117,6 +117,11 @@ fn commands_never_write_over_what_they_did_not_make() {
     let out = dldl(&["export", "--checkpoint", &source, "--out", &exported]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("source.latents.json"), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(std::fs::read(&exported).unwrap() == before && std::fs::read(&old_library).unwrap() == library, "a failed export changed the old model or its library");
+    // Another robot's library is refused alike.
+    std::fs::copy(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/h1_2-open.latents.json"), &bad_library).unwrap();
+    let out = dldl(&["export", "--checkpoint", &source, "--out", &exported]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("a library of robot h1_2"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::read(&exported).unwrap() == before, "a refused export changed the old model");
     std::fs::remove_file(&bad_library).unwrap();
     let out = dldl(&["export", "--checkpoint", &source, "--out", &exported]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -882,6 +882,9 @@ fn reset_views_sends_the_layout_again_and_the_episode_goes_on() {
             Ok(rec)
         }),
     );
+    // Steps go to the logging thread at every step, the viewer's output with them: the
+    // click is read while the thread may hold it.
+    sim.handoff_every = std::time::Duration::ZERO;
     sim.controls.lock().unwrap().second = Some(dldl::lab::LatentChoice::Library(1));
     for _ in 0..5 {
         sim.tick().unwrap();

@@ -158,6 +158,7 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
         stochastic: common.stochastic,
         scene: common.scene.clone(),
         params,
+        robot: None,
     })
 }
 
@@ -237,20 +238,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
             cfg.awac.insert(t.clone(), path(&a.awac));
         }
     }
-    // Before the sweep's minutes: each model is there and is --robot's (the results
-    // are filed under its name).
-    for (flag, paths) in [("--checkpoints", &cfg.checkpoints), ("--awac", &cfg.awac)] {
-        for p in paths.values() {
-            if !p.exists() {
-                bail!(
-                    "{flag}: {} not found. `checkpoints/` holds what `dldl train` writes and is not in git; on a fresh clone sweep the shipped models: --checkpoints 'assets/models/{{robot}}-{{task}}.safetensors' --awac none",
-                    p.display()
-                );
-            }
-            let robot = crate::learn::Checkpoint::read(p)?.layout.robot;
-            ensure!(robot == a.robot, "{flag}: {} is a model of robot {robot}, not --robot {}", p.display(), a.robot);
-        }
-    }
+    cfg.robot = Some(a.robot.clone());
     cfg.baseline = !a.no_comparisons;
     cfg.policy_only = !a.no_comparisons;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if a.robot == "g1" { "sweeps/table3".to_string() } else { format!("sweeps/table3-{}", a.robot) }));

@@ -83,6 +83,9 @@ pub struct SweepConfig {
     pub stochastic: bool,
     pub scene: PathBuf,
     pub params: SimParams,
+    /// The robot the models must be of (`dldl sweep --robot`: the results are filed
+    /// under its name); None: any, one for all.
+    pub robot: Option<String>,
 }
 
 /// Which checkpoint file a library belongs to: NAME.safetensors -> NAME.latents.json.
@@ -120,7 +123,16 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
     let mut robot_name = None;
     for task in &cfg.tasks {
         let path = cfg.checkpoints.get(task).with_context(|| format!("no DLDL checkpoint for task {task}"))?;
+        if !path.exists() {
+            bail!(
+                "{} not found. `checkpoints/` holds what `dldl train` writes and is not in git; on a fresh clone sweep the shipped models: --checkpoints 'assets/models/{{robot}}-{{task}}.safetensors' --awac none",
+                path.display()
+            );
+        }
         let ckpt = Checkpoint::read(path)?;
+        if let Some(want) = &cfg.robot {
+            ensure!(ckpt.layout.robot == *want, "{} is a model of robot {}, not --robot {want}", path.display(), ckpt.layout.robot);
+        }
         if ckpt.layout.task != *task {
             log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
         }

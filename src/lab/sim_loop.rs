@@ -272,7 +272,7 @@ impl SimLoop {
         let t0 = Instant::now();
         // A disabled stream (logging off) has nothing to flush, and rerun warns if asked.
         if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()).filter(|r| r.is_enabled()) {
-            rec.flush_blocking().context("cannot flush the viewer stream")?;
+            crate::viz::flush_or_give_up(rec, "the viewer stream", None, crate::viz::FLUSH_STALL_TIMEOUT)?;
         }
         self.times.logging_here += t0.elapsed();
         Ok(())
@@ -534,6 +534,9 @@ impl SimLoop {
                 self.episode_seed = c.seed;
             }
             self.start_episode(c, layout)?;
+            // A load, a new recording or an ended episode's idle before is not the
+            // play's rate (an episode that restarts by itself goes on counting).
+            self.restart_rate();
         } else if prev.as_ref() != Some(c) {
             let mut latent_error = None;
             // The layout is unchanged: one rollout per latent choice.
@@ -564,6 +567,8 @@ impl SimLoop {
             }
         }
         if views {
+            // The logging thread may hold the viewer's output: take it back first.
+            self.reclaim(true)?;
             if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
                 crate::viz::send_layout(rec, self.layout(&self.names)).context("cannot reset the views")?;
             }
@@ -785,7 +790,11 @@ impl SimLoop {
         st.episode_steps = self.rollouts.iter().map(|r| r.ep.steps).max().unwrap_or(0);
         st.session_steps = self.session_steps;
         st.episodes = self.episodes;
-        let (steps, wall) = self.rate_windows.iter().fold((0, 0.0), |(n, w), (dn, dw)| (n + dn, w + dw));
+        // The windows and the one under way, once it is long enough to say something.
+        let (t0, s0) = self.rtf_window;
+        let now = (self.session_steps - s0, t0.elapsed().as_secs_f64());
+        let current = (now.1 >= 0.1).then_some(now);
+        let (steps, wall) = self.rate_windows.iter().copied().chain(current).fold((0, 0.0), |(n, w), (dn, dw)| (n + dn, w + dw));
         st.real_time_factor = if wall > 0.0 { steps as f64 / self.params.control_hz / wall } else { 0.0 };
         let names = &self.names;
         st.robots = self

@@ -241,7 +241,7 @@ impl FileLog {
     /// Writes out everything logged so far (the `.partial` stays readable if the
     /// process dies after this).
     pub fn flush(&self) -> Result<()> {
-        flush_file(&self.rec, &self.partial, FILE_FLUSH_TIMEOUT)
+        flush_file(&self.rec, &self.partial, FLUSH_STALL_TIMEOUT)
     }
 
     /// [`flush_regularly`] of this file, to run on another thread (the stream is shared,
@@ -325,31 +325,46 @@ pub fn flush_regularly(rec: &RecordingStream, sink: &Sink) -> Result<()> {
 /// viewer that isn't there is an error instead of a hang.
 pub fn flush(rec: &RecordingStream, sink: &Sink) -> Result<()> {
     match sink {
-        Sink::File(path) => flush_file(rec, &partial_path(path), FILE_FLUSH_TIMEOUT),
+        Sink::File(path) => flush_file(rec, &partial_path(path), FLUSH_STALL_TIMEOUT),
         Sink::Spawn | Sink::Connect(_) => rec
             .flush_with_timeout(std::time::Duration::from_secs(5))
             .with_context(|| format!("the Rerun viewer ({sink:?}) did not take the data within 5 s; is it running?")),
     }
 }
 
-/// How long a file recording's flush may take before it counts as stuck. rerun 0.36's
+/// How long a flush may go without progress before it counts as stuck. rerun 0.36's
 /// file writer, stopped by a write error (a full disk), can leave a flush queued that
 /// nothing answers, and a blocking flush then waits for ever (seen with `ulimit -f`:
-/// about one run in two of `dldl eval` hung). Writing what one flush has pending takes
-/// well under a second here.
-pub const FILE_FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
+/// about one run in two of `dldl eval` hung). A 300 s `dldl record` wrote its 20 MB in
+/// 6 s here, so a minute with the file not growing is no slow disk.
+pub const FLUSH_STALL_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
 
-/// Flushes a file recording (written to `partial`), waiting at most `timeout`.
-fn flush_file(rec: &RecordingStream, partial: &Path, timeout: std::time::Duration) -> Result<()> {
-    match rec.flush_with_timeout(timeout) {
-        Ok(()) => Ok(()),
-        Err(rerun::sink::SinkFlushError::Timeout) => {
-            // The stream's sending thread waits on for ever, and dropping the stream's
-            // last handle would join it: this one is never dropped.
-            std::mem::forget(rec.clone());
-            anyhow::bail!("cannot write recording {}: its writer did not finish within {} s (stopped by a write error, such as a full disk?)", partial.display(), timeout.as_secs_f64())
+/// Flushes a file recording written to `partial`: [`flush_or_give_up`] watching it grow.
+fn flush_file(rec: &RecordingStream, partial: &Path, stall: std::time::Duration) -> Result<()> {
+    flush_or_give_up(rec, &format!("recording {}", partial.display()), Some(partial), stall)
+}
+
+/// Flushes `rec` (`what` in errors), waiting as long as `file` (if any) keeps
+/// growing, and giving up after `stall` with no growth.
+pub fn flush_or_give_up(rec: &RecordingStream, what: &str, file: Option<&Path>, stall: std::time::Duration) -> Result<()> {
+    let size = || file.and_then(|f| std::fs::metadata(f).ok()).map(|m| m.len());
+    let (mut last, mut since) = (size(), std::time::Instant::now());
+    loop {
+        match rec.flush_with_timeout(stall.min(std::time::Duration::from_secs(5))) {
+            Ok(()) => return Ok(()),
+            Err(rerun::sink::SinkFlushError::Timeout) => {
+                let now = size();
+                if now != last {
+                    (last, since) = (now, std::time::Instant::now());
+                } else if since.elapsed() >= stall {
+                    // The stream's sending thread waits on for ever, and dropping the
+                    // stream's last handle would join it: this one is never dropped.
+                    std::mem::forget(rec.clone());
+                    anyhow::bail!("cannot write {what}: its writer made no progress for {} s (stopped by a write error, such as a full disk?)", stall.as_secs_f64());
+                }
+            }
+            Err(e) => return Err(e).with_context(|| format!("cannot write {what}")),
         }
-        Err(e) => Err(e).with_context(|| format!("cannot write recording {}", partial.display())),
     }
 }
 
@@ -629,7 +644,7 @@ mod tests {
         rec.log("x", &rerun::Points2D::new([[0.0, 0.0]])).unwrap();
         let partial = Path::new("out.rrd.partial");
         let err = flush_file(&rec, partial, std::time::Duration::from_millis(200)).unwrap_err();
-        assert!(format!("{err:#}").contains("cannot write recording out.rrd.partial: its writer did not finish within 0.2 s"), "{err:#}");
+        assert!(format!("{err:#}").contains("cannot write recording out.rrd.partial: its writer made no progress for 0.2 s"), "{err:#}");
         drop(rec);
     }
 
