@@ -221,4 +221,10 @@ fn a_robot_file_must_carry_its_folders_name() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(["robot", "info", "--robot", "g1"]).env("DLDL_ROBOTS", dir.path()).output().unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("its name is 'h1_2', but it is robot 'g1's file"), "{e}");
+    // Feet are two links, neither the base.
+    for feet in [r#"["pelvis", "right_ankle_roll_link"]"#, r#"["left_ankle_roll_link", "left_ankle_roll_link"]"#] {
+        std::fs::write(g1.join("robot.toml"), text.replace(r#"["left_ankle_roll_link", "right_ankle_roll_link"]"#, feet)).unwrap();
+        let e = format!("{:#}", Robot::from_config(&g1.join("robot.toml")).unwrap_err());
+        assert!(e.contains("robot.toml") && e.contains("must be two links other than the base 'pelvis'"), "{feet}: {e}");
+    }
 }

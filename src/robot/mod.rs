@@ -76,6 +76,10 @@ impl Robot {
         if find(&config.base_link)? != 0 {
             anyhow::bail!("base link '{}' is not the URDF root ({})", config.base_link, model.links[0].name);
         }
+        // The soles, contacts and footsteps are those of two links apart from the base.
+        if feet[0] == feet[1] || feet.contains(&0) {
+            anyhow::bail!("{}: foot_links {:?} must be two links other than the base '{}'", config.path.display(), config.foot_links, config.base_link);
+        }
         Ok(Self { model, config, table, feet })
     }
 }
