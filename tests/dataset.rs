@@ -385,3 +385,19 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let rep = import(&with_gap(0.3), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
 }
+
+/// Two writers given one path: the second is refused while the first writes, and the
+/// first's file is not emptied by it; once the first is done the path is free again.
+#[test]
+fn a_dataset_being_written_is_refused_to_a_second_writer() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("d.mcap");
+    let mut first = DatasetWriter::create(&path, layout()).unwrap();
+    let (ep, ts) = episode(0, 20);
+    first.write_episode(&ep, &ts).unwrap();
+    let e = format!("{:#}", DatasetWriter::create(&path, layout()).err().expect("a second writer"));
+    assert!(e.contains("d.mcap.partial is being written by another run"), "{e}");
+    first.finish().unwrap();
+    assert_eq!(read(&path, false).unwrap().len(), 20, "the first writer's file is whole");
+    DatasetWriter::create(&path, layout()).unwrap();
+}

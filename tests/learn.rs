@@ -411,7 +411,16 @@ fn train_resume_and_encode_from_the_command_line() {
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 14);
     let csv = dldl::learn::metrics::read(&dir.path().join("ck/run.metrics.csv")).unwrap();
     assert_eq!(csv.iter().map(|r| r.step).collect::<Vec<_>>(), vec![1, 3, 5, 7, 9, 11, 13]);
+    // --resume goes only forward: a total before the checkpoint's step is refused, and
+    // the metrics stay.
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "2", "--resume"]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("ends before the checkpoint's step 14"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(dldl::learn::metrics::read(&dir.path().join("ck/run.metrics.csv")).unwrap().len(), 7);
 
+    // An --out in a folder not there yet is made.
+    let deep = dir.path().join("libs/new/run.latents.json");
+    let r = dldl_cmd(&["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", f, "--out", deep.to_str().unwrap()]);
+    assert!(r.status.success() && deep.exists(), "{}", String::from_utf8_lossy(&r.stderr));
     let r = dldl_cmd(&["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", f]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let lib = dldl::learn::encode::LatentLibrary::load(&dir.path().join("ck/run.latents.json")).unwrap();

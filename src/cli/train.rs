@@ -97,6 +97,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if let Some(s) = a.steps {
             dldl.config.steps = s;
         }
+        // Only forward: a total before the checkpoint's step would rewrite the metrics
+        // and leave the checkpoint as it was.
+        ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
         let (csv, kept) = MetricsCsv::resume(&csv_path, step)?;
         (dldl, data, csv, kept)
     } else {
@@ -196,6 +199,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     crate::fsutil::check_output("--out", &out, "json", &[&a.checkpoint, &a.dataset])?;
+    crate::fsutil::create_parent(&out)?;
     let ck = Checkpoint::read(&a.checkpoint)?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;

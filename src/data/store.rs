@@ -179,7 +179,15 @@ impl DatasetWriter {
         layout.validate().with_context(|| format!("cannot write dataset {}", path.display()))?;
         crate::fsutil::create_parent(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
-        let file = File::create(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
+        // Locked before it is emptied: two runs given one --out would otherwise write
+        // into one file (the lock goes with the process, so a killed run's is free).
+        let file = std::fs::OpenOptions::new().write(true).create(true).truncate(false).open(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => bail!("{} is being written by another run (the same output path); wait for it or choose another", partial.display()),
+            Err(std::fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", partial.display())),
+        }
+        file.set_len(0).with_context(|| format!("cannot empty {}", partial.display()))?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(chunk_bytes))
@@ -253,9 +261,12 @@ impl DatasetWriter {
         self.writer.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta }).with_context(|| format!("cannot write {}", self.partial.display()))?;
         self.writer.finish().with_context(|| format!("cannot finish {}", self.partial.display()))?;
         let inner = self.writer.into_inner();
-        inner.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.partial.display(), e.error()))?.sync_all().with_context(|| format!("cannot flush {}", self.partial.display()))?;
+        let file = inner.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.partial.display(), e.error()))?;
+        file.sync_all().with_context(|| format!("cannot flush {}", self.partial.display()))?;
+        // Moved while still locked: another run cannot claim the name in between.
         std::fs::rename(&self.partial, &self.path)
             .with_context(|| format!("cannot move {} to {}", self.partial.display(), self.path.display()))?;
+        drop(file);
         Ok(stats)
     }
 }
