@@ -1,8 +1,13 @@
-//! Ctrl-C as a request to stop. `dldl record` and the lab watch for it: the first
-//! Ctrl-C ends the run after the control step under way (the lab closes its window),
-//! and the recording is closed under its own name rather than left as a `.partial`;
-//! a second Ctrl-C exits at once, as without this. Other commands keep the default
-//! (their outputs are written to a temporary file and renamed, so a kill loses none).
+//! Ctrl-C as a request to stop. The first Ctrl-C ends the run at the next point where
+//! it can say what it kept; a second exits at once, as without this:
+//! - `dldl record` and the lab end after the control step under way (the lab closes
+//!   its window) and close the recording under its own name, not as a `.partial`;
+//! - `train` saves a checkpoint at the step it reached (`--resume` goes on from it);
+//! - `collect` stops between batches, its episodes so far in the `.partial`;
+//! - `eval` and `sweep` start no more evaluations and write nothing.
+//!
+//! Other commands keep the default (their outputs are written to a temporary file and
+//! renamed, so a kill loses none).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -19,11 +24,27 @@ pub fn watch() -> Result<()> {
     let flag = Arc::new(AtomicBool::new(false));
     #[cfg(unix)]
     {
-        use signal_hook::consts::SIGINT;
-        // Registered first, so it runs first: a Ctrl-C with the flag already set
-        // exits (status 130, as a shell reports SIGINT).
-        signal_hook::flag::register_conditional_shutdown(SIGINT, 130, flag.clone()).context("cannot watch for Ctrl-C")?;
-        signal_hook::flag::register(SIGINT, flag.clone()).context("cannot watch for Ctrl-C")?;
+        use std::sync::atomic::AtomicU64;
+        static FIRST_NS: AtomicU64 = AtomicU64::new(0);
+        let set = flag.clone();
+        // Only atomics, clock_gettime and _exit: all async-signal-safe. A second SIGINT
+        // within a second of the first is the same Ctrl-C (GNU `timeout -s INT` sends it
+        // to the process and to its group); a later one exits at once (status 130, as a
+        // shell reports SIGINT).
+        let handler = move || {
+            let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+            // SAFETY: clock_gettime writes the timespec it is given.
+            unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+            let now = (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64).max(1);
+            let first = FIRST_NS.compare_exchange(0, now, Ordering::SeqCst, Ordering::SeqCst);
+            match first {
+                Ok(_) => set.store(true, Ordering::SeqCst),
+                Err(t) if now.saturating_sub(t) > 1_000_000_000 => signal_hook::low_level::exit(130),
+                Err(_) => {}
+            }
+        };
+        // SAFETY: the handler does only async-signal-safe work (above).
+        unsafe { signal_hook::low_level::register(signal_hook::consts::SIGINT, handler) }.context("cannot watch for Ctrl-C")?;
     }
     REQUESTED.set(flag).ok();
     Ok(())

@@ -432,3 +432,40 @@ fn train_resume_and_encode_from_the_command_line() {
     let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("x").to_str().unwrap(), "--set", "nope=1"]);
     assert!(String::from_utf8_lossy(&r.stderr).contains("unknown config key `nope`"));
 }
+
+/// Ctrl-C during `train`, before its first periodic checkpoint: the run so far is
+/// saved at the step it reached, and `--resume` goes on from it. The SIGINT comes
+/// twice at once (as GNU `timeout -s INT` sends it): that is one Ctrl-C.
+#[cfg(unix)]
+#[test]
+fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("modes.mcap");
+    write_modes(&file, 16);
+    let out = dir.path().join("run");
+    let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
+    let sets = ["--set", "batch_size=16", "--set", "latent_dim=2", "--set", "policy_hidden=16", "--set", "critic_hidden=16", "--set", "posterior_hidden=16", "--set", "likelihood_hidden=16", "--set", "init_steps=4", "--set", "log_every=5", "--set", "checkpoint_every=10000000"];
+    let mut args = vec!["train", "--dataset", f, "--out", o, "--steps", "10000000"];
+    args.extend(sets);
+    let child = Command::new(env!("CARGO_BIN_EXE_dldl")).args(&args).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    // Once it has logged a few rows (it watches for Ctrl-C before its first step).
+    let csv = dir.path().join("run.metrics.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 4 {
+        assert!(std::time::Instant::now() < deadline, "no metrics rows in 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    for _ in 0..2 {
+        assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    }
+    let done = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr).to_string();
+    assert_eq!(done.status.code(), Some(130), "{err}");
+    let said: usize = err.split("stopped at step ").nth(1).and_then(|s| s.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("{err}"));
+    assert!(err.contains("--resume` goes on from it"), "{err}");
+    let ckpt = dir.path().join("run.safetensors");
+    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said);
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &(said + 3).to_string(), "--resume"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said + 3 + 4, "--steps is the main loop's, after T_init's 4");
+}

@@ -167,6 +167,7 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
+    crate::interrupt::watch()?;
     let bar = progress_bar(settings * per_setting, title);
     let start = std::time::Instant::now();
     let result = pool(common.jobs)?.install(|| sweep::run(cfg, shard, &|| bar.inc(1)))?;

@@ -148,7 +148,16 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let start = Instant::now();
     let mut last = None;
     let mut window = Window::default();
+    crate::interrupt::watch()?;
     while dldl.step < total {
+        if crate::interrupt::requested() {
+            // The run so far is kept: a checkpoint at this step, and the log closed.
+            bar.finish_and_clear();
+            checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+            log.finish()?;
+            let msg = format!("stopped at step {} of {total}; saved {} (`dldl train --dataset {} --out {} --resume` goes on from it)", dldl.step, ckpt_path.display(), a.dataset.display(), base.display());
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(msg));
+        }
         let t = dldl.step;
         let full = (t + 1) % c.log_every == 0 || t + 1 == total;
         let m = dldl.train_step(&data, full).with_context(|| format!("training stopped; the last checkpoint {} is kept", ckpt_path.display()))?;

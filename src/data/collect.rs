@@ -231,6 +231,17 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     let batch = (4 * rayon::current_num_threads()).max(1) as u32;
     let mut done = 0;
     while done < cfg.episodes {
+        // Ctrl-C (when watched) between batches: what is written stays in the .partial.
+        if crate::interrupt::requested() {
+            let partial = crate::fsutil::with_suffix(out, ".partial");
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
+                "stopped after {done} of {} episodes; {} holds them (`dldl dataset info {} --salvage` reads it), {} is as it was",
+                cfg.episodes,
+                partial.display(),
+                partial.display(),
+                out.display()
+            )));
+        }
         let end = (done + batch).min(cfg.episodes);
         let episodes: Vec<_> = (done..end).into_par_iter().map(|i| collect_episode(robot, cfg, i)).collect::<Result<_>>()?;
         for (msg, transitions) in &episodes {

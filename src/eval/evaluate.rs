@@ -211,6 +211,10 @@ pub fn evaluate_all(settings: &[(EvalSetting, Option<Arc<Policy>>)], shard: Shar
     let done: Vec<(usize, EvalRecord, Fallbacks)> = jobs
         .par_iter()
         .map(|&(k, i)| {
+            // Ctrl-C (when watched): no evaluation starts after it; nothing is written.
+            if crate::interrupt::requested() {
+                return Err(anyhow::Error::new(crate::interrupt::Interrupted).context("stopped before all evaluations ran; nothing written, the earlier results (if any) are as they were"));
+            }
             let (setting, policy) = &settings[k];
             let r = run_one(setting, policy.as_ref(), i)
                 .with_context(|| format!("{} evaluation {i} (seed {})", setting.task, setting.seed.wrapping_add(i as u64)))?;
