@@ -177,6 +177,11 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     print!("{table}");
     write_outputs(&result, out, &table)?;
     let rrd = crate::fsutil::with_suffix(out, ".rrd");
+    // The .json, .csv and .txt are this run's now: an earlier run's .rrd beside them
+    // would pass for theirs if this one's is not made (a kill, a full disk).
+    if rrd.exists() {
+        std::fs::remove_file(&rrd).with_context(|| format!("cannot remove {}, an earlier run's recording beside this run's results", rrd.display()))?;
+    }
     if let Some(first) = result.entries.first() {
         let log = || -> Result<()> {
             let log = EvalLog::create(&rrd, title, (&first.task, &first.row.slug()), &cfg.cells)?;
@@ -260,6 +265,10 @@ pub fn archive(c: ArchiveCommand) -> Result<()> {
             print!("{table}");
             write_outputs(&merged, &out, &table)?;
             println!("merged {} files (shards {}); wrote {}.json, .csv and .txt", inputs.len(), merged.shards.join(", "), out.display());
+            let rrd = crate::fsutil::with_suffix(&out, ".rrd");
+            if rrd.exists() {
+                println!("note: {} is an earlier run's recording, not this merge's (a merge writes none; each shard's .rrd has its evaluations)", rrd.display());
+            }
             Ok(())
         }
     }
