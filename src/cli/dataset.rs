@@ -56,7 +56,10 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             crate::fsutil::check_output("--out", &out, "mcap", &[&bag])?;
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry };
-            let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out)?;
+            let spin = super::train::spinner(format!("importing {}", bag.display()));
+            let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out);
+            spin.finish_and_clear();
+            let r = r?;
             for w in &r.warnings {
                 println!("  note: {w}");
             }

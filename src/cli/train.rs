@@ -57,6 +57,15 @@ pub struct EncodeArgs {
     pub out: Option<PathBuf>,
 }
 
+/// A spinner with the elapsed time, for work with no count to show.
+pub fn spinner(what: String) -> indicatif::ProgressBar {
+    let s = indicatif::ProgressBar::new_spinner();
+    s.set_style(indicatif::ProgressStyle::with_template("{spinner} {msg} {elapsed}").expect("valid template"));
+    s.set_message(what);
+    s.enable_steady_tick(std::time::Duration::from_millis(200));
+    s
+}
+
 /// `checkpoints/NAME` or `checkpoints/NAME.safetensors` -> `checkpoints/NAME`.
 fn base_name(out: &Path) -> PathBuf {
     if out.extension().is_some_and(|e| e == "safetensors") {
@@ -212,7 +221,11 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let ck = Checkpoint::read(&a.checkpoint)?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;
-    let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?)?;
+    // One pass over the data, then the fits (about 20 s for 200 episodes on 2 cores).
+    let spin = spinner(format!("encoding {} episodes, {} transitions", dataset.episodes.len(), dataset.len()));
+    let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?);
+    spin.finish_and_clear();
+    let lib = lib?;
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
     println!("policy fit: mean |mu_pi(s, mu_q(s, a)) - a| = {:.3} action units over the dataset", lib.policy_fit);
