@@ -465,7 +465,12 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     assert!(err.contains("--resume` goes on from it"), "{err}");
     let ckpt = dir.path().join("run.safetensors");
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said);
+    // The metrics up to the last step trained: the window under way is a row.
+    let rows = || dldl::learn::metrics::read(&csv).unwrap().iter().map(|r| r.step).collect::<Vec<_>>();
+    assert_eq!(rows().last(), Some(&(said - 1)), "{:?}", rows());
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &(said + 3).to_string(), "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said + 3 + 4, "--steps is the main loop's, after T_init's 4");
+    let after = rows();
+    assert!(after.windows(2).all(|w| w[0] < w[1]) && after.contains(&(said - 1)) && after.last() == Some(&(said + 6)), "{after:?}");
 }

@@ -158,10 +158,18 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let mut last = None;
     let mut window = Window::default();
     crate::interrupt::watch()?;
+    let mut last_step = None;
     while dldl.step < total {
         if crate::interrupt::requested() {
-            // The run so far is kept: a checkpoint at this step, and the log closed.
+            // The run so far is kept: the window under way as a row of its own (a resume
+            // keeps it and logs from the next step), a checkpoint at this step, the log
+            // closed.
             bar.finish_and_clear();
+            if let Some(m) = last_step.as_ref().filter(|_| !window.is_empty()) {
+                let row = window.take(m);
+                csv.append(&row, start.elapsed().as_secs_f64())?;
+                log.log(row.step, &row.columns())?;
+            }
             checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
             log.finish()?;
             let msg = format!("stopped at step {} of {total}; saved {} (`dldl train --dataset {} --out {} --resume` goes on from it)", dldl.step, ckpt_path.display(), a.dataset.display(), base.display());
@@ -171,6 +179,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let full = (t + 1) % c.log_every == 0 || t + 1 == total;
         let m = dldl.train_step(&data, full).with_context(|| format!("training stopped; the last checkpoint {} is kept", ckpt_path.display()))?;
         window.add(&m);
+        last_step = Some(m.clone());
         if full {
             // One row per window: the means over its steps.
             let row = window.take(&m);

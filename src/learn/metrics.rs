@@ -134,6 +134,11 @@ impl Window {
         }
     }
 
+    /// No step since the window (re)started.
+    pub fn is_empty(&self) -> bool {
+        self.sums.is_empty()
+    }
+
     /// The window's means in the shape of the last step's metrics; the window restarts.
     pub fn take(&mut self, last: &StepMetrics) -> StepMetrics {
         let mut out = last.clone();
