@@ -23,7 +23,8 @@ pub struct CollectArgs {
     /// Output MCAP (default datasets/<robot>-<task>.mcap).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Episode i uses seed + i: the same seed gives the same file whatever --jobs.
+    /// Episode i uses seed + i: the same seed gives the same episodes, record for record,
+    /// whatever --jobs (the order of the file's closing summary records can differ).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Worker threads (default: all cores).
