@@ -261,11 +261,27 @@ impl FileLog {
 /// Closes a file recording (dropping the stream writes the footer) and moves its
 /// `.partial` to `path`.
 pub fn close_file(rec: RecordingStream, path: &Path) -> Result<()> {
+    close_file_as(rec, path, path)
+}
+
+/// [`close_file`], the recording meant for `path` moved to `to` instead.
+pub fn close_file_as(rec: RecordingStream, path: &Path, to: &Path) -> Result<()> {
     drop(rec);
     let partial = partial_path(path);
-    let moved = std::fs::rename(&partial, path).with_context(|| format!("cannot move {} to {}", partial.display(), path.display()));
+    let moved = std::fs::rename(&partial, to).with_context(|| format!("cannot move {} to {}", partial.display(), to.display()));
     release(&partial);
     moved
+}
+
+/// Where a run cut short by Ctrl-C puts its recording meant for `path`: `path` itself,
+/// unless a recording is there already (a whole one, which the cut run must not
+/// replace); then `NAME.interrupted.rrd` beside it.
+pub fn interrupted_path(path: &Path) -> std::path::PathBuf {
+    if !path.exists() {
+        return path.to_path_buf();
+    }
+    let stem = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    path.with_file_name(format!("{stem}.interrupted.rrd"))
 }
 
 /// The `.partial`s this process writes, each held with an exclusive lock (`flock`):

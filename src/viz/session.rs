@@ -8,7 +8,7 @@ use rerun::RecordingStream;
 
 use super::follow::{log_anchor, FollowCamera};
 use super::series::SeriesBuffer;
-use super::{blueprint, close_file, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Sink};
+use super::{blueprint, close_file, close_file_as, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
@@ -436,8 +436,13 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Rec
     match (sink, &result) {
         (Sink::File(path), Ok(_)) => close_file(rec, path)?,
         (Sink::File(path), Err(e)) if crate::interrupt::is_interrupted(e) => {
-            close_file(rec, path)?;
-            eprintln!("wrote {} (the steps before Ctrl-C)", path.display());
+            let to = super::interrupted_path(path);
+            close_file_as(rec, path, &to)?;
+            if to == *path {
+                eprintln!("wrote {} (the steps before Ctrl-C)", path.display());
+            } else {
+                eprintln!("wrote {} (the steps before Ctrl-C; {} is the earlier recording, kept)", to.display(), path.display());
+            }
         }
         (Sink::File(path), Err(_)) => {
             log::warn!("incomplete recording left in {}", partial_path(path).display());
