@@ -39,6 +39,37 @@ pub fn check_output(flag: &str, out: &Path, ext: &str, inputs: &[&Path]) -> Resu
     Ok(())
 }
 
+/// Opens `partial` (not emptied) locked (`flock`) for this process, or says another
+/// `what` holds it: two runs given one output would otherwise write into one file.
+/// The lock goes with the process, so a killed run's file is taken over by the next.
+pub fn lock_partial(partial: &Path, what: &str) -> Result<std::fs::File> {
+    for _ in 0..3 {
+        let file = std::fs::OpenOptions::new().write(true).create(true).truncate(false).open(partial).with_context(|| format!("cannot write {}", partial.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => anyhow::bail!("{} is being written by another {what} (the same output path); wait for it or choose another", partial.display()),
+            Err(std::fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", partial.display())),
+        }
+        // The file opened may be one another run moved into place just before its lock
+        // went: the name must still be this file.
+        if still_named(&file, partial) {
+            return Ok(file);
+        }
+    }
+    anyhow::bail!("{} kept being replaced while it was being locked", partial.display())
+}
+
+#[cfg(unix)]
+fn still_named(file: &std::fs::File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    matches!((file.metadata(), std::fs::metadata(path)), (Ok(a), Ok(b)) if (a.dev(), a.ino()) == (b.dev(), b.ino()))
+}
+
+#[cfg(not(unix))]
+fn still_named(_: &std::fs::File, _: &Path) -> bool {
+    true
+}
+
 /// Creates the folder `path` will be written into, if it has one.
 pub fn create_parent(path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

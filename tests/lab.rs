@@ -634,12 +634,11 @@ fn ctrl_c_ends_a_record_with_its_file_in_place() {
     assert_eq!(steps_of(&temporal, "g1"), Some(said), "every step taken is in {}", out.display());
     // Again into the same --out: the whole earlier recording is kept, the cut run
     // goes beside it.
-    let before = std::fs::read(&out).unwrap();
+    let (before, beside) = (std::fs::read(&out).unwrap(), dldl::viz::interrupted_path(&out));
     let (child, _) = long_record_past(dir.path(), 50, std::process::Stdio::piped);
     assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
     let done = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&done.stderr);
-    let beside = dldl::viz::interrupted_path(&out);
     assert_eq!(done.status.code(), Some(130), "{stderr}");
     assert!(std::fs::read(&out).unwrap() == before && beside.exists() && stderr.contains("is the earlier recording, kept"), "{stderr}");
 }

@@ -231,7 +231,8 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     let batch = (4 * rayon::current_num_threads()).max(1) as u32;
     let mut done = 0;
     while done < cfg.episodes {
-        // Ctrl-C (when watched) between batches: what is written stays in the .partial.
+        // Ctrl-C (when watched): no episode starts after it, the batch under way is
+        // dropped, what is written stays in the .partial.
         if crate::interrupt::requested() {
             let partial = crate::fsutil::with_suffix(out, ".partial");
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
@@ -243,7 +244,13 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
             )));
         }
         let end = (done + batch).min(cfg.episodes);
-        let episodes: Vec<_> = (done..end).into_par_iter().map(|i| collect_episode(robot, cfg, i)).collect::<Result<_>>()?;
+        let episodes: Option<Vec<_>> = (done..end)
+            .into_par_iter()
+            .map(|i| if crate::interrupt::requested() { None } else { Some(collect_episode(robot, cfg, i)) })
+            .collect::<Option<Vec<Result<_>>>>()
+            .map(|v| v.into_iter().collect::<Result<_>>())
+            .transpose()?;
+        let Some(episodes) = episodes else { continue };
         for (msg, transitions) in &episodes {
             writer.write_episode(msg, transitions)?;
         }

@@ -179,14 +179,8 @@ impl DatasetWriter {
         layout.validate().with_context(|| format!("cannot write dataset {}", path.display()))?;
         crate::fsutil::create_parent(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
-        // Locked before it is emptied: two runs given one --out would otherwise write
-        // into one file (the lock goes with the process, so a killed run's is free).
-        let file = std::fs::OpenOptions::new().write(true).create(true).truncate(false).open(&partial).with_context(|| format!("cannot create {}", partial.display()))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => bail!("{} is being written by another run (the same output path); wait for it or choose another", partial.display()),
-            Err(std::fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", partial.display())),
-        }
+        // Locked before it is emptied.
+        let file = crate::fsutil::lock_partial(&partial, "run")?;
         file.set_len(0).with_context(|| format!("cannot empty {}", partial.display()))?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))

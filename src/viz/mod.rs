@@ -274,14 +274,18 @@ pub fn close_file_as(rec: RecordingStream, path: &Path, to: &Path) -> Result<()>
 }
 
 /// Where a run cut short by Ctrl-C puts its recording meant for `path`: `path` itself,
-/// unless a recording is there already (a whole one, which the cut run must not
-/// replace); then `NAME.interrupted.rrd` beside it.
+/// unless a recording is there already (an earlier run's, which the cut run must not
+/// replace); then the first of `NAME.interrupted.rrd`, `NAME.interrupted-2.rrd`, ...
+/// that is free.
 pub fn interrupted_path(path: &Path) -> std::path::PathBuf {
     if !path.exists() {
         return path.to_path_buf();
     }
     let stem = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
-    path.with_file_name(format!("{stem}.interrupted.rrd"))
+    (1..)
+        .map(|k| path.with_file_name(if k == 1 { format!("{stem}.interrupted.rrd") } else { format!("{stem}.interrupted-{k}.rrd") }))
+        .find(|p| !p.exists())
+        .expect("a free name")
 }
 
 /// The `.partial`s this process writes, each held with an exclusive lock (`flock`):
@@ -292,14 +296,7 @@ static WRITING: std::sync::Mutex<std::collections::BTreeMap<std::path::PathBuf, 
 
 /// Locks `partial` for this run, or says who holds it.
 fn claim(partial: &Path) -> Result<()> {
-    let file = std::fs::OpenOptions::new().write(true).create(true).truncate(false).open(partial).with_context(|| format!("cannot write recording {}", partial.display()))?;
-    match file.try_lock() {
-        Ok(()) => {}
-        Err(std::fs::TryLockError::WouldBlock) => {
-            anyhow::bail!("{} is being written by another recording (the same output path); wait for it or choose another", partial.display())
-        }
-        Err(std::fs::TryLockError::Error(e)) => return Err(e).with_context(|| format!("cannot lock {}", partial.display())),
-    }
+    let file = crate::fsutil::lock_partial(partial, "recording")?;
     WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(partial.to_path_buf(), file);
     Ok(())
 }
