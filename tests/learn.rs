@@ -418,6 +418,11 @@ fn train_resume_and_encode_from_the_command_line() {
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 14);
     let csv = dldl::learn::metrics::read(&dir.path().join("ck/run.metrics.csv")).unwrap();
     assert_eq!(csv.iter().map(|r| r.step).collect::<Vec<_>>(), vec![1, 3, 5, 7, 9, 11, 13]);
+    // Training time counts on from the first run's, and its rows read as they were written.
+    let seconds: Vec<f64> = csv.iter().map(|r| r.values.iter().find(|(k, _)| k == "seconds").unwrap().1).collect();
+    assert!(seconds.windows(2).all(|w| w[0] <= w[1]), "{seconds:?}");
+    let text = std::fs::read_to_string(dir.path().join("ck/run.metrics.csv")).unwrap();
+    assert!(text.lines().skip(1).all(|l| l.split(',').nth(2).is_some_and(|s| !s.contains('e'))), "{text}");
     // --resume goes only forward: a total before the checkpoint's step is refused, and
     // the metrics stay.
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "2", "--resume"]);

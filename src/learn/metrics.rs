@@ -13,6 +13,9 @@ use crate::fsutil::write_atomic;
 pub struct MetricsCsv {
     file: File,
     path: PathBuf,
+    /// The training seconds of the rows kept from before a resume: the column goes on
+    /// counting from them.
+    seconds_before: f64,
 }
 
 fn header() -> String {
@@ -42,15 +45,19 @@ impl MetricsCsv {
             text.push_str(&format_row(r));
         }
         write_atomic(path, &text)?;
-        Ok((Self::open(path)?, rows))
+        let seconds_before = rows.last().and_then(|r| r.values.iter().find(|(k, _)| k == "seconds")).map_or(0.0, |(_, v)| *v).max(0.0);
+        let csv = Self { seconds_before, ..Self::open(path)? };
+        Ok((csv, rows))
     }
 
     fn open(path: &Path) -> Result<Self> {
         let file = OpenOptions::new().append(true).open(path).with_context(|| format!("cannot open {}", path.display()))?;
-        Ok(Self { file, path: path.to_path_buf() })
+        Ok(Self { file, path: path.to_path_buf(), seconds_before: 0.0 })
     }
 
+    /// A row at `seconds` of this run's training (counted on from a resumed run's).
     pub fn append(&mut self, m: &StepMetrics, seconds: f64) -> Result<()> {
+        let seconds = self.seconds_before + seconds;
         let mut line = format!("{},{},{seconds:.3}", m.step, if m.init { "init" } else { "main" });
         for (_, v) in m.columns() {
             push_cell(&mut line, v);
@@ -65,6 +72,9 @@ fn format_row(r: &Row) -> String {
     for (k, v) in &r.values {
         if k == "phase" {
             line.push_str(if *v == 1.0 { ",init" } else { ",main" });
+        } else if k == "seconds" {
+            // As `append` wrote it.
+            line.push_str(&format!(",{v:.3}"));
         } else {
             push_cell(&mut line, *v);
         }
