@@ -108,3 +108,37 @@ fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
     assert!(collect(&r, &small("nowhere"), &out, |_| {}).is_err());
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }
+
+/// Ctrl-C during `collect` (sent twice at once, as GNU `timeout -s INT` does): it
+/// starts no more episodes, exits 130 saying how many were written to the `.partial`,
+/// and leaves the dataset already at `--out` as it was.
+#[cfg(unix)]
+#[test]
+fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("d.mcap");
+    std::fs::write(&out, b"an earlier dataset").unwrap();
+    let partial = dir.path().join("d.mcap.partial");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_dldl"))
+        .args(["collect", "--episodes", "2000", "--seconds", "1", "--jobs", "1", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once a batch is written (the file past its header).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < 20_000 {
+        assert!(std::time::Instant::now() < deadline, "no episodes written in 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    for _ in 0..2 {
+        // SAFETY: a signal to our own child, not yet waited for.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    }
+    let done = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(130), "{err}");
+    assert!(err.contains("of 2000 episodes;") && err.contains("d.mcap.partial holds them"), "{err}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"an earlier dataset");
+}
