@@ -180,11 +180,12 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         samples.push((obs, s.step.mu_phi.clone()));
     }
     let (lower, upper) = crate::sim::observation::action_limits(&robot);
-    // NaN weights would time a fallback and compare NaN with NaN as "no change".
+    // pi on each state, once: checked here (NaN weights would time a fallback and
+    // compare NaN with NaN as "no change"), compared with the f32 network below.
     let name = a.checkpoint.as_ref().map_or("the untrained policy".to_string(), |p| p.display().to_string());
-    for (k, (obs, _)) in samples.iter().enumerate() {
-        let d = policy.act(obs, &z)?;
-        anyhow::ensure!(d.mean.iter().chain(&d.var).all(|v| v.is_finite()), "{name}: pi's output is not finite on state {k} of the baseline walk (NaN or infinite weights?)");
+    let outputs = samples.iter().map(|(obs, _)| policy.act(obs, &z)).collect::<Result<Vec<_>>>()?;
+    if let Some(k) = outputs.iter().position(|d| !d.mean.iter().chain(&d.var).all(|v| v.is_finite())) {
+        anyhow::bail!("{name}: pi's output is not finite on state {k} of the baseline walk (NaN or infinite weights?)");
     }
     let mut times = Vec::with_capacity(a.iters);
     for i in 0..a.iters {
@@ -198,8 +199,8 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
     // What the f16 weights change: pi's mean against the f32 network on the same inputs.
     let exact = (*policy).clone().exact();
     let mut max_diff = 0f64;
-    for (obs, _) in &samples {
-        let (h, e) = (policy.act(obs, &z)?, exact.act(obs, &z)?);
+    for ((obs, _), h) in samples.iter().zip(&outputs) {
+        let e = exact.act(obs, &z)?;
         max_diff = h.mean.iter().zip(&e.mean).map(|(a, b)| (a - b).abs()).fold(max_diff, f64::max);
     }
     times.sort_by(|x, y| x.total_cmp(y));

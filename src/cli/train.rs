@@ -179,7 +179,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let full = (t + 1) % c.log_every == 0 || t + 1 == total;
         let m = dldl.train_step(&data, full).with_context(|| format!("training stopped; the last checkpoint {} is kept", ckpt_path.display()))?;
         window.add(&m);
-        last_step = Some(m.clone());
         if full {
             // One row per window: the means over its steps.
             let row = window.take(&m);
@@ -196,6 +195,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
         }
         bar.inc(1);
+        last_step = Some(m);
     }
     bar.finish_and_clear();
     log.finish()?;

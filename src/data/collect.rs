@@ -230,27 +230,20 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     // Batches bound the memory (a 20 s episode is ~0.5 MB in memory) and keep the order.
     let batch = (4 * rayon::current_num_threads()).max(1) as u32;
     let mut done = 0;
+    // Ctrl-C (when watched): no episode starts after it, the batch under way is
+    // dropped, what is written stays in the .partial.
+    let partial = writer.partial().to_path_buf();
+    let stopped = |done: u32| {
+        let partial = partial.display();
+        anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
+            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset info {partial} --salvage` reads it), {} is as it was",
+            cfg.episodes,
+            out.display()
+        ))
+    };
     while done < cfg.episodes {
-        // Ctrl-C (when watched): no episode starts after it, the batch under way is
-        // dropped, what is written stays in the .partial.
-        if crate::interrupt::requested() {
-            let partial = crate::fsutil::with_suffix(out, ".partial");
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
-                "stopped after {done} of {} episodes; {} holds them (`dldl dataset info {} --salvage` reads it), {} is as it was",
-                cfg.episodes,
-                partial.display(),
-                partial.display(),
-                out.display()
-            )));
-        }
         let end = (done + batch).min(cfg.episodes);
-        let episodes: Option<Vec<_>> = (done..end)
-            .into_par_iter()
-            .map(|i| if crate::interrupt::requested() { None } else { Some(collect_episode(robot, cfg, i)) })
-            .collect::<Option<Vec<Result<_>>>>()
-            .map(|v| v.into_iter().collect::<Result<_>>())
-            .transpose()?;
-        let Some(episodes) = episodes else { continue };
+        let episodes: Vec<_> = (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(stopped(done)) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>()?;
         for (msg, transitions) in &episodes {
             writer.write_episode(msg, transitions)?;
         }

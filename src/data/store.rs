@@ -212,6 +212,11 @@ impl DatasetWriter {
         })
     }
 
+    /// The file being written, moved to its path by [`Self::finish`].
+    pub fn partial(&self) -> &Path {
+        &self.partial
+    }
+
     /// Appends one episode: its description, then its transitions in order.
     pub fn write_episode(&mut self, episode: &Episode, transitions: &[Transition]) -> Result<()> {
         for t in transitions {

@@ -707,7 +707,7 @@ impl SimLoop {
     fn start_file(&mut self, c: &Controls) -> Result<()> {
         self.drain(Held::All)?;
         let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
-        let path = unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
+        let path = crate::viz::unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
         let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), self.layout(&names))?;
         let robot = self.robot(&c.robot)?;
@@ -761,8 +761,8 @@ impl SimLoop {
         }
     }
 
-    /// The rate is measured afresh from now: the speed was changed, or play or pause
-    /// pressed.
+    /// The rate is measured afresh from now: the speed was changed, play or pause
+    /// pressed, or a model, layout or reset applied.
     fn restart_rate(&mut self) {
         self.rtf_window = (Instant::now(), self.session_steps);
         self.rate_windows.clear();
@@ -876,16 +876,6 @@ fn record_failed(status: &Mutex<Status>, e: anyhow::Error) {
     lock(status).record_error = Some(text);
 }
 
-/// `dir/STEM.rrd`, or `STEM-2.rrd`, `STEM-3.rrd`, ...: the first no recording has (nor
-/// a `.partial` of one), so a recording started within the same stamp as another
-/// never replaces it.
-fn unused_recording_path(dir: &std::path::Path, stem: &str) -> PathBuf {
-    (1..)
-        .map(|k| dir.join(if k == 1 { format!("{stem}.rrd") } else { format!("{stem}-{k}.rrd") }))
-        .find(|p| !p.exists() && !crate::viz::partial_path(p).exists())
-        .expect("an unbounded range of names")
-}
-
 /// Logs each of `steps` into every output, in order: the last one's rows in full
 /// whatever an output's stride, so a viewer shows where the loop stands when it pauses.
 fn log_steps(outputs: &mut [&mut Output], steps: &Steps) -> Result<()> {
@@ -993,16 +983,5 @@ mod tests {
         for (steps, stride) in [(0.0, 1), (50.0, 1), (999.0, 1), (1000.0, 2), (1499.0, 2), (2100.0, 4), (f64::NAN, 1)] {
             assert_eq!(viewer_stride(Some(500.0), steps), stride, "{steps} robot steps a second");
         }
-    }
-
-    #[test]
-    fn a_recording_name_in_use_gets_the_next_number() {
-        let dir = tempfile::tempdir().unwrap();
-        let d = dir.path();
-        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7.rrd"));
-        std::fs::write(d.join("lab-g1-open-7.rrd"), b"").unwrap();
-        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-2.rrd"));
-        std::fs::write(d.join("lab-g1-open-7-2.rrd.partial"), b"").unwrap();
-        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-3.rrd"), "one being written counts");
     }
 }

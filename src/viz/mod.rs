@@ -282,10 +282,17 @@ pub fn interrupted_path(path: &Path) -> std::path::PathBuf {
         return path.to_path_buf();
     }
     let stem = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    unused_recording_path(path.parent().unwrap_or(Path::new("")), &format!("{stem}.interrupted"))
+}
+
+/// `dir/STEM.rrd`, or `STEM-2.rrd`, `STEM-3.rrd`, ...: the first no recording has (nor
+/// a `.partial` of one), so a recording started within the same stamp as another
+/// never replaces it.
+pub fn unused_recording_path(dir: &Path, stem: &str) -> std::path::PathBuf {
     (1..)
-        .map(|k| path.with_file_name(if k == 1 { format!("{stem}.interrupted.rrd") } else { format!("{stem}.interrupted-{k}.rrd") }))
-        .find(|p| !p.exists())
-        .expect("a free name")
+        .map(|k| dir.join(if k == 1 { format!("{stem}.rrd") } else { format!("{stem}-{k}.rrd") }))
+        .find(|p| !p.exists() && !partial_path(p).exists())
+        .expect("an unbounded range of names")
 }
 
 /// The `.partial`s this process writes, each held with an exclusive lock (`flock`):
@@ -636,6 +643,17 @@ mod tests {
         blueprint_views.sort();
         blueprint_views.dedup();
         assert_eq!(blueprint_views.len(), 2, "the eyes' views are the blueprint's: {views:?}");
+    }
+
+    #[test]
+    fn a_recording_name_in_use_gets_the_next_number() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7.rrd"));
+        std::fs::write(d.join("lab-g1-open-7.rrd"), b"").unwrap();
+        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-2.rrd"));
+        std::fs::write(d.join("lab-g1-open-7-2.rrd.partial"), b"").unwrap();
+        assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-3.rrd"), "one being written counts");
     }
 
     /// A flush that nothing answers (rerun's file writer stopped by a write error) is
