@@ -40,6 +40,20 @@ fn tiny_loop_viewed(dir: &Path, seconds: f64, open: OpenViewer) -> SimLoop {
     sim
 }
 
+/// Viewer streams kept in memory, each sent its layout as the lab's viewer is: the
+/// opener, and the storage of every recording it opened, in order.
+fn viewer_in_memory() -> (OpenViewer, Arc<Mutex<Vec<rerun::sink::MemorySinkStorage>>>) {
+    let storage = Arc::new(Mutex::new(vec![]));
+    let kept = storage.clone();
+    let open: OpenViewer = Box::new(move |_: &str, layout: Layout| {
+        let (rec, mem) = rerun::RecordingStreamBuilder::new(dldl::viz::APP_ID).memory()?;
+        dldl::viz::send_layout(&rec, layout)?;
+        kept.lock().unwrap().push(mem);
+        Ok(rec)
+    });
+    (open, storage)
+}
+
 /// A viewer stream written to the file `to`.
 fn viewer_file(to: PathBuf) -> OpenViewer {
     Box::new(move |title: &str, layout: Layout| dldl::viz::open_with(&dldl::viz::Sink::File(to.clone()), title, layout))
@@ -826,17 +840,8 @@ fn children_of(pid: u32) -> Vec<(i32, String)> {
 fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     use rerun::log::{Chunk, LogMsg};
     let dir = tempfile::tempdir().unwrap();
-    let storage = Arc::new(Mutex::new(None));
-    let kept = storage.clone();
-    let mut sim = tiny_loop_viewed(
-        dir.path(),
-        5.0,
-        Box::new(move |_: &str, _: Layout| {
-            let (rec, mem) = rerun::RecordingStreamBuilder::new(dldl::viz::APP_ID).memory()?;
-            *kept.lock().unwrap() = Some(mem);
-            Ok(rec)
-        }),
-    );
+    let (open, storage) = viewer_in_memory();
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, open);
     for _ in 0..3 {
         sim.tick().unwrap();
     }
@@ -845,7 +850,7 @@ fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
         sim.tick().unwrap();
     }
     sim.flush().unwrap();
-    let msgs = storage.lock().unwrap().as_ref().expect("the viewer's stream").take();
+    let msgs = storage.lock().unwrap().first().expect("the viewer's stream").take();
     // Points on the map, in the order logged (by row id: the batcher may send chunks
     // out of order), the library's (static) and the robot's.
     let (mut library, mut robot) = (vec![], vec![]);
@@ -879,18 +884,8 @@ fn reset_views_sends_the_layout_again_and_the_episode_goes_on() {
     use rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D;
     use rerun::log::{Chunk, LogMsg};
     let dir = tempfile::tempdir().unwrap();
-    let storage = Arc::new(Mutex::new(vec![]));
-    let kept = storage.clone();
-    let mut sim = tiny_loop_viewed(
-        dir.path(),
-        5.0,
-        Box::new(move |_: &str, layout: Layout| {
-            let (rec, mem) = rerun::RecordingStreamBuilder::new(dldl::viz::APP_ID).memory()?;
-            dldl::viz::send_layout(&rec, layout)?;
-            kept.lock().unwrap().push(mem);
-            Ok(rec)
-        }),
-    );
+    let (open, storage) = viewer_in_memory();
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, open);
     // Steps go to the logging thread at every step, the viewer's output with them: the
     // click is read while the thread may hold it.
     sim.handoff_every = std::time::Duration::ZERO;

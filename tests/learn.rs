@@ -385,11 +385,13 @@ fn dldl_cmd(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
 }
 
-/// `--set` flags of a tiny DLDL (T_init 4) logging every `log_every` steps.
-fn tiny_train(log_every: usize, checkpoint_every: usize) -> Vec<String> {
+/// `dldl train` of a tiny DLDL (T_init 4) on `dataset` to `out`, `steps` main-loop
+/// steps, logging every `log_every`.
+fn tiny_train(dataset: &str, out: &str, steps: usize, log_every: usize, checkpoint_every: usize) -> Vec<String> {
+    let run = ["train", "--dataset", dataset, "--out", out, "--steps", &steps.to_string()].map(String::from);
     let sizes = ["batch_size=16", "latent_dim=2", "policy_hidden=16", "critic_hidden=16", "posterior_hidden=16", "likelihood_hidden=16", "init_steps=4"].map(String::from);
     let every = [format!("log_every={log_every}"), format!("checkpoint_every={checkpoint_every}")];
-    sizes.into_iter().chain(every).flat_map(|s| ["--set".to_string(), s]).collect()
+    run.into_iter().chain(sizes.into_iter().chain(every).flat_map(|s| ["--set".to_string(), s])).collect()
 }
 
 #[test]
@@ -399,9 +401,8 @@ fn train_resume_and_encode_from_the_command_line() {
     write_modes(&file, 16);
     let out = dir.path().join("ck/run");
     let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
-    let sets = tiny_train(2, 4);
-    let mut args = vec!["train", "--dataset", f, "--out", o, "--steps", "6"];
-    args.extend(sets.iter().map(String::as_str));
+    let args = tiny_train(f, o, 6, 2, 4);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let r = dldl_cmd(&args);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let ckpt = dir.path().join("ck/run.safetensors");
@@ -456,9 +457,7 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     write_modes(&file, 16);
     let out = dir.path().join("run");
     let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
-    let sets = tiny_train(5, 10_000_000);
-    let mut args = vec!["train", "--dataset", f, "--out", o, "--steps", "10000000"];
-    args.extend(sets.iter().map(String::as_str));
+    let args = tiny_train(f, o, 10_000_000, 5, 10_000_000);
     let child = Command::new(env!("CARGO_BIN_EXE_dldl")).args(&args).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
     // Once it has logged a few rows (it watches for Ctrl-C before its first step).
     let csv = dir.path().join("run.metrics.csv");
