@@ -836,6 +836,20 @@ fn children_of(pid: u32) -> Vec<(i32, String)> {
 
 /// Phi alone after a model with a library, the viewer's recording going on: the map's
 /// library and the robot's point on it are emptied, not left as the old model's.
+/// The model `dldl lab` loaded at the start is the one the loop acts with: its file is
+/// not read again (here it is gone before the first pass).
+#[test]
+fn a_preloaded_model_is_taken_without_reading_its_file_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    let path = dir.path().join("tiny.safetensors");
+    sim.preloaded = Some(dldl::lab::model::Model::load(&path).unwrap());
+    std::fs::remove_file(&path).unwrap();
+    sim.tick().unwrap();
+    let st = sim.status.lock().unwrap();
+    assert_eq!((st.model_error.clone(), st.latent_dim, st.library.len()), (None, 2, 3), "model {:?}", st.model);
+}
+
 #[test]
 fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     use rerun::log::{Chunk, LogMsg};

@@ -162,19 +162,15 @@ fn check_args(a: &LabArgs) -> Result<()> {
 pub fn lab(a: LabArgs) -> Result<()> {
     check_args(&a)?;
     let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
-    if let Some(p) = &checkpoint {
-        check_exists(p)?;
-        // A checkpoint named at the start must load: the panel would run Phi alone.
-        crate::lab::model::Model::load(p)?;
-    }
+    // A checkpoint named at the start must load: the panel would run Phi alone.
+    let model = checkpoint.as_deref().map(|p| check_exists(p).and_then(|()| crate::lab::model::Model::load(p))).transpose()?;
     let mut c = Controls::new(&a.robot, &a.task, checkpoint);
     c.x = a.x.unwrap_or(c.x);
     c.speed = a.speed;
     c.record = a.record;
-    c.latent = match (&a.latent, &c.checkpoint) {
-        (Some(s), _) => LatentChoice::parse(s, 0)?,
-        (None, Some(p)) => LatentChoice::Library(crate::lab::default_latent_of(p)?),
-        (None, None) => LatentChoice::Library(0),
+    c.latent = match &a.latent {
+        Some(s) => LatentChoice::parse(s, 0)?,
+        None => LatentChoice::Library(crate::lab::default_latent(model.as_ref().and_then(|m| m.library.as_ref()))),
     };
     c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
     let viewer = match a.viewer {
@@ -183,7 +179,7 @@ pub fn lab(a: LabArgs) -> Result<()> {
         ViewerArg::Connect => Viewer::External(Sink::Connect(a.connect.clone())),
     };
     let screenshot = a.screenshot.clone().map(|p| (p, a.screenshot_after));
-    let opts = WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0 };
+    let opts = WindowOptions { viewer, screenshot, quit_after: a.quit_after, scene: default_scene_path(), params: a.physics.params(), episode_seconds: a.seconds, size: a.size, msaa: a.msaa, memory_limit: a.memory_limit, viewer_rate: a.viewer_rate.0, model };
     if a.offscreen {
         return run_offscreen(c, opts);
     }

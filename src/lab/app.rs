@@ -50,6 +50,9 @@ pub struct WindowOptions {
     pub memory_limit: Option<re_viewer::external::re_memory::MemoryLimit>,
     /// Robot steps a wall second the viewer is sent whole (`SimLoop::viewer_rate`).
     pub viewer_rate: Option<f64>,
+    /// The controls' checkpoint, loaded already (checked at the start): the sim
+    /// loop's first load takes it instead of reading the file again.
+    pub model: Option<super::model::Model>,
 }
 
 /// Multisampling of the viewer's 3-D and 2-D views.
@@ -95,7 +98,7 @@ pub(super) struct Started {
 }
 
 /// Starts the sim loop on `controls`, streaming to `opts.viewer`.
-pub(super) fn start(controls: Controls, opts: &WindowOptions) -> Result<Started> {
+pub(super) fn start(controls: Controls, opts: &mut WindowOptions) -> Result<Started> {
     crate::interrupt::watch()?;
     let controls = Arc::new(Mutex::new(controls));
     // The viewer's data arrives over this channel (embedded) or over the network.
@@ -109,6 +112,7 @@ pub(super) fn start(controls: Controls, opts: &WindowOptions) -> Result<Started>
     };
     let mut sim = SimLoop::new(controls.clone(), opts.scene.clone(), opts.params, opts.episode_seconds, open);
     sim.viewer_rate = opts.viewer_rate;
+    sim.preloaded = opts.model.take();
     let status = sim.status.clone();
     let stop = Arc::new(AtomicBool::new(false));
     // rayon's global pool (the viewer uses it) takes the nice value of the thread that
@@ -197,9 +201,9 @@ pub(super) fn lab_app(cc: &eframe::CreationContext<'_>, parts: AppParts) -> Resu
 }
 
 /// Opens the lab window on `controls` and runs until it is closed (or Ctrl-C).
-pub fn run_window(controls: Controls, opts: WindowOptions) -> Result<()> {
+pub fn run_window(controls: Controls, mut opts: WindowOptions) -> Result<()> {
     let embedded = opts.viewer == Viewer::Embedded;
-    let mut s = start(controls, &opts)?;
+    let mut s = start(controls, &mut opts)?;
     let _guard = s.runtime.enter();
     let panel = Panel::new(s.controls.clone(), s.status.clone());
     let mut native = if embedded {

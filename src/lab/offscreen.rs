@@ -26,7 +26,7 @@ const DRAW_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Runs the lab offscreen on `controls` for `opts.quit_after` seconds, then prints the
 /// frame times as the window does, and the drawing's share.
-pub fn run_offscreen(controls: Controls, opts: WindowOptions) -> Result<()> {
+pub fn run_offscreen(controls: Controls, mut opts: WindowOptions) -> Result<()> {
     if opts.viewer != Viewer::Embedded {
         bail!("the offscreen lab draws the embedded viewer: --viewer spawn/connect has nothing to draw");
     }
@@ -37,7 +37,7 @@ pub fn run_offscreen(controls: Controls, opts: WindowOptions) -> Result<()> {
         }
     }
     let [w, h] = opts.size.unwrap_or([1600.0, 1000.0]);
-    let mut s = start(controls, &opts)?;
+    let mut s = start(controls, &mut opts)?;
     let frames = std::sync::Arc::new(std::sync::Mutex::new(None));
     let parts = AppParts {
         panel: Panel::new(s.controls.clone(), s.status.clone()),

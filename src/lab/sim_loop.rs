@@ -216,6 +216,8 @@ pub struct SimLoop {
     /// [`VIEWER_RATE`]; the record toggle's file always takes every step.
     pub viewer_rate: Option<f64>,
     viewer_stride: u64,
+    /// A model loaded already, taken by the first load of its checkpoint.
+    pub preloaded: Option<Model>,
 }
 
 impl SimLoop {
@@ -253,6 +255,7 @@ impl SimLoop {
             handoff_every: HANDOFF_EVERY,
             viewer_rate: None,
             viewer_stride: 1,
+            preloaded: None,
         }
     }
 
@@ -587,7 +590,10 @@ impl SimLoop {
         let robot = self.robot(&c.robot).ok();
         self.model = None;
         // Loaded before the status is locked: the panel reads it every frame.
-        let loaded = c.checkpoint.as_deref().map(Model::load).transpose();
+        let loaded = match (self.preloaded.take(), c.checkpoint.as_deref()) {
+            (Some(m), Some(p)) if m.path == p => Ok(Some(m)),
+            (_, p) => p.map(Model::load).transpose(),
+        };
         let mut st = lock(&self.status);
         (st.model_error, st.warning) = (None, None);
         match loaded {
