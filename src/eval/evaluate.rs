@@ -86,6 +86,14 @@ pub struct EvalRecord {
     pub profile: Vec<[f32; 3]>,
 }
 
+impl EvalRecord {
+    /// Control steps the episode took: its alive steps, and the step that ended it by
+    /// a fall or contact.
+    pub fn steps_taken(&self) -> u64 {
+        self.survival_steps + u64::from(matches!(self.ending.as_str(), "fall" | "contact"))
+    }
+}
+
 /// Control steps between two points of a velocity profile.
 pub const PROFILE_EVERY: u64 = 10;
 
@@ -132,10 +140,11 @@ impl EvalReport {
         self.archives.iter().find(|a| a.cells == c)
     }
 
-    /// Steps taken over all evaluations (an episode that ends at once counts one), at least 1:
-    /// the denominator of the fallback shares.
+    /// Steps taken over all evaluations, at least 1: the denominator of the fallback
+    /// shares. A fall or contact ends an episode on a step that is not alive but was
+    /// taken, and may have fallen back: it counts.
     pub fn steps(&self) -> u64 {
-        self.records.iter().map(|r| r.survival_steps.max(1)).sum::<u64>().max(1)
+        self.records.iter().map(EvalRecord::steps_taken).sum::<u64>().max(1)
     }
 
     pub fn mean_survival(&self) -> f64 {
@@ -253,5 +262,25 @@ impl EvalReport {
         self.records.sort_by_key(|r| r.index);
         self.fallbacks.add(&other.fallbacks);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(survival_steps: u64, ending: &str, fallback_steps: u64) -> EvalRecord {
+        EvalRecord { index: 0, seed: 0, latent: vec![], library_episode: None, survival_steps, velocity: [0.0; 3], ending: ending.into(), fallback_steps, profile: vec![] }
+    }
+
+    /// An episode that fell back on every step, the fatal one too, has a fallback share
+    /// of 1: the step that ended it is taken (it is not alive).
+    #[test]
+    fn the_fallback_share_counts_the_step_that_ended_an_episode() {
+        let records = vec![record(10, "fall", 11), record(0, "contact", 1), record(2000, "time_limit", 2000)];
+        let steps: u64 = records.iter().map(|r| r.fallback_steps).sum();
+        let report = EvalReport { records, archives: vec![], fallbacks: FallbackTotals { steps, ..Default::default() } };
+        assert_eq!(report.steps(), 11 + 1 + 2000);
+        assert_eq!(report.fallbacks.steps, report.steps());
     }
 }
