@@ -253,7 +253,18 @@ impl FileLog {
 
     /// Flushes and moves the recording into place.
     pub fn finish(self) -> Result<()> {
-        self.flush()?;
+        self.finish_within(FLUSH_STALL_TIMEOUT)
+    }
+
+    /// [`Self::finish`], giving up after `stall` with no progress. A recording that
+    /// cannot be flushed stays the `.partial` it is, and lets its lock go now rather
+    /// than at exit: the lab's next recording, or a later run, may take the name.
+    fn finish_within(self, stall: std::time::Duration) -> Result<()> {
+        if let Err(e) = flush_file(&self.rec, &self.partial, stall) {
+            drop(self.rec);
+            release(&self.partial);
+            return Err(e);
+        }
         close_file(self.rec, &self.out)
     }
 }
@@ -656,11 +667,9 @@ mod tests {
         assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-3.rrd"), "one being written counts");
     }
 
-    /// A flush that nothing answers (rerun's file writer stopped by a write error) is
-    /// an error naming the file after the timeout, and the stream can then be dropped
-    /// without joining its stuck sending thread.
-    #[test]
-    fn a_flush_that_never_finishes_is_an_error_not_a_hang() {
+    /// A stream holding one logged row whose sink never answers a flush, as rerun's
+    /// file writer stopped by a write error.
+    fn stuck_stream() -> RecordingStream {
         struct Stuck;
         impl rerun::sink::LogSink for Stuck {
             fn send(&self, _: rerun::log::LogMsg) {}
@@ -673,10 +682,36 @@ mod tests {
         let sinks: Vec<Box<dyn rerun::sink::LogSink>> = vec![Box::new(Stuck)];
         let rec = RecordingStreamBuilder::new(APP_ID).set_sinks(sinks).unwrap();
         rec.log("x", &rerun::Points2D::new([[0.0, 0.0]])).unwrap();
+        rec
+    }
+
+    /// A flush that nothing answers (rerun's file writer stopped by a write error) is
+    /// an error naming the file after the timeout, and the stream can then be dropped
+    /// without joining its stuck sending thread.
+    #[test]
+    fn a_flush_that_never_finishes_is_an_error_not_a_hang() {
+        let rec = stuck_stream();
         let partial = Path::new("out.rrd.partial");
         let err = flush_file(&rec, partial, std::time::Duration::from_millis(200)).unwrap_err();
         assert!(format!("{err:#}").contains("cannot write recording out.rrd.partial: its writer made no progress for 0.2 s"), "{err:#}");
         drop(rec);
+    }
+
+    /// A file recording that cannot be flushed is an error, and its `.partial` is
+    /// free to be written again at once (its lock was let go).
+    #[test]
+    fn a_recording_that_cannot_be_finished_lets_its_partial_go() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("r.rrd");
+        let partial = partial_path(&out);
+        claim(&partial).unwrap();
+        let log = FileLog { rec: stuck_stream(), partial: partial.clone(), out: out.clone() };
+        let err = log.finish_within(std::time::Duration::from_millis(200)).unwrap_err();
+        assert!(format!("{err:#}").contains("made no progress"), "{err:#}");
+        assert!(partial.exists() && !out.exists(), "the recording stays the .partial it is");
+        let again = open(&Sink::File(out.clone()), "again").unwrap();
+        close_file(again, &out).unwrap();
+        assert!(out.exists());
     }
 
     /// A file recording's writer thread runs below the caller's priority, and the
