@@ -26,9 +26,19 @@ pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// A file to be written must not be a folder's path: said before the work that makes
+/// it, not when it is moved into place after.
+pub fn check_not_folder(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        anyhow::bail!("{} is a folder: give the path of the file to write", path.display());
+    }
+    Ok(())
+}
+
 /// An output path given as `flag` must end in `.ext` and must not be one of the
 /// command's `inputs` (writing it would replace what is being read).
 pub fn check_output(flag: &str, out: &Path, ext: &str, inputs: &[&Path]) -> Result<()> {
+    check_not_folder(out)?;
     if out.extension().is_none_or(|e| e != ext) {
         anyhow::bail!("{flag} {} should end in .{ext}", out.display());
     }
@@ -81,6 +91,7 @@ pub fn create_parent(path: &Path) -> Result<()> {
 /// Writes `contents` to `path` through a temporary file and a rename, so a crash never
 /// leaves half a file behind.
 pub fn write_atomic(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
+    check_not_folder(path)?;
     let tmp = with_suffix(path, ".tmp");
     std::fs::write(&tmp, contents).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))

@@ -6,7 +6,8 @@
 //! - `train` saves a checkpoint at the step it reached (`--resume` goes on from it);
 //! - `collect` starts no more episodes; the batches written are in the `.partial`;
 //! - `eval` and `sweep` start no more evaluations and write nothing (one in the
-//!   last of them may let the run finish and write as usual).
+//!   last of them may let the run finish and write as usual);
+//! - `bench dataset` and `bench lab` remove their scratch files.
 //!
 //! Other commands keep the default (their outputs are written to a temporary file and
 //! renamed, so a kill loses none).

@@ -104,6 +104,37 @@ fn a_truncated_file_is_an_error_and_salvage_keeps_the_complete_chunks() {
     assert!(d.stats.is_none(), "the statistics record sits at the end");
 }
 
+/// `dataset salvage` makes a dataset of a cut file's whole episodes, each as it was
+/// written, leaving out the one the cut went through.
+#[test]
+fn salvage_writes_the_whole_episodes_of_a_cut_file_into_a_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.mcap");
+    let all = write(&path, 6, 200, 16 << 10);
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let out = dir.path().join("kept.mcap");
+    let s = dldl::data::store::salvage(&cut, &out).unwrap();
+    let d = read(&out, false).unwrap();
+    assert!(s.episodes >= 1 && s.episodes < 6 && s.lost.is_some(), "kept {} episodes", s.episodes);
+    assert_eq!((d.episodes.len(), d.len()), (s.episodes, s.transitions));
+    for ep in &d.episodes {
+        let (want_ep, want) = &all[ep.episode as usize];
+        assert_eq!(ep, want_ep);
+        let rows: Vec<usize> = (0..d.len()).filter(|&i| d.episode[i] == ep.episode).collect();
+        assert_eq!(rows.len(), want.len());
+        assert_eq!(d.reward[rows[0]], want[0].reward);
+    }
+    // Its own input is refused, and a file with no whole episode writes nothing.
+    assert!(dldl::data::store::salvage(&cut, &cut).is_err());
+    let tiny = dir.path().join("tiny.mcap");
+    std::fs::write(&tiny, &bytes[..bytes.len() / 20]).unwrap();
+    let none = dir.path().join("none.mcap");
+    let e = dldl::data::store::salvage(&tiny, &none).err().map(|e| format!("{e:#}")).unwrap_or_default();
+    assert!(!none.exists() && !dir.path().join("none.mcap.partial").exists(), "{e}");
+}
+
 #[test]
 fn a_corrupt_chunk_is_an_error_and_salvage_skips_it() {
     let dir = tempfile::tempdir().unwrap();

@@ -205,10 +205,15 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
         assert!(!out.status.success(), "merged an edited shard");
         String::from_utf8_lossy(&out.stderr).to_string()
     };
-    let e = edit(&|v| v["entries"] = serde_json::json!([]));
+    let e = edit(&|v| v["entries"][0]["report"]["records"] = serde_json::json!([]));
     assert!(e.contains("evaluations [0, 2] held, not 0..3 once each"), "{e}");
+    // Shards of other settings or of another run (models, execution, physics).
     let e = edit(&|v| v["entries"][0]["task"] = serde_json::json!("side"));
-    assert!(e.contains("held, not 0..3 once each"), "{e}");
+    assert!(e.contains("the results hold different settings (tasks, x or rows): open DLDL x=-2.4, "), "{e}");
+    let e = edit(&|v| v["run"]["stochastic"] = serde_json::json!(true));
+    assert!(e.contains("the results are of different runs"), "{e}");
+    let e = edit(&|v| v["run"]["models"]["open"][0] = serde_json::json!("other.safetensors (1 bytes)"));
+    assert!(e.contains("other.safetensors (1 bytes)"), "{e}");
     let e = edit(&|v| v["entries"][0]["report"]["records"][0]["survival_steps"] = serde_json::json!(1_000_000_000));
     assert!(e.contains("survived 1000000000 steps of an episode of 25"), "{e}");
     assert!(!dir.path().join("part.json").exists());

@@ -66,7 +66,7 @@ pub struct FusedBenchArgs {
     #[arg(long)]
     pub checkpoint: Option<std::path::PathBuf>,
     /// Timed fused actions.
-    #[arg(long, default_value_t = 5000)]
+    #[arg(long, default_value_t = 5000, value_parser = parse_fused_iters)]
     pub iters: usize,
     /// Simulated seconds of the timed rollout.
     #[arg(long, default_value_t = 10.0)]
@@ -78,8 +78,9 @@ pub struct TrainBenchArgs {
     /// Robot whose observation/action sizes to use (G1: 80 and 23).
     #[arg(long, default_value = "g1")]
     pub robot: String,
-    /// Timed iterations (after the warm-up).
-    #[arg(long, default_value_t = 40)]
+    /// Timed iterations (after the warm-up), an even number: the policy updates every
+    /// 2nd iteration, so the times are taken in pairs.
+    #[arg(long, default_value_t = 40, value_parser = parse_even_iters)]
     pub iters: usize,
     #[arg(long, default_value_t = 6)]
     pub warmup: usize,
@@ -355,10 +356,17 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     if a.out.exists() {
         bail!("--out {} exists; the bench writes a scratch file there and removes it, so give a new path", a.out.display());
     }
+    crate::interrupt::watch()?;
     let t = Instant::now();
     let mut w = DatasetWriter::create(&a.out, layout)?;
     let mut written = 0;
     for e in 0..episodes {
+        if crate::interrupt::requested() {
+            drop(w);
+            let partial = crate::fsutil::with_suffix(&a.out, ".partial");
+            std::fs::remove_file(&partial).with_context(|| format!("cannot remove the scratch file {}", partial.display()))?;
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; the scratch file {} was removed", partial.display())));
+        }
         let n = per_episode.min(a.transitions - written);
         let ts: Vec<Transition> = (0..n)
             .map(|s| {
@@ -528,7 +536,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let m = crate::lab::model::Model::load(&model)?;
     let params = SimParams::default();
     let scene = crate::sim::scene::default_scene_path();
-    let steps = (a.seconds / a.rounds as f64 * params.control_hz).round().max(1.0) as u64;
+    let steps = (a.seconds / a.rounds as f64 * params.control_hz).round() as u64;
+    ensure!(steps >= 1, "--seconds {} over --rounds {} is under one control step a round ({} Hz)", a.seconds, a.rounds, params.control_hz);
     let dir = std::env::temp_dir().join(format!("dldl-bench-lab-{}", std::process::id()));
     let robot = Arc::new(crate::robot::Robot::by_name(&m.robot)?.for_walking());
     // The lab's own default latent (and the next entry for the second robot).
@@ -584,7 +593,14 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     // The rounds' closing flushes (wall s), logging off and on.
     let mut closing = [0.0; 2];
     let bar = indicatif::ProgressBar::new(3 * a.rounds as u64);
+    crate::interrupt::watch()?;
     for _ in 0..a.rounds {
+        if crate::interrupt::requested() {
+            bar.finish_and_clear();
+            drop(loops);
+            let _ = std::fs::remove_dir_all(&dir);
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; nothing measured, the scratch folder {} was removed", dir.display())));
+        }
         // The bare rollout(s), restarted with the next seed when over, as the lab does.
         let (t0, cpu0) = (Instant::now(), cpu_seconds());
         for _ in 0..steps {
@@ -716,5 +732,24 @@ mod tests {
         assert!((m.error_in_stds - err / values).abs() < 1e-9 && m.error_in_stds > 0.0, "the 0.5 gaps count");
         assert!((m.phi_weight - w / 3.0).abs() < 1e-12 && m.phi_weight > 0.0 && m.phi_weight < 1.0);
         assert!(pi_against_phi(&policy, &z, &[], -2.4, &lower, &upper).is_err());
+    }
+}
+
+/// `bench train --iters`: an even count of at least 2 (the times go in pairs, one
+/// with the policy update and one without).
+fn parse_even_iters(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 2 && n % 2 == 0 && n <= 1_000_000 => Ok(n),
+        Ok(n) => Err(format!("{n}: an even number from 2 to 1000000 (the policy updates every 2nd iteration; the times are taken in pairs)")),
+        Err(e) => Err(format!("'{s}': {e}")),
+    }
+}
+
+/// `bench fused --iters`: at least 1 (the median of no calls is nothing).
+fn parse_fused_iters(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=100_000_000).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("{n}: from 1 to 100000000 timed calls")),
+        Err(e) => Err(format!("'{s}': {e}")),
     }
 }

@@ -55,7 +55,13 @@ pub fn run(a: CheckArgs) -> Result<()> {
     );
     for name in &a.robots {
         let robot = Arc::new(Robot::by_name(name)?.for_walking());
-        for sc in scenarios(&robot).iter().filter(|s| a.only.as_ref().is_none_or(|o| s.name.contains(o.as_str()))) {
+        let all = scenarios(&robot);
+        let picked: Vec<_> = all.iter().filter(|s| a.only.as_ref().is_none_or(|o| s.name.contains(o.as_str()))).collect();
+        if picked.is_empty() {
+            let names: Vec<&str> = all.iter().map(|s| s.name.as_str()).collect();
+            anyhow::bail!("--only {:?}: no {name} scenario's name contains it (they are: {})", a.only.as_deref().unwrap_or(""), names.join("; "));
+        }
+        for sc in picked {
             let t = Instant::now();
             let out = run_scenario(&robot, sc, a.seeds, a.physics.params())?;
             let n = out.len() as f64;
@@ -100,6 +106,10 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
         anyhow::bail!("--sweep needs at least 1 style");
     }
     crate::control::stand::check_duration(a.sweep_seconds)?;
+    // The folder is made (and a bad path found) before the sweep runs, not after.
+    if let Some(path) = &a.sweep_out {
+        crate::fsutil::create_parent(path)?;
+    }
     for name in &a.robots {
         let robot = Arc::new(Robot::by_name(name)?.for_walking());
         let t = Instant::now();

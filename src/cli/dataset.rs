@@ -20,6 +20,13 @@ pub enum DatasetCommand {
         #[arg(long, value_name = "FILE.rrd")]
         plot: Option<PathBuf>,
     },
+    /// Copy the whole episodes of a truncated or corrupt dataset (an interrupted
+    /// `collect`'s .partial) into a new dataset that trains.
+    Salvage {
+        file: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Convert a ROS 2 bag (MCAP, CDR) with sensor_msgs/JointState and sensor_msgs/Imu
     /// into one dataset episode in our layout, resampled to the control rate.
     ImportRos2 {
@@ -67,6 +74,13 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             Ok(())
         }
         DatasetCommand::Info { file, salvage, plot } => info(&file, salvage, plot.as_deref()),
+        DatasetCommand::Salvage { file, out } => {
+            let s = data::store::salvage(&file, &out)?;
+            let left = if s.partial_episodes > 0 { format!("; left out {} episodes only partly there", s.partial_episodes) } else { String::new() };
+            println!("wrote {}: {} whole episodes, {} transitions{left}", out.display(), s.episodes, s.transitions);
+            println!("  {}", s.lost.as_deref().map_or("the file was whole: nothing was lost".to_string(), |l| format!("lost: {l}")));
+            Ok(())
+        }
     }
 }
 

@@ -140,6 +140,16 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     let max_c = (crate::eval::archive::MAX_CELLS as f64).cbrt().round() as usize;
     ensure!(common.c.iter().all(|&c| (1..=max_c).contains(&c)), "--c values must be in 1..={max_c} (cells per velocity dimension), got {:?}", common.c);
     ensure!(common.steps >= 1, "--steps must be at least 1");
+    // A value twice would run its evaluations twice into one table cell.
+    if let Some(t) = tasks.iter().enumerate().find_map(|(i, t)| tasks[..i].contains(t).then_some(t)) {
+        bail!("--tasks names {t} twice");
+    }
+    if let Some(x) = xs.iter().enumerate().find_map(|(i, x)| xs[..i].contains(x).then_some(x)) {
+        bail!("--x names {x} twice");
+    }
+    if let Some(c) = common.c.iter().enumerate().find_map(|(i, c)| common.c[..i].contains(c).then_some(c)) {
+        bail!("--c names {c} twice");
+    }
     let params = common.physics.params();
     params.validate()?;
     crate::control::stand::check_duration(common.steps as f64 / params.control_hz).context("--steps")?;
@@ -164,6 +174,7 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
 
 /// Runs `cfg` with a progress bar, then writes NAME.json, NAME.csv, NAME.txt, NAME.rrd.
 fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str) -> Result<SweepResult> {
+    check_out_name(out)?;
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
@@ -201,6 +212,18 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     );
     Ok(result)
 }
+
+/// `--out NAME`: a name the four files are made from, none of them a folder (found
+/// before the evaluations run, not after).
+fn check_out_name(out: &Path) -> Result<()> {
+    if let Some(ext) = out.extension().and_then(|e| e.to_str()).filter(|e| OUTPUTS.contains(e)) {
+        bail!("--out {}: give the name without .{ext} (NAME.json, .csv, .txt and .rrd are written)", out.display());
+    }
+    OUTPUTS.iter().try_for_each(|ext| crate::fsutil::check_not_folder(&crate::fsutil::with_suffix(out, &format!(".{ext}"))))
+}
+
+/// The files an evaluation's `--out NAME` writes: NAME.json, .csv, .txt, .rrd.
+const OUTPUTS: [&str; 4] = ["json", "csv", "txt", "rrd"];
 
 fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
     result.save_json(&crate::fsutil::with_suffix(out, ".json"))?;
@@ -255,6 +278,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
 pub fn archive(c: ArchiveCommand) -> Result<()> {
     match c {
         ArchiveCommand::Merge { inputs, out } => {
+            check_out_name(&out)?;
             let mut merged = SweepResult::load_json(&inputs[0])?;
             for p in &inputs[1..] {
                 let r = SweepResult::load_json(p)?;

@@ -141,6 +141,9 @@ fn check_args(a: &LabArgs) -> Result<()> {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
     crate::control::stand::check_duration(a.seconds)?;
+    if let Some(p) = &a.screenshot {
+        crate::fsutil::check_output("--screenshot", p, "png", &[])?;
+    }
     let params = a.physics.params();
     params.validate()?;
     crate::control::episode::control_steps(a.seconds, params.control_hz).context("--seconds")?;

@@ -31,6 +31,10 @@ pub enum RobotCommand {
         /// The official URDF.
         #[arg(long)]
         from: PathBuf,
+        /// Write it even when its actuated joints differ from the current file's (the
+        /// datasets and models made for those joints will not fit the robot).
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -62,7 +66,7 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             print_model(&model);
             Ok(())
         }
-        RobotCommand::Convert { robot, from } => {
+        RobotCommand::Convert { robot, from, force } => {
             let cfg_path = robots_dir().join(&robot).join("robot.toml");
             let cfg = RobotConfig::load(&cfg_path)?;
             let opts = cfg.convert.as_ref().map(|c| c.load_options()).unwrap_or_default();
@@ -79,6 +83,25 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             );
             let text = convert::write_urdf(&model, &header)?;
             let out = cfg.urdf_path();
+            // The file written must be a robot with this robot.toml (every command
+            // loads the two together), and by default the robot it was.
+            let written = urdf::from_str(&text, out.parent().unwrap_or(std::path::Path::new(".")), &urdf::LoadOptions::default()).context("the converted URDF does not read back")?;
+            let joints: Vec<String> = written.joints.iter().map(|j| j.name.clone()).collect();
+            Robot::assemble(written, cfg.clone()).with_context(|| format!("{} does not fit {} (nothing written; {} is as it was)", from.display(), cfg.path.display(), out.display()))?;
+            if let Ok(current) = urdf::load(&out, &urdf::LoadOptions::default()) {
+                let now: Vec<String> = current.joints.iter().map(|j| j.name.clone()).collect();
+                if now != joints && !force {
+                    let gone: Vec<&String> = now.iter().filter(|j| !joints.contains(j)).collect();
+                    let new: Vec<&String> = joints.iter().filter(|j| !now.contains(j)).collect();
+                    anyhow::bail!(
+                        "{} has other actuated joints than {} ({} against {}; not in it: {gone:?}; new: {new:?}): the datasets and models made for {robot} would not fit. Nothing written; --force writes it",
+                        from.display(),
+                        out.display(),
+                        joints.len(),
+                        now.len()
+                    );
+                }
+            }
             crate::fsutil::write_atomic(&out, &text).with_context(|| format!("writing {}", out.display()))?;
             println!("wrote {} ({} links, {} joints, {:.3} kg)", out.display(), model.links.len(), model.joints.len(), model.total_mass());
             Ok(())

@@ -88,6 +88,27 @@ pub fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
+/// `--resume` goes on with the run's own data: the dataset's layout (zone, rate,
+/// physics) is the checkpoint's, and the state normaliser fitted to it is the one the
+/// checkpoint holds (fitted from the same states, it is the same to the bit; another
+/// dataset's differs).
+fn check_same_dataset(ck: &Checkpoint, dataset: &crate::data::Dataset, path: &Path, ckpt_path: &Path) -> Result<()> {
+    let (have, want) = (dataset.layout(), &ck.layout);
+    let other = |what: String| anyhow::anyhow!("--resume: {} is not the dataset {} was trained on ({what}); resume with the run's own dataset", path.display(), ckpt_path.display());
+    if (&have.task, have.control_hz) != (&want.task, want.control_hz) {
+        return Err(other(format!("zone {} at {} Hz, the checkpoint's {} at {} Hz", have.task, have.control_hz, want.task, want.control_hz)));
+    }
+    if have.physics != want.physics {
+        return Err(other(format!("simulated with {:?}, the checkpoint's data with {:?}", have.physics, want.physics)));
+    }
+    let fit = crate::learn::data::Normalizer::fit(&dataset.obs, have.obs_names.len());
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    if (bits(&fit.mean), bits(&fit.std)) != (bits(&ck.norm.mean), bits(&ck.norm.std)) {
+        return Err(other("its states' mean and spread are not those the checkpoint's normaliser was fitted to".into()));
+    }
+    Ok(())
+}
+
 pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads)?;
     let base = base_name(&a.out);
@@ -100,6 +121,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
         ck.check_layout(dataset.layout(), &ckpt_path)?;
+        check_same_dataset(&ck, &dataset, &a.dataset, &ckpt_path)?;
         let data = TrainingData::from_dataset(&dataset, Some(ck.norm.clone())).with_context(|| format!("dataset {}", a.dataset.display()))?;
         let step = ck.step;
         let mut dldl = ck.into_trainer(&dev).with_context(|| format!("checkpoint {}", ckpt_path.display()))?;

@@ -236,7 +236,7 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     let stopped = |done: u32| {
         let partial = partial.display();
         anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
-            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset info {partial} --salvage` reads it), {} is as it was",
+            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out NEW.mcap` makes a dataset of them), {} is as it was",
             cfg.episodes,
             out.display()
         ))

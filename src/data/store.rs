@@ -178,6 +178,7 @@ impl DatasetWriter {
     pub fn with_chunk_size(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
         layout.validate().with_context(|| format!("cannot write dataset {}", path.display()))?;
         crate::fsutil::create_parent(path)?;
+        crate::fsutil::check_not_folder(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
         // Locked before it is emptied.
         let file = crate::fsutil::lock_partial(&partial, "run")?;
@@ -335,7 +336,7 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
                         log::warn!("{}: skipping a corrupt chunk: {e:#}", path.display());
                         return Ok(());
                     }
-                    Err(e) => bail!("dataset {} has a corrupt chunk (#{}): {e:#}; `--salvage` keeps the intact ones", path.display(), chunks_ok + 1),
+                    Err(e) => bail!("dataset {} has a corrupt chunk (#{}): {e:#}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), chunks_ok + 1, path.display()),
                 }
             }
             TopLevel::Record(record) => {
@@ -366,7 +367,7 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     let mut lost = Vec::new();
     if let Some(f) = failure {
         if !salvage {
-            bail!("dataset {} is truncated or corrupt: {f}; `--salvage` keeps the complete chunks", path.display());
+            bail!("dataset {} is truncated or corrupt: {f}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), path.display());
         }
         lost.push(format!("the rest of the file ({f})"));
     }
@@ -385,6 +386,67 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
         data.lost = Some(what);
     }
     Ok(data)
+}
+
+/// What [`salvage`] kept of a damaged dataset.
+pub struct Salvaged {
+    pub episodes: usize,
+    pub transitions: usize,
+    /// Episodes only partly there (a lost chunk held the rest), left out.
+    pub partial_episodes: usize,
+    /// What could not be read (None: the file was whole).
+    pub lost: Option<String>,
+}
+
+/// Copies the whole episodes of a truncated or corrupt dataset at `input` (an
+/// interrupted `collect`'s `.partial`, a file cut short) into a new one at `out`: each
+/// episode whose record and every transition survived, in order.
+pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
+    crate::fsutil::check_output("--out", out, "mcap", &[input])?;
+    let d = read(input, true)?;
+    let mut w = DatasetWriter::create(out, d.layout().clone())?;
+    let (od, ad) = (d.layout().obs_names.len(), d.layout().action_names.len());
+    let mut rows: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for (i, &e) in d.episode.iter().enumerate() {
+        rows.entry(e).or_default().push(i);
+    }
+    let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
+    for ep in &d.episodes {
+        let held = rows.get(&ep.episode).map(Vec::as_slice).unwrap_or_default();
+        let whole = held.len() == ep.steps as usize && held.iter().enumerate().all(|(k, &i)| d.step[i] as usize == k);
+        if !whole {
+            partial_episodes += 1;
+            continue;
+        }
+        let ts: Vec<Transition> = held
+            .iter()
+            .map(|&i| Transition {
+                episode: d.episode[i],
+                step: d.step[i],
+                obs: d.obs[i * od..(i + 1) * od].to_vec(),
+                action: d.action[i * ad..(i + 1) * ad].to_vec(),
+                reward: d.reward[i],
+                next_obs: d.next_obs[i * od..(i + 1) * od].to_vec(),
+                done: d.done[i],
+                terminated: d.terminated[i],
+                base_pose: d.base_pose[i * 7..(i + 1) * 7].to_vec(),
+                base_velocity: d.base_velocity[i * 6..(i + 1) * 6].to_vec(),
+            })
+            .collect();
+        w.write_episode(ep, &ts)?;
+        episodes += 1;
+        transitions += ts.len();
+    }
+    // Transitions whose episode record was lost are not an episode either.
+    partial_episodes += rows.keys().filter(|e| !d.episodes.iter().any(|ep| ep.episode == **e)).count();
+    if episodes == 0 {
+        let partial = w.partial().to_path_buf();
+        drop(w);
+        let _ = std::fs::remove_file(&partial);
+        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part)", input.display(), d.len());
+    }
+    w.finish()?;
+    Ok(Salvaged { episodes, transitions, partial_episodes, lost: d.lost })
 }
 
 enum Row {

@@ -113,6 +113,35 @@ pub struct SweepResult {
     /// The evaluations this file holds: "i/n".
     pub shards: Vec<String>,
     pub entries: Vec<Entry>,
+    /// What else its evaluations ran with, which shards of one run share (None in
+    /// results written before 2026-12-24).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run: Option<RunOf>,
+}
+
+/// The settings of a run besides those [`SweepResult`] names: the execution, the
+/// physics, the scene and the models (file name and size).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunOf {
+    pub stochastic: bool,
+    pub dt: f64,
+    pub iterations: Option<usize>,
+    pub control_hz: f64,
+    pub scene: String,
+    /// Per task, "NAME.safetensors (N bytes)" of the DLDL model, then of the AWAC one.
+    pub models: BTreeMap<String, Vec<String>>,
+}
+
+impl RunOf {
+    fn of(cfg: &SweepConfig) -> Self {
+        let file = |p: &PathBuf| {
+            let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+            format!("{name} ({} bytes)", std::fs::metadata(p).map(|m| m.len()).unwrap_or(0))
+        };
+        let models = cfg.tasks.iter().map(|t| (t.clone(), cfg.checkpoints.get(t).into_iter().chain(cfg.awac.get(t)).map(file).collect())).collect();
+        let scene = cfg.scene.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        Self { stochastic: cfg.stochastic, dt: cfg.params.dt, iterations: cfg.params.iterations, control_hz: cfg.params.control_hz, scene, models }
+    }
 }
 
 /// Loads what a sweep needs and runs every (task, row) in one parallel queue.
@@ -203,6 +232,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         latents: if cfg.library { "library" } else { "random" }.into(),
         shards: vec![format!("{}/{}", shard.part, shard.count)],
         entries: labels.into_iter().zip(reports).map(|((task, row), report)| Entry { task, row, report }).collect(),
+        run: Some(RunOf::of(cfg)),
     })
 }
 
@@ -358,6 +388,13 @@ impl SweepResult {
                 == (other.robot.as_str(), other.evals, other.steps, other.seed, &other.cells, other.latents.as_str()),
             "the results are of different sweeps (robot, evals, steps, seed, c or latents differ)"
         );
+        if self.run != other.run {
+            bail!("the results are of different runs: {:?} against {:?}", self.run, other.run);
+        }
+        let settings = |r: &SweepResult| r.entries.iter().map(|e| format!("{} {}", e.task, e.row.label())).collect::<Vec<_>>();
+        if settings(self) != settings(other) {
+            bail!("the results hold different settings (tasks, x or rows): {} against {}", settings(self).join(", "), settings(other).join(", "));
+        }
         for e in &other.entries {
             match self.entries.iter_mut().find(|m| m.task == e.task && m.row == e.row) {
                 Some(m) => m.report.merge(&e.report).with_context(|| format!("{} {}", e.task, e.row.label()))?,

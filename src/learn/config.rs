@@ -16,6 +16,9 @@ pub const DEFAULT_TOML: &str = include_str!("../../assets/configs/dldl.toml");
 pub const MAX_BATCH: usize = 1 << 16;
 pub const MAX_WIDTH: usize = 8192;
 pub const MAX_LAYERS: usize = 32;
+/// The most the networks' training state may take by [`TrainConfig::estimated_bytes`]:
+/// each size can be within its bound and their product still far past any memory.
+pub const MAX_TRAIN_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
 
 /// Every hyperparameter of the DLDL trainer. Field docs live in `assets/configs/dldl.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -159,7 +162,25 @@ impl TrainConfig {
             "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"
         );
         ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
+        let bytes = self.estimated_bytes();
+        ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
         Ok(())
+    }
+
+    /// A rough size (bytes, f32) of the training state the hidden layers make: each
+    /// network's weights with their gradients and Adam moments (a second set for the
+    /// policy's L_I optimiser, target copies of the policy and both critics), and a
+    /// few batch-sized activations per layer. It leaves out the input and output
+    /// layers (the dataset's sizes): it bounds typos, not memory use.
+    pub fn estimated_bytes(&self) -> f64 {
+        let square = |hidden: usize, layers: usize| (hidden as f64).powi(2) * layers.saturating_sub(1) as f64;
+        let weights = 7.0 * square(self.policy_hidden, self.policy_layers)
+            + 2.0 * 5.0 * square(self.critic_hidden, self.critic_layers)
+            + 4.0 * square(self.posterior_hidden, self.posterior_layers)
+            + 4.0 * square(self.likelihood_hidden, self.likelihood_layers);
+        let widths = [(self.policy_hidden, self.policy_layers), (self.critic_hidden, 2 * self.critic_layers), (self.posterior_hidden, self.posterior_layers), (self.likelihood_hidden, self.likelihood_layers)];
+        let activations: f64 = widths.iter().map(|&(h, l)| 8.0 * self.batch_size as f64 * h as f64 * l as f64).sum();
+        4.0 * (weights + activations)
     }
 }
 
@@ -207,5 +228,11 @@ mod tests {
         assert!(format!("{e:#}").contains("batch_size must be 2..=65536"), "{e:#}");
         let e = TrainConfig::load(None, &["policy_hidden=100000".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("policy: hidden width 100000"), "{e:#}");
+        // Each within its bound, together past any memory (this aborted on allocation).
+        let big: Vec<String> = ["policy_hidden=8192", "policy_layers=32", "critic_hidden=8192", "critic_layers=32", "batch_size=65536"].map(String::from).to_vec();
+        let e = TrainConfig::load(None, &big).unwrap_err();
+        assert!(format!("{e:#}").contains("would take about"), "{e:#}");
+        // Table II's sizes are far within it.
+        assert!(TrainConfig::load(None, &[]).unwrap().estimated_bytes() < 1e9);
     }
 }

@@ -59,6 +59,11 @@ fn inertial(link: &urdf_rs::Link) -> Result<Inertial> {
     if !vals.iter().all(|v| v.is_finite()) || m < 0.0 {
         bail!("link '{}': invalid mass or inertia", link.name);
     }
+    // A moment of inertia is never negative (singular ones are floored later: the
+    // official hand links have them).
+    if let Some((name, v)) = [("ixx", i.ixx), ("iyy", i.iyy), ("izz", i.izz)].into_iter().find(|(_, v)| *v < 0.0) {
+        bail!("link '{}': inertia {name} = {v} is negative", link.name);
+    }
     let frame = pose(&link.inertial.origin).with_context(|| format!("link '{}' inertial origin", link.name))?;
     let local = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
     let rot = frame.rotation.to_rotation_matrix();

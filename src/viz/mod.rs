@@ -164,6 +164,7 @@ fn open_bare(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
     let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name);
     Ok(match sink {
         Sink::File(path) => {
+            crate::fsutil::check_not_folder(path)?;
             crate::fsutil::create_parent(path)?;
             let partial = partial_path(path);
             claim(&partial)?;
