@@ -322,9 +322,10 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     let (temporal, statics, timelines) = decode(&saved);
     assert!(timelines.contains("lab_step"), "{timelines:?}");
     // Steps are logged while the next ones run: stopping the recording still writes
-    // every step taken while it was on, once, and none after.
+    // every step taken while it was on, once, and none after; before them, the pose
+    // the robots stood in when it began (step 0 here).
     for name in ["g1", "g1_b"] {
-        assert_eq!(steps_of(&temporal, name), Some(recorded as usize), "{name}");
+        assert_eq!(steps_of(&temporal, name), Some(recorded as usize + 1), "{name}");
     }
     for e in ["/plots/latent/g1_b", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
         assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
@@ -375,7 +376,9 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     // The viewer's stream is still open: read as the viewer would, from its `.partial`.
     let viewer = dldl::viz::partial_path(&viewer);
     let (all, shown) = (steps(&file), steps(&viewer));
-    assert_eq!(all, (1..=last).collect::<Vec<_>>(), "the file takes every step");
+    // Every step, and the start pose at lab step 0 (each later episode's is at the lab
+    // step that ended the one before).
+    assert_eq!(all, (0..=last).collect::<Vec<_>>(), "the file takes every step");
     assert_eq!(shown.last(), Some(&last), "the viewer shows the step the loop paused at");
     let late = shown.iter().filter(|&&t| t > thinned_from as i64).count();
     assert!(late > 0 && late < 250, "the viewer took {late} of the last 500 steps");
@@ -428,9 +431,71 @@ fn an_episode_that_ends_without_restart_sends_its_last_steps() {
     let steps = sim.rollouts[0].ep.steps as usize;
     assert!(!steps.is_multiple_of(50), "{steps} steps: the last flush would carry them all");
     let partial = dldl::viz::partial_path(&sim.status.lock().unwrap().recording.clone().expect("recording"));
-    let rows = steps_once_written(&mut sim, &partial, steps);
-    assert_eq!(rows, steps, "the ended episode's steps in {}", partial.display());
+    // Its steps and the start pose.
+    let rows = steps_once_written(&mut sim, &partial, steps + 1);
+    assert_eq!(rows, steps + 1, "the ended episode's steps in {}", partial.display());
     assert_eq!(sim.rollouts[0].ep.steps as usize, steps, "not restarted");
+    // Over, the lab is paused (the panel offers play and step); play starts the next.
+    assert!(!sim.controls.lock().unwrap().playing, "an ended episode pauses the lab");
+    sim.controls.lock().unwrap().playing = true;
+    sim.tick().unwrap();
+    sim.tick().unwrap();
+    assert!(sim.rollouts[0].ep.steps < 5 && !sim.rollouts[0].is_over(), "play started the next episode");
+}
+
+/// A new episode (a robot picked while paused) shows its robot at once, standing at
+/// the start: the viewer is sent its pose before any step.
+#[test]
+fn a_robot_picked_while_paused_is_shown_at_its_start_before_any_step() {
+    use rerun::log::{Chunk, LogMsg};
+    let dir = tempfile::tempdir().unwrap();
+    let (open, storage) = viewer_in_memory();
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, open);
+    sim.controls.lock().unwrap().playing = false;
+    sim.tick().unwrap();
+    sim.controls.lock().unwrap().checkpoint = None;
+    sim.controls.lock().unwrap().robot = "h1_2".into();
+    sim.tick().unwrap();
+    sim.flush().unwrap();
+    assert_eq!(sim.session_steps(), 0, "paused: no step");
+    // The H1-2's recording (the second the viewer was sent): its link poses at step 0.
+    let msgs = storage.lock().unwrap().get(1).expect("the H1-2's recording").take();
+    let mut steps = vec![];
+    for m in &msgs {
+        let LogMsg::ArrowMsg(_, arrow) = m else { continue };
+        let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+        if chunk.entity_path().to_string() == "/world/robot/h1_2/link_poses" {
+            steps.extend(chunk.timelines().get(&rerun::TimelineName::from("step")).expect("at a step").times_raw().to_vec());
+        }
+    }
+    assert!(!steps.is_empty() && steps.iter().all(|&t| t == 0), "the H1-2's start pose in the viewer, at step 0: {steps:?}");
+}
+
+/// A latent on the entry the old model starts on moves to the new model's starting
+/// entry when the model changes (as x moves to the zone's start); one picked stays.
+#[test]
+fn a_latent_on_the_old_models_start_moves_to_the_new_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    sim.tick().unwrap();
+    // Another model whose first entry fell: it starts on entry 1.
+    std::fs::copy(dir.path().join("tiny.safetensors"), dir.path().join("other.safetensors")).unwrap();
+    let mut lib = tiny_library(dir.path(), 3);
+    lib.episodes[0].termination = "fall".into();
+    lib.checkpoint = "other.safetensors".into();
+    lib.save(&dir.path().join("other.latents.json")).unwrap();
+    for (start, after) in [(0, 1), (2, 2)] {
+        {
+            let mut c = sim.controls.lock().unwrap();
+            c.checkpoint = Some(dir.path().join("tiny.safetensors"));
+            c.latent = dldl::lab::LatentChoice::Library(start);
+        }
+        sim.tick().unwrap();
+        sim.controls.lock().unwrap().checkpoint = Some(dir.path().join("other.safetensors"));
+        sim.tick().unwrap();
+        assert_eq!(sim.status.lock().unwrap().default_entry, 1);
+        assert_eq!(sim.controls.lock().unwrap().latent, dldl::lab::LatentChoice::Library(after), "from entry {start}");
+    }
 }
 
 /// A robot whose control step fails pauses the loop, but the other robot's step of
@@ -464,9 +529,9 @@ fn one_robots_failed_step_keeps_the_others_and_its_error_clears_on_resume() {
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
     let (temporal, _, _) = decode(&saved);
-    // The failed pass's B step is in the file (A took none); then one more step each.
-    assert_eq!(steps_of(&temporal, "g1_b"), Some(before + 2), "B's steps");
-    assert_eq!(steps_of(&temporal, "g1"), Some(before + 1), "A's steps");
+    // The start pose, the failed pass's B step (A took none); then one more step each.
+    assert_eq!(steps_of(&temporal, "g1_b"), Some(1 + before + 2), "B's steps");
+    assert_eq!(steps_of(&temporal, "g1"), Some(1 + before + 1), "A's steps");
 }
 
 /// A record toggle whose file cannot be made turns itself off and says why beside it,

@@ -66,7 +66,8 @@ pub fn run(a: CollectArgs) -> Result<()> {
     cfg.validate()?;
     ensure!(a.jobs != Some(0), "--jobs must be at least 1");
     crate::interrupt::watch()?;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.jobs.unwrap_or(0)).build().context("cannot start the worker threads")?;
+    // No more threads than episodes: the rest would only wait.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.jobs.map_or(0, |j| j.min(a.episodes.max(1) as usize))).build().context("cannot start the worker threads")?;
     let bar = indicatif::ProgressBar::new(a.episodes as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed} (eta {eta})").expect("valid template"));
     let t = Instant::now();

@@ -64,14 +64,14 @@ pub struct RecordArgs {
     pub checkpoint: Option<PathBuf>,
     /// With --checkpoint: `random` (z ~ U(-1,1)^d, from --seed) or the index of an
     /// episode in the checkpoint's latent library (NAME.latents.json).
-    #[arg(long, default_value = "random")]
+    #[arg(long, default_value = "random", requires = "checkpoint")]
     pub latent: String,
     /// With --checkpoint: the baseline covariance exponent x (Sigma_Phi = exp(x) I);
     /// `inf` runs the policy alone.
-    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true, requires = "checkpoint")]
     pub x: f64,
     /// With --checkpoint: execute a sample of the fused Gaussian instead of its mean.
-    #[arg(long)]
+    #[arg(long, requires = "checkpoint")]
     pub stochastic: bool,
     /// With --checkpoint: the start perturbation and random draws (as evaluation `seed`).
     #[arg(long, default_value_t = 0)]
@@ -111,6 +111,9 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 
 pub fn record(a: RecordArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
+    if a.controller == Controller::Stand && a.checkpoint.is_none() && ((a.speed, a.lateral, a.turn) != (0.0, 0.0, 0.0) || !a.style.is_empty()) {
+        bail!("--speed, --lateral, --turn and --style command the walking controller: add --controller walk");
+    }
     let model = a.checkpoint.as_deref().map(crate::lab::model::Model::load).transpose()?;
     let task = a.task.clone().or_else(|| model.as_ref().map(|m| m.task.clone())).unwrap_or_else(|| "sneak".into());
     let robot_name = match (&model, &a.robot) {
@@ -166,7 +169,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
                 r.mean_velocity.y,
                 r.non_foot_steps,
                 r.emergency_steps,
-                r.fall.as_ref().map(|f| format!("FELL ({f:?})")).unwrap_or_else(|| "on its feet".into())
+                r.fall.as_ref().map(|f| format!("FELL ({f})")).unwrap_or_else(|| "on its feet".into())
             );
         }
     }
@@ -214,7 +217,7 @@ fn print_report(sim: &Sim, r: &StandReport) {
         r.foot_slide * 1e3,
         r.non_foot_steps,
         match &r.fall {
-            Some(f) => format!("FELL ({f:?})"),
+            Some(f) => format!("FELL ({f})"),
             None => "standing".to_string(),
         }
     );

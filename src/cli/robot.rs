@@ -41,6 +41,9 @@ pub enum RobotCommand {
 pub fn run(cmd: RobotCommand) -> Result<()> {
     match cmd {
         RobotCommand::Info { robot, urdf: path, drop, no_meshes } => {
+            if robot.is_some() && (!drop.is_empty() || no_meshes) {
+                anyhow::bail!("--drop and --no-meshes read an official URDF (--urdf); a shipped robot's file has neither to leave out");
+            }
             let model = match (robot, path) {
                 (Some(name), _) => {
                     let r = Robot::by_name(&name)?;

@@ -91,7 +91,7 @@ pub struct StandReport {
 /// A run length must be a positive number of seconds, at most [`MAX_SECONDS`].
 pub fn check_duration(seconds: f64) -> anyhow::Result<()> {
     if !(seconds.is_finite() && seconds > 0.0) {
-        anyhow::bail!("duration {seconds} s must be positive");
+        anyhow::bail!("duration {seconds} s must be a positive, finite number of seconds");
     }
     // Episodes hold their steps in memory: a typo of 1e12 s must not ask for petabytes.
     if seconds > MAX_SECONDS {

@@ -132,7 +132,15 @@ fn latent_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         ui.label("no policy: Phi alone");
         return;
     }
-    latent_choice_ui(ui, &mut c.latent, st, "a", st.default_entry);
+    latent_choice_ui(ui, &mut c.latent, st, "a", st.default_entry, 0);
+}
+
+/// The seed robot B's random latent starts from: another than robot A's.
+fn other_seed(a: &LatentChoice) -> u64 {
+    match a {
+        LatentChoice::Random(s) => s + 1,
+        _ => 1,
+    }
 }
 
 /// The library entry robot B starts on: another than robot A's, so that the two
@@ -144,8 +152,9 @@ fn other_entry(a: &LatentChoice, st: &Status) -> usize {
     }
 }
 
-/// Library / random / manual for one robot's latent; "library" picks `entry`.
-fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str, entry: usize) {
+/// Library / random / manual for one robot's latent; "library" picks `entry`, "random"
+/// starts from `seed`.
+fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str, entry: usize, seed: u64) {
     ui.horizontal(|ui| {
         let is_lib = matches!(choice, LatentChoice::Library(_));
         if ui.selectable_label(is_lib, "library").clicked() && !is_lib {
@@ -153,7 +162,7 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
         }
         let is_rand = matches!(choice, LatentChoice::Random(_));
         if ui.selectable_label(is_rand, "random").clicked() && !is_rand {
-            *choice = LatentChoice::Random(0);
+            *choice = LatentChoice::Random(seed);
         }
         let is_manual = matches!(choice, LatentChoice::Manual(_));
         if st.manual_axes > 0 && ui.selectable_label(is_manual, "manual").clicked() && !is_manual {
@@ -192,10 +201,13 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
 fn execution_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     ui.strong("Execution (PoE, Eqs. 36-38)");
     ui.add_enabled(st.latent_dim > 0 && c.mode == Mode::Fused, egui::Slider::new(&mut c.x, X_RANGE).text(X_SLIDER));
-    ui.horizontal(|ui| {
-        ui.radio_value(&mut c.mode, Mode::Fused, "fused");
-        ui.radio_value(&mut c.mode, Mode::BaselineOnly, "baseline only");
-        ui.radio_value(&mut c.mode, Mode::PolicyOnly, "policy only");
+    // With no policy there is only Phi to run.
+    ui.add_enabled_ui(st.latent_dim > 0, |ui| {
+        ui.horizontal(|ui| {
+            ui.radio_value(&mut c.mode, Mode::Fused, "fused");
+            ui.radio_value(&mut c.mode, Mode::BaselineOnly, "baseline only");
+            ui.radio_value(&mut c.mode, Mode::PolicyOnly, "policy only");
+        });
     });
     ui.checkbox(&mut c.stochastic, "stochastic (sample the fused Gaussian)");
 }
@@ -236,14 +248,14 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
 fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     let mut on = c.second.is_some();
     ui.checkbox(&mut on, "second robot B, same start, its own latent");
-    let entry = other_entry(&c.latent, st);
+    let (entry, seed) = (other_entry(&c.latent, st), other_seed(&c.latent));
     match (on, &mut c.second) {
-        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(entry) } else { LatentChoice::Random(1) }),
+        (true, None) => c.second = Some(if st.library.len() > 1 { LatentChoice::Library(entry) } else { LatentChoice::Random(seed) }),
         (false, Some(_)) => c.second = None,
         _ => {}
     }
     if let (Some(choice), true) = (&mut c.second, st.latent_dim > 0) {
-        latent_choice_ui(ui, choice, st, "b", entry);
+        latent_choice_ui(ui, choice, st, "b", entry, seed);
     }
 }
 

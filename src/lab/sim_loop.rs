@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use rerun::RecordingStream;
 
-use super::controls::{lock, Controls, Mode, RobotStatus, Status};
+use super::controls::{lock, Controls, LatentChoice, Mode, RobotStatus, Status};
 use super::model::Model;
 use crate::eval::{Execution, Rollout};
 use crate::robot::Robot;
@@ -295,7 +295,8 @@ impl SimLoop {
         if self.applied.as_ref().is_some_and(|p| (p.playing, p.speed) != (c.playing, c.speed)) {
             self.restart_rate();
         }
-        if c.playing && self.applied.as_ref().is_some_and(|p| !p.playing) {
+        let resumed = c.playing && self.applied.as_ref().is_some_and(|p| !p.playing);
+        if resumed {
             // Play after a pause: what paused it has been seen (if it still holds, it
             // pauses the loop again and shows again).
             lock(&self.status).error = None;
@@ -327,10 +328,16 @@ impl SimLoop {
         if over {
             // Paused, a step asked for on an ended episode starts the next (it is not
             // kept for after a reset).
-            if (c.auto_restart && c.playing) || (requested && !c.playing) {
+            // Play pressed on an ended episode starts the next too.
+            if (c.auto_restart && c.playing) || (requested && !c.playing) || resumed {
                 self.episode_seed += 1;
                 self.start_episode(&c, false)?;
             } else {
+                if c.playing {
+                    // Over, with no restart: the lab pauses (the panel then offers play
+                    // and step, either of which starts the next episode).
+                    lock(&self.controls).playing = false;
+                }
                 // The episode's last steps and series go out, as when paused.
                 self.drain(Held::Due)?;
                 self.publish_if_rate_due();
@@ -506,8 +513,9 @@ impl SimLoop {
 
     /// Applies changed controls: a new robot, task, checkpoint, reset or second robot
     /// restarts the episode; x, mode and latents change the running rollouts.
-    fn apply(&mut self, c: &Controls) -> Result<()> {
+    fn apply(&mut self, given: &Controls) -> Result<()> {
         let prev = self.applied.clone();
+        let mut c = given;
         let changed = |f: &dyn Fn(&Controls) -> bool| prev.as_ref().is_none_or(f);
         let layout = changed(&|p| p.robot != c.robot || p.task != c.task || p.second.is_some() != c.second.is_some());
         let model = changed(&|p| p.checkpoint != c.checkpoint);
@@ -529,8 +537,18 @@ impl SimLoop {
             }
             drained?;
         }
+        let moved;
         if model {
+            let start = LatentChoice::Library(lock(&self.status).default_entry);
             self.load_model(c);
+            let new_start = LatentChoice::Library(lock(&self.status).default_entry);
+            // A latent on the entry the old model starts on moves to the new model's,
+            // as x moves to the zone's start (an entry picked elsewhere stays).
+            if prev.is_some() && c.latent == start && new_start != start {
+                lock(&self.controls).latent = new_start.clone();
+                moved = Controls { latent: new_start, ..c.clone() };
+                c = &moved;
+            }
         }
         if layout || model || reset {
             if changed(&|p| p.seed != c.seed) {
@@ -705,6 +723,8 @@ impl SimLoop {
                 log.clear_latent_map()?;
             }
             log.rollout_header(r)?;
+            rec.set_time_sequence(paths::LAB_STEP, self.session_steps as i64);
+            log.pose(r)?;
             logs.push(log);
         }
         Ok(logs)

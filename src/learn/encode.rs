@@ -220,6 +220,12 @@ impl LatentLibrary {
         let lib = Self::load(path)?;
         ensure!(lib.robot == robot, "{}: a library of robot {}, but {} is {robot}'s", path.display(), lib.robot, model.display());
         ensure!(lib.latent_dim == latent_dim, "{}: {}-dim latents, but {} takes {latent_dim}", path.display(), lib.latent_dim, model.display());
+        // A library copied beside another model of the same robot and size fits it in
+        // shape only; a renamed copy of its own model is fine, so this is said, not refused.
+        let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().to_string());
+        if name(Path::new(&lib.checkpoint)) != name(model) {
+            log::warn!("{}: encoded with {}, used with {} (another model's latents mean something else to it)", path.display(), lib.checkpoint, model.display());
+        }
         Ok(lib)
     }
 

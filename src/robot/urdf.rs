@@ -186,6 +186,9 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
         if !by_name.contains_key(d.as_str()) {
             bail!("cannot drop unknown link '{d}'");
         }
+        if d == root {
+            bail!("cannot drop the root link '{d}': it is the whole robot");
+        }
     }
 
     let mut warnings = Vec::new();

@@ -83,6 +83,15 @@ pub enum Fall {
     Tilted { degrees: f64 },
 }
 
+impl std::fmt::Display for Fall {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Fall::TooLow { height } => write!(f, "base down to {height:.2} m"),
+            Fall::Tilted { degrees } => write!(f, "tilted {degrees:.0}°"),
+        }
+    }
+}
+
 /// A snapshot of everything a controller or logger reads, in f64 and world frame.
 #[derive(Clone, Debug)]
 pub struct SimState {

@@ -171,6 +171,17 @@ impl StepLog {
         Ok(())
     }
 
+    /// The robot as it stands before its next step, at that step's time (an episode
+    /// just started, or a recording that joins one): a paused lab shows it at once,
+    /// not only after the next step.
+    pub fn pose(&mut self, r: &Rollout) -> Result<()> {
+        if !self.rec.is_enabled() {
+            return Ok(());
+        }
+        self.step(r.ep.steps, &r.ep.sim.state(), r.ep.sim.contacts(), None)?;
+        self.send_series()
+    }
+
     /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks;
     /// on the last step, how the rollout ended.
     pub fn rollout_step(&mut self, f: &RolloutFrame) -> Result<()> {
@@ -272,7 +283,7 @@ impl StepLog {
 
     pub fn fall(&self, fall: Option<&crate::sim::Fall>, at: f64) -> Result<()> {
         if let Some(f) = fall {
-            log_event(&self.rec, &format!("{} fell at t = {at:.2} s: {f:?}", self.name))?;
+            log_event(&self.rec, &format!("{} fell at t = {at:.2} s: {f}", self.name))?;
         }
         Ok(())
     }
@@ -465,7 +476,7 @@ fn describe_fallback(why: &Fallback, robot: &Robot) -> String {
             let Some(w) = worst else { return "out of bounds".into() };
             let joint = robot.model.joints.get(w.joint).map_or("?", |j| j.name.as_str());
             let more = if past.len() > 1 { format!(" (and {} more joints)", past.len() - 1) } else { String::new() };
-            format!("fused target of {joint} {:.2} rad past its limit{more}", w.by * ACTION_SCALE)
+            format!("target of {joint} {:.2} rad past its limit{more}", w.by * ACTION_SCALE)
         }
     }
 }
