@@ -689,6 +689,26 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// `bench train --iters`: an even count of at least 2 (the times go in pairs, one
+/// with the policy update and one without).
+fn parse_even_iters(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 2 && n % 2 == 0 && n <= 1_000_000 => Ok(n),
+        Ok(n) => Err(format!("{n}: an even number from 2 to 1000000 (the policy updates every 2nd iteration; the times are taken in pairs)")),
+        Err(e) => Err(format!("'{s}': {e}")),
+    }
+}
+
+/// `bench fused --iters`: at least 1 (the median of no calls is nothing).
+fn parse_fused_iters(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if (1..=100_000_000).contains(&n) => Ok(n),
+        Ok(n) => Err(format!("{n}: from 1 to 100000000 timed calls")),
+        Err(e) => Err(format!("'{s}': {e}")),
+    }
+}
+
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -732,24 +752,5 @@ mod tests {
         assert!((m.error_in_stds - err / values).abs() < 1e-9 && m.error_in_stds > 0.0, "the 0.5 gaps count");
         assert!((m.phi_weight - w / 3.0).abs() < 1e-12 && m.phi_weight > 0.0 && m.phi_weight < 1.0);
         assert!(pi_against_phi(&policy, &z, &[], -2.4, &lower, &upper).is_err());
-    }
-}
-
-/// `bench train --iters`: an even count of at least 2 (the times go in pairs, one
-/// with the policy update and one without).
-fn parse_even_iters(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(n) if n >= 2 && n % 2 == 0 && n <= 1_000_000 => Ok(n),
-        Ok(n) => Err(format!("{n}: an even number from 2 to 1000000 (the policy updates every 2nd iteration; the times are taken in pairs)")),
-        Err(e) => Err(format!("'{s}': {e}")),
-    }
-}
-
-/// `bench fused --iters`: at least 1 (the median of no calls is nothing).
-fn parse_fused_iters(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(n) if (1..=100_000_000).contains(&n) => Ok(n),
-        Ok(n) => Err(format!("{n}: from 1 to 100000000 timed calls")),
-        Err(e) => Err(format!("'{s}': {e}")),
     }
 }

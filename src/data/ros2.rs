@@ -126,6 +126,7 @@ fn odometry(data: &[u8]) -> Result<Vector3<f64>> {
     c.string()?;
     c.f64s(7 + 36)?;
     let v = c.f64s(3)?;
+    anyhow::ensure!(v.iter().all(|x| x.is_finite()), "its twist {v:?} is not finite (is the topic nav_msgs/Odometry?)");
     Ok(Vector3::new(v[0], v[1], v[2]))
 }
 
@@ -358,7 +359,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         style_names: vec![],
         style_values: vec![],
     };
-    writer.write_episode(&episode, &transitions)?;
+    writer.write_episode(&episode, &transitions).with_context(|| format!("{}: the values imported from {}", out.display(), bag.display()))?;
     let stats = writer.finish()?;
     for w in &warnings {
         log::warn!("{}: {w}", bag.display());

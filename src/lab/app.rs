@@ -299,6 +299,11 @@ impl eframe::App for LabApp {
         if crate::interrupt::requested() {
             ctx.send_viewport_cmd(egui::ViewportCommand::Close);
         }
+        // `--quit-after` here too: a covered window (a spawned viewer over the panel's)
+        // draws no frame, and would never close.
+        if self.quit_after.is_some_and(|q| self.opened.elapsed().as_secs_f64() >= q) && self.screenshot.is_none() {
+            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+        }
         // Woken at least this often, so a Ctrl-C is seen when nothing else asks for a frame.
         ctx.request_repaint_after(std::time::Duration::from_millis(250));
     }
@@ -345,9 +350,6 @@ impl eframe::App for LabApp {
                     ctx.send_viewport_cmd(egui::ViewportCommand::Close);
                 }
             }
-        }
-        if self.quit_after.is_some_and(|q| t >= q) && self.screenshot.is_none() {
-            ctx.send_viewport_cmd(egui::ViewportCommand::Close);
         }
     }
 }
