@@ -34,9 +34,9 @@ pub enum Execution {
 }
 
 impl Execution {
-    /// The policy alone: the PoE's x -> +inf limit.
-    pub fn policy_only() -> Self {
-        Execution::Fused { x: f64::INFINITY, stochastic: false }
+    /// The policy alone: the PoE's x -> +inf limit; `stochastic`, a sample of pi.
+    pub fn policy_only(stochastic: bool) -> Self {
+        Execution::Fused { x: f64::INFINITY, stochastic }
     }
 }
 

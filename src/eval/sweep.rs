@@ -207,7 +207,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             add(Row { kind: RowKind::Baseline, x: None }, Execution::Baseline, None);
         }
         if cfg.policy_only {
-            add(Row { kind: RowKind::PolicyOnly, x: None }, Execution::policy_only(), Some(policy.clone()));
+            add(Row { kind: RowKind::PolicyOnly, x: None }, Execution::policy_only(cfg.stochastic), Some(policy.clone()));
         }
         if let Some(awac_path) = cfg.awac.get(task) {
             let ck = Checkpoint::read(awac_path).with_context(|| format!("train it with `dldl train --awac --dataset ... --out {}`", awac_path.with_extension("").display()))?;

@@ -963,7 +963,7 @@ pub const MANUAL_AXES: usize = 4;
 pub fn execution(c: &Controls, has_policy: bool) -> Execution {
     match (c.mode, has_policy) {
         (_, false) | (Mode::BaselineOnly, _) => Execution::Baseline,
-        (Mode::PolicyOnly, true) => Execution::Fused { x: f64::INFINITY, stochastic: c.stochastic },
+        (Mode::PolicyOnly, true) => Execution::policy_only(c.stochastic),
         (Mode::Fused, true) => Execution::Fused { x: c.x, stochastic: c.stochastic },
     }
 }
