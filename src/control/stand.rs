@@ -112,7 +112,7 @@ pub fn run_standing(
     mut on_step: impl FnMut(u64, &SimState, &crate::sim::Contacts, &BalanceInfo) -> anyhow::Result<()>,
 ) -> anyhow::Result<StandReport> {
     check_duration(seconds)?;
-    let steps = (seconds * sim.params.control_hz).round() as u64;
+    let steps = crate::control::episode::control_steps(seconds, sim.params.control_hz)?;
     let centre = sole_centre(&sim.robot);
     let feet = sim.robot.feet;
     let start = sim.state();

@@ -162,6 +162,13 @@ impl TrainConfig {
             "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"
         );
         ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
+        // A periodic checkpoint between two metrics rows would resume into a short row.
+        ensure!(
+            self.checkpoint_every.is_multiple_of(self.log_every),
+            "checkpoint_every ({}) must be a multiple of log_every ({}): a run resumed from a checkpoint between two metrics rows would log a shorter row",
+            self.checkpoint_every,
+            self.log_every
+        );
         ensure!(self.steps >= 1, "steps (main-loop iterations) must be at least 1");
         let bytes = self.estimated_bytes();
         ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
