@@ -126,6 +126,15 @@ fn salvage_writes_the_whole_episodes_of_a_cut_file_into_a_dataset() {
         assert_eq!(rows.len(), want.len());
         assert_eq!(d.reward[rows[0]], want[0].reward);
     }
+    // An interrupted collect's NAME.mcap.partial salvaged to NAME.mcap: the writer's own
+    // .partial is the input, refused before anything is touched; and an existing
+    // dataset is not written over.
+    let partial = dir.path().join("x.mcap.partial");
+    std::fs::copy(&cut, &partial).unwrap();
+    let e = format!("{:#}", dldl::data::store::salvage(&partial, &dir.path().join("x.mcap")).err().expect("refused"));
+    assert!(e.contains("the input") && std::fs::read(&partial).unwrap() == std::fs::read(&cut).unwrap(), "{e}");
+    let e = format!("{:#}", dldl::data::store::salvage(&cut, &out).err().expect("refused"));
+    assert!(e.contains("exists"), "{e}");
     // Its own input is refused, and a file with no whole episode writes nothing.
     assert!(dldl::data::store::salvage(&cut, &cut).is_err());
     let tiny = dir.path().join("tiny.mcap");

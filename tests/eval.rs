@@ -211,7 +211,11 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     let e = edit(&|v| v["entries"][0]["task"] = serde_json::json!("side"));
     assert!(e.contains("the results hold different settings (tasks, x or rows): open DLDL x=-2.4, "), "{e}");
     let e = edit(&|v| v["run"]["stochastic"] = serde_json::json!(true));
-    assert!(e.contains("the results are of different runs"), "{e}");
+    assert!(e.contains("the results are of different runs: executing the mean against a sample (--stochastic)"), "{e}");
+    let e = edit(&|v| {
+        v.as_object_mut().unwrap().remove("run");
+    });
+    assert!(e.contains("from before 2026-12-24"), "{e}");
     let e = edit(&|v| v["run"]["models"]["open"][0] = serde_json::json!("other.safetensors (1 bytes)"));
     assert!(e.contains("other.safetensors (1 bytes)"), "{e}");
     let e = edit(&|v| v["entries"][0]["report"]["records"][0]["survival_steps"] = serde_json::json!(1_000_000_000));

@@ -357,14 +357,14 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
         assert!(std::time::Instant::now() < deadline, "not thinned: {:?}", sim.status.lock().unwrap().viewer_stride);
     }
     // Steps logged from here on are thinned (the viewer's stride is set as steps go to be logged).
-    let thinned_from = sim.session_steps();
-    while sim.session_steps() < thinned_from + 500 {
+    let (thinned_from, steps0) = (sim.lab_step(), sim.session_steps());
+    while sim.session_steps() < steps0 + 500 {
         sim.tick().unwrap();
     }
     sim.controls.lock().unwrap().playing = false;
     sim.tick().unwrap();
     sim.flush().unwrap();
-    let last = sim.session_steps() as i64;
+    let last = sim.lab_step() as i64;
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let file: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
@@ -376,9 +376,10 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     // The viewer's stream is still open: read as the viewer would, from its `.partial`.
     let viewer = dldl::viz::partial_path(&viewer);
     let (all, shown) = (steps(&file), steps(&viewer));
-    // Every step, and the start pose at lab step 0 (each later episode's is at the lab
-    // step that ended the one before).
+    // Every step, and each episode's start pose at a lab step of its own (the first at
+    // 0), so no episode's last step is hidden by the next one's start.
     assert_eq!(all, (0..=last).collect::<Vec<_>>(), "the file takes every step");
+    assert!(last > sim.session_steps() as i64 + 1, "episodes restarted: {last} lab steps, {} control steps", sim.session_steps());
     assert_eq!(shown.last(), Some(&last), "the viewer shows the step the loop paused at");
     let late = shown.iter().filter(|&&t| t > thinned_from as i64).count();
     assert!(late > 0 && late < 250, "the viewer took {late} of the last 500 steps");
@@ -496,6 +497,18 @@ fn a_latent_on_the_old_models_start_moves_to_the_new_ones() {
         assert_eq!(sim.status.lock().unwrap().default_entry, 1);
         assert_eq!(sim.controls.lock().unwrap().latent, dldl::lab::LatentChoice::Library(after), "from entry {start}");
     }
+    // Robot B on the entry A moves to moves on to the next: the two stay apart.
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.checkpoint = Some(dir.path().join("tiny.safetensors"));
+        c.latent = dldl::lab::LatentChoice::Library(0);
+        c.second = Some(dldl::lab::LatentChoice::Library(1));
+    }
+    sim.tick().unwrap();
+    sim.controls.lock().unwrap().checkpoint = Some(dir.path().join("other.safetensors"));
+    sim.tick().unwrap();
+    let c = sim.controls.lock().unwrap().clone();
+    assert_eq!((c.latent, c.second), (dldl::lab::LatentChoice::Library(1), Some(dldl::lab::LatentChoice::Library(2))));
 }
 
 /// A robot whose control step fails pauses the loop, but the other robot's step of
@@ -899,8 +912,6 @@ fn children_of(pid: u32) -> Vec<(i32, String)> {
         .collect()
 }
 
-/// Phi alone after a model with a library, the viewer's recording going on: the map's
-/// library and the robot's point on it are emptied, not left as the old model's.
 /// The model `dldl lab` loaded at the start is the one the loop acts with: its file is
 /// not read again (here it is gone before the first pass).
 #[test]
@@ -915,6 +926,8 @@ fn a_preloaded_model_is_taken_without_reading_its_file_again() {
     assert_eq!((st.model_error.clone(), st.latent_dim, st.library.len()), (None, 2, 3), "model {:?}", st.model);
 }
 
+/// Phi alone after a model with a library, the viewer's recording going on: the map's
+/// library and the robot's point on it are emptied, not left as the old model's.
 #[test]
 fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     use rerun::log::{Chunk, LogMsg};

@@ -454,6 +454,7 @@ fn train(a: TrainBenchArgs) -> Result<()> {
     let layout = crate::data::collect::layout(&robot, "bench", &SimParams::default());
     let (s, act) = (layout.obs_names.len(), layout.action_names.len());
     let mut config = crate::learn::TrainConfig::load(None, &a.set)?;
+    config.check_trainable()?;
     config.init_steps = 0;
     let n = 4096;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);

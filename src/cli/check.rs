@@ -53,15 +53,15 @@ pub fn run(a: CheckArgs) -> Result<()> {
         "{:<6} {:<44} {:>9} {:>13} {:>6} {:>22} {:>15} {:>12} {:>7}",
         "robot", "scenario", "survived", "contact-free", "goal", "mean v fwd/left (m/s)", "turned mean/min", "first fall s", "wall s"
     );
-    for name in &a.robots {
-        let robot = Arc::new(Robot::by_name(name)?.for_walking());
-        let all = scenarios(&robot);
-        let picked: Vec<_> = all.iter().filter(|s| a.only.as_ref().is_none_or(|o| s.name.contains(o.as_str()))).collect();
-        if picked.is_empty() {
-            let names: Vec<&str> = all.iter().map(|s| s.name.as_str()).collect();
-            anyhow::bail!("--only {:?}: no {name} scenario's name contains it (they are: {})", a.only.as_deref().unwrap_or(""), names.join("; "));
-        }
-        for sc in picked {
+    let robots: Vec<(&String, Arc<Robot>)> = a.robots.iter().map(|n| Ok((n, Arc::new(Robot::by_name(n)?.for_walking())))).collect::<Result<_>>()?;
+    let picked = |robot: &Robot| scenarios(robot).into_iter().filter(|s| a.only.as_ref().is_none_or(|o| s.name.contains(o.as_str()))).collect::<Vec<_>>();
+    // Names differ between robots (their speeds): --only must match some robot's.
+    if robots.iter().all(|(_, r)| picked(r).is_empty()) {
+        let names: Vec<String> = robots.iter().flat_map(|(n, r)| scenarios(r).into_iter().map(move |s| format!("{n}: {}", s.name))).collect();
+        anyhow::bail!("--only {:?}: no scenario's name contains it (they are: {})", a.only.as_deref().unwrap_or(""), names.join("; "));
+    }
+    for (name, robot) in &robots {
+        for sc in &picked(robot) {
             let t = Instant::now();
             let out = run_scenario(&robot, sc, a.seeds, a.physics.params())?;
             let n = out.len() as f64;

@@ -78,7 +78,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             let s = data::store::salvage(&file, &out)?;
             let left = if s.partial_episodes > 0 { format!("; left out {} episodes only partly there", s.partial_episodes) } else { String::new() };
             println!("wrote {}: {} whole episodes, {} transitions{left}", out.display(), s.episodes, s.transitions);
-            println!("  {}", s.lost.as_deref().map_or("the file was whole: nothing was lost".to_string(), |l| format!("lost: {l}")));
+            println!("  reading {}: {}", file.display(), s.lost.as_deref().unwrap_or("the file was whole, nothing lost"));
             Ok(())
         }
     }

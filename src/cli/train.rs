@@ -99,7 +99,8 @@ fn check_same_dataset(ck: &Checkpoint, dataset: &crate::data::Dataset, path: &Pa
         return Err(other(format!("zone {} at {} Hz, the checkpoint's {} at {} Hz", have.task, have.control_hz, want.task, want.control_hz)));
     }
     if have.physics != want.physics {
-        return Err(other(format!("simulated with {:?}, the checkpoint's data with {:?}", have.physics, want.physics)));
+        let said = |p: &Option<crate::data::Physics>| p.map_or("no physics recorded (imported)".to_string(), |p| p.to_string());
+        return Err(other(format!("simulated with {}, the checkpoint's data with {}", said(&have.physics), said(&want.physics))));
     }
     let fit = crate::learn::data::Normalizer::fit(&dataset.obs, have.obs_names.len());
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -128,6 +129,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if let Some(s) = a.steps {
             dldl.config.steps = s;
         }
+        dldl.config.check_trainable()?;
         // Only forward: a total before the checkpoint's step would rewrite the metrics
         // and leave the checkpoint as it was.
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
@@ -145,6 +147,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if let Some(s) = a.steps {
             config.steps = s;
         }
+        config.check_trainable()?;
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
         let dims = Dims { state: data.state_dim, action: data.action_dim, latent: config.latent_dim };
         let dldl = Dldl::new(config, dims, &dev);

@@ -402,7 +402,16 @@ pub struct Salvaged {
 /// interrupted `collect`'s `.partial`, a file cut short) into a new one at `out`: each
 /// episode whose record and every transition survived, in order.
 pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
+    // Its own `.partial` is where the writer goes first: the input an interrupted
+    // collect left would be emptied before it is read.
+    let partial = crate::fsutil::with_suffix(out, ".partial");
     crate::fsutil::check_output("--out", out, "mcap", &[input])?;
+    if matches!((input.canonicalize(), partial.canonicalize()), (Ok(a), Ok(b)) if a == b) {
+        bail!("--out {}: its writer starts in {}, the input; give another name (e.g. {})", out.display(), partial.display(), crate::fsutil::with_suffix(&out.with_extension(""), "-salvaged.mcap").display());
+    }
+    if out.exists() {
+        bail!("--out {} exists: salvage writes a new dataset, never over one (give another name)", out.display());
+    }
     let d = read(input, true)?;
     let mut w = DatasetWriter::create(out, d.layout().clone())?;
     let (od, ad) = (d.layout().obs_names.len(), d.layout().action_names.len());

@@ -125,7 +125,8 @@ pub struct SweepResult {
 pub struct RunOf {
     pub stochastic: bool,
     pub dt: f64,
-    pub iterations: Option<usize>,
+    /// Solver substeps, the robot's own when not given.
+    pub iterations: usize,
     pub control_hz: f64,
     pub scene: String,
     /// Per task, "NAME.safetensors (N bytes)" of the DLDL model, then of the AWAC one.
@@ -133,14 +134,36 @@ pub struct RunOf {
 }
 
 impl RunOf {
-    fn of(cfg: &SweepConfig) -> Self {
+    fn of(cfg: &SweepConfig, robot: &Robot) -> Self {
         let file = |p: &PathBuf| {
             let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
             format!("{name} ({} bytes)", std::fs::metadata(p).map(|m| m.len()).unwrap_or(0))
         };
         let models = cfg.tasks.iter().map(|t| (t.clone(), cfg.checkpoints.get(t).into_iter().chain(cfg.awac.get(t)).map(file).collect())).collect();
         let scene = cfg.scene.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-        Self { stochastic: cfg.stochastic, dt: cfg.params.dt, iterations: cfg.params.iterations, control_hz: cfg.params.control_hz, scene, models }
+        Self { stochastic: cfg.stochastic, dt: cfg.params.dt, iterations: cfg.params.solver_iterations(robot), control_hz: cfg.params.control_hz, scene, models }
+    }
+
+    /// How `self` and `other` differ, in words.
+    fn differences(&self, other: &RunOf) -> Vec<String> {
+        let mut d = vec![];
+        if self.stochastic != other.stochastic {
+            let how = |s: bool| if s { "a sample (--stochastic)" } else { "the mean" };
+            d.push(format!("executing {} against {}", how(self.stochastic), how(other.stochastic)));
+        }
+        if (self.dt, self.iterations, self.control_hz) != (other.dt, other.iterations, other.control_hz) {
+            d.push(format!("physics dt {} s, {} substeps, {} Hz against dt {} s, {} substeps, {} Hz", self.dt, self.iterations, self.control_hz, other.dt, other.iterations, other.control_hz));
+        }
+        if self.scene != other.scene {
+            d.push(format!("scene {} against {}", self.scene, other.scene));
+        }
+        for (task, models) in &self.models {
+            match other.models.get(task) {
+                Some(m) if m != models => d.push(format!("{task}: models {} against {}", models.join(", "), m.join(", "))),
+                _ => {}
+            }
+        }
+        d
     }
 }
 
@@ -150,6 +173,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
     let mut settings: Vec<(EvalSetting, Option<Arc<Policy>>)> = vec![];
     let mut labels: Vec<(String, Row)> = vec![];
     let mut robot_name = None;
+    let mut last_robot: Option<Arc<Robot>> = None;
     for task in &cfg.tasks {
         let path = cfg.checkpoints.get(task).with_context(|| format!("no DLDL checkpoint for task {task}"))?;
         if !path.exists() {
@@ -166,6 +190,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
         }
         let robot = Arc::new(Robot::by_name(&ckpt.layout.robot)?.for_walking());
+        last_robot = Some(robot.clone());
         let physics = crate::data::collect::physics(&robot, &cfg.params);
         if let Some(d) = physics.differs_from(ckpt.layout.physics) {
             log::warn!("{}: {d}", path.display());
@@ -232,7 +257,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         latents: if cfg.library { "library" } else { "random" }.into(),
         shards: vec![format!("{}/{}", shard.part, shard.count)],
         entries: labels.into_iter().zip(reports).map(|((task, row), report)| Entry { task, row, report }).collect(),
-        run: Some(RunOf::of(cfg)),
+        run: last_robot.map(|r| RunOf::of(cfg, &r)),
     })
 }
 
@@ -388,8 +413,14 @@ impl SweepResult {
                 == (other.robot.as_str(), other.evals, other.steps, other.seed, &other.cells, other.latents.as_str()),
             "the results are of different sweeps (robot, evals, steps, seed, c or latents differ)"
         );
-        if self.run != other.run {
-            bail!("the results are of different runs: {:?} against {:?}", self.run, other.run);
+        match (&self.run, &other.run) {
+            (Some(a), Some(b)) => {
+                let d = a.differences(b);
+                ensure!(d.is_empty(), "the results are of different runs: {}", d.join("; "));
+            }
+            (None, None) => {}
+            // Written before the run's settings were: nothing to compare them by.
+            _ => bail!("one of the results was written by a dldl from before 2026-12-24, which did not record its run's execution, physics and models: run that shard again"),
         }
         let settings = |r: &SweepResult| r.entries.iter().map(|e| format!("{} {}", e.task, e.row.label())).collect::<Vec<_>>();
         if settings(self) != settings(other) {

@@ -201,6 +201,10 @@ pub struct SimLoop {
     episode_seed: u64,
     episodes: u64,
     session_steps: u64,
+    /// The `lab_step` timeline's time: one per control step, and one more for each
+    /// episode started in a recording that goes on (its start pose has a time of its
+    /// own, after the last step of the episode before).
+    lab_step: u64,
     /// Step requests already served.
     steps_served: u64,
     /// The window over which the real-time factor is measured.
@@ -246,6 +250,7 @@ impl SimLoop {
             episode_seed: 0,
             episodes: 0,
             session_steps: 0,
+            lab_step: 0,
             steps_served: 0,
             rtf_window: (Instant::now(), 0),
             rtf: 0.0,
@@ -267,6 +272,11 @@ impl SimLoop {
 
     pub fn session_steps(&self) -> u64 {
         self.session_steps
+    }
+
+    /// The last time logged on the `lab_step` timeline.
+    pub fn lab_step(&self) -> u64 {
+        self.lab_step
     }
 
     /// Waits until the viewer stream has taken everything logged so far.
@@ -382,6 +392,7 @@ impl SimLoop {
         let t0 = Instant::now();
         let stepped = step_rollouts(&mut self.rollouts, &mut self.pool)?;
         self.session_steps += 1;
+        self.lab_step += 1;
         self.times.physics += t0.elapsed();
         let mut frames = vec![];
         // One robot's failed step does not lose the other's: it is logged and scored,
@@ -422,7 +433,7 @@ impl SimLoop {
         }
         // A logging error after this step is taken and scored: only the log missed it.
         let logged = if logging && !frames.is_empty() {
-            self.pending.push((frames, self.session_steps));
+            self.pending.push((frames, self.lab_step));
             self.hand_off()
         } else {
             Ok(())
@@ -545,8 +556,18 @@ impl SimLoop {
             // A latent on the entry the old model starts on moves to the new model's,
             // as x moves to the zone's start (an entry picked elsewhere stays).
             if prev.is_some() && c.latent == start && new_start != start {
-                lock(&self.controls).latent = new_start.clone();
-                moved = Controls { latent: new_start, ..c.clone() };
+                // B keeps to another entry than A's (`panel::other_entry`).
+                let entries = lock(&self.status).library.len();
+                let second = match (&c.second, &new_start) {
+                    (Some(b), LatentChoice::Library(k)) if b == &new_start && entries > 1 => Some(LatentChoice::Library((k + 1) % entries)),
+                    (b, _) => b.clone(),
+                };
+                {
+                    let mut shared = lock(&self.controls);
+                    shared.latent = new_start.clone();
+                    shared.second = second.clone();
+                }
+                moved = Controls { latent: new_start, second, ..c.clone() };
                 c = &moved;
             }
         }
@@ -675,6 +696,12 @@ impl SimLoop {
         let names: Vec<String> = (0..rollouts.len()).map(|i| if i == 0 { robot.config.name.clone() } else { paths::second_robot(&robot.config.name) }).collect();
         // The task's camera, for each robot's view (they start alike).
         self.eye = rollouts.first().and_then(|r| r.ep.sim.scene.as_ref()?.task(&c.task).ok().and_then(crate::viz::Eye::of_task));
+        // In a recording that goes on, the start pose gets a lab step of its own: at the
+        // last one it would hide the episode before's last step there.
+        let goes_on = (self.viewer.as_ref().and_then(|v| v.rec()).is_some() && !new_layout) || self.file.is_some();
+        if goes_on && self.lab_step > 0 {
+            self.lab_step += 1;
+        }
         let viewer = match self.viewer.as_ref().and_then(|v| v.rec()) {
             Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false)?,
             _ => {
@@ -723,7 +750,7 @@ impl SimLoop {
                 log.clear_latent_map()?;
             }
             log.rollout_header(r)?;
-            rec.set_time_sequence(paths::LAB_STEP, self.session_steps as i64);
+            rec.set_time_sequence(paths::LAB_STEP, self.lab_step as i64);
             log.pose(r)?;
             logs.push(log);
         }

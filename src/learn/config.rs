@@ -169,6 +169,13 @@ impl TrainConfig {
             self.checkpoint_every,
             self.log_every
         );
+        Ok(())
+    }
+
+    /// What training with this config needs beyond [`Self::validate`] (which every
+    /// checkpoint read passes too, so a run trained on a larger machine still loads):
+    /// a main loop, and sizes that fit in memory together.
+    pub fn check_trainable(&self) -> Result<()> {
         ensure!(self.steps >= 1, "steps (main-loop iterations) must be at least 1");
         let bytes = self.estimated_bytes();
         ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
@@ -238,9 +245,10 @@ mod tests {
         assert!(format!("{e:#}").contains("policy: hidden width 100000"), "{e:#}");
         // Each within its bound, together past any memory (this aborted on allocation).
         let big: Vec<String> = ["policy_hidden=8192", "policy_layers=32", "critic_hidden=8192", "critic_layers=32", "batch_size=65536"].map(String::from).to_vec();
-        let e = TrainConfig::load(None, &big).unwrap_err();
+        let e = TrainConfig::load(None, &big).unwrap().check_trainable().unwrap_err();
         assert!(format!("{e:#}").contains("would take about"), "{e:#}");
         // Table II's sizes are far within it.
-        assert!(TrainConfig::load(None, &[]).unwrap().estimated_bytes() < 1e9);
+        TrainConfig::load(None, &[]).unwrap().check_trainable().unwrap();
+        assert!(TrainConfig::load(None, &["steps=0".into()]).unwrap().check_trainable().is_err());
     }
 }
