@@ -42,6 +42,12 @@ pub fn check_output(flag: &str, out: &Path, ext: &str, inputs: &[&Path]) -> Resu
     if out.extension().is_none_or(|e| e != ext) {
         anyhow::bail!("{flag} {} should end in .{ext}", out.display());
     }
+    check_not_input(flag, out, inputs)
+}
+
+/// An output file must not be one of the command's `inputs`: writing it would replace
+/// what is being read.
+pub fn check_not_input(flag: &str, out: &Path, inputs: &[&Path]) -> Result<()> {
     let same = |a: &Path, b: &Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
     if let Some(input) = inputs.iter().find(|i| same(out, i)) {
         anyhow::bail!("{flag} {} is the input {}; writing it would replace what is being read", out.display(), input.display());

@@ -99,15 +99,28 @@ fn commands_never_write_over_what_they_did_not_make() {
     // An output that is the command's own input is refused before anything runs.
     let before = std::fs::read(&exported).unwrap();
     let bag = keep("bag.mcap", &std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/g1_ros2_bag.mcap")).unwrap());
+    keep("left.mcap.partial", b"episodes of a collect stopped by Ctrl-C");
+    let left = bag.replace("bag.mcap", "left.mcap");
+    let library = keep("exported.latents.json", &std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.latents.json")).unwrap());
+    let exported_library = library.trim_end_matches(".json").to_string();
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
+        // A dataset there already, or the .partial an interrupted run left, is kept.
+        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", precious.as_str()], "exists: pass --replace"),
+        (vec!["dataset", "import-ros2", bag.as_str(), "--out", precious.as_str()], "exists: pass --replace"),
+        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", left.as_str()], "an interrupted run left"),
+        // An evaluation's files must not be what it reads (its model's latent library).
+        (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();
         assert!(out.status.code() == Some(1) && err.contains(says), "{args:?}: {err}");
     }
     assert!(std::fs::read(&exported).unwrap() == before, "encode wrote over its checkpoint");
+    assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
+    assert_eq!(std::fs::read(bag.replace("bag.mcap", "left.mcap.partial")).unwrap(), b"episodes of a collect stopped by Ctrl-C");
+    std::fs::remove_file(&library).unwrap();
     // Export reads the library before it writes: a bad one leaves the old model and
     // its library; none beside the checkpoint removes the replaced model's.
     let library = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.latents.json")).unwrap();

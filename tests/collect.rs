@@ -120,7 +120,7 @@ fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_a
     std::fs::write(&out, b"an earlier dataset").unwrap();
     let partial = dir.path().join("d.mcap.partial");
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_dldl"))
-        .args(["collect", "--episodes", "2000", "--seconds", "1", "--jobs", "1", "--out"])
+        .args(["collect", "--episodes", "2000", "--seconds", "1", "--jobs", "1", "--replace", "--out"])
         .arg(&out)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

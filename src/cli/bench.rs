@@ -350,6 +350,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     let action_names: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
     let (od, ad) = (obs_names.len(), action_names.len());
     let layout = Layout { robot: "g1".into(), task: "open".into(), control_hz: 50.0, obs_names, action_names, physics: None };
+    ensure!(a.transitions >= 1, "--transitions must be at least 1");
     let per_episode = 1000;
     let episodes = a.transitions.div_ceil(per_episode);
     // The file is removed afterwards: never one that was there before.

@@ -43,6 +43,9 @@ pub struct CollectArgs {
     /// Scene file.
     #[arg(long, default_value_os_t = crate::sim::scene::default_scene_path())]
     pub scene: PathBuf,
+    /// Write over a dataset already at --out (without it, one there is refused).
+    #[arg(long)]
+    pub replace: bool,
     #[command(flatten)]
     pub physics: PhysicsArgs,
 }
@@ -50,8 +53,9 @@ pub struct CollectArgs {
 pub fn run(a: CollectArgs) -> Result<()> {
     let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("datasets/{}-{}.mcap", a.robot, a.task)));
-    if out.extension().is_none_or(|e| e != "mcap") {
-        anyhow::bail!("--out {} should end in .mcap", out.display());
+    crate::fsutil::check_output("--out", &out, "mcap", &[&a.scene])?;
+    if out.exists() && !a.replace {
+        anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
     }
     let cfg = CollectConfig {
         task: a.task.clone(),

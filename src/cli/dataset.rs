@@ -54,13 +54,19 @@ pub enum DatasetCommand {
         /// Task label stored in the dataset.
         #[arg(long, default_value = "real")]
         task: String,
+        /// Write over a dataset already at --out (without it, one there is refused).
+        #[arg(long)]
+        replace: bool,
     },
 }
 
 pub fn run(cmd: DatasetCommand) -> Result<()> {
     match cmd {
-        DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task } => {
+        DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task, replace } => {
             crate::fsutil::check_output("--out", &out, "mcap", &[&bag])?;
+            if out.exists() && !replace {
+                anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
+            }
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry };
             let spin = super::train::spinner(format!("importing {}", bag.display()));
@@ -75,6 +81,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
         }
         DatasetCommand::Info { file, salvage, plot } => info(&file, salvage, plot.as_deref()),
         DatasetCommand::Salvage { file, out } => {
+            crate::interrupt::watch()?;
             let s = data::store::salvage(&file, &out)?;
             let left = if s.partial_episodes > 0 { format!("; left out {} episodes only partly there", s.partial_episodes) } else { String::new() };
             println!("wrote {}: {} whole episodes, {} transitions{left}", out.display(), s.episodes, s.transitions);

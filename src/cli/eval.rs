@@ -140,6 +140,9 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     let max_c = (crate::eval::archive::MAX_CELLS as f64).cbrt().round() as usize;
     ensure!(common.c.iter().all(|&c| (1..=max_c).contains(&c)), "--c values must be in 1..={max_c} (cells per velocity dimension), got {:?}", common.c);
     ensure!(common.steps >= 1, "--steps must be at least 1");
+    // The evaluations are listed before any runs: 1e11 of them hung in the listing.
+    ensure!((1..=MAX_EVALS).contains(&common.evals), "--evals must be 1..={MAX_EVALS} (got {})", common.evals);
+    ensure!(tasks.iter().all(|t| !t.trim().is_empty()), "--tasks has an empty name: {:?}", tasks.join(","));
     // A value twice would run its evaluations twice into one table cell.
     if let Some(t) = tasks.iter().enumerate().find_map(|(i, t)| tasks[..i].contains(t).then_some(t)) {
         bail!("--tasks names {t} twice");
@@ -174,7 +177,8 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
 
 /// Runs `cfg` with a progress bar, then writes NAME.json, NAME.csv, NAME.txt, NAME.rrd.
 fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str) -> Result<SweepResult> {
-    check_out_name(out)?;
+    let inputs = inputs_of(cfg);
+    check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
@@ -215,12 +219,29 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
 
 /// `--out NAME`: a name the four files are made from, none of them a folder (found
 /// before the evaluations run, not after).
-fn check_out_name(out: &Path) -> Result<()> {
-    if let Some(ext) = out.extension().and_then(|e| e.to_str()).filter(|e| OUTPUTS.contains(e)) {
+fn check_out_name(out: &Path, inputs: &[&Path]) -> Result<()> {
+    if let Some(ext) = out.extension().and_then(|e| e.to_str()).filter(|e| OUTPUTS.contains(&e.to_ascii_lowercase().as_str())) {
         bail!("--out {}: give the name without .{ext} (NAME.json, .csv, .txt and .rrd are written)", out.display());
     }
-    OUTPUTS.iter().try_for_each(|ext| crate::fsutil::check_not_folder(&crate::fsutil::with_suffix(out, &format!(".{ext}"))))
+    if out.as_os_str().to_string_lossy().ends_with(std::path::MAIN_SEPARATOR) || out.file_name().is_none() {
+        bail!("--out {}: give a name for the files (NAME.json, .csv, .txt and .rrd), not a folder", out.display());
+    }
+    OUTPUTS.iter().try_for_each(|ext| {
+        let file = crate::fsutil::with_suffix(out, &format!(".{ext}"));
+        crate::fsutil::check_not_folder(&file)?;
+        crate::fsutil::check_not_input("--out", &file, inputs)
+    })
 }
+
+/// Every file a sweep reads: its models and their latent libraries, the scene.
+fn inputs_of(cfg: &SweepConfig) -> Vec<PathBuf> {
+    let models = cfg.checkpoints.values().chain(cfg.awac.values());
+    models.flat_map(|m| [m.clone(), sweep::library_path(m)]).chain([cfg.scene.clone()]).collect()
+}
+
+/// The most evaluations per setting (a million 40 s episodes is a year of simulated
+/// time; more is a typo).
+const MAX_EVALS: usize = 1_000_000;
 
 /// The files an evaluation's `--out NAME` writes: NAME.json, .csv, .txt, .rrd.
 const OUTPUTS: [&str; 4] = ["json", "csv", "txt", "rrd"];
@@ -278,7 +299,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
 pub fn archive(c: ArchiveCommand) -> Result<()> {
     match c {
         ArchiveCommand::Merge { inputs, out } => {
-            check_out_name(&out)?;
+            check_out_name(&out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
             let mut merged = SweepResult::load_json(&inputs[0])?;
             for p in &inputs[1..] {
                 let r = SweepResult::load_json(p)?;

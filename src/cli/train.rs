@@ -115,9 +115,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let base = base_name(&a.out);
     let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
     let dev = device(&a.device)?;
+    for out in [&ckpt_path, &csv_path, &rrd_path] {
+        crate::fsutil::check_not_input("--out", out, &[&a.dataset])?;
+    }
     let dataset = crate::data::read(&a.dataset, false)?;
 
-    let (mut dldl, data, mut csv, kept) = if a.resume {
+    // The log is made (its `.partial` locked) before the metrics CSV is touched: a
+    // second run given this --out is refused before it empties the first's CSV.
+    let open_log = || TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display()));
+    let (mut dldl, data, log, mut csv, kept) = if a.resume {
         ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
@@ -133,8 +139,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // Only forward: a total before the checkpoint's step would rewrite the metrics
         // and leave the checkpoint as it was.
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
+        let log = open_log()?;
         let (csv, kept) = MetricsCsv::resume(&csv_path, step)?;
-        (dldl, data, csv, kept)
+        (dldl, data, log, csv, kept)
     } else {
         if ckpt_path.exists() {
             bail!("{} exists: pass --resume to continue it, or choose another --out", ckpt_path.display());
@@ -153,11 +160,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let dldl = Dldl::new(config, dims, &dev);
         // Only once the inputs and the config are good, so a failed start leaves no empty folder.
         crate::fsutil::create_parent(&base)?;
-        (dldl, data, MetricsCsv::create(&csv_path)?, vec![])
+        let log = open_log()?;
+        (dldl, data, log, MetricsCsv::create(&csv_path)?, vec![])
     };
 
     let total = dldl.total_steps();
-    let log = TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display()))?;
     for r in &kept {
         let cols: Vec<(&str, f64)> = r.values.iter().skip(2).map(|(k, v)| (k.as_str(), *v)).collect();
         log.log(r.step, &cols)?;

@@ -89,6 +89,10 @@ struct JointState {
     effort: Vec<f64>,
 }
 
+/// How far past its limits (rad) a logged joint position is refused: a real robot's
+/// joints stay within them, up to sensor noise and a little overshoot.
+const FAR_PAST_LIMIT: f64 = 1.0;
+
 fn joint_state(data: &[u8]) -> Result<JointState> {
     let mut c = Cdr::new(data)?;
     c.header()?;
@@ -96,8 +100,15 @@ fn joint_state(data: &[u8]) -> Result<JointState> {
     if n > data.len() {
         bail!("JointState with {n} names in a {}-byte message", data.len());
     }
-    let name = (0..n).map(|_| c.string()).collect::<Result<_>>()?;
-    Ok(JointState { name, position: c.seq_f64()?, velocity: c.seq_f64()?, effort: c.seq_f64()? })
+    let name: Vec<String> = (0..n).map(|_| c.string()).collect::<Result<_>>()?;
+    let js = JointState { name, position: c.seq_f64()?, velocity: c.seq_f64()?, effort: c.seq_f64()? };
+    // sensor_msgs/JointState: each array is empty or one value per name.
+    for (what, v) in [("positions", &js.position), ("velocities", &js.velocity), ("efforts", &js.effort)] {
+        if !v.is_empty() && v.len() != n {
+            bail!("JointState with {n} names and {} {what} (each array is empty or one per name)", v.len());
+        }
+    }
+    Ok(js)
 }
 
 #[derive(Clone, Debug)]
@@ -289,8 +300,12 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         let js = at(&joints, t, tol);
         let idx = index(js, &topics.joints)?;
         let (q, qd): (Vec<f64>, Vec<f64>) = idx.iter().map(|&i| (js.position.get(i).copied().unwrap_or(f64::NAN), js.velocity.get(i).copied().unwrap_or(0.0))).unzip();
-        if q.iter().any(|v| !v.is_finite()) {
-            bail!("{}: {} at {t:.3} s lacks a position for some joint", bag.display(), topics.joints);
+        if let Some(j) = q.iter().position(|v| !v.is_finite()) {
+            let why = if js.position.get(idx[j]).is_some() { "a non-finite position" } else { "no position" };
+            bail!("{}: {} at {t:.3} s has {why} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
+        }
+        if let Some((j, v)) = q.iter().enumerate().find(|(j, v)| { let s = &robot.model.joints[*j]; **v < s.lower - FAR_PAST_LIMIT || **v > s.upper + FAR_PAST_LIMIT }) {
+            bail!("{}: {} at {t:.3} s puts {} at {v} rad, far outside its limits [{:.3}, {:.3}] (not this robot's joint, or not radians?)", bag.display(), topics.joints, robot.model.joints[j].name, robot.model.joints[j].lower, robot.model.joints[j].upper);
         }
         let im = at(&imus, t, tol);
         let inv = im.orientation.inverse();

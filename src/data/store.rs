@@ -180,8 +180,17 @@ impl DatasetWriter {
         crate::fsutil::create_parent(path)?;
         crate::fsutil::check_not_folder(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
-        // Locked before it is emptied.
+        // Locked before it is emptied; one an interrupted or killed run left holds its
+        // episodes, which are not thrown away unasked.
         let file = crate::fsutil::lock_partial(&partial, "run")?;
+        let left = file.metadata().map_or(0, |m| m.len());
+        if left > 0 {
+            bail!(
+                "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out NEW.mcap` makes a dataset of its whole episodes; remove it to start again",
+                partial.display(),
+                partial.display()
+            );
+        }
         file.set_len(0).with_context(|| format!("cannot empty {}", partial.display()))?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
@@ -421,6 +430,12 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     }
     let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
     for ep in &d.episodes {
+        if crate::interrupt::requested() {
+            let partial = w.partial().to_path_buf();
+            drop(w);
+            let _ = std::fs::remove_file(&partial);
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped: nothing written ({} is as it was)", input.display())));
+        }
         let held = rows.get(&ep.episode).map(Vec::as_slice).unwrap_or_default();
         let whole = held.len() == ep.steps as usize && held.iter().enumerate().all(|(k, &i)| d.step[i] as usize == k);
         if !whole {

@@ -16,6 +16,9 @@ pub const DEFAULT_TOML: &str = include_str!("../../assets/configs/dldl.toml");
 pub const MAX_BATCH: usize = 1 << 16;
 pub const MAX_WIDTH: usize = 8192;
 pub const MAX_LAYERS: usize = 32;
+/// The most main-loop (or T_init) iterations: a billion is weeks at Table II's sizes;
+/// more is a typo (`--steps 18446744073709551614` wrapped the step count to 0).
+pub const MAX_STEPS: usize = 1_000_000_000;
 /// The most the networks' training state may take by [`TrainConfig::estimated_bytes`]:
 /// each size can be within its bound and their product still far past any memory.
 pub const MAX_TRAIN_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
@@ -176,7 +179,8 @@ impl TrainConfig {
     /// checkpoint read passes too, so a run trained on a larger machine still loads):
     /// a main loop, and sizes that fit in memory together.
     pub fn check_trainable(&self) -> Result<()> {
-        ensure!(self.steps >= 1, "steps (main-loop iterations) must be at least 1");
+        ensure!((1..=MAX_STEPS).contains(&self.steps), "steps (main-loop iterations) must be 1..={MAX_STEPS} (got {})", self.steps);
+        ensure!(self.init_steps <= MAX_STEPS, "init_steps must be at most {MAX_STEPS} (got {})", self.init_steps);
         let bytes = self.estimated_bytes();
         ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
         Ok(())
