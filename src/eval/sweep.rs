@@ -302,7 +302,9 @@ impl SweepResult {
         let tasks = self.tasks();
         let mut out = String::new();
         let width = 8;
-        let block = width * self.cells.len();
+        // Wide enough for the per-task lines ("1413 / 19.9%", "l_ankle_pitch 29.2%")
+        // whatever the number of c.
+        let block = (width * self.cells.len()).max(24);
         let _ = writeln!(
             out,
             "QD score (Eq. 35) of {} evaluations per cell, {} control steps each, robot {}, latents {}",
@@ -314,10 +316,8 @@ impl SweepResult {
         }
         let mut sub = format!("{:<16}", "");
         for _ in &tasks {
-            sub.push_str("| ");
-            for c in &self.cells {
-                let _ = write!(sub, "{:<width$}", format!("c={c}"));
-            }
+            let cells: String = self.cells.iter().map(|c| format!("{:<width$}", format!("c={c}"))).collect();
+            let _ = write!(sub, "| {cells:<block$}");
         }
         let _ = writeln!(out, "{header}\n{sub}");
         type Cell<'a> = &'a dyn Fn(&EvalReport, usize) -> String;
@@ -330,11 +330,8 @@ impl SweepResult {
             for row in self.rows() {
                 let mut line = format!("{:<16}", row.label());
                 for t in &tasks {
-                    line.push_str("| ");
-                    for &c in &self.cells {
-                        let v = self.entry(t, &row).map(|e| cell(&e.report, c)).unwrap_or_else(|| "-".into());
-                        let _ = write!(line, "{v:<width$}");
-                    }
+                    let cells: String = self.cells.iter().map(|&c| format!("{:<width$}", self.entry(t, &row).map(|e| cell(&e.report, c)).unwrap_or_else(|| "-".into()))).collect();
+                    let _ = write!(line, "| {cells:<block$}");
                 }
                 let _ = writeln!(out, "{line}");
             }
