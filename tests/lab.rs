@@ -388,12 +388,12 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     assert_eq!(in_viewer, in_file, "every step's events reach the viewer");
     assert!(!in_file.is_empty(), "no event in 600+ steps of an untrained policy alone");
     // A contact or a fall ends the episode, and its last step is sent whole. The
-    // latent's place on the map is logged at each episode's first step, which the
-    // viewer mostly does not take whole: there it shows what the events-only path logs.
+    // latent's place on the map is logged with each episode's start pose, which every
+    // output takes whole.
     let map = |path: &Path, timeline| common::times_of(path, "/latent_map/g1", timeline);
     let on_map = map(&viewer, "lab_step");
     assert_eq!(on_map, map(&file, "lab_step"), "the latent's moves on the map reach the viewer");
-    assert!(on_map.iter().any(|t| shown.binary_search(t).is_err()), "none on a thinned step in {on_map:?}");
+    assert!(on_map.len() > 2 && on_map.iter().all(|t| shown.binary_search(t).is_ok()), "{on_map:?} not with start poses the viewer shows");
     // At their own episode steps, not those of the last step sent whole.
     assert_eq!(map(&viewer, "step"), map(&file, "step"));
     assert_eq!(events(&viewer, "step"), events(&file, "step"));
@@ -461,15 +461,24 @@ fn a_robot_picked_while_paused_is_shown_at_its_start_before_any_step() {
     assert_eq!(sim.session_steps(), 0, "paused: no step");
     // The H1-2's recording (the second the viewer was sent): its link poses at step 0.
     let msgs = storage.lock().unwrap().get(1).expect("the H1-2's recording").take();
-    let mut steps = vec![];
-    for m in &msgs {
-        let LogMsg::ArrowMsg(_, arrow) = m else { continue };
-        let chunk = Chunk::from_arrow_msg(arrow).unwrap();
-        if chunk.entity_path().to_string() == "/world/robot/h1_2/link_poses" {
-            steps.extend(chunk.timelines().get(&rerun::TimelineName::from("step")).expect("at a step").times_raw().to_vec());
+    let at = |entity: &str| {
+        let mut steps = vec![];
+        for m in &msgs {
+            let LogMsg::ArrowMsg(_, arrow) = m else { continue };
+            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+            // The static marker styles have no time.
+            if let (true, Some(t)) = (chunk.entity_path().to_string() == entity, chunk.timelines().get(&rerun::TimelineName::from("step"))) {
+                steps.extend(t.times_raw().to_vec());
+            }
         }
+        steps
+    };
+    let poses = at("/world/robot/h1_2/link_poses");
+    assert!(!poses.is_empty() && poses.iter().all(|&t| t == 0), "the H1-2's start pose in the viewer, at step 0: {poses:?}");
+    // Its markers too (an episode before's would otherwise stay where it ended).
+    for marker in ["com", "footsteps"] {
+        assert_eq!(at(&format!("/world/robot/h1_2/{marker}")), vec![0], "{marker}");
     }
-    assert!(!steps.is_empty() && steps.iter().all(|&t| t == 0), "the H1-2's start pose in the viewer, at step 0: {steps:?}");
 }
 
 /// A latent on the entry the old model starts on moves to the new model's starting

@@ -132,7 +132,11 @@ fn latent_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         ui.label("no policy: Phi alone");
         return;
     }
-    latent_choice_ui(ui, &mut c.latent, st, "a", st.default_entry, 0);
+    let b_seed = match &c.second {
+        Some(LatentChoice::Random(s)) => Some(*s),
+        _ => None,
+    };
+    latent_choice_ui(ui, &mut c.latent, st, "a", st.default_entry, 0, b_seed);
 }
 
 /// The seed robot B's random latent starts from: another than robot A's.
@@ -153,8 +157,9 @@ fn other_entry(a: &LatentChoice, st: &Status) -> usize {
 }
 
 /// Library / random / manual for one robot's latent; "library" picks `entry`, "random"
-/// starts from `seed`.
-fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str, entry: usize, seed: u64) {
+/// starts from `seed`, and "draw another" passes over `other` (the other robot's
+/// random seed: the same latent from the same start walks the same walk).
+fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &str, entry: usize, seed: u64, other: Option<u64>) {
     ui.horizontal(|ui| {
         let is_lib = matches!(choice, LatentChoice::Library(_));
         if ui.selectable_label(is_lib, "library").clicked() && !is_lib {
@@ -185,6 +190,9 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
                 ui.label(format!("z ~ U(-1, 1)^{} from seed {seed}", st.latent_dim));
                 if ui.button(format!("draw another ({id})")).clicked() {
                     *seed += 1;
+                    if Some(*seed) == other {
+                        *seed += 1;
+                    }
                 }
             });
         }
@@ -209,7 +217,8 @@ fn execution_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
             ui.radio_value(&mut c.mode, Mode::PolicyOnly, "policy only");
         });
     });
-    ui.checkbox(&mut c.stochastic, "stochastic (sample the fused Gaussian)");
+    // Phi alone has nothing to sample.
+    ui.add_enabled(st.latent_dim > 0 && c.mode != Mode::BaselineOnly, egui::Checkbox::new(&mut c.stochastic, "stochastic (sample the fused Gaussian)"));
 }
 
 fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
@@ -255,7 +264,11 @@ fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         _ => {}
     }
     if let (Some(choice), true) = (&mut c.second, st.latent_dim > 0) {
-        latent_choice_ui(ui, choice, st, "b", entry, seed);
+        let a_seed = match &c.latent {
+            LatentChoice::Random(s) => Some(*s),
+            _ => None,
+        };
+        latent_choice_ui(ui, choice, st, "b", entry, seed, a_seed);
     }
 }
 

@@ -550,24 +550,27 @@ impl SimLoop {
         }
         let moved;
         if model {
-            let start = LatentChoice::Library(lock(&self.status).default_entry);
+            let entry = |st: &Status| (st.default_entry, st.library.len());
+            let (k0, n0) = entry(&lock(&self.status));
             self.load_model(c);
-            let new_start = LatentChoice::Library(lock(&self.status).default_entry);
+            let (k, n) = entry(&lock(&self.status));
+            // B's entry is the one after A's (`panel::other_entry`).
+            let after = |k: usize, n: usize| LatentChoice::Library(if n > 1 { (k + 1) % n } else { k });
             // A latent on the entry the old model starts on moves to the new model's,
-            // as x moves to the zone's start (an entry picked elsewhere stays).
-            if prev.is_some() && c.latent == start && new_start != start {
-                // B keeps to another entry than A's (`panel::other_entry`).
-                let entries = lock(&self.status).library.len();
-                let second = match (&c.second, &new_start) {
-                    (Some(b), LatentChoice::Library(k)) if b == &new_start && entries > 1 => Some(LatentChoice::Library((k + 1) % entries)),
-                    (b, _) => b.clone(),
+            // as x moves to the zone's start (an entry picked elsewhere stays); B on
+            // the entry after it moves to the one after A's new one, and B never stays
+            // on the entry A moves to.
+            if prev.is_some() && c.latent == LatentChoice::Library(k0) && k != k0 {
+                let second = match &c.second {
+                    Some(b) if (*b == after(k0, n0) || *b == LatentChoice::Library(k)) && n > 1 => Some(after(k, n)),
+                    b => b.clone(),
                 };
                 {
                     let mut shared = lock(&self.controls);
-                    shared.latent = new_start.clone();
+                    shared.latent = LatentChoice::Library(k);
                     shared.second = second.clone();
                 }
-                moved = Controls { latent: new_start, second, ..c.clone() };
+                moved = Controls { latent: LatentChoice::Library(k), second, ..c.clone() };
                 c = &moved;
             }
         }

@@ -178,8 +178,44 @@ impl StepLog {
         if !self.rec.is_enabled() {
             return Ok(());
         }
-        self.step(r.ep.steps, &r.ep.sim.state(), r.ep.sim.contacts(), None)?;
+        let (state, contacts) = (r.ep.sim.state(), r.ep.sim.contacts());
+        self.step(r.ep.steps, &state, contacts, None)?;
+        // The walking markers as they stand (no footholds planned, no DCM yet), so an
+        // episode before's are not left where it ended.
+        let p = &self.paths;
+        let series = &mut self.series;
+        series.points(&p.footsteps, std::iter::empty());
+        let com = crate::control::statics::Measured::of(&self.robot, &state).com;
+        series.points(&p.com, [[com.x as f32, com.y as f32, com.z as f32]]);
+        series.points(&p.zmp, contacts.floor_cop().map(|z| [z.x as f32, z.y as f32, 0.006]));
+        let mut poly: Vec<[f32; 3]> = contacts.support_polygon().iter().map(|p| [p[0] as f32, p[1] as f32, 0.004]).collect();
+        if let Some(first) = poly.first().copied() {
+            poly.push(first);
+        }
+        series.strip(&p.support_polygon, poly);
+        series.points(&p.dcm, std::iter::empty());
+        self.latent_point(&r.latent)?;
         self.send_series()
+    }
+
+    /// The latent's place on the map when it moved (or emptied, after a model with no
+    /// map), at the time set.
+    fn latent_point(&mut self, latent: &[f32]) -> Result<()> {
+        if std::mem::take(&mut self.clear_point) {
+            self.rec.log(self.paths.latent_map.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+        }
+        if latent != self.last_latent.as_slice() {
+            if let Some(map) = &self.map {
+                let p = map.project(latent);
+                let name = &self.name;
+                self.rec.log(
+                    self.paths.latent_map.clone(),
+                    &rerun::Points2D::new([p]).with_radii([rerun::components::Radius::new_ui_points(6.0)]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
+                )?;
+            }
+            self.last_latent = latent.to_vec();
+        }
+        Ok(())
     }
 
     /// One fused-rollout step: the walking step, the latent, the PoE split, fallbacks;
@@ -213,20 +249,8 @@ impl StepLog {
             set_step_time(&self.rec, f.steps, s.step.state.time);
             self.contact_events(&s.step.state, &s.step.contacts)?;
         }
+        self.latent_point(&f.latent)?;
         let name = &self.name;
-        if std::mem::take(&mut self.clear_point) {
-            self.rec.log(self.paths.latent_map.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
-        }
-        if f.latent != self.last_latent {
-            if let Some(map) = &self.map {
-                let p = map.project(&f.latent);
-                self.rec.log(
-                    self.paths.latent_map.clone(),
-                    &rerun::Points2D::new([p]).with_radii([rerun::components::Radius::new_ui_points(6.0)]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
-                )?;
-            }
-            self.last_latent = f.latent.clone();
-        }
         if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
             log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
         }
@@ -475,8 +499,12 @@ fn describe_fallback(why: &Fallback, robot: &Robot) -> String {
             let worst = past.iter().max_by(|a, b| a.by.total_cmp(&b.by));
             let Some(w) = worst else { return "out of bounds".into() };
             let joint = robot.model.joints.get(w.joint).map_or("?", |j| j.name.as_str());
-            let more = if past.len() > 1 { format!(" (and {} more joints)", past.len() - 1) } else { String::new() };
-            format!("target of {joint} {:.2} rad past its limit{more}", w.by * ACTION_SCALE)
+            let more = match past.len() {
+                1 => String::new(),
+                2 => " (and 1 more joint)".to_string(),
+                n => format!(" (and {} more joints)", n - 1),
+            };
+            format!("target of {joint} {:.3} rad past its limit{more}", w.by * ACTION_SCALE)
         }
     }
 }
