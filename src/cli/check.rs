@@ -63,7 +63,7 @@ pub fn run(a: CheckArgs) -> Result<()> {
     for (name, robot) in &robots {
         for sc in &picked(robot) {
             let t = Instant::now();
-            let out = run_scenario(&robot, sc, a.seeds, a.physics.params())?;
+            let out = run_scenario(robot, sc, a.seeds, a.physics.params())?;
             let n = out.len() as f64;
             let survived = out.iter().filter(|o| !o.fell).count();
             let clean = out.iter().filter(|o| !o.fell && o.contact_steps == 0).count();
