@@ -182,20 +182,27 @@ impl StepLog {
         self.step(r.ep.steps, &state, contacts, None)?;
         // The walking markers as they stand (no footholds planned, no DCM yet), so an
         // episode before's are not left where it ended.
+        self.markers(&state, contacts, &[], None);
+        self.latent_point(&r.latent)?;
+        self.send_series()
+    }
+
+    /// The walking markers of one step: footholds, CoM, measured ZMP, support polygon,
+    /// and the DCM with the commanded CoP (`dcm_cop`, none before the walker's first step).
+    fn markers(&mut self, state: &SimState, contacts: &Contacts, footholds: &[Vector2<f64>], dcm_cop: Option<[Vector2<f64>; 2]>) {
         let p = &self.paths;
         let series = &mut self.series;
-        series.points(&p.footsteps, std::iter::empty());
-        let com = crate::control::statics::Measured::of(&self.robot, &state).com;
+        series.points(&p.footsteps, footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]));
+        let com = crate::control::statics::Measured::of(&self.robot, state).com;
         series.points(&p.com, [[com.x as f32, com.y as f32, com.z as f32]]);
+        // No floor contact: an empty row, nothing drawn.
         series.points(&p.zmp, contacts.floor_cop().map(|z| [z.x as f32, z.y as f32, 0.006]));
         let mut poly: Vec<[f32; 3]> = contacts.support_polygon().iter().map(|p| [p[0] as f32, p[1] as f32, 0.004]).collect();
         if let Some(first) = poly.first().copied() {
             poly.push(first);
         }
         series.strip(&p.support_polygon, poly);
-        series.points(&p.dcm, std::iter::empty());
-        self.latent_point(&r.latent)?;
-        self.send_series()
+        series.points(&p.dcm, dcm_cop.into_iter().flatten().map(|v| [v.x as f32, v.y as f32, 0.005]));
     }
 
     /// The latent's place on the map when it moved (or emptied, after a model with no
@@ -269,25 +276,15 @@ impl StepLog {
     fn walking(&mut self, steps: u64, step: &Step, cmd: Vector2<f64>, got: Vector2<f64>) -> Result<()> {
         let (state, contacts, info) = (&step.state, &step.contacts, &step.info);
         self.step(steps, state, contacts, None)?;
+        self.markers(state, contacts, &info.footholds, Some([info.dcm, info.cop]));
         let p = &self.paths;
         let series = &mut self.series;
-        series.points(&p.footsteps, info.footholds.iter().map(|f| [f.x as f32, f.y as f32, 0.005]));
-        let com = crate::control::statics::Measured::of(&self.robot, state).com;
-        series.points(&p.com, [[com.x as f32, com.y as f32, com.z as f32]]);
-        // No floor contact: an empty row, nothing drawn.
-        series.points(&p.zmp, contacts.floor_cop().map(|z| [z.x as f32, z.y as f32, 0.006]));
-        let mut poly: Vec<[f32; 3]> = contacts.support_polygon().iter().map(|p| [p[0] as f32, p[1] as f32, 0.004]).collect();
-        if let Some(first) = poly.first().copied() {
-            poly.push(first);
-        }
-        series.strip(&p.support_polygon, poly);
         for k in 0..2 {
             series.scalars(&p.commanded[k], [cmd[k]]);
             series.scalars(&p.achieved[k], [got[k]]);
         }
         // The heading frame turns about z only, so vz is the base's own (nothing commands it).
         series.scalars(&p.achieved[2], [state.base_linvel.z]);
-        series.points(&p.dcm, [[info.dcm.x as f32, info.dcm.y as f32, 0.005], [info.cop.x as f32, info.cop.y as f32, 0.005]]);
         Ok(())
     }
 
