@@ -110,6 +110,10 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", precious.as_str()], "exists: pass --replace"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", precious.as_str()], "exists: pass --replace"),
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", left.as_str()], "an interrupted run left"),
+        // Sizes past any use are refused before anything runs.
+        (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "100000000000", "--steps", "2"], "--evals must be 1..=1000000"),
+        (vec!["sweep", "--checkpoints", exported.as_str(), "--tasks", "open,,"], "--tasks has an empty name"),
+        (vec!["bench", "dataset", "--transitions", "0", "--out", left.as_str()], "--transitions must be at least 1"),
         // An evaluation's files must not be what it reads (its model's latent library).
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
     ] {

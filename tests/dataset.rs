@@ -426,6 +426,24 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
 }
 
+/// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is
+/// kept when it holds an episode, and taken over when it holds none.
+#[test]
+fn a_left_partial_is_kept_if_it_holds_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("d.mcap");
+    let partial = dir.path().join("d.mcap.partial");
+    drop(DatasetWriter::create(&path, layout()).unwrap());
+    assert!(std::fs::metadata(&partial).unwrap().len() > 0, "the dropped writer left its header");
+    let mut w = DatasetWriter::create(&path, layout()).expect("an empty .partial is taken over");
+    let (ep, ts) = episode(0, 20);
+    w.write_episode(&ep, &ts).unwrap();
+    drop(w);
+    let e = format!("{:#}", DatasetWriter::create(&path, layout()).err().expect("one with an episode is kept"));
+    assert!(e.contains("an interrupted run left") && e.contains("dldl dataset salvage"), "{e}");
+    assert_eq!(read(&partial, true).unwrap().episodes.len(), 1);
+}
+
 /// Two writers given one path: the second is refused while the first writes, and the
 /// first's file is not emptied by it; once the first is done the path is free again.
 #[test]

@@ -215,7 +215,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     let e = edit(&|v| {
         v.as_object_mut().unwrap().remove("run");
     });
-    assert!(e.contains("from before 2026-12-24"), "{e}");
+    assert!(e.contains("written by an older dldl"), "{e}");
     let e = edit(&|v| v["run"]["models"]["open"][0] = serde_json::json!("other.safetensors (1 bytes)"));
     assert!(e.contains("other.safetensors (1 bytes)"), "{e}");
     let e = edit(&|v| v["entries"][0]["report"]["records"][0]["survival_steps"] = serde_json::json!(1_000_000_000));

@@ -311,9 +311,9 @@ pub fn archive(c: ArchiveCommand) -> Result<()> {
             write_outputs(&merged, &out, &table)?;
             println!("merged {} files (shards {}); wrote {}.json, .csv and .txt", inputs.len(), merged.shards.join(", "), out.display());
             // As eval does: an earlier run's .rrd must not pass for the merged results'
-            // (an input's own stays: the merge was written over it).
+            // (`--out` is none of the inputs: `check_out_name`).
             let rrd = crate::fsutil::with_suffix(&out, ".rrd");
-            if rrd.exists() && !inputs.iter().any(|i| i.with_extension("rrd") == rrd) {
+            if rrd.exists() {
                 std::fs::remove_file(&rrd).with_context(|| format!("cannot remove {}, an earlier run's recording beside the merged results", rrd.display()))?;
                 println!("removed {}: an earlier run's recording, not the merged results' (a merge writes none; each shard's .rrd has its evaluations)", rrd.display());
             }

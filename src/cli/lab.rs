@@ -176,9 +176,12 @@ pub fn lab(a: LabArgs) -> Result<()> {
         None => LatentChoice::Library(crate::lab::default_latent(model.as_ref().and_then(|m| m.library.as_ref()))),
     };
     c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
-    // A latent asked for must be one the model has (the panel would run z = 0).
+    // A latent asked for must be one the model has (the panel would run z = 0); with
+    // none asked for, a model with no library runs as before, its panel saying so.
     if let Some(m) = &model {
-        m.latent(&c.latent).context("--latent")?;
+        if a.latent.is_some() {
+            m.latent(&c.latent).context("--latent")?;
+        }
         c.second.as_ref().map(|b| m.latent(b)).transpose().context("--second")?;
     }
     let viewer = match a.viewer {

@@ -304,7 +304,13 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
             let why = if js.position.get(idx[j]).is_some() { "a non-finite position" } else { "no position" };
             bail!("{}: {} at {t:.3} s has {why} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
         }
-        if let Some((j, v)) = q.iter().enumerate().find(|(j, v)| { let s = &robot.model.joints[*j]; **v < s.lower - FAR_PAST_LIMIT || **v > s.upper + FAR_PAST_LIMIT }) {
+        // A continuous joint (limits +-pi) may log an unwrapped angle.
+        let far = |j: usize, v: f64| {
+            let s = &robot.model.joints[j];
+            let continuous = s.lower <= -std::f64::consts::PI + 1e-6 && s.upper >= std::f64::consts::PI - 1e-6;
+            !continuous && (v < s.lower - FAR_PAST_LIMIT || v > s.upper + FAR_PAST_LIMIT)
+        };
+        if let Some((j, v)) = q.iter().enumerate().find(|(j, v)| far(*j, **v)) {
             bail!("{}: {} at {t:.3} s puts {} at {v} rad, far outside its limits [{:.3}, {:.3}] (not this robot's joint, or not radians?)", bag.display(), topics.joints, robot.model.joints[j].name, robot.model.joints[j].lower, robot.model.joints[j].upper);
         }
         let im = at(&imus, t, tol);

@@ -184,7 +184,11 @@ impl DatasetWriter {
         // episodes, which are not thrown away unasked.
         let file = crate::fsutil::lock_partial(&partial, "run")?;
         let left = file.metadata().map_or(0, |m| m.len());
-        if left > 0 {
+        // One that reads as a dataset with no episode (a run stopped before its first, a
+        // failed one: the mcap writer's drop still writes its header) holds nothing to
+        // keep; one that does not read is not ours to empty.
+        let holds_episodes = left > 0 && read(&partial, true).map_or(true, |d| !d.episodes.is_empty());
+        if holds_episodes {
             bail!(
                 "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out NEW.mcap` makes a dataset of its whole episodes; remove it to start again",
                 partial.display(),

@@ -417,7 +417,7 @@ impl SweepResult {
             }
             (None, None) => {}
             // Written before the run's settings were: nothing to compare them by.
-            _ => bail!("one of the results was written by a dldl from before 2026-12-24, which did not record its run's execution, physics and models: run that shard again"),
+            _ => bail!("one of the results was written by an older dldl, which did not record its run's execution, physics and models: run that shard again"),
         }
         let settings = |r: &SweepResult| r.entries.iter().map(|e| format!("{} {}", e.task, e.row.label())).collect::<Vec<_>>();
         if settings(self) != settings(other) {

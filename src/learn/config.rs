@@ -165,13 +165,7 @@ impl TrainConfig {
             "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"
         );
         ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
-        // A periodic checkpoint between two metrics rows would resume into a short row.
-        ensure!(
-            self.checkpoint_every.is_multiple_of(self.log_every),
-            "checkpoint_every ({}) must be a multiple of log_every ({}): a run resumed from a checkpoint between two metrics rows would log a shorter row",
-            self.checkpoint_every,
-            self.log_every
-        );
+
         Ok(())
     }
 
@@ -179,6 +173,13 @@ impl TrainConfig {
     /// checkpoint read passes too, so a run trained on a larger machine still loads):
     /// a main loop, and sizes that fit in memory together.
     pub fn check_trainable(&self) -> Result<()> {
+        // A periodic checkpoint between two metrics rows would resume into a short row.
+        ensure!(
+            self.checkpoint_every.is_multiple_of(self.log_every),
+            "checkpoint_every ({}) must be a multiple of log_every ({}): a run resumed from a checkpoint between two metrics rows would log a shorter row",
+            self.checkpoint_every,
+            self.log_every
+        );
         ensure!((1..=MAX_STEPS).contains(&self.steps), "steps (main-loop iterations) must be 1..={MAX_STEPS} (got {})", self.steps);
         ensure!(self.init_steps <= MAX_STEPS, "init_steps must be at most {MAX_STEPS} (got {})", self.init_steps);
         let bytes = self.estimated_bytes();
@@ -254,5 +255,9 @@ mod tests {
         // Table II's sizes are far within it.
         TrainConfig::load(None, &[]).unwrap().check_trainable().unwrap();
         assert!(TrainConfig::load(None, &["steps=0".into()]).unwrap().check_trainable().is_err());
+        assert!(TrainConfig::load(None, &["steps=1000000001".into()]).unwrap().check_trainable().is_err());
+        // Read back (a checkpoint's config), these load: only training refuses them.
+        let odd = TrainConfig::load(None, &["log_every=30".into()]).unwrap();
+        assert!(format!("{:#}", odd.check_trainable().unwrap_err()).contains("multiple of log_every (30)"));
     }
 }

@@ -180,8 +180,9 @@ impl StepLog {
         }
         let (state, contacts) = (r.ep.sim.state(), r.ep.sim.contacts());
         self.step(r.ep.steps, &state, contacts, None)?;
-        // The walking markers as they stand (no footholds planned, no DCM yet), so an
-        // episode before's are not left where it ended.
+        // The walking markers as they stand, so an episode before's are not left where
+        // it ended (footholds and the DCM come with the next step: a file that joins an
+        // episode shows them from there).
         self.markers(&state, contacts, &[], None);
         self.latent_point(&r.latent)?;
         self.send_series()
