@@ -109,7 +109,7 @@ fn commands_never_write_over_what_they_did_not_make() {
         // A dataset there already, or the .partial an interrupted run left, is kept.
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", precious.as_str()], "exists: pass --replace"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", precious.as_str()], "exists: pass --replace"),
-        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", left.as_str()], "an interrupted run left"),
+        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", left.as_str()], "do not read as a dataset of this tool's"),
         // Sizes past any use are refused before anything runs.
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "100000000000", "--steps", "2"], "--evals must be 1..=1000000"),
         (vec!["sweep", "--checkpoints", exported.as_str(), "--tasks", "open,,"], "--tasks has an empty name"),

@@ -442,6 +442,12 @@ fn a_left_partial_is_kept_if_it_holds_episodes() {
     let e = format!("{:#}", DatasetWriter::create(&path, layout()).err().expect("one with an episode is kept"));
     assert!(e.contains("an interrupted run left") && e.contains("dldl dataset salvage"), "{e}");
     assert_eq!(read(&partial, true).unwrap().episodes.len(), 1);
+    // One that is not a dataset of ours is kept too, without the salvage hint (salvage
+    // could not read it either).
+    std::fs::write(&partial, b"someone's notes").unwrap();
+    let e = format!("{:#}", DatasetWriter::create(&path, layout()).err().expect("a foreign file is kept"));
+    assert!(e.contains("do not read as a dataset of this tool's") && !e.contains("salvage"), "{e}");
+    assert_eq!(std::fs::read(&partial).unwrap(), b"someone's notes");
 }
 
 /// Two writers given one path: the second is refused while the first writes, and the

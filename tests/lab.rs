@@ -318,7 +318,7 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     assert!((last_flush..=recorded as usize).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
-    let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let saved: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
     let (temporal, statics, timelines) = decode(&saved);
     assert!(timelines.contains("lab_step"), "{timelines:?}");
     // Steps are logged while the next ones run: stopping the recording still writes
@@ -367,7 +367,7 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     let last = sim.lab_step() as i64;
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
-    let file: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let file: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
     let steps = |path: &Path| {
         let mut t = common::times_of(path, "/world/robot/g1/link_poses", "lab_step");
         t.dedup();
@@ -549,7 +549,7 @@ fn one_robots_failed_step_keeps_the_others_and_its_error_clears_on_resume() {
     assert_eq!(sim.status.lock().unwrap().error, None, "play clears what paused it");
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
-    let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let saved: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
     let (temporal, _, _) = decode(&saved);
     // The start pose, the failed pass's B step (A took none); then one more step each.
     assert_eq!(steps_of(&temporal, "g1_b"), Some(1 + before + 2), "B's steps");
@@ -626,6 +626,8 @@ fn a_layout_change_while_recording_reports_a_lost_file_and_records_again_after_a
     sim.tick().unwrap();
     let (temporal, _, _) = decode(&third);
     assert!(steps_of(&temporal, "g1").is_some() && steps_of(&temporal, "g1_b").is_none(), "{:?}", temporal.keys().collect::<Vec<_>>());
+    // Every file written is kept in order (the lab's exit names each), the lost one not.
+    assert_eq!(sim.status.lock().unwrap().saved, vec![second, third]);
 }
 
 /// A latent the model cannot give is shown, the robot keeps its latent, and the
@@ -1119,10 +1121,14 @@ fn anchor_of_a_file_begun_after_4_s(mut sim: SimLoop) -> (f64, f64) {
     }
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
-    let saved: PathBuf = sim.status.lock().unwrap().saved.clone().expect("a saved recording");
+    let saved: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
     let at = common::rows_of::<[f32; 3], [f32; 3]>(&saved, "/world/robot/g1/view_anchor", rerun::Transform3D::descriptor_translation().component);
     let target = dldl::viz::Eye::of_task(&task).unwrap().target;
-    let (step, first) = at.first().expect("anchor rows in the file");
+    let (step, first) = at.iter().min_by_key(|(step, _)| *step).expect("anchor rows in the file");
     assert!(*step > 150, "the file began at episode step {step}");
+    // No row of the file (its start pose's included) puts the anchor back at the task's
+    // view: it would jump there and back.
+    let least = at.iter().flat_map(|(_, v)| v).map(|p| p[0] - target[0]).fold(f32::INFINITY, f32::min);
+    assert!(least > 0.2, "an anchor row {least} m past the task view's target");
     ((first[0][0] - target[0]) as f64, walked)
 }

@@ -7,6 +7,7 @@ use std::process::Command;
 use dldl::data::messages::{Episode, Transition};
 use dldl::data::store::{DatasetWriter, Layout};
 use dldl::learn::checkpoint::{self, Checkpoint};
+use dldl::learn::encode::LatentLibrary;
 use dldl::learn::data::TrainingData;
 use dldl::learn::trainer::{Dims, Dldl};
 use dldl::learn::TrainConfig;
@@ -125,6 +126,19 @@ fn the_posterior_separates_four_action_modes_and_the_policy_reproduces_them() {
     assert!((outside - 0.5).abs() < 0.05, "policy mean outside the limits on {outside:.3} of the states (the a0 = 1 modes: 0.5)");
     assert!((lib.data_at_limits.unwrap() - 0.5).abs() < 1e-9, "data at the limits: {:?}", lib.data_at_limits);
     assert!(lib.random_fit.as_ref().is_some_and(|f| f.fit.is_finite() && f.outside_limits.is_some()));
+    // The library names its policy: the model's export takes it, another policy (a
+    // retrain at the same path) is refused it.
+    let lib_path = dir.path().join("modes.latents.json");
+    lib.save(&lib_path).unwrap();
+    let exported = dir.path().join("modes-acting.safetensors");
+    ck.export_acting(&exported).unwrap();
+    let ex = Checkpoint::read(&exported).unwrap();
+    assert_eq!(ex.policy_id(), ck.policy_id());
+    LatentLibrary::load_for(&lib_path, &exported, &ex).expect("the export's own library");
+    let mut other = ck.clone();
+    other.tensors.iter_mut().find(|(n, _)| n.starts_with("nets.policy.")).unwrap().1.values[0] += 0.5;
+    let e = format!("{:#}", LatentLibrary::load_for(&lib_path, &path, &other).unwrap_err());
+    assert!(e.contains("encoded for another policy") && e.contains("modes.latents.json"), "{e}");
     let posterior = ck.posterior(&device()).unwrap();
     let x: Vec<f32> = (0..data.len).flat_map(|i| [data.state[i * 3], data.state[i * 3 + 1], data.state[i * 3 + 2], data.action[i * 2], data.action[i * 2 + 1]]).collect();
     let x = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(x, [data.len, 5]), &device());

@@ -107,6 +107,7 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         ("goal_distance = 4.0", "goal_distance = inf", "finite"),
         ("direction = [1.0, 0.0], goal_distance = 4.0", "direction = [0.0, 0.0], goal_distance = 4.0", "direction"),
         ("name = \"open\"", "name = \"side\"", "two zones"),
+        ("start = [-1.0, 0.0, 0.0]", "start = [1.4, 0.1, 0.0]", "task 'open' starts inside object 'cargo_obstacle'"),
         ("target = [0.0, 0.0, 0.3]", "target = [-3.2, -2.6, 1.8]", "apart"),
         ("view = { eye = [-3.2, -2.6, 1.8]", "view = { eye = [-3.2, -2.6, nan]", "finite"),
     ] {

@@ -363,9 +363,8 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     let mut written = 0;
     for e in 0..episodes {
         if crate::interrupt::requested() {
-            drop(w);
-            let partial = crate::fsutil::with_suffix(&a.out, ".partial");
-            std::fs::remove_file(&partial).with_context(|| format!("cannot remove the scratch file {}", partial.display()))?;
+            let partial = w.partial().to_path_buf();
+            w.discard()?;
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; the scratch file {} was removed", partial.display())));
         }
         let n = per_episode.min(a.transitions - written);
@@ -387,7 +386,12 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
             })
             .collect();
         let ep = Episode { episode: e as u32, robot: "g1".into(), task: "open".into(), seed: e as u64, steps: n as u32, termination: "time_limit".into(), ..Default::default() };
-        w.write_episode(&ep, &ts)?;
+        if let Err(e) = w.write_episode(&ep, &ts) {
+            // A scratch file left holding episodes would be refused by the next bench.
+            let partial = w.partial().to_path_buf();
+            w.discard()?;
+            return Err(e.context(format!("the scratch file {} was removed", partial.display())));
+        }
         written += n;
     }
     w.finish()?;

@@ -281,7 +281,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     // The library is read before anything is written: a model must not land beside
     // a library it cannot have.
     let lib = crate::eval::sweep::library_path(&a.checkpoint);
-    let library = lib.exists().then(|| crate::learn::encode::LatentLibrary::load_for(&lib, &a.checkpoint, &ck.layout.robot, ck.config.latent_dim)).transpose()?;
+    let library = lib.exists().then(|| crate::learn::encode::LatentLibrary::load_for(&lib, &a.checkpoint, &ck)).transpose()?;
     // Export drops what training needs: it never writes over a training checkpoint
     // (the one it reads included).
     if a.out.exists() {

@@ -136,11 +136,20 @@ pub fn train(a: TrainArgs) -> Result<()> {
             dldl.config.steps = s;
         }
         dldl.config.check_trainable()?;
+        if let Err(e) = dldl.config.check_cadence() {
+            log::warn!("{ckpt_path}: {e:#}; resuming with it", ckpt_path = ckpt_path.display());
+        }
         // Only forward: a total before the checkpoint's step would rewrite the metrics
         // and leave the checkpoint as it was.
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
         let log = open_log()?;
-        let (csv, kept) = MetricsCsv::resume(&csv_path, step)?;
+        let (csv, kept) = match MetricsCsv::resume(&csv_path, step) {
+            Ok(r) => r,
+            Err(e) => {
+                log.discard();
+                return Err(e);
+            }
+        };
         (dldl, data, log, csv, kept)
     } else {
         if ckpt_path.exists() {
@@ -155,13 +164,20 @@ pub fn train(a: TrainArgs) -> Result<()> {
             config.steps = s;
         }
         config.check_trainable()?;
+        config.check_cadence()?;
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
         let dims = Dims { state: data.state_dim, action: data.action_dim, latent: config.latent_dim };
         let dldl = Dldl::new(config, dims, &dev);
         // Only once the inputs and the config are good, so a failed start leaves no empty folder.
         crate::fsutil::create_parent(&base)?;
         let log = open_log()?;
-        (dldl, data, log, MetricsCsv::create(&csv_path)?, vec![])
+        match MetricsCsv::create(&csv_path) {
+            Ok(csv) => (dldl, data, log, csv, vec![]),
+            Err(e) => {
+                log.discard();
+                return Err(e);
+            }
+        }
     };
 
     let total = dldl.total_steps();

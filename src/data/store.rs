@@ -184,16 +184,20 @@ impl DatasetWriter {
         // episodes, which are not thrown away unasked.
         let file = crate::fsutil::lock_partial(&partial, "run")?;
         let left = file.metadata().map_or(0, |m| m.len());
-        // One that reads as a dataset with no episode (a run stopped before its first, a
-        // failed one: the mcap writer's drop still writes its header) holds nothing to
-        // keep; one that does not read is not ours to empty.
-        let holds_episodes = left > 0 && read(&partial, true).map_or(true, |d| !d.episodes.is_empty());
-        if holds_episodes {
-            bail!(
-                "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out NEW.mcap` makes a dataset of its whole episodes; remove it to start again",
-                partial.display(),
-                partial.display()
-            );
+        // One that holds our layout and no message (a run stopped before its first
+        // episode, a failed one: the mcap writer's drop still writes its header) holds
+        // nothing to keep; one with messages, or one that is not a dataset of ours, is
+        // not ours to empty.
+        if left > 0 {
+            match leftover(&partial)? {
+                Leftover::Empty => {}
+                Leftover::Messages => bail!(
+                    "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out NEW.mcap` makes a dataset of its whole episodes; remove it to start again",
+                    partial.display(),
+                    partial.display()
+                ),
+                Leftover::Foreign(why) => bail!("{} is in the way ({left} bytes that do not read as a dataset of this tool's: {why}); remove it to start again", partial.display()),
+            }
         }
         file.set_len(0).with_context(|| format!("cannot empty {}", partial.display()))?;
         let options = mcap::WriteOptions::new()
@@ -224,6 +228,14 @@ impl DatasetWriter {
             transitions: 0,
             episodes: 0,
         })
+    }
+
+    /// Gives the dataset up: its `.partial` removed (a scratch file, a copy that failed),
+    /// while still locked so no other run has taken it in between.
+    pub fn discard(self) -> Result<()> {
+        let removed = std::fs::remove_file(&self.partial).with_context(|| format!("cannot remove {}", self.partial.display()));
+        drop(self);
+        removed
     }
 
     /// The file being written, moved to its path by [`Self::finish`].
@@ -401,6 +413,62 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     Ok(data)
 }
 
+/// What a leftover `.partial` holds, as far as [`leftover`] read it.
+enum Leftover {
+    /// Our layout record and no message: nothing to keep.
+    Empty,
+    /// Our layout and at least one message (episodes are written record first), or a
+    /// damaged chunk that may have held some.
+    Messages,
+    /// No layout record of ours before the first message or the end: why.
+    Foreign(String),
+}
+
+/// Stops [`leftover`]'s reading at the first message.
+#[derive(Debug)]
+struct FirstMessage;
+
+impl std::fmt::Display for FirstMessage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a message")
+    }
+}
+
+impl std::error::Error for FirstMessage {}
+
+/// Reads `path` only as far as its first message: a leftover of a long run is not
+/// read whole (or into memory) to find that it holds something.
+fn leftover(path: &Path) -> Result<Leftover> {
+    fn look(r: Record<'_>, ours: &mut bool) -> Result<()> {
+        match r {
+            Record::Message { .. } => return Err(FirstMessage.into()),
+            Record::Metadata(m) if m.name == LAYOUT_RECORD => *ours = m.metadata.get("format").is_some_and(|f| f == FORMAT),
+            _ => {}
+        }
+        Ok(())
+    }
+    let mut ours = false;
+    let mut damaged = None;
+    let stopped = read_top_level(path, |item| match item {
+        TopLevel::Chunk(body) => chunk_records(body, |r| look(r, &mut ours)).map_err(|e| {
+            if !e.is::<FirstMessage>() {
+                damaged = Some(format!("{e:#}"));
+            }
+            FirstMessage.into()
+        }),
+        TopLevel::Record(r) => look(r, &mut ours),
+    });
+    let why = match stopped {
+        Err(e) if !e.is::<FirstMessage>() => return Err(e),
+        Err(_) if ours => return Ok(Leftover::Messages),
+        Err(_) => damaged.unwrap_or_else(|| "a message before any layout record".into()),
+        Ok(_) if ours => return Ok(Leftover::Empty),
+        Ok(Some(why)) => format!("unreadable before a layout record: {why}"),
+        Ok(None) => "no layout record".into(),
+    };
+    Ok(Leftover::Foreign(why))
+}
+
 /// What [`salvage`] kept of a damaged dataset.
 pub struct Salvaged {
     pub episodes: usize,
@@ -435,9 +503,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
     for ep in &d.episodes {
         if crate::interrupt::requested() {
-            let partial = w.partial().to_path_buf();
-            drop(w);
-            let _ = std::fs::remove_file(&partial);
+            w.discard()?;
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped: nothing written ({} is as it was)", input.display())));
         }
         let held = rows.get(&ep.episode).map(Vec::as_slice).unwrap_or_default();
@@ -461,16 +527,18 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
                 base_velocity: d.base_velocity[i * 6..(i + 1) * 6].to_vec(),
             })
             .collect();
-        w.write_episode(ep, &ts)?;
+        if let Err(e) = w.write_episode(ep, &ts) {
+            // Not left behind holding episodes: a rerun would refuse its own scratch.
+            w.discard()?;
+            return Err(e.context(format!("nothing written ({} is as it was)", input.display())));
+        }
         episodes += 1;
         transitions += ts.len();
     }
     // Transitions whose episode record was lost are not an episode either.
     partial_episodes += rows.keys().filter(|e| !d.episodes.iter().any(|ep| ep.episode == **e)).count();
     if episodes == 0 {
-        let partial = w.partial().to_path_buf();
-        drop(w);
-        let _ = std::fs::remove_file(&partial);
+        w.discard()?;
         bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part)", input.display(), d.len());
     }
     w.finish()?;

@@ -142,7 +142,7 @@ pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSumm
         let st = lock(&s.status);
         println!("{f}; sim {:.1}x real time, {} control steps", st.real_time_factor, st.session_steps);
     }
-    if let Some(p) = &lock(&s.status).saved {
+    for p in &lock(&s.status).saved {
         println!("wrote {}", p.display());
     }
     sim_result?;

@@ -167,8 +167,8 @@ pub struct Status {
     /// Principal directions available for manual latents.
     pub manual_axes: usize,
     pub recording: Option<PathBuf>,
-    /// The last recording written.
-    pub saved: Option<PathBuf>,
+    /// The recordings written this session, the last one last.
+    pub saved: Vec<PathBuf>,
     /// The session's QD archive (c = 10) over every finished episode of both robots.
     pub archive: Archive,
     /// What paused the loop; cleared when play is pressed again.
@@ -204,7 +204,7 @@ impl Default for Status {
             latent_dim: 0,
             manual_axes: 0,
             recording: None,
-            saved: None,
+            saved: vec![],
             archive: Archive::velocity(SESSION_CELLS),
             error: None,
             model_error: None,

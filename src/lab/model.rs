@@ -29,7 +29,7 @@ impl Model {
         let ck = Checkpoint::read(path)?;
         let policy = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", path.display()))?);
         let lib_path = crate::eval::sweep::library_path(path);
-        let library = if lib_path.exists() { Some(LatentLibrary::load_for(&lib_path, path, &ck.layout.robot, policy.latent_dim)?) } else { None };
+        let library = if lib_path.exists() { Some(LatentLibrary::load_for(&lib_path, path, &ck)?) } else { None };
         let map = library.as_ref().filter(|l| !l.episodes.is_empty()).map(LatentMap::of).transpose()?.map(Arc::new);
         Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, map, physics: ck.layout.physics })
     }

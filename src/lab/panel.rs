@@ -276,8 +276,13 @@ fn record_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     ui.checkbox(&mut c.record, "record to .rrd");
     if let Some(p) = &st.recording {
         ui.label(format!("recording {}", p.display()));
-    } else if let Some(p) = &st.saved {
-        ui.label(format!("saved {}", p.display()));
+    } else if let Some(p) = st.saved.last() {
+        let more = match st.saved.len() - 1 {
+            0 => String::new(),
+            1 => " (and 1 before)".to_string(),
+            n => format!(" (and {n} before)"),
+        };
+        ui.label(format!("saved {}{more}", p.display()));
     }
     if let Some(e) = &st.record_error {
         ui.label(RichText::new(e).color(ERROR));

@@ -706,11 +706,11 @@ impl SimLoop {
             self.lab_step += 1;
         }
         let viewer = match self.viewer.as_ref().and_then(|v| v.rec()) {
-            Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false)?,
+            Some(rec) if !new_layout => self.loggers(&rec.clone(), &robot, &rollouts, &names, false, &[])?,
             _ => {
                 let layout = self.layout(&names);
                 let rec = (self.open_viewer)(&format!("lab {} {}", c.robot, c.task), layout)?;
-                self.loggers(&rec, &robot, &rollouts, &names, true)?
+                self.loggers(&rec, &robot, &rollouts, &names, true, &[])?
             }
         };
         // Its stride is set before anything is logged to it (`thin_viewer`).
@@ -719,7 +719,7 @@ impl SimLoop {
         if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
             // A file begun with no rollout (after an error) has no scene or shapes yet.
             let header = self.file.as_ref().is_some_and(|(o, _)| o.logs.is_empty());
-            let logs = self.loggers(&rec, &robot, &rollouts, &names, header)?;
+            let logs = self.loggers(&rec, &robot, &rollouts, &names, header, &[])?;
             if let Some((o, _)) = &mut self.file {
                 o.logs = logs;
             }
@@ -736,17 +736,20 @@ impl SimLoop {
     }
 
     /// Step loggers for `rec`, one per rollout; `header` logs the scene and shapes.
-    fn loggers(&self, rec: &RecordingStream, robot: &Arc<Robot>, rollouts: &[Rollout], names: &[String], header: bool) -> Result<Vec<StepLog>> {
+    /// Each view follows its robot with `cameras[i]` (one joining an episode under way),
+    /// or else with a new camera from the task's eye (an episode at its start).
+    fn loggers(&self, rec: &RecordingStream, robot: &Arc<Robot>, rollouts: &[Rollout], names: &[String], header: bool, cameras: &[Option<FollowCamera>]) -> Result<Vec<StepLog>> {
         let mut logs = vec![];
-        for (r, name) in rollouts.iter().zip(names) {
+        for (i, (r, name)) in rollouts.iter().zip(names).enumerate() {
             let mut log = StepLog::new(rec.clone(), robot.clone(), r.ep.sim.scene.clone(), name);
             log.map = self.model.as_ref().and_then(|m| m.map.clone());
             if header {
                 let b = r.ep.sim.state().base.translation.vector;
                 log.header(name == &names[0], [b.x, b.y])?;
             }
-            if let Some(eye) = self.eye {
-                log.follow(FollowCamera::new(eye));
+            // Before the start pose: it places the anchor.
+            if let Some(cam) = cameras.get(i).cloned().flatten().or_else(|| self.eye.map(FollowCamera::new)) {
+                log.follow(cam);
             }
             if !header && log.map.is_none() {
                 // The recording goes on from a model that had a map.
@@ -767,22 +770,21 @@ impl SimLoop {
         let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), self.layout(&names))?;
         let robot = self.robot(&c.robot)?;
-        let mut logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true)?;
         // The episode is under way: the file's anchors go on from the viewer's (which
         // took every step while it was on), or else from where each robot has come to
         // since the task's start.
         let on = |o: &&Output| o.rec().is_some_and(|r| r.is_enabled());
         let viewed: Vec<Option<FollowCamera>> = self.viewer.iter().filter(on).flat_map(|o| &o.logs).map(|l| l.camera().cloned()).collect();
-        for (i, (log, r)) in logs.iter_mut().zip(&self.rollouts).enumerate() {
-            let joined = || {
-                let (eye, scene) = (self.eye?, r.ep.sim.scene.as_ref()?);
-                let start = scene.task(&c.task).ok()?.start.translation.vector.xy();
-                Some(FollowCamera::joined(eye, start, r.ep.sim.state().base.translation.vector.xy(), r.ep.sim.time()))
-            };
-            if let Some(cam) = viewed.get(i).cloned().flatten().or_else(joined) {
-                log.follow(cam);
-            }
-        }
+        let cameras: Vec<Option<FollowCamera>> = (self.rollouts.iter().enumerate())
+            .map(|(i, r)| {
+                viewed.get(i).cloned().flatten().or_else(|| {
+                    let (eye, scene) = (self.eye?, r.ep.sim.scene.as_ref()?);
+                    let start = scene.task(&c.task).ok()?.start.translation.vector.xy();
+                    Some(FollowCamera::joined(eye, start, r.ep.sim.state().base.translation.vector.xy(), r.ep.sim.time()))
+                })
+            })
+            .collect();
+        let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true, &cameras)?;
         self.file = Some((Output { logs, ..Output::default() }, file));
         lock(&self.status).recording = Some(path);
         Ok(())
@@ -802,7 +804,7 @@ impl SimLoop {
         let mut st = lock(&self.status);
         st.recording = None;
         match &finished {
-            Ok(()) => st.saved = Some(path),
+            Ok(()) => st.saved.push(path),
             Err(_) => st.unclosed.push(crate::viz::partial_path(&path)),
         }
         (drained, finished)

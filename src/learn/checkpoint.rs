@@ -242,6 +242,30 @@ impl Checkpoint {
         write_atomic(path, data)
     }
 
+    /// A fingerprint of the acting policy (16 hex digits): FNV-1a over its tensors'
+    /// names, shapes and values rounded to f16, as every export holds its weights
+    /// (biases too before 2026-12-18), so a checkpoint and its exports agree and a
+    /// retrained policy does not. Not a cryptographic hash: it catches mistakes.
+    pub fn policy_id(&self) -> String {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for b in bytes {
+                h ^= *b as u64;
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        for (name, t) in self.tensors.iter().filter(|(n, _)| n.starts_with("nets.policy.")) {
+            eat(name.as_bytes());
+            for s in &t.shape {
+                eat(&(*s as u64).to_le_bytes());
+            }
+            for v in &t.values {
+                eat(&half::f16::from_f32(*v).to_le_bytes());
+            }
+        }
+        format!("{h:016x}")
+    }
+
     fn ensure_full(&self, what: &str) -> Result<()> {
         ensure!(!self.acting_only, "this checkpoint holds only the policy (`dldl export`); {what} needs the full training checkpoint");
         Ok(())

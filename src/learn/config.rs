@@ -173,17 +173,23 @@ impl TrainConfig {
     /// checkpoint read passes too, so a run trained on a larger machine still loads):
     /// a main loop, and sizes that fit in memory together.
     pub fn check_trainable(&self) -> Result<()> {
-        // A periodic checkpoint between two metrics rows would resume into a short row.
+        ensure!((1..=MAX_STEPS).contains(&self.steps), "steps (main-loop iterations) must be 1..={MAX_STEPS} (got {})", self.steps);
+        ensure!(self.init_steps <= MAX_STEPS, "init_steps must be at most {MAX_STEPS} (got {})", self.init_steps);
+        let bytes = self.estimated_bytes();
+        ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
+        Ok(())
+    }
+
+    /// Periodic checkpoints on metrics rows: a run resumed from a checkpoint between two
+    /// rows would log a shorter row. A new run is held to it; a resumed one of an older
+    /// build is only warned (the row is the cost, and the checkpoint's config is fixed).
+    pub fn check_cadence(&self) -> Result<()> {
         ensure!(
             self.checkpoint_every.is_multiple_of(self.log_every),
             "checkpoint_every ({}) must be a multiple of log_every ({}): a run resumed from a checkpoint between two metrics rows would log a shorter row",
             self.checkpoint_every,
             self.log_every
         );
-        ensure!((1..=MAX_STEPS).contains(&self.steps), "steps (main-loop iterations) must be 1..={MAX_STEPS} (got {})", self.steps);
-        ensure!(self.init_steps <= MAX_STEPS, "init_steps must be at most {MAX_STEPS} (got {})", self.init_steps);
-        let bytes = self.estimated_bytes();
-        ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
         Ok(())
     }
 
@@ -258,6 +264,8 @@ mod tests {
         assert!(TrainConfig::load(None, &["steps=1000000001".into()]).unwrap().check_trainable().is_err());
         // Read back (a checkpoint's config), these load: only training refuses them.
         let odd = TrainConfig::load(None, &["log_every=30".into()]).unwrap();
-        assert!(format!("{:#}", odd.check_trainable().unwrap_err()).contains("multiple of log_every (30)"));
+        assert!(format!("{:#}", odd.check_cadence().unwrap_err()).contains("multiple of log_every (30)"));
+        odd.check_trainable().unwrap();
+        TrainConfig::load(None, &["log_every=50".into()]).unwrap().check_cadence().unwrap();
     }
 }

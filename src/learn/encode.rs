@@ -39,6 +39,11 @@ pub struct LatentLibrary {
     pub dataset: String,
     pub robot: String,
     pub latent_dim: usize,
+    /// [`Checkpoint::policy_id`] of the policy it was encoded for: a library left
+    /// beside a model retrained at the same path is refused. None in libraries made
+    /// before 2026-12-24 (not checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_id: Option<String>,
     /// Mean |mu_pi(s, mu_q(s, a)) - a| over the dataset (action units): how closely the
     /// policy reproduces the data given each transition's own latent.
     #[serde(default)]
@@ -158,6 +163,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
         dataset: names.1.display().to_string(),
         robot: ckpt.layout.robot.clone(),
         latent_dim: z_dim,
+        policy_id: Some(ckpt.policy_id()),
         episodes,
     })
 }
@@ -214,12 +220,22 @@ impl LatentLibrary {
         write_atomic(path, &serde_json::to_string_pretty(self)?)
     }
 
-    /// The library at `path` (beside `model`), which must be of `robot` and hold
-    /// latents of `latent_dim`: the model's own.
-    pub fn load_for(path: &Path, model: &Path, robot: &str, latent_dim: usize) -> Result<Self> {
+    /// The library at `path` (beside `model`, read as `ck`), which must be of its robot,
+    /// hold latents of its size and, when the library says, come from its policy.
+    pub fn load_for(path: &Path, model: &Path, ck: &Checkpoint) -> Result<Self> {
+        let (robot, latent_dim) = (ck.layout.robot.as_str(), ck.dims.latent);
         let lib = Self::load(path)?;
         ensure!(lib.robot == robot, "{}: a library of robot {}, but {} is {robot}'s", path.display(), lib.robot, model.display());
         ensure!(lib.latent_dim == latent_dim, "{}: {}-dim latents, but {} takes {latent_dim}", path.display(), lib.latent_dim, model.display());
+        if let Some(id) = &lib.policy_id {
+            let have = ck.policy_id();
+            ensure!(
+                *id == have,
+                "{}: encoded for another policy (id {id}) than {}'s ({have}): retrained since? Run `dldl encode` with its training checkpoint again",
+                path.display(),
+                model.display()
+            );
+        }
         // A library copied beside another model of the same robot and size fits it in
         // shape only; a renamed copy of its own model is fine, so this is said, not refused.
         let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().to_string());

@@ -89,7 +89,7 @@ mod tests {
         let r = std::f32::consts::FRAC_1_SQRT_2;
         let pts = [(2.0, 0.5), (-2.0, 0.5), (2.0, -0.5), (-2.0, -0.5)];
         let episodes = pts.iter().enumerate().map(|(i, &(a, b))| entry(i as u32, vec![1.0 + a * r, a * r, b])).collect();
-        let lib = LatentLibrary { checkpoint: "c".into(), dataset: "d".into(), robot: "g1".into(), latent_dim: 3, policy_fit: 0.0, library_fit: None, random_fit: None, data_at_limits: None, episodes };
+        let lib = LatentLibrary { checkpoint: "c".into(), dataset: "d".into(), robot: "g1".into(), latent_dim: 3, policy_fit: 0.0, library_fit: None, random_fit: None, data_at_limits: None, policy_id: None, episodes };
         let map = LatentMap::of(&lib).unwrap();
         assert_eq!(map.mean, vec![1.0, 0.0, 0.0]);
         assert!((map.axes[0][0] - r).abs() < 1e-5 && (map.axes[0][1] - r).abs() < 1e-5, "{:?}", map.axes[0]);
@@ -107,7 +107,7 @@ mod tests {
 
     #[test]
     fn an_empty_library_is_an_error() {
-        let lib = LatentLibrary { checkpoint: "c.safetensors".into(), dataset: "d".into(), robot: "g1".into(), latent_dim: 3, policy_fit: 0.0, library_fit: None, random_fit: None, data_at_limits: None, episodes: vec![] };
+        let lib = LatentLibrary { checkpoint: "c.safetensors".into(), dataset: "d".into(), robot: "g1".into(), latent_dim: 3, policy_fit: 0.0, library_fit: None, random_fit: None, data_at_limits: None, policy_id: None, episodes: vec![] };
         assert!(LatentMap::of(&lib).unwrap_err().to_string().contains("empty"));
     }
 }

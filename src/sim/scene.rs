@@ -197,6 +197,18 @@ impl Scene {
                 });
             }
         }
+        // A start inside a box puts the robot's feet in it: rapier pushes it out at the
+        // first step, a fall that says nothing of the policy.
+        for t in &scene.tasks {
+            let p = Point3::new(t.start.translation.x, t.start.translation.y, 0.0);
+            for o in &scene.objects {
+                let local = o.pose.inverse_transform_point(&p);
+                let (bottom, top) = (o.pose.translation.z - o.half.z, o.pose.translation.z + o.half.z);
+                if local.x.abs() < o.half.x && local.y.abs() < o.half.y && bottom < scale && top > 0.0 {
+                    bail!("task '{}' starts inside object '{}' of zone '{}'", t.name, o.name, o.zone);
+                }
+            }
+        }
         Ok(scene)
     }
 

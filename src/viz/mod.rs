@@ -257,9 +257,18 @@ impl FileLog {
         self.finish_within(FLUSH_STALL_TIMEOUT)
     }
 
+    /// Drops a recording that has nothing worth keeping (a run that failed before its
+    /// first row): its `.partial` removed, its lock let go.
+    pub fn discard(self) {
+        drop(self.rec);
+        let _ = std::fs::remove_file(&self.partial);
+        release(&self.partial);
+    }
+
     /// [`Self::finish`], giving up after `stall` with no progress. A recording that
     /// cannot be flushed stays the `.partial` it is, and lets its lock go now rather
-    /// than at exit: the lab's next recording, or a later run, may take the name.
+    /// than at exit (the lab's next recording takes another name, since this
+    /// `.partial` is there; a later `--out` of this name may empty it).
     fn finish_within(self, stall: std::time::Duration) -> Result<()> {
         if let Err(e) = flush_file(&self.rec, &self.partial, stall) {
             drop(self.rec);

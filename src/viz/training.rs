@@ -37,6 +37,11 @@ impl TrainingLog {
         Ok(())
     }
 
+    /// See [`FileLog::discard`].
+    pub fn discard(self) {
+        self.0.discard()
+    }
+
     /// Flushes and moves the recording into place.
     pub fn finish(self) -> Result<()> {
         self.0.finish()

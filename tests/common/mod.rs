@@ -41,7 +41,7 @@ pub fn tiny_library(dir: &Path, n: usize) -> dldl::learn::encode::LatentLibrary 
             EpisodeLatent { episode: 10 + i as u32, task: "open".into(), seed: i as u64, steps: 100, termination: "time_limit".into(), style, latent: vec![-0.8 + 1.6 * t, 0.5 - t], latent_std: vec![0.1, 0.1] }
         })
         .collect();
-    let lib = LatentLibrary { checkpoint: "tiny.safetensors".into(), dataset: "none".into(), robot: "g1".into(), latent_dim: 2, policy_fit: 0.0, library_fit: None, random_fit: None, data_at_limits: None, episodes };
+    let lib = LatentLibrary { checkpoint: "tiny.safetensors".into(), dataset: "none".into(), robot: "g1".into(), latent_dim: 2, policy_fit: 0.0, library_fit: None, random_fit: None, data_at_limits: None, policy_id: None, episodes };
     lib.save(&dir.join("tiny.latents.json")).unwrap();
     lib
 }
