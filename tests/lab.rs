@@ -956,13 +956,14 @@ fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     let msgs = storage.lock().unwrap().first().expect("the viewer's stream").take();
     // Points on the map, in the order logged (by row id: the batcher may send chunks
     // out of order), the library's (static) and the robot's.
-    let (mut library, mut robot) = (vec![], vec![]);
+    let (mut library, mut robot, mut margin) = (vec![], vec![], vec![]);
     for m in &msgs {
         let LogMsg::ArrowMsg(_, arrow) = m else { continue };
         let chunk = Chunk::from_arrow_msg(arrow).unwrap();
         let points = || chunk.iter_slices::<[f32; 2]>(rerun::Points2D::descriptor_positions().component).map(|r| r.len());
         match chunk.entity_path().to_string().as_str() {
             "/latent_map/library" => library.extend(chunk.row_ids().zip(points())),
+            "/latent_map/margin/g1" => margin.extend(chunk.row_ids().zip(points())),
             // The robot's point by the lab's step (the view's timeline), then row id.
             "/latent_map/g1" => {
                 let steps = chunk.timelines().get(&rerun::TimelineName::from("lab_step")).expect("the point at a lab step").times_raw().to_vec();
@@ -977,6 +978,10 @@ fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
     let robot: Vec<usize> = robot.iter().map(|(_, n)| *n).collect();
     assert_eq!((library.first(), library.last()), (Some(&3), Some(&0)), "the library's points: {library:?}");
     assert_eq!((robot.first(), robot.last()), (Some(&1), Some(&0)), "the robot's point: {robot:?}");
+    // The unseen corners that keep the point inside the view go with it.
+    margin.sort();
+    let margin: Vec<usize> = margin.iter().map(|(_, n)| *n).collect();
+    assert_eq!((margin.first(), margin.last()), (Some(&2), Some(&0)), "the point's margin corners: {margin:?}");
 }
 
 /// "reset views" (clicked in the panel) sends the lab's layout again to the viewer

@@ -54,6 +54,17 @@ impl LatentMap {
         [coord(0), coord(1)]
     }
 
+    /// Half the room the lab's map leaves around a robot's point (its marker and label)
+    /// along each axis: 4 % of the library's extent along it (a flat library gets a
+    /// flat margin; the view's letterboxing leaves the rest), 1 with none.
+    pub fn margin(&self) -> [f32; 2] {
+        [0, 1].map(|k| {
+            let (lo, hi) = self.points.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p[k]), hi.max(p[k])));
+            let e = hi - lo;
+            if e.is_finite() && e > 0.0 { 0.04 * e } else { 1.0 }
+        })
+    }
+
     /// The latent at `coeffs` library standard deviations along the first axes
     /// (missing coefficients are 0: the library mean).
     pub fn compose(&self, coeffs: &[f32]) -> Vec<f32> {
@@ -103,6 +114,9 @@ mod tests {
         assert!((p[0] - 0.5 * map.scales[0]).abs() < 1e-5 && (p[1] + map.scales[1]).abs() < 1e-5);
         assert_eq!(map.compose(&[]), map.mean);
         assert_eq!(map.labels[1], "ep 1: len 0.18 h 0.70");
+        // Library points 4 across on the first axis, 1 on the second.
+        let m = map.margin();
+        assert!((m[0] - 0.16).abs() < 1e-5 && (m[1] - 0.04).abs() < 1e-5, "{m:?}");
     }
 
     #[test]

@@ -158,9 +158,17 @@ pub fn latent(robot: &str) -> String {
 /// robot's current latent on the same projection.
 pub const LATENT_MAP: &str = "latent_map";
 pub const LATENT_MAP_LIBRARY: &str = "latent_map/library";
+/// Unseen corners around each robot's point ([`latent_map_margin`]): the viewer's
+/// default bounds hold a lone point's centre only, so a point at their edge (a random
+/// latent off the library) was drawn half outside the view.
+pub const LATENT_MAP_MARGIN: &str = "latent_map/margin";
 
 pub fn latent_map_current(robot: &str) -> String {
     format!("{LATENT_MAP}/{robot}")
+}
+
+pub fn latent_map_margin(robot: &str) -> String {
+    format!("{LATENT_MAP_MARGIN}/{robot}")
 }
 
 /// The fused action's split: Phi's mean weight (1: all Phi, 0: all pi) and the share of
@@ -204,6 +212,7 @@ pub struct RobotPaths {
     pub achieved: [rerun::EntityPath; 3],
     pub latent: rerun::EntityPath,
     pub latent_map: rerun::EntityPath,
+    pub latent_map_margin: rerun::EntityPath,
     pub phi_share: rerun::EntityPath,
     /// The episode's steps so far that fell back to Phi, as a share (0..1, beside Phi's share).
     pub fallback_share: rerun::EntityPath,
@@ -231,6 +240,7 @@ impl RobotPaths {
             achieved: ["vx", "vy", "vz"].map(|a| p(velocity(robot, "achieved", a))),
             latent: p(latent(robot)),
             latent_map: p(latent_map_current(robot)),
+            latent_map_margin: p(latent_map_margin(robot)),
             phi_share: p(poe(robot, "phi_share")),
             fallback_share: p(poe(robot, "fallback_share")),
             view_anchor: p(view_anchor(robot)),

@@ -211,6 +211,7 @@ impl StepLog {
     fn latent_point(&mut self, latent: &[f32]) -> Result<()> {
         if std::mem::take(&mut self.clear_point) {
             self.rec.log(self.paths.latent_map.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+            self.rec.log(self.paths.latent_map_margin.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
         }
         if latent != self.last_latent.as_slice() {
             if let Some(map) = &self.map {
@@ -220,6 +221,10 @@ impl StepLog {
                     self.paths.latent_map.clone(),
                     &rerun::Points2D::new([p]).with_radii([rerun::components::Radius::new_ui_points(6.0)]).with_colors([robot_colour(name)]).with_labels([name.as_str()]),
                 )?;
+                // Room for the marker and its label, also past the library's edge: the
+                // view frames each entity's points by their mean +- 2 sigma, here +- 2 m.
+                let m = map.margin();
+                self.rec.log(self.paths.latent_map_margin.clone(), &unseen([[p[0] - m[0], p[1] - m[1]], [p[0] + m[0], p[1] + m[1]]]))?;
             }
             self.last_latent = latent.to_vec();
         }
@@ -386,6 +391,11 @@ pub fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
             .with_labels(map.labels.iter().map(|l| l.as_str())),
     )?;
     Ok(())
+}
+
+/// Points that hold a 2-D view's default bounds and are not drawn.
+fn unseen(corners: [[f32; 2]; 2]) -> rerun::Points2D {
+    rerun::Points2D::new(corners).with_radii([0.0]).with_colors([rerun::Color::from_unmultiplied_rgba(0, 0, 0, 0)])
 }
 
 /// A recording's step logger with its flushing and progress bar.
