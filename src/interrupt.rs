@@ -3,7 +3,8 @@
 //! second after the first, exits at once, as without this:
 //! - `dldl record` and the lab end after the control step under way (the lab closes
 //!   its window) and close the recording under its own name, not as a `.partial`;
-//! - `train` saves a checkpoint at the step it reached (`--resume` goes on from it);
+//! - `train` finishes the metrics window under way, then saves a checkpoint there
+//!   (`--resume` goes on from it, with the rows of a run never stopped);
 //! - `collect` starts no more episodes; the batches written are in the `.partial`;
 //! - `eval` and `sweep` start no more evaluations and write nothing (one in the
 //!   last of them may let the run finish and write as usual);

@@ -460,9 +460,10 @@ fn train_resume_and_encode_from_the_command_line() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("unknown config key `nope`"));
 }
 
-/// Ctrl-C during `train`, before its first periodic checkpoint: the run so far is
-/// saved at the step it reached, and `--resume` goes on from it. The SIGINT comes
-/// twice at once (as GNU `timeout -s INT` sends it): that is one Ctrl-C.
+/// Ctrl-C during `train`, before its first periodic checkpoint: the metrics window under
+/// way is finished, the run so far saved at that row, and `--resume` goes on from it
+/// with the rows of a run never stopped. The SIGINT comes twice at once (as GNU
+/// `timeout -s INT` sends it): that is one Ctrl-C.
 #[cfg(unix)]
 #[test]
 fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
@@ -490,9 +491,12 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     assert!(err.contains("--resume` goes on from it"), "{err}");
     let ckpt = dir.path().join("run.safetensors");
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said);
-    // The metrics up to the last step trained: the window under way is a row.
+    // The metrics up to the last step trained, whole windows of 5 steps only.
     let rows = || dldl::learn::metrics::read(&csv).unwrap().iter().map(|r| r.step).collect::<Vec<_>>();
+    assert_eq!(said % 5, 0, "stopped within a window: {err}");
+    assert!(err.contains("finishing the metrics window") || rows().len() * 5 == said, "{err}");
     assert_eq!(rows().last(), Some(&(said - 1)), "{:?}", rows());
+    assert!(rows().iter().all(|s| (s + 1) % 5 == 0), "{:?}", rows());
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &(said + 3).to_string(), "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said + 3 + 4, "--steps is the main loop's, after T_init's 4");

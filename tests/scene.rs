@@ -107,7 +107,10 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         ("goal_distance = 4.0", "goal_distance = inf", "finite"),
         ("direction = [1.0, 0.0], goal_distance = 4.0", "direction = [0.0, 0.0], goal_distance = 4.0", "direction"),
         ("name = \"open\"", "name = \"side\"", "two zones"),
-        ("start = [-1.0, 0.0, 0.0]", "start = [1.4, 0.1, 0.0]", "task 'open' starts inside object 'cargo_obstacle'"),
+        ("start = [-1.0, 0.0, 0.0]", "start = [1.4, 0.1, 0.0]", "task 'open' starts against object 'cargo_obstacle'"),
+        // In front of its face (1.3), and beside it turned 45 degrees.
+        ("start = [-1.0, 0.0, 0.0]", "start = [1.25, 0.0, 0.0]", "starts against object 'cargo_obstacle'"),
+        ("start = [-1.0, 0.0, 0.0]", "start = [1.5, 0.35, 0.785]", "starts against object 'cargo_obstacle'"),
         ("target = [0.0, 0.0, 0.3]", "target = [-3.2, -2.6, 1.8]", "apart"),
         ("view = { eye = [-3.2, -2.6, 1.8]", "view = { eye = [-3.2, -2.6, nan]", "finite"),
     ] {

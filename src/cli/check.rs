@@ -49,10 +49,6 @@ pub fn run(a: CheckArgs) -> Result<()> {
     if let Some(n) = a.sweep {
         return sweep(&a, n);
     }
-    println!(
-        "{:<6} {:<44} {:>9} {:>13} {:>6} {:>22} {:>15} {:>12} {:>7}",
-        "robot", "scenario", "survived", "contact-free", "goal", "mean v fwd/left (m/s)", "turned mean/min", "first fall s", "wall s"
-    );
     let robots: Vec<(&String, Arc<Robot>)> = a.robots.iter().map(|n| Ok((n, Arc::new(Robot::by_name(n)?.for_walking())))).collect::<Result<_>>()?;
     let picked = |robot: &Robot| scenarios(robot).into_iter().filter(|s| a.only.as_ref().is_none_or(|o| s.name.contains(o.as_str()))).collect::<Vec<_>>();
     // Names differ between robots (their speeds): --only must match some robot's.
@@ -60,6 +56,10 @@ pub fn run(a: CheckArgs) -> Result<()> {
         let names: Vec<String> = robots.iter().flat_map(|(n, r)| scenarios(r).into_iter().map(move |s| format!("{n}: {}", s.name))).collect();
         anyhow::bail!("--only {:?}: no scenario's name contains it (they are: {})", a.only.as_deref().unwrap_or(""), names.join("; "));
     }
+    println!(
+        "{:<6} {:<44} {:>9} {:>13} {:>6} {:>22} {:>15} {:>12} {:>7}",
+        "robot", "scenario", "survived", "contact-free", "goal", "mean v fwd/left (m/s)", "turned mean/min", "first fall s", "wall s"
+    );
     for (name, robot) in &robots {
         for sc in &picked(robot) {
             let t = Instant::now();

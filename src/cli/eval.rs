@@ -178,7 +178,7 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
 /// Runs `cfg` with a progress bar, then writes NAME.json, NAME.csv, NAME.txt, NAME.rrd.
 fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str) -> Result<SweepResult> {
     let inputs = inputs_of(cfg);
-    check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
+    check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv, .txt and .rrd")?;
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
@@ -219,18 +219,37 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
 
 /// `--out NAME`: a name the four files are made from, none of them a folder (found
 /// before the evaluations run, not after).
-fn check_out_name(out: &Path, inputs: &[&Path]) -> Result<()> {
+/// `--out NAME` of an evaluation (`writes`: what it writes, for the messages) must name
+/// files, none of them an input, and may replace only an earlier evaluation's files:
+/// NAME.csv or NAME.rrd with no result NAME.json beside them are someone else's (`--out
+/// run.metrics` would have replaced a training run's run.metrics.csv).
+fn check_out_name(out: &Path, inputs: &[&Path], writes: &str) -> Result<()> {
     if let Some(ext) = out.extension().and_then(|e| e.to_str()).filter(|e| OUTPUTS.contains(&e.to_ascii_lowercase().as_str())) {
-        bail!("--out {}: give the name without .{ext} (NAME.json, .csv, .txt and .rrd are written)", out.display());
+        bail!("--out {}: give the name without .{ext} ({writes} are written)", out.display());
     }
     if out.as_os_str().to_string_lossy().ends_with(std::path::MAIN_SEPARATOR) || out.file_name().is_none() {
-        bail!("--out {}: give a name for the files (NAME.json, .csv, .txt and .rrd), not a folder", out.display());
+        bail!("--out {}: give a name for the files ({writes}), not a folder", out.display());
     }
     OUTPUTS.iter().try_for_each(|ext| {
         let file = crate::fsutil::with_suffix(out, &format!(".{ext}"));
         crate::fsutil::check_not_folder(&file)?;
         crate::fsutil::check_not_input("--out", &file, inputs)
-    })
+    })?;
+    let json = crate::fsutil::with_suffix(out, ".json");
+    // A result of any version (one this build cannot merge is still an evaluation's).
+    let is_result = || {
+        let text = std::fs::read_to_string(&json).ok()?;
+        let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+        (v.get("entries").is_some() && v.get("robot").is_some()).then_some(())
+    };
+    for ext in OUTPUTS {
+        let file = crate::fsutil::with_suffix(out, &format!(".{ext}"));
+        if file.exists() && is_result().is_none() {
+            let why = if json.exists() { format!("{} is not an evaluation's result", json.display()) } else { format!("no evaluation result {} is beside it", json.display()) };
+            bail!("--out {}: {} is there and {why}; an evaluation replaces only an earlier evaluation's files: give another name", out.display(), file.display());
+        }
+    }
+    Ok(())
 }
 
 /// Every file a sweep reads: its models and their latent libraries, the scene.
@@ -299,7 +318,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
 pub fn archive(c: ArchiveCommand) -> Result<()> {
     match c {
         ArchiveCommand::Merge { inputs, out } => {
-            check_out_name(&out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
+            check_out_name(&out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv and .txt")?;
             let mut merged = SweepResult::load_json(&inputs[0])?;
             for p in &inputs[1..] {
                 let r = SweepResult::load_json(p)?;

@@ -29,7 +29,7 @@ pub struct LabArgs {
     pub no_checkpoint: bool,
     /// `random` or the index of a latent-library entry [default: the first entry of an
     /// episode that ran its full length]
-    #[arg(long)]
+    #[arg(long, conflicts_with = "no_checkpoint")]
     pub latent: Option<String>,
     /// Start a second robot from the same start with this latent (`random` or an index).
     #[arg(long)]
@@ -60,7 +60,7 @@ pub struct LabArgs {
     /// Save a PNG of the window after --screenshot-after seconds, then close.
     #[arg(long)]
     pub screenshot: Option<PathBuf>,
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, requires = "screenshot")]
     pub screenshot_after: f64,
     /// Close after this many seconds and print the frame times.
     #[arg(long)]
@@ -135,7 +135,8 @@ pub enum ViewerArg {
 /// The flags' values that no window could take: said before one opens.
 fn check_args(a: &LabArgs) -> Result<()> {
     if a.offscreen && a.viewer != ViewerArg::Embedded {
-        bail!("--offscreen draws the embedded viewer; with --viewer {:?} there is only the panel's window", a.viewer);
+        let name = clap::ValueEnum::to_possible_value(&a.viewer).map(|v| v.get_name().to_string()).unwrap_or_default();
+        bail!("--offscreen draws the embedded viewer; with --viewer {name} there is only the panel's window");
     }
     if a.memory_limit.is_some() && a.viewer != ViewerArg::Embedded {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");

@@ -60,7 +60,7 @@ pub struct RecordArgs {
     #[arg(long, default_value = "")]
     pub style: String,
     /// Drive the robot with this DLDL checkpoint fused with Phi (the loop `dldl eval` scores).
-    #[arg(long, conflicts_with_all = ["speed", "lateral", "turn", "style"])]
+    #[arg(long, conflicts_with_all = ["speed", "lateral", "turn", "style", "controller"])]
     pub checkpoint: Option<PathBuf>,
     /// With --checkpoint: `random` (z ~ U(-1,1)^d, from --seed) or the index of an
     /// episode in the checkpoint's latent library (NAME.latents.json).

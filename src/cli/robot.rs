@@ -88,7 +88,9 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             let out = cfg.urdf_path();
             // The file written must be a robot with this robot.toml (every command
             // loads the two together), and by default the robot it was.
-            let written = urdf::from_str(&text, out.parent().unwrap_or(std::path::Path::new(".")), &urdf::LoadOptions::default()).context("the converted URDF does not read back")?;
+            let mut written = urdf::from_str(&text, out.parent().unwrap_or(std::path::Path::new(".")), &urdf::LoadOptions::default()).context("the converted URDF does not read back")?;
+            // Read from memory: named for the file it was converted from, in the errors.
+            written.source = from.clone();
             let joints: Vec<String> = written.joints.iter().map(|j| j.name.clone()).collect();
             Robot::assemble(written, cfg.clone()).with_context(|| format!("{} does not fit {} (nothing written; {} is as it was)", from.display(), cfg.path.display(), out.display()))?;
             if let Ok(current) = urdf::load(&out, &urdf::LoadOptions::default()) {

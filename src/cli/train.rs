@@ -142,6 +142,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // Only forward: a total before the checkpoint's step would rewrite the metrics
         // and leave the checkpoint as it was.
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
+        if !csv_path.exists() {
+            log::warn!("{}: not there; the resumed run's metrics (and its {}) start at step {step}", csv_path.display(), rrd_path.display());
+        }
         let log = open_log()?;
         let (csv, kept) = match MetricsCsv::resume(&csv_path, step) {
             Ok(r) => r,
@@ -206,18 +209,19 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let mut last = None;
     let mut window = Window::default();
     crate::interrupt::watch()?;
-    let mut last_step = None;
+    let mut said_finishing = false;
     while dldl.step < total {
-        if crate::interrupt::requested() {
-            // The run so far is kept: the window under way as a row of its own (a resume
-            // keeps it and logs from the next step), a checkpoint at this step, the log
-            // closed.
+        if crate::interrupt::requested() && !window.is_empty() && !said_finishing {
+            // Stopped at a metrics row, the resumed run's rows are those of a run never
+            // stopped (a short row here would split one window in two).
+            let end = (dldl.step / c.log_every + 1) * c.log_every;
+            let more = end.min(total) - dldl.step;
+            bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end} (Ctrl-C again ends at once, without a checkpoint)"));
+            said_finishing = true;
+        }
+        if crate::interrupt::requested() && window.is_empty() {
+            // The run so far is kept: a checkpoint at this step, the log closed.
             bar.finish_and_clear();
-            if let Some(m) = last_step.as_ref().filter(|_| !window.is_empty()) {
-                let row = window.take(m);
-                csv.append(&row, start.elapsed().as_secs_f64())?;
-                log.log(row.step, &row.columns())?;
-            }
             checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
             log.finish()?;
             let msg = format!("stopped at step {} of {total}; saved {} (`dldl train --dataset {} --out {} --resume` goes on from it)", dldl.step, ckpt_path.display(), a.dataset.display(), base.display());
@@ -243,7 +247,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
             checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
         }
         bar.inc(1);
-        last_step = Some(m);
     }
     bar.finish_and_clear();
     log.finish()?;
@@ -274,8 +277,17 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     crate::fsutil::check_output("--out", &out, "json", &[&a.checkpoint, &a.dataset])?;
-    crate::fsutil::create_parent(&out)?;
+    // Only over a library: `--out` may name an evaluation's JSON, or any file.
+    if out.exists() {
+        crate::learn::encode::LatentLibrary::load(&out).with_context(|| format!("--out {} exists and is not a latent library (encode writes only over one): give another name", out.display()))?;
+    }
     let ck = Checkpoint::read(&a.checkpoint)?;
+    ensure!(
+        !ck.config.latent_free,
+        "{}: an AWAC (latent_free) checkpoint acts without a latent; there is nothing to encode (its posterior was never trained)",
+        a.checkpoint.display()
+    );
+    crate::fsutil::create_parent(&out)?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;
     // One pass over the data, then the fits (about 20 s for 200 episodes on 2 cores).

@@ -70,6 +70,9 @@ impl CollectConfig {
             bail!("--episodes must be at least 1");
         }
         crate::control::stand::check_duration(self.seconds)?;
+        self.params.validate()?;
+        // Before the dataset's file is made: a run refused here leaves none.
+        crate::control::episode::control_steps(self.seconds, self.params.control_hz)?;
         if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
             bail!("action noise {} must be finite and >= 0", self.action_noise);
         }
@@ -233,12 +236,12 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     // Ctrl-C (when watched): no episode starts after it, the batch under way is
     // dropped, what is written stays in the .partial.
     let partial = writer.partial().to_path_buf();
+    let earlier = if out.exists() { format!(", {} is as it was", out.display()) } else { String::new() };
     let stopped = |done: u32| {
         let partial = partial.display();
         anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
-            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out NEW.mcap` makes a dataset of them), {} is as it was",
+            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out NEW.mcap` makes a dataset of them){earlier}",
             cfg.episodes,
-            out.display()
         ))
     };
     while done < cfg.episodes {

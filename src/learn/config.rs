@@ -99,22 +99,42 @@ impl TrainConfig {
 
     /// Defaults, then a user file (which may set only some fields), then `name=value` overrides.
     pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self> {
-        let mut table: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
+        let defaults: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
+        let mut table = defaults.clone();
+        // Where each value given came from, for the errors.
+        let mut given: Vec<(String, String)> = vec![];
         if let Some(path) = file {
             let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
             let user: toml::Table =
                 toml::from_str(&text).with_context(|| format!("{}: not valid TOML", path.display()))?;
             for (key, value) in user {
                 ensure!(table.contains_key(&key), "{}: unknown config key `{key}`", path.display());
+                given.push((key.clone(), path.display().to_string()));
                 table.insert(key, value);
             }
         }
         for item in overrides {
             let (key, value) = parse_override(item)?;
             ensure!(table.contains_key(&key), "--set {item}: unknown config key `{key}`");
+            given.push((key.clone(), format!("--set {item}")));
             table.insert(key, value);
         }
-        let what = file.map(|p| p.display().to_string()).unwrap_or_else(|| "the config".into());
+        // A value of the wrong type is named with where it came from (the merged text's
+        // line numbers would point nowhere the user wrote).
+        if let Err(e) = toml::Value::Table(table.clone()).try_into::<TrainConfig>() {
+            let culprit = given.iter().rev().find(|(key, _)| {
+                let mut one = defaults.clone();
+                one.insert(key.clone(), table[key.as_str()].clone());
+                toml::Value::Table(one).try_into::<TrainConfig>().is_err()
+            });
+            return Err(match culprit {
+                Some((key, from)) => anyhow::anyhow!("{from}: `{key}` = {}: {}", table[key.as_str()], e.message()),
+                None => anyhow::anyhow!("not a valid DLDL config: {}", e.message()),
+            });
+        }
+        let mut sources: Vec<&str> = given.iter().map(|(_, from)| from.as_str()).collect();
+        sources.dedup();
+        let what = if sources.is_empty() { "the default config".to_string() } else { format!("the config from {}", sources.join(", ")) };
         Self::from_toml(&toml::to_string(&table)?, &what)
     }
 
@@ -248,7 +268,18 @@ mod tests {
         let e = TrainConfig::load(None, &["gamma=1.5".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("gamma must be in [0, 1]"), "{e:#}");
         let e = TrainConfig::load(None, &["batch_size=many".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("not a valid DLDL config"), "{e:#}");
+        assert!(format!("{e:#}").contains("--set batch_size=many: `batch_size` = \"many\""), "{e:#}");
+        // Each error names where the value came from, never the merged text's lines.
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("tiny.toml");
+        std::fs::write(&file, "seed = -1\n").unwrap();
+        let e = format!("{:#}", TrainConfig::load(Some(&file), &[]).unwrap_err());
+        assert!(e.contains("tiny.toml: `seed` = -1") && !e.contains("line"), "{e}");
+        std::fs::write(&file, "batch_size = 64\n").unwrap();
+        let e = format!("{:#}", TrainConfig::load(Some(&file), &["lr_policy=nan".into(), "seed=3".into()]).unwrap_err());
+        assert!(e.contains("the config from") && e.contains("tiny.toml, --set lr_policy=nan, --set seed=3") && e.contains("lr_policy"), "{e}");
+        let e = format!("{:#}", TrainConfig::load(Some(&file), &["seed=-2".into()]).unwrap_err());
+        assert!(e.starts_with("--set seed=-2: `seed` = -2"), "{e}");
         // Sizes that would abort on allocation are refused first.
         let e = TrainConfig::load(None, &["batch_size=100000000".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("batch_size must be 2..=65536"), "{e:#}");

@@ -105,6 +105,24 @@ pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
 /// query panicked on a box 1e20 across, and a scene this large is a typo.
 pub const MAX_EXTENT: f64 = 1e4;
 
+/// Half the depth (along its heading) and width of the floor a robot in its default
+/// pose covers, in robot heights: G1 and H1-2 alike, toes to heels and hand to hand,
+/// with a little room. The side zone's start, 0.105 H from the conveyor's rail that
+/// the robot faces away from, passes.
+pub const START_FOOTPRINT: [f64; 2] = [0.09, 0.17];
+
+/// Whether two rectangles on the floor (centre, yaw, half extents) overlap, by the
+/// separating-axis test on their four edge directions.
+fn rects_overlap(a: (Vector2<f64>, f64, Vector2<f64>), b: (Vector2<f64>, f64, Vector2<f64>)) -> bool {
+    let axes = |yaw: f64| [Vector2::new(yaw.cos(), yaw.sin()), Vector2::new(-yaw.sin(), yaw.cos())];
+    let (ax, bx) = (axes(a.1), axes(b.1));
+    let d = b.0 - a.0;
+    ax.iter().chain(&bx).all(|n| {
+        let reach = |r: &[Vector2<f64>; 2], h: &Vector2<f64>| h.x * r[0].dot(n).abs() + h.y * r[1].dot(n).abs();
+        d.dot(n).abs() < reach(&ax, &a.2) + reach(&bx, &b.2)
+    })
+}
+
 /// `assets/scenes/warehouse.toml` (see `fsutil::shipped`).
 pub fn default_scene_path() -> PathBuf {
     crate::fsutil::shipped("assets/scenes/warehouse.toml")
@@ -197,15 +215,21 @@ impl Scene {
                 });
             }
         }
-        // A start inside a box puts the robot's feet in it: rapier pushes it out at the
-        // first step, a fall that says nothing of the policy.
+        // A start in or against a box puts the robot's body in it: the episode ends on
+        // contact at its first step, which says nothing of the policy.
+        let half = Vector2::from(START_FOOTPRINT) * scale;
         for t in &scene.tasks {
-            let p = Point3::new(t.start.translation.x, t.start.translation.y, 0.0);
-            for o in &scene.objects {
-                let local = o.pose.inverse_transform_point(&p);
-                let (bottom, top) = (o.pose.translation.z - o.half.z, o.pose.translation.z + o.half.z);
-                if local.x.abs() < o.half.x && local.y.abs() < o.half.y && bottom < scale && top > 0.0 {
-                    bail!("task '{}' starts inside object '{}' of zone '{}'", t.name, o.name, o.zone);
+            let at = (t.start.translation.vector.xy(), t.start.rotation.euler_angles().2, half);
+            for o in scene.objects.iter().filter(|o| o.pose.translation.z - o.half.z < scale && o.pose.translation.z + o.half.z > 0.0) {
+                if rects_overlap(at, (o.pose.translation.vector.xy(), o.pose.rotation.euler_angles().2, o.half.xy())) {
+                    bail!(
+                        "task '{}' starts against object '{}' of zone '{}': the robot standing there ({:.2} H deep, {:.2} H wide) would touch it",
+                        t.name,
+                        o.name,
+                        o.zone,
+                        2.0 * START_FOOTPRINT[0],
+                        2.0 * START_FOOTPRINT[1]
+                    );
                 }
             }
         }
