@@ -120,3 +120,22 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         assert!(e.contains("broken.toml") && e.contains(says), "{to}: {e}");
     }
 }
+
+/// The start check's footprint (`START_FOOTPRINT`) holds both robots standing in their
+/// default pose: with the open zone's box at its edge, ahead, behind or beside, nothing
+/// touches within 0.2 s; the check's own cases (a start against the box) are refused above.
+#[test]
+fn a_robot_standing_just_outside_the_start_footprint_touches_nothing() {
+    use dldl::sim::scene::START_FOOTPRINT;
+    let [ahead, behind, side] = START_FOOTPRINT;
+    for r in ["g1", "h1_2"] {
+        let h = Robot::by_name(r).unwrap().config.nominal_height;
+        // The box spans x 1.3..1.7 H, y -0.2..0.2 H; the robot faces +x, the box at the
+        // footprint's edge.
+        for (what, x, y) in [("ahead", 1.3 - ahead, 0.0), ("behind", 1.7 + behind, 0.0), ("beside", 1.5, 0.2 + side)] {
+            let kinds = touched(r, "open", Some((x * h, y * h, 0.0)), 0.2);
+            assert!(kinds.is_empty(), "{r} with the box {what}: {kinds:?}");
+        }
+    }
+}
+

@@ -105,11 +105,13 @@ pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
 /// query panicked on a box 1e20 across, and a scene this large is a typo.
 pub const MAX_EXTENT: f64 = 1e4;
 
-/// Half the depth (along its heading) and width of the floor a robot in its default
-/// pose covers, in robot heights: G1 and H1-2 alike, toes to heels and hand to hand,
-/// with a little room. The side zone's start, 0.105 H from the conveyor's rail that
-/// the robot faces away from, passes.
-pub const START_FOOTPRINT: [f64; 2] = [0.09, 0.17];
+/// The floor a robot starting in its default pose needs clear, in robot heights:
+/// ahead of the base, behind it, and to each side. Measured (tests/scene.rs): a box
+/// ahead touched the G1 within 0.2 s of standing up to 0.09 H away (not at 0.10),
+/// behind up to 0.06 H, beside up to 0.18 H (its hands; the H1-2 needed less); each
+/// with 0.01 H more. The side zone's start, its back 0.105 H from the conveyor's rail,
+/// passes.
+pub const START_FOOTPRINT: [f64; 3] = [0.11, 0.08, 0.20];
 
 /// Whether two rectangles on the floor (centre, yaw, half extents) overlap, by the
 /// separating-axis test on their four edge directions.
@@ -217,18 +219,22 @@ impl Scene {
         }
         // A start in or against a box puts the robot's body in it: the episode ends on
         // contact at its first step, which says nothing of the policy.
-        let half = Vector2::from(START_FOOTPRINT) * scale;
+        let [ahead, behind, side] = START_FOOTPRINT.map(|v| v * scale);
+        let half = Vector2::new((ahead + behind) / 2.0, side);
         for t in &scene.tasks {
-            let at = (t.start.translation.vector.xy(), t.start.rotation.euler_angles().2, half);
+            let yaw = t.start.rotation.euler_angles().2;
+            let centre = t.start.translation.vector.xy() + Vector2::new(yaw.cos(), yaw.sin()) * (ahead - behind) / 2.0;
+            let at = (centre, yaw, half);
             for o in scene.objects.iter().filter(|o| o.pose.translation.z - o.half.z < scale && o.pose.translation.z + o.half.z > 0.0) {
                 if rects_overlap(at, (o.pose.translation.vector.xy(), o.pose.rotation.euler_angles().2, o.half.xy())) {
                     bail!(
-                        "task '{}' starts against object '{}' of zone '{}': the robot standing there ({:.2} H deep, {:.2} H wide) would touch it",
+                        "task '{}' starts against object '{}' of zone '{}': the robot standing there needs {:.2} H clear ahead, {:.2} H behind and {:.2} H to each side",
                         t.name,
                         o.name,
                         o.zone,
-                        2.0 * START_FOOTPRINT[0],
-                        2.0 * START_FOOTPRINT[1]
+                        START_FOOTPRINT[0],
+                        START_FOOTPRINT[1],
+                        START_FOOTPRINT[2]
                     );
                 }
             }
