@@ -382,8 +382,6 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     };
     writer.write_episode(&episode, &transitions).with_context(|| format!("{}: the values imported from {}", out.display(), bag.display()))?;
     let stats = writer.finish()?;
-    for w in &warnings {
-        log::warn!("{}: {w}", bag.display());
-    }
+    // Said by the caller (`dldl dataset import-ros2` prints each as a note).
     Ok(ImportReport { transitions: steps, seconds: steps as f64 * dt, warnings, stats })
 }
