@@ -164,6 +164,10 @@ fn a_latent_library_entry_of_the_wrong_size_names_the_library_file() {
     let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "0", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("m.latents.json: a library of robot h1_2, but") && err.contains("m.safetensors is g1's"), "{err}");
+    // The model itself is fine: random latents need no library, and say why it is not used.
+    let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "random", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && err.contains("a library of robot h1_2") && err.contains("random latents still work"), "{err}");
 }
 
 #[test]

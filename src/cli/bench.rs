@@ -364,7 +364,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     for e in 0..episodes {
         if crate::interrupt::requested() {
             let partial = w.partial().to_path_buf();
-            w.discard()?;
+            crate::data::store::discard_saying(w);
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; the scratch file {} was removed", partial.display())));
         }
         let n = per_episode.min(a.transitions - written);
@@ -389,8 +389,8 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
         if let Err(e) = w.write_episode(&ep, &ts) {
             // A scratch file left holding episodes would be refused by the next bench.
             let partial = w.partial().to_path_buf();
-            w.discard()?;
-            return Err(e.context(format!("the scratch file {} was removed", partial.display())));
+            crate::data::store::discard_saying(w);
+            return Err(e.context(format!("the scratch file {} was removed (if it could be)", partial.display())));
         }
         written += n;
     }

@@ -71,7 +71,8 @@ pub fn run(a: CollectArgs) -> Result<()> {
     ensure!(a.jobs != Some(0), "--jobs must be at least 1");
     crate::interrupt::watch()?;
     // No more threads than episodes: the rest would only wait.
-    let jobs = a.jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    // Without --jobs, rayon's own count (RAYON_NUM_THREADS, else the cores).
+    let jobs = a.jobs.unwrap_or_else(rayon::current_num_threads);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.min(a.episodes.max(1) as usize)).build().context("cannot start the worker threads")?;
     let bar = indicatif::ProgressBar::new(a.episodes as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed} (eta {eta})").expect("valid template"));

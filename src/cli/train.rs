@@ -158,11 +158,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if ckpt_path.exists() {
             bail!("{} exists: pass --resume to continue it, or choose another --out", ckpt_path.display());
         }
-        let mut set = a.set.clone();
-        if a.awac {
-            set.splice(0..0, ["latent_free=true".to_string(), "init_steps=0".to_string()]);
-        }
-        let mut config = TrainConfig::load(a.config.as_deref(), &set)?;
+        let awac: &[(&str, &str)] = if a.awac { &[("--awac", "latent_free=true"), ("--awac", "init_steps=0")] } else { &[] };
+        let mut config = TrainConfig::load_as(a.config.as_deref(), awac, &a.set)?;
         if let Some(s) = a.steps {
             config.steps = s;
         }
@@ -215,8 +212,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
             // Stopped at a metrics row, the resumed run's rows are those of a run never
             // stopped (a short row here would split one window in two).
             let end = (dldl.step / c.log_every + 1) * c.log_every;
-            let more = end.min(total) - dldl.step;
-            bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end} (Ctrl-C again ends at once, without a checkpoint)"));
+            let end = end.min(total);
+            let more = end - dldl.step;
+            let what = if end == total { " (the run's last)" } else { "" };
+            bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end}{what} (Ctrl-C again ends at once, without a checkpoint)"));
             said_finishing = true;
         }
         if crate::interrupt::requested() && window.is_empty() {
@@ -277,9 +276,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     crate::fsutil::check_output("--out", &out, "json", &[&a.checkpoint, &a.dataset])?;
-    // Only over a library: `--out` may name an evaluation's JSON, or any file.
+    // Only over a library (one of any version, or damaged: its keys are there): `--out`
+    // may name an evaluation's JSON, or any file.
     if out.exists() {
-        crate::learn::encode::LatentLibrary::load(&out).with_context(|| format!("--out {} exists and is not a latent library (encode writes only over one): give another name", out.display()))?;
+        let is_library = std::fs::read_to_string(&out).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).is_some_and(|v| v.get("checkpoint").is_some() && v.get("episodes").is_some());
+        ensure!(is_library, "--out {} exists and is not a latent library (encode writes only over one): give another name", out.display());
     }
     let ck = Checkpoint::read(&a.checkpoint)?;
     ensure!(

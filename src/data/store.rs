@@ -413,6 +413,14 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     Ok(data)
 }
 
+/// [`DatasetWriter::discard`] on the way out of an error: a removal that fails is
+/// warned of, and the error that ended the run is the one returned.
+pub fn discard_saying(w: DatasetWriter) {
+    if let Err(e) = w.discard() {
+        log::warn!("{e:#}");
+    }
+}
+
 /// What a leftover `.partial` holds, as far as [`leftover`] read it.
 enum Leftover {
     /// Our layout record and no message: nothing to keep.
@@ -439,32 +447,35 @@ impl std::error::Error for FirstMessage {}
 /// Reads `path` only as far as its first message: a leftover of a long run is not
 /// read whole (or into memory) to find that it holds something.
 fn leftover(path: &Path) -> Result<Leftover> {
-    fn look(r: Record<'_>, ours: &mut bool) -> Result<()> {
+    fn look(r: Record<'_>, layout: &mut Option<String>) -> Result<()> {
         match r {
             Record::Message { .. } => return Err(FirstMessage.into()),
-            Record::Metadata(m) if m.name == LAYOUT_RECORD => *ours = m.metadata.get("format").is_some_and(|f| f == FORMAT),
+            Record::Metadata(m) if m.name == LAYOUT_RECORD => *layout = Some(m.metadata.get("format").cloned().unwrap_or_default()),
             _ => {}
         }
         Ok(())
     }
-    let mut ours = false;
+    // The format its layout record names, once read.
+    let mut layout: Option<String> = None;
     let mut damaged = None;
     let stopped = read_top_level(path, |item| match item {
-        TopLevel::Chunk(body) => chunk_records(body, |r| look(r, &mut ours)).map_err(|e| {
+        TopLevel::Chunk(body) => chunk_records(body, |r| look(r, &mut layout)).map_err(|e| {
             if !e.is::<FirstMessage>() {
                 damaged = Some(format!("{e:#}"));
             }
             FirstMessage.into()
         }),
-        TopLevel::Record(r) => look(r, &mut ours),
+        TopLevel::Record(r) => look(r, &mut layout),
     });
-    let why = match stopped {
-        Err(e) if !e.is::<FirstMessage>() => return Err(e),
-        Err(_) if ours => return Ok(Leftover::Messages),
-        Err(_) => damaged.unwrap_or_else(|| "a message before any layout record".into()),
-        Ok(_) if ours => return Ok(Leftover::Empty),
-        Ok(Some(why)) => format!("unreadable before a layout record: {why}"),
-        Ok(None) => "no layout record".into(),
+    let ours = layout.as_deref() == Some(FORMAT);
+    let why = match (stopped, layout) {
+        (Err(e), _) if !e.is::<FirstMessage>() => return Err(e),
+        (Err(_), _) if ours => return Ok(Leftover::Messages),
+        (Ok(_), _) if ours => return Ok(Leftover::Empty),
+        (_, Some(other)) => format!("a dataset of format '{other}', not {FORMAT}"),
+        (Err(_), None) => damaged.unwrap_or_else(|| "a message before any layout record".into()),
+        (Ok(Some(why)), None) => format!("unreadable before its layout record: {why}"),
+        (Ok(None), None) => "no layout record".into(),
     };
     Ok(Leftover::Foreign(why))
 }
@@ -503,7 +514,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
     for ep in &d.episodes {
         if crate::interrupt::requested() {
-            w.discard()?;
+            discard_saying(w);
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped: nothing written ({} is as it was)", input.display())));
         }
         let held = rows.get(&ep.episode).map(Vec::as_slice).unwrap_or_default();
@@ -529,7 +540,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
             .collect();
         if let Err(e) = w.write_episode(ep, &ts) {
             // Not left behind holding episodes: a rerun would refuse its own scratch.
-            w.discard()?;
+            discard_saying(w);
             return Err(e.context(format!("nothing written ({} is as it was)", input.display())));
         }
         episodes += 1;
@@ -538,7 +549,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     // Transitions whose episode record was lost are not an episode either.
     partial_episodes += rows.keys().filter(|e| !d.episodes.iter().any(|ep| ep.episode == **e)).count();
     if episodes == 0 {
-        w.discard()?;
+        discard_saying(w);
         bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part)", input.display(), d.len());
     }
     w.finish()?;

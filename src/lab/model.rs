@@ -19,6 +19,10 @@ pub struct Model {
     pub policy: Arc<Policy>,
     /// `NAME.latents.json` beside the checkpoint, when `dldl encode` made one.
     pub library: Option<LatentLibrary>,
+    /// Why the library beside the checkpoint cannot be used (another robot's, another
+    /// policy's, damaged): the model still acts with random latents, and a library or
+    /// manual latent asked for says this.
+    pub library_error: Option<String>,
     pub map: Option<Arc<LatentMap>>,
     /// The physics its training data was simulated with, when the checkpoint says.
     pub physics: Option<crate::data::Physics>,
@@ -29,9 +33,16 @@ impl Model {
         let ck = Checkpoint::read(path)?;
         let policy = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", path.display()))?);
         let lib_path = crate::eval::sweep::library_path(path);
-        let library = if lib_path.exists() { Some(LatentLibrary::load_for(&lib_path, path, &ck)?) } else { None };
+        let (library, library_error) = match lib_path.exists().then(|| LatentLibrary::load_for(&lib_path, path, &ck)) {
+            None => (None, None),
+            Some(Ok(l)) => (Some(l), None),
+            Some(Err(e)) => {
+                log::warn!("{e:#} (random latents still work)");
+                (None, Some(format!("{e:#}")))
+            }
+        };
         let map = library.as_ref().filter(|l| !l.episodes.is_empty()).map(LatentMap::of).transpose()?.map(Arc::new);
-        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, map, physics: ck.layout.physics })
+        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, library_error, map, physics: ck.layout.physics })
     }
 
     /// A warning (logged) when `params` simulate `robot` with other physics than the
@@ -48,6 +59,9 @@ impl Model {
     /// The latent `choice` stands for.
     pub fn latent(&self, choice: &LatentChoice) -> Result<Vec<f32>> {
         let lib_path = || crate::eval::sweep::library_path(&self.path);
+        if let (Some(e), LatentChoice::Library(_) | LatentChoice::Manual(_)) = (&self.library_error, choice) {
+            anyhow::bail!("{e}");
+        }
         Ok(match choice {
             LatentChoice::Random(seed) => draw_latent(&Latents::Random, self.policy.latent_dim, *seed)?.0,
             LatentChoice::Library(k) => {
@@ -74,7 +88,10 @@ impl Model {
                 };
                 format!("{} library latents (policy fit {:.3}{limits})", l.episodes.len(), l.policy_fit)
             }
-            None => "no latent library".into(),
+            None => match &self.library_error {
+                Some(e) => format!("latent library unusable ({e})"),
+                None => "no latent library".into(),
+            },
         };
         let kind = if self.policy.latent_free { "AWAC (latent-free)" } else { "DLDL" };
         format!("{} ({kind}, {} {}), {lib}", self.path.display(), self.robot, self.task)

@@ -99,6 +99,12 @@ impl TrainConfig {
 
     /// Defaults, then a user file (which may set only some fields), then `name=value` overrides.
     pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self> {
+        Self::load_as(file, &[], overrides)
+    }
+
+    /// [`Self::load`] with `named` overrides first, each `(flag, name=value)` (`--awac`
+    /// sets two keys), said by their flag in the errors.
+    pub fn load_as(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<Self> {
         let defaults: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
         let mut table = defaults.clone();
         // Where each value given came from, for the errors.
@@ -113,22 +119,26 @@ impl TrainConfig {
                 table.insert(key, value);
             }
         }
-        for item in overrides {
-            let (key, value) = parse_override(item)?;
-            ensure!(table.contains_key(&key), "--set {item}: unknown config key `{key}`");
-            given.push((key.clone(), format!("--set {item}")));
+        let named = named.iter().map(|(flag, item)| (flag.to_string(), item.to_string()));
+        for (from, item) in named.chain(overrides.iter().map(|item| (format!("--set {item}"), item.clone()))) {
+            let (key, value) = parse_override(&item)?;
+            ensure!(table.contains_key(&key), "{from}: unknown config key `{key}`");
+            given.push((key.clone(), from));
             table.insert(key, value);
         }
         // A value of the wrong type is named with where it came from (the merged text's
         // line numbers would point nowhere the user wrote).
         if let Err(e) = toml::Value::Table(table.clone()).try_into::<TrainConfig>() {
-            let culprit = given.iter().rev().find(|(key, _)| {
+            // The first value given that is wrong on its own, with its own error (a key
+            // given twice is tried with the value that stands).
+            let standing = given.iter().enumerate().filter(|(i, (key, _))| !given[i + 1..].iter().any(|(later, _)| later == key));
+            let culprit = standing.map(|(_, g)| g).find_map(|(key, from)| {
                 let mut one = defaults.clone();
                 one.insert(key.clone(), table[key.as_str()].clone());
-                toml::Value::Table(one).try_into::<TrainConfig>().is_err()
+                toml::Value::Table(one).try_into::<TrainConfig>().err().map(|e| (key, from, e))
             });
             return Err(match culprit {
-                Some((key, from)) => anyhow::anyhow!("{from}: `{key}` = {}: {}", table[key.as_str()], e.message()),
+                Some((key, from, e)) => anyhow::anyhow!("{from}: `{key}` = {}: {}", table[key.as_str()], e.message()),
                 None => anyhow::anyhow!("not a valid DLDL config: {}", e.message()),
             });
         }
@@ -280,6 +290,12 @@ mod tests {
         assert!(e.contains("the config from") && e.contains("tiny.toml, --set lr_policy=nan, --set seed=3") && e.contains("lr_policy"), "{e}");
         let e = format!("{:#}", TrainConfig::load(Some(&file), &["seed=-2".into()]).unwrap_err());
         assert!(e.starts_with("--set seed=-2: `seed` = -2"), "{e}");
+        // Two wrong values: the first named, with its own error.
+        let e = format!("{:#}", TrainConfig::load(None, &["batch_size=many".into(), "seed=-1".into()]).unwrap_err());
+        assert!(e.starts_with("--set batch_size=many: `batch_size` = \"many\"") && !e.contains("-1"), "{e}");
+        // A flag's own keys are said by the flag.
+        let e = format!("{:#}", TrainConfig::load_as(None, &[("--awac", "latent_free=true")], &["gamma=2".into()]).unwrap_err());
+        assert!(e.contains("the config from --awac, --set gamma=2"), "{e}");
         // Sizes that would abort on allocation are refused first.
         let e = TrainConfig::load(None, &["batch_size=100000000".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("batch_size must be 2..=65536"), "{e:#}");
