@@ -10,8 +10,13 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
 /// Kinds of scene object non-foot links touch within `seconds` of standing at `pose`.
 fn touched(robot: &str, task: &str, pose: Option<(f64, f64, f64)>, seconds: f64) -> Vec<String> {
+    touched_in(&default_scene_path(), robot, task, pose, seconds)
+}
+
+/// [`touched`] in the scene at `scene`.
+fn touched_in(scene: &std::path::Path, robot: &str, task: &str, pose: Option<(f64, f64, f64)>, seconds: f64) -> Vec<String> {
     let r = Arc::new(Robot::by_name(robot).unwrap());
-    let mut sim = Sim::at_task(r.clone(), &default_scene_path(), task, true, SimParams::default()).unwrap();
+    let mut sim = Sim::at_task(r.clone(), scene, task, true, SimParams::default()).unwrap();
     if let Some((x, y, yaw)) = pose {
         let start = Isometry3::from_parts(Translation3::new(x, y, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw));
         sim.reset(&start, &r.table.q_default).unwrap();
@@ -139,3 +144,27 @@ fn a_robot_standing_just_outside_the_start_footprint_touches_nothing() {
     }
 }
 
+/// Overhead, the start must be clear to `START_HEADROOM`: a beam over the open start
+/// with its bottom below it is refused, one at it touches neither robot.
+#[test]
+fn a_beam_over_the_start_is_refused_below_the_headroom_and_clear_at_it() {
+    use dldl::sim::scene::START_HEADROOM;
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(default_scene_path()).unwrap();
+    let objects = "objects = [\n  { name = \"cargo_obstacle\"";
+    assert!(good.contains(objects));
+    let with_beam = |bottom: f64| {
+        let p = dir.path().join(format!("beam-{bottom}.toml"));
+        let beam = format!("objects = [\n  {{ name = \"beam\", kind = \"obstacle\", center = [-1.0, 0.0, {}], size = [0.4, 0.4, 0.1] }},\n  {{ name = \"cargo_obstacle\"", bottom + 0.05);
+        std::fs::write(&p, good.replace(objects, &beam)).unwrap();
+        p
+    };
+    let low = with_beam(START_HEADROOM - 0.02);
+    let e = format!("{:#}", Scene::load(&low, 1.3, None).unwrap_err());
+    assert!(e.contains("task 'open' starts against object 'beam'"), "{e}");
+    let high = with_beam(START_HEADROOM + 1e-6);
+    for r in ["g1", "h1_2"] {
+        let kinds = touched_in(&high, r, "open", None, 0.2);
+        assert!(kinds.is_empty(), "{r} under a beam at {START_HEADROOM} H: {kinds:?}");
+    }
+}

@@ -300,7 +300,11 @@ pub fn export(a: ExportArgs) -> Result<()> {
         library.save(&out)?;
         println!("wrote {} ({} latents)", out.display(), library.episodes.len());
     } else {
-        println!("no latent library at {} (run `dldl encode` first to ship one)", lib.display());
+        if ck.config.latent_free {
+            println!("no latent library: an AWAC (latent-free) model takes no latent");
+        } else {
+            println!("no latent library at {} (run `dldl encode` first to ship one)", lib.display());
+        }
         // One left from the model this export replaced is that model's, not this one's.
         if out.exists() {
             std::fs::remove_file(&out).with_context(|| format!("cannot remove {}, the replaced model's latent library", out.display()))?;

@@ -195,7 +195,7 @@ fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: 
     println!(
         "{} {task}, {}, x {}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
         robot.config.name,
-        choice.describe(),
+        if m.policy.latent_free { "no latent (AWAC)".to_string() } else { choice.describe() },
         a.x,
         o.survival_steps,
         o.ending,

@@ -246,7 +246,15 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     };
     while done < cfg.episodes {
         let end = (done + batch).min(cfg.episodes);
-        let episodes: Vec<_> = (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(stopped(done)) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>()?;
+        let episodes: Vec<_> = match (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(stopped(done)) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>() {
+            Ok(e) => e,
+            // Stopped before any episode was written: the .partial holds nothing.
+            Err(e) if done == 0 && crate::interrupt::is_interrupted(&e) => {
+                crate::data::store::discard_saying(writer);
+                return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped before the first episode was written: nothing written{earlier}")));
+            }
+            Err(e) => return Err(e),
+        };
         for (msg, transitions) in &episodes {
             writer.write_episode(msg, transitions)?;
         }

@@ -190,7 +190,7 @@ impl DatasetWriter {
         // not ours to empty.
         if left > 0 {
             match leftover(&partial)? {
-                Leftover::Empty => {}
+                Leftover::Empty => log::warn!("{}: a leftover of {left} bytes with our layout and no complete chunk of episodes (a run stopped before its first, or cut inside it), taken over", partial.display()),
                 Leftover::Messages => bail!(
                     "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out NEW.mcap` makes a dataset of its whole episodes; remove it to start again",
                     partial.display(),

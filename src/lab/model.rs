@@ -59,13 +59,16 @@ impl Model {
     /// The latent `choice` stands for.
     pub fn latent(&self, choice: &LatentChoice) -> Result<Vec<f32>> {
         let lib_path = || crate::eval::sweep::library_path(&self.path);
+        if self.policy.latent_free && !matches!(choice, LatentChoice::Random(_)) {
+            anyhow::bail!("{} is an AWAC (latent-free) model: it takes no latent, so library and manual latents mean nothing to it", self.path.display());
+        }
         if let (Some(e), LatentChoice::Library(_) | LatentChoice::Manual(_)) = (&self.library_error, choice) {
             anyhow::bail!("{e}");
         }
         Ok(match choice {
             LatentChoice::Random(seed) => draw_latent(&Latents::Random, self.policy.latent_dim, *seed)?.0,
             LatentChoice::Library(k) => {
-                let lib = self.library.as_ref().with_context(|| format!("no latent library {} (run `dldl encode --checkpoint {}`)", lib_path().display(), self.path.display()))?;
+                let lib = self.library.as_ref().with_context(|| format!("no latent library {} (run `dldl encode --checkpoint {} --dataset ITS_DATASET.mcap`)", lib_path().display(), self.path.display()))?;
                 let e = lib.episodes.get(*k).with_context(|| format!("latent {k}: the library {} has {} entries", lib_path().display(), lib.episodes.len()))?;
                 e.latent.clone()
             }

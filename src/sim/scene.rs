@@ -113,6 +113,11 @@ pub const MAX_EXTENT: f64 = 1e4;
 /// passes.
 pub const START_FOOTPRINT: [f64; 3] = [0.11, 0.08, 0.20];
 
+/// How high the start must be clear, in robot heights: a box whose bottom was up to
+/// 1.015 H above the floor touched the G1's head within 0.2 s of standing (a review,
+/// 2026-12-24; 1.01 H the H1-2's); 0.015 H more.
+pub const START_HEADROOM: f64 = 1.03;
+
 /// Whether two rectangles on the floor (centre, yaw, half extents) overlap, by the
 /// separating-axis test on their four edge directions.
 fn rects_overlap(a: (Vector2<f64>, f64, Vector2<f64>), b: (Vector2<f64>, f64, Vector2<f64>)) -> bool {
@@ -225,10 +230,10 @@ impl Scene {
             let yaw = t.start.rotation.euler_angles().2;
             let centre = t.start.translation.vector.xy() + Vector2::new(yaw.cos(), yaw.sin()) * (ahead - behind) / 2.0;
             let at = (centre, yaw, half);
-            for o in scene.objects.iter().filter(|o| o.pose.translation.z - o.half.z < scale && o.pose.translation.z + o.half.z > 0.0) {
+            for o in scene.objects.iter().filter(|o| o.pose.translation.z - o.half.z < START_HEADROOM * scale && o.pose.translation.z + o.half.z > 0.0) {
                 if rects_overlap(at, (o.pose.translation.vector.xy(), o.pose.rotation.euler_angles().2, o.half.xy())) {
                     bail!(
-                        "task '{}' starts against object '{}' of zone '{}': the robot standing there needs {:.2} H clear ahead, {:.2} H behind and {:.2} H to each side",
+                        "task '{}' starts against object '{}' of zone '{}': the robot standing there needs {:.2} H clear ahead, {:.2} H behind and {:.2} H to each side, up to {START_HEADROOM} H",
                         t.name,
                         o.name,
                         o.zone,
