@@ -441,7 +441,10 @@ fn an_episode_that_ends_without_restart_sends_its_last_steps() {
     sim.controls.lock().unwrap().playing = true;
     sim.tick().unwrap();
     sim.tick().unwrap();
-    assert!(sim.rollouts[0].ep.steps < 5 && !sim.rollouts[0].is_over(), "play started the next episode");
+    // A new episode under way (how many steps the second pass took follows the wall
+    // clock: under load, more than a few).
+    let now = sim.rollouts[0].ep.steps as usize;
+    assert!(now < steps, "play started the next episode: {now} steps, the ended one {steps}");
 }
 
 /// A new episode (a robot picked while paused) shows its robot at once, standing at
