@@ -228,4 +228,26 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["sweep", "--robot", "h1_2", "--checkpoints", &format!("{ck}.safetensors"), "--awac", "none", "--tasks", "open"]).output().unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("is a model of robot g1, not --robot h1_2"), "{e}");
+    // An AWAC model takes no latent: asked for a library's, the tools say so (not
+    // "run encode", which refuses it); a random one it runs, saying it takes none.
+    let awac_ck = format!("{awac}.safetensors");
+    let fails = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap();
+        assert!(!out.status.success(), "dldl {args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).to_string()
+    };
+    let e = fails(&["eval", "--checkpoint", &awac_ck, "--latents", "library", "--evals", "1", "--steps", "2"]);
+    assert!(e.contains("AWAC (latent-free) model: it takes no latent"), "{e}");
+    let e = fails(&["encode", "--checkpoint", &awac_ck, "--dataset", &data]);
+    assert!(e.contains("there is nothing to encode"), "{e}");
+    let e = fails(&["record", "--checkpoint", &awac_ck, "--latent", "0", "--seconds", "0.1", "--out", &d("aw.rrd")]);
+    assert!(e.contains("takes no latent"), "{e}");
+    let said = dldl_cmd(&["record", "--checkpoint", &awac_ck, "--seconds", "0.1", "--out", &d("aw.rrd")]);
+    assert!(said.contains("no latent (AWAC)"), "{said}");
+    let e = fails(&[&train[..], &["--out", &d("aw2"), "--set", "latent_free=false"], &awac_args[..]].concat());
+    assert!(e.contains("--set latent_free=false contradicts it"), "{e}");
+    // encode always writes its own library name, whatever a cut-short run left there.
+    std::fs::write(d("ck.latents.json"), "{\"checkpoint\": ").unwrap();
+    dldl_cmd(&["encode", "--checkpoint", &format!("{ck}.safetensors"), "--dataset", &data]);
+    dldl::learn::encode::LatentLibrary::load(Path::new(&d("ck.latents.json"))).expect("a library again");
 }

@@ -444,7 +444,7 @@ fn an_episode_that_ends_without_restart_sends_its_last_steps() {
     // A new episode under way (how many steps the second pass took follows the wall
     // clock: under load, more than a few).
     let now = sim.rollouts[0].ep.steps as usize;
-    assert!(now < steps, "play started the next episode: {now} steps, the ended one {steps}");
+    assert!(now < steps, "play did not start the next episode: {now} steps, the ended one {steps}");
 }
 
 /// A new episode (a robot picked while paused) shows its robot at once, standing at

@@ -364,8 +364,8 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     for e in 0..episodes {
         if crate::interrupt::requested() {
             let partial = w.partial().to_path_buf();
-            crate::data::store::discard_saying(w);
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; the scratch file {} was removed", partial.display())));
+            let removed = if crate::data::store::discard_saying(w) { "was removed" } else { "could not be removed" };
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; the scratch file {} {removed}", partial.display())));
         }
         let n = per_episode.min(a.transitions - written);
         let ts: Vec<Transition> = (0..n)
@@ -389,8 +389,8 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
         if let Err(e) = w.write_episode(&ep, &ts) {
             // A scratch file left holding episodes would be refused by the next bench.
             let partial = w.partial().to_path_buf();
-            crate::data::store::discard_saying(w);
-            return Err(e.context(format!("the scratch file {} was removed (if it could be)", partial.display())));
+            let removed = if crate::data::store::discard_saying(w) { "was removed" } else { "could not be removed" };
+            return Err(e.context(format!("the scratch file {} {removed}", partial.display())));
         }
         written += n;
     }

@@ -174,6 +174,9 @@ pub fn lab(a: LabArgs) -> Result<()> {
     c.record = a.record;
     c.latent = match &a.latent {
         Some(s) => LatentChoice::parse(s, 0)?,
+        // A model with no library it can use starts on a random latent (seed 0), not
+        // on an entry it does not have.
+        None if model.as_ref().is_some_and(|m| m.library.is_none()) => LatentChoice::Random(0),
         None => LatentChoice::Library(crate::lab::default_latent(model.as_ref().and_then(|m| m.library.as_ref()))),
     };
     c.second = a.second.as_deref().map(|s| LatentChoice::parse(s, 1)).transpose()?;
@@ -181,9 +184,9 @@ pub fn lab(a: LabArgs) -> Result<()> {
     // none asked for, a model with no library runs as before, its panel saying so.
     if let Some(m) = &model {
         if a.latent.is_some() {
-            m.latent(&c.latent).context("--latent")?;
+            m.check_asked(&c.latent).and_then(|()| m.latent(&c.latent)).context("--latent")?;
         }
-        c.second.as_ref().map(|b| m.latent(b)).transpose().context("--second")?;
+        c.second.as_ref().map(|b| m.check_asked(b).and_then(|()| m.latent(b))).transpose().context("--second")?;
     }
     let viewer = match a.viewer {
         ViewerArg::Embedded => Viewer::Embedded,

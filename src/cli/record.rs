@@ -188,6 +188,7 @@ fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: 
     let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
     m.warn_if_physics_differs(&robot, &a.physics.params());
     let choice = crate::lab::LatentChoice::parse(&a.latent, a.seed)?;
+    m.check_asked(&choice)?;
     let latent = m.latent(&choice)?;
     let execution = Execution::Fused { x: a.x, stochastic: a.stochastic };
     let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?.with_policy(m.policy.clone(), latent, execution)?;

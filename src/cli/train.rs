@@ -143,8 +143,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // and leave the checkpoint as it was.
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
         let library = crate::eval::sweep::library_path(&ckpt_path);
-        if library.exists() {
-            log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode` it again (the lab and eval refuse a library of another policy)", library.display());
+        if library.exists() && dldl.total_steps() > step {
+            log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode` it again (eval --latents library refuses a library of another policy, the lab and record take only random latents then)", library.display());
         }
         if !csv_path.exists() {
             log::warn!("{}: not there; the resumed run's metrics (and its {}) start at step {step}", csv_path.display(), rrd_path.display());
@@ -164,7 +164,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         let awac: &[(&str, &str)] = if a.awac { &[("--awac", "latent_free=true"), ("--awac", "init_steps=0")] } else { &[] };
         let mut config = TrainConfig::load_as(a.config.as_deref(), awac, &a.set)?;
-        ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false (or a --config saying so) contradicts it");
+        ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
         if let Some(s) = a.steps {
             config.steps = s;
         }
@@ -281,11 +281,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let out = a.out.clone().unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
     crate::fsutil::check_output("--out", &out, "json", &[&a.checkpoint, &a.dataset])?;
-    // Only over a library (one of any version, or damaged: its keys are there): `--out`
-    // may name an evaluation's JSON, or any file.
-    // Its own name beside the checkpoint is always its to write (a library cut short
-    // there would otherwise be a dead end: every tool reads that name).
-    if out.exists() && out != with_ext(&base_name(&a.checkpoint), ".latents.json") {
+    // Elsewhere only over a library (of any version, or with bad values: its keys are
+    // there): `--out` may name an evaluation's JSON, or any file. Its own name beside
+    // the checkpoint is always its to write: a library cut short there would be a dead
+    // end, as every tool reads that name.
+    let own = with_ext(&base_name(&a.checkpoint), ".latents.json");
+    let same = |a: &Path, b: &Path| a == b || matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
+    if out.exists() && !same(&out, &own) {
         let is_library = std::fs::read_to_string(&out).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).is_some_and(|v| v.get("checkpoint").is_some() && v.get("episodes").is_some());
         ensure!(is_library, "--out {} exists and is not a latent library (encode writes only over one): give another name", out.display());
     }

@@ -250,7 +250,7 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
             Ok(e) => e,
             // Stopped before any episode was written: the .partial holds nothing.
             Err(e) if done == 0 && crate::interrupt::is_interrupted(&e) => {
-                crate::data::store::discard_saying(writer);
+                let _ = crate::data::store::discard_saying(writer);
                 return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped before the first episode was written: nothing written{earlier}")));
             }
             Err(e) => return Err(e),

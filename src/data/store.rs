@@ -414,11 +414,9 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
 }
 
 /// [`DatasetWriter::discard`] on the way out of an error: a removal that fails is
-/// warned of, and the error that ended the run is the one returned.
-pub fn discard_saying(w: DatasetWriter) {
-    if let Err(e) = w.discard() {
-        log::warn!("{e:#}");
-    }
+/// warned of (false), and the error that ended the run is the one returned.
+pub fn discard_saying(w: DatasetWriter) -> bool {
+    w.discard().map_err(|e| log::warn!("{e:#}")).is_ok()
 }
 
 /// What a leftover `.partial` holds, as far as [`leftover`] read it.
@@ -514,7 +512,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
     for ep in &d.episodes {
         if crate::interrupt::requested() {
-            discard_saying(w);
+            let _ = discard_saying(w);
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped: nothing written ({} is as it was)", input.display())));
         }
         let held = rows.get(&ep.episode).map(Vec::as_slice).unwrap_or_default();
@@ -540,7 +538,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
             .collect();
         if let Err(e) = w.write_episode(ep, &ts) {
             // Not left behind holding episodes: a rerun would refuse its own scratch.
-            discard_saying(w);
+            let _ = discard_saying(w);
             return Err(e.context(format!("nothing written ({} is as it was)", input.display())));
         }
         episodes += 1;
@@ -549,7 +547,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     // Transitions whose episode record was lost are not an episode either.
     partial_episodes += rows.keys().filter(|e| !d.episodes.iter().any(|ep| ep.episode == **e)).count();
     if episodes == 0 {
-        discard_saying(w);
+        let _ = discard_saying(w);
         bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part)", input.display(), d.len());
     }
     w.finish()?;

@@ -56,11 +56,20 @@ impl Model {
         differs
     }
 
-    /// The latent `choice` stands for.
-    pub fn latent(&self, choice: &LatentChoice) -> Result<Vec<f32>> {
-        let lib_path = || crate::eval::sweep::library_path(&self.path);
+    /// A latent asked for by name (`--latent`) that the model cannot take: any but a
+    /// random one for an AWAC model (the panel's choice is simply ignored by it).
+    pub fn check_asked(&self, choice: &LatentChoice) -> Result<()> {
         if self.policy.latent_free && !matches!(choice, LatentChoice::Random(_)) {
             anyhow::bail!("{} is an AWAC (latent-free) model: it takes no latent, so library and manual latents mean nothing to it", self.path.display());
+        }
+        Ok(())
+    }
+
+    /// The latent `choice` stands for (zeros for an AWAC model, which ignores it).
+    pub fn latent(&self, choice: &LatentChoice) -> Result<Vec<f32>> {
+        let lib_path = || crate::eval::sweep::library_path(&self.path);
+        if self.policy.latent_free {
+            return Ok(vec![0.0; self.policy.latent_dim]);
         }
         if let (Some(e), LatentChoice::Library(_) | LatentChoice::Manual(_)) = (&self.library_error, choice) {
             anyhow::bail!("{e}");
