@@ -315,7 +315,8 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     let last_flush = recorded as usize - 25;
     let flushed = steps_once_written(&mut sim, &partial, last_flush);
     assert_eq!(sim.rollouts[0].ep.steps, recorded, "paused, no step is taken");
-    assert!((last_flush..=recorded as usize).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
+    // Up to every step and the start pose: rerun's batcher may have written them all.
+    assert!((last_flush..=recorded as usize + 1).contains(&flushed), "{flushed} of {recorded} steps in {} while recording", partial.display());
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
@@ -344,6 +345,10 @@ fn a_fast_loop_thins_the_viewers_steps_but_not_its_events_nor_the_files_steps() 
     // One robot step a second: thinned once the loop's rate is measured (after half a
     // second of play), by far more than the 5 waited for.
     sim.viewer_rate = Some(1.0);
+    // Hand-offs by the file's flush (each 50 steps) alone: each hand-off's last step
+    // goes to the viewer whole, and one every 20 ms of a slow machine's wall clock
+    // would be more than the thinning leaves.
+    sim.handoff_every = std::time::Duration::from_secs(3600);
     {
         let mut c = sim.controls.lock().unwrap();
         // The file and the viewer's loggers start with the same episode, so they see the same events.
@@ -441,10 +446,7 @@ fn an_episode_that_ends_without_restart_sends_its_last_steps() {
     sim.controls.lock().unwrap().playing = true;
     sim.tick().unwrap();
     sim.tick().unwrap();
-    // A new episode under way (how many steps the second pass took follows the wall
-    // clock: under load, more than a few).
-    let now = sim.rollouts[0].ep.steps as usize;
-    assert!(now < steps, "play did not start the next episode: {now} steps, the ended one {steps}");
+    assert!(sim.rollouts[0].ep.steps < 5 && !sim.rollouts[0].is_over(), "play did not start the next episode");
 }
 
 /// A new episode (a robot picked while paused) shows its robot at once, standing at
@@ -879,7 +881,9 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     assert!(out.status.success(), "dldl lab --offscreen:\n{stdout}\n{stderr}");
     assert!(stdout.contains("drawing offscreen at 900x600 on "), "{stdout}");
     let frames: usize = stdout.split(" frames; the last").next().and_then(|s| s.rsplit('\n').next()).and_then(|n| n.trim().parse().ok()).unwrap_or_else(|| panic!("no frame count:\n{stdout}"));
-    assert!(frames >= 3, "{frames} frames in 5 s");
+    // A loaded machine's lavapipe may take seconds a frame (the first compiles its
+    // pipelines): one drawn is what this shows.
+    assert!(frames >= 1, "{frames} frames in 5 s");
     assert!(stdout.contains("drawing (until the device is done)") && stdout.contains("frame time") && stdout.contains("UI work"), "{stdout}");
     let img = image::open(&png).unwrap().to_rgba8();
     assert_eq!((img.width(), img.height()), (900, 600), "the picture is --size");

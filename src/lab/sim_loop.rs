@@ -345,8 +345,12 @@ impl SimLoop {
             } else {
                 if c.playing {
                     // Over, with no restart: the lab pauses (the panel then offers play
-                    // and step, either of which starts the next episode).
+                    // and step, either of which starts the next episode). Paused as
+                    // applied too: a play before the next pass is seen as one.
                     lock(&self.controls).playing = false;
+                    if let Some(a) = &mut self.applied {
+                        a.playing = false;
+                    }
                 }
                 // The episode's last steps and series go out, as when paused.
                 self.drain(Held::Due)?;

@@ -732,7 +732,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let before = unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) };
         let rec = open(&Sink::File(dir.path().join("t.rrd")), "priority").unwrap();
-        let writers = nice_of_threads("file_writer");
+        // The thread names itself once it first runs, which at nice 10 on a busy
+        // machine may be a while.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        let writers = loop {
+            let w = nice_of_threads("file_writer");
+            if !w.is_empty() || std::time::Instant::now() > deadline {
+                break w;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        };
         assert!(!writers.is_empty(), "rerun's file writer thread was found");
         assert!(writers.iter().all(|&n| n >= 10), "writer nice values {writers:?}");
         assert_eq!(unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) }, before);
