@@ -45,11 +45,15 @@ pub fn check_output(flag: &str, out: &Path, ext: &str, inputs: &[&Path]) -> Resu
     check_not_input(flag, out, inputs)
 }
 
+/// Whether `a` and `b` name one file that exists (however each is spelled).
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y)
+}
+
 /// An output file must not be one of the command's `inputs`: writing it would replace
 /// what is being read.
 pub fn check_not_input(flag: &str, out: &Path, inputs: &[&Path]) -> Result<()> {
-    let same = |a: &Path, b: &Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
-    if let Some(input) = inputs.iter().find(|i| same(out, i)) {
+    if let Some(input) = inputs.iter().find(|i| same_file(out, i)) {
         anyhow::bail!("{flag} {} is the input {}; writing it would replace what is being read", out.display(), input.display());
     }
     Ok(())

@@ -279,15 +279,14 @@ pub fn train(a: TrainArgs) -> Result<()> {
 }
 
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
-    let out = a.out.clone().unwrap_or_else(|| with_ext(&base_name(&a.checkpoint), ".latents.json"));
+    let own = with_ext(&base_name(&a.checkpoint), ".latents.json");
+    let out = a.out.clone().unwrap_or_else(|| own.clone());
     crate::fsutil::check_output("--out", &out, "json", &[&a.checkpoint, &a.dataset])?;
     // Elsewhere only over a library (of any version, or with bad values: its keys are
     // there): `--out` may name an evaluation's JSON, or any file. Its own name beside
     // the checkpoint is always its to write: a library cut short there would be a dead
     // end, as every tool reads that name.
-    let own = with_ext(&base_name(&a.checkpoint), ".latents.json");
-    let same = |a: &Path, b: &Path| a == b || matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
-    if out.exists() && !same(&out, &own) {
+    if out.exists() && !crate::fsutil::same_file(&out, &own) {
         let is_library = std::fs::read_to_string(&out).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).is_some_and(|v| v.get("checkpoint").is_some() && v.get("episodes").is_some());
         ensure!(is_library, "--out {} exists and is not a latent library (encode writes only over one): give another name", out.display());
     }

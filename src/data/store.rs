@@ -496,7 +496,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     // collect left would be emptied before it is read.
     let partial = crate::fsutil::with_suffix(out, ".partial");
     crate::fsutil::check_output("--out", out, "mcap", &[input])?;
-    if matches!((input.canonicalize(), partial.canonicalize()), (Ok(a), Ok(b)) if a == b) {
+    if crate::fsutil::same_file(input, &partial) {
         bail!("--out {}: its writer starts in {}, the input; give another name (e.g. {})", out.display(), partial.display(), crate::fsutil::with_suffix(&out.with_extension(""), "-salvaged.mcap").display());
     }
     if out.exists() {
