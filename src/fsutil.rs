@@ -50,6 +50,13 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
     matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y)
 }
 
+/// Whether `path` holds a JSON object with every one of `keys`: an existing output a
+/// command may write over is one it wrote (of any version, or with bad values).
+pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
+    let Ok(text) = std::fs::read_to_string(path) else { return false };
+    serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|v| keys.iter().all(|k| v.get(k).is_some()))
+}
+
 /// An output file must not be one of the command's `inputs`: writing it would replace
 /// what is being read.
 pub fn check_not_input(flag: &str, out: &Path, inputs: &[&Path]) -> Result<()> {

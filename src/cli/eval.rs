@@ -217,8 +217,6 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     Ok(result)
 }
 
-/// `--out NAME`: a name the four files are made from, none of them a folder (found
-/// before the evaluations run, not after).
 /// `--out NAME` of an evaluation (`writes`: what it writes, for the messages) must name
 /// files, none of them an input, and may replace only an earlier evaluation's files:
 /// NAME.csv or NAME.rrd with no result NAME.json beside them are someone else's (`--out
@@ -236,18 +234,11 @@ fn check_out_name(out: &Path, inputs: &[&Path], writes: &str) -> Result<()> {
         crate::fsutil::check_not_input("--out", &file, inputs)
     })?;
     let json = crate::fsutil::with_suffix(out, ".json");
+    let there = OUTPUTS.iter().map(|ext| crate::fsutil::with_suffix(out, &format!(".{ext}"))).find(|f| f.exists());
     // A result of any version (one this build cannot merge is still an evaluation's).
-    let is_result = || {
-        let text = std::fs::read_to_string(&json).ok()?;
-        let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-        (v.get("entries").is_some() && v.get("robot").is_some()).then_some(())
-    };
-    for ext in OUTPUTS {
-        let file = crate::fsutil::with_suffix(out, &format!(".{ext}"));
-        if file.exists() && is_result().is_none() {
-            let why = if json.exists() { format!("{} is not an evaluation's result", json.display()) } else { format!("no evaluation result {} is beside it", json.display()) };
-            bail!("--out {}: {} is there and {why}; an evaluation replaces only an earlier evaluation's files: give another name", out.display(), file.display());
-        }
+    if let Some(file) = there.filter(|_| !crate::fsutil::json_with_keys(&json, &["entries", "robot"])) {
+        let why = if json.exists() { format!("{} is not an evaluation's result", json.display()) } else { format!("no evaluation result {} is beside it", json.display()) };
+        bail!("--out {}: {} is there and {why}; an evaluation replaces only an earlier evaluation's files: give another name", out.display(), file.display());
     }
     Ok(())
 }

@@ -287,8 +287,7 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     // the checkpoint is always its to write: a library cut short there would be a dead
     // end, as every tool reads that name.
     if out.exists() && !crate::fsutil::same_file(&out, &own) {
-        let is_library = std::fs::read_to_string(&out).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).is_some_and(|v| v.get("checkpoint").is_some() && v.get("episodes").is_some());
-        ensure!(is_library, "--out {} exists and is not a latent library (encode writes only over one): give another name", out.display());
+        ensure!(crate::fsutil::json_with_keys(&out, &["checkpoint", "episodes"]), "--out {} exists and is not a latent library (encode writes only over one): give another name", out.display());
     }
     let ck = Checkpoint::read(&a.checkpoint)?;
     ensure!(
