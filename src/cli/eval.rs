@@ -144,13 +144,13 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     ensure!((1..=MAX_EVALS).contains(&common.evals), "--evals must be 1..={MAX_EVALS} (got {})", common.evals);
     ensure!(tasks.iter().all(|t| !t.trim().is_empty()), "--tasks has an empty name: {:?}", tasks.join(","));
     // A value twice would run its evaluations twice into one table cell.
-    if let Some(t) = tasks.iter().enumerate().find_map(|(i, t)| tasks[..i].contains(t).then_some(t)) {
+    if let Some(t) = repeated(&tasks) {
         bail!("--tasks names {t} twice");
     }
-    if let Some(x) = xs.iter().enumerate().find_map(|(i, x)| xs[..i].contains(x).then_some(x)) {
+    if let Some(x) = repeated(&xs) {
         bail!("--x names {x} twice");
     }
-    if let Some(c) = common.c.iter().enumerate().find_map(|(i, c)| common.c[..i].contains(c).then_some(c)) {
+    if let Some(c) = repeated(&common.c) {
         bail!("--c names {c} twice");
     }
     let params = common.physics.params();
@@ -175,6 +175,22 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     })
 }
 
+/// The first value of `values` that an earlier one equals.
+fn repeated<T: PartialEq>(values: &[T]) -> Option<&T> {
+    values.iter().enumerate().find_map(|(i, v)| values[..i].contains(v).then_some(v))
+}
+
+/// Removes `NAME.rrd`, an earlier run's recording beside results just written (`what`)
+/// that would pass for theirs; whether there was one.
+fn remove_earlier_rrd(out: &Path, what: &str) -> Result<bool> {
+    let rrd = crate::fsutil::with_suffix(out, ".rrd");
+    if !rrd.exists() {
+        return Ok(false);
+    }
+    std::fs::remove_file(&rrd).with_context(|| format!("cannot remove {}, an earlier run's recording beside {what}", rrd.display()))?;
+    Ok(true)
+}
+
 /// Runs `cfg` with a progress bar, then writes NAME.json, NAME.csv, NAME.txt, NAME.rrd.
 fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str) -> Result<SweepResult> {
     let inputs = inputs_of(cfg);
@@ -194,9 +210,7 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     let rrd = crate::fsutil::with_suffix(out, ".rrd");
     // The .json, .csv and .txt are this run's now: an earlier run's .rrd beside them
     // would pass for theirs if this one's is not made (a kill, a full disk).
-    if rrd.exists() {
-        std::fs::remove_file(&rrd).with_context(|| format!("cannot remove {}, an earlier run's recording beside this run's results", rrd.display()))?;
-    }
+    remove_earlier_rrd(out, "this run's results")?;
     if let Some(first) = result.entries.first() {
         let log = || -> Result<()> {
             let log = EvalLog::create(&rrd, title, (&first.task, &first.row.slug()), &cfg.cells)?;
@@ -322,10 +336,8 @@ pub fn archive(c: ArchiveCommand) -> Result<()> {
             println!("merged {} files (shards {}); wrote {}.json, .csv and .txt", inputs.len(), merged.shards.join(", "), out.display());
             // As eval does: an earlier run's .rrd must not pass for the merged results'
             // (`--out` is none of the inputs: `check_out_name`).
-            let rrd = crate::fsutil::with_suffix(&out, ".rrd");
-            if rrd.exists() {
-                std::fs::remove_file(&rrd).with_context(|| format!("cannot remove {}, an earlier run's recording beside the merged results", rrd.display()))?;
-                println!("removed {}: an earlier run's recording, not the merged results' (a merge writes none; each shard's .rrd has its evaluations)", rrd.display());
+            if remove_earlier_rrd(&out, "the merged results")? {
+                println!("removed {}: an earlier run's recording, not the merged results' (a merge writes none; each shard's .rrd has its evaluations)", crate::fsutil::with_suffix(&out, ".rrd").display());
             }
             Ok(())
         }
