@@ -460,7 +460,7 @@ fn train(a: TrainBenchArgs) -> Result<()> {
     let (s, act) = (layout.obs_names.len(), layout.action_names.len());
     let mut config = crate::learn::TrainConfig::load(None, &a.set)?;
     // Its sizes must fit; it runs no main loop, logs and checkpoints nothing.
-    anyhow::ensure!(config.estimated_bytes() <= crate::learn::config::MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train", config.estimated_bytes() / 1e9);
+    config.check_fits()?;
     config.init_steps = 0;
     let n = 4096;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);

@@ -205,6 +205,11 @@ impl TrainConfig {
     pub fn check_trainable(&self) -> Result<()> {
         ensure!((1..=MAX_STEPS).contains(&self.steps), "steps (main-loop iterations) must be 1..={MAX_STEPS} (got {})", self.steps);
         ensure!(self.init_steps <= MAX_STEPS, "init_steps must be at most {MAX_STEPS} (got {})", self.init_steps);
+        self.check_fits()
+    }
+
+    /// The networks' training state within [`MAX_TRAIN_BYTES`] by [`Self::estimated_bytes`].
+    pub fn check_fits(&self) -> Result<()> {
         let bytes = self.estimated_bytes();
         ensure!(bytes <= MAX_TRAIN_BYTES, "the networks' sizes would take about {:.0} GB to train (widths, layers and batch_size together; at most {:.0} GB)", bytes / 1e9, MAX_TRAIN_BYTES / 1e9);
         Ok(())
