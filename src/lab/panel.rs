@@ -132,19 +132,21 @@ fn latent_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         ui.label("no policy: Phi alone");
         return;
     }
-    let b_seed = match &c.second {
-        Some(LatentChoice::Random(s)) => Some(*s),
-        _ => None,
-    };
+    let b_seed = c.second.as_ref().and_then(random_seed);
     latent_choice_ui(ui, &mut c.latent, st, "a", st.default_entry, 0, b_seed);
+}
+
+/// The seed of a random latent choice.
+fn random_seed(choice: &LatentChoice) -> Option<u64> {
+    match choice {
+        LatentChoice::Random(s) => Some(*s),
+        _ => None,
+    }
 }
 
 /// The seed robot B's random latent starts from: another than robot A's.
 fn other_seed(a: &LatentChoice) -> u64 {
-    match a {
-        LatentChoice::Random(s) => s + 1,
-        _ => 1,
-    }
+    random_seed(a).map_or(1, |s| s + 1)
 }
 
 /// The library entry robot B starts on: another than robot A's, so that the two
@@ -264,11 +266,7 @@ fn second_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
         _ => {}
     }
     if let (Some(choice), true) = (&mut c.second, st.latent_dim > 0) {
-        let a_seed = match &c.latent {
-            LatentChoice::Random(s) => Some(*s),
-            _ => None,
-        };
-        latent_choice_ui(ui, choice, st, "b", entry, seed, a_seed);
+        latent_choice_ui(ui, choice, st, "b", entry, seed, random_seed(&c.latent));
     }
 }
 

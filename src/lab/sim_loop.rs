@@ -345,12 +345,8 @@ impl SimLoop {
             } else {
                 if c.playing {
                     // Over, with no restart: the lab pauses (the panel then offers play
-                    // and step, either of which starts the next episode). Paused as
-                    // applied too: a play before the next pass is seen as one.
-                    lock(&self.controls).playing = false;
-                    if let Some(a) = &mut self.applied {
-                        a.playing = false;
-                    }
+                    // and step, either of which starts the next episode).
+                    self.pause();
                 }
                 // The episode's last steps and series go out, as when paused.
                 self.drain(Held::Due)?;
@@ -921,12 +917,17 @@ impl SimLoop {
         self.pass(due).inspect_err(|e| {
             // The error before the pause: the panel reads the controls, then the status.
             lock(&self.status).error = Some(format!("{e:#}"));
-            lock(&self.controls).playing = false;
-            // Paused as applied too, so the next play is seen as one (it clears the error).
-            if let Some(a) = &mut self.applied {
-                a.playing = false;
-            }
+            self.pause();
         })
+    }
+
+    /// The loop pauses itself: in the shared controls, and as applied, so that the next
+    /// play (even one before the next pass) is seen as one.
+    fn pause(&mut self) {
+        lock(&self.controls).playing = false;
+        if let Some(a) = &mut self.applied {
+            a.playing = false;
+        }
     }
 }
 
