@@ -313,6 +313,8 @@ impl Dldl {
         m.q_mean = scalar(&q1.mean());
         self.lap(&mut clock, "critic update");
 
+        // Lines 10-13 run on every `policy_update_every`-th step only, as in the PyTorch
+        // yardstick (line 13 updates pi too; README, "Deviations").
         if !update_policy {
             if let Some(q) = &q {
                 posterior_metrics(&mut m, q, &z, full_metrics);
