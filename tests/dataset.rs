@@ -318,7 +318,7 @@ fn a_record_length_past_the_end_of_the_file_is_an_error_not_a_panic() {
 }
 
 /// A dataset written by hand (not by `DatasetWriter`, which refuses these): `layout`
-/// as its layout record, then `transitions`.
+/// as its layout record, then `transitions` as episode 0 (its record first).
 fn write_raw(path: &std::path::Path, layout: &str, transitions: &[Transition]) {
     write_raw_then(path, layout, transitions, None)
 }
@@ -331,8 +331,13 @@ fn write_raw_then(path: &std::path::Path, layout: &str, transitions: &[Transitio
     w.write_metadata(&mcap::records::Metadata { name: "dldl.layout".into(), metadata: meta }).unwrap();
     let schema = w.add_schema("dldl.Transition", "protobuf", &[]).unwrap();
     let channel = w.add_channel(schema, dldl::data::store::TRANSITION_TOPIC, "protobuf", &Default::default()).unwrap();
+    let episode_schema = w.add_schema("dldl.Episode", "protobuf", &[]).unwrap();
+    let episode_channel = w.add_channel(episode_schema, dldl::data::store::EPISODE_TOPIC, "protobuf", &Default::default()).unwrap();
+    let record = Episode { steps: transitions.len() as u32, ..episode(0, 0).0 };
+    let header = mcap::records::MessageHeader { channel_id: episode_channel, sequence: 0, log_time: 0, publish_time: 0 };
+    w.write_to_known_channel(&header, &record.encode_to_vec()).unwrap();
     for (k, t) in transitions.iter().enumerate() {
-        let header = mcap::records::MessageHeader { channel_id: channel, sequence: k as u32, log_time: k as u64, publish_time: k as u64 };
+        let header = mcap::records::MessageHeader { channel_id: channel, sequence: k as u32 + 1, log_time: k as u64, publish_time: k as u64 };
         w.write_to_known_channel(&header, &t.encode_to_vec()).unwrap();
     }
     if let Some(second) = then {
@@ -464,4 +469,59 @@ fn a_dataset_being_written_is_refused_to_a_second_writer() {
     first.finish().unwrap();
     assert_eq!(read(&path, false).unwrap().len(), 20, "the first writer's file is whole");
     DatasetWriter::create(&path, layout()).unwrap();
+}
+
+/// A second record of an episode (its transitions written once) is refused on reading,
+/// naming the file; salvage copies that episode once and says it ignored the record.
+#[test]
+fn an_episode_recorded_twice_is_refused_and_salvaged_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("twice.mcap");
+    let mut w = DatasetWriter::create(&path, layout()).unwrap();
+    let (ep0, ts0) = episode(0, 5);
+    let (ep1, ts1) = episode(1, 4);
+    w.write_episode(&ep0, &ts0).unwrap();
+    w.write_episode(&ep1, &ts1).unwrap();
+    w.write_episode(&ep1, &[]).unwrap();
+    w.finish().unwrap();
+    let e = format!("{:#}", read(&path, false).unwrap_err());
+    assert!(e.contains("twice.mcap") && e.contains("episode 1 has two records"), "{e}");
+    let out = dir.path().join("kept.mcap");
+    let s = dldl::data::store::salvage(&path, &out).unwrap();
+    assert_eq!((s.episodes, s.transitions, s.duplicate_records, s.partial_episodes), (2, 9, 1, 0));
+    let d = read(&out, false).unwrap();
+    assert_eq!((d.episodes.len(), d.len()), (2, 9));
+}
+
+/// Transitions that disagree with their episode's record (fewer than it says, steps out
+/// of order, an episode with no record, one split by another's) are refused.
+#[test]
+fn transitions_that_disagree_with_their_episode_record_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let written = |name: &str, episodes: &[(Episode, Vec<Transition>)]| {
+        let path = dir.path().join(name);
+        let mut w = DatasetWriter::create(&path, layout()).unwrap();
+        for (ep, ts) in episodes {
+            w.write_episode(ep, ts).unwrap();
+        }
+        w.finish().unwrap();
+        format!("{:#}", read(&path, false).unwrap_err())
+    };
+    let (mut long, ts) = episode(0, 5);
+    long.steps = 6;
+    let e = written("short.mcap", &[(long, ts)]);
+    assert!(e.contains("short.mcap") && e.contains("episode 0 has 5 transitions, its record says 6 steps"), "{e}");
+    let (ep, mut ts) = episode(0, 5);
+    ts.swap(1, 2);
+    let e = written("swapped.mcap", &[(ep, ts)]);
+    assert!(e.contains("transition 1 is step 2 of episode 0, expected step 1"), "{e}");
+    let (ep, mut ts) = episode(0, 5);
+    ts[4].episode = 7;
+    let e = written("stray.mcap", &[(ep, ts)]);
+    assert!(e.contains("transition 4 is of episode 7, which has no episode record"), "{e}");
+    let (ep0, ts0) = episode(0, 4);
+    let (ep1, ts1) = episode(1, 2);
+    let (first, rest) = ts0.split_at(2);
+    let e = written("split.mcap", &[(ep0, first.to_vec()), (ep1, ts1), (episode(9, 0).0, rest.to_vec())]);
+    assert!(e.contains("episode 0's transitions are split"), "{e}");
 }

@@ -83,9 +83,20 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
         DatasetCommand::Salvage { file, out } => {
             crate::interrupt::watch()?;
             let s = data::store::salvage(&file, &out)?;
-            let left = if s.partial_episodes > 0 { format!("; left out {} episodes only partly there", s.partial_episodes) } else { String::new() };
+            let mut left = String::new();
+            if s.partial_episodes > 0 {
+                left += &format!("; left out {} episodes only partly there", s.partial_episodes);
+            }
+            if s.duplicate_records > 0 {
+                left += &format!("; ignored {} second records of an episode", s.duplicate_records);
+            }
             println!("wrote {}: {} whole episodes, {} transitions{left}", out.display(), s.episodes, s.transitions);
-            println!("  reading {}: {}", file.display(), s.lost.as_deref().unwrap_or("the file was whole, nothing lost"));
+            let read = match (&s.lost, s.partial_episodes + s.duplicate_records) {
+                (Some(lost), _) => lost.as_str(),
+                (None, 0) => "the file was whole, nothing lost",
+                (None, _) => "every chunk was readable, but its episodes did not match their records (see above)",
+            };
+            println!("  reading {}: {read}", file.display());
             Ok(())
         }
     }

@@ -405,12 +405,65 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     if sizes != [n * od, n * od, n * ad, n * 7, n * 6] {
         bail!("dataset {}: its {n} transitions do not fit its layout ({od} obs, {ad} actions)", path.display());
     }
+    if !salvage {
+        check_episodes(&data).with_context(|| format!("dataset {}", path.display()))?;
+    }
     if !lost.is_empty() {
         let what = format!("kept {n} transitions of {} episodes; lost {}", data.episodes.len(), lost.join(" and "));
         log::warn!("{}: {what}", path.display());
         data.lost = Some(what);
     }
     Ok(data)
+}
+
+/// Each episode has one record, and its transitions are steps 0..steps in order with
+/// no other episode's between them (as `write_episode` writes them); every transition
+/// belongs to a recorded episode. A file that breaks this would be trained on with
+/// transitions counted twice or out of place.
+fn check_episodes(d: &Dataset) -> Result<()> {
+    let mut records: BTreeMap<u32, &Episode> = BTreeMap::new();
+    for e in &d.episodes {
+        if records.insert(e.episode, e).is_some() {
+            bail!("episode {} has two records", e.episode);
+        }
+    }
+    // Episodes whose transitions ended, with their count; the one being read.
+    let mut ended: BTreeMap<u32, usize> = BTreeMap::new();
+    let mut current: Option<(u32, usize)> = None;
+    for (i, (&e, &step)) in d.episode.iter().zip(&d.step).enumerate() {
+        let Some(rec) = records.get(&e) else {
+            bail!("transition {i} is of episode {e}, which has no episode record");
+        };
+        let k = match current {
+            Some((c, k)) if c == e => k,
+            _ => {
+                if let Some((c, k)) = current {
+                    ended.insert(c, k);
+                }
+                if ended.contains_key(&e) {
+                    bail!("episode {e}'s transitions are split (transition {i} comes after another episode's)");
+                }
+                0
+            }
+        };
+        if step as usize != k {
+            bail!("transition {i} is step {step} of episode {e}, expected step {k}");
+        }
+        if k >= rec.steps as usize {
+            bail!("episode {e} has more transitions than the {} steps its record says", rec.steps);
+        }
+        current = Some((e, k + 1));
+    }
+    if let Some((c, k)) = current {
+        ended.insert(c, k);
+    }
+    for e in &d.episodes {
+        let held = ended.get(&e.episode).copied().unwrap_or(0);
+        if held != e.steps as usize {
+            bail!("episode {} has {held} transitions, its record says {} steps", e.episode, e.steps);
+        }
+    }
+    Ok(())
 }
 
 /// [`DatasetWriter::discard`] on the way out of an error: a removal that fails is
@@ -484,6 +537,8 @@ pub struct Salvaged {
     pub transitions: usize,
     /// Episodes only partly there (a lost chunk held the rest), left out.
     pub partial_episodes: usize,
+    /// Second records of an episode, left out (its first is kept).
+    pub duplicate_records: usize,
     /// What could not be read (None: the file was whole).
     pub lost: Option<String>,
 }
@@ -510,7 +565,14 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
         rows.entry(e).or_default().push(i);
     }
     let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
+    let mut seen = std::collections::BTreeSet::new();
+    let mut duplicates = 0;
     for ep in &d.episodes {
+        // A second record of an episode would copy its transitions twice.
+        if !seen.insert(ep.episode) {
+            duplicates += 1;
+            continue;
+        }
         if crate::interrupt::requested() {
             let _ = discard_saying(w);
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped: nothing written ({} is as it was)", input.display())));
@@ -551,7 +613,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
         bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part)", input.display(), d.len());
     }
     w.finish()?;
-    Ok(Salvaged { episodes, transitions, partial_episodes, lost: d.lost })
+    Ok(Salvaged { episodes, transitions, partial_episodes, duplicate_records: duplicates, lost: d.lost })
 }
 
 enum Row {
