@@ -54,6 +54,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         vec!["record", "--task", "roof", "--seconds", "0.1"],
         vec!["record", "--seconds", "0.1", "--dt", "0.003"],
         vec!["record", "--seconds", "0.1", "--out", "x.txt"],
+        // A negative number is read as the value (clap took it for a flag `-1`: exit 2).
+        vec!["record", "--seconds", "-1"],
         vec!["train", "--dataset", "no-such.mcap", "--out", train_out.as_str()],
         vec!["encode", "--checkpoint", bad.as_str(), "--dataset", "no-such.mcap"],
     ] {
@@ -114,6 +116,7 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "100000000000", "--steps", "2"], "--evals must be 1..=1000000"),
         (vec!["sweep", "--checkpoints", exported.as_str(), "--tasks", "open,,"], "--tasks has an empty name"),
         (vec!["bench", "dataset", "--transitions", "0", "--out", left.as_str()], "--transitions must be at least 1"),
+        (vec!["bench", "dataset", "--transitions", "18446744073709551615", "--out", left.as_str()], "is past 10000000"),
         // An evaluation's files must not be what it reads (its model's latent library).
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
     ] {
@@ -199,4 +202,21 @@ fn with_reruns_logging_off_record_says_so_and_leaves_no_file() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("RERUN=off") && !err.contains("panicked"), "{err}");
     assert!(!path.exists() && !dldl::viz::partial_path(&path).exists());
+    // An evaluation says so before its episodes, not after them with its results written.
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors");
+    let name = dir.path().join("ev");
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).env("RERUN", "off").args(["eval", "--checkpoint", model, "--evals", "1", "--steps", "2", "--out", name.to_str().unwrap()]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("RERUN=off"), "{err}");
+    assert!(!dir.path().join("ev.json").exists(), "the episodes ran");
+}
+
+/// A negative value after a flag is the value: `--lateral -0.1` steps right.
+#[test]
+fn negative_numbers_are_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("right.rrd");
+    let run = dldl(&["record", "--controller", "walk", "--lateral", "-0.1", "--turn", "-0.1", "--seconds", "0.1", "--out", out.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(out.exists());
 }

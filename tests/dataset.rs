@@ -259,7 +259,7 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
     }
     // A missing topic or a robot whose joints the log lacks is an error naming it.
     let e = format!("{:#}", import(&bag, &robot, &Ros2Topics { imu: "/nope".into(), ..Ros2Topics::default() }, 50.0, "real", &out).unwrap_err());
-    assert!(e.contains("/nope"), "{e}");
+    assert!(e.contains("no messages on /nope (the file's topics: /imu, /joint_commands, /joint_states, /odom)"), "{e}");
     let h1 = dldl::robot::Robot::by_name("h1_2").unwrap();
     let e = format!("{:#}", import(&bag, &h1, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
     assert!(e.contains("has no joint") && e.contains("h1_2"), "{e}");

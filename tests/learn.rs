@@ -320,6 +320,8 @@ fn bad_checkpoints_are_clear_errors() {
     };
     let e = read_back(&|c| c.norm.std[1] = 0.0, "zero-std.safetensors");
     assert!(e.contains("zero-std.safetensors") && e.contains("`norm.std` component 1"), "{e}");
+    let e = read_back(&|c| c.tensors.get_mut("nets.policy.net.layers.1.bias").unwrap().values[1] = f32::NAN, "nan.safetensors");
+    assert!(e.contains("nan.safetensors: tensor `nets.policy.net.layers.1.bias` holds a non-finite value at index 1"), "{e}");
     let e = read_back(&|c| c.config.policy_hidden = 1 << 40, "huge.safetensors");
     assert!(e.contains("huge.safetensors") && e.contains("hidden width 1099511627776"), "{e}");
     let e = read_back(&|c| c.config.policy_layers = 1 << 40, "deep.safetensors");

@@ -135,6 +135,10 @@ fn a_missing_mesh_becomes_a_proxy_with_a_warning_naming_it() {
     assert_eq!(m.warnings.len(), 1);
     assert!(m.warnings[0].contains("nope.STL"), "{}", m.warnings[0]);
     assert!(matches!(m.links[1].collisions[0].geom, Geom::Box { .. }));
+    // A device is not read (/dev/zero has no end): a proxy too.
+    let m = load_text(&TWO_LINKS.replace("nope.STL", "/dev/zero")).unwrap();
+    assert!(m.warnings.len() == 1 && m.warnings[0].contains("/dev/zero is not a regular file"), "{:?}", m.warnings);
+    assert!(matches!(m.links[1].collisions[0].geom, Geom::Box { .. }));
 }
 
 #[test]
@@ -154,6 +158,9 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     assert!(e.contains("bad.urdf") && e.contains("box size must be positive and at most 10 m"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, r#"<mesh filename="nope.STL" scale="0 0 0"/>"#));
     assert!(e.contains("bad.urdf") && e.contains("scale [0.0, 0.0, 0.0] must be positive"), "{e}");
+    // Finite, but every simulation step turned NaN on it.
+    let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<origin xyz="1e30 0 0"/><axis xyz="0 1 0"/>"#));
+    assert!(e.contains("bad.urdf") && e.contains("joint 'j' origin") && e.contains("past 10 m"), "{e}");
     let e = err(&TWO_LINKS.replace("effort=\"10\"", "effort=\"0\""));
     assert!(e.contains("effort"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 0 0"/>"#));

@@ -82,6 +82,7 @@ pub struct TrainBenchArgs {
     /// 2nd iteration, so the times are taken in pairs.
     #[arg(long, default_value_t = 40, value_parser = parse_even_iters)]
     pub iters: usize,
+    /// Iterations run before the timed ones (not timed).
     #[arg(long, default_value_t = 6)]
     pub warmup: usize,
     /// CPU threads for the tensor kernels.
@@ -90,12 +91,14 @@ pub struct TrainBenchArgs {
     /// Override a config field (e.g. --set batch_size=128).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     pub set: Vec<String>,
+    /// Where the tensors live: cpu, or cuda / libtorch in a build with that feature.
     #[arg(long, default_value = "cpu")]
     pub device: String,
 }
 
 #[derive(clap::Args, Debug)]
 pub struct ControllerBenchArgs {
+    /// Robots to time.
     #[arg(long, value_delimiter = ',', default_value = "g1,h1_2")]
     pub robots: Vec<String>,
     /// Simulated seconds of walking per robot.
@@ -103,8 +106,13 @@ pub struct ControllerBenchArgs {
     pub seconds: f64,
 }
 
+/// The most transitions `bench dataset` writes (~4.7 GB).
+const MAX_BENCH_TRANSITIONS: usize = 10_000_000;
+
 #[derive(clap::Args, Debug)]
 pub struct DatasetBenchArgs {
+    /// Transitions to write, then read back whole into memory (at most 10 million:
+    /// ~4.7 GB on disk).
     #[arg(long, default_value_t = 1_000_000)]
     pub transitions: usize,
     /// Where to write the scratch file (removed afterwards; must not exist).
@@ -351,6 +359,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     let (od, ad) = (obs_names.len(), action_names.len());
     let layout = Layout { robot: "g1".into(), task: "open".into(), control_hz: 50.0, obs_names, action_names, physics: None };
     ensure!(a.transitions >= 1, "--transitions must be at least 1");
+    ensure!(a.transitions <= MAX_BENCH_TRANSITIONS, "--transitions {} is past {MAX_BENCH_TRANSITIONS} (the file is read back whole into memory)", a.transitions);
     let per_episode = 1000;
     let episodes = a.transitions.div_ceil(per_episode);
     // The file is removed afterwards: never one that was there before.

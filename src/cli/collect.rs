@@ -18,6 +18,7 @@ pub struct CollectArgs {
     /// Task (zone): open, side or sneak.
     #[arg(long, default_value = "open")]
     pub task: String,
+    /// Episodes to run (each with its own drawn style and seed).
     #[arg(long, default_value_t = 200)]
     pub episodes: u32,
     /// Output MCAP (default datasets/<robot>-<task>.mcap).

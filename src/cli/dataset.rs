@@ -11,6 +11,7 @@ use crate::data;
 pub enum DatasetCommand {
     /// Episodes, transitions, reward and survival per task, spread of styles and velocities.
     Info {
+        /// The dataset (.mcap).
         file: PathBuf,
         /// Keep the intact chunks of a truncated or corrupt file.
         #[arg(long)]
@@ -23,17 +24,21 @@ pub enum DatasetCommand {
     /// Copy the whole episodes of a truncated or corrupt dataset (an interrupted
     /// `collect`'s .partial) into a new dataset that trains.
     Salvage {
+        /// The damaged dataset (.mcap, or a collect's .mcap.partial); only read.
         file: PathBuf,
+        /// The new dataset (.mcap; must not exist).
         #[arg(long)]
         out: PathBuf,
     },
     /// Convert a ROS 2 bag (MCAP, CDR) with sensor_msgs/JointState and sensor_msgs/Imu
     /// into one dataset episode in our layout, resampled to the control rate.
     ImportRos2 {
+        /// The ROS 2 bag (.mcap, CDR messages).
         bag: PathBuf,
         /// Robot the log is from (its joints are matched by name).
         #[arg(long, default_value = "g1")]
         robot: String,
+        /// The dataset to write (.mcap).
         #[arg(long)]
         out: PathBuf,
         /// sensor_msgs/JointState topic with the measured positions, velocities, efforts.
@@ -112,6 +117,9 @@ fn spread(values: &[f64]) -> String {
 }
 
 fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -> Result<()> {
+    if let Some(out) = plot {
+        crate::fsutil::check_output("--plot", out, "rrd", &[file])?;
+    }
     let d = data::read(file, salvage)?;
     let l = d.layout();
     let bytes = std::fs::metadata(file)?.len();

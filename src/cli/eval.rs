@@ -67,7 +67,7 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub common: EvalCommon,
     /// Output name: writes NAME.json (results, mergeable), NAME.csv, NAME.txt (the printed table) and NAME.rrd (heat maps, profiles).
-    /// Default: evals/<checkpoint>-<task>-<mode>.
+    /// Default: evals/<checkpoint>-<task>-<mode>, the mode x<X>, phi or pi (evals/g1-sneak-sneak-x-2.4).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -120,13 +120,12 @@ pub enum ArchiveCommand {
     },
 }
 
-fn pool(jobs: Option<usize>) -> Result<rayon::ThreadPool> {
-    let mut b = rayon::ThreadPoolBuilder::new();
-    if let Some(j) = jobs {
-        ensure!(j >= 1, "--jobs must be at least 1");
-        b = b.num_threads(j);
-    }
-    b.build().context("cannot start the worker threads")
+/// Workers for `--jobs` (default: rayon's count), at most one per episode: `--jobs
+/// 100000` would start as many threads for nothing.
+fn pool(jobs: Option<usize>, episodes: usize) -> Result<rayon::ThreadPool> {
+    ensure!(jobs != Some(0), "--jobs must be at least 1");
+    let threads = jobs.unwrap_or_else(rayon::current_num_threads).min(episodes.max(1));
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("cannot start the worker threads")
 }
 
 fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
@@ -193,6 +192,8 @@ fn remove_earlier_rrd(out: &Path, what: &str) -> Result<bool> {
 
 /// Runs `cfg` with a progress bar, then writes NAME.json, NAME.csv, NAME.txt, NAME.rrd.
 fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str) -> Result<SweepResult> {
+    // Before the episodes, not after: NAME.rrd could not be written.
+    crate::viz::check_logging_on()?;
     let inputs = inputs_of(cfg);
     check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv, .txt and .rrd")?;
     let shard = Shard::parse(&common.shard)?;
@@ -201,7 +202,8 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     crate::interrupt::watch()?;
     let bar = progress_bar(settings * per_setting, title);
     let start = std::time::Instant::now();
-    let result = pool(common.jobs)?.install(|| sweep::run(cfg, shard, &|| bar.inc(1)))?;
+    let pool = pool(common.jobs, settings * per_setting)?;
+    let result = pool.install(|| sweep::run(cfg, shard, &|| bar.inc(1)))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let table = result.table();
@@ -225,7 +227,7 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     println!(
         "{} episodes in {secs:.1} s on {} threads; wrote {}.json, .csv, .txt and .rrd",
         settings * per_setting,
-        common.jobs.unwrap_or_else(rayon::current_num_threads),
+        pool.current_num_threads(),
         out.display()
     );
     Ok(result)

@@ -22,6 +22,18 @@ pub struct Cli {
     pub command: Option<Command>,
 }
 
+impl Cli {
+    /// The process's arguments, a negative number being a value wherever one is asked
+    /// for (`--lateral -0.1`, not a flag `-0`): no command has a digit for a flag.
+    pub fn parse_args() -> Self {
+        fn negatives(c: clap::Command) -> clap::Command {
+            c.allow_negative_numbers(true).mut_subcommands(negatives)
+        }
+        let m = negatives(<Self as clap::CommandFactory>::command()).get_matches();
+        <Self as clap::FromArgMatches>::from_arg_matches(&m).unwrap_or_else(|e| e.exit())
+    }
+}
+
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run the simulation (standing balance or the walking controller) and write or stream a Rerun recording.

@@ -43,7 +43,7 @@ pub struct RecordArgs {
     #[arg(long, default_value_os_t = default_scene_path())]
     pub scene: PathBuf,
     /// What drives the robot: the standing balance loop, or the walking controller
-    /// (work in progress; runs with the robot's `[walking]` gains).
+    /// (Phi, with the robot's `[walking]` gains).
     #[arg(long, value_enum, default_value_t = Controller::Stand)]
     pub controller: Controller,
     /// Walking: forward speed (m/s).
@@ -111,6 +111,8 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 
 pub fn record(a: RecordArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds)?;
+    // Before the file is made: an error from the first step on leaves it as `.partial`.
+    crate::control::episode::control_steps(a.seconds, a.physics.params().control_hz)?;
     if a.controller == Controller::Stand && a.checkpoint.is_none() && ((a.speed, a.lateral, a.turn) != (0.0, 0.0, 0.0) || !a.style.is_empty()) {
         bail!("--speed, --lateral, --turn and --style command the walking controller: add --controller walk");
     }

@@ -26,6 +26,7 @@ pub enum RobotCommand {
     },
     /// Make robots/<robot>/<robot>.urdf from an official URDF (merge fixed links, primitive shapes).
     Convert {
+        /// Which of our robots (robots/<robot>/robot.toml) the URDF is made for.
         #[arg(long)]
         robot: String,
         /// The official URDF.

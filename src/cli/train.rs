@@ -233,7 +233,20 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         let t = dldl.step;
         let full = (t + 1) % c.log_every == 0 || t + 1 == total;
-        let m = dldl.train_step(&data, full).with_context(|| format!("training stopped; the last checkpoint {} is kept", ckpt_path.display()))?;
+        let m = match dldl.train_step(&data, full) {
+            Ok(m) => m,
+            Err(e) => {
+                // What ran is kept for a look at where it went wrong: the metrics so far,
+                // the log closed, the checkpoint as last saved (if it was).
+                bar.finish_and_clear();
+                let log = match log.finish() {
+                    Ok(()) => format!("{} and {} hold the run so far", csv_path.display(), rrd_path.display()),
+                    Err(le) => format!("{} holds the run so far ({le:#})", csv_path.display()),
+                };
+                let ckpt = if ckpt_path.exists() { format!("the last checkpoint {} is kept", ckpt_path.display()) } else { "no checkpoint was saved yet".to_string() };
+                return Err(e.context(format!("training stopped at step {t}; {ckpt}; {log}")));
+            }
+        };
         window.add(&m);
         if full {
             // One row per window: the means over its steps.

@@ -216,7 +216,10 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         raw.into_iter().map(|(k, v)| (k, v.into_iter().map(|(t, d)| ((t - t_first) as f64 * 1e-9, d)).collect())).collect();
     for t in &wanted {
         if !series.contains_key(*t) {
-            bail!("{}: no messages on {t} (topics found: {:?})", bag.display(), series.keys().collect::<Vec<_>>());
+            let mut all: Vec<&str> = channels.values().map(|(topic, _)| topic.as_str()).collect();
+            all.sort_unstable();
+            all.dedup();
+            bail!("{}: no messages on {t} (the file's topics: {})", bag.display(), if all.is_empty() { "none".to_string() } else { all.join(", ") });
         }
     }
     for s in series.values_mut() {

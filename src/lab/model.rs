@@ -26,6 +26,8 @@ pub struct Model {
     pub map: Option<Arc<LatentMap>>,
     /// The physics its training data was simulated with, when the checkpoint says.
     pub physics: Option<crate::data::Physics>,
+    /// An exported model (`dldl export`): it cannot be encoded with.
+    pub acting_only: bool,
 }
 
 impl Model {
@@ -42,7 +44,7 @@ impl Model {
             }
         };
         let map = library.as_ref().filter(|l| !l.episodes.is_empty()).map(LatentMap::of).transpose()?.map(Arc::new);
-        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, library_error, map, physics: ck.layout.physics })
+        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, library_error, map, physics: ck.layout.physics, acting_only: ck.acting_only })
     }
 
     /// A warning (logged) when `params` simulate `robot` with other physics than the
@@ -77,7 +79,12 @@ impl Model {
         Ok(match choice {
             LatentChoice::Random(seed) => draw_latent(&Latents::Random, self.policy.latent_dim, *seed)?.0,
             LatentChoice::Library(k) => {
-                let lib = self.library.as_ref().with_context(|| format!("no latent library {} (run `dldl encode --checkpoint {} --dataset ITS_DATASET.mcap`)", lib_path().display(), self.path.display()))?;
+                let how = if self.acting_only {
+                    format!("{} is an exported model: `dldl encode` its training checkpoint, then `dldl export` it again, which brings the library along", self.path.display())
+                } else {
+                    format!("run `dldl encode --checkpoint {} --dataset ITS_DATASET.mcap`", self.path.display())
+                };
+                let lib = self.library.as_ref().with_context(|| format!("no latent library {} ({how})", lib_path().display()))?;
                 let e = lib.episodes.get(*k).with_context(|| format!("latent {k}: the library {} has {} entries", lib_path().display(), lib.episodes.len()))?;
                 e.latent.clone()
             }

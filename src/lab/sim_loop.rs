@@ -756,7 +756,7 @@ impl SimLoop {
                 log.clear_latent_map()?;
             }
             log.rollout_header(r)?;
-            rec.set_time_sequence(paths::LAB_STEP, self.lab_step as i64);
+            crate::viz::set_lab_step(rec, self.lab_step);
             log.pose(r)?;
             logs.push(log);
         }
@@ -956,7 +956,7 @@ fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab
     let ended = frames.iter().any(|(_, f)| f.ending.is_some());
     for o in outputs.iter_mut() {
         if let Some(rec) = o.rec() {
-            rec.set_time_sequence(paths::LAB_STEP, lab_step as i64);
+            crate::viz::set_lab_step(rec, lab_step);
         }
         let rows = whole || ended || o.skipped + 1 >= o.stride;
         o.skipped = if rows { 0 } else { o.skipped + 1 };

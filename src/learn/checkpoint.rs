@@ -156,6 +156,10 @@ impl Checkpoint {
             };
             tensors.insert(name, HostTensor { shape: view.shape().to_vec(), values });
         }
+        // A NaN weight makes every action Phi's fallback: eval would score Phi as the model.
+        if let Some((name, i)) = tensors.iter().find_map(|(n, t)| t.values.iter().position(|v| !v.is_finite()).map(|i| (n, i))) {
+            bail!("{what}: tensor `{name}` holds a non-finite value at index {i} (NaN or infinite weights: a diverged run's?)");
+        }
         let norm_of = |k: &str| -> Result<Vec<f32>> {
             let t = tensors.get(k).with_context(|| format!("{what}: no `{k}` tensor"))?;
             ensure!(t.values.len() == dims.state, "{what}: `{k}` has {} values for {} state dimensions", t.values.len(), dims.state);

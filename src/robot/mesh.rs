@@ -25,9 +25,20 @@ pub fn resolve(urdf_dir: &Path, filename: &str) -> PathBuf {
     }
 }
 
+/// The largest mesh file read (the G1's largest is 3.5 MB).
+const MAX_MESH_BYTES: u64 = 256 << 20;
+
 /// Vertices of an STL file (binary or ASCII), scaled.
 pub fn load_stl_points(path: &Path, scale: [f64; 3]) -> Result<Vec<Point3<f64>>> {
     let mut file = std::fs::File::open(path).with_context(|| format!("cannot open mesh {}", path.display()))?;
+    // A mesh named /dev/zero (or a FIFO) would be read without end.
+    let meta = file.metadata().with_context(|| format!("cannot read mesh {}", path.display()))?;
+    if !meta.is_file() {
+        anyhow::bail!("mesh {} is not a regular file", path.display());
+    }
+    if meta.len() > MAX_MESH_BYTES {
+        anyhow::bail!("mesh {} is {} bytes, more than the {} MiB a link's mesh may be", path.display(), meta.len(), MAX_MESH_BYTES >> 20);
+    }
     let mesh = stl_io::read_stl(&mut file).with_context(|| format!("cannot parse STL mesh {}", path.display()))?;
     if mesh.vertices.is_empty() {
         anyhow::bail!("STL mesh {} has no vertices", path.display());

@@ -48,6 +48,11 @@ fn pose(p: &urdf_rs::Pose) -> Result<Isometry3<f64>> {
     if ![x, y, z, r, pi, ya].iter().all(|v| v.is_finite()) {
         bail!("non-finite origin {:?} {:?}", p.xyz.0, p.rpy.0);
     }
+    // A robot spans metres: an offset of 1e30 passes as finite, then every simulation
+    // step turns NaN far from here.
+    if let Some(v) = [x, y, z].into_iter().find(|v| v.abs() > MAX_LINK_SIZE) {
+        bail!("origin offset {v} m is past {MAX_LINK_SIZE} m (xyz {:?})", p.xyz.0);
+    }
     // URDF rpy: fixed-axis X, then Y, then Z, i.e. R = Rz(yaw) Ry(pitch) Rx(roll).
     Ok(Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(r, pi, ya)))
 }

@@ -577,9 +577,20 @@ pub fn log_step(
 }
 
 /// The time a control step's data is logged at, on this thread: its step and simulated time.
+/// Not on a disabled stream (`bench lab`'s logging-off loop), which warns of it.
 pub fn set_step_time(rec: &RecordingStream, step: u64, time: f64) {
-    rec.set_time_sequence(paths::STEP, step as i64);
-    rec.set_duration_secs(paths::SIM_TIME, time);
+    if rec.is_enabled() {
+        rec.set_time_sequence(paths::STEP, step as i64);
+        rec.set_duration_secs(paths::SIM_TIME, time);
+    }
+}
+
+/// The lab's own step for what is logged next on this thread (not on a disabled stream,
+/// as [`set_step_time`]).
+pub fn set_lab_step(rec: &RecordingStream, lab_step: u64) {
+    if rec.is_enabled() {
+        rec.set_time_sequence(paths::LAB_STEP, lab_step as i64);
+    }
 }
 
 /// Writes a one-line event into the recording's log.
