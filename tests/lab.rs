@@ -109,6 +109,14 @@ fn harness(sim: &SimLoop) -> Harness<'static, Panel> {
     Harness::builder().with_size(egui::vec2(420.0, 1600.0)).build_ui_state(|ui, p: &mut Panel| p.ui(ui), panel)
 }
 
+/// Phi's share of the fused action robot A's next step would have with `latent`, as a
+/// function of x (the mean over joints of var_pi / (var_pi + exp(x)), Eq. 37).
+fn phi_share_at(sim: &SimLoop, latent: &[f32]) -> impl Fn(f64) -> f64 {
+    let r = &sim.rollouts[0];
+    let var = r.policy.clone().unwrap().act(r.ep.observation(), latent).unwrap().var;
+    move |x| var.iter().map(|v| v / (v + x.exp())).sum::<f64>() / var.len() as f64
+}
+
 fn x_of(sim: &SimLoop) -> f64 {
     match sim.rollouts[0].execution {
         Execution::Fused { x, .. } => x,
@@ -189,9 +197,13 @@ fn moving_the_x_slider_changes_the_x_the_loop_uses() {
     }
     let x = sim.controls.lock().unwrap().x;
     assert!(x > dldl::lab::controls::DEFAULT_X, "the slider did not move: x {x}");
-    assert_eq!(x_of(&sim), dldl::lab::controls::DEFAULT_X, "not before the next control step");
+    // The next control step is the first with the new x: Phi's share of that step's
+    // action is what x gives pi's variance on the state it acted on.
+    let share = phi_share_at(&sim, &sim.rollouts[0].latent.clone());
     sim.tick().unwrap();
     assert_eq!(x_of(&sim), x);
+    let got = sim.rollouts[0].last_phi_share;
+    assert!((got - share(x)).abs() < 1e-9 && (got - share(dldl::lab::controls::DEFAULT_X)).abs() > 1e-6, "the step had Phi's share {got}: x {x} gives {}, the old x {}", share(x), share(dldl::lab::controls::DEFAULT_X));
     // "baseline only" runs Phi, "policy only" is the x -> +inf limit.
     h.get_by_label("baseline only").click();
     h.run();
@@ -219,8 +231,14 @@ fn picking_a_latent_changes_the_policy_input() {
     let label = format!("a2: {}", dldl::learn::latent_map::style_label(&lib.episodes[2]));
     h.get_by_label(&label).click();
     h.run();
+    // The step the next tick takes is given the new latent (its Phi share follows pi's
+    // variance for that latent, not the old one's).
+    let x = x_of(&sim);
+    let (new, old) = (phi_share_at(&sim, &lib.episodes[2].latent)(x), phi_share_at(&sim, &lib.episodes[0].latent)(x));
     sim.tick().unwrap();
     assert_eq!(sim.rollouts[0].latent, lib.episodes[2].latent);
+    let got = sim.rollouts[0].last_phi_share;
+    assert!((got - new).abs() < 1e-9 && (got - old).abs() > 1e-9, "the step had Phi's share {got}: the new latent gives {new}, the old {old}");
     // What the policy is given at the next step is that latent.
     let obs = sim.rollouts[0].ep.observation().to_vec();
     let policy = sim.rollouts[0].policy.clone().unwrap();
@@ -670,8 +688,12 @@ fn tiny_record(dir: &Path, seconds: &str) -> (Command, PathBuf) {
 
 /// A 600 s [`tiny_record`] started with its output to `stdio`, once `steps` steps are
 /// readable in its `.partial` (or it has exited, or 120 s have passed).
+/// rerun's own batching is held off (its tick and size limits out of reach), so what
+/// reaches the file before the end is what the recorder sent of itself: its held rows,
+/// at most 200 ms old (`viz::series`), and its once-a-second flush.
 fn long_record_past(dir: &Path, steps: usize, stdio: fn() -> std::process::Stdio) -> (std::process::Child, PathBuf) {
     let (mut cmd, out) = tiny_record(dir, "600");
+    cmd.env("RERUN_FLUSH_TICK_SECS", "1000000").env("RERUN_FLUSH_NUM_BYTES", "1000000000000").env("RERUN_FLUSH_NUM_ROWS", "1000000000000");
     let mut child = cmd.stdout(stdio()).stderr(stdio()).spawn().unwrap();
     let partial = dldl::viz::partial_path(&out);
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
@@ -692,6 +714,11 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
         assert_eq!(temporal.get(e), Some(&25), "{e}");
     }
     assert_eq!(steps_of(&temporal, "g1"), Some(25));
+    // The latent logged is the one asked for (library entry 1), at every step.
+    let want: Vec<f64> = tiny_library(dir.path(), 3).episodes[1].latent.iter().map(|&z| z as f64).collect();
+    let rows = common::rows_of::<f64, f64>(&out, "/plots/latent/g1", rerun::Scalars::descriptor_scalars().component);
+    assert!(rows.len() == 25 && rows.iter().all(|(_, z)| *z == want), "{rows:?}");
+    assert!(String::from_utf8_lossy(&status.stdout).contains("library latent 1, x -2.4:"), "{}", String::from_utf8_lossy(&status.stdout));
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
     assert!(statics.contains("/latent_map/library"));
 }
@@ -848,6 +875,7 @@ fn the_lab_window_opens_under_xvfb_takes_a_screenshot_and_closes_on_ctrl_c() {
     // Not a blank frame: many distinct colours (panel text, 3-D view, plots).
     let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
     assert!(colours.len() > 200, "only {} distinct colours", colours.len());
+    assert_robot_shown(&img);
     // The recording, in place and readable.
     let files: Vec<PathBuf> = std::fs::read_dir(dir.path().join("recordings")).unwrap().map(|e| e.unwrap().path()).collect();
     assert!(files.len() == 1 && files[0].extension().is_some_and(|e| e == "rrd"), "{files:?}");
@@ -889,6 +917,7 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     assert_eq!((img.width(), img.height()), (900, 600), "the picture is --size");
     let colours: std::collections::HashSet<[u8; 4]> = img.pixels().step_by(7).map(|p| p.0).collect();
     assert!(colours.len() > 200, "only {} distinct colours", colours.len());
+    assert_robot_shown(&img);
     // What it cannot do is said, not tried.
     let out = lab(&["--offscreen"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
@@ -897,6 +926,19 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     // The screenshot's default 10 s would come after the end.
     let out = lab(&["--offscreen", "--quit-after", "2", "--screenshot", "late.png"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not before --quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// The robot is in the picture: its links' light blue-grey (`viz`'s [200, 200, 210],
+/// shaded) covers more pixels than the interface has of it (the robot drawn at
+/// 900x600 covered about 2 000, the rest of the window about 60). An empty 3-D view
+/// (the viewer given no data) has none of it.
+fn assert_robot_shown(img: &image::RgbaImage) {
+    let robot = img.pixels().filter(|p| {
+        let [r, g, b, _] = p.0.map(i32::from);
+        (110..=235).contains(&r) && (r - g).abs() <= 4 && (4..=20).contains(&(b - r))
+    });
+    let n = robot.count();
+    assert!(n >= 400, "{n} pixels of the robot's colour: is the robot in the picture?");
 }
 
 /// How the lab tests run `dldl lab`: Vulkan (lavapipe here), in `dir`, output caught.
@@ -1143,4 +1185,52 @@ fn anchor_of_a_file_begun_after_4_s(mut sim: SimLoop) -> (f64, f64) {
     let least = at.iter().flat_map(|(_, v)| v).map(|p| p[0] - target[0]).fold(f32::INFINITY, f32::min);
     assert!(least > 0.2, "an anchor row {least} m past the task view's target");
     ((first[0][0] - target[0]) as f64, walked)
+}
+
+/// The loop in its own thread (`SimLoop::run`, as the window runs it) held up inside its
+/// viewer's opening: the panel goes on drawing and takes a pause; once the loop is free
+/// it applies the pause before any step (none is taken), then play runs it, and `stop`
+/// ends it.
+#[test]
+fn the_panel_stays_live_while_the_loop_thread_is_held_up_and_its_changes_apply_after() {
+    let dir = tempfile::tempdir().unwrap();
+    let (release, held) = std::sync::mpsc::channel::<()>();
+    let held = Mutex::new(held);
+    let open: OpenViewer = Box::new(move |_: &str, _: Layout| {
+        held.lock().unwrap().recv().ok();
+        Ok(rerun::RecordingStream::disabled())
+    });
+    let sim = tiny_loop_viewed(dir.path(), 5.0, open);
+    let (controls, status) = (sim.controls.clone(), sim.status.clone());
+    let mut h = harness(&sim);
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let thread = std::thread::spawn({
+        let stop = stop.clone();
+        move || sim.run(stop)
+    });
+    for _ in 0..3 {
+        h.run();
+    }
+    h.get_by_label(PAUSE).click();
+    h.run();
+    assert!(!controls.lock().unwrap().playing, "the panel took the pause while the loop was held up");
+    assert_eq!(status.lock().unwrap().session_steps, 0);
+    release.send(()).unwrap();
+    let wait_for = |what: &str, done: &dyn Fn(&dldl::lab::Status) -> bool| {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+        while !done(&status.lock().unwrap()) {
+            assert!(std::time::Instant::now() < deadline, "{what}: not within 60 s");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    wait_for("the model loaded", &|st| st.model.contains("tiny.safetensors"));
+    // Paused from the start: however long it is given, it takes no step.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert_eq!(status.lock().unwrap().session_steps, 0, "a step ran though the pause came first");
+    h.run();
+    h.get_by_label(PLAY).click();
+    h.run();
+    wait_for("steps after play", &|st| st.session_steps > 0);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    thread.join().unwrap().unwrap();
 }

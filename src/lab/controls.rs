@@ -67,7 +67,9 @@ pub struct Controls {
     /// A second robot from the same start with its own latent (Fig. 1).
     pub second: Option<LatentChoice>,
     pub playing: bool,
-    /// Bumped by "step": each bump runs one control step while paused.
+    /// Bumped by "step": while paused, the loop's next pass runs one control step if
+    /// it was bumped since the last (clicks between two passes, a millisecond apart in
+    /// the window, count once: a step is not queued to fire after a reset).
     pub step_requests: u64,
     /// Bumped by "reset".
     pub reset_requests: u64,

@@ -83,6 +83,14 @@ impl Panel {
             if shared.record != before.record {
                 c.record = shared.record && c.record;
             }
+            // Or moved the latents to a new model's start entry: kept, unless this
+            // frame picked one itself.
+            if shared.latent != before.latent && c.latent == before.latent {
+                c.latent = shared.latent.clone();
+            }
+            if shared.second != before.second && c.second == before.second {
+                c.second = shared.second.clone();
+            }
             *shared = c;
         }
     }

@@ -361,6 +361,11 @@ impl SimLoop {
             self.publish_if_rate_due();
             return Ok(false);
         }
+        // A pause pressed while this pass applied the controls (a model load or a viewer
+        // opening can take seconds) is not a step late: the next pass applies it.
+        if c.playing && !lock(&self.controls).playing {
+            return Ok(false);
+        }
         self.step()?;
         if !c.playing {
             self.drain(Held::All)?;
@@ -566,9 +571,15 @@ impl SimLoop {
                     b => b.clone(),
                 };
                 {
+                    // Unless the panel changed them while the model loaded: that pick is
+                    // newer, and the next pass applies it.
                     let mut shared = lock(&self.controls);
-                    shared.latent = LatentChoice::Library(k);
-                    shared.second = second.clone();
+                    if shared.latent == c.latent {
+                        shared.latent = LatentChoice::Library(k);
+                    }
+                    if shared.second == c.second {
+                        shared.second = second.clone();
+                    }
                 }
                 moved = Controls { latent: LatentChoice::Library(k), second, ..c.clone() };
                 c = &moved;
