@@ -72,6 +72,9 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
+    // An exported model cannot be encoded with: said before the dataset is read.
+    let err = String::from_utf8_lossy(&dldl(&["encode", "--checkpoint", g1_model, "--dataset", "no-such.mcap", "--out", &dir.path().join("l.latents.json").to_string_lossy()]).stderr).to_string();
+    assert!(err.contains("g1-open.safetensors is an exported model") && err.contains("encode its training checkpoint"), "{err}");
 }
 
 #[test]

@@ -363,6 +363,16 @@ fn a_layout_or_a_row_that_does_not_fit_is_an_error_naming_the_file() {
     let no_rate = serde_json::to_string(&Layout { control_hz: 0.0, ..layout() }).unwrap();
     write_raw(&p, &no_rate, &[]);
     assert!(format!("{:#}", read(&p, false).unwrap_err()).contains("control rate 0 Hz"));
+    // A layout no run makes: a name twice, a rate or physics past any use.
+    let twice = Layout { obs_names: vec!["o0".into(), "o1".into(), "o0".into(), "o3".into(), "o4".into()], ..layout() };
+    let fast = Layout { control_hz: 1e9, ..layout() };
+    let bad_dt = Layout { physics: Some(dldl::data::Physics { dt: -1.0, solver_iterations: 1 }), ..layout() };
+    let no_substeps = Layout { physics: Some(dldl::data::Physics { dt: 0.005, solver_iterations: 0 }), ..layout() };
+    for (bad, says) in [(twice, "observation component 'o0' twice (#2)"), (fast, "1000000000 Hz is past 10000 Hz"), (bad_dt, "dt -1 s is outside"), (no_substeps, "0 solver substeps")] {
+        write_raw(&p, &serde_json::to_string(&bad).unwrap(), &[]);
+        let e = format!("{:#}", read(&p, false).unwrap_err());
+        assert!(e.contains("raw.mcap") && e.contains(says), "{e}");
+    }
     // One row a value short, one a value long: the rest must not shift.
     let mut odd = ts.clone();
     odd[1].obs.pop();
@@ -429,6 +439,22 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     assert!((20..=25).contains(&rep.transitions), "{} transitions", rep.transitions);
     let rep = import(&with_gap(0.3), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
+    // A topic whose time jumps back (two logs in one file) is refused, not interleaved.
+    let back = dir.path().join("back.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&back).unwrap())).unwrap();
+    let mut first = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        let t0 = *first.get_or_insert(m.log_time);
+        if m.channel.topic == "/imu" && m.log_time - t0 > 1_000_000_000 {
+            m.log_time -= 500_000_000;
+            m.publish_time = m.log_time;
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    let e = format!("{:#}", import(&back, &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
+    assert!(e.contains("back.mcap") && e.contains("on /imu the log time goes back 0.") && e.contains("two logs in one file"), "{e}");
 }
 
 /// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is

@@ -220,6 +220,11 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     assert!(e.contains("other.safetensors (1 bytes)"), "{e}");
     let e = edit(&|v| v["entries"][0]["report"]["records"][0]["survival_steps"] = serde_json::json!(1_000_000_000));
     assert!(e.contains("survived 1000000000 steps of an episode of 25"), "{e}");
+    let e = edit(&|v| {
+        let scores = v["entries"][0]["report"]["archives"][0]["scores"].as_array_mut().unwrap();
+        *scores.iter_mut().find(|s| !s.is_null()).unwrap() = serde_json::json!(-5.0);
+    });
+    assert!(e.contains("holds a score of -5, not 0..=25 survival steps"), "{e}");
     assert!(!dir.path().join("part.json").exists());
     // A sweep's models must be there and be --robot's, before any evaluation runs.
     let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]).output().unwrap();

@@ -127,6 +127,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
         ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
+        ensure!(
+            !ck.acting_only,
+            "--resume: {} is an exported model (`dldl export`: the policy alone, without the critics, inference networks and Adam moments); resume from its training checkpoint",
+            ckpt_path.display()
+        );
         ck.check_layout(dataset.layout(), &ckpt_path)?;
         check_same_dataset(&ck, &dataset, &a.dataset, &ckpt_path)?;
         let data = TrainingData::from_dataset(&dataset, Some(ck.norm.clone())).with_context(|| format!("dataset {}", a.dataset.display()))?;
@@ -171,6 +176,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         config.check_trainable()?;
         config.check_cadence()?;
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
+        if config.batch_size > data.len {
+            log::warn!("batch_size {} is more than the {} transitions of {}: each batch draws them with replacement, many times over", config.batch_size, data.len, a.dataset.display());
+        }
         let dims = Dims { state: data.state_dim, action: data.action_dim, latent: config.latent_dim };
         let dldl = Dldl::new(config, dims, &dev);
         // Only once the inputs and the config are good, so a failed start leaves no empty folder.
@@ -303,6 +311,11 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
         ensure!(crate::fsutil::json_with_keys(&out, &["checkpoint", "episodes"]), "--out {} exists and is not a latent library (encode writes only over one): give another name", out.display());
     }
     let ck = Checkpoint::read(&a.checkpoint)?;
+    ensure!(
+        !ck.acting_only,
+        "{} is an exported model (`dldl export`), which holds only the policy: encode its training checkpoint, then export that again to ship the library with it",
+        a.checkpoint.display()
+    );
     ensure!(
         !ck.config.latent_free,
         "{}: an AWAC (latent_free) checkpoint acts without a latent; there is nothing to encode (its posterior was never trained)",

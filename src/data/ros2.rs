@@ -161,6 +161,9 @@ impl Default for Ros2Topics {
 
 /// The longest time without a message on a topic that resampling bridges (s).
 const MAX_GAP_S: f64 = 1.0;
+/// How far back a topic's log time may step in file order (messages written a little
+/// out of order), in ns.
+const MAX_BACKWARDS_NS: u64 = 100_000_000;
 /// The most control steps one import makes (a day at 50 Hz is 4.3 million).
 const MAX_TICKS: usize = 10_000_000;
 
@@ -210,6 +213,14 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     .with_context(|| format!("cannot import {}", bag.display()))?;
     if let Some(e) = stopped {
         bail!("{} is not a readable MCAP file: {e}", bag.display());
+    }
+    // Messages a little out of order are sorted below; a topic whose time jumps back
+    // further is two logs in one file, which sorting would interleave.
+    for (topic, msgs) in &raw {
+        if let Some(k) = (1..msgs.len()).find(|&k| msgs[k].0 + MAX_BACKWARDS_NS < msgs[k - 1].0) {
+            let back = (msgs[k - 1].0 - msgs[k].0) as f64 * 1e-9;
+            bail!("{}: on {topic} the log time goes back {back:.3} s at message {k}: two logs in one file? (import each on its own)", bag.display());
+        }
     }
     let t_first = raw.values().flat_map(|v| v.iter().map(|(t, _)| *t)).min().unwrap_or(0);
     let mut series: BTreeMap<String, Vec<(f64, Vec<u8>)>> =

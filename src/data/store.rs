@@ -17,6 +17,8 @@ use super::mcap_read::{chunk_records, read_top_level, TopLevel};
 use super::messages::{descriptor_set, Episode, Transition, EPISODE, TRANSITION};
 
 pub const FORMAT: &str = "dldl-dataset/1";
+/// The fastest control rate a dataset may say it was made at (as `import-ros2` takes).
+const MAX_CONTROL_HZ: f64 = 10_000.0;
 pub const TRANSITION_TOPIC: &str = "/dldl/transition";
 pub const EPISODE_TOPIC: &str = "/dldl/episode";
 const LAYOUT_RECORD: &str = "dldl.layout";
@@ -80,6 +82,22 @@ impl Layout {
         }
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
             bail!("the layout's control rate {} Hz is not a positive number", self.control_hz);
+        }
+        if self.control_hz > MAX_CONTROL_HZ {
+            bail!("the layout's control rate {} Hz is past {MAX_CONTROL_HZ} Hz", self.control_hz);
+        }
+        for (kind, names) in [("observation", &self.obs_names), ("action", &self.action_names)] {
+            if let Some(k) = (1..names.len()).find(|&k| names[..k].contains(&names[k])) {
+                bail!("the layout names {kind} component '{}' twice (#{k})", names[k]);
+            }
+        }
+        if let Some(p) = &self.physics {
+            if !(p.dt.is_finite() && (1e-4..=0.02).contains(&p.dt)) {
+                bail!("the layout's physics dt {} s is outside [0.1 ms, 20 ms]", p.dt);
+            }
+            if !crate::robot::config::SOLVER_ITERATIONS.contains(&p.solver_iterations) {
+                bail!("the layout's {} solver substeps are outside {:?}", p.solver_iterations, crate::robot::config::SOLVER_ITERATIONS);
+            }
         }
         Ok(())
     }

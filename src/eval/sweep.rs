@@ -399,6 +399,10 @@ impl SweepResult {
                     .ok()
                     .filter(|x| x.scores.len() == a.scores.len())
                     .with_context(|| format!("{}: archive of {} {} is malformed", path.display(), e.task, e.row.label()))?;
+                // A score is the survival steps of one evaluation: 0..=steps.
+                if let Some(v) = a.scores.iter().flatten().find(|v| !(v.is_finite() && (0.0..=r.steps as f64).contains(*v))) {
+                    bail!("{}: archive of {} {} holds a score of {v}, not 0..={} survival steps", path.display(), e.task, e.row.label(), r.steps);
+                }
             }
         }
         Ok(r)

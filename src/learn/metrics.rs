@@ -39,7 +39,25 @@ impl MetricsCsv {
 
     /// Keeps the rows of an earlier run before `step` (the checkpoint's) and appends after them.
     pub fn resume(path: &Path, step: usize) -> Result<(Self, Vec<Row>)> {
-        let rows = if path.exists() { read(path)?.into_iter().filter(|r| r.step < step).collect() } else { vec![] };
+        let (rows, notes) = if path.exists() { read_noting(path)? } else { (vec![], vec![]) };
+        // Rows in step order, each step once: a repeated or earlier step is left out.
+        let mut kept: Vec<Row> = vec![];
+        let mut out_of_order = vec![];
+        for r in rows.into_iter().filter(|r| r.step < step) {
+            if kept.last().is_some_and(|l| r.step <= l.step) {
+                out_of_order.push(r.step.to_string());
+            } else {
+                kept.push(r);
+            }
+        }
+        if !notes.is_empty() || !out_of_order.is_empty() {
+            let mut said = notes;
+            if !out_of_order.is_empty() {
+                said.push(format!("rows of steps {} repeat or go back", out_of_order.join(", ")));
+            }
+            log::warn!("{}: left out on resuming: {}", path.display(), said.join("; "));
+        }
+        let rows = kept;
         let mut text = header();
         for r in &rows {
             text.push_str(&format_row(r));
@@ -93,15 +111,22 @@ fn push_cell(line: &mut String, v: f64) {
 
 /// Reads a metrics CSV; empty cells are NaN. The `phase` column comes back as 1 (init) or 0.
 pub fn read(path: &Path) -> Result<Vec<Row>> {
+    read_noting(path).map(|(rows, _)| rows)
+}
+
+/// [`read`], with a note for each line left out (cut short, or not a row).
+fn read_noting(path: &Path) -> Result<(Vec<Row>, Vec<String>)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
     let names: Vec<String> = lines.next().unwrap_or_default().split(',').map(String::from).collect();
     anyhow::ensure!(names.first().map(String::as_str) == Some("step"), "{}: not a DLDL metrics file", path.display());
-    let mut rows = vec![];
+    let (mut rows, mut notes) = (vec![], vec![]);
     for (n, line) in lines.enumerate() {
         let cells: Vec<&str> = line.split(',').collect();
         if cells.len() != names.len() {
-            continue; // a row cut short by a crash
+            // A row cut short by a crash, or a line that is not a row.
+            notes.push(format!("line {} has {} of the {} columns", n + 2, cells.len(), names.len()));
+            continue;
         }
         let step = cells[0].parse().with_context(|| format!("{}: bad step on row {}", path.display(), n + 2))?;
         let values = names[1..]
@@ -119,7 +144,7 @@ pub fn read(path: &Path) -> Result<Vec<Row>> {
             .collect();
         rows.push(Row { step, values });
     }
-    Ok(rows)
+    Ok((rows, notes))
 }
 
 /// Averages each metric over the steps of one logging window (NaN entries, the
@@ -156,5 +181,23 @@ impl Window {
         out.set_columns(&means);
         self.sums.clear();
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// A damaged CSV resumes with its whole rows in step order, each step once; the
+    /// rest is left out (and warned of), not kept twice or silently.
+    #[test]
+    fn resume_keeps_whole_rows_in_step_order_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.csv");
+        let width = super::header().trim_end().split(',').count();
+        let row = |step: usize| format!("{step},main,1.000{}\n", ",0.5".repeat(width - 3));
+        let text = [super::header(), row(9), "hello,world\n".into(), row(19), row(19), row(14), row(29), row(39)[..10].to_string()].concat();
+        std::fs::write(&path, text).unwrap();
+        let (_, kept) = super::MetricsCsv::resume(&path, 30).unwrap();
+        assert_eq!(kept.iter().map(|r| r.step).collect::<Vec<_>>(), vec![9, 19, 29]);
+        assert_eq!(super::read(&path).unwrap().len(), 3, "the file holds the kept rows");
     }
 }

@@ -468,11 +468,18 @@ fn host(t: &Tensor<2>) -> Vec<f32> {
     t.clone().inner().into_data().try_to_vec::<f32>().expect("f32")
 }
 
+/// The most batch rows the mutual-information estimate is taken over (it is O(rows^2)).
+const MI_ESTIMATE_ROWS: usize = 1024;
+
 fn posterior_metrics(m: &mut StepMetrics, q: &GaussianOut, z: &Tensor<2>, full: bool) {
     let log_std = host(&q.log_std);
     m.posterior_std = log_std.iter().map(|v| (*v as f64).exp()).sum::<f64>() / log_std.len() as f64;
     if full {
-        m.mi_estimate = mutual_information_estimate(&host(&q.mean), &log_std, &host(z), q.mean.dims()[1]);
+        // Pairwise over the rows: at most the batch's first MI_ESTIMATE_ROWS (a batch of
+        // 65536 took minutes a metrics row).
+        let d = q.mean.dims()[1];
+        let n = q.mean.dims()[0].min(MI_ESTIMATE_ROWS) * d;
+        m.mi_estimate = mutual_information_estimate(&host(&q.mean)[..n], &log_std[..n], &host(z)[..n], d);
     }
 }
 
