@@ -108,6 +108,9 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
     crate::control::stand::check_duration(a.sweep_seconds)?;
     // The folder is made (and a bad path found) before the sweep runs, not after.
     if let Some(path) = &a.sweep_out {
+        // F.csv names the files F-<robot>.csv: a folder (`out/`) or another extension
+        // (`d.mcap` -> `d-g1.csv`) would be written as something it does not say.
+        crate::fsutil::check_output("--sweep-out", path, "csv", &[])?;
         crate::fsutil::create_parent(path)?;
     }
     for name in &a.robots {
