@@ -439,22 +439,28 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     assert!((20..=25).contains(&rep.transitions), "{} transitions", rep.transitions);
     let rep = import(&with_gap(0.3), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
-    // A topic whose time jumps back (two logs in one file) is refused, not interleaved.
-    let back = dir.path().join("back.mcap");
-    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&back).unwrap())).unwrap();
-    let mut first = None;
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let mut m = m.unwrap();
-        let t0 = *first.get_or_insert(m.log_time);
-        if m.channel.topic == "/imu" && m.log_time - t0 > 1_000_000_000 {
-            m.log_time -= 500_000_000;
-            m.publish_time = m.log_time;
+    // A topic whose time jumps back (two logs in one file) is refused, not interleaved;
+    // one message 20 ms out of order is sorted in.
+    let shifted = |name: &str, by_ns: u64, all: bool| {
+        let p = dir.path().join(name);
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+        let (mut first, mut done) = (None, false);
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let mut m = m.unwrap();
+            let t0 = *first.get_or_insert(m.log_time);
+            if m.channel.topic == "/imu" && m.log_time - t0 > 1_000_000_000 && !done {
+                m.log_time -= by_ns;
+                m.publish_time = m.log_time;
+                done = !all;
+            }
+            w.write(&m).unwrap();
         }
-        w.write(&m).unwrap();
-    }
-    w.finish().unwrap();
-    let e = format!("{:#}", import(&back, &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
+        w.finish().unwrap();
+        p
+    };
+    let e = format!("{:#}", import(&shifted("back.mcap", 500_000_000, true), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
     assert!(e.contains("back.mcap") && e.contains("on /imu the log time goes back 0.") && e.contains("two logs in one file"), "{e}");
+    import(&shifted("jitter.mcap", 20_000_000, false), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
 }
 
 /// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is
@@ -497,57 +503,96 @@ fn a_dataset_being_written_is_refused_to_a_second_writer() {
     DatasetWriter::create(&path, layout()).unwrap();
 }
 
+/// Messages written as they come, by hand (`DatasetWriter` refuses these): an episode
+/// record or a transition each.
+enum Message {
+    Record(Episode),
+    Step(Transition),
+}
+
+/// A dataset of [`layout`] holding `messages` in order, written by hand.
+fn write_messages(path: &std::path::Path, messages: &[Message]) {
+    use prost::Message as _;
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
+    let meta = [("format".to_string(), dldl::data::store::FORMAT.to_string()), ("layout".to_string(), serde_json::to_string(&layout()).unwrap())].into();
+    w.write_metadata(&mcap::records::Metadata { name: "dldl.layout".into(), metadata: meta }).unwrap();
+    let schema = w.add_schema("dldl.Transition", "protobuf", &[]).unwrap();
+    let steps = w.add_channel(schema, dldl::data::store::TRANSITION_TOPIC, "protobuf", &Default::default()).unwrap();
+    let schema = w.add_schema("dldl.Episode", "protobuf", &[]).unwrap();
+    let records = w.add_channel(schema, dldl::data::store::EPISODE_TOPIC, "protobuf", &Default::default()).unwrap();
+    for (k, m) in messages.iter().enumerate() {
+        let (channel, bytes) = match m {
+            Message::Record(e) => (records, e.encode_to_vec()),
+            Message::Step(t) => (steps, t.encode_to_vec()),
+        };
+        let header = mcap::records::MessageHeader { channel_id: channel, sequence: k as u32, log_time: k as u64, publish_time: k as u64 };
+        w.write_to_known_channel(&header, &bytes).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// An episode's record, then its transitions.
+fn messages_of(ep: Episode, ts: Vec<Transition>) -> Vec<Message> {
+    std::iter::once(Message::Record(ep)).chain(ts.into_iter().map(Message::Step)).collect()
+}
+
 /// A second record of an episode (its transitions written once) is refused on reading,
-/// naming the file; salvage copies that episode once and says it ignored the record.
+/// naming the file and salvage; salvage copies that episode once and says it ignored
+/// the record. The writer refuses to make such a file.
 #[test]
 fn an_episode_recorded_twice_is_refused_and_salvaged_once() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("twice.mcap");
-    let mut w = DatasetWriter::create(&path, layout()).unwrap();
     let (ep0, ts0) = episode(0, 5);
     let (ep1, ts1) = episode(1, 4);
-    w.write_episode(&ep0, &ts0).unwrap();
-    w.write_episode(&ep1, &ts1).unwrap();
-    w.write_episode(&ep1, &[]).unwrap();
-    w.finish().unwrap();
+    let mut messages = messages_of(ep0, ts0);
+    messages.extend(messages_of(ep1.clone(), ts1.clone()));
+    messages.push(Message::Record(ep1.clone()));
+    write_messages(&path, &messages);
     let e = format!("{:#}", read(&path, false).unwrap_err());
-    assert!(e.contains("twice.mcap") && e.contains("episode 1 has two records"), "{e}");
+    assert!(e.contains("twice.mcap: episode 1 has two records; `dldl dataset salvage"), "{e}");
     let out = dir.path().join("kept.mcap");
     let s = dldl::data::store::salvage(&path, &out).unwrap();
     assert_eq!((s.episodes, s.transitions, s.duplicate_records, s.partial_episodes), (2, 9, 1, 0));
     let d = read(&out, false).unwrap();
     assert_eq!((d.episodes.len(), d.len()), (2, 9));
+    let mut w = DatasetWriter::create(&dir.path().join("w.mcap"), layout()).unwrap();
+    w.write_episode(&ep1, &ts1).unwrap();
+    let e = format!("{:#}", w.write_episode(&ep1, &ts1).unwrap_err());
+    assert!(e.contains("episode 1 is written already"), "{e}");
 }
 
 /// Transitions that disagree with their episode's record (fewer than it says, steps out
-/// of order, an episode with no record, one split by another's) are refused.
+/// of order, an episode with no record, one split by another's) are refused on reading,
+/// and by the writer before it writes them.
 #[test]
 fn transitions_that_disagree_with_their_episode_record_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let written = |name: &str, episodes: &[(Episode, Vec<Transition>)]| {
+    let refused = |name: &str, messages: &[Message]| {
         let path = dir.path().join(name);
-        let mut w = DatasetWriter::create(&path, layout()).unwrap();
-        for (ep, ts) in episodes {
-            w.write_episode(ep, ts).unwrap();
-        }
-        w.finish().unwrap();
+        write_messages(&path, messages);
         format!("{:#}", read(&path, false).unwrap_err())
     };
     let (mut long, ts) = episode(0, 5);
     long.steps = 6;
-    let e = written("short.mcap", &[(long, ts)]);
+    let e = refused("short.mcap", &messages_of(long.clone(), ts.clone()));
     assert!(e.contains("short.mcap") && e.contains("episode 0 has 5 transitions, its record says 6 steps"), "{e}");
-    let (ep, mut ts) = episode(0, 5);
-    ts.swap(1, 2);
-    let e = written("swapped.mcap", &[(ep, ts)]);
+    let mut w = DatasetWriter::create(&dir.path().join("w.mcap"), layout()).unwrap();
+    assert!(format!("{:#}", w.write_episode(&long, &ts).unwrap_err()).contains("episode 0: 5 transitions, its record says 6 steps"));
+    let (ep, mut swapped) = episode(0, 5);
+    swapped.swap(1, 2);
+    let e = refused("swapped.mcap", &messages_of(ep.clone(), swapped.clone()));
     assert!(e.contains("transition 1 is step 2 of episode 0, expected step 1"), "{e}");
-    let (ep, mut ts) = episode(0, 5);
-    ts[4].episode = 7;
-    let e = written("stray.mcap", &[(ep, ts)]);
+    assert!(format!("{:#}", w.write_episode(&ep, &swapped).unwrap_err()).contains("episode 0: transition 1 is step 2 of episode 0"));
+    let (ep, mut stray) = episode(0, 5);
+    stray[4].episode = 7;
+    let e = refused("stray.mcap", &messages_of(ep, stray));
     assert!(e.contains("transition 4 is of episode 7, which has no episode record"), "{e}");
     let (ep0, ts0) = episode(0, 4);
     let (ep1, ts1) = episode(1, 2);
-    let (first, rest) = ts0.split_at(2);
-    let e = written("split.mcap", &[(ep0, first.to_vec()), (ep1, ts1), (episode(9, 0).0, rest.to_vec())]);
+    let mut split = messages_of(ep0, ts0[..2].to_vec());
+    split.extend(messages_of(ep1, ts1));
+    split.extend(ts0[2..].iter().cloned().map(Message::Step));
+    let e = refused("split.mcap", &split);
     assert!(e.contains("episode 0's transitions are split"), "{e}");
 }

@@ -256,3 +256,18 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     dldl_cmd(&["encode", "--checkpoint", &format!("{ck}.safetensors"), "--dataset", &data]);
     dldl::learn::encode::LatentLibrary::load(Path::new(&d("ck.latents.json"))).expect("a library again");
 }
+
+/// A model whose joints are in another order (same sizes) is refused by the rollout,
+/// naming the first component that differs: it would act on the wrong joints.
+#[test]
+fn a_policy_of_another_joint_order_is_refused() {
+    let robot = walking_g1();
+    let dir = tempfile::tempdir().unwrap();
+    let mut ck = tiny_checkpoint(&robot, dir.path());
+    ck.layout.action_names.swap(0, 1);
+    let policy = Arc::new(Policy::from_checkpoint(&ck).unwrap());
+    let r = Rollout::new(&robot, &default_scene_path(), "open", Default::default(), 1.0, 3).unwrap();
+    let e = format!("{:#}", r.with_policy(policy, vec![0.0; 2], Execution::Fused { x: -2.4, stochastic: false }).err().unwrap());
+    let joints = &robot.model.joints;
+    assert!(e.contains(&format!("the policy's action component 0 is '{}', robot g1's is '{}'", joints[1].name, joints[0].name)), "{e}");
+}

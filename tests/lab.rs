@@ -928,14 +928,15 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not before --quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
-/// The robot is in the picture: its links' light blue-grey (`viz`'s [200, 200, 210],
-/// shaded) covers more pixels than the interface has of it (the robot drawn at
-/// 900x600 covered about 2 000, the rest of the window about 60). An empty 3-D view
-/// (the viewer given no data) has none of it.
+/// The robot is in the picture: its links' light blue-grey (`viz`'s [200, 200, 210]:
+/// blue 1.05 times red, however lit) covers more pixels than anything else has of it.
+/// At 900x600 the robot covered about 2 100 such pixels, the rest of the window (the
+/// interface's greys, the door frame's [120, 120, 130] at 1.08) under 20. An empty
+/// 3-D view (the viewer given no data) has none.
 fn assert_robot_shown(img: &image::RgbaImage) {
     let robot = img.pixels().filter(|p| {
-        let [r, g, b, _] = p.0.map(i32::from);
-        (110..=235).contains(&r) && (r - g).abs() <= 4 && (4..=20).contains(&(b - r))
+        let [r, g, b, _] = p.0.map(f64::from);
+        (100.0..=235.0).contains(&r) && (r - g).abs() <= 4.0 && (1.035..=1.065).contains(&(b / r))
     });
     let n = robot.count();
     assert!(n >= 400, "{n} pixels of the robot's colour: is the robot in the picture?");

@@ -308,6 +308,22 @@ fn bad_checkpoints_are_clear_errors() {
     let e = bad.into_trainer(&device()).err().unwrap();
     assert!(format!("{e:#}").contains("tensor `nets.q1.layers.0.weight` has shape [1, 1]"), "{e:#}");
 
+    // A non-finite value only training reads (a target network's) passes for acting and
+    // is refused for resuming, naming it.
+    let mut inf_v = ck.clone();
+    let key = inf_v.tensors.keys().find(|k| k.starts_with("targets.")).unwrap().clone();
+    inf_v.tensors.get_mut(&key).unwrap().values[0] = f32::INFINITY;
+    assert!(dldl::learn::act::Policy::from_checkpoint(&inf_v).is_ok());
+    let e = format!("{:#}", inf_v.into_trainer(&device()).err().unwrap());
+    assert!(e.contains(&format!("tensor `{key}` holds a non-finite value at index 0")), "{e}");
+    // A weight past f16's range is refused by export, which writes nothing.
+    let mut big = ck.clone();
+    big.tensors.get_mut("nets.policy.net.layers.0.weight").unwrap().values[3] = 1e6;
+    let to = dir.path().join("big.safetensors");
+    let e = format!("{:#}", big.export_acting(&to).unwrap_err());
+    assert!(e.contains("`nets.policy.net.layers.0.weight` holds 1000000 at index 3, past what an f16 holds"), "{e}");
+    assert!(!to.exists());
+
     // A normaliser that divides by zero, and a config naming layers the file does not
     // hold (read before anything is built: 2^40 units would not fit in memory).
     // Each as an exported model written by `export_acting`; the error reading it back.

@@ -217,9 +217,12 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     // Messages a little out of order are sorted below; a topic whose time jumps back
     // further is two logs in one file, which sorting would interleave.
     for (topic, msgs) in &raw {
-        if let Some(k) = (1..msgs.len()).find(|&k| msgs[k].0 + MAX_BACKWARDS_NS < msgs[k - 1].0) {
+        if let Some(k) = (1..msgs.len()).find(|&k| msgs[k - 1].0.saturating_sub(msgs[k].0) > MAX_BACKWARDS_NS) {
             let back = (msgs[k - 1].0 - msgs[k].0) as f64 * 1e-9;
-            bail!("{}: on {topic} the log time goes back {back:.3} s at message {k}: two logs in one file? (import each on its own)", bag.display());
+            bail!(
+                "{}: on {topic} the log time goes back {back:.3} s at message {k}: two logs in one file, or a clock that was set back while recording? (cut the bag at that point, e.g. with `ros2 bag convert`, and import the parts on their own)",
+                bag.display()
+            );
         }
     }
     let t_first = raw.values().flat_map(|v| v.iter().map(|(t, _)| *t)).min().unwrap_or(0);

@@ -8,7 +8,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use mcap::records::{MessageHeader, Metadata, Record};
 use prost::Message;
 use serde::{Deserialize, Serialize};
@@ -182,6 +182,8 @@ pub struct DatasetWriter {
     sequence: u32,
     transitions: u64,
     episodes: u32,
+    /// The episodes written: each once (`read` refuses a second record).
+    written: std::collections::BTreeSet<u32>,
     obs_stats: Running,
     action_stats: Running,
 }
@@ -245,6 +247,7 @@ impl DatasetWriter {
             sequence: 0,
             transitions: 0,
             episodes: 0,
+            written: Default::default(),
         })
     }
 
@@ -263,6 +266,13 @@ impl DatasetWriter {
 
     /// Appends one episode: its description, then its transitions in order.
     pub fn write_episode(&mut self, episode: &Episode, transitions: &[Transition]) -> Result<()> {
+        // What `read` holds a dataset to (`check_episodes`), before anything is written.
+        let e = episode.episode;
+        ensure!(!self.written.contains(&e), "episode {e} is written already");
+        ensure!(transitions.len() == episode.steps as usize, "episode {e}: {} transitions, its record says {} steps", transitions.len(), episode.steps);
+        if let Some((k, t)) = transitions.iter().enumerate().find(|(k, t)| t.episode != e || t.step as usize != *k) {
+            bail!("episode {e}: transition {k} is step {} of episode {}", t.step, t.episode);
+        }
         for t in transitions {
             if let Some(why) = self.layout.misfit(t) {
                 bail!(why);
@@ -283,6 +293,7 @@ impl DatasetWriter {
             self.transitions += 1;
         }
         self.episodes += 1;
+        self.written.insert(e);
         Ok(())
     }
 
@@ -424,7 +435,9 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
         bail!("dataset {}: its {n} transitions do not fit its layout ({od} obs, {ad} actions)", path.display());
     }
     if !salvage {
-        check_episodes(&data).with_context(|| format!("dataset {}", path.display()))?;
+        if let Err(e) = check_episodes(&data) {
+            bail!("dataset {}: {e:#}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), path.display());
+        }
     }
     if !lost.is_empty() {
         let what = format!("kept {n} transitions of {} episodes; lost {}", data.episodes.len(), lost.join(" and "));

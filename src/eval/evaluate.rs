@@ -237,18 +237,28 @@ pub fn evaluate_all(settings: &[(EvalSetting, Option<Arc<Policy>>)], shard: Shar
         .collect();
     for (k, r, f) in done {
         let report = &mut reports[k];
-        for a in &mut report.archives {
-            a.add(&r.velocity, r.survival_steps as f64).with_context(|| format!("evaluation {}", r.index))?;
-        }
         let joints = &settings[k].0.robot.model.joints;
         let past_limit = f.past_limit.iter().enumerate().filter(|(_, n)| **n > 0).map(|(j, n)| (joints[j].name.clone(), *n)).collect();
         report.fallbacks.add(&FallbackTotals { non_finite: f.non_finite, out_of_bounds: f.out_of_bounds, steps: f.total(), past_limit });
-        report.records.push(r);
+        report.file(r)?;
     }
     Ok(reports)
 }
 
 impl EvalReport {
+    /// Files one evaluation: into every archive at its descriptor, then its record. An
+    /// episode with no alive step has no mean velocity (its (0, 0, 0) would fill the
+    /// centre cell): it counts in the survival mean only.
+    fn file(&mut self, r: EvalRecord) -> Result<()> {
+        if r.survival_steps > 0 {
+            for a in &mut self.archives {
+                a.add(&r.velocity, r.survival_steps as f64).with_context(|| format!("evaluation {}", r.index))?;
+            }
+        }
+        self.records.push(r);
+        Ok(())
+    }
+
     /// Merges another shard of the same setting: archives cell-wise max, records joined.
     pub fn merge(&mut self, other: &EvalReport) -> Result<()> {
         ensure!(self.archives.len() == other.archives.len(), "the shards were scored on different resolutions c");
@@ -282,5 +292,17 @@ mod tests {
         let report = EvalReport { records, archives: vec![], fallbacks: FallbackTotals { steps, ..Default::default() } };
         assert_eq!(report.steps(), 11 + 1 + 2000);
         assert_eq!(report.fallbacks.steps, report.steps());
+    }
+
+    /// An evaluation that ended on its first step fills no cell (it has no descriptor),
+    /// and still counts in the mean survival.
+    #[test]
+    fn an_episode_with_no_alive_step_fills_no_cell() {
+        let mut report = EvalReport { records: vec![], archives: vec![Archive::velocity(10)], fallbacks: FallbackTotals::default() };
+        report.file(record(0, "contact", 0)).unwrap();
+        assert_eq!(report.archives[0].scores.iter().flatten().count(), 0);
+        report.file(EvalRecord { velocity: [0.1, 0.0, 0.0], ..record(40, "fall", 0) }).unwrap();
+        assert_eq!(report.archives[0].scores.iter().flatten().count(), 1);
+        assert_eq!(report.mean_survival(), 20.0);
     }
 }

@@ -8,7 +8,7 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -158,6 +158,14 @@ impl Rollout {
             policy.action_dim,
             robot.config.name
         );
+        // The same sizes are not the same meaning: each component as the policy learnt it.
+        let obs = crate::sim::observation::layout(robot);
+        let joints: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+        for (kind, have, want) in [("observation", &policy.obs_names, &obs), ("action", &policy.action_names, &joints)] {
+            if let Some(k) = have.iter().zip(want.iter()).position(|(a, b)| a != b) {
+                bail!("the policy's {kind} component {k} is '{}', robot {}'s is '{}' (trained on another layout: retrain, or convert the robot as it was)", have[k], robot.config.name, want[k]);
+            }
+        }
         ensure!(latent.len() == policy.latent_dim, "latent has {} values, the policy takes {}", latent.len(), policy.latent_dim);
         // Its observations (the previous action, the gait clock) and its actions are per
         // control step: at another rate it sees and does something else.

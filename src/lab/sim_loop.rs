@@ -419,7 +419,10 @@ impl SimLoop {
         for (r, scored) in self.rollouts.iter().zip(self.scored.iter_mut()) {
             if r.is_over() && !*scored {
                 let out = r.outcome();
-                lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
+                // As eval: no alive step, no descriptor to file.
+                if out.survival_steps > 0 {
+                    lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
+                }
                 *scored = true;
             }
         }
@@ -573,12 +576,13 @@ impl SimLoop {
                 {
                     // Unless the panel changed them while the model loaded: that pick is
                     // newer, and the next pass applies it.
+                    // (B's move follows A's: with A picked anew, B stays as it is.)
                     let mut shared = lock(&self.controls);
                     if shared.latent == c.latent {
                         shared.latent = LatentChoice::Library(k);
-                    }
-                    if shared.second == c.second {
-                        shared.second = second.clone();
+                        if shared.second == c.second {
+                            shared.second = second.clone();
+                        }
                     }
                 }
                 moved = Controls { latent: LatentChoice::Library(k), second, ..c.clone() };

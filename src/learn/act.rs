@@ -40,6 +40,10 @@ pub struct Policy {
     pub latent_free: bool,
     /// The control rate of its training data (Hz): the rate it must act at.
     pub control_hz: f64,
+    /// What its inputs and outputs are, in order (its training data's layout): sizes
+    /// that match another robot's or order would not say it is the wrong one.
+    pub obs_names: Vec<String>,
+    pub action_names: Vec<String>,
 }
 
 /// Mean and variance of pi(. | s, z), per action component.
@@ -76,6 +80,8 @@ impl Policy {
             log_std_max: ckpt.config.log_std_max as f32,
             latent_free: ckpt.config.latent_free,
             control_hz: ckpt.layout.control_hz,
+            obs_names: ckpt.layout.obs_names.clone(),
+            action_names: ckpt.layout.action_names.clone(),
         })
     }
 

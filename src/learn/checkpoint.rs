@@ -85,6 +85,11 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
     for (name, t) in export(&dldl.targets) {
         tensors.push((format!("targets.{name}"), t));
     }
+    // An update can leave NaN weights behind a finite loss: they must not replace the
+    // last good checkpoint (which could then not be read).
+    if let Some((name, i)) = non_finite(tensors.iter().map(|(n, t)| (n, t))) {
+        bail!("not saved at step {}: `{name}` holds a non-finite value at index {i} (the run diverged); {} is as it was", dldl.step, path.display());
+    }
     let mut adam_steps = BTreeMap::new();
     for (name, adam) in adam_states(&dldl.optim) {
         adam_steps.insert(name.to_string(), adam.steps);
@@ -123,6 +128,11 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
     write_atomic(path, data)
 }
 
+/// The first tensor (its name) holding a NaN or infinite value, and where.
+fn non_finite<'a>(tensors: impl Iterator<Item = (&'a String, &'a HostTensor)>) -> Option<(&'a String, usize)> {
+    tensors.into_iter().find_map(|(n, t)| t.values.iter().position(|v| !v.is_finite()).map(|i| (n, i)))
+}
+
 impl Checkpoint {
     /// Reads and checks a checkpoint; every problem names the file.
     pub fn read(path: &Path) -> Result<Self> {
@@ -157,7 +167,9 @@ impl Checkpoint {
             tensors.insert(name, HostTensor { shape: view.shape().to_vec(), values });
         }
         // A NaN weight makes every action Phi's fallback: eval would score Phi as the model.
-        if let Some((name, i)) = tensors.iter().find_map(|(n, t)| t.values.iter().position(|v| !v.is_finite()).map(|i| (n, i))) {
+        // (What only training reads, the other networks and Adam's moments, is checked
+        // on resuming: `into_trainer`.)
+        if let Some((name, i)) = non_finite(tensors.iter().filter(|(n, _)| n.starts_with("nets.policy."))) {
             bail!("{what}: tensor `{name}` holds a non-finite value at index {i} (NaN or infinite weights: a diverged run's?)");
         }
         let norm_of = |k: &str| -> Result<Vec<f32>> {
@@ -219,6 +231,10 @@ impl Checkpoint {
         let mut bytes: Vec<(String, Dtype, Vec<u8>, Vec<usize>)> = vec![];
         for (name, t) in self.tensors.iter().filter(|(n, _)| n.starts_with("nets.policy.")) {
             let (dtype, raw) = if name.ends_with("weight") {
+                // Past f16's 65504 a weight would be exported as infinite.
+                if let Some(i) = t.values.iter().position(|&v| !half::f16::from_f32(v).is_finite()) {
+                    bail!("`{name}` holds {} at index {i}, past what an f16 holds: this policy cannot be exported", t.values[i]);
+                }
                 (Dtype::F16, t.values.iter().flat_map(|&v| half::f16::from_f32(v).to_le_bytes()).collect())
             } else {
                 (Dtype::F32, t.values.iter().flat_map(|&v| v.to_le_bytes()).collect())
@@ -283,6 +299,9 @@ impl Checkpoint {
     /// The training state, ready to continue (`--resume`).
     pub fn into_trainer(self, device: &Device) -> Result<Dldl> {
         self.ensure_full("resuming")?;
+        if let Some((name, i)) = non_finite(self.tensors.iter()) {
+            bail!("tensor `{name}` holds a non-finite value at index {i}: the run had diverged when this was saved; it cannot go on from here");
+        }
         let mut dldl = Dldl::new(self.config.clone(), self.dims, device);
         let (dev, inner) = (dldl.device.clone(), dldl.device.clone().inner());
         dldl.nets = load::<Networks>(std::mem::take(&mut dldl.nets), &self.tensors, "nets.", &dev, true)?;
