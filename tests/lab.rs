@@ -1235,3 +1235,19 @@ fn the_panel_stays_live_while_the_loop_thread_is_held_up_and_its_changes_apply_a
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     thread.join().unwrap().unwrap();
 }
+
+/// Once an episode ends and the next has begun, the panel's robot line still says how
+/// the last one went (restart on, it would show only the new one's "alive").
+#[test]
+fn the_last_episode_is_described_while_the_next_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop_of(dir.path(), 0.1);
+    for _ in 0..12 {
+        sim.tick().unwrap();
+    }
+    let st = sim.status.lock().unwrap().clone();
+    assert!(st.episodes >= 1 && st.robots[0].ending.is_none(), "a later episode runs: {st:?}");
+    let last = st.robots[0].last_episode.clone().expect("the last episode described");
+    assert!(last == "5 steps, ran to the time limit" || last.contains("fell (") || last.contains("non-foot contact"), "{last}");
+    assert_eq!(st.episode_seconds, 0.1);
+}

@@ -56,6 +56,15 @@ impl Ending {
             Ending::TimeLimit => "time_limit",
         }
     }
+
+    /// In words, for the lab's panel.
+    pub fn describe(&self) -> String {
+        match self {
+            Ending::Fall(f) => format!("fell ({f})"),
+            Ending::Contact => "ended by a non-foot contact".into(),
+            Ending::TimeLimit => "ran to the time limit".into(),
+        }
+    }
 }
 
 /// What one control step saw and did.

@@ -143,12 +143,17 @@ pub struct RobotStatus {
     pub survival_steps: u64,
     /// Why the episode ended, once it has.
     pub ending: Option<String>,
+    /// The episode's mean world-frame base velocity so far (its QD descriptor).
     pub velocity: [f64; 3],
+    /// How the robot's last finished episode went: survival steps and its ending.
+    pub last_episode: Option<String>,
 }
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Status {
     pub sim_time: f64,
+    /// The length of an episode (s).
+    pub episode_seconds: f64,
     pub episode_steps: u64,
     /// Control steps since the lab started (all episodes).
     pub session_steps: u64,
@@ -194,6 +199,7 @@ impl Default for Status {
     fn default() -> Self {
         Self {
             sim_time: 0.0,
+            episode_seconds: 0.0,
             episode_steps: 0,
             session_steps: 0,
             episodes: 0,

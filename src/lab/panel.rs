@@ -188,6 +188,10 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
         LatentChoice::Library(k) => {
             if st.library.is_empty() {
                 ui.label("no latent library beside the checkpoint (dldl encode)");
+            } else {
+                ui.label(RichText::new("each entry: the dataset episode it encodes and that episode's gait style").small()).on_hover_text(
+                    "len step length (m), h crouch below standing height (m), lat sideways speed (m/s, + left), turn yaw rate (rad/s, + left), T step duration (s), arm shoulder swing (rad)",
+                );
             }
             egui::ScrollArea::vertical().id_salt(format!("library-{id}")).max_height(140.0).show(ui, |ui| {
                 for (i, label) in st.library.iter().enumerate() {
@@ -197,7 +201,8 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
         }
         LatentChoice::Random(seed) => {
             ui.horizontal(|ui| {
-                ui.label(format!("z ~ U(-1, 1)^{} from seed {seed}", st.latent_dim));
+                ui.label(format!("z ~ U(-1, 1)^{} from seed {seed}", st.latent_dim))
+                    .on_hover_text("not a library latent: the library's are the posterior's means over whole episodes and can lie far out; the latent map shows where this draw falls");
                 if ui.button(format!("draw another ({id})")).clicked() {
                     *seed += 1;
                     if Some(*seed) == other {
@@ -218,7 +223,8 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
 
 fn execution_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     ui.strong("Execution (PoE, Eqs. 36-38)");
-    ui.add_enabled(st.latent_dim > 0 && c.mode == Mode::Fused, egui::Slider::new(&mut c.x, X_RANGE).text(X_SLIDER));
+    ui.add_enabled(st.latent_dim > 0 && c.mode == Mode::Fused, egui::Slider::new(&mut c.x, X_RANGE).text(X_SLIDER))
+        .on_hover_text("Phi's covariance is exp(x) I: the lower x, the more of each action is Phi's (at -6 almost all of it); the higher, the more pi's, as far as pi's own variance lets it");
     // With no policy there is only Phi to run.
     ui.add_enabled_ui(st.latent_dim > 0, |ui| {
         ui.horizontal(|ui| {
@@ -255,8 +261,8 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     c.speed = if fastest { f64::INFINITY } else { speed };
     ui.checkbox(&mut c.auto_restart, "restart when the episode ends");
     ui.label(format!(
-        "t = {:.2} s, step {}, episodes done {}, {:.1}x real time",
-        st.sim_time, st.episode_steps, st.episodes, st.real_time_factor
+        "t = {:.2} s of {:.0} s, step {}, episodes done {}, {:.1}x real time",
+        st.sim_time, st.episode_seconds, st.episode_steps, st.episodes, st.real_time_factor
     ));
     if st.viewer_stride > 1 {
         // What the viewer draws and plots at this speed; the file keeps every step.
@@ -298,7 +304,7 @@ fn record_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
 fn robots_ui(ui: &mut Ui, st: &Status) {
     for r in &st.robots {
         ui.label(format!(
-            "{}: {} steps {}, Phi's share {:.2}, fallbacks {}, v ({:+.2}, {:+.2}, {:+.2}) m/s",
+            "{}: {} steps {}; Phi's share of the last action {:.2}, fallback steps {}; episode mean velocity (world vx, vy, vz) ({:+.2}, {:+.2}, {:+.2}) m/s",
             r.name,
             r.survival_steps,
             r.ending.as_deref().map_or("alive".to_string(), |e| format!("ended ({e})")),
@@ -308,14 +314,24 @@ fn robots_ui(ui: &mut Ui, st: &Status) {
             r.velocity[1],
             r.velocity[2]
         ));
+        // Where the policy has little say, latents barely change the walk: say so.
+        if st.latent_dim > 0 && r.phi_share > 0.9 {
+            ui.label(RichText::new("  the action is mostly Phi's here: latents change little; raise x for more of pi").small());
+        }
+        if let Some(last) = &r.last_episode {
+            ui.label(RichText::new(format!("  last episode: {last}")).small());
+        }
     }
 }
 
 /// The session archive: numbers, and a vx-vy heat map of the best survival over vz.
 fn archive_ui(ui: &mut Ui, st: &Status) {
     let a = &st.archive;
-    ui.strong(format!("Session QD archive (c = {})", a.cells));
+    ui.strong(format!("Session QD archive (c = {})", a.cells)).on_hover_text("every finished episode of both robots, filed at its mean velocity (vx, vy, vz) with its survival steps as score; QD (Eq. 35) is the sum of the cells' scores");
     ui.label(format!("{} cells filled of {}, QD {:.0}, coverage {:.2} %", a.filled(), a.scores.len(), a.qd_score(), 100.0 * a.coverage()));
+    if a.filled() == 0 {
+        ui.label(RichText::new("(filled as episodes end)").small());
+    }
     let (c, map) = crate::viz::eval::heat_map(a);
     let best = map.iter().copied().fold(0f32, f32::max).max(1.0);
     let size = 12.0;
@@ -335,5 +351,5 @@ fn archive_ui(ui: &mut Ui, st: &Status) {
             painter.rect_filled(egui::Rect::from_min_size(min, egui::vec2(size - 1.0, size - 1.0)), 0.0, colour);
         }
     }
-    ui.label(RichText::new("vx -> right, vy -> up, [-0.5, 0.5] m/s; colour: best survival over vz").small());
+    ui.label(RichText::new(format!("the {c}x{c} vx-vy projection: vx -> right, vy -> up, each [-0.5, 0.5] m/s; colour: the best survival over vz's cells")).small());
 }

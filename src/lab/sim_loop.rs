@@ -198,6 +198,9 @@ pub struct SimLoop {
     logger: Option<Logger>,
     /// Rollouts whose outcome is already in the session archive (kept in the status).
     scored: Vec<bool>,
+    /// Per robot, how its last finished episode went (the panel shows it while the
+    /// next runs); cleared with a new layout.
+    last_episodes: Vec<Option<String>>,
     episode_seed: u64,
     episodes: u64,
     session_steps: u64,
@@ -247,6 +250,7 @@ impl SimLoop {
             file: None,
             logger: None,
             scored: vec![],
+            last_episodes: vec![],
             episode_seed: 0,
             episodes: 0,
             session_steps: 0,
@@ -416,9 +420,14 @@ impl SimLoop {
             frames.push((i, RolloutFrame::of(r, s)));
         }
         // Scored once over, a step that failed after the physics moved included.
-        for (r, scored) in self.rollouts.iter().zip(self.scored.iter_mut()) {
+        for (i, (r, scored)) in self.rollouts.iter().zip(self.scored.iter_mut()).enumerate() {
             if r.is_over() && !*scored {
                 let out = r.outcome();
+                if self.last_episodes.len() <= i {
+                    self.last_episodes.resize(i + 1, None);
+                }
+                let how = r.ep_ending().map_or_else(|| out.ending.clone(), |e| e.describe());
+                self.last_episodes[i] = Some(format!("{} steps, {how}", out.survival_steps));
                 // As eval: no alive step, no descriptor to file.
                 if out.survival_steps > 0 {
                     lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
@@ -693,6 +702,9 @@ impl SimLoop {
     /// `new_layout`, in a new viewer recording.
     fn start_episode(&mut self, c: &Controls, new_layout: bool) -> Result<()> {
         self.drain(Held::All)?;
+        if new_layout {
+            self.last_episodes.clear();
+        }
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
         let mut latent_error = None;
@@ -860,6 +872,7 @@ impl SimLoop {
         let mut st = lock(&self.status);
         st.viewer_stride = self.viewer_stride;
         st.sim_time = self.sim_time();
+        st.episode_seconds = self.episode_seconds;
         st.episode_steps = self.rollouts.iter().map(|r| r.ep.steps).max().unwrap_or(0);
         st.session_steps = self.session_steps;
         st.episodes = self.episodes;
@@ -884,6 +897,7 @@ impl SimLoop {
                     survival_steps: o.survival_steps,
                     ending: r.is_over().then(|| o.ending.clone()),
                     velocity: o.velocity,
+                    last_episode: self.last_episodes.get(i).cloned().flatten(),
                 }
             })
             .collect();

@@ -34,8 +34,9 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
         .into(),
     ])
     .with_column_shares([3.0, 2.0]))
-    .with_time_panel(TimePanel::new().with_timeline(paths::LAB_STEP))
-    // The lab's panel is the control surface: the viewer's own side panels start folded.
+    // The lab's panel is the control surface: the viewer's own side panels start folded,
+    // and the time panel shows its bar (play, the timeline) without the stream tree.
+    .with_time_panel(TimePanel::new().with_timeline(paths::LAB_STEP).with_state(PanelState::Collapsed))
     .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
     .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed));
     Layout { blueprint, eyes }

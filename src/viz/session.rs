@@ -132,7 +132,7 @@ impl StepLog {
             }
         }
         log_robot_shapes(&self.rec, &self.robot, &self.name)?;
-        log_marker_styles(&self.rec, &self.paths)
+        log_marker_styles(&self.rec, &self.paths, &self.name)
     }
 
     /// From now on each logged step also places the anchor the robot's 3-D view
@@ -162,8 +162,9 @@ impl StepLog {
     pub fn rollout_header(&mut self, r: &Rollout) -> Result<()> {
         let name = &self.name;
         self.rec.log_static(self.paths.latent.clone(), &rerun::SeriesLines::new().with_names((0..r.latent.len()).map(|k| format!("{name} z{k}"))))?;
-        self.rec.log_static(self.paths.phi_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]))?;
-        self.rec.log_static(self.paths.fallback_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} fallback share")]))?;
+        let (share, fallback) = (robot_colour(name), plot_colour(AXIS_COLOURS[2], name));
+        self.rec.log_static(self.paths.phi_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]).with_colors([share]))?;
+        self.rec.log_static(self.paths.fallback_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} fallback share")]).with_colors([fallback]))?;
         if let Some(map) = &self.map {
             log_latent_map(&self.rec, map)?;
         }
@@ -360,8 +361,26 @@ impl Drop for StepLog {
     }
 }
 
-/// Sizes and colours of the per-step markers, once (static): the rows carry positions only.
-fn log_marker_styles(rec: &RecordingStream, p: &paths::RobotPaths) -> Result<()> {
+/// Colours of the velocity plots' axes: vx blue, vy green, vz red.
+const AXIS_COLOURS: [[u8; 3]; 3] = [[60, 150, 255], [70, 200, 90], [235, 80, 80]];
+
+/// `c` as robot `name` plots it: robot B's darker, as its lines share A's plots.
+fn plot_colour(c: [u8; 3], name: &str) -> [u8; 3] {
+    if name.ends_with("_b") { c.map(|v| (v as f32 * 0.6) as u8) } else { c }
+}
+
+/// Sizes and colours of the per-step markers and the velocity plots, once (static): the
+/// rows carry values only. Commanded is drawn paler and thinner than achieved, in the
+/// same axis colour.
+fn log_marker_styles(rec: &RecordingStream, p: &paths::RobotPaths, name: &str) -> Result<()> {
+    for (k, axis) in ["vx", "vy", "vz"].iter().enumerate() {
+        let c = plot_colour(AXIS_COLOURS[k], name);
+        rec.log_static(p.achieved[k].clone(), &rerun::SeriesLines::new().with_colors([c]).with_widths([2.0]).with_names([format!("{name} achieved {axis}")]))?;
+        if let Some(commanded) = p.commanded.get(k) {
+            let pale = c.map(|v| ((v as u16 + 255) / 2) as u8);
+            rec.log_static(commanded.clone(), &rerun::SeriesLines::new().with_colors([pale]).with_widths([1.0]).with_names([format!("{name} commanded {axis}")]))?;
+        }
+    }
     let points = |radius: f32, colours: &[[u8; 3]]| rerun::Points3D::update_fields().with_radii([radius]).with_colors(colours.iter().copied());
     rec.log_static(p.contact_points.clone(), &points(0.01, &[[255, 80, 40]]))?;
     rec.log_static(p.contact_forces.clone(), &rerun::Arrows3D::update_fields().with_colors([[255u8, 200, 40]]))?;
@@ -512,7 +531,10 @@ fn describe_fallback(why: &Fallback, robot: &Robot) -> String {
                 2 => " (and 1 more joint)".to_string(),
                 n => format!(" (and {} more joints)", n - 1),
             };
-            format!("target of {joint} {:.3} rad past its limit{more}", w.by * ACTION_SCALE)
+            // Three significant digits: a target a hair past its limit reads as such, not as 0.000.
+            let by = w.by * ACTION_SCALE;
+            let by = if by >= 1e-3 { format!("{by:.3}") } else { format!("{by:.1e}") };
+            format!("target of {joint} {by} rad past its limit{more}")
         }
     }
 }
