@@ -3,6 +3,8 @@
 use std::path::Path;
 use std::process::Command;
 
+mod common;
+
 fn dldl(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
 }
@@ -222,4 +224,28 @@ fn negative_numbers_are_values() {
     let run = dldl(&["record", "--controller", "walk", "--lateral", "-0.1", "--turn", "-0.1", "--seconds", "0.1", "--out", out.to_str().unwrap()]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     assert!(out.exists());
+}
+
+/// Export refuses a checkpoint still in T_init (its policy as initialised) and a
+/// library with no entry, writing nothing.
+#[test]
+fn export_refuses_an_untrained_policy_and_an_empty_library() {
+    let dir = tempfile::tempdir().unwrap();
+    common::tiny_checkpoint(&common::walking_g1(), dir.path());
+    let (ck, to) = (dir.path().join("tiny.safetensors"), dir.path().join("e.safetensors"));
+    let out = dldl(&["export", "--checkpoint", ck.to_str().unwrap(), "--out", to.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("at step 0, within its 1000 T_init steps"), "{err}");
+    assert!(!to.exists());
+    // The shipped model with its library emptied.
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models");
+    let model = dir.path().join("m.safetensors");
+    std::fs::copy(format!("{models}/g1-open.safetensors"), &model).unwrap();
+    let mut lib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap();
+    lib["episodes"] = serde_json::json!([]);
+    std::fs::write(dir.path().join("m.latents.json"), serde_json::to_string(&lib).unwrap()).unwrap();
+    let out = dldl(&["export", "--checkpoint", model.to_str().unwrap(), "--out", to.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("m.latents.json: the latent library holds no entry"), "{err}");
+    assert!(!to.exists());
 }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 
 use super::PhysicsArgs;
 use crate::lab::app::{run_window, Msaa, Viewer, WindowOptions};
@@ -282,10 +282,21 @@ pub fn export(a: ExportArgs) -> Result<()> {
     // Over the exported model it reads is fine: it is read whole first.
     crate::fsutil::check_output("--out", &a.out, "safetensors", &[])?;
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
+    // Up to T_init only the inference networks train: the policy is as initialised.
+    ensure!(
+        ck.step > ck.config.init_steps,
+        "{} is at step {}, within its {} T_init steps: its policy has not been trained yet (train on, or export a later checkpoint)",
+        a.checkpoint.display(),
+        ck.step,
+        ck.config.init_steps
+    );
     // The library is read before anything is written: a model must not land beside
     // a library it cannot have.
     let lib = crate::eval::sweep::library_path(&a.checkpoint);
     let library = lib.exists().then(|| crate::learn::encode::LatentLibrary::load_for(&lib, &a.checkpoint, &ck)).transpose()?;
+    if let Some(l) = library.as_ref().filter(|l| l.episodes.is_empty()) {
+        bail!("{}: the latent library holds no entry (encoded from an empty dataset?): encode it again before shipping the model", lib.display());
+    }
     // Export drops what training needs: it never writes over a training checkpoint
     // (the one it reads included).
     if a.out.exists() {
