@@ -521,3 +521,23 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     let after = rows();
     assert!(after.windows(2).all(|w| w[0] < w[1]) && after.contains(&(said - 1)) && after.last() == Some(&(said + 6)), "{after:?}");
 }
+
+/// An update that leaves non-finite weights behind is not saved over the last
+/// checkpoint, which stays as it was (and resumable).
+#[test]
+fn non_finite_weights_are_not_saved_over_the_last_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, _, data) = modes_data(dir.path(), 8);
+    // Learning rates no run should use: the first updates throw the weights past f32.
+    let mut dldl = Dldl::new(tiny(&["lr_likelihood=1e38", "lr_posterior=1e38"]), Dims { state: 3, action: 2, latent: 2 }, &device());
+    let path = dir.path().join("c.safetensors");
+    checkpoint::save(&dldl, &data.layout, &data.norm, &path).unwrap();
+    let before = std::fs::read(&path).unwrap();
+    for _ in 0..4 {
+        let _ = dldl.train_step(&data, false);
+    }
+    let e = format!("{:#}", checkpoint::save(&dldl, &data.layout, &data.norm, &path).unwrap_err());
+    assert!(e.contains("not saved at step") && e.contains("holds a non-finite value") && e.contains("c.safetensors is as it was"), "{e}");
+    assert!(std::fs::read(&path).unwrap() == before, "the last checkpoint was replaced");
+    assert!(Checkpoint::read(&path).unwrap().into_trainer(&device()).is_ok());
+}

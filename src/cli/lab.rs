@@ -294,7 +294,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
     // a library it cannot have.
     let lib = crate::eval::sweep::library_path(&a.checkpoint);
     let library = lib.exists().then(|| crate::learn::encode::LatentLibrary::load_for(&lib, &a.checkpoint, &ck)).transpose()?;
-    if let Some(l) = library.as_ref().filter(|l| l.episodes.is_empty()) {
+    if library.as_ref().is_some_and(|l| l.episodes.is_empty()) {
         bail!("{}: the latent library holds no entry (encoded from an empty dataset?): encode it again before shipping the model", lib.display());
     }
     // Export drops what training needs: it never writes over a training checkpoint

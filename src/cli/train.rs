@@ -241,35 +241,36 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         let t = dldl.step;
         let full = (t + 1) % c.log_every == 0 || t + 1 == total;
-        let m = match dldl.train_step(&data, full) {
-            Ok(m) => m,
-            Err(e) => {
-                // What ran is kept for a look at where it went wrong: the metrics so far,
-                // the log closed, the checkpoint as last saved (if it was).
-                bar.finish_and_clear();
-                let log = match log.finish() {
-                    Ok(()) => format!("{} and {} hold the run so far", csv_path.display(), rrd_path.display()),
-                    Err(le) => format!("{} holds the run so far ({le:#})", csv_path.display()),
-                };
-                let ckpt = if ckpt_path.exists() { format!("the last checkpoint {} is kept", ckpt_path.display()) } else { "no checkpoint was saved yet".to_string() };
-                return Err(e.context(format!("training stopped at step {t}; {ckpt}; {log}")));
+        let stepped = (|| -> Result<()> {
+            let m = dldl.train_step(&data, full)?;
+            window.add(&m);
+            if full {
+                // One row per window: the means over its steps.
+                let row = window.take(&m);
+                csv.append(&row, start.elapsed().as_secs_f64())?;
+                log.log(row.step, &row.columns())?;
+                bar.set_message(if row.init {
+                    format!("init {:.4}", row.loss_init)
+                } else {
+                    format!("Q {:.4} pi {:.3} q {:.3} l {:.4} I {:.3} MI {:.2}", row.loss_critic, row.loss_policy, row.loss_posterior, row.loss_likelihood, row.loss_mi, row.mi_estimate)
+                });
+                last = Some(row);
             }
-        };
-        window.add(&m);
-        if full {
-            // One row per window: the means over its steps.
-            let row = window.take(&m);
-            csv.append(&row, start.elapsed().as_secs_f64())?;
-            log.log(row.step, &row.columns())?;
-            bar.set_message(if row.init {
-                format!("init {:.4}", row.loss_init)
-            } else {
-                format!("Q {:.4} pi {:.3} q {:.3} l {:.4} I {:.3} MI {:.2}", row.loss_critic, row.loss_policy, row.loss_posterior, row.loss_likelihood, row.loss_mi, row.mi_estimate)
-            });
-            last = Some(row);
-        }
-        if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
-            checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+            if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
+                checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+            }
+            Ok(())
+        })();
+        if let Err(e) = stepped {
+            // What ran is kept for a look at where it went wrong: the metrics so far,
+            // the log closed, the checkpoint as last saved (if it was).
+            bar.finish_and_clear();
+            let log = match log.finish() {
+                Ok(()) => format!("{} and {} hold the run so far", csv_path.display(), rrd_path.display()),
+                Err(le) => format!("{} holds the run so far ({le:#})", csv_path.display()),
+            };
+            let ckpt = if ckpt_path.exists() { format!("the last checkpoint {} is kept", ckpt_path.display()) } else { "no checkpoint was saved yet".to_string() };
+            return Err(e.context(format!("training stopped at step {t}; {ckpt}; {log}")));
         }
         bar.inc(1);
     }

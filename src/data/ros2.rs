@@ -220,7 +220,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         if let Some(k) = (1..msgs.len()).find(|&k| msgs[k - 1].0.saturating_sub(msgs[k].0) > MAX_BACKWARDS_NS) {
             let back = (msgs[k - 1].0 - msgs[k].0) as f64 * 1e-9;
             bail!(
-                "{}: on {topic} the log time goes back {back:.3} s at message {k}: two logs in one file, or a clock that was set back while recording? (cut the bag at that point, e.g. with `ros2 bag convert`, and import the parts on their own)",
+                "{}: on {topic} the log time goes back {back:.3} s at message {k}: two logs in one file, or a clock that was set back while recording? (split the bag at that message, by message order: a cut by time cannot part times that overlap; then import the parts on their own)",
                 bag.display()
             );
         }

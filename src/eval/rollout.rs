@@ -106,6 +106,8 @@ pub struct Rollout {
     pub fallbacks: Fallbacks,
     /// Phi's share of the last executed action (the lab shows it).
     pub last_phi_share: f64,
+    /// Whether the last step executed Phi's action in place of an unusable fused one.
+    pub last_fell_back: bool,
     lower: Vec<f64>,
     upper: Vec<f64>,
     rng: ChaCha8Rng,
@@ -138,6 +140,7 @@ impl Rollout {
             execution: Execution::Baseline,
             fallbacks: Fallbacks::default(),
             last_phi_share: 1.0,
+            last_fell_back: false,
             lower,
             upper,
             rng,
@@ -250,6 +253,7 @@ impl Rollout {
         // Phi's action), so the rollout counts the step and knows if it ended.
         self.ending = step.ending.clone();
         self.last_phi_share = phi_share;
+        self.last_fell_back = fallback.is_some();
         if let Some(e) = step_error {
             return Err(e.context("the policy failed in this step; it went ahead with Phi's action"));
         }

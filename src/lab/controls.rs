@@ -139,6 +139,8 @@ pub struct RobotStatus {
     pub latent: Vec<f32>,
     /// Phi's mean weight in the last executed action (1: all Phi).
     pub phi_share: f64,
+    /// The last step executed Phi's action (the fused one was unusable).
+    pub fell_back: bool,
     pub fallback_steps: u64,
     pub survival_steps: u64,
     /// Why the episode ended, once it has.

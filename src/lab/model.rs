@@ -105,7 +105,7 @@ impl Model {
                     (Some(lib), Some(rand)) => format!("; on the data pi leaves the joint limits on {lib} of states with library latents, {rand} with random ones"),
                     _ => String::new(),
                 };
-                format!("{} library latents (policy fit: mean |mu_pi - a| {:.3} action units on its data{limits})", l.episodes.len(), l.policy_fit)
+                format!("{} library latents (policy fit: mean |mu_pi - a| {:.3} action units on its data, each transition given its own posterior latent{limits})", l.episodes.len(), l.policy_fit)
             }
             None => match &self.library_error {
                 Some(e) => format!("latent library unusable ({e})"),

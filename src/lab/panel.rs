@@ -65,7 +65,7 @@ impl Panel {
             ui.separator();
             record_ui(ui, &mut c, &st);
             ui.separator();
-            robots_ui(ui, &st);
+            robots_ui(ui, &c, &st);
             ui.separator();
             archive_ui(ui, &st);
             if let Some(f) = self.frames.summary() {
@@ -189,7 +189,7 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
             if st.library.is_empty() {
                 ui.label("no latent library beside the checkpoint (dldl encode)");
             } else {
-                ui.label(RichText::new("each entry: the dataset episode it encodes and that episode's gait style").small()).on_hover_text(
+                ui.label(RichText::new("each entry: the dataset episode it encodes and that episode's (first) gait style").small()).on_hover_text(
                     "len step length (m), h crouch below standing height (m), lat sideways speed (m/s, + left), turn yaw rate (rad/s, + left), T step duration (s), arm shoulder swing (rad)",
                 );
             }
@@ -261,7 +261,7 @@ fn sim_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     c.speed = if fastest { f64::INFINITY } else { speed };
     ui.checkbox(&mut c.auto_restart, "restart when the episode ends");
     ui.label(format!(
-        "t = {:.2} s of {:.0} s, step {}, episodes done {}, {:.1}x real time",
+        "t = {:.2} s of {} s, step {}, episodes done {}, {:.1}x real time",
         st.sim_time, st.episode_seconds, st.episode_steps, st.episodes, st.real_time_factor
     ));
     if st.viewer_stride > 1 {
@@ -301,7 +301,7 @@ fn record_ui(ui: &mut Ui, c: &mut Controls, st: &Status) {
     }
 }
 
-fn robots_ui(ui: &mut Ui, st: &Status) {
+fn robots_ui(ui: &mut Ui, c: &Controls, st: &Status) {
     for r in &st.robots {
         ui.label(format!(
             "{}: {} steps {}; Phi's share of the last action {:.2}, fallback steps {}; episode mean velocity (world vx, vy, vz) ({:+.2}, {:+.2}, {:+.2}) m/s",
@@ -314,9 +314,13 @@ fn robots_ui(ui: &mut Ui, st: &Status) {
             r.velocity[1],
             r.velocity[2]
         ));
-        // Where the policy has little say, latents barely change the walk: say so.
-        if st.latent_dim > 0 && r.phi_share > 0.9 {
-            ui.label(RichText::new("  the action is mostly Phi's here: latents change little; raise x for more of pi").small());
+        // Why the action is (nearly) all Phi's, where a policy could act.
+        if st.latent_dim > 0 && c.mode != Mode::BaselineOnly {
+            if r.fell_back {
+                ui.label(RichText::new("  the last step fell back to Phi: the fused action left the joint limits (or pi's output was unusable)").small());
+            } else if c.mode == Mode::Fused && r.phi_share > 0.9 {
+                ui.label(RichText::new("  the action is mostly Phi's: pi is unsure here against Phi at this x; a higher x gives pi more weight").small());
+            }
         }
         if let Some(last) = &r.last_episode {
             ui.label(RichText::new(format!("  last episode: {last}")).small());
@@ -327,7 +331,7 @@ fn robots_ui(ui: &mut Ui, st: &Status) {
 /// The session archive: numbers, and a vx-vy heat map of the best survival over vz.
 fn archive_ui(ui: &mut Ui, st: &Status) {
     let a = &st.archive;
-    ui.strong(format!("Session QD archive (c = {})", a.cells)).on_hover_text("every finished episode of both robots, filed at its mean velocity (vx, vy, vz) with its survival steps as score; QD (Eq. 35) is the sum of the cells' scores");
+    ui.strong(format!("Session QD archive (c = {})", a.cells)).on_hover_text("every finished episode (of both robots, with two) that had an alive step, filed at its mean velocity (vx, vy, vz) with its survival steps as score; a cell keeps its best score, and QD (Eq. 35) is the sum of the cells' scores");
     ui.label(format!("{} cells filled of {}, QD {:.0}, coverage {:.2} %", a.filled(), a.scores.len(), a.qd_score(), 100.0 * a.coverage()));
     if a.filled() == 0 {
         ui.label(RichText::new("(filled as episodes end)").small());

@@ -570,6 +570,8 @@ impl SimLoop {
             let entry = |st: &Status| (st.default_entry, st.library.len());
             let (k0, n0) = entry(&lock(&self.status));
             self.load_model(c);
+            // The last episodes were the old model's.
+            self.last_episodes.clear();
             let (k, n) = entry(&lock(&self.status));
             // B's entry is the one after A's (`panel::other_entry`).
             let after = |k: usize, n: usize| LatentChoice::Library(if n > 1 { (k + 1) % n } else { k });
@@ -893,6 +895,7 @@ impl SimLoop {
                     name: names.get(i).cloned().unwrap_or_default(),
                     latent: r.latent.clone(),
                     phi_share: r.last_phi_share,
+                    fell_back: r.last_fell_back,
                     fallback_steps: o.fallbacks.total(),
                     survival_steps: o.survival_steps,
                     ending: r.is_over().then(|| o.ending.clone()),

@@ -85,11 +85,6 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
     for (name, t) in export(&dldl.targets) {
         tensors.push((format!("targets.{name}"), t));
     }
-    // An update can leave NaN weights behind a finite loss: they must not replace the
-    // last good checkpoint (which could then not be read).
-    if let Some((name, i)) = non_finite(tensors.iter().map(|(n, t)| (n, t))) {
-        bail!("not saved at step {}: `{name}` holds a non-finite value at index {i} (the run diverged); {} is as it was", dldl.step, path.display());
-    }
     let mut adam_steps = BTreeMap::new();
     for (name, adam) in adam_states(&dldl.optim) {
         adam_steps.insert(name.to_string(), adam.steps);
@@ -106,6 +101,11 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
     let d = norm.mean.len();
     tensors.push(("norm.mean".into(), HostTensor { shape: vec![d], values: norm.mean.clone() }));
     tensors.push(("norm.std".into(), HostTensor { shape: vec![d], values: norm.std.clone() }));
+    // An update can leave NaN weights (or an infinite Adam moment) behind a finite loss:
+    // they must not replace the last good checkpoint, which resuming could then not read.
+    if let Some((name, i)) = non_finite(tensors.iter().map(|(n, t)| (n, t))) {
+        bail!("not saved at step {}: `{name}` holds a non-finite value at index {i} (the run diverged); {} is as it was", dldl.step, path.display());
+    }
 
     let mut meta = HashMap::new();
     meta.insert("format".to_string(), FORMAT.to_string());
@@ -167,8 +167,8 @@ impl Checkpoint {
             tensors.insert(name, HostTensor { shape: view.shape().to_vec(), values });
         }
         // A NaN weight makes every action Phi's fallback: eval would score Phi as the model.
-        // (What only training reads, the other networks and Adam's moments, is checked
-        // on resuming: `into_trainer`.)
+        // (What only training and encoding read is checked there: `into_trainer`,
+        // `posterior`.)
         if let Some((name, i)) = non_finite(tensors.iter().filter(|(n, _)| n.starts_with("nets.policy."))) {
             bail!("{what}: tensor `{name}` holds a non-finite value at index {i} (NaN or infinite weights: a diverged run's?)");
         }
@@ -346,6 +346,10 @@ impl Checkpoint {
     /// The posterior network alone, for encoding (inner backend, no autodiff).
     pub fn posterior(&self, device: &Device) -> Result<Gaussian> {
         self.ensure_full("encoding")?;
+        // Not checked on reading (acting does not use it): NaN here would encode NaN latents.
+        if let Some((name, i)) = non_finite(self.tensors.iter().filter(|(n, _)| n.starts_with("nets.posterior."))) {
+            bail!("tensor `{name}` holds a non-finite value at index {i}: the posterior cannot encode (the run had diverged when this was saved)");
+        }
         let c = &self.config;
         let net = Gaussian::new(self.dims.state + self.dims.action, self.dims.latent, c.posterior_hidden, c.posterior_layers, 0, device);
         load(net, &self.tensors, "nets.posterior.", device, false)

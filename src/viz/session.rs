@@ -373,12 +373,13 @@ fn plot_colour(c: [u8; 3], name: &str) -> [u8; 3] {
 /// rows carry values only. Commanded is drawn paler and thinner than achieved, in the
 /// same axis colour.
 fn log_marker_styles(rec: &RecordingStream, p: &paths::RobotPaths, name: &str) -> Result<()> {
-    for (k, axis) in ["vx", "vy", "vz"].iter().enumerate() {
-        let c = plot_colour(AXIS_COLOURS[k], name);
-        rec.log_static(p.achieved[k].clone(), &rerun::SeriesLines::new().with_colors([c]).with_widths([2.0]).with_names([format!("{name} achieved {axis}")]))?;
+    // vx and vy are the walker's, averaged over its last step; vz is the base's own now.
+    for (k, label) in ["achieved vx", "achieved vy", "vz (instant)"].iter().enumerate() {
+        let c = AXIS_COLOURS[k];
+        rec.log_static(p.achieved[k].clone(), &rerun::SeriesLines::new().with_colors([plot_colour(c, name)]).with_widths([2.0]).with_names([format!("{name} {label}")]))?;
         if let Some(commanded) = p.commanded.get(k) {
-            let pale = c.map(|v| ((v as u16 + 255) / 2) as u8);
-            rec.log_static(commanded.clone(), &rerun::SeriesLines::new().with_colors([pale]).with_widths([1.0]).with_names([format!("{name} commanded {axis}")]))?;
+            let pale = plot_colour(c.map(|v| ((v as u16 + 255) / 2) as u8), name);
+            rec.log_static(commanded.clone(), &rerun::SeriesLines::new().with_colors([pale]).with_widths([1.0]).with_names([format!("{name} commanded {}", &label[9..])]))?;
         }
     }
     let points = |radius: f32, colours: &[[u8; 3]]| rerun::Points3D::update_fields().with_radii([radius]).with_colors(colours.iter().copied());
@@ -531,7 +532,7 @@ fn describe_fallback(why: &Fallback, robot: &Robot) -> String {
                 2 => " (and 1 more joint)".to_string(),
                 n => format!(" (and {} more joints)", n - 1),
             };
-            // Three significant digits: a target a hair past its limit reads as such, not as 0.000.
+            // A target a hair past its limit reads as such (1.2e-4), not as 0.000.
             let by = w.by * ACTION_SCALE;
             let by = if by >= 1e-3 { format!("{by:.3}") } else { format!("{by:.1e}") };
             format!("target of {joint} {by} rad past its limit{more}")
