@@ -5,8 +5,11 @@ use std::process::Command;
 
 mod common;
 
+/// `dldl ARGS` in a scratch folder (a default output would land there, not in the
+/// checkout), without the environment that points it elsewhere or turns logging off.
 fn dldl(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
+    let scratch = tempfile::tempdir().unwrap();
+    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).current_dir(scratch.path()).env_remove("DLDL_HOME").env_remove("DLDL_ROBOTS").env_remove("RERUN").output().unwrap()
 }
 
 /// The subcommands `dldl <path> --help` lists (without `help`).
@@ -221,9 +224,12 @@ fn with_reruns_logging_off_record_says_so_and_leaves_no_file() {
 fn negative_numbers_are_values() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("right.rrd");
-    let run = dldl(&["record", "--controller", "walk", "--lateral", "-0.1", "--turn", "-0.1", "--seconds", "0.1", "--out", out.to_str().unwrap()]);
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    assert!(out.exists());
+    let run = dldl(&["record", "--controller", "walk", "--alone", "--lateral", "-0.1", "--seconds", "3", "--out", out.to_str().unwrap()]);
+    let said = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success() && out.exists(), "{}", String::from_utf8_lossy(&run.stderr));
+    // "mean velocity (+vx, +vy) m/s": to the right is vy < 0.
+    let vy: f64 = said.split("mean velocity (").nth(1).and_then(|v| v.split([',', ')']).nth(1)).and_then(|v| v.trim().parse().ok()).unwrap_or_else(|| panic!("{said}"));
+    assert!(vy < -0.03, "stepped at vy {vy} for --lateral -0.1: {said}");
 }
 
 /// Export refuses a checkpoint still in T_init (its policy as initialised) and a

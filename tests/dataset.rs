@@ -78,6 +78,7 @@ fn a_dataset_reads_back_exactly() {
         assert_eq!(&d.action[i * 3..i * 3 + 3], &t.action[..]);
         assert_eq!((d.reward[i], d.done[i], d.terminated[i], d.episode[i], d.step[i]), (t.reward, t.done, t.terminated, t.episode, t.step));
         assert_eq!(&d.base_pose[i * 7..i * 7 + 7], &t.base_pose[..]);
+        assert_eq!(&d.base_velocity[i * 6..i * 6 + 6], &t.base_velocity[..]);
     }
     // Normalisation statistics from the writer match the data.
     let stats = d.stats.unwrap();

@@ -118,16 +118,24 @@ fn the_executed_action_is_the_poe_mean_of_phi_and_pi() {
             // What the physics ran is mu_f after the joint-limit clamp of the targets.
             let max_diff = s.step.action.iter().zip(&f.mean).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             assert!(max_diff < 1e-9, "x {x}: executed action differs from mu_f by {max_diff}");
-            let share = if x == f64::NEG_INFINITY { 1.0 } else if x == f64::INFINITY { 0.0 } else { s.phi_share };
-            assert!((s.phi_share - share).abs() < 1e-12);
+            // Phi's weight per joint is var_pi / (var_pi + exp(x)) (Eq. 38), averaged.
+            let share = d.var.iter().map(|v| if x == f64::NEG_INFINITY { 1.0 } else { v / (v + x.exp()) }).sum::<f64>() / d.var.len() as f64;
+            assert!((s.phi_share - share).abs() < 1e-12, "x {x}: Phi's share {} against {share}", s.phi_share);
             fused += 1;
         }
         assert!(fused >= 3, "x {x}: only {fused} of 5 steps were fused");
     }
 }
 
+/// `dldl ARGS` in a scratch folder (a default output would land there, not in the
+/// checkout), without the environment that points it elsewhere or turns logging off.
+fn dldl_out<I: IntoIterator<Item = S>, S: AsRef<std::ffi::OsStr>>(args: I) -> std::process::Output {
+    let scratch = tempfile::tempdir().unwrap();
+    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).current_dir(scratch.path()).env_remove("DLDL_HOME").env_remove("DLDL_ROBOTS").env_remove("RERUN").output().unwrap()
+}
+
 fn dldl_cmd(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap();
+    let out = dldl_out(args);
     assert!(out.status.success(), "dldl {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }
@@ -184,13 +192,13 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     dldl_cmd(&["archive", "merge", &d("s0.json"), &d("s1.json"), "--out", &d("merged")]);
     assert_eq!(entries(&dir.path().join("merged.json")), whole, "merged shards differ from the whole");
     // Merging a shard with itself is refused (an evaluation in two shards).
-    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d("s0.json"), &d("s0.json"), "--out", &d("bad")]).output().unwrap();
+    let out = dldl_out(["archive", "merge", &d("s0.json"), &d("s0.json"), "--out", &d("bad")]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("in two shards"));
     // Two shards of three are not a whole result, nor are shards of different splits.
     sweep(&["--shard", "0/3"], &d("t0"));
     sweep(&["--shard", "1/3"], &d("t1"));
     for (inputs, why) in [(["t0.json", "t1.json"], "shard 2/3 of the 3 missing"), (["s0.json", "t1.json"], "different splits: 0/2, 1/3")] {
-        let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d(inputs[0]), &d(inputs[1]), "--out", &d("part")]).output().unwrap();
+        let out = dldl_out(["archive", "merge", &d(inputs[0]), &d(inputs[1]), "--out", &d("part")]);
         let e = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && e.contains(why), "{inputs:?}: {e}");
     }
@@ -201,7 +209,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
         let mut v = s1.clone();
         f(&mut v);
         std::fs::write(d("edited.json"), serde_json::to_string(&v).unwrap()).unwrap();
-        let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["archive", "merge", &d("s0.json"), &d("edited.json"), "--out", &d("part")]).output().unwrap();
+        let out = dldl_out(["archive", "merge", &d("s0.json"), &d("edited.json"), "--out", &d("part")]);
         assert!(!out.status.success(), "merged an edited shard");
         String::from_utf8_lossy(&out.stderr).to_string()
     };
@@ -227,17 +235,17 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     assert!(e.contains("holds a score of -5, not 0..=25 survival steps"), "{e}");
     assert!(!dir.path().join("part.json").exists());
     // A sweep's models must be there and be --robot's, before any evaluation runs.
-    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]).output().unwrap();
+    let out = dldl_out(["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]);
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("none-open.safetensors not found") && e.contains("assets/models/{robot}-{task}.safetensors"), "{e}");
-    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["sweep", "--robot", "h1_2", "--checkpoints", &format!("{ck}.safetensors"), "--awac", "none", "--tasks", "open"]).output().unwrap();
+    let out = dldl_out(["sweep", "--robot", "h1_2", "--checkpoints", &format!("{ck}.safetensors"), "--awac", "none", "--tasks", "open"]);
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("is a model of robot g1, not --robot h1_2"), "{e}");
     // An AWAC model takes no latent: asked for a library's, the tools say so (not
     // "run encode", which refuses it); a random one it runs, saying it takes none.
     let awac_ck = format!("{awac}.safetensors");
     let fails = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap();
+        let out = dldl_out(args);
         assert!(!out.status.success(), "dldl {args:?} succeeded");
         String::from_utf8_lossy(&out.stderr).to_string()
     };

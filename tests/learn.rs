@@ -222,6 +222,17 @@ fn on_collected_walking_data_the_losses_are_finite_and_critic_and_likelihood_fal
     let mut dldl = Dldl::new(config.clone(), dims, &device());
     let m = run(&mut dldl, &data, config.init_steps + config.steps);
     for r in &m {
+        // What the step computed is finite (NaN only where it computed nothing).
+        let computed = if r.init {
+            vec![("loss_init", r.loss_init)]
+        } else if r.policy_step {
+            vec![("loss_critic", r.loss_critic), ("q_mean", r.q_mean), ("loss_policy", r.loss_policy), ("loss_posterior", r.loss_posterior), ("loss_likelihood", r.loss_likelihood), ("loss_mi", r.loss_mi)]
+        } else {
+            vec![("loss_critic", r.loss_critic), ("q_mean", r.q_mean)]
+        };
+        for (name, v) in computed {
+            assert!(v.is_finite(), "step {}: {name} = {v}", r.step);
+        }
         for (name, v) in r.columns() {
             assert!(!v.is_infinite(), "step {}: {name} = {v}", r.step);
         }

@@ -184,6 +184,10 @@ fn the_g1_recovers_from_a_15_ns_push_and_turns_360_degrees_in_place() {
     let push = all.iter().find(|s| s.name.starts_with("push 15 ")).unwrap();
     let out = run_scenario(&r, push, 2, SimParams::default()).unwrap();
     assert!(out.iter().all(|o| !o.fell && o.contact_steps == 0), "{out:?}");
+    // The push is really given: twice as hard fells it (README: 30 N·s survives 0 of 5).
+    let hard = all.iter().find(|s| s.name.starts_with("push 30 ")).unwrap();
+    let out = run_scenario(&r, hard, 1, SimParams::default()).unwrap();
+    assert!(out[0].fell, "a 30 N·s push did not fell the G1: {out:?}");
     let turn = all.iter().find(|s| s.name.starts_with("turn 360")).unwrap();
     let out = run_scenario(&r, turn, 1, SimParams::default()).unwrap();
     assert!(!out[0].fell && out[0].turned >= 2.0 * std::f64::consts::PI, "{out:?}");
