@@ -92,6 +92,13 @@ fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achiev
     ] {
         assert_eq!(temporal.get(e), Some(&50), "{e}: {:?}", temporal.keys().collect::<Vec<_>>());
     }
+    // The commanded speed is the style's 0.2 m/s (ramped up to it), the achieved is what
+    // the robot did: two different series.
+    let scalars = rerun::Scalars::descriptor_scalars().component;
+    let commanded: Vec<f64> = rows_of::<f64, f64>(&path, "/plots/velocity/g1/commanded/vx", scalars).into_iter().flat_map(|(_, v)| v).collect();
+    let achieved: Vec<f64> = rows_of::<f64, f64>(&path, "/plots/velocity/g1/achieved/vx", scalars).into_iter().flat_map(|(_, v)| v).collect();
+    assert!(commanded.iter().all(|v| (0.0..=0.2 + 1e-9).contains(v)) && (commanded[49] - 0.2).abs() < 1e-9, "{commanded:?}");
+    assert_ne!(commanded, achieved);
 }
 
 #[test]
