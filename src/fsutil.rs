@@ -57,6 +57,24 @@ pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
     serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|v| keys.iter().all(|k| v.get(k).is_some()))
 }
 
+/// A recording `record` or `dataset info --plot` is to write at `out` must not replace
+/// another tool's: a training run's log (`NAME.train.rrd`) or an evaluation's
+/// (`NAME.rrd` beside its result `NAME.json`). Their own earlier recordings it may.
+pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
+    if !out.exists() {
+        return Ok(());
+    }
+    let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    if name.ends_with(".train.rrd") {
+        anyhow::bail!("{flag} {} is a training run's log (`dldl train` writes NAME.train.rrd): give another name", out.display());
+    }
+    let result = out.with_extension("json");
+    if json_with_keys(&result, &["entries", "robot"]) {
+        anyhow::bail!("{flag} {} is the recording of the evaluation {}: give another name", out.display(), result.display());
+    }
+    Ok(())
+}
+
 /// An output file must not be one of the command's `inputs`: writing it would replace
 /// what is being read.
 pub fn check_not_input(flag: &str, out: &Path, inputs: &[&Path]) -> Result<()> {

@@ -113,6 +113,9 @@ fn commands_never_write_over_what_they_did_not_make() {
     let left = bag.replace("bag.mcap", "left.mcap");
     let library = keep("exported.latents.json", &std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.latents.json")).unwrap());
     let exported_library = library.trim_end_matches(".json").to_string();
+    let train_log = keep("run.train.rrd", b"a training run's curves");
+    let eval_rrd = keep("ev.rrd", b"an evaluation's heat maps");
+    keep("ev.json", br#"{"entries": [], "robot": "g1"}"#);
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
@@ -125,6 +128,11 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["sweep", "--checkpoints", exported.as_str(), "--tasks", "open,,"], "--tasks has an empty name"),
         (vec!["bench", "dataset", "--transitions", "0", "--out", left.as_str()], "--transitions must be at least 1"),
         (vec!["bench", "dataset", "--transitions", "18446744073709551615", "--out", left.as_str()], "is past 10000000"),
+        // record and the dataset plot replace their own recordings, not a training
+        // run's log or an evaluation's.
+        (vec!["record", "--seconds", "0.1", "--out", train_log.as_str()], "is a training run's log"),
+        (vec!["dataset", "info", bag.as_str(), "--plot", train_log.as_str()], "is a training run's log"),
+        (vec!["record", "--seconds", "0.1", "--out", eval_rrd.as_str()], "is the recording of the evaluation"),
         // An evaluation's files must not be what it reads (its model's latent library).
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
     ] {
@@ -135,6 +143,8 @@ fn commands_never_write_over_what_they_did_not_make() {
     assert!(std::fs::read(&exported).unwrap() == before, "encode wrote over its checkpoint");
     assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
     assert_eq!(std::fs::read(bag.replace("bag.mcap", "left.mcap.partial")).unwrap(), b"episodes of a collect stopped by Ctrl-C");
+    assert_eq!(std::fs::read(&train_log).unwrap(), b"a training run's curves");
+    assert_eq!(std::fs::read(&eval_rrd).unwrap(), b"an evaluation's heat maps");
     std::fs::remove_file(&library).unwrap();
     // Export reads the library before it writes: a bad one leaves the old model and
     // its library; none beside the checkpoint removes the replaced model's.

@@ -119,6 +119,7 @@ fn spread(values: &[f64]) -> String {
 fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -> Result<()> {
     if let Some(out) = plot {
         crate::fsutil::check_output("--plot", out, "rrd", &[file])?;
+        crate::fsutil::check_not_others_recording("--plot", out)?;
     }
     let d = data::read(file, salvage)?;
     let l = d.layout();

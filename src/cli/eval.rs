@@ -224,10 +224,11 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
         // The results are kept: say which of the files are this run's.
         log().with_context(|| format!("{}.json, .csv and .txt hold this run's results, but its recording {} could not be written", out.display(), rrd.display()))?;
     }
+    let threads = pool.current_num_threads();
     println!(
-        "{} episodes in {secs:.1} s on {} threads; wrote {}.json, .csv, .txt and .rrd",
+        "{} episodes in {secs:.1} s on {threads} thread{}; wrote {}.json, .csv, .txt and .rrd",
         settings * per_setting,
-        pool.current_num_threads(),
+        if threads == 1 { "" } else { "s" },
         out.display()
     );
     Ok(result)
@@ -269,6 +270,10 @@ fn inputs_of(cfg: &SweepConfig) -> Vec<PathBuf> {
 /// time; more is a typo).
 const MAX_EVALS: usize = 1_000_000;
 
+/// The largest |x| an evaluation takes: Phi's variance exp(x) is then 1e-22 or 5e21
+/// against pi's, one expert all of the action (the limits are `--mode`s).
+const MAX_X: f64 = 50.0;
+
 /// The files an evaluation's `--out NAME` writes: NAME.json, .csv, .txt, .rrd.
 const OUTPUTS: [&str; 4] = ["json", "csv", "txt", "rrd"];
 
@@ -281,7 +286,7 @@ fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
 pub fn eval(a: EvalArgs) -> Result<()> {
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
-    ensure!(a.x.is_finite(), "--x must be a finite number");
+    ensure!(a.x.is_finite() && a.x.abs() <= MAX_X, "--x must be a number in [-{MAX_X}, {MAX_X}] (got {}; `--mode baseline` and `--mode policy` are the limits)", a.x);
     let mut cfg = config(&a.common, vec![task.clone()], vec![])?;
     cfg.checkpoints.insert(task.clone(), a.checkpoint.clone());
     match a.mode {
@@ -301,7 +306,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 }
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    ensure!(!a.x.is_empty() && a.x.iter().all(|x| x.is_finite()), "--x needs finite values");
+    ensure!(!a.x.is_empty() && a.x.iter().all(|x| x.is_finite() && x.abs() <= MAX_X), "--x needs numbers in [-{MAX_X}, {MAX_X}]");
     ensure!(crate::robot::ROBOTS.contains(&a.robot.as_str()), "unknown robot '{}' ({})", a.robot, crate::robot::ROBOTS.join(", "));
     let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
     for t in &a.tasks {

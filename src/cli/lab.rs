@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, ensure, Context, Result};
+use anyhow::{bail, Context, Result};
 
 use super::PhysicsArgs;
 use crate::lab::app::{run_window, Msaa, Viewer, WindowOptions};
@@ -283,13 +283,9 @@ pub fn export(a: ExportArgs) -> Result<()> {
     crate::fsutil::check_output("--out", &a.out, "safetensors", &[])?;
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     // Up to T_init only the inference networks train: the policy is as initialised.
-    ensure!(
-        ck.step > ck.config.init_steps,
-        "{} is at step {}, within its {} T_init steps: its policy has not been trained yet (train on, or export a later checkpoint)",
-        a.checkpoint.display(),
-        ck.step,
-        ck.config.init_steps
-    );
+    if let Some(why) = ck.untrained(&a.checkpoint) {
+        bail!("{why} (train on, or export a later checkpoint)");
+    }
     // The library is read before anything is written: a model must not land beside
     // a library it cannot have.
     let lib = crate::eval::sweep::library_path(&a.checkpoint);
@@ -307,7 +303,8 @@ pub fn export(a: ExportArgs) -> Result<()> {
     }
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
-    println!("wrote {} ({:.1} MB: the policy, its weights in f16, and the normaliser)", a.out.display(), bytes as f64 / 1e6);
+    let size = if bytes >= 1_000_000 { format!("{:.1} MB", bytes as f64 / 1e6) } else { format!("{:.0} kB", bytes as f64 / 1e3) };
+    println!("wrote {} ({size}: the policy, its weights in f16, and the normaliser)", a.out.display());
     let out = crate::eval::sweep::library_path(&a.out);
     if let Some(mut library) = library {
         library.checkpoint = a.out.display().to_string();

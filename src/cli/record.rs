@@ -133,6 +133,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
         if !viz::is_rrd(p) {
             bail!("--out {} should end in .rrd", p.display());
         }
+        crate::fsutil::check_not_others_recording("--out", p)?;
     }
     // The first Ctrl-C ends the recording at the next step, closed under its name.
     crate::interrupt::watch()?;
@@ -189,6 +190,9 @@ fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: 
     }
     let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
     m.warn_if_physics_differs(&robot, &a.physics.params());
+    if m.task != task {
+        log::warn!("{} was trained on task {}, recorded on {task}", m.path.display(), m.task);
+    }
     let choice = crate::lab::LatentChoice::parse(&a.latent, a.seed)?;
     m.check_asked(&choice)?;
     let latent = m.latent(&choice)?;

@@ -317,6 +317,9 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
         "{} is an exported model (`dldl export`), which holds only the policy: encode its training checkpoint, then export that again to ship the library with it",
         a.checkpoint.display()
     );
+    if let Some(why) = ck.untrained(&a.checkpoint) {
+        log::warn!("{why}: the library's policy fits describe a policy as initialised");
+    }
     ensure!(
         !ck.config.latent_free,
         "{}: an AWAC (latent_free) checkpoint acts without a latent; there is nothing to encode (its posterior was never trained)",

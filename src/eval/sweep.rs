@@ -199,6 +199,9 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             ensure!(*r == ckpt.layout.robot, "the checkpoints are for different robots ({r}, {})", ckpt.layout.robot);
         }
         robot_name = Some(ckpt.layout.robot.clone());
+        if let Some(why) = ckpt.untrained(path) {
+            log::warn!("{why}: its rows score a policy as initialised");
+        }
         let policy = Arc::new(Policy::from_checkpoint(&ckpt).with_context(|| format!("checkpoint {}", path.display()))?);
         let latents = if cfg.library {
             ensure!(!policy.latent_free, "{} is an AWAC (latent-free) model: it takes no latent, so it has no latent library (use --latents random, which it ignores; `dldl sweep` takes it as --awac)", path.display());

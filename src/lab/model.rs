@@ -33,6 +33,9 @@ pub struct Model {
 impl Model {
     pub fn load(path: &Path) -> Result<Self> {
         let ck = Checkpoint::read(path)?;
+        if let Some(why) = ck.untrained(path) {
+            log::warn!("{why}: it acts as initialised");
+        }
         let policy = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", path.display()))?);
         let lib_path = crate::eval::sweep::library_path(path);
         let (library, library_error) = match lib_path.exists().then(|| LatentLibrary::load_for(&lib_path, path, &ck)) {

@@ -286,6 +286,14 @@ impl Checkpoint {
         format!("{h:016x}")
     }
 
+    /// Why its policy is as initialised, if it is: the run stopped within T_init (only
+    /// the inference networks train there). `path` names it.
+    pub fn untrained(&self, path: &Path) -> Option<String> {
+        (self.step <= self.config.init_steps).then(|| {
+            format!("{} is at step {}, within its {} T_init steps: its policy has not been trained yet", path.display(), self.step, self.config.init_steps)
+        })
+    }
+
     fn ensure_full(&self, what: &str) -> Result<()> {
         ensure!(!self.acting_only, "this checkpoint holds only the policy (`dldl export`); {what} needs the full training checkpoint");
         Ok(())
