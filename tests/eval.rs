@@ -180,6 +180,11 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     for e in whole.as_array().unwrap() {
         assert_eq!(e["report"]["records"].as_array().unwrap().len(), 3);
         assert_eq!(e["report"]["archives"].as_array().unwrap().len(), 2);
+        // DLDL rows record the library latent each evaluation drew; AWAC and Phi's none.
+        let latent_free = e["row"]["kind"] != "Dldl" && e["row"]["kind"] != "PolicyOnly";
+        for r in e["report"]["records"].as_array().unwrap() {
+            assert_eq!(r["latent"].as_array().unwrap().is_empty(), latent_free, "{}: {r}", e["row"]);
+        }
     }
     for ext in ["csv", "txt", "rrd"] {
         assert!(dir.path().join(format!("whole.{ext}")).exists(), "no whole.{ext}");

@@ -172,6 +172,11 @@ pub fn run_one(setting: &EvalSetting, policy: Option<&Arc<Policy>>, index: usize
     let seconds = setting.steps as f64 / setting.params.control_hz;
     let mut rollout = Rollout::new(&setting.robot, &setting.scene, &setting.task, setting.params, seconds, seed)?;
     let (latent, library_episode) = match (policy, setting.execution) {
+        // An AWAC policy takes no latent: none is drawn or recorded (it is given zeros).
+        (Some(p), Execution::Fused { .. }) if p.latent_free => {
+            rollout = rollout.with_policy(p.clone(), vec![0.0; p.latent_dim], setting.execution)?;
+            (vec![], None)
+        }
         (Some(p), Execution::Fused { .. }) => {
             let (z, e) = draw_latent(&setting.latents, p.latent_dim, seed)?;
             rollout = rollout.with_policy(p.clone(), z.clone(), setting.execution)?;
