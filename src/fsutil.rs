@@ -57,13 +57,11 @@ pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
     serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|v| keys.iter().all(|k| v.get(k).is_some()))
 }
 
-/// A recording `record` or `dataset info --plot` is to write at `out` must not replace
-/// another tool's: a training run's log (`NAME.train.rrd`) or an evaluation's
-/// (`NAME.rrd` beside its result `NAME.json`). Their own earlier recordings it may.
+/// A recording `record` or `dataset info --plot` is to write at `out` must not be (or
+/// pass for) another tool's: a training run's log (`NAME.train.rrd`) or an
+/// evaluation's (`NAME.rrd` beside its result `NAME.json`), there or not. Their own
+/// earlier recordings they may replace.
 pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
-    if !out.exists() {
-        return Ok(());
-    }
     let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     if name.ends_with(".train.rrd") {
         anyhow::bail!("{flag} {} is a training run's log (`dldl train` writes NAME.train.rrd): give another name", out.display());

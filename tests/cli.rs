@@ -234,12 +234,15 @@ fn with_reruns_logging_off_record_says_so_and_leaves_no_file() {
 fn negative_numbers_are_values() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("right.rrd");
-    let run = dldl(&["record", "--controller", "walk", "--alone", "--lateral", "-0.1", "--seconds", "3", "--out", out.to_str().unwrap()]);
+    let run = dldl(&["record", "--controller", "walk", "--alone", "--lateral", "-0.1", "--turn", "-0.1", "--seconds", "3", "--out", out.to_str().unwrap()]);
     let said = String::from_utf8_lossy(&run.stdout);
     assert!(run.status.success() && out.exists(), "{}", String::from_utf8_lossy(&run.stderr));
     // "mean velocity (+vx, +vy) m/s": to the right is vy < 0.
     let vy: f64 = said.split("mean velocity (").nth(1).and_then(|v| v.split([',', ')']).nth(1)).and_then(|v| v.trim().parse().ok()).unwrap_or_else(|| panic!("{said}"));
     assert!(vy < -0.03, "stepped at vy {vy} for --lateral -0.1: {said}");
+    // Its own recording it replaces.
+    let again = dldl(&["record", "--seconds", "0.1", "--out", out.to_str().unwrap()]);
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
 }
 
 /// Export refuses a checkpoint still in T_init (its policy as initialised) and a

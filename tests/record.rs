@@ -95,9 +95,14 @@ fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achiev
     // The commanded speed is the style's 0.2 m/s (ramped up to it), the achieved is what
     // the robot did: two different series.
     let scalars = rerun::Scalars::descriptor_scalars().component;
-    let commanded: Vec<f64> = rows_of::<f64, f64>(&path, "/plots/velocity/g1/commanded/vx", scalars).into_iter().flat_map(|(_, v)| v).collect();
-    let achieved: Vec<f64> = rows_of::<f64, f64>(&path, "/plots/velocity/g1/achieved/vx", scalars).into_iter().flat_map(|(_, v)| v).collect();
-    assert!(commanded.iter().all(|v| (0.0..=0.2 + 1e-9).contains(v)) && (commanded[49] - 0.2).abs() < 1e-9, "{commanded:?}");
+    let series = |e: &str| {
+        let mut rows = rows_of::<f64, f64>(&path, e, scalars);
+        rows.sort_by_key(|(step, _)| *step);
+        rows.into_iter().flat_map(|(_, v)| v).collect::<Vec<f64>>()
+    };
+    let (commanded, achieved) = (series("/plots/velocity/g1/commanded/vx"), series("/plots/velocity/g1/achieved/vx"));
+    let ramps_up = commanded.windows(2).all(|w| w[1] >= w[0]) && commanded.iter().all(|v| (0.0..=0.2 + 1e-9).contains(v));
+    assert!(ramps_up && commanded[commanded.len() - 1] > 0.19, "{commanded:?}");
     assert_ne!(commanded, achieved);
 }
 

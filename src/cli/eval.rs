@@ -306,7 +306,10 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 }
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
-    ensure!(!a.x.is_empty() && a.x.iter().all(|x| x.is_finite() && x.abs() <= MAX_X), "--x needs numbers in [-{MAX_X}, {MAX_X}]");
+    ensure!(!a.x.is_empty(), "--x needs a value");
+    if let Some(x) = a.x.iter().find(|x| !(x.is_finite() && x.abs() <= MAX_X)) {
+        bail!("--x {x}: each must be a number in [-{MAX_X}, {MAX_X}]");
+    }
     ensure!(crate::robot::ROBOTS.contains(&a.robot.as_str()), "unknown robot '{}' ({})", a.robot, crate::robot::ROBOTS.join(", "));
     let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
     for t in &a.tasks {

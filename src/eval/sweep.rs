@@ -241,6 +241,9 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         if let Some(awac_path) = cfg.awac.get(task) {
             let ck = Checkpoint::read(awac_path).with_context(|| format!("train it with `dldl train --awac --dataset ... --out {}`", awac_path.with_extension("").display()))?;
             ensure!(ck.config.latent_free, "{} is not a latent-free (AWAC) checkpoint", awac_path.display());
+            if let Some(why) = ck.untrained(awac_path) {
+                log::warn!("{why}: its rows score a policy as initialised");
+            }
             ensure!(ck.layout.robot == ckpt.layout.robot, "{} is for robot {}, not {}", awac_path.display(), ck.layout.robot, ckpt.layout.robot);
             if let Some(d) = physics.differs_from(ck.layout.physics) {
                 log::warn!("{}: {d}", awac_path.display());

@@ -28,13 +28,16 @@ pub struct Model {
     pub physics: Option<crate::data::Physics>,
     /// An exported model (`dldl export`): it cannot be encoded with.
     pub acting_only: bool,
+    /// Why its policy is as initialised (a run stopped within T_init), if it is.
+    pub untrained: Option<String>,
 }
 
 impl Model {
     pub fn load(path: &Path) -> Result<Self> {
         let ck = Checkpoint::read(path)?;
-        if let Some(why) = ck.untrained(path) {
-            log::warn!("{why}: it acts as initialised");
+        let untrained = ck.untrained(path).map(|why| format!("{why}: it acts as initialised"));
+        if let Some(why) = &untrained {
+            log::warn!("{why}");
         }
         let policy = Arc::new(Policy::from_checkpoint(&ck).with_context(|| format!("checkpoint {}", path.display()))?);
         let lib_path = crate::eval::sweep::library_path(path);
@@ -47,7 +50,7 @@ impl Model {
             }
         };
         let map = library.as_ref().filter(|l| !l.episodes.is_empty()).map(LatentMap::of).transpose()?.map(Arc::new);
-        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, library_error, map, physics: ck.layout.physics, acting_only: ck.acting_only })
+        Ok(Self { path: path.to_path_buf(), robot: ck.layout.robot.clone(), task: ck.layout.task.clone(), policy, library, library_error, map, physics: ck.layout.physics, acting_only: ck.acting_only, untrained })
     }
 
     /// A warning (logged) when `params` simulate `robot` with other physics than the

@@ -673,7 +673,8 @@ impl SimLoop {
                 st.model = m.as_ref().map_or("none: Phi alone".into(), |m| m.describe());
                 // Shown in the panel; the model still acts.
                 if let (Some(m), Some(r)) = (&m, &robot) {
-                    st.warning = m.warn_if_physics_differs(r, &self.params);
+                    let said: Vec<String> = m.untrained.iter().cloned().chain(m.warn_if_physics_differs(r, &self.params)).collect();
+                    st.warning = (!said.is_empty()).then(|| said.join("; "));
                 }
                 self.model = m;
             }
