@@ -22,11 +22,17 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
         let title = format!("Robot {} ({name})", if i == 0 { "A" } else { "B" });
         views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye.map(|e| (e, paths::view_anchor(name))), &mut eyes));
     }
+    // 16 (or 32) latent series: the legend would cover the plot; colour tells them apart.
+    let latent: rerun::blueprint::ContainerLike = TimeSeriesView::new("Latent z (a colour per dimension)").with_origin(paths::LATENT_PLOTS).into();
+    let no_legend = match &latent {
+        rerun::blueprint::ContainerLike::View(v) => vec![v.blueprint_path()],
+        _ => vec![],
+    };
     let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
         Vertical::new([
             TimeSeriesView::new("Commanded vs achieved velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
-            TimeSeriesView::new("Latent z").with_origin(paths::LATENT_PLOTS).into(),
+            latent,
             Spatial2DView::new("Latent map (library, principal directions)").with_origin(paths::LATENT_MAP).into(),
             TimeSeriesView::new("PoE: Phi's share of the action, fallback share").with_origin(paths::POE_PLOTS).into(),
         ])
@@ -39,5 +45,5 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
     .with_time_panel(TimePanel::new().with_timeline(paths::LAB_STEP).with_state(PanelState::Collapsed))
     .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
     .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed));
-    Layout { blueprint, eyes }
+    Layout { blueprint, eyes, no_legend }
 }

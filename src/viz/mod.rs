@@ -51,7 +51,7 @@ pub fn blueprint(camera: Option<(Eye, String)>) -> Layout {
     ])
     .with_column_shares([3.0, 2.0]))
     .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME));
-    Layout { blueprint, eyes }
+    Layout { blueprint, eyes, no_legend: vec![] }
 }
 
 pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
@@ -80,6 +80,9 @@ impl Eye {
 pub struct Layout {
     pub blueprint: Blueprint,
     pub eyes: Vec<ViewEye>,
+    /// Time series views (their blueprint paths) drawn without a legend: one of many
+    /// series told apart by colour alone, whose legend would cover the plot.
+    pub no_legend: Vec<rerun::EntityPath>,
 }
 
 /// A 3-D view's camera: where it starts and the entity it then tracks.
@@ -94,7 +97,7 @@ pub struct ViewEye {
 
 impl From<Blueprint> for Layout {
     fn from(blueprint: Blueprint) -> Self {
-        Layout { blueprint, eyes: vec![] }
+        Layout { blueprint, eyes: vec![], no_legend: vec![] }
     }
 }
 
@@ -119,7 +122,7 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
         return Ok(());
     }
     let activation = BlueprintActivation { make_active: true, make_default: true };
-    if layout.eyes.is_empty() {
+    if layout.eyes.is_empty() && layout.no_legend.is_empty() {
         return layout.blueprint.send(rec, activation).context("cannot send the blueprint");
     }
     // The blueprint's messages as rerun makes them, caught in memory.
@@ -134,7 +137,8 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
     let id = cmd.blueprint_id.clone();
     // The memory stream's own recording is not the blueprint's.
     msgs.retain(|m| m.store_id() == &id);
-    // The eyes, in the same blueprint store, at the time rerun logs the blueprint at.
+    // The eyes (and legends), in the same blueprint store, at the time rerun logs the
+    // blueprint at: re_sdk's builder sets no view property.
     let (eyes, eye_rows) = RecordingStreamBuilder::new(id.application_id().clone())
         .recording_id(id.recording_id().clone())
         .blueprint()
@@ -144,6 +148,9 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
     for v in &layout.eyes {
         let controls = EyeControls3D::new().with_position(v.eye.position).with_look_target(v.eye.target).with_tracking_entity(v.follows.as_str());
         eyes.log(format!("{}/EyeControls3D", v.view), &controls)?;
+    }
+    for view in &layout.no_legend {
+        eyes.log(format!("{view}/PlotLegend"), &rerun::external::re_sdk_types::blueprint::archetypes::PlotLegend::new().with_visible(false))?;
     }
     eyes.flush_blocking().context("cannot make the blueprint")?;
     msgs.extend(eye_rows.take().into_iter().filter(|m| matches!(m, LogMsg::ArrowMsg(..))));
@@ -637,6 +644,9 @@ mod tests {
         let layout = lab::blueprint(&names, Some(eye));
         let views: Vec<String> = layout.eyes.iter().map(|v| v.view.to_string()).collect();
         assert_eq!(views.len(), 2, "one eye per robot's view");
+        let no_legend: Vec<String> = layout.no_legend.iter().map(|v| v.to_string()).collect();
+        assert_eq!(no_legend.len(), 1, "the latent plot draws no legend");
+        let mut hidden = vec![];
         let follows: Vec<String> = layout.eyes.iter().map(|v| v.follows.clone()).collect();
         let (rec, storage) = RecordingStreamBuilder::new(APP_ID).memory().unwrap();
         send_layout(&rec, layout).unwrap();
@@ -658,6 +668,10 @@ mod tests {
                 let looks: Vec<[f32; 3]> = chunk.iter_slices::<[f32; 3]>(EyeControls3D::descriptor_look_target().component).flat_map(|r| r.to_vec()).collect();
                 let tracks: Vec<String> = chunk.iter_slices::<String>(EyeControls3D::descriptor_tracking_entity().component).flat_map(|r| r.into_iter().map(|s| s.to_string())).collect();
                 eyes.push((view.to_string(), at, looks, tracks));
+            } else if let Some(view) = path.strip_suffix("/PlotLegend") {
+                use rerun::external::re_sdk_types::blueprint::archetypes::PlotLegend;
+                let visible: Vec<bool> = chunk.iter_slices::<bool>(PlotLegend::descriptor_visible().component).flat_map(|r| r.iter().collect::<Vec<bool>>()).collect();
+                hidden.push((view.to_string(), visible));
             } else if views.contains(&path) {
                 blueprint_views.push(path);
             }
@@ -675,6 +689,7 @@ mod tests {
         blueprint_views.sort();
         blueprint_views.dedup();
         assert_eq!(blueprint_views.len(), 2, "the eyes' views are the blueprint's: {views:?}");
+        assert_eq!(hidden, vec![(no_legend[0].clone(), vec![false])], "the latent plot's legend, hidden");
     }
 
     #[test]
