@@ -64,11 +64,11 @@ pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
 pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
     let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     if name.ends_with(".train.rrd") {
-        anyhow::bail!("{flag} {} is a training run's log (`dldl train` writes NAME.train.rrd): give another name", out.display());
+        anyhow::bail!("{flag} {} is named as a training run's log is (`dldl train` writes NAME.train.rrd): give another name", out.display());
     }
     let result = out.with_extension("json");
     if json_with_keys(&result, &["entries", "robot"]) {
-        anyhow::bail!("{flag} {} is the recording of the evaluation {}: give another name", out.display(), result.display());
+        anyhow::bail!("{flag} {} is the name of the evaluation {}'s recording: give another name", out.display(), result.display());
     }
     Ok(())
 }

@@ -116,6 +116,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     let train_log = keep("run.train.rrd", b"a training run's curves");
     let eval_rrd = keep("ev.rrd", b"an evaluation's heat maps");
     keep("ev.json", br#"{"entries": [], "robot": "g1"}"#);
+    keep("ev2.json", br#"{"entries": [], "robot": "g1"}"#);
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
@@ -130,9 +131,12 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["bench", "dataset", "--transitions", "18446744073709551615", "--out", left.as_str()], "is past 10000000"),
         // record and the dataset plot replace their own recordings, not a training
         // run's log or an evaluation's.
-        (vec!["record", "--seconds", "0.1", "--out", train_log.as_str()], "is a training run's log"),
-        (vec!["dataset", "info", bag.as_str(), "--plot", train_log.as_str()], "is a training run's log"),
-        (vec!["record", "--seconds", "0.1", "--out", eval_rrd.as_str()], "is the recording of the evaluation"),
+        (vec!["record", "--seconds", "0.1", "--out", train_log.as_str()], "is named as a training run's log is"),
+        (vec!["dataset", "info", bag.as_str(), "--plot", train_log.as_str()], "is named as a training run's log is"),
+        (vec!["record", "--seconds", "0.1", "--out", eval_rrd.as_str()], "is the name of the evaluation"),
+        // Nor take those names when the file is not there (yet, or any more).
+        (vec!["record", "--seconds", "0.1", "--out", &bag.replace("bag.mcap", "new.train.rrd")], "is named as a training run's log is"),
+        (vec!["record", "--seconds", "0.1", "--out", &bag.replace("bag.mcap", "ev2.rrd")], "is the name of the evaluation"),
         // An evaluation's files must not be what it reads (its model's latent library).
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
     ] {

@@ -721,6 +721,9 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     assert!(String::from_utf8_lossy(&status.stdout).contains("library latent 1, x -2.4:"), "{}", String::from_utf8_lossy(&status.stdout));
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
     assert!(statics.contains("/latent_map/library"));
+    // Laid out as the lab is: the latent plot (its legend hidden) has a view.
+    let blueprint = common::blueprint_entities(&out);
+    assert_eq!(blueprint.iter().filter(|e| e.ends_with("/PlotLegend")).count(), 1, "{blueprint:?}");
 }
 
 /// A `record` killed mid-run leaves its `.partial`, readable up to the last steps written.
@@ -1250,4 +1253,25 @@ fn the_last_episode_is_described_while_the_next_runs() {
     let last = st.robots[0].last_episode.clone().expect("the last episode described");
     assert!(last == "5 steps, ran to the time limit" || last.contains("fell (") || last.contains("non-foot contact"), "{last}");
     assert_eq!(st.episode_seconds, 0.1);
+}
+
+/// A checkpoint refused for one robot (another robot's) is loaded when the robot it is
+/// for is picked with the same checkpoint path, and the refusal's warning goes.
+#[test]
+fn picking_the_robot_a_refused_checkpoint_is_for_loads_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    sim.controls.lock().unwrap().robot = "h1_2".into();
+    sim.tick().unwrap();
+    {
+        let st = sim.status.lock().unwrap();
+        assert!(st.warning.as_deref().is_some_and(|w| w.contains("is a g1 checkpoint; running Phi alone on h1_2")), "{:?}", st.warning);
+        assert_eq!(st.latent_dim, 0);
+    }
+    sim.controls.lock().unwrap().robot = "g1".into();
+    sim.tick().unwrap();
+    let st = sim.status.lock().unwrap();
+    // (The tiny model is untrained: that is all the warning says now.)
+    assert!(st.warning.as_deref().is_none_or(|w| !w.contains("running Phi alone")), "{:?}", st.warning);
+    assert_eq!(st.latent_dim, 2, "{:?}", st.model);
 }

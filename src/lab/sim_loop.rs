@@ -546,7 +546,9 @@ impl SimLoop {
         let mut c = given;
         let changed = |f: &dyn Fn(&Controls) -> bool| prev.as_ref().is_none_or(f);
         let layout = changed(&|p| p.robot != c.robot || p.task != c.task || p.second.is_some() != c.second.is_some());
-        let model = changed(&|p| p.checkpoint != c.checkpoint);
+        // A new robot too: a model refused for the old robot (another robot's) may fit
+        // the new one under the same path, and its warnings are the new pair's.
+        let model = changed(&|p| p.checkpoint != c.checkpoint || p.robot != c.robot);
         let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);
         // A new layout is sent with the new recording anyway.
         let views = changed(&|p| p.view_resets != c.view_resets) && !layout;

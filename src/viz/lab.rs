@@ -11,6 +11,18 @@ use super::{paths, view_with_eye, Eye, Layout};
 /// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice) and
 /// following its robot's view anchor ([`super::follow`]).
 pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
+    layout(names, eye, paths::LAB_STEP, true)
+}
+
+/// The lab's layout for a fused rollout's recording (`dldl record --checkpoint`): one
+/// robot, on the recording's `sim_time` timeline, the viewer's panels as it keeps them.
+pub fn recording(name: &str, eye: Option<Eye>) -> Layout {
+    layout(&[name.to_string()], eye, paths::SIM_TIME, false)
+}
+
+/// [`blueprint`]'s views, the time panel on `timeline`; `folded`: the viewer's own
+/// panels start folded (in the lab, whose panel is the control surface).
+fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> Layout {
     let mut views = vec![];
     let mut eyes = vec![];
     for (i, name) in names.iter().enumerate() {
@@ -23,7 +35,7 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
         views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye.map(|e| (e, paths::view_anchor(name))), &mut eyes));
     }
     // 16 (or 32) latent series: the legend would cover the plot; colour tells them apart.
-    let latent: rerun::blueprint::ContainerLike = TimeSeriesView::new("Latent z (a colour per dimension)").with_origin(paths::LATENT_PLOTS).into();
+    let latent: rerun::blueprint::ContainerLike = TimeSeriesView::new("Latent z (a line per dimension; hover for its name)").with_origin(paths::LATENT_PLOTS).into();
     let no_legend = match &latent {
         rerun::blueprint::ContainerLike::View(v) => vec![v.blueprint_path()],
         _ => vec![],
@@ -39,11 +51,16 @@ pub fn blueprint(names: &[String], eye: Option<Eye>) -> Layout {
         .with_row_shares([2.0, 2.0, 2.0, 1.0])
         .into(),
     ])
-    .with_column_shares([3.0, 2.0]))
+    .with_column_shares([3.0, 2.0]));
     // The lab's panel is the control surface: the viewer's own side panels start folded,
     // and the time panel shows its bar (play, the timeline) without the stream tree.
-    .with_time_panel(TimePanel::new().with_timeline(paths::LAB_STEP).with_state(PanelState::Collapsed))
-    .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
-    .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed));
+    let blueprint = if folded {
+        blueprint
+            .with_time_panel(TimePanel::new().with_timeline(timeline).with_state(PanelState::Collapsed))
+            .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+            .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+    } else {
+        blueprint.with_time_panel(TimePanel::new().with_timeline(timeline))
+    };
     Layout { blueprint, eyes, no_legend }
 }

@@ -8,7 +8,7 @@ use rerun::RecordingStream;
 
 use super::follow::{log_anchor, FollowCamera};
 use super::series::SeriesBuffer;
-use super::{blueprint, close_file, close_file_as, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Sink};
+use super::{blueprint, close_file, close_file_as, flush, flush_regularly, log_event, log_floor, log_robot_shapes, log_scene, log_step, open_with, partial_path, paths, set_step_time, Eye, Layout, Sink};
 use crate::control::episode::{run_walking, Ending, Episode, Step, WalkReport};
 use crate::control::stand::{run_standing, StandReport};
 use crate::control::{BalanceInfo, StandController};
@@ -23,7 +23,7 @@ use crate::sim::{Contacts, Other, Scene, Sim, SimState};
 /// The standing loop with every control step logged to `sink`.
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
     let header = Header::of(sim, (seconds * sim.params.control_hz).round() as u64);
-    record_with(header, sink, "standing", |log| {
+    record_with(header, sink, "standing", plain_layout, |log| {
         let ctrl = StandController::new(sim.robot.clone());
         let rep = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| log.tick(step, |l| l.step(step, state, contacts, Some(info))))?;
         log.log.fall(rep.fall.as_ref(), rep.seconds)?;
@@ -36,7 +36,7 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
 /// commanded vs achieved velocity.
 pub fn record_walking(ep: &mut Episode, sink: &Sink) -> Result<WalkReport> {
     let header = Header::of(&ep.sim, ep.max_steps);
-    record_with(header, sink, "walking", |log| {
+    record_with(header, sink, "walking", plain_layout, |log| {
         let rep = run_walking(ep, |ep, step| log.tick(ep.steps, |l| l.walking_step(ep, step)))?;
         log.log.fall(rep.fall.as_ref(), rep.seconds)?;
         Ok(rep)
@@ -49,7 +49,8 @@ pub fn record_walking(ep: &mut Episode, sink: &Sink) -> Result<WalkReport> {
 /// steps that fell back to Phi.
 pub fn record_rollout(r: &mut Rollout, sink: &Sink, map: Option<Arc<LatentMap>>) -> Result<Outcome> {
     let header = Header::of(&r.ep.sim, r.ep.max_steps);
-    record_with(header, sink, "fused rollout", |log| {
+    // The lab's layout: the latent, its map and the PoE split have views there.
+    record_with(header, sink, "fused rollout", super::lab::recording, |log| {
         log.log.map = map;
         log.log.rollout_header(r)?;
         r.run(|r, s| log.tick(r.ep.steps, |l| l.rollout_step(&RolloutFrame::of(r, s))))
@@ -466,13 +467,18 @@ impl Header {
     }
 }
 
-/// Opens the recording, logs the scene and robot, runs `body`, then closes the
+/// The default layout, its 3-D view following robot `name` from `eye`.
+fn plain_layout(name: &str, eye: Option<Eye>) -> Layout {
+    blueprint(eye.map(|e| (e, paths::view_anchor(name))))
+}
+
+/// Opens the recording (laid out by `layout`), logs the scene and robot, runs `body`, then closes the
 /// recording (a file is renamed from `.partial` only when all went well, or when
 /// Ctrl-C ended it: then it holds the steps taken).
-fn record_with<R>(h: Header, sink: &Sink, what: &str, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
+fn record_with<R>(h: Header, sink: &Sink, what: &str, layout: impl FnOnce(&str, Option<Eye>) -> Layout, body: impl FnOnce(&mut Recorder<'_>) -> Result<R>) -> Result<R> {
     let name = h.robot.config.name.clone();
     let eye = h.eye();
-    let rec = open_with(sink, &format!("{name} {what}"), blueprint(eye.map(|e| (e, paths::view_anchor(&name)))))?;
+    let rec = open_with(sink, &format!("{name} {what}"), layout(&name, eye))?;
     let result = (|| {
         let mut log = StepLog::new(rec.clone(), h.robot.clone(), h.scene.clone(), &name);
         log.header(true, [h.base.x, h.base.y])?;

@@ -131,6 +131,19 @@ pub fn decode_partial(path: &std::path::Path) -> BTreeMap<String, usize> {
     temporal
 }
 
+/// The entity paths of a recording's blueprint store (views, their properties).
+pub fn blueprint_entities(path: &std::path::Path) -> BTreeSet<String> {
+    let mut paths = BTreeSet::new();
+    for msg in DecoderApp::decode_lazy(std::io::BufReader::new(std::fs::File::open(path).unwrap())) {
+        if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
+            if store.kind() == rerun::StoreKind::Blueprint {
+                paths.insert(Chunk::from_arrow_msg(&arrow).unwrap().entity_path().to_string());
+            }
+        }
+    }
+    paths
+}
+
 /// Per entity: temporal rows, the static entities, the timelines.
 pub fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
     let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
