@@ -1199,8 +1199,10 @@ fn anchor_of_a_file_begun_after_4_s(mut sim: SimLoop) -> (f64, f64) {
 fn the_panel_stays_live_while_the_loop_thread_is_held_up_and_its_changes_apply_after() {
     let dir = tempfile::tempdir().unwrap();
     let (release, held) = std::sync::mpsc::channel::<()>();
-    let held = Mutex::new(held);
+    let (entered, inside) = std::sync::mpsc::channel::<()>();
+    let (held, entered) = (Mutex::new(held), Mutex::new(entered));
     let open: OpenViewer = Box::new(move |_: &str, _: Layout| {
+        entered.lock().unwrap().send(()).ok();
         held.lock().unwrap().recv().ok();
         Ok(rerun::RecordingStream::disabled())
     });
@@ -1212,6 +1214,9 @@ fn the_panel_stays_live_while_the_loop_thread_is_held_up_and_its_changes_apply_a
         let stop = stop.clone();
         move || sim.run(stop)
     });
+    // Held up for certain (and the model, loaded before the viewer opens, in the
+    // status): the panel's layout no longer changes under the click below.
+    inside.recv_timeout(std::time::Duration::from_secs(60)).expect("the loop opens its viewer");
     for _ in 0..3 {
         h.run();
     }
