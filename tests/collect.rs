@@ -21,7 +21,9 @@ fn small(task: &str) -> CollectConfig {
 #[test]
 fn the_same_seed_gives_the_same_dataset_whatever_the_thread_count() {
     let r = g1();
-    let cfg = small("open");
+    // 9 short episodes: batches of 4 x threads split them 4/4/1 on one thread, 8/1 on
+    // two, so the order across batch boundaries is compared too.
+    let cfg = CollectConfig { episodes: 9, seconds: 0.2, ..small("open") };
     let dir = tempfile::tempdir().unwrap();
     let mut files = Vec::new();
     for threads in [1, 2] {
@@ -33,7 +35,9 @@ fn the_same_seed_gives_the_same_dataset_whatever_the_thread_count() {
     let (a, b) = (&files[0], &files[1]);
     assert_eq!(a.episodes, b.episodes);
     assert_eq!((&a.obs, &a.action, &a.reward, &a.next_obs, &a.done), (&b.obs, &b.action, &b.reward, &b.next_obs, &b.done));
-    assert_eq!(a.episodes.len(), 3);
+    assert_eq!((&a.episode, &a.step, &a.terminated, &a.base_pose, &a.base_velocity), (&b.episode, &b.step, &b.terminated, &b.base_pose, &b.base_velocity));
+    assert_eq!(a.stats, b.stats);
+    assert_eq!(a.episodes.len(), 9);
     // The file says what physics made it: the G1's own 1 substep at 5 ms.
     assert_eq!(a.layout().physics, Some(dldl::data::Physics { dt: 0.005, solver_iterations: 1 }));
     // Another seed is another dataset.
