@@ -370,11 +370,15 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     let t = Instant::now();
     let mut w = DatasetWriter::create(&a.out, layout)?;
     let mut written = 0;
+    // The scratch file given up, and what became of it.
+    let scrap = |w: crate::data::DatasetWriter| {
+        let partial = w.partial().to_path_buf();
+        let removed = if crate::data::store::discard_saying(w) { "was removed" } else { "could not be removed" };
+        format!("the scratch file {} {removed}", partial.display())
+    };
     for e in 0..episodes {
         if crate::interrupt::requested() {
-            let partial = w.partial().to_path_buf();
-            let removed = if crate::data::store::discard_saying(w) { "was removed" } else { "could not be removed" };
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; the scratch file {} {removed}", partial.display())));
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; {}", scrap(w))));
         }
         let n = per_episode.min(a.transitions - written);
         let ts: Vec<Transition> = (0..n)
@@ -397,9 +401,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
         let ep = Episode { episode: e as u32, robot: "g1".into(), task: "open".into(), seed: e as u64, steps: n as u32, termination: "time_limit".into(), ..Default::default() };
         if let Err(e) = w.write_episode(&ep, &ts) {
             // A scratch file left holding episodes would be refused by the next bench.
-            let partial = w.partial().to_path_buf();
-            let removed = if crate::data::store::discard_saying(w) { "was removed" } else { "could not be removed" };
-            return Err(e.context(format!("the scratch file {} {removed}", partial.display())));
+            return Err(e.context(scrap(w)));
         }
         written += n;
     }

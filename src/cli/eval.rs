@@ -274,6 +274,12 @@ const MAX_EVALS: usize = 1_000_000;
 /// against pi's, one expert all of the action (the limits are `--mode`s).
 const MAX_X: f64 = 50.0;
 
+/// An evaluation's `--x`: a number within [`MAX_X`].
+fn check_x(x: f64) -> Result<()> {
+    ensure!(x.is_finite() && x.abs() <= MAX_X, "--x {x}: must be a number in [-{MAX_X}, {MAX_X}] (`--mode baseline` and `--mode policy` are the limits)");
+    Ok(())
+}
+
 /// The files an evaluation's `--out NAME` writes: NAME.json, .csv, .txt, .rrd.
 const OUTPUTS: [&str; 4] = ["json", "csv", "txt", "rrd"];
 
@@ -286,7 +292,7 @@ fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
 pub fn eval(a: EvalArgs) -> Result<()> {
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
-    ensure!(a.x.is_finite() && a.x.abs() <= MAX_X, "--x must be a number in [-{MAX_X}, {MAX_X}] (got {}; `--mode baseline` and `--mode policy` are the limits)", a.x);
+    check_x(a.x)?;
     let mut cfg = config(&a.common, vec![task.clone()], vec![])?;
     cfg.checkpoints.insert(task.clone(), a.checkpoint.clone());
     match a.mode {
@@ -307,9 +313,7 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 
 pub fn sweep(a: SweepArgs) -> Result<()> {
     ensure!(!a.x.is_empty(), "--x needs a value");
-    if let Some(x) = a.x.iter().find(|x| !(x.is_finite() && x.abs() <= MAX_X)) {
-        bail!("--x {x}: each must be a number in [-{MAX_X}, {MAX_X}]");
-    }
+    a.x.iter().try_for_each(|&x| check_x(x))?;
     ensure!(crate::robot::ROBOTS.contains(&a.robot.as_str()), "unknown robot '{}' ({})", a.robot, crate::robot::ROBOTS.join(", "));
     let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
     for t in &a.tasks {

@@ -181,7 +181,6 @@ pub struct DatasetWriter {
     episode_channel: u16,
     sequence: u32,
     transitions: u64,
-    episodes: u32,
     /// The episodes written: each once (`read` refuses a second record).
     written: std::collections::BTreeSet<u32>,
     obs_stats: Running,
@@ -246,7 +245,6 @@ impl DatasetWriter {
             episode_channel,
             sequence: 0,
             transitions: 0,
-            episodes: 0,
             written: Default::default(),
         })
     }
@@ -292,7 +290,6 @@ impl DatasetWriter {
             self.write(self.transition_channel, time, &t.encode_to_vec())?;
             self.transitions += 1;
         }
-        self.episodes += 1;
         self.written.insert(e);
         Ok(())
     }
@@ -311,7 +308,7 @@ impl DatasetWriter {
         let mut meta = BTreeMap::new();
         meta.insert("stats".to_string(), serde_json::to_string(&stats)?);
         meta.insert("transitions".to_string(), self.transitions.to_string());
-        meta.insert("episodes".to_string(), self.episodes.to_string());
+        meta.insert("episodes".to_string(), self.written.len().to_string());
         self.writer.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta }).with_context(|| format!("cannot write {}", self.partial.display()))?;
         self.writer.finish().with_context(|| format!("cannot finish {}", self.partial.display()))?;
         let inner = self.writer.into_inner();

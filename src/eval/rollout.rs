@@ -153,7 +153,8 @@ impl Rollout {
     /// Acts with `policy` conditioned on `latent`, executed as `execution`.
     pub fn with_policy(mut self, policy: Arc<Policy>, latent: Vec<f32>, execution: Execution) -> Result<Self> {
         let robot = self.ep.robot();
-        let (s, a) = (crate::sim::observation::layout(robot).len(), robot.model.joints.len());
+        let obs = crate::sim::observation::layout(robot);
+        let (s, a) = (obs.len(), robot.model.joints.len());
         ensure!(
             policy.state_dim == s && policy.action_dim == a,
             "the policy acts on s {} a {} (a model of another robot?), robot {} has s {s} a {a}",
@@ -162,7 +163,6 @@ impl Rollout {
             robot.config.name
         );
         // The same sizes are not the same meaning: each component as the policy learnt it.
-        let obs = crate::sim::observation::layout(robot);
         let joints: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
         for (kind, have, want) in [("observation", &policy.obs_names, &obs), ("action", &policy.action_names, &joints)] {
             if let Some(k) = have.iter().zip(want.iter()).position(|(a, b)| a != b) {

@@ -423,11 +423,10 @@ impl SimLoop {
         for (i, (r, scored)) in self.rollouts.iter().zip(self.scored.iter_mut()).enumerate() {
             if r.is_over() && !*scored {
                 let out = r.outcome();
-                if self.last_episodes.len() <= i {
-                    self.last_episodes.resize(i + 1, None);
-                }
                 let how = r.ep_ending().map_or_else(|| out.ending.clone(), |e| e.describe());
-                self.last_episodes[i] = Some(format!("{} steps, {how}", out.survival_steps));
+                if let Some(last) = self.last_episodes.get_mut(i) {
+                    *last = Some(format!("{} steps, {how}", out.survival_steps));
+                }
                 // As eval: no alive step, no descriptor to file.
                 if out.survival_steps > 0 {
                     lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
@@ -572,8 +571,6 @@ impl SimLoop {
             let entry = |st: &Status| (st.default_entry, st.library.len());
             let (k0, n0) = entry(&lock(&self.status));
             self.load_model(c);
-            // The last episodes were the old model's.
-            self.last_episodes.clear();
             let (k, n) = entry(&lock(&self.status));
             // B's entry is the one after A's (`panel::other_entry`).
             let after = |k: usize, n: usize| LatentChoice::Library(if n > 1 { (k + 1) % n } else { k });
@@ -659,6 +656,8 @@ impl SimLoop {
         // A robot that fails to load is reported when the episode starts.
         let robot = self.robot(&c.robot).ok();
         self.model = None;
+        // The last episodes were the old model's.
+        self.last_episodes.clear();
         // Loaded before the status is locked: the panel reads it every frame.
         let loaded = match (self.preloaded.take(), c.checkpoint.as_deref()) {
             (Some(m), Some(p)) if m.path == p => Ok(Some(m)),
@@ -710,6 +709,8 @@ impl SimLoop {
         if new_layout {
             self.last_episodes.clear();
         }
+        // One entry per robot of this layout (a new model cleared them all).
+        self.last_episodes.resize(c.latent_choices().count(), None);
         let robot = self.robot(&c.robot)?;
         let mut rollouts = vec![];
         let mut latent_error = None;

@@ -195,7 +195,6 @@ impl TrainConfig {
             "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"
         );
         ensure!(self.log_every >= 1 && self.checkpoint_every >= 1, "log_every and checkpoint_every must be at least 1");
-
         Ok(())
     }
 

@@ -34,7 +34,7 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
         let title = format!("Robot {} ({name})", if i == 0 { "A" } else { "B" });
         views.push(view_with_eye(Spatial3DView::new(title).with_origin(paths::WORLD).with_contents(contents), eye.map(|e| (e, paths::view_anchor(name))), &mut eyes));
     }
-    // 16 (or 32) latent series: the legend would cover the plot; colour tells them apart.
+    // 16 (or 32) latent series: the legend would cover the plot; hovering names a line.
     let latent: rerun::blueprint::ContainerLike = TimeSeriesView::new("Latent z (a line per dimension; hover for its name)").with_origin(paths::LATENT_PLOTS).into();
     let no_legend = match &latent {
         rerun::blueprint::ContainerLike::View(v) => vec![v.blueprint_path()],
