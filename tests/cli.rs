@@ -5,12 +5,7 @@ use std::process::Command;
 
 mod common;
 
-/// `dldl ARGS` in a scratch folder (a default output would land there, not in the
-/// checkout), without the environment that points it elsewhere or turns logging off.
-fn dldl(args: &[&str]) -> std::process::Output {
-    let scratch = tempfile::tempdir().unwrap();
-    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).current_dir(scratch.path()).env_remove("DLDL_HOME").env_remove("DLDL_ROBOTS").env_remove("RERUN").output().unwrap()
-}
+use common::dldl;
 
 /// The subcommands `dldl <path> --help` lists (without `help`).
 fn subcommands(path: &[String]) -> Vec<String> {

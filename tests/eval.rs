@@ -3,7 +3,6 @@
 //! and shards).
 
 use std::path::Path;
-use std::process::Command;
 use std::sync::Arc;
 
 mod common;
@@ -127,15 +126,8 @@ fn the_executed_action_is_the_poe_mean_of_phi_and_pi() {
     }
 }
 
-/// `dldl ARGS` in a scratch folder (a default output would land there, not in the
-/// checkout), without the environment that points it elsewhere or turns logging off.
-fn dldl_out<I: IntoIterator<Item = S>, S: AsRef<std::ffi::OsStr>>(args: I) -> std::process::Output {
-    let scratch = tempfile::tempdir().unwrap();
-    Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).current_dir(scratch.path()).env_remove("DLDL_HOME").env_remove("DLDL_ROBOTS").env_remove("RERUN").output().unwrap()
-}
-
 fn dldl_cmd(args: &[&str]) -> String {
-    let out = dldl_out(args);
+    let out = common::dldl(args);
     assert!(out.status.success(), "dldl {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }
@@ -197,13 +189,13 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     dldl_cmd(&["archive", "merge", &d("s0.json"), &d("s1.json"), "--out", &d("merged")]);
     assert_eq!(entries(&dir.path().join("merged.json")), whole, "merged shards differ from the whole");
     // Merging a shard with itself is refused (an evaluation in two shards).
-    let out = dldl_out(["archive", "merge", &d("s0.json"), &d("s0.json"), "--out", &d("bad")]);
+    let out = common::dldl(&["archive", "merge", &d("s0.json"), &d("s0.json"), "--out", &d("bad")]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("in two shards"));
     // Two shards of three are not a whole result, nor are shards of different splits.
     sweep(&["--shard", "0/3"], &d("t0"));
     sweep(&["--shard", "1/3"], &d("t1"));
     for (inputs, why) in [(["t0.json", "t1.json"], "shard 2/3 of the 3 missing"), (["s0.json", "t1.json"], "different splits: 0/2, 1/3")] {
-        let out = dldl_out(["archive", "merge", &d(inputs[0]), &d(inputs[1]), "--out", &d("part")]);
+        let out = common::dldl(&["archive", "merge", &d(inputs[0]), &d(inputs[1]), "--out", &d("part")]);
         let e = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && e.contains(why), "{inputs:?}: {e}");
     }
@@ -214,7 +206,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
         let mut v = s1.clone();
         f(&mut v);
         std::fs::write(d("edited.json"), serde_json::to_string(&v).unwrap()).unwrap();
-        let out = dldl_out(["archive", "merge", &d("s0.json"), &d("edited.json"), "--out", &d("part")]);
+        let out = common::dldl(&["archive", "merge", &d("s0.json"), &d("edited.json"), "--out", &d("part")]);
         assert!(!out.status.success(), "merged an edited shard");
         String::from_utf8_lossy(&out.stderr).to_string()
     };
@@ -240,17 +232,17 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     assert!(e.contains("holds a score of -5, not 0..=25 survival steps"), "{e}");
     assert!(!dir.path().join("part.json").exists());
     // A sweep's models must be there and be --robot's, before any evaluation runs.
-    let out = dldl_out(["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]);
+    let out = common::dldl(&["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]);
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("none-open.safetensors not found") && e.contains("assets/models/{robot}-{task}.safetensors"), "{e}");
-    let out = dldl_out(["sweep", "--robot", "h1_2", "--checkpoints", &format!("{ck}.safetensors"), "--awac", "none", "--tasks", "open"]);
+    let out = common::dldl(&["sweep", "--robot", "h1_2", "--checkpoints", &format!("{ck}.safetensors"), "--awac", "none", "--tasks", "open"]);
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("is a model of robot g1, not --robot h1_2"), "{e}");
     // An AWAC model takes no latent: asked for a library's, the tools say so (not
     // "run encode", which refuses it); a random one it runs, saying it takes none.
     let awac_ck = format!("{awac}.safetensors");
     let fails = |args: &[&str]| {
-        let out = dldl_out(args);
+        let out = common::dldl(args);
         assert!(!out.status.success(), "dldl {args:?} succeeded");
         String::from_utf8_lossy(&out.stderr).to_string()
     };

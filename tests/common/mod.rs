@@ -131,6 +131,20 @@ pub fn decode_partial(path: &std::path::Path) -> BTreeMap<String, usize> {
     temporal
 }
 
+/// `dldl ARGS` in a scratch folder (a default output would land there, not in the
+/// checkout), without the environment that points it elsewhere or turns logging off.
+pub fn dldl(args: &[&str]) -> std::process::Output {
+    let scratch = tempfile::tempdir().unwrap();
+    std::process::Command::new(env!("CARGO_BIN_EXE_dldl"))
+        .args(args)
+        .current_dir(scratch.path())
+        .env_remove("DLDL_HOME")
+        .env_remove("DLDL_ROBOTS")
+        .env_remove("RERUN")
+        .output()
+        .unwrap()
+}
+
 /// The entity paths of a recording's blueprint store (views, their properties).
 pub fn blueprint_entities(path: &std::path::Path) -> BTreeSet<String> {
     let mut paths = BTreeSet::new();
