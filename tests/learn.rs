@@ -273,6 +273,17 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
     drop(first);
     let ck = Checkpoint::read(&path).unwrap();
     assert_eq!(ck.step, 9);
+    // An Adam moment of the wrong size is refused, naming it (Adam had reset it to
+    // zero, or, with only `v` short, indexed past its end).
+    for kind in [".m.", ".v."] {
+        let mut bad = ck.clone();
+        let key = bad.tensors.keys().find(|k| k.starts_with("adam.policy") && k.contains(kind)).unwrap().clone();
+        let t = bad.tensors.get_mut(&key).unwrap();
+        t.values.truncate(1);
+        t.shape = vec![1];
+        let e = format!("{:#}", bad.into_trainer(&device()).err().unwrap());
+        assert!(e.contains(&format!("tensor `{key}` has shape [1]")), "{e}");
+    }
     let mut resumed = ck.into_trainer(&device()).unwrap();
     m_split.extend(run(&mut resumed, &data, 12));
 
@@ -489,6 +500,34 @@ fn train_resume_and_encode_from_the_command_line() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("unknown config key `nope`"));
 }
 
+/// A metrics window that would span the end of T_init ends there: no row averages
+/// T_init steps with main-loop ones under either phase's name.
+#[test]
+fn a_metrics_window_ends_where_t_init_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("modes.mcap");
+    write_modes(&file, 16);
+    let out = dir.path().join("run");
+    // T_init 4, logging every 3 steps: windows end after steps 3, 4 (T_init's end), 6, 9, 10.
+    let args = tiny_train(file.to_str().unwrap(), out.to_str().unwrap(), 6, 3, 3);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let r = dldl_cmd(&args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let csv = dldl::learn::metrics::read(&dir.path().join("run.metrics.csv")).unwrap();
+    let value = |r: &dldl::learn::metrics::Row, k: &str| r.values.iter().find(|(n, _)| n == k).unwrap().1;
+    let rows: Vec<(usize, f64)> = csv.iter().map(|r| (r.step, value(r, "phase"))).collect();
+    assert_eq!(rows, vec![(2, 1.0), (3, 1.0), (5, 0.0), (8, 0.0), (9, 0.0)]);
+    // The T_init rows carry no critic loss, the main-loop rows no T_init loss.
+    for r in &csv {
+        let init = value(r, "phase") == 1.0;
+        assert_eq!(value(r, "loss_init").is_finite(), init, "{r:?}");
+        assert_eq!(value(r, "loss_critic").is_finite(), !init, "{r:?}");
+    }
+    // The closing line counts the last window's steps: one (step 9).
+    let said = String::from_utf8_lossy(&r.stdout);
+    assert!(said.contains("last 1 steps to step 9"), "{said}");
+}
+
 /// Ctrl-C during `train`, before its first periodic checkpoint: the metrics window under
 /// way is finished, the run so far saved at that row, and `--resume` goes on from it
 /// with the rows of a run never stopped. The SIGINT comes twice at once (as GNU
@@ -520,12 +559,12 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     assert!(err.contains("--resume` goes on from it"), "{err}");
     let ckpt = dir.path().join("run.safetensors");
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said);
-    // The metrics up to the last step trained, whole windows of 5 steps only.
+    // The metrics up to the last step trained, whole windows only: every 5 steps, and
+    // one closing at T_init's end (after step 4).
     let rows = || dldl::learn::metrics::read(&csv).unwrap().iter().map(|r| r.step).collect::<Vec<_>>();
     assert_eq!(said % 5, 0, "stopped within a window: {err}");
-    assert!(err.contains("finishing the metrics window") || rows().len() * 5 == said, "{err}");
-    assert_eq!(rows().last(), Some(&(said - 1)), "{:?}", rows());
-    assert!(rows().iter().all(|s| (s + 1) % 5 == 0), "{:?}", rows());
+    let ends: Vec<usize> = std::iter::once(3).chain((1..=said / 5).map(|k| 5 * k - 1)).collect();
+    assert_eq!(rows(), ends, "{err}");
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &(said + 3).to_string(), "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said + 3 + 4, "--steps is the main loop's, after T_init's 4");

@@ -217,15 +217,21 @@ pub fn train(a: TrainArgs) -> Result<()> {
     bar.set_position(dldl.step as u64);
     let start = Instant::now();
     let mut last = None;
+    let mut window_from = dldl.step;
     let mut window = Window::default();
     crate::interrupt::watch()?;
     let mut said_finishing = false;
+    // A metrics window ends every log_every steps, at the end of T_init (so no row
+    // mixes T_init steps with main-loop ones) and at the run's end.
+    let window_end = |step: usize| {
+        let end = ((step / c.log_every + 1) * c.log_every).min(total);
+        if step < c.init_steps { end.min(c.init_steps) } else { end }
+    };
     while dldl.step < total {
         if crate::interrupt::requested() && !window.is_empty() && !said_finishing {
             // Stopped at a metrics row, the resumed run's rows are those of a run never
             // stopped (a short row here would split one window in two).
-            let end = (dldl.step / c.log_every + 1) * c.log_every;
-            let end = end.min(total);
+            let end = window_end(dldl.step);
             let more = end - dldl.step;
             let what = if end == total { " (the run's last)" } else { "" };
             bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end}{what} (Ctrl-C again ends at once, without a checkpoint)"));
@@ -240,7 +246,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(msg));
         }
         let t = dldl.step;
-        let full = (t + 1) % c.log_every == 0 || t + 1 == total;
+        let full = t + 1 == window_end(t);
         let stepped = (|| -> Result<()> {
             let m = dldl.train_step(&data, full)?;
             window.add(&m);
@@ -254,7 +260,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 } else {
                     format!("Q {:.4} pi {:.3} q {:.3} l {:.4} I {:.3} MI {:.2}", row.loss_critic, row.loss_policy, row.loss_posterior, row.loss_likelihood, row.loss_mi, row.mi_estimate)
                 });
-                last = Some(row);
+                last = Some((row, t + 1 - window_from));
+                window_from = t + 1;
             }
             if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
                 checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
@@ -281,12 +288,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
     }
     let secs = start.elapsed().as_secs_f64();
     println!("wrote {} (step {total}), {}, {} in {secs:.1} s", ckpt_path.display(), csv_path.display(), rrd_path.display());
-    if let Some(m) = last {
+    if let Some((m, steps)) = last {
         // Means over the last logging window.
         let show = |v: f64| if v.is_finite() { format!("{v:.4}") } else { "-".into() };
         println!(
             "last {} steps to step {}: critic {} policy {} posterior {} likelihood {} L_I {} init {} MI {} nats",
-            c.log_every.min(m.step + 1),
+            steps,
             m.step,
             show(m.loss_critic),
             show(m.loss_policy),

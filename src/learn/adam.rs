@@ -100,10 +100,12 @@ impl ModuleMapper for Step<'_> {
             self.adam.moments.resize(index + 1, Moments { m: vec![], v: vec![] });
         }
         let mo = &mut self.adam.moments[index];
-        if mo.m.len() != p.len() {
+        if mo.m.is_empty() {
             mo.m = vec![0.0; p.len()];
             mo.v = vec![0.0; p.len()];
         }
+        // Checkpoint::into_trainer checks the shapes it restores; anything else is a bug here.
+        assert!(mo.m.len() == p.len() && mo.v.len() == p.len(), "Adam moments {index} do not fit their parameter");
         let (b1, b2, eps) = (self.adam.beta1 as f32, self.adam.beta2 as f32, self.adam.eps as f32);
         let (step_size, bc2_sqrt) = (self.step_size, self.bc2_sqrt);
         p.par_chunks_mut(CHUNK)

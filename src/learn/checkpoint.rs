@@ -330,14 +330,20 @@ impl Checkpoint {
                 continue;
             }
             let prefix = format!("{}.", adam_module(name));
-            for (pname, _) in nets.iter().filter(|(n, _)| n.starts_with(&prefix)) {
+            for (pname, param) in nets.iter().filter(|(n, _)| n.starts_with(&prefix)) {
                 let local = &pname[prefix.len()..];
                 let m = self.tensors.get(&format!("adam.{name}.m.{local}"));
                 let v = self.tensors.get(&format!("adam.{name}.v.{local}"));
-                match (m, v) {
-                    (Some(m), Some(v)) => adam.moments.push(Moments { m: m.values.clone(), v: v.values.clone() }),
-                    _ => bail!("Adam state {name} lacks the moments of {local}"),
+                let (Some(m), Some(v)) = (m, v) else {
+                    bail!("Adam state {name} lacks the moments of {local}");
+                };
+                // A misshapen moment would otherwise be reset to zero by Adam (no longer bit for bit).
+                for (kind, t) in [("m", m), ("v", v)] {
+                    if t.shape != param.shape || t.values.len() != param.values.len() {
+                        bail!("tensor `adam.{name}.{kind}.{local}` has shape {:?}, its parameter {:?}", t.shape, param.shape);
+                    }
                 }
+                adam.moments.push(Moments { m: m.values.clone(), v: v.values.clone() });
             }
         }
         dldl.step = self.step;

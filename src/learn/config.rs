@@ -179,7 +179,9 @@ impl TrainConfig {
             ("adam_eps", self.adam_eps),
             ("mi_latent_range", self.mi_latent_range),
         ] {
-            ensure!(v.is_finite() && v > 0.0, "{name} must be a positive number (got {v})");
+            // The networks run in f32: 1e-50 would become 0 there, 1e39 infinity.
+            let f = v as f32;
+            ensure!(f.is_normal() && f > 0.0, "{name} must be a positive number within f32's range, 1.2e-38..3.4e38 (got {v})");
         }
         for (name, v) in [("gamma", self.gamma), ("tau_policy", self.tau_policy), ("tau_critic", self.tau_critic)] {
             ensure!((0.0..=1.0).contains(&v), "{name} must be in [0, 1] (got {v})");
@@ -300,6 +302,12 @@ mod tests {
         // A flag's own keys are said by the flag.
         let e = format!("{:#}", TrainConfig::load_as(None, &[("--awac", "latent_free=true")], &["gamma=2".into()]).unwrap_err());
         assert!(e.contains("the config from --awac, --set gamma=2"), "{e}");
+        // Values that are 0 or infinite in the networks' f32 (these panicked in training).
+        for v in ["mi_latent_range=1e-50", "mi_latent_range=1e39", "lr_policy=1e-40"] {
+            let e = format!("{:#}", TrainConfig::load(None, &[v.into()]).unwrap_err());
+            assert!(e.contains("within f32's range"), "{v}: {e}");
+        }
+        TrainConfig::load(None, &["mi_latent_range=1e-30".into()]).unwrap();
         // Sizes that would abort on allocation are refused first.
         let e = TrainConfig::load(None, &["batch_size=100000000".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("batch_size must be 2..=65536"), "{e:#}");

@@ -1,4 +1,4 @@
-//! The training-metrics CSV: one row every `log_every` steps, kept consistent with
+//! The training-metrics CSV: one row every `log_every` steps (and at the end of T_init), kept consistent with
 //! the checkpoint on resume (rows past the checkpoint's step are dropped).
 
 use std::fs::{File, OpenOptions};
