@@ -184,7 +184,8 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     // The same evaluations on one thread, and split in two shards then merged.
     sweep(&["--jobs", "1"], &d("one"));
     assert_eq!(entries(&dir.path().join("one.json")), whole, "--jobs changed the results");
-    sweep(&["--shard", "0/2"], &d("s0"));
+    let said = sweep(&["--shard", "0/2"], &d("s0"));
+    assert!(said.contains("QD score (Eq. 35) of 2 evaluations (shard 0/2 of a run of 3) per cell"), "{said}");
     sweep(&["--shard", "1/2", "--jobs", "1"], &d("s1"));
     dldl_cmd(&["archive", "merge", &d("s0.json"), &d("s1.json"), "--out", &d("merged")]);
     assert_eq!(entries(&dir.path().join("merged.json")), whole, "merged shards differ from the whole");
@@ -256,6 +257,20 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     assert!(said.contains("no latent (AWAC)"), "{said}");
     let e = fails(&[&train[..], &["--out", &d("aw2"), "--set", "latent_free=false"], &awac_args[..]].concat());
     assert!(e.contains("--set latent_free=false contradicts it"), "{e}");
+    // Given as the DLDL model too, an AWAC one would make its rows twice (one hidden).
+    let e = fails(&["sweep", "--checkpoints", &awac_ck, "--awac", &awac_ck, "--tasks", "open", "--x", "-2.4", "--evals", "1", "--steps", "2", "--no-comparisons", "--out", &d("dup")]);
+    assert!(e.contains("open: the row AWAC x=-2.4 comes twice"), "{e}");
+    // Flags a mode does not use are refused, not ignored.
+    let ck_file = format!("{ck}.safetensors");
+    for (mode, flag, why) in [("baseline", "--stochastic", "nothing to sample"), ("baseline", "--x=-1", "Phi alone (--mode baseline) has no x"), ("policy", "--x=-1", "pi alone (--mode policy) has no x")] {
+        let e = fails(&["eval", "--checkpoint", &ck_file, "--mode", mode, flag, "--evals", "1", "--steps", "2"]);
+        assert!(e.contains(why), "{mode} {flag}: {e}");
+    }
+    let e = fails(&["eval", "--checkpoint", &ck_file, "--mode", "baseline", "--latents", "library", "--evals", "1", "--steps", "2"]);
+    assert!(e.contains("takes no latent"), "{e}");
+    // A shard's default name says which it is: two shards in one folder replaced each other.
+    let said = dldl_cmd(&["eval", "--checkpoint", &ck_file, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "1/2"]);
+    assert!(said.contains("wrote evals/ck-open-x-2.4-shard1of2.json"), "{said}");
     // encode always writes its own library name, whatever a cut-short run left there.
     std::fs::write(d("ck.latents.json"), "{\"checkpoint\": ").unwrap();
     dldl_cmd(&["encode", "--checkpoint", &format!("{ck}.safetensors"), "--dataset", &data]);

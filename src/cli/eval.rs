@@ -58,16 +58,17 @@ pub struct EvalArgs {
     /// Task: open, side or sneak (default: the checkpoint's).
     #[arg(long)]
     pub task: Option<String>,
-    /// Baseline covariance exponent x: Sigma_Phi = exp(x) I.
-    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true)]
-    pub x: f64,
+    /// Baseline covariance exponent x: Sigma_Phi = exp(x) I (default -2.4; only with --mode fused).
+    #[arg(long, allow_hyphen_values = true)]
+    pub x: Option<f64>,
     /// fused (PoE at x), baseline (Phi alone) or policy (pi alone).
     #[arg(long, value_enum, default_value_t = ModeArg::Fused)]
     pub mode: ModeArg,
     #[command(flatten)]
     pub common: EvalCommon,
     /// Output name: writes NAME.json (results, mergeable), NAME.csv, NAME.txt (the printed table) and NAME.rrd (heat maps, profiles).
-    /// Default: evals/<checkpoint>-<task>-<mode>, the mode x<X>, phi or pi (evals/g1-sneak-sneak-x-2.4).
+    /// Default: evals/<checkpoint>-<task>-<mode>, the mode x<X>, phi or pi (evals/g1-sneak-sneak-x-2.4),
+    /// with -shard<k>of<n> after it for a shard.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -102,7 +103,7 @@ pub struct SweepArgs {
     #[command(flatten)]
     pub common: EvalCommon,
     /// Output name: writes NAME.json, NAME.csv, NAME.txt (the table) and NAME.rrd.
-    /// Default: sweeps/table3 (G1), sweeps/table3-h1_2 (H1-2).
+    /// Default: sweeps/table3 (G1), sweeps/table3-h1_2 (H1-2), with -shard<k>of<n> after it for a shard.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -292,21 +293,33 @@ fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
 pub fn eval(a: EvalArgs) -> Result<()> {
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
-    check_x(a.x)?;
+    // Flags a mode would not use are refused rather than ignored (a --stochastic Phi run
+    // ran as a plain one, but its results would not merge with one).
+    match a.mode {
+        ModeArg::Fused => {}
+        ModeArg::Baseline => {
+            ensure!(a.x.is_none(), "--x: Phi alone (--mode baseline) has no x; it is the limit x -> -inf");
+            ensure!(!a.common.stochastic, "--stochastic: Phi alone (--mode baseline) executes its mean target; there is nothing to sample");
+            ensure!(a.common.latents == LatentArg::Random, "--latents library: Phi alone (--mode baseline) takes no latent");
+        }
+        ModeArg::Policy => ensure!(a.x.is_none(), "--x: pi alone (--mode policy) has no x; it is the limit x -> +inf"),
+    }
+    let x = a.x.unwrap_or(-2.4);
+    check_x(x)?;
     let mut cfg = config(&a.common, vec![task.clone()], vec![])?;
     cfg.checkpoints.insert(task.clone(), a.checkpoint.clone());
     match a.mode {
-        ModeArg::Fused => cfg.xs = vec![a.x],
+        ModeArg::Fused => cfg.xs = vec![x],
         ModeArg::Baseline => cfg.baseline = true,
         ModeArg::Policy => cfg.policy_only = true,
     }
     let stem = a.checkpoint.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "eval".into());
     let mode = match a.mode {
-        ModeArg::Fused => format!("x{}", a.x),
+        ModeArg::Fused => format!("x{x}"),
         ModeArg::Baseline => "phi".into(),
         ModeArg::Policy => "pi".into(),
     };
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("evals/{stem}-{task}-{mode}")));
+    let out = a.out.clone().map_or_else(|| default_out(format!("evals/{stem}-{task}-{mode}"), &a.common), Ok)?;
     run_and_write(&cfg, &a.common, &out, &format!("dldl eval {} {task} {mode}", a.checkpoint.display()))?;
     Ok(())
 }
@@ -329,9 +342,17 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     cfg.robot = Some(a.robot.clone());
     cfg.baseline = !a.no_comparisons;
     cfg.policy_only = !a.no_comparisons;
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(if a.robot == "g1" { "sweeps/table3".to_string() } else { format!("sweeps/table3-{}", a.robot) }));
+    let name = if a.robot == "g1" { "sweeps/table3".to_string() } else { format!("sweeps/table3-{}", a.robot) };
+    let out = a.out.clone().map_or_else(|| default_out(name, &a.common), Ok)?;
     run_and_write(&cfg, &a.common, &out, "dldl sweep")?;
     Ok(())
+}
+
+/// The default `--out`: `name`, or for a shard `name-shard<k>of<n>`, so that shards run
+/// in one folder do not replace each other's files.
+fn default_out(name: String, common: &EvalCommon) -> Result<PathBuf> {
+    let shard = Shard::parse(&common.shard)?;
+    Ok(PathBuf::from(if shard.count > 1 { format!("{name}-shard{}of{}", shard.part, shard.count) } else { name }))
 }
 
 pub fn archive(c: ArchiveCommand) -> Result<()> {

@@ -254,6 +254,13 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             }
         }
     }
+    // Each (task, row) once: its entry is found by that label (a latent-free model given
+    // as the DLDL checkpoint and as --awac made the AWAC rows twice, one of them hidden).
+    for (i, (task, row)) in labels.iter().enumerate() {
+        if labels[..i].contains(&labels[i]) {
+            bail!("{task}: the row {} comes twice (a latent-free AWAC model belongs in --awac only, not also as the DLDL checkpoint)", row.label());
+        }
+    }
     let reports = evaluate_all(&settings, shard, progress)?;
     Ok(SweepResult {
         robot: robot_name.unwrap_or_default(),
@@ -312,11 +319,15 @@ impl SweepResult {
         // Wide enough for the per-task lines ("1413 / 19.9%", "l_ankle_pitch 29.2%")
         // whatever the number of c.
         let block = (width * self.cells.len()).max(24);
-        let _ = writeln!(
-            out,
-            "QD score (Eq. 35) of {} evaluations per cell, {} control steps each, robot {}, latents {}",
-            self.evals, self.steps, self.robot, self.latents
-        );
+        // A shard's table counts what it holds, not the whole run's --evals.
+        let held = self.entries.first().map_or(0, |e| e.report.records.len());
+        let plural = if held == 1 { "" } else { "s" };
+        let of = if self.shards.len() == 1 && self.shards[0] != "0/1" {
+            format!("{held} evaluation{plural} (shard {} of a run of {})", self.shards[0], self.evals)
+        } else {
+            format!("{held} evaluation{plural}")
+        };
+        let _ = writeln!(out, "QD score (Eq. 35) of {of} per cell, {} control steps each, robot {}, latents {}", self.steps, self.robot, self.latents);
         let mut header = format!("{:<16}", "");
         for t in &tasks {
             let _ = write!(header, "| {:<block$}", task_title(t));
