@@ -305,9 +305,24 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     // Every step to the logging thread: the one that stops the file finds it busy.
     sim.handoff_every = std::time::Duration::ZERO;
     sim.tick().unwrap();
+    // B added while paused: the episode starts again with both, not yet stepped, and
+    // B's start is A's (the same perturbed pose, whatever its latent).
     {
         let mut c = sim.controls.lock().unwrap();
         c.second = Some(dldl::lab::LatentChoice::Library(1));
+        c.playing = false;
+    }
+    sim.tick().unwrap();
+    assert_eq!(sim.rollouts.len(), 2);
+    let start = |i: usize| {
+        let s = sim.rollouts[i].ep.sim.state();
+        format!("{:?} {:?} {:?} {:?}", s.base, s.q, s.qd, s.base_linvel)
+    };
+    assert_eq!(sim.rollouts[0].ep.steps, 0);
+    assert_eq!(start(0), start(1), "B starts where A does");
+    {
+        let mut c = sim.controls.lock().unwrap();
+        c.playing = true;
         c.record = true;
     }
     // Past the file's flush each simulated second (50 steps), and over several
@@ -926,6 +941,13 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
     let out = lab(&["--offscreen", "--quit-after", "1", "--viewer", "spawn"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--offscreen draws the embedded viewer"), "{}", String::from_utf8_lossy(&out.stderr));
+    // A robot or task the loop could not run is said before anything opens (the loop
+    // failed at its first pass, and only the panel said so).
+    for (flag, value, why) in [("--robot", "foo", "unknown robot 'foo'"), ("--task", "foo", "no zone/task 'foo'")] {
+        let out = lab(&["--offscreen", "--quit-after", "1", flag, value]);
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && e.contains(flag) && e.contains(why), "{e}");
+    }
     // The screenshot's default 10 s would come after the end.
     let out = lab(&["--offscreen", "--quit-after", "2", "--screenshot", "late.png"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not before --quit-after"), "{}", String::from_utf8_lossy(&out.stderr));

@@ -141,6 +141,9 @@ fn check_args(a: &LabArgs) -> Result<()> {
     if a.memory_limit.is_some() && a.viewer != ViewerArg::Embedded {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
+    // The loop would fail at its first pass, shown only in the panel.
+    crate::robot::Robot::by_name(&a.robot).context("--robot")?;
+    crate::sim::scene::Scene::load(&default_scene_path(), 1.0, Some(&a.task)).context("--task")?;
     crate::control::stand::check_duration(a.seconds)?;
     if let Some(p) = &a.screenshot {
         crate::fsutil::check_output("--screenshot", p, "png", &[])?;

@@ -24,8 +24,9 @@ pub struct RecordArgs {
     /// Task (zone) to start in: open, side or sneak (default: the checkpoint's, else sneak).
     #[arg(long)]
     pub task: Option<String>,
-    /// Load only the task's zone instead of the whole warehouse.
-    #[arg(long)]
+    /// Load only the task's zone instead of the whole warehouse (a --checkpoint rollout,
+    /// as eval's and the lab's, always runs in its zone alone).
+    #[arg(long, conflicts_with = "checkpoint")]
     pub alone: bool,
     /// Simulated seconds.
     #[arg(long, default_value_t = 10.0)]

@@ -134,7 +134,8 @@ pub(super) fn start(controls: Controls, opts: &mut WindowOptions) -> Result<Star
 
 /// Stops the sim loop once the UI has ended (`ui`: how it ended), then says what the
 /// session left: the frame times, the record toggle's file, recordings not closed.
-pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSummary>>) -> Result<()> {
+/// `scripted` (`--quit-after`): a run that ended paused on the loop's error fails.
+pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSummary>>, scripted: bool) -> Result<()> {
     s.stop.store(true, Ordering::Relaxed);
     let sim_result = s.sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
     ui?;
@@ -151,6 +152,11 @@ pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSumm
     if !unclosed.is_empty() {
         let names: Vec<String> = unclosed.iter().map(|p| p.display().to_string()).collect();
         return Err(anyhow!("recordings not closed, left as they were written: {}", names.join(", ")));
+    }
+    // A scripted session left paused on the loop's error did not do what it was asked
+    // (in a window the user saw it, and may have closed the window for it).
+    if let Some(e) = lock(&s.status).error.clone().filter(|_| scripted) {
+        return Err(anyhow!("the lab ended paused on an error: {e}"));
     }
     if crate::interrupt::requested() {
         return Err(crate::interrupt::Interrupted.into());
@@ -222,7 +228,8 @@ pub fn run_window(controls: Controls, mut opts: WindowOptions) -> Result<()> {
     // eframe shows an app's error by its top line: the whole chain goes into it.
     let result = eframe::run_native("dldl lab", native, Box::new(move |cc| lab_app(cc, parts).map(|app| Box::new(app) as Box<dyn eframe::App>).map_err(|e| format!("{e:#}").into())));
     drop(_guard);
-    finish(s, result.map_err(|e| anyhow!("the lab window failed: {e}")), &frames)
+    let scripted = opts.quit_after.is_some();
+    finish(s, result.map_err(|e| anyhow!("the lab window failed: {e}")), &frames, scripted)
 }
 
 pub(super) struct LabApp {

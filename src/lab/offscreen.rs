@@ -63,7 +63,7 @@ pub fn run_offscreen(controls: Controls, mut opts: WindowOptions) -> Result<()> 
             println!("{} frames; the last {}: drawing (until the device is done) {:.1} ms mean, {:.1} ms p95", d.len(), d.len().min(KEPT), mean * 1e3, p95 * 1e3);
         }
     });
-    finish(s, ui, &frames)
+    finish(s, ui, &frames, true)
 }
 
 /// The app's frames, each stepped and drawn, until it closes itself; the drawing's

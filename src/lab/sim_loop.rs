@@ -558,13 +558,14 @@ impl SimLoop {
         // when the next one starts in this pass); the loop runs on. Steps that failed
         // to log pause it, as any logging error does, once the file is closed.
         let mut close_failed = false;
+        let mut drained = Ok(());
         if refile {
-            let (drained, closed) = self.stop_file();
+            let closed;
+            (drained, closed) = self.stop_file();
             if let Err(e) = closed {
                 record_failed(&self.status, e);
                 close_failed = true;
             }
-            drained?;
         }
         let moved;
         if model {
@@ -599,6 +600,9 @@ impl SimLoop {
                 c = &moved;
             }
         }
+        // After the model load: these controls count as applied whatever fails here (see
+        // `pass`), so the model must be the new checkpoint's (and robot's) by then.
+        drained?;
         if layout || model || reset {
             if changed(&|p| p.seed != c.seed) {
                 self.episode_seed = c.seed;
@@ -952,6 +956,8 @@ impl SimLoop {
     fn pass_or_pause(&mut self, due: bool) -> Result<bool> {
         self.pass(due).inspect_err(|e| {
             // The error before the pause: the panel reads the controls, then the status.
+            // Said on the terminal too, once (it pauses): a scripted run has no panel.
+            eprintln!("error: {e:#} (the lab paused)");
             lock(&self.status).error = Some(format!("{e:#}"));
             self.pause();
         })
