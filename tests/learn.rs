@@ -39,8 +39,13 @@ const MODES: [[f32; 2]; 4] = [[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]
 /// One constant state, four action modes (one episode each, `steps` transitions),
 /// action noise 0.05, reward 0: nothing but the mode distinguishes the data.
 fn write_modes(path: &Path, steps: u32) {
+    write_modes_as(path, steps, "synthetic")
+}
+
+/// [`write_modes`], its layout labelled with `robot`.
+fn write_modes_as(path: &Path, steps: u32, robot: &str) {
     let layout = Layout {
-        robot: "synthetic".into(),
+        robot: robot.into(),
         task: "modes".into(),
         control_hz: 50.0,
         obs_names: vec!["s0".into(), "s1".into(), "s2".into()],
@@ -58,7 +63,7 @@ fn write_modes(path: &Path, steps: u32) {
     for (k, mode) in MODES.iter().enumerate() {
         let ep = Episode {
             episode: k as u32,
-            robot: "synthetic".into(),
+            robot: robot.into(),
             task: "modes".into(),
             seed: k as u64,
             steps,
@@ -308,7 +313,7 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
 #[test]
 fn bad_checkpoints_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, _, data) = modes_data(dir.path(), 8);
+    let (file, ds, data) = modes_data(dir.path(), 8);
     let config = tiny(&[]);
     let dldl = Dldl::new(config, Dims { state: 3, action: 2, latent: 2 }, &device());
     let path = dir.path().join("c.safetensors");
@@ -323,6 +328,21 @@ fn bad_checkpoints_are_clear_errors() {
     other.robot = "h1_2".into();
     let e = format!("{:#}", ck.check_layout(&other, &path).unwrap_err());
     assert!(e.contains("c.safetensors: the dataset is for robot 'h1_2', expected 'synthetic'"), "{e}");
+
+    // encode makes no library of NaN latents: a non-finite dataset value is named by its
+    // transition and component, and a posterior whose finite weights overflow is refused.
+    let encode = |ck: &Checkpoint, ds: &dldl::data::store::Dataset| dldl::learn::encode::encode(ck, ds, (&path, &file), None, &device()).map(|_| ());
+    encode(&ck, &ds).unwrap();
+    let mut nan_ds = ds.clone();
+    nan_ds.obs[4] = f32::NAN;
+    let e = format!("{:#}", encode(&ck, &nan_ds).unwrap_err());
+    assert!(e.contains(&format!("the dataset's observation component '{}' is NaN at transition 1 (episode", ds.layout().obs_names[1])), "{e}");
+    let mut huge = ck.clone();
+    for (i, v) in huge.tensors.get_mut("nets.posterior.net.layers.0.weight").unwrap().values.iter_mut().enumerate() {
+        *v = if i % 2 == 0 { 3e38 } else { -3e38 };
+    }
+    let e = format!("{:#}", encode(&huge, &ds).unwrap_err());
+    assert!(e.contains("is not finite") && e.contains("no library written"), "{e}");
 
     // A tensor of the wrong shape names the tensor.
     let mut bad = ck.clone();
@@ -498,6 +518,19 @@ fn train_resume_and_encode_from_the_command_line() {
     // A bad override is an error naming the key.
     let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("x").to_str().unwrap(), "--set", "nope=1"]);
     assert!(String::from_utf8_lossy(&r.stderr).contains("unknown config key `nope`"));
+    // What a run stopped before its first checkpoint left is not replaced unasked.
+    std::fs::write(dir.path().join("failed.metrics.csv"), "step,phase\n").unwrap();
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("failed").to_str().unwrap()]);
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && e.contains("failed.metrics.csv is there without a checkpoint"), "{e}");
+    // Data labelled as one of our robots must be that robot's layout (a model of it
+    // would train, then be refused by every rollout).
+    let g1 = dir.path().join("not-g1.mcap");
+    write_modes_as(&g1, 16, "g1");
+    let r = dldl_cmd(&["train", "--dataset", g1.to_str().unwrap(), "--out", dir.path().join("g1run").to_str().unwrap(), "--steps", "2"]);
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && e.contains("not-g1.mcap"), "{e}");
+    assert!(!dir.path().join("g1run.metrics.csv").exists());
 }
 
 /// A metrics window that would span the end of T_init ends there: no row averages

@@ -167,6 +167,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if ckpt_path.exists() {
             bail!("{} exists: pass --resume to continue it, or choose another --out", ckpt_path.display());
         }
+        // What a run that stopped before its first checkpoint left is a look at where it
+        // went wrong: not replaced unasked.
+        if let Some(left) = [&csv_path, &rrd_path].into_iter().find(|p| p.exists()) {
+            bail!("{} is there without a checkpoint {}: an earlier run's, stopped before its first save; remove it (and its .metrics.csv / .train.rrd) or choose another --out", left.display(), ckpt_path.display());
+        }
         let awac: &[(&str, &str)] = if a.awac { &[("--awac", "latent_free=true"), ("--awac", "init_steps=0")] } else { &[] };
         let mut config = TrainConfig::load_as(a.config.as_deref(), awac, &a.set)?;
         ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
@@ -176,6 +181,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         config.check_trainable()?;
         config.check_cadence()?;
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
+        // A dataset labelled with one of our robots must be that robot's layout: a model
+        // of it would otherwise train, then be refused by every rollout.
+        action_limits_of(dataset.layout(), &a.dataset)?;
         if config.batch_size > data.len {
             log::warn!("batch_size {} is more than the {} transitions of {}: each batch draws them with replacement, many times over", config.batch_size, data.len, a.dataset.display());
         }

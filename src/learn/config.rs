@@ -189,7 +189,16 @@ impl TrainConfig {
         for (name, v) in [("adam_beta1", self.adam_beta1), ("adam_beta2", self.adam_beta2)] {
             ensure!((0.0..1.0).contains(&v), "{name} must be in [0, 1) (got {v})");
         }
-        ensure!(self.lambda_mi >= 0.0 && self.init_kl_weight >= 0.0, "lambda_mi and init_kl_weight must be >= 0");
+        ensure!(
+            [self.lambda_mi, self.init_kl_weight].iter().all(|v| v.is_finite() && *v >= 0.0 && (*v as f32).is_finite()),
+            "lambda_mi and init_kl_weight must be numbers >= 0 within f32's range (got {}, {})",
+            self.lambda_mi,
+            self.init_kl_weight
+        );
+        // exp(2 * 20) is 2e17, past any action's variance; further would overflow f32's exp.
+        for (name, v) in [("log_std_min", self.log_std_min), ("log_std_max", self.log_std_max)] {
+            ensure!(v.is_finite() && v.abs() <= 20.0, "{name} must be a number in [-20, 20] (got {v})");
+        }
         ensure!(self.log_std_min < self.log_std_max, "log_std_min must be below log_std_max");
         ensure!((0.0..=1.0).contains(&self.policy_nll_beta), "policy_nll_beta must be in [0, 1] (got {})", self.policy_nll_beta);
         ensure!(
@@ -308,6 +317,10 @@ mod tests {
             assert!(e.contains("within f32's range"), "{v}: {e}");
         }
         TrainConfig::load(None, &["mi_latent_range=1e-30".into()]).unwrap();
+        for v in ["log_std_max=inf", "log_std_min=-1e30"] {
+            let e = format!("{:#}", TrainConfig::load(None, &[v.into()]).unwrap_err());
+            assert!(e.contains("must be a number in [-20, 20]"), "{v}: {e}");
+        }
         // Sizes that would abort on allocation are refused first.
         let e = TrainConfig::load(None, &["batch_size=100000000".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("batch_size must be 2..=65536"), "{e:#}");

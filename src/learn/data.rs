@@ -83,6 +83,27 @@ pub struct Batch {
     pub action_high: Tensor<2>,
 }
 
+/// Every value a network reads is finite; the first that is not is named by its
+/// transition (episode, step) and component.
+pub fn check_finite(ds: &Dataset) -> Result<()> {
+    let layout = ds.layout();
+    let (obs, act) = (&layout.obs_names, &layout.action_names);
+    let columns: [(&str, &[f32], &[String]); 4] = [("observation", &ds.obs, obs), ("action", &ds.action, act), ("next observation", &ds.next_obs, obs), ("reward", &ds.reward, &[])];
+    for (name, values, names) in columns {
+        if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+            let width = names.len().max(1);
+            let t = i / width;
+            let component = names.get(i % width).map(|n| format!(" component '{n}'")).unwrap_or_default();
+            let at = match (ds.episode.get(t), ds.step.get(t)) {
+                (Some(e), Some(s)) => format!(" (episode {e}, step {s})"),
+                _ => String::new(),
+            };
+            anyhow::bail!("the dataset's {name}{component} is {} at transition {t}{at}", values[i]);
+        }
+    }
+    Ok(())
+}
+
 impl TrainingData {
     /// From a dataset read with `data::store::read`; `norm` is fitted on it unless given
     /// (a resumed run keeps the checkpoint's).
@@ -90,11 +111,7 @@ impl TrainingData {
         let layout = ds.layout().clone();
         let (state_dim, action_dim, len) = (layout.obs_names.len(), layout.action_names.len(), ds.len());
         ensure!(len > 0, "the dataset has no transitions");
-        for (name, v) in [("observations", &ds.obs), ("actions", &ds.action), ("next observations", &ds.next_obs), ("rewards", &ds.reward)] {
-            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                anyhow::bail!("the dataset's {name} hold a non-finite value (element {i})");
-            }
-        }
+        check_finite(ds)?;
         let norm = norm.unwrap_or_else(|| Normalizer::fit(&ds.obs, state_dim));
         ensure!(norm.mean.len() == state_dim, "normaliser has {} dimensions, the dataset's states {state_dim}", norm.mean.len());
         let mut action_low = vec![f32::INFINITY; action_dim];

@@ -90,6 +90,7 @@ const CHUNK: usize = 4096;
 /// in action units, to count where the policy's mean leaves them).
 pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limits: Option<&ActionLimits>, device: &Device) -> Result<LatentLibrary> {
     ckpt.check_layout(dataset.layout(), names.0)?;
+    super::data::check_finite(dataset).with_context(|| format!("{}", names.1.display()))?;
     let posterior = ckpt.posterior(device)?;
     let (s_dim, a_dim, z_dim) = (ckpt.dims.state, ckpt.dims.action, ckpt.dims.latent);
     let states = ckpt.norm.apply(&dataset.obs);
@@ -154,11 +155,20 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
     let random: Vec<Vec<f32>> = (0..n_ep).map(|_| super::random_latent(&mut rng, z_dim)).collect();
     let fit_of = |latents: &[Vec<f32>]| fit_with_latents(ckpt, &policy, &states, dataset, &row_episode, latents, limits, device);
     let data_at_limits = limits.map(|lim| share(dataset.action.chunks_exact(a_dim).map(|a| near_limit(a, lim, AT_LIMIT))));
+    // Finite weights can still overflow: a library of NaN latents is not one.
+    if let Some(e) = episodes.iter().find(|e| !e.latent.iter().chain(&e.latent_std).all(|v| v.is_finite())) {
+        bail!("{}: the posterior's latent for episode {} is not finite ({:?}, std {:?}): no library written", names.0.display(), e.episode, e.latent, e.latent_std);
+    }
+    let policy_fit = fit_sum / fit_n.max(1) as f64;
+    let (library_fit, random_fit) = (fit_of(&library), fit_of(&random));
+    if ![policy_fit, library_fit.fit, random_fit.fit].iter().all(|v| v.is_finite()) {
+        bail!("{}: the policy's mean is not finite on this dataset (fits {policy_fit}, {}, {}): no library written", names.0.display(), library_fit.fit, random_fit.fit);
+    }
     Ok(LatentLibrary {
-        library_fit: Some(fit_of(&library)),
-        random_fit: Some(fit_of(&random)),
+        library_fit: Some(library_fit),
+        random_fit: Some(random_fit),
         data_at_limits,
-        policy_fit: fit_sum / fit_n.max(1) as f64,
+        policy_fit,
         checkpoint: names.0.display().to_string(),
         dataset: names.1.display().to_string(),
         robot: ckpt.layout.robot.clone(),
