@@ -462,6 +462,26 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let e = format!("{:#}", import(&shifted("back.mcap", 500_000_000, true), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
     assert!(e.contains("back.mcap") && e.contains("on /imu the log time goes back 0.") && e.contains("two logs in one file"), "{e}");
     import(&shifted("jitter.mcap", 20_000_000, false), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
+    // A NaN angular velocity is named by topic and time, and the failed import leaves no
+    // `.partial`. (An Imu message ends in 24 f64s: angular velocity, its covariance,
+    // linear acceleration, its covariance.)
+    let p = dir.path().join("nan.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        if m.channel.topic == "/imu" {
+            let mut data = m.data.to_vec();
+            let at = data.len() - 24 * 8;
+            data[at..at + 8].copy_from_slice(&f64::NAN.to_le_bytes());
+            m.data = data.into();
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    let nan_out = dir.path().join("nan-out.mcap");
+    let e = format!("{:#}", import(&p, &robot, &Ros2Topics::default(), 50.0, "real", &nan_out).unwrap_err());
+    assert!(e.contains("nan.mcap: /imu at 0.000 s has a non-finite orientation or angular velocity"), "{e}");
+    assert!(!nan_out.exists() && !dir.path().join("nan-out.mcap.partial").exists());
 }
 
 /// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is
@@ -486,6 +506,32 @@ fn a_left_partial_is_kept_if_it_holds_episodes() {
     let e = format!("{:#}", DatasetWriter::create(&path, layout()).err().expect("a foreign file is kept"));
     assert!(e.contains("do not read as a dataset of this tool's") && !e.contains("salvage"), "{e}");
     assert_eq!(std::fs::read(&partial).unwrap(), b"someone's notes");
+}
+
+/// A corrupt statistics record (metadata has no CRC) is an error pointing to salvage,
+/// which keeps every episode without it and writes fresh statistics.
+#[test]
+fn a_corrupt_statistics_record_is_refused_and_salvaged_around() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("d.mcap");
+    let mut w = DatasetWriter::create(&path, layout()).unwrap();
+    let (ep, ts) = episode(0, 20);
+    w.write_episode(&ep, &ts).unwrap();
+    w.finish().unwrap();
+    let mut bytes = std::fs::read(&path).unwrap();
+    let key = b"\"obs_std\":[";
+    let at = bytes.windows(key.len()).position(|w| w == key).expect("the stats record") + key.len();
+    bytes[at] = b'x';
+    std::fs::write(&path, &bytes).unwrap();
+    let e = format!("{:#}", read(&path, false).unwrap_err());
+    assert!(e.contains("bad stats record") && e.contains("dldl dataset salvage"), "{e}");
+    let kept = read(&path, true).unwrap();
+    assert_eq!(kept.episodes.len(), 1);
+    assert!(kept.stats.is_none() && kept.lost.as_deref().is_some_and(|l| l.contains("statistics record")), "{:?}", kept.lost);
+    let out = dir.path().join("saved.mcap");
+    let s = dldl::data::store::salvage(&path, &out).unwrap();
+    assert_eq!(s.episodes, 1);
+    assert!(read(&out, false).unwrap().stats.is_some());
 }
 
 /// Two writers given one path: the second is refused while the first writes, and the

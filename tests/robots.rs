@@ -161,6 +161,9 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     // Finite, but every simulation step turned NaN on it.
     let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<origin xyz="1e30 0 0"/><axis xyz="0 1 0"/>"#));
     assert!(e.contains("bad.urdf") && e.contains("joint 'j' origin") && e.contains("past 10 m"), "{e}");
+    let heavy = TWO_LINKS.replacen(r#"<mass value="1"/>"#, r#"<mass value="1e30"/>"#, 1);
+    let e = err(&heavy);
+    assert!(e.contains("bad.urdf") && e.contains("link 'a': mass 1e30 kg is past 10000 kg"), "{e}");
     let e = err(&TWO_LINKS.replace("effort=\"10\"", "effort=\"0\""));
     assert!(e.contains("effort"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 0 0"/>"#));
@@ -198,6 +201,7 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("nominal_height = 1.315", "nominal_height = nan", "nominal_height"),
         ("nominal_pelvis_height = 0.784", "nominal_pelvis_height = 2.0", "nominal_pelvis_height"),
         ("bottom = -0.035", "bottom = inf", "sole"),
+        ("thickness = 0.02", "thickness = 1e30", "sole: 1e30 m is past 10 m"),
         ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
         ("min_base_height = 0.30", "min_base_height = inf", "fall"),
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),

@@ -305,6 +305,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         &s[k.saturating_sub(1)].1
     }
     let reward = Reward::for_robot(robot);
+    // Recorded on a robot (or another simulator): not our physics.
+    let lay = crate::data::Layout { physics: None, ..crate::data::collect::layout(robot, task, &crate::sim::SimParams { control_hz, ..Default::default() }) };
     let n = robot.model.joints.len();
     let mut obs_rows = Vec::with_capacity(ticks);
     let mut actions = Vec::with_capacity(ticks);
@@ -327,13 +329,27 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
             let continuous = s.lower <= -std::f64::consts::PI + 1e-6 && s.upper >= std::f64::consts::PI - 1e-6;
             !continuous && (v < s.lower - FAR_PAST_LIMIT || v > s.upper + FAR_PAST_LIMIT)
         };
+        // Each input named where it is not a number (the written episode would only say
+        // which transition).
+        let effort: Vec<f64> = idx.iter().map(|&i| js.effort.get(i).copied().unwrap_or(0.0)).collect();
+        for (what, values) in [("velocity", &qd), ("effort", &effort)] {
+            if let Some(j) = values.iter().position(|v| !v.is_finite()) {
+                bail!("{}: {} at {t:.3} s has a non-finite {what} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
+            }
+        }
         if let Some((j, v)) = q.iter().enumerate().find(|(j, v)| far(*j, **v)) {
             bail!("{}: {} at {t:.3} s puts {} at {v} rad, far outside its limits [{:.3}, {:.3}] (not this robot's joint, or not radians?)", bag.display(), topics.joints, robot.model.joints[j].name, robot.model.joints[j].lower, robot.model.joints[j].upper);
         }
         let im = at(&imus, t, tol);
+        if !(im.orientation.coords.iter().chain(im.angular_velocity.iter()).all(|v| v.is_finite())) {
+            bail!("{}: {} at {t:.3} s has a non-finite orientation or angular velocity", bag.display(), topics.imu);
+        }
         let inv = im.orientation.inverse();
         let gravity = inv * Vector3::new(0.0, 0.0, -1.0);
         let linvel = odom.as_ref().map(|o| *at(o, t, tol)).unwrap_or_else(Vector3::zeros);
+        if !linvel.iter().all(|v| v.is_finite()) {
+            bail!("{}: {} at {t:.3} s has a non-finite linear velocity", bag.display(), topics.odometry.as_deref().unwrap_or("odometry"));
+        }
         let targets: Vec<f64> = match &commands {
             Some(c) => {
                 let cmd = at(c, t, tol);
@@ -355,19 +371,23 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         let heading = *first_heading.get_or_insert(yaw);
         let world_v = im.orientation * linvel;
         let v_dir = world_v.x * heading.cos() + world_v.y * heading.sin();
-        let power: f64 = idx.iter().zip(&qd).map(|(&i, v)| (js.effort.get(i).copied().unwrap_or(0.0) * v).abs()).sum();
+        let power: f64 = effort.iter().zip(&qd).map(|(e, v)| (e * v).abs()).sum();
         rewards.push(reward.of(if odom.is_some() { v_dir } else { 0.0 }, power, false));
         // Base pose: orientation from the IMU, position unknown (0); velocity in the world frame.
         let o = im.orientation.coords;
         poses.push([0.0, 0.0, 0.0, o.x, o.y, o.z, o.w]);
         let w = im.orientation * im.angular_velocity;
         velocities.push([world_v.x, world_v.y, world_v.z, w.x, w.y, w.z]);
+        // Finite in f64 is not yet finite in the dataset's f32 (1e300 rad/s).
+        for (what, values, names) in [("observation", &s, &lay.obs_names), ("action", &action, &lay.action_names)] {
+            if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !(**v as f32).is_finite()) {
+                bail!("{}: at {t:.3} s {what} component '{}' is {v:e}, past what the dataset's f32 holds", bag.display(), names[i]);
+            }
+        }
         obs_rows.push(s);
         prev_action = action.clone();
         actions.push(action);
     }
-    // Recorded on a robot (or another simulator): not our physics.
-    let lay = crate::data::Layout { physics: None, ..crate::data::collect::layout(robot, task, &crate::sim::SimParams { control_hz, ..Default::default() }) };
     debug_assert_eq!(lay.obs_names.len(), obs_rows[0].len());
     let mut writer = DatasetWriter::create(out, lay)?;
     let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
@@ -397,7 +417,11 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         style_names: vec![],
         style_values: vec![],
     };
-    writer.write_episode(&episode, &transitions).with_context(|| format!("{}: the values imported from {}", out.display(), bag.display()))?;
+    // A failed import leaves no `.partial` behind (the next one would take it over).
+    if let Err(e) = writer.write_episode(&episode, &transitions) {
+        super::store::discard_saying(writer);
+        return Err(e.context(format!("{}: the values imported from {}", out.display(), bag.display())));
+    }
     let stats = writer.finish()?;
     // Said by the caller (`dldl dataset import-ros2` prints each as a note).
     Ok(ImportReport { transitions: steps, seconds: steps as f64 * dt, warnings, stats })

@@ -275,9 +275,10 @@ impl DatasetWriter {
             if let Some(why) = self.layout.misfit(t) {
                 bail!(why);
             }
-            let finite = t.obs.iter().chain(&t.next_obs).chain(&t.action).chain([&t.reward]).all(|v| v.is_finite());
-            if !finite {
-                bail!("transition {}/{} has a non-finite value", t.episode, t.step);
+            let fields: [(&str, &[f32]); 6] = [("obs", &t.obs), ("next_obs", &t.next_obs), ("action", &t.action), ("reward", std::slice::from_ref(&t.reward)), ("base_pose", &t.base_pose), ("base_velocity", &t.base_velocity)];
+            if let Some((name, values)) = fields.iter().find(|(_, v)| !v.iter().all(|x| x.is_finite())) {
+                let i = values.iter().position(|x| !x.is_finite()).unwrap_or(0);
+                bail!("transition {}/{} has a non-finite value: {name}[{i}] = {}", t.episode, t.step, values[i]);
             }
         }
         let dt_ns = (1e9 / self.layout.control_hz) as u64;
@@ -375,6 +376,7 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     let mut data = Dataset::default();
     let mut channels: BTreeMap<u16, String> = BTreeMap::new();
     let (mut chunks_ok, mut chunks_bad) = (0usize, 0usize);
+    let mut bad_stats = false;
     let stopped = read_top_level(path, |item| {
         let mut rows = Vec::new();
         match item {
@@ -393,8 +395,17 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
             TopLevel::Record(record) => {
                 if let Record::Metadata(m) = &record {
                     if m.name == STATS_RECORD {
-                        let s = m.metadata.get("stats").with_context(|| format!("{}: stats record without stats", path.display()))?;
-                        data.stats = Some(serde_json::from_str(s).with_context(|| format!("{}: bad stats record", path.display()))?);
+                        // Metadata has no CRC: one flipped byte spoils it. Salvage keeps the
+                        // episodes without it (the statistics are the writer's summary).
+                        let parsed = m.metadata.get("stats").context("stats record without stats").and_then(|s| serde_json::from_str(s).context("bad stats record"));
+                        match parsed {
+                            Ok(stats) => data.stats = Some(stats),
+                            Err(e) if salvage => {
+                                log::warn!("{}: skipping a corrupt statistics record: {e:#}", path.display());
+                                bad_stats = true;
+                            }
+                            Err(e) => bail!("dataset {}: {e:#}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), path.display()),
+                        }
                     }
                 }
                 handle(record, &mut channels, &mut rows, &mut data.layout).with_context(|| format!("dataset {}", path.display()))?;
@@ -424,6 +435,9 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     }
     if chunks_bad > 0 {
         lost.push(format!("{chunks_bad} corrupt chunk(s)"));
+    }
+    if bad_stats {
+        lost.push("the corrupt statistics record".into());
     }
     // `handle` checked each row against the layout; the arrays as a whole, again.
     let (od, ad, n) = (layout.obs_names.len(), layout.action_names.len(), data.len());
@@ -638,7 +652,8 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     partial_episodes += rows.keys().filter(|e| !d.episodes.iter().any(|ep| ep.episode == **e)).count();
     if episodes == 0 {
         let _ = discard_saying(w);
-        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part)", input.display(), d.len());
+        let lost = d.lost.as_deref().map(|l| format!("; {l}")).unwrap_or_default();
+        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part{lost})", input.display(), d.len());
     }
     w.finish()?;
     Ok(Salvaged { episodes, transitions, partial_episodes, duplicate_records: duplicates, lost: d.lost })

@@ -215,6 +215,11 @@ impl RobotConfig {
         if !(s.x[0] < s.x[1] && s.half_width > 0.0 && s.thickness > 0.0 && s.friction >= 0.0) {
             bail!("sole: need x[0] < x[1], positive half_width and thickness, friction >= 0");
         }
+        // As a URDF shape's size (parry's contact queries fail on huge ones).
+        let max = super::urdf::MAX_LINK_SIZE;
+        if let Some(v) = s.x.iter().chain([&s.half_width, &s.bottom, &s.thickness]).find(|v| v.abs() > max) {
+            bail!("sole: {v:e} m is past {max} m");
+        }
         if !(self.fall.min_base_height.is_finite() && self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
             bail!("fall: thresholds out of range");
         }

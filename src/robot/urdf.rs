@@ -64,6 +64,9 @@ fn inertial(link: &urdf_rs::Link) -> Result<Inertial> {
     if !vals.iter().all(|v| v.is_finite()) || m < 0.0 {
         bail!("link '{}': invalid mass or inertia", link.name);
     }
+    if m > MAX_LINK_MASS {
+        bail!("link '{}': mass {m:e} kg is past {MAX_LINK_MASS} kg (a humanoid's link; a typo or not kilograms?)", link.name);
+    }
     // A moment of inertia is never negative (singular ones are floored later: the
     // official hand links have them).
     if let Some((name, v)) = [("ixx", i.ixx), ("iyy", i.iyy), ("izz", i.izz)].into_iter().find(|(_, v)| *v < 0.0) {
@@ -82,7 +85,10 @@ fn inertial(link: &urdf_rs::Link) -> Result<Inertial> {
 /// The largest size a link's shape may have, or its mesh reach from the link's frame
 /// (m): parry's contact query panicked on a mesh scaled by 1e20, and a humanoid's link
 /// this large is a typo.
-const MAX_LINK_SIZE: f64 = 10.0;
+pub const MAX_LINK_SIZE: f64 = 10.0;
+
+/// The heaviest link taken (kg): the G1's pelvis is under 4 kg, a whole H1-2 about 70.
+const MAX_LINK_MASS: f64 = 1e4;
 
 fn geom(
     g: &urdf_rs::Geometry,
