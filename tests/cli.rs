@@ -104,6 +104,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     // An output that is the command's own input is refused before anything runs.
     let before = std::fs::read(&exported).unwrap();
     let bag = keep("bag.mcap", &std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/g1_ros2_bag.mcap")).unwrap());
+    let bag_partial = keep("bagp.mcap.partial", &std::fs::read(&bag).unwrap());
     keep("left.mcap.partial", b"episodes of a collect stopped by Ctrl-C");
     let left = bag.replace("bag.mcap", "left.mcap");
     let library = keep("exported.latents.json", &std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.latents.json")).unwrap());
@@ -115,6 +116,8 @@ fn commands_never_write_over_what_they_did_not_make() {
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
+        // Nor may the .partial it writes first be the bag.
+        (vec!["dataset", "import-ros2", bag_partial.as_str(), "--out", bag_partial.trim_end_matches(".partial")], "which is the bag being read"),
         // A dataset there already, or the .partial an interrupted run left, is kept.
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", precious.as_str()], "exists: pass --replace"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", precious.as_str()], "exists: pass --replace"),

@@ -462,9 +462,9 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let e = format!("{:#}", import(&shifted("back.mcap", 500_000_000, true), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
     assert!(e.contains("back.mcap") && e.contains("on /imu the log time goes back 0.") && e.contains("two logs in one file"), "{e}");
     import(&shifted("jitter.mcap", 20_000_000, false), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
-    // A NaN angular velocity is named by topic and time, and the failed import leaves no
-    // `.partial`. (An Imu message ends in 24 f64s: angular velocity, its covariance,
-    // linear acceleration, its covariance.)
+    // A NaN angular velocity is named by topic and time, before anything is written.
+    // (An Imu message ends in 24 f64s: angular velocity, its covariance, linear
+    // acceleration, its covariance.)
     let p = dir.path().join("nan.mcap");
     let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
@@ -481,7 +481,7 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let nan_out = dir.path().join("nan-out.mcap");
     let e = format!("{:#}", import(&p, &robot, &Ros2Topics::default(), 50.0, "real", &nan_out).unwrap_err());
     assert!(e.contains("nan.mcap: /imu at 0.000 s has a non-finite orientation or angular velocity"), "{e}");
-    assert!(!nan_out.exists() && !dir.path().join("nan-out.mcap.partial").exists());
+    assert!(!nan_out.exists());
 }
 
 /// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is

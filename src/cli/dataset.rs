@@ -70,7 +70,10 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
         DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task, replace } => {
             crate::fsutil::check_output("--out", &out, "mcap", &[&bag])?;
             // The import writes OUT.partial first: that must not be the bag either.
-            crate::fsutil::check_not_input("--out", &crate::fsutil::with_suffix(&out, ".partial"), &[&bag])?;
+            let partial = crate::fsutil::with_suffix(&out, ".partial");
+            if crate::fsutil::same_file(&partial, &bag) {
+                anyhow::bail!("--out {}: the import writes {} first, which is the bag being read; give another name", out.display(), partial.display());
+            }
             if out.exists() && !replace {
                 anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
             }

@@ -372,7 +372,11 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         let world_v = im.orientation * linvel;
         let v_dir = world_v.x * heading.cos() + world_v.y * heading.sin();
         let power: f64 = effort.iter().zip(&qd).map(|(e, v)| (e * v).abs()).sum();
-        rewards.push(reward.of(if odom.is_some() { v_dir } else { 0.0 }, power, false));
+        let r = reward.of(if odom.is_some() { v_dir } else { 0.0 }, power, false);
+        if !(r as f32).is_finite() {
+            bail!("{}: at {t:.3} s the reward is {r:e} (power from {}'s effort x velocity {power:e} W), past what the dataset's f32 holds", bag.display(), topics.joints);
+        }
+        rewards.push(r);
         // Base pose: orientation from the IMU, position unknown (0); velocity in the world frame.
         let o = im.orientation.coords;
         poses.push([0.0, 0.0, 0.0, o.x, o.y, o.z, o.w]);

@@ -19,6 +19,8 @@ pub const MAX_LAYERS: usize = 32;
 /// The most main-loop (or T_init) iterations: a billion is weeks at Table II's sizes;
 /// more is a typo (`--steps 18446744073709551614` wrapped the step count to 0).
 pub const MAX_STEPS: usize = 1_000_000_000;
+/// The largest `mi_latent_range` (assets/configs/dldl.toml has 2).
+pub const MAX_MI_LATENT_RANGE: f64 = 1000.0;
 /// The most the networks' training state may take by [`TrainConfig::estimated_bytes`]:
 /// each size can be within its bound and their product still far past any memory.
 pub const MAX_TRAIN_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
@@ -183,6 +185,9 @@ impl TrainConfig {
             let f = v as f32;
             ensure!(f.is_normal() && f > 0.0, "{name} must be a positive number within f32's range, 1.2e-38..3.4e38 (got {v})");
         }
+        // z_r ~ U(-r, r)^d: past f32::MAX / 2 the range's span is infinite (the draw
+        // panicked); a latent of a thousand is already far outside any prior's mass.
+        ensure!(self.mi_latent_range <= MAX_MI_LATENT_RANGE, "mi_latent_range must be at most {MAX_MI_LATENT_RANGE} (got {})", self.mi_latent_range);
         for (name, v) in [("gamma", self.gamma), ("tau_policy", self.tau_policy), ("tau_critic", self.tau_critic)] {
             ensure!((0.0..=1.0).contains(&v), "{name} must be in [0, 1] (got {v})");
         }
@@ -317,6 +322,8 @@ mod tests {
             assert!(e.contains("within f32's range"), "{v}: {e}");
         }
         TrainConfig::load(None, &["mi_latent_range=1e-30".into()]).unwrap();
+        let e = format!("{:#}", TrainConfig::load(None, &["mi_latent_range=3e38".into()]).unwrap_err());
+        assert!(e.contains("mi_latent_range must be at most 1000"), "{e}");
         for v in ["log_std_max=inf", "log_std_min=-1e30"] {
             let e = format!("{:#}", TrainConfig::load(None, &[v.into()]).unwrap_err());
             assert!(e.contains("must be a number in [-20, 20]"), "{v}: {e}");
