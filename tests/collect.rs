@@ -87,6 +87,7 @@ fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
     let r = g1();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let need = (1.0 - 0.86 + 0.03) * r.config.nominal_height;
+    let mut sneak_lateral = 0f64;
     for _ in 0..50 {
         let open = task_style(&r, "open", &mut rng).unwrap();
         assert!(open.step_length > 0.0);
@@ -94,7 +95,11 @@ fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
         assert!(side.lateral_speed > 0.08 && side.step_length == 0.0 && side.turn_rate == 0.0);
         let sneak = task_style(&r, "sneak", &mut rng).unwrap();
         assert!(sneak.body_height >= need && sneak.step_length > 0.0);
+        // Within the navigator's 0.12 m/s, which holds the door's line.
+        assert!(sneak.lateral_speed.abs() <= 0.103 && sneak.turn_rate == 0.0, "{sneak:?}");
+        sneak_lateral = sneak_lateral.max(sneak.lateral_speed.abs());
     }
+    assert!(sneak_lateral > 0.05, "the sneak styles drew no lateral speed: {sneak_lateral}");
     assert!(task_style(&r, "dance", &mut rng).is_err());
     for bad in [
         CollectConfig { episodes: 0, ..small("open") },

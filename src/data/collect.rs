@@ -83,6 +83,10 @@ impl CollectConfig {
     }
 }
 
+/// The share of the drawn lateral speed a `sneak` style keeps: +-0.17 m/s becomes
+/// +-0.10, within what the navigator's line holding can take back.
+const SNEAK_LATERAL_SHARE: f64 = 0.6;
+
 /// A style for `task` drawn from the robot's documented ranges, with the
 /// parameters the task needs pinned to the part of their range that does it: in
 /// `open` the robot walks forward, in `side` it steps sideways (see below), under
@@ -120,6 +124,11 @@ pub fn task_style(robot: &Robot, task: &str, rng: &mut impl Rng) -> Result<GaitS
             s.step_length = within(g.step_length, 0.5, 0.85);
             s.step_height = within(g.step_height, 0.0, 0.6);
             s.turn_rate = 0.0;
+            // The navigator holds the door's line with at most 0.12 m/s sideways: a drawn
+            // lateral speed past that walked the robot into a door post (14 of the 36
+            // such episodes in 200, against 1 of the other 164). Scaled, not redrawn:
+            // half the styles still keep it at zero, and the other draws stay as they were.
+            s.lateral_speed *= SNEAK_LATERAL_SHARE;
         }
         other => bail!("no collection rule for task '{other}' (open, side, sneak)"),
     }
