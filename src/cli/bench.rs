@@ -425,16 +425,17 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
 fn controller(a: ControllerBenchArgs) -> Result<()> {
     use crate::control::walk::{GaitStyle, Walker};
     crate::control::stand::check_duration(a.seconds)?;
+    let steps = crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
     println!("robot  speed  controller_us_per_step  realtime_x  result");
     for name in &a.robots {
         let robot = Arc::new(Robot::by_name(name)?.for_walking());
         let speed = if name == "g1" { 0.3 } else { 0.4 };
         let mut sim = Sim::new(robot.clone(), None, SimParams::default())?;
         let mut walker = Walker::new(robot.clone(), &sim.state(), GaitStyle::forward(&robot, speed), 1.0 / sim.params.control_hz)?;
-        let steps = (a.seconds * sim.params.control_hz).round() as usize;
-        let (mut ctrl_s, mut fell) = (0.0, false);
+        let (mut ctrl_s, mut fell, mut ran) = (0.0, false, 0u64);
         let t_all = Instant::now();
         for _ in 0..steps {
+            ran += 1;
             let state = sim.state();
             let t = Instant::now();
             let (targets, _, _) = walker.act(&state);
@@ -451,7 +452,8 @@ fn controller(a: ControllerBenchArgs) -> Result<()> {
             "{:<6} {:>5} {:>23.1} {:>11.1}  {}",
             name,
             speed,
-            ctrl_s / steps as f64 * 1e6,
+            // Over the steps run: a fall ends the run early.
+            ctrl_s / ran as f64 * 1e6,
             sim.time() / total,
             if fell { "FELL" } else { "walking" }
         );
