@@ -168,3 +168,30 @@ fn a_beam_over_the_start_is_refused_below_the_headroom_and_clear_at_it() {
         assert!(kinds.is_empty(), "{r} under a beam at {START_HEADROOM} H: {kinds:?}");
     }
 }
+
+/// A link touches an object only when it reaches it: rapier also lists contacts up to
+/// 2 cm apart (predictive), and those had counted, a beam 1 cm above the head ending
+/// every episode under it. The beam stands behind the open start, the robot under it.
+#[test]
+fn a_beam_a_centimetre_above_the_head_is_not_touched_and_one_into_it_is() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = std::fs::read_to_string(default_scene_path()).unwrap();
+    let objects = "objects = [\n  { name = \"cargo_obstacle\"";
+    for r in ["g1", "h1_2"] {
+        let robot = Arc::new(Robot::by_name(r).unwrap());
+        let h = robot.config.nominal_height;
+        // The head's top, standing there (the reset puts the feet on the floor).
+        let mut sim = Sim::at_task(robot.clone(), &default_scene_path(), "open", true, SimParams::default()).unwrap();
+        let under = Isometry3::from_parts(Translation3::new(-3.0 * h, 0.0, 0.0), UnitQuaternion::identity());
+        sim.reset(&under, &robot.table.q_default).unwrap();
+        let top = robot.model.collision_bounds(&sim.state().link_poses).1.z;
+        for (gap, touches) in [(0.01, false), (-0.005, true)] {
+            let bottom = (top + gap) / h;
+            let p = dir.path().join(format!("{r}-beam{gap}.toml"));
+            let beam = format!("objects = [\n  {{ name = \"beam\", kind = \"obstacle\", center = [-3.0, 0.0, {}], size = [0.4, 0.4, 0.1] }},\n  {{ name = \"cargo_obstacle\"", bottom + 0.05);
+            std::fs::write(&p, good.replace(objects, &beam)).unwrap();
+            let kinds = touched_in(&p, r, "open", Some((-3.0 * h, 0.0, 0.0)), 0.2);
+            assert_eq!(kinds.contains(&"obstacle".to_string()), touches, "{r}, beam {gap} m above the head: {kinds:?}");
+        }
+    }
+}

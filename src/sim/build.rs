@@ -26,6 +26,11 @@ const BODY_FRICTION: f32 = 0.6;
 /// constraint (one more mass-matrix solve) per substep; far from the ends it can't act.
 const LIMIT_MARGIN: f64 = 0.05;
 
+/// How near (m) two shapes count as touching. A resting contact's points are at a gap
+/// of zero or less (rapier lets them sink up to its 5 mm allowed error); a predictive
+/// one's, which the solver also lists, are up to its 2 cm prediction distance apart.
+pub const TOUCH_DISTANCE: f64 = 1e-3;
+
 #[derive(Clone, Copy, Debug)]
 enum Owner {
     Link(usize),
@@ -341,7 +346,7 @@ impl World {
         );
     }
 
-    /// Adds this physics step's contacts to `out`.
+    /// Adds this physics step's contacts (pairs within [`TOUCH_DISTANCE`]) to `out`.
     pub(super) fn classify_contacts(&self, out: &mut Contacts, robot: &Robot, dt: f64) {
         out.points.clear();
         for pair in self.narrow_phase.contact_pairs() {
@@ -360,6 +365,14 @@ impl World {
                 (Owner::Object(k), Owner::Link(b)) => (b, Other::Object(k), true),
                 _ => continue,
             };
+            // Rapier's solver contacts include predictive ones, up to its prediction
+            // distance (2 cm) apart: a link that near had counted as touching a beam 2 cm
+            // above the head. A pair touches once a point is within TOUCH_DISTANCE or
+            // carries an impulse.
+            let touching = pair.manifolds().iter().any(|m| m.points.iter().any(|p| f64::from(p.dist) <= TOUCH_DISTANCE || p.data.impulse > 0.0));
+            if !touching {
+                continue;
+            }
             let is_foot = |l: usize| robot.feet.contains(&l);
             match other {
                 Other::Floor => {

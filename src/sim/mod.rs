@@ -18,6 +18,7 @@ use rapier3d::prelude::*;
 
 use crate::robot::config::SOLVER_ITERATIONS;
 use crate::robot::Robot;
+pub use build::TOUCH_DISTANCE;
 pub use contact::{ContactPoint, Contacts, Other};
 pub use scene::{Scene, SceneObject, Task};
 

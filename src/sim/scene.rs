@@ -116,6 +116,8 @@ pub const START_FOOTPRINT: [f64; 3] = [0.11, 0.08, 0.20];
 /// How high the start must be clear, in robot heights: a box whose bottom was up to
 /// 1.015 H above the floor touched the G1's head within 0.2 s of standing (a review,
 /// 2026-12-24; 1.01 H the H1-2's); 0.015 H more.
+/// (Both this and [`START_FOOTPRINT`] were measured when contacts up to 2 cm apart
+/// counted as touching, before `sim::TOUCH_DISTANCE`: they leave that much more room.)
 pub const START_HEADROOM: f64 = 1.03;
 
 /// Whether two rectangles on the floor (centre, yaw, half extents) overlap, by the
