@@ -739,6 +739,10 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     // Laid out as the lab is: the latent plot (its legend hidden) has a view.
     let blueprint = common::blueprint_entities(&out);
     assert_eq!(blueprint.iter().filter(|e| e.ends_with("/PlotLegend")).count(), 1, "{blueprint:?}");
+    // The robot and events; velocity, base velocity, height and joints (tabs); the
+    // latent, its map, the PoE split: every plot logged has a view.
+    assert_eq!(common::blueprint_views(&out), 9, "{blueprint:?}");
+    assert_eq!(temporal.get("/plots/joints/g1"), Some(&25));
 }
 
 /// A `record` killed mid-run leaves its `.partial`, readable up to the last steps written.

@@ -23,6 +23,9 @@ fn a_recording_holds_the_expected_entities_and_rows() {
 
     let (temporal, statics, timelines) = decode(&path);
     assert!(timelines.contains("step") && timelines.contains("sim_time"), "{timelines:?}");
+    // The warehouse, the events (contacts, falls), base velocity, height, joints: a
+    // standing robot has no commanded velocity to plot.
+    assert_eq!(common::blueprint_views(&path), 5);
     // Every link's pose at every step, on one entity (one chunk per batch of steps), and
     // its shapes drawn in that link's frame.
     let links = robot.model.links.len();
@@ -80,6 +83,8 @@ fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achiev
     let rep = dldl::viz::session::record_walking(&mut ep, &Sink::File(path.clone())).unwrap();
     assert!(rep.fall.is_none());
     let (temporal, _, _) = decode(&path);
+    // And the commanded vs achieved velocity's view.
+    assert_eq!(common::blueprint_views(&path), 6);
     for e in [
         "/world/robot/g1/footsteps",
         "/world/robot/g1/dcm_cop",

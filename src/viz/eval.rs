@@ -24,7 +24,7 @@ fn blueprint(task: &str, row: &str, cells: &[usize]) -> Blueprint {
         .iter()
         .map(|&c| TensorView::new(format!("{task} {row}: archive c={c} (vx x vy, best over vz)")).with_origin(paths::eval_archive(task, row, c)).into())
         .collect();
-    for axis in ["vx", "vy"] {
+    for axis in ["vx", "vy", "vz"] {
         views.push(TimeSeriesView::new(format!("{task} {row}: {axis} of each evaluation")).with_origin(format!("{}/{task}/{row}/velocity/{axis}", paths::EVAL)).into());
     }
     views.push(rerun::blueprint::BarChartView::new(format!("{task} {row}: survival steps")).with_origin(paths::eval_survival(task, row)).into());
@@ -54,7 +54,9 @@ impl EvalLog {
         rec.log_static(paths::eval_survival(task, row), &rerun::BarChart::new(bins))?;
         for r in &report.records {
             for (k, p) in r.profile.iter().enumerate() {
-                rec.set_time_sequence(paths::EVAL_STEP, (k as u64 * PROFILE_EVERY) as i64);
+                // Point k is the state after control step k * PROFILE_EVERY + 1 (the
+                // first after the first step), as `record`'s `step` counts them.
+                rec.set_time_sequence(paths::EVAL_STEP, (k as u64 * PROFILE_EVERY + 1) as i64);
                 for (axis, v) in ["vx", "vy", "vz"].iter().zip(p) {
                     rec.log(paths::eval_velocity(task, row, r.index, axis), &rerun::Scalars::new([*v as f64]))?;
                 }

@@ -1,9 +1,10 @@
 //! The lab's default layout: each robot in its own 3-D view of the same scene (side
-//! by side, as in Fig. 1 of the supplement), events below; velocity profiles, the
-//! latent z, the latent map and the PoE split on the right; the session timeline.
+//! by side, as in Fig. 1 of the supplement), events below; velocity profiles (with
+//! the base velocity, height and joints in tabs beside them), the latent z, the
+//! latent map and the PoE split on the right; the session timeline.
 
 use rerun::blueprint::components::PanelState;
-use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, TextLogView, TimePanel, TimeSeriesView, Vertical};
+use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical};
 
 use super::{paths, view_with_eye, Eye, Layout};
 
@@ -43,7 +44,16 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
     let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
         Vertical::new([
-            TimeSeriesView::new("Commanded vs achieved velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
+            // The body's plots behind the velocity's tab: logged every step, shown on a
+            // click (a hidden tab costs the renderer nothing).
+            // Short titles: four tabs share the column.
+            Tabs::new([
+                TimeSeriesView::new("Velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
+                TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
+                TimeSeriesView::new("Height").with_origin(paths::HEIGHT_PLOTS).into(),
+                TimeSeriesView::new("Joints").with_origin(paths::JOINT_PLOTS).into(),
+            ])
+            .into(),
             latent,
             Spatial2DView::new("Latent map (library, principal directions)").with_origin(paths::LATENT_MAP).into(),
             TimeSeriesView::new("PoE: Phi's share of the action, fallback share").with_origin(paths::POE_PLOTS).into(),

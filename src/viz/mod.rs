@@ -14,7 +14,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use rerun::blueprint::{Blueprint, Horizontal, Spatial3DView, TimePanel, TimeSeriesView, Vertical};
+use rerun::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial3DView, TextLogView, TimePanel, TimeSeriesView, Vertical};
 use rerun::{RecordingStream, RecordingStreamBuilder};
 
 use crate::control::BalanceInfo;
@@ -34,28 +34,36 @@ pub enum Sink {
 }
 
 /// The default layout: 3-D scene left, its `camera` an eye to start at and the
-/// entity to follow then ([`follow`]; with none, the viewer's choice);
-/// commanded vs achieved velocity, base velocity, height and joints right.
-pub fn blueprint(camera: Option<(Eye, String)>) -> Layout {
+/// entity to follow then ([`follow`]; with none, the viewer's choice), the events
+/// (contacts, falls) below it; commanded vs achieved velocity (`walking`: a standing
+/// robot has none), base velocity, height and joints right.
+pub fn blueprint(camera: Option<(Eye, String)>, walking: bool) -> Layout {
     let mut eyes = vec![];
+    let mut plots: Vec<ContainerLike> = vec![];
+    let mut shares = vec![];
+    if walking {
+        plots.push(TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into());
+        shares.push(2.0);
+    }
+    plots.extend([
+        TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
+        TimeSeriesView::new("Base height").with_origin(paths::HEIGHT_PLOTS).into(),
+        TimeSeriesView::new("Joint positions").with_origin(paths::JOINT_PLOTS).into(),
+    ]);
+    shares.extend([2.0, 1.0, 2.0]);
     let blueprint = Blueprint::new(Horizontal::new([
-        view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), camera, &mut eyes),
-        Vertical::new([
-            TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into(),
-            TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
-            TimeSeriesView::new("Base height").with_origin(paths::HEIGHT_PLOTS).into(),
-            TimeSeriesView::new("Joint positions").with_origin(paths::JOINT_PLOTS).into(),
-        ])
-        .with_row_shares([2.0, 2.0, 1.0, 2.0])
-        .into(),
+        Vertical::new([view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), camera, &mut eyes), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
+        Vertical::new(plots).with_row_shares(shares).into(),
     ])
     .with_column_shares([3.0, 2.0]))
     .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME));
     Layout { blueprint, eyes, no_legend: vec![] }
 }
 
+
+/// A recording laid out as a walking one, its camera the viewer's choice.
 pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
-    open_with(sink, recording_name, blueprint(None))
+    open_with(sink, recording_name, blueprint(None, true))
 }
 
 /// Where a 3-D view's camera starts: its position and the point it looks at (and

@@ -23,7 +23,7 @@ use crate::sim::{Contacts, Other, Scene, Sim, SimState};
 /// The standing loop with every control step logged to `sink`.
 pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<StandReport> {
     let header = Header::of(sim, (seconds * sim.params.control_hz).round() as u64);
-    record_with(header, sink, "standing", plain_layout, |log| {
+    record_with(header, sink, "standing", standing_layout, |log| {
         let ctrl = StandController::new(sim.robot.clone());
         let rep = run_standing(sim, &ctrl, seconds, |step, state, contacts, info| log.tick(step, |l| l.step(step, state, contacts, Some(info))))?;
         log.log.fall(rep.fall.as_ref(), rep.seconds)?;
@@ -36,7 +36,7 @@ pub fn record_standing(sim: &mut Sim, sink: &Sink, seconds: f64) -> Result<Stand
 /// commanded vs achieved velocity.
 pub fn record_walking(ep: &mut Episode, sink: &Sink) -> Result<WalkReport> {
     let header = Header::of(&ep.sim, ep.max_steps);
-    record_with(header, sink, "walking", plain_layout, |log| {
+    record_with(header, sink, "walking", walking_layout, |log| {
         let rep = run_walking(ep, |ep, step| log.tick(ep.steps, |l| l.walking_step(ep, step)))?;
         log.log.fall(rep.fall.as_ref(), rep.seconds)?;
         Ok(rep)
@@ -468,8 +468,13 @@ impl Header {
 }
 
 /// The default layout, its 3-D view following robot `name` from `eye`.
-fn plain_layout(name: &str, eye: Option<Eye>) -> Layout {
-    blueprint(eye.map(|e| (e, paths::view_anchor(name))))
+fn walking_layout(name: &str, eye: Option<Eye>) -> Layout {
+    blueprint(eye.map(|e| (e, paths::view_anchor(name))), true)
+}
+
+/// [`walking_layout`] without the velocity plot: standing commands none.
+fn standing_layout(name: &str, eye: Option<Eye>) -> Layout {
+    blueprint(eye.map(|e| (e, paths::view_anchor(name))), false)
 }
 
 /// Opens the recording (laid out by `layout`), logs the scene and robot, runs `body`, then closes the

@@ -158,6 +158,11 @@ pub fn blueprint_entities(path: &std::path::Path) -> BTreeSet<String> {
     paths
 }
 
+/// How many views a recording's blueprint lays out (its `/view/<id>` entities).
+pub fn blueprint_views(path: &std::path::Path) -> usize {
+    blueprint_entities(path).iter().filter(|e| e.strip_prefix("/view/").is_some_and(|id| !id.contains('/'))).count()
+}
+
 /// Per entity: temporal rows, the static entities, the timelines.
 pub fn decode(path: &std::path::Path) -> (BTreeMap<String, usize>, BTreeSet<String>, BTreeSet<String>) {
     let mut temporal: BTreeMap<String, usize> = BTreeMap::new();
