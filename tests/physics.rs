@@ -217,3 +217,21 @@ fn the_observation_matches_its_layout_and_reads_an_upright_robot() {
     let back = targets_of_action(&r, &action_of_targets(&r, &t));
     assert!(back.iter().zip(&t).all(|(a, b)| (a - b).abs() < 1e-12));
 }
+
+/// A reset after steps starts at rest: the state's velocities are the reset's (zero),
+/// not the old motion's (the bodies kept theirs until the next step).
+#[test]
+fn a_reset_after_a_push_reports_no_motion() {
+    let r = robot("g1");
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let start = sim.state().base;
+    sim.push(nalgebra::Vector3::new(0.0, 20.0, 0.0), 0.1).unwrap();
+    for _ in 0..5 {
+        sim.step_control();
+    }
+    assert!(sim.state().base_linvel.norm() > 0.1, "the push moved the base");
+    sim.reset(&start, &r.table.q_default).unwrap();
+    let s = sim.state();
+    assert_eq!((s.base_linvel.norm(), s.base_angvel.norm()), (0.0, 0.0));
+    assert!(s.link_com_vel.iter().all(|v| v.norm() == 0.0), "{:?}", s.link_com_vel);
+}

@@ -268,6 +268,10 @@ impl World {
             let b = &mut self.bodies[*h];
             b.reset_forces(false);
             b.reset_torques(false);
+            // The state reads the bodies' velocities, which the multibody's update leaves
+            // as they were: a reset after steps would report the old motion until the next.
+            b.set_linvel(Default::default(), false);
+            b.set_angvel(Default::default(), false);
         }
     }
 
