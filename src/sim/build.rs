@@ -29,6 +29,8 @@ const LIMIT_MARGIN: f64 = 0.05;
 /// How near (m) two shapes count as touching. A resting contact's points are at a gap
 /// of zero or less (rapier lets them sink up to its 5 mm allowed error); a predictive
 /// one's, which the solver also lists, are up to its 2 cm prediction distance apart.
+/// The gap is the narrow phase's, which rapier recycles until a pair has moved 5 cm:
+/// a graze with no impulse can be missed, a touch that pushes cannot.
 pub const TOUCH_DISTANCE: f64 = 1e-3;
 
 #[derive(Clone, Copy, Debug)]
