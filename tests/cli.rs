@@ -32,7 +32,7 @@ fn every_command_has_help() {
         }
     }
     // The top level, 14 commands and their subcommands (bench's 6, robot's, ...).
-    assert!(seen >= 25, "only {seen} commands found: did the help format change?");
+    assert_eq!(seen, 27, "did the help format change, or a command come or go?");
 }
 
 #[test]

@@ -81,11 +81,23 @@ fn a_dataset_reads_back_exactly() {
         assert_eq!(&d.base_velocity[i * 6..i * 6 + 6], &t.base_velocity[..]);
     }
     // Normalisation statistics from the writer match the data.
+    // Every component's mean and sample std (n - 1), computed here in two passes; a
+    // constant component's std is 1 (normalising leaves it at 0).
     let stats = d.stats.unwrap();
     let n = ts.len() as f64;
-    let mean0 = ts.iter().map(|t| t.obs[0] as f64).sum::<f64>() / n;
-    assert!((stats.obs_mean[0] - mean0).abs() < 1e-9);
-    assert!(stats.obs_std.iter().all(|s| *s > 0.0));
+    let moments = |x: &dyn Fn(&Transition) -> &[f32], k: usize| {
+        let mean = ts.iter().map(|t| x(t)[k] as f64).sum::<f64>() / n;
+        let var = ts.iter().map(|t| (x(t)[k] as f64 - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (mean, if var.sqrt() > 1e-6 { var.sqrt() } else { 1.0 })
+    };
+    for k in 0..5 {
+        let (mean, std) = moments(&|t| &t.obs, k);
+        assert!((stats.obs_mean[k] - mean).abs() < 1e-9 && (stats.obs_std[k] - std).abs() < 1e-9, "obs {k}: {stats:?}");
+    }
+    for k in 0..3 {
+        let (mean, std) = moments(&|t| &t.action, k);
+        assert!((stats.action_mean[k] - mean).abs() < 1e-9 && (stats.action_std[k] - std).abs() < 1e-9, "action {k}: {stats:?}");
+    }
 }
 
 #[test]
@@ -137,11 +149,13 @@ fn salvage_writes_the_whole_episodes_of_a_cut_file_into_a_dataset() {
     let e = format!("{:#}", dldl::data::store::salvage(&cut, &out).err().expect("refused"));
     assert!(e.contains("exists"), "{e}");
     // Its own input is refused, and a file with no whole episode writes nothing.
-    assert!(dldl::data::store::salvage(&cut, &cut).is_err());
+    let e = format!("{:#}", dldl::data::store::salvage(&cut, &cut).err().expect("its own input refused"));
+    assert!(e.contains("is the input"), "{e}");
     let tiny = dir.path().join("tiny.mcap");
     std::fs::write(&tiny, &bytes[..bytes.len() / 20]).unwrap();
     let none = dir.path().join("none.mcap");
     let e = dldl::data::store::salvage(&tiny, &none).err().map(|e| format!("{e:#}")).unwrap_or_default();
+    assert!(e.contains("no whole episode to keep"), "{e}");
     assert!(!none.exists() && !dir.path().join("none.mcap.partial").exists(), "{e}");
 }
 

@@ -405,7 +405,8 @@ fn bad_checkpoints_are_clear_errors() {
     let e = Checkpoint::read(&cut).unwrap_err();
     assert!(format!("{e:#}").contains("cut.safetensors: not a safetensors file"), "{e:#}");
     std::fs::write(&cut, b"hello").unwrap();
-    assert!(Checkpoint::read(&cut).is_err());
+    let e = format!("{:#}", Checkpoint::read(&cut).unwrap_err());
+    assert!(e.contains("cut.safetensors"), "{e}");
 }
 
 #[test]
@@ -515,9 +516,11 @@ fn train_resume_and_encode_from_the_command_line() {
     assert_eq!(lib.episodes[2].style["mode"], 2.0);
     assert_eq!(lib.episodes[2].latent.len(), 2);
 
-    // A bad override is an error naming the key.
-    let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("x").to_str().unwrap(), "--set", "nope=1"]);
+    // A bad override is an error naming the key, and leaves no folder behind (the
+    // output's folder is made only once the inputs and the config are good).
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("new/x").to_str().unwrap(), "--set", "nope=1"]);
     assert!(String::from_utf8_lossy(&r.stderr).contains("unknown config key `nope`"));
+    assert!(!dir.path().join("new").exists(), "a failed train left its output folder behind");
     // What a run stopped before its first checkpoint left is not replaced unasked.
     std::fs::write(dir.path().join("failed.metrics.csv"), "step,phase\n").unwrap();
     let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("failed").to_str().unwrap()]);

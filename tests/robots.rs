@@ -46,6 +46,7 @@ fn joints_names_order_and_limits_match_the_official_models() {
             assert!(a.origin.rotation.angle_to(&b.origin.rotation) < 1e-9, "{} origin rotation", a.name);
         }
         // Every merged link's inertia carried over.
+        assert_eq!(ours.links.len(), theirs.links.len(), "{name}");
         for (a, b) in ours.links.iter().zip(&theirs.links) {
             assert_eq!(a.name, b.name);
             assert!((a.inertial.mass - b.inertial.mass).abs() < 1e-9, "{}", a.name);
@@ -179,7 +180,7 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
 </robot>"#,
     );
     let e = err(&looped);
-    assert!(e.contains("not connected to the root") && e.contains('c') && e.contains('d'), "{e}");
+    assert!(e.contains("not connected to the root 'a'") && e.ends_with(": c, d"), "{e}");
     let e = err("");
     assert!(e.contains("bad.urdf"), "{e}");
     let e = format!("{:#}", urdf::load(Path::new("/nonexistent/x.urdf"), &Default::default()).unwrap_err());

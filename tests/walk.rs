@@ -118,7 +118,7 @@ fn sampled_styles_stay_in_the_documented_ranges_and_overrides_are_checked() {
 #[test]
 fn an_episode_step_executes_phi_observes_the_gait_clock_and_scores_the_task_reward() {
     use dldl::control::episode::{Episode, Ending, Reward};
-    use dldl::sim::observation::{action_of_targets, observe};
+    use dldl::sim::observation::action_of_targets;
     let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
     let sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
     let mut ep = Episode::new(sim, GaitStyle::forward(&r, 0.3), nalgebra::Vector2::x(), 0.5).unwrap();
@@ -139,8 +139,22 @@ fn an_episode_step_executes_phi_observes_the_gait_clock_and_scores_the_task_rewa
         let clamped: Vec<f64> = dldl::sim::observation::targets_of_action(&r, &step.mu_phi).iter().zip(&r.model.joints).map(|(t, j)| t.clamp(j.lower, j.upper)).collect();
         let max_diff = step.action.iter().zip(action_of_targets(&r, &clamped)).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(max_diff < 1e-9, "{max_diff}");
-        assert_eq!(step.next_obs, observe(&r, &step.state, &step.action, ep.walker.gait_phase()));
-        assert_eq!(step.action, action_of_targets(&r, ep.sim.targets()));
+        // The next observation, part by part (base frame first, 9 components): joint
+        // positions from the default pose, velocities, this action, the walker's clock.
+        let (next, st) = (&step.next_obs, &step.state);
+        assert_eq!(next.len(), 11 + 3 * n);
+        let from_default: Vec<f64> = st.q.iter().zip(&r.table.q_default).map(|(q, d)| q - d).collect();
+        assert_eq!(&next[9..9 + n], &from_default[..]);
+        assert_eq!(&next[9 + n..9 + 2 * n], &st.qd[..]);
+        assert_eq!(&next[9 + 2 * n..9 + 3 * n], &step.action[..]);
+        let clock = ep.walker.gait_phase();
+        assert_eq!(&next[9 + 3 * n..], &[clock.sin(), clock.cos()]);
+        // Gravity in the base frame: a unit vector, pointing down for a standing robot.
+        let g = nalgebra::Vector3::new(next[0], next[1], next[2]);
+        assert!((g.norm() - 1.0).abs() < 1e-9 && g.z < -0.9, "{g:?}");
+        // The sim holds the clamped targets the action stands for.
+        let held = ep.sim.targets().iter().zip(&clamped).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(held < 1e-9, "{held}");
         assert!(step.reward.is_finite());
         assert_eq!(step.ending.is_some(), i == 24, "{:?}", step.ending);
         if i == 24 {
@@ -171,6 +185,7 @@ fn the_style_sweep_is_the_same_whatever_the_thread_count() {
     let (a, b) = (on(1), on(2));
     assert_eq!(a.len(), 2);
     assert_ne!(a[0].style, a[1].style);
+    assert_eq!(b.len(), a.len());
     for (x, y) in a.iter().zip(&b) {
         assert_eq!((x.style, x.fell_at, x.velocity), (y.style, y.fell_at, y.velocity));
     }

@@ -154,7 +154,9 @@ mod tests {
         assert_eq!(idx(0.7), 9);
         assert_eq!(idx(-3.0), 0);
         assert_eq!(idx(-0.45), 0);
-        assert_eq!(idx(0.1), 6, "a boundary value goes to the upper cell (epsilon)");
+        assert_eq!(idx(0.1), 6, "a boundary value goes to the upper cell");
+        // 10 (-0.4 + 0.5) is 0.9999999999999998 in f64: the epsilon puts it in cell 1.
+        assert_eq!(idx(-0.4), 1, "a boundary value goes to the upper cell (epsilon)");
         assert_eq!(idx(0.0999), 5);
         assert!(a.grid_index(&[f64::INFINITY]).is_err());
         assert!(a.grid_index(&[f64::NAN]).is_err());
