@@ -26,15 +26,19 @@ fn the_acting_policy_is_the_trained_network() {
     use burn::tensor::{Tensor, TensorData};
     let robot = walking_g1();
     let dir = tempfile::tempdir().unwrap();
-    let ck = tiny_checkpoint(&robot, dir.path());
+    let mut ck = tiny_checkpoint(&robot, dir.path());
+    let s = ck.dims.state;
+    // A normaliser that moves every component: acting must apply it to the state (and
+    // not to the latent) as training did.
+    ck.norm = dldl::learn::data::Normalizer { mean: (0..s).map(|k| 0.1 * k as f32 - 0.5).collect(), std: (0..s).map(|k| 0.5 + 0.05 * k as f32).collect() };
     let policy = Policy::from_checkpoint(&ck).unwrap();
     let exact = policy.clone().exact();
     let device = dldl::learn::device("cpu").unwrap();
     let net = ck.policy(&device).unwrap();
-    let s = ck.dims.state;
     let obs: Vec<f64> = (0..s).map(|k| ((k * 37 % 11) as f64 - 5.0) * 0.3).collect();
     let z = [0.7f32, -0.2];
-    let input: Vec<f32> = obs.iter().map(|&v| v as f32).chain(z).collect();
+    let obs32: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+    let input: Vec<f32> = ck.norm.apply(&obs32).into_iter().chain(z).collect();
     let out = net.forward(Tensor::<2>::from_data(TensorData::new(input, [1, s + 2]), &device), ck.config.log_std_min, ck.config.log_std_max);
     let mean = out.mean.into_data().try_to_vec::<f32>().unwrap();
     let log_std = out.log_std.into_data().try_to_vec::<f32>().unwrap();
@@ -46,6 +50,19 @@ fn the_acting_policy_is_the_trained_network() {
         assert!((d.mean[k] - mean[k] as f64).abs() < 5e-3, "f16 path, component {k}: {} vs {}", d.mean[k], mean[k]);
     }
     assert!(policy.act(&obs[1..], &z).is_err(), "a short observation is an error");
+    // Acting rounds the weights to f16 on every CPU (with F16C or without): it acts as
+    // the same model with its weights rounded beforehand, bit for bit.
+    let mut rounded = ck.clone();
+    for (_, t) in rounded.tensors.iter_mut().filter(|(n, _)| n.starts_with("nets.policy.") && n.ends_with("weight")) {
+        t.values.iter_mut().for_each(|v| *v = half::f16::from_f32(*v).to_f32());
+    }
+    let r = Policy::from_checkpoint(&rounded).unwrap().act(&obs, &z).unwrap();
+    assert_eq!(d.mean.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), r.mean.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    // A weight past f16's range would act as infinity (every step a fallback): refused.
+    let mut big = ck.clone();
+    big.tensors.get_mut("nets.policy.net.layers.0.weight").unwrap().values[3] = 1e6;
+    let e = format!("{:#}", Policy::from_checkpoint(&big).unwrap_err());
+    assert!(e.contains("nets.policy") && e.contains("past what an f16 holds"), "{e}");
 }
 
 #[test]

@@ -9,7 +9,7 @@
 //! F16C the weights are kept as f16 (half the bytes) and widened on the fly, summing
 //! in f32; README gives the measured speed and the difference to the f32 network.
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 
 use super::checkpoint::Checkpoint;
 use super::data::Normalizer;
@@ -20,7 +20,11 @@ use super::params::export;
 struct Layer {
     input: usize,
     output: usize,
+    /// The weights rounded to f16 values (on every CPU, so that every CPU acts as the
+    /// same network: without F16C they are summed from these f32s, with the same bits).
     weight: Vec<f32>,
+    /// The weights as trained, for [`Policy::exact`].
+    trained: Vec<f32>,
     /// The weights as f16 bits, where the CPU can widen them (F16C + AVX2).
     weight_f16: Option<Vec<u16>>,
     bias: Vec<f32>,
@@ -63,8 +67,14 @@ impl Policy {
             ensure!(pair.len() == 2 && pair[0].0.ends_with("weight") && pair[1].0.ends_with("bias"), "policy parameters are not weight/bias pairs");
             let (w, b) = (&pair[0].1, &pair[1].1);
             ensure!(w.shape.len() == 2 && b.shape == [w.shape[1]], "policy layer {} has shapes {:?} and {:?}", pair[0].0, w.shape, b.shape);
-            let weight_f16 = acts_in_f16().then(|| w.values.iter().map(|&v| half::f16::from_f32(v).to_bits()).collect());
-            layers.push(Layer { input: w.shape[0], output: w.shape[1], weight: w.values.clone(), weight_f16, bias: b.values.clone() });
+            let halves: Vec<half::f16> = w.values.iter().map(|&v| half::f16::from_f32(v)).collect();
+            // Past f16's range a weight would act as infinity: every step a fallback.
+            if let Some(i) = halves.iter().position(|h| !h.is_finite()) {
+                bail!("tensor `nets.policy.{}` holds {} at index {i}, past what an f16 holds (acting rounds the weights to f16)", pair[0].0, w.values[i]);
+            }
+            let weight_f16 = acts_in_f16().then(|| halves.iter().map(|h| h.to_bits()).collect());
+            let weight = halves.iter().map(|h| h.to_f32()).collect();
+            layers.push(Layer { input: w.shape[0], output: w.shape[1], weight, trained: w.values.clone(), weight_f16, bias: b.values.clone() });
         }
         let d = ckpt.dims;
         let first = layers.first().context("policy has no layers")?;
@@ -129,13 +139,16 @@ impl Layer {
 impl Policy {
     /// The same policy with its weights in f32 (the trained network exactly; slower at batch 1).
     pub fn exact(mut self) -> Self {
-        self.layers.iter_mut().for_each(|l| l.weight_f16 = None);
+        for l in &mut self.layers {
+            l.weight_f16 = None;
+            l.weight = l.trained.clone();
+        }
         self
     }
 }
 
-/// Whether acting holds the weights as f16 on this CPU (AVX2 and F16C); elsewhere
-/// it uses the f32 weights.
+/// Whether acting holds the weights as f16 bits on this CPU (AVX2 and F16C);
+/// elsewhere it sums the same f16 values held as f32.
 pub fn acts_in_f16() -> bool {
     #[cfg(target_arch = "x86_64")]
     return std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("f16c");
