@@ -32,7 +32,7 @@ fn the_acting_policy_is_the_trained_network() {
     // not to the latent) as training did.
     ck.norm = dldl::learn::data::Normalizer { mean: (0..s).map(|k| 0.1 * k as f32 - 0.5).collect(), std: (0..s).map(|k| 0.5 + 0.05 * k as f32).collect() };
     let policy = Policy::from_checkpoint(&ck).unwrap();
-    let exact = policy.clone().exact();
+    let exact = Policy::exact_from_checkpoint(&ck).unwrap();
     let device = dldl::learn::device("cpu").unwrap();
     let net = ck.policy(&device).unwrap();
     let obs: Vec<f64> = (0..s).map(|k| ((k * 37 % 11) as f64 - 5.0) * 0.3).collect();

@@ -206,7 +206,7 @@ fn fused(a: FusedBenchArgs) -> Result<()> {
         times.push(t.elapsed().as_secs_f64() * 1e6);
     }
     // What the f16 weights change: pi's mean against the f32 network on the same inputs.
-    let exact = (*policy).clone().exact();
+    let exact = Policy::exact_from_checkpoint(&ck)?;
     let mut max_diff = 0f64;
     for ((obs, _), h) in samples.iter().zip(&outputs) {
         let e = exact.act(obs, &z)?;

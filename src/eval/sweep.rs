@@ -205,14 +205,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         let policy = Arc::new(Policy::from_checkpoint(&ckpt).with_context(|| format!("checkpoint {}", path.display()))?);
         let latents = if cfg.library {
             ensure!(!policy.latent_free, "{} is an AWAC (latent-free) model: it takes no latent, so it has no latent library (use --latents random, which it ignores; `dldl sweep` takes it as --awac)", path.display());
-            let how = || {
-                if ckpt.acting_only {
-                    format!("{} is an exported model: `dldl encode` its training checkpoint, then `dldl export` it again, which brings the library along", path.display())
-                } else {
-                    format!("run `dldl encode --checkpoint {} --dataset ITS_DATASET.mcap` first", path.display())
-                }
-            };
-            let lib = LatentLibrary::load_for(&library_path(path), path, &ckpt).with_context(how)?;
+            let lib = LatentLibrary::load_for(&library_path(path), path, &ckpt).with_context(|| crate::learn::encode::how_to_encode(path, ckpt.acting_only))?;
             Latents::Library(Arc::new(lib))
         } else {
             Latents::Random

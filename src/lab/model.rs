@@ -85,11 +85,7 @@ impl Model {
         Ok(match choice {
             LatentChoice::Random(seed) => draw_latent(&Latents::Random, self.policy.latent_dim, *seed)?.0,
             LatentChoice::Library(k) => {
-                let how = if self.acting_only {
-                    format!("{} is an exported model: `dldl encode` its training checkpoint, then `dldl export` it again, which brings the library along", self.path.display())
-                } else {
-                    format!("run `dldl encode --checkpoint {} --dataset ITS_DATASET.mcap`", self.path.display())
-                };
+                let how = crate::learn::encode::how_to_encode(&self.path, self.acting_only);
                 let lib = self.library.as_ref().with_context(|| format!("no latent library {} ({how})", lib_path().display()))?;
                 let e = lib.episodes.get(*k).with_context(|| format!("latent {k}: the library {} has {} entries", lib_path().display(), lib.episodes.len()))?;
                 e.latent.clone()

@@ -21,10 +21,9 @@ struct Layer {
     input: usize,
     output: usize,
     /// The weights rounded to f16 values (on every CPU, so that every CPU acts as the
-    /// same network: without F16C they are summed from these f32s, with the same bits).
+    /// same network: without F16C they are summed from these f32s, with the same bits);
+    /// as trained in [`Policy::exact_from_checkpoint`].
     weight: Vec<f32>,
-    /// The weights as trained, for [`Policy::exact`].
-    trained: Vec<f32>,
     /// The weights as f16 bits, where the CPU can widen them (F16C + AVX2).
     weight_f16: Option<Vec<u16>>,
     bias: Vec<f32>,
@@ -60,6 +59,16 @@ pub struct ActionDist {
 impl Policy {
     /// The policy of `ckpt`; shapes are checked against the checkpoint's dimensions.
     pub fn from_checkpoint(ckpt: &Checkpoint) -> Result<Self> {
+        Self::build(ckpt, false)
+    }
+
+    /// The same policy with its weights in f32 as trained (the trained network exactly;
+    /// slower at batch 1): what the f16 rounding changes is measured against it.
+    pub fn exact_from_checkpoint(ckpt: &Checkpoint) -> Result<Self> {
+        Self::build(ckpt, true)
+    }
+
+    fn build(ckpt: &Checkpoint, exact: bool) -> Result<Self> {
         let net = ckpt.policy(&super::device("cpu")?)?;
         let params = export(&net);
         let mut layers = vec![];
@@ -72,9 +81,9 @@ impl Policy {
             if let Some(i) = halves.iter().position(|h| !h.is_finite()) {
                 bail!("tensor `nets.policy.{}` holds {} at index {i}, past what an f16 holds (acting rounds the weights to f16)", pair[0].0, w.values[i]);
             }
-            let weight_f16 = acts_in_f16().then(|| halves.iter().map(|h| h.to_bits()).collect());
-            let weight = halves.iter().map(|h| h.to_f32()).collect();
-            layers.push(Layer { input: w.shape[0], output: w.shape[1], weight, trained: w.values.clone(), weight_f16, bias: b.values.clone() });
+            let weight_f16 = (!exact && acts_in_f16()).then(|| halves.iter().map(|h| h.to_bits()).collect());
+            let weight = if exact { w.values.clone() } else { halves.iter().map(|h| h.to_f32()).collect() };
+            layers.push(Layer { input: w.shape[0], output: w.shape[1], weight, weight_f16, bias: b.values.clone() });
         }
         let d = ckpt.dims;
         let first = layers.first().context("policy has no layers")?;
@@ -133,17 +142,6 @@ impl Layer {
             _ => axpy_rows(&mut y, x, &self.weight, self.output),
         }
         y
-    }
-}
-
-impl Policy {
-    /// The same policy with its weights in f32 (the trained network exactly; slower at batch 1).
-    pub fn exact(mut self) -> Self {
-        for l in &mut self.layers {
-            l.weight_f16 = None;
-            l.weight = l.trained.clone();
-        }
-        self
     }
 }
 

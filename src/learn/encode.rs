@@ -85,6 +85,16 @@ const RANDOM_FIT_SEED: u64 = 0;
 /// Rows per posterior pass.
 const CHUNK: usize = 4096;
 
+/// How to make the latent library the model at `model` lacks: `dldl encode` it, or for
+/// an exported model (which encode refuses) its training checkpoint, exported again.
+pub fn how_to_encode(model: &Path, acting_only: bool) -> String {
+    if acting_only {
+        format!("{} is an exported model: `dldl encode` its training checkpoint, then `dldl export` it again, which brings the library along", model.display())
+    } else {
+        format!("run `dldl encode --checkpoint {} --dataset ITS_DATASET.mcap`", model.display())
+    }
+}
+
 /// Encodes every episode of `dataset` with the checkpoint's posterior, then measures the
 /// policy on the data with those latents and with random ones (`limits`: the joint limits
 /// in action units, to count where the policy's mean leaves them).
