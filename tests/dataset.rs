@@ -528,10 +528,7 @@ fn a_left_partial_is_kept_if_it_holds_episodes() {
 fn a_corrupt_statistics_record_is_refused_and_salvaged_around() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("d.mcap");
-    let mut w = DatasetWriter::create(&path, layout()).unwrap();
-    let (ep, ts) = episode(0, 20);
-    w.write_episode(&ep, &ts).unwrap();
-    w.finish().unwrap();
+    write(&path, 1, 20, 4 << 20);
     let mut bytes = std::fs::read(&path).unwrap();
     let key = b"\"obs_std\":[";
     let at = bytes.windows(key.len()).position(|w| w == key).expect("the stats record") + key.len();
