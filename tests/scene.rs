@@ -144,21 +144,25 @@ fn a_robot_standing_just_outside_the_start_footprint_touches_nothing() {
     }
 }
 
+/// The shipped scene with a 0.4 H square beam, 0.1 H thick, in the open zone at x
+/// (zone frame, H) with its bottom at `bottom` H, written to `dir/name.toml`.
+fn scene_with_beam(dir: &std::path::Path, name: &str, x: f64, bottom: f64) -> std::path::PathBuf {
+    let good = std::fs::read_to_string(default_scene_path()).unwrap();
+    let objects = "objects = [\n  { name = \"cargo_obstacle\"";
+    assert!(good.contains(objects));
+    let beam = format!("objects = [\n  {{ name = \"beam\", kind = \"obstacle\", center = [{x}, 0.0, {}], size = [0.4, 0.4, 0.1] }},\n  {{ name = \"cargo_obstacle\"", bottom + 0.05);
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, good.replace(objects, &beam)).unwrap();
+    p
+}
+
 /// Overhead, the start must be clear to `START_HEADROOM`: a beam over the open start
 /// with its bottom below it is refused, one at it touches neither robot.
 #[test]
 fn a_beam_over_the_start_is_refused_below_the_headroom_and_clear_at_it() {
     use dldl::sim::scene::START_HEADROOM;
     let dir = tempfile::tempdir().unwrap();
-    let good = std::fs::read_to_string(default_scene_path()).unwrap();
-    let objects = "objects = [\n  { name = \"cargo_obstacle\"";
-    assert!(good.contains(objects));
-    let with_beam = |bottom: f64| {
-        let p = dir.path().join(format!("beam-{bottom}.toml"));
-        let beam = format!("objects = [\n  {{ name = \"beam\", kind = \"obstacle\", center = [-1.0, 0.0, {}], size = [0.4, 0.4, 0.1] }},\n  {{ name = \"cargo_obstacle\"", bottom + 0.05);
-        std::fs::write(&p, good.replace(objects, &beam)).unwrap();
-        p
-    };
+    let with_beam = |bottom: f64| scene_with_beam(dir.path(), &format!("beam-{bottom}"), -1.0, bottom);
     let low = with_beam(START_HEADROOM - 0.02);
     let e = format!("{:#}", Scene::load(&low, 1.3, None).unwrap_err());
     assert!(e.contains("task 'open' starts against object 'beam'"), "{e}");
@@ -175,8 +179,6 @@ fn a_beam_over_the_start_is_refused_below_the_headroom_and_clear_at_it() {
 #[test]
 fn a_beam_a_centimetre_above_the_head_is_not_touched_and_one_into_it_is() {
     let dir = tempfile::tempdir().unwrap();
-    let good = std::fs::read_to_string(default_scene_path()).unwrap();
-    let objects = "objects = [\n  { name = \"cargo_obstacle\"";
     for r in ["g1", "h1_2"] {
         let robot = Arc::new(Robot::by_name(r).unwrap());
         let h = robot.config.nominal_height;
@@ -186,10 +188,7 @@ fn a_beam_a_centimetre_above_the_head_is_not_touched_and_one_into_it_is() {
         sim.reset(&under, &robot.table.q_default).unwrap();
         let top = robot.model.collision_bounds(&sim.state().link_poses).1.z;
         for (gap, touches) in [(0.01, false), (-0.005, true)] {
-            let bottom = (top + gap) / h;
-            let p = dir.path().join(format!("{r}-beam{gap}.toml"));
-            let beam = format!("objects = [\n  {{ name = \"beam\", kind = \"obstacle\", center = [-3.0, 0.0, {}], size = [0.4, 0.4, 0.1] }},\n  {{ name = \"cargo_obstacle\"", bottom + 0.05);
-            std::fs::write(&p, good.replace(objects, &beam)).unwrap();
+            let p = scene_with_beam(dir.path(), &format!("{r}-beam{gap}"), -3.0, (top + gap) / h);
             let kinds = touched_in(&p, r, "open", Some((-3.0 * h, 0.0, 0.0)), 0.2);
             assert_eq!(kinds.contains(&"obstacle".to_string()), touches, "{r}, beam {gap} m above the head: {kinds:?}");
         }
