@@ -364,7 +364,7 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     for e in ["/plots/latent/g1_b", "/plots/poe/g1/phi_share", "/latent_map/g1"] {
         assert!(temporal.contains_key(e), "{e} in {:?}", temporal.keys().collect::<Vec<_>>());
     }
-    assert!(statics.contains("/latent_map/library"));
+    assert!(temporal.contains_key("/latent_map/library") && !statics.contains("/latent_map/library"), "the library at a time");
 }
 
 /// At full speed the viewer is sent the rows of one step in a few (the last before a
@@ -735,7 +735,8 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     assert!(rows.len() == 25 && rows.iter().all(|(_, z)| *z == want), "{rows:?}");
     assert!(String::from_utf8_lossy(&status.stdout).contains("library latent 1, x -2.4:"), "{}", String::from_utf8_lossy(&status.stdout));
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
-    assert!(statics.contains("/latent_map/library"));
+    assert_eq!(temporal.get("/latent_map/library"), Some(&1), "the library, logged once at the first step");
+    assert!(!statics.contains("/latent_map/library"));
     // Laid out as the lab is: the latent plot (its legend hidden) has a view.
     let blueprint = common::blueprint_entities(&out);
     assert_eq!(blueprint.iter().filter(|e| e.ends_with("/PlotLegend")).count(), 1, "{blueprint:?}");
@@ -1016,50 +1017,64 @@ fn a_preloaded_model_is_taken_without_reading_its_file_again() {
     assert_eq!((st.model_error.clone(), st.latent_dim, st.library.len()), (None, 2, 3), "model {:?}", st.model);
 }
 
-/// Phi alone after a model with a library, the viewer's recording going on: the map's
-/// library and the robot's point on it are emptied, not left as the old model's.
+/// Models swapped while the viewer's recording goes on: each part of it shows the
+/// library of the model acting then (logged on the lab's timeline, not static, where
+/// the last would stand for all), and Phi alone after them empties the map's library
+/// and the robot's point on it.
 #[test]
-fn a_model_without_a_library_after_one_with_empties_the_latent_map() {
+fn each_model_swapped_in_shows_its_own_library_and_phi_alone_empties_the_latent_map() {
     use rerun::log::{Chunk, LogMsg};
     let dir = tempfile::tempdir().unwrap();
+    // A second model, its library of 5 entries.
+    let other = dir.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    tiny_checkpoint(&walking_g1(), &other);
+    tiny_library(&other, 5);
     let (open, storage) = viewer_in_memory();
     let mut sim = tiny_loop_viewed(dir.path(), 5.0, open);
-    for _ in 0..3 {
-        sim.tick().unwrap();
-    }
-    sim.controls.lock().unwrap().checkpoint = None;
-    for _ in 0..3 {
-        sim.tick().unwrap();
+    // The first model (the loop's own), the second, then none.
+    for swap in [None, Some(Some(other.join("tiny.safetensors"))), Some(None)] {
+        if let Some(checkpoint) = swap {
+            sim.controls.lock().unwrap().checkpoint = checkpoint;
+        }
+        for _ in 0..3 {
+            sim.tick().unwrap();
+        }
     }
     sim.flush().unwrap();
     let msgs = storage.lock().unwrap().first().expect("the viewer's stream").take();
-    // Points on the map, in the order logged (by row id: the batcher may send chunks
-    // out of order), the library's (static) and the robot's.
+    // Points on the map by the lab's step (the view's timeline), then row id (the
+    // batcher may send chunks out of order): the library's and the robot's.
     let (mut library, mut robot, mut margin) = (vec![], vec![], vec![]);
     for m in &msgs {
         let LogMsg::ArrowMsg(_, arrow) = m else { continue };
         let chunk = Chunk::from_arrow_msg(arrow).unwrap();
-        let points = || chunk.iter_slices::<[f32; 2]>(rerun::Points2D::descriptor_positions().component).map(|r| r.len());
-        match chunk.entity_path().to_string().as_str() {
-            "/latent_map/library" => library.extend(chunk.row_ids().zip(points())),
-            "/latent_map/margin/g1" => margin.extend(chunk.row_ids().zip(points())),
-            // The robot's point by the lab's step (the view's timeline), then row id.
-            "/latent_map/g1" => {
-                let steps = chunk.timelines().get(&rerun::TimelineName::from("lab_step")).expect("the point at a lab step").times_raw().to_vec();
-                robot.extend(steps.into_iter().zip(chunk.row_ids()).zip(points()));
-            }
-            _ => {}
-        }
+        let points = chunk.iter_slices::<[f32; 2]>(rerun::Points2D::descriptor_positions().component).map(|r| r.len());
+        let at = |what: &str| chunk.timelines().get(&rerun::TimelineName::from("lab_step")).unwrap_or_else(|| panic!("{what} at a lab step")).times_raw().to_vec();
+        let rows = match chunk.entity_path().to_string().as_str() {
+            "/latent_map/library" => &mut library,
+            "/latent_map/margin/g1" => &mut margin,
+            "/latent_map/g1" => &mut robot,
+            _ => continue,
+        };
+        rows.extend(at(&chunk.entity_path().to_string()).into_iter().zip(chunk.row_ids()).zip(points));
     }
-    library.sort();
-    robot.sort();
-    let library: Vec<usize> = library.iter().map(|(_, n)| *n).collect();
-    let robot: Vec<usize> = robot.iter().map(|(_, n)| *n).collect();
-    assert_eq!((library.first(), library.last()), (Some(&3), Some(&0)), "the library's points: {library:?}");
-    assert_eq!((robot.first(), robot.last()), (Some(&1), Some(&0)), "the robot's point: {robot:?}");
+    for rows in [&mut library, &mut robot, &mut margin] {
+        rows.sort();
+    }
+    fn counts<T>(rows: &[(T, usize)]) -> Vec<usize> {
+        rows.iter().map(|(_, n)| *n).collect()
+    }
+    // Once per episode: a model's library again at each of its episodes' starts.
+    let mut libraries = counts(&library);
+    libraries.dedup();
+    assert_eq!(libraries, [3, 5, 0], "the libraries' points, by lab step: {library:?}");
+    // The robot's point moves to the second model's map (its start), then is emptied.
+    let robot_counts = counts(&robot);
+    assert_eq!((robot_counts.first(), robot_counts.last()), (Some(&1), Some(&0)), "the robot's point: {robot:?}");
+    assert!(robot_counts.iter().filter(|&&n| n == 1).count() >= 2, "a point on each model's map: {robot:?}");
     // The unseen corners that keep the point inside the view go with it.
-    margin.sort();
-    let margin: Vec<usize> = margin.iter().map(|(_, n)| *n).collect();
+    let margin: Vec<usize> = counts(&margin);
     assert_eq!((margin.first(), margin.last()), (Some(&2), Some(&0)), "the point's margin corners: {margin:?}");
 }
 

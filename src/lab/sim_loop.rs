@@ -790,7 +790,7 @@ impl SimLoop {
             }
             if !header && log.map.is_none() {
                 // The recording goes on from a model that had a map.
-                log.clear_latent_map()?;
+                log.clear_latent_map();
             }
             log.rollout_header(r)?;
             crate::viz::set_lab_step(rec, self.lab_step);

@@ -106,6 +106,10 @@ pub struct StepLog {
     /// The robot's point on the latent map is to be emptied at the next step logged
     /// (at that step's time: [`Self::clear_latent_map`]).
     clear_point: bool,
+    /// The library (`map`'s, or none) is to be logged at the next step logged: at a
+    /// time, not static, so a recording where the model changed shows each part of it
+    /// the library its points were placed on.
+    library_due: bool,
 }
 
 /// Control steps held before they go out: a chunk of many rows costs the SDK and the
@@ -120,7 +124,7 @@ pub const SERIES_MAX_AGE: std::time::Duration = std::time::Duration::from_millis
 impl StepLog {
     pub fn new(rec: RecordingStream, robot: Arc<Robot>, scene: Option<Arc<Scene>>, name: &str) -> Self {
         let paths = paths::RobotPaths::new(name, robot.model.links.iter().map(|l| l.name.as_str()));
-        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None, anchor_shown: false, clear_point: false }
+        Self { rec, robot, scene, name: name.to_string(), map: None, paths, series: SeriesBuffer::default(), seen: vec![], last_latent: vec![], camera: None, anchor_shown: false, clear_point: false, library_due: false }
     }
 
     /// Static data: the scene (or a floor tile around `base`), the robot's shapes and
@@ -149,14 +153,13 @@ impl StepLog {
         self.camera.as_ref()
     }
 
-    /// The latent map emptied, the library's (static, now) and this robot's point (at
-    /// the next step logged, whose time is set then; rerun's time is per thread, so
-    /// now it could land before the point): a model without a library follows one
-    /// with in a recording that goes on.
-    pub fn clear_latent_map(&mut self) -> Result<()> {
-        self.rec.log_static(paths::LATENT_MAP_LIBRARY, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+    /// The latent map emptied, the library and this robot's point, at the next step
+    /// logged (whose time is set then; rerun's time is per thread, so now it could land
+    /// before the point): a model without a library follows one with in a recording
+    /// that goes on.
+    pub fn clear_latent_map(&mut self) {
         self.clear_point = true;
-        Ok(())
+        self.library_due = true;
     }
 
     /// Series names of a rollout's latent and PoE plots (static).
@@ -166,9 +169,7 @@ impl StepLog {
         let (share, fallback) = (robot_colour(name), plot_colour(AXIS_COLOURS[2], name));
         self.rec.log_static(self.paths.phi_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} Phi's share")]).with_colors([share]))?;
         self.rec.log_static(self.paths.fallback_share.clone(), &rerun::SeriesLines::new().with_names([format!("{name} fallback share")]).with_colors([fallback]))?;
-        if let Some(map) = &self.map {
-            log_latent_map(&self.rec, map)?;
-        }
+        self.library_due |= self.map.is_some();
         self.last_latent.clear();
         Ok(())
     }
@@ -211,6 +212,12 @@ impl StepLog {
     /// The latent's place on the map when it moved (or emptied, after a model with no
     /// map), at the time set.
     fn latent_point(&mut self, latent: &[f32]) -> Result<()> {
+        if std::mem::take(&mut self.library_due) {
+            match &self.map {
+                Some(map) => log_latent_map(&self.rec, map)?,
+                None => self.rec.log(paths::LATENT_MAP_LIBRARY, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?,
+            }
+        }
         if std::mem::take(&mut self.clear_point) {
             self.rec.log(self.paths.latent_map.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
             self.rec.log(self.paths.latent_map_margin.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
@@ -401,9 +408,9 @@ pub fn robot_colour(name: &str) -> [u8; 3] {
 }
 
 /// The latent library on its two principal directions, each entry labelled with the
-/// style it came from (static).
-pub fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
-    rec.log_static(
+/// style it came from, at the time set.
+fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
+    rec.log(
         paths::LATENT_MAP_LIBRARY,
         &rerun::Points2D::new(map.points.iter().copied())
             // In UI points: libraries span from about 1 to 20 latent units across.
