@@ -118,6 +118,8 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         ("start = [-1.0, 0.0, 0.0]", "start = [1.5, 0.35, 0.785]", "starts against object 'cargo_obstacle'"),
         ("target = [0.0, 0.0, 0.3]", "target = [-3.2, -2.6, 1.8]", "apart"),
         ("view = { eye = [-3.2, -2.6, 1.8]", "view = { eye = [-3.2, -2.6, nan]", "finite"),
+        // A misspelt kind: the navigator would not steer around it.
+        ("kind = \"obstacle\"", "kind = \"obstacles\"", "kind 'obstacles' is none of"),
     ] {
         assert!(good.contains(from), "{from}");
         std::fs::write(&p, good.replace(from, to)).unwrap();

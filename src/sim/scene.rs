@@ -55,7 +55,8 @@ pub struct TaskSpec {
 #[serde(deny_unknown_fields)]
 pub struct ObjectSpec {
     pub name: String,
-    /// What it is (door_frame, shutter, conveyor, cargo, obstacle): for contact reports and colour.
+    /// What it is, one of [`OBJECT_KINDS`]: for contact reports and colour; the
+    /// navigator steers around `obstacle`s.
     pub kind: String,
     /// Box centre in the zone frame (H).
     pub center: [f64; 3],
@@ -104,6 +105,10 @@ pub const TASKS: [&str; 3] = ["open", "side", "sneak"];
 /// The largest size or distance a scene may give, in robot heights: parry's contact
 /// query panicked on a box 1e20 across, and a scene this large is a typo.
 pub const MAX_EXTENT: f64 = 1e4;
+
+/// The kinds a scene's object may be. Checked: a misspelt `obstacle` would be walked
+/// into, as the navigator steers only around those.
+pub const OBJECT_KINDS: [&str; 5] = ["door_frame", "shutter", "conveyor", "cargo", "obstacle"];
 
 /// The floor a robot starting in its default pose needs clear, in robot heights:
 /// ahead of the base, behind it, and to each side. Measured (tests/scene.rs): a box
@@ -210,6 +215,9 @@ impl Scene {
             for o in &z.objects {
                 if !o.size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= MAX_EXTENT) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
                     bail!("zone '{}' object '{}': size must be positive, and numbers finite, all within {MAX_EXTENT} robot heights", z.name, o.name);
+                }
+                if !OBJECT_KINDS.contains(&o.kind.as_str()) {
+                    bail!("zone '{}' object '{}': kind '{}' is none of {} (the navigator steers around 'obstacle's only)", z.name, o.name, o.kind, OBJECT_KINDS.join(", "));
                 }
                 let c = Vector3::from(o.center) * scale;
                 scene.objects.push(SceneObject {
