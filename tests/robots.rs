@@ -206,6 +206,9 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
         ("min_base_height = 0.30", "min_base_height = inf", "fall"),
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),
+        // Finite, but stiffer than the simulation steps (the knee walks at 2x).
+        ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = 1500.0", "'knee': kp 1500 and kd 4 (times walking's 2 and 8: 3000 and 32) are past 2000"),
+        ("q = 0.3,  kp = 150.0, kd = 4.0", "q = 0.3,  kp = 150.0, kd = 101.0", "are past 2000 N m/rad and 800 N m s/rad"),
         ("solver_iterations = 1", "solver_iterations = 0", "solver_iterations"),
         ("step_duration = [0.36, 0.5]", "step_duration = [0.5, 0.36]", "gait.step_duration"),
         ("double_support = [0.1, 0.3]", "double_support = [0.1, 0.9]", "gait.double_support"),

@@ -44,6 +44,14 @@ pub struct RobotConfig {
     pub path: PathBuf,
 }
 
+/// The stiffest PD gains a joint may have (walking's scales included). The G1 with
+/// every joint at kp 1000 (2000 walking) stood and walked until it fell as a robot
+/// does; at kp 1500 (3000 walking) its first steps flung it at metres per second
+/// (2026-12-24). kd up to 800 walking (100 x 8) stayed sound; the shipped robots
+/// reach kp 600 and kd 56.
+pub const MAX_KP: f64 = 2000.0;
+pub const MAX_KD: f64 = 800.0;
+
 /// Multiples of the `[[joints]]` gains for the leg joints when walking.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -231,14 +239,24 @@ impl RobotConfig {
                 bail!("joint group '{}': gains must be finite and >= 0, and q finite", g.pattern);
             }
         }
+        let w = &self.walking;
+        if !(w.kp_scale.is_finite() && w.kp_scale > 0.0 && w.kd_scale.is_finite() && w.kd_scale > 0.0) {
+            bail!("walking: gain scales must be positive");
+        }
+        // With the walking scales, as a leg joint would have them.
+        for g in &self.joints {
+            let (kp, kd) = (g.kp * w.kp_scale.max(1.0), g.kd * w.kd_scale.max(1.0));
+            if kp > MAX_KP || kd > MAX_KD {
+                bail!(
+                    "joint group '{}': kp {} and kd {} (times walking's {} and {}: {kp} and {kd}) are past {MAX_KP} N m/rad and {MAX_KD} N m s/rad, stiffer than the simulation steps (the G1 walking with kp 3000 was flung at metres per second)",
+                    g.pattern, g.kp, g.kd, w.kp_scale, w.kd_scale
+                );
+            }
+        }
         for o in self.convert.iter().flat_map(|c| &c.shapes) {
             if !o.size.iter().chain(&o.xyz).chain(&o.rpy).all(|v| v.is_finite()) {
                 bail!("shape override for '{}': numbers must be finite", o.link);
             }
-        }
-        let w = &self.walking;
-        if !(w.kp_scale.is_finite() && w.kp_scale > 0.0 && w.kd_scale.is_finite() && w.kd_scale > 0.0) {
-            bail!("walking: gain scales must be positive");
         }
         for (name, [lo, hi]) in self.gait.named() {
             if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
