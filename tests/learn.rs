@@ -289,6 +289,12 @@ fn a_resumed_run_equals_an_uninterrupted_one_bit_for_bit() {
         let e = format!("{:#}", bad.into_trainer(&device()).err().unwrap());
         assert!(e.contains(&format!("tensor `{key}` has shape [1]")), "{e}");
     }
+    // A negative second moment is a corrupt file, not a run that diverges once resumed.
+    let mut bad = ck.clone();
+    let key = bad.tensors.keys().find(|k| k.starts_with("adam.policy") && k.contains(".v.")).unwrap().clone();
+    bad.tensors.get_mut(&key).unwrap().values[2] = -1e-3;
+    let e = format!("{:#}", bad.into_trainer(&device()).err().unwrap());
+    assert!(e.contains(&format!("tensor `{key}` holds a negative second moment (-0.001) at index 2")), "{e}");
     let mut resumed = ck.into_trainer(&device()).unwrap();
     m_split.extend(run(&mut resumed, &data, 12));
 
@@ -337,6 +343,11 @@ fn bad_checkpoints_are_clear_errors() {
     nan_ds.obs[4] = f32::NAN;
     let e = format!("{:#}", encode(&ck, &nan_ds).unwrap_err());
     assert!(e.contains(&format!("the dataset's observation component '{}' is NaN at transition 1 (episode", ds.layout().obs_names[1])), "{e}");
+    // Nor of another control rate's steps (resume refuses them too).
+    let mut slow_ds = ds.clone();
+    slow_ds.layout.as_mut().unwrap().control_hz = 25.0;
+    let e = format!("{:#}", encode(&ck, &slow_ds).unwrap_err());
+    assert!(e.contains("its steps are at 25 Hz") && e.contains("trained on steps at 50 Hz"), "{e}");
     let mut huge = ck.clone();
     for (i, v) in huge.tensors.get_mut("nets.posterior.net.layers.0.weight").unwrap().values.iter_mut().enumerate() {
         *v = if i % 2 == 0 { 3e38 } else { -3e38 };

@@ -343,6 +343,11 @@ impl Checkpoint {
                         bail!("tensor `adam.{name}.{kind}.{local}` has shape {:?}, its parameter {:?}", t.shape, param.shape);
                     }
                 }
+                // A second moment is a mean of squares: a negative one is a corrupt file
+                // (its sqrt made NaN steps, reported as a diverged run).
+                if let Some(i) = v.values.iter().position(|x| *x < 0.0) {
+                    bail!("tensor `adam.{name}.v.{local}` holds a negative second moment ({}) at index {i}: the file is corrupt", v.values[i]);
+                }
                 adam.moments.push(Moments { m: m.values.clone(), v: v.values.clone() });
             }
         }

@@ -100,6 +100,10 @@ pub fn how_to_encode(model: &Path, acting_only: bool) -> String {
 /// in action units, to count where the policy's mean leaves them).
 pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limits: Option<&ActionLimits>, device: &Device) -> Result<LatentLibrary> {
     ckpt.check_layout(dataset.layout(), names.0)?;
+    // The posterior reads a step's transition at the rate it was trained on (the gait
+    // clock, the action's change per step): another rate's latents would mean nothing.
+    let (have, want) = (dataset.layout().control_hz, ckpt.layout.control_hz);
+    ensure!(have == want, "{}: its steps are at {have} Hz, checkpoint {} was trained on steps at {want} Hz; encode a dataset collected at --control-hz {want}", names.1.display(), names.0.display());
     super::data::check_finite(dataset).with_context(|| format!("{}", names.1.display()))?;
     let posterior = ckpt.posterior(device)?;
     let (s_dim, a_dim, z_dim) = (ckpt.dims.state, ckpt.dims.action, ckpt.dims.latent);
