@@ -26,11 +26,22 @@ pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     path.with_file_name(name)
 }
 
-/// A file to be written must not be a folder's path: said before the work that makes
-/// it, not when it is moved into place after.
+/// A file to be written must not be a folder's path, nor lie under a file (its folder
+/// could not be made): said before the work that makes it, not when it is moved into
+/// place after.
 pub fn check_not_folder(path: &Path) -> Result<()> {
     if path.is_dir() {
         anyhow::bail!("{} is a folder: give the path of the file to write", path.display());
+    }
+    check_folder_can_be(path)
+}
+
+/// The folders above `path` are folders, or can be made: the nearest that exists is
+/// not a file.
+fn check_folder_can_be(path: &Path) -> Result<()> {
+    let dirs = path.ancestors().skip(1).take_while(|d| !d.as_os_str().is_empty());
+    if let Some(file) = dirs.filter(|d| d.exists()).take(1).find(|d| !d.is_dir()) {
+        anyhow::bail!("{} cannot be written: {} is a file, not a folder", path.display(), file.display());
     }
     Ok(())
 }
@@ -102,6 +113,41 @@ pub fn lock_partial(partial: &Path, what: &str) -> Result<std::fs::File> {
     anyhow::bail!("{} kept being replaced while it was being locked", partial.display())
 }
 
+/// One run's hold on the outputs it writes as `NAME.*` (`NAME.lock`, locked as
+/// [`lock_partial`] locks): a second run given the same name is refused before its
+/// work, not left to write its results over the first's, beside the first's other
+/// files. Dropped, the lock file goes, and the folders made for it if nothing else was
+/// written there; a killed run's is taken over by the next.
+pub struct OutputLock {
+    path: PathBuf,
+    /// The folders made for it, deepest first.
+    made: Vec<PathBuf>,
+    _file: std::fs::File,
+}
+
+impl OutputLock {
+    /// Takes `NAME.lock` for a run of `what` (in messages).
+    pub fn take(name: &Path, what: &str) -> Result<Self> {
+        let path = with_suffix(name, ".lock");
+        let made = path.ancestors().skip(1).take_while(|d| !d.as_os_str().is_empty() && !d.exists()).map(Path::to_path_buf).collect();
+        create_parent(&path)?;
+        let file = lock_partial(&path, what)?;
+        Ok(Self { path, made, _file: file })
+    }
+}
+
+impl Drop for OutputLock {
+    fn drop(&mut self) {
+        // Removed while still locked: a run waiting on this file finds it gone (its
+        // lock is then on a name no longer there, and it opens the new one).
+        let _ = std::fs::remove_file(&self.path);
+        // Only empty ones: remove_dir refuses the others.
+        for dir in &self.made {
+            let _ = std::fs::remove_dir(dir);
+        }
+    }
+}
+
 #[cfg(unix)]
 fn still_named(file: &std::fs::File, path: &Path) -> bool {
     use std::os::unix::fs::MetadataExt;
@@ -115,6 +161,7 @@ fn still_named(_: &std::fs::File, _: &Path) -> bool {
 
 /// Creates the folder `path` will be written into, if it has one.
 pub fn create_parent(path: &Path) -> Result<()> {
+    check_folder_can_be(path)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -128,4 +175,35 @@ pub fn write_atomic(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
     let tmp = with_suffix(path, ".tmp");
     std::fs::write(&tmp, contents).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_hold_on_one_output_name_is_refused_and_a_dropped_one_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let name = dir.path().join("made/evals/run");
+        let first = OutputLock::take(&name, "evaluation").unwrap();
+        let e = format!("{:#}", OutputLock::take(&name, "evaluation").err().expect("a second hold"));
+        assert!(e.contains("run.lock is being written by another evaluation"), "{e}");
+        drop(first);
+        assert!(!dir.path().join("made").exists(), "the lock file and the folders made for it are gone");
+        // Taken again once free; a folder with a result in it stays.
+        let again = OutputLock::take(&name, "evaluation").unwrap();
+        std::fs::write(with_suffix(&name, ".json"), "{}").unwrap();
+        drop(again);
+        assert!(with_suffix(&name, ".json").exists() && !with_suffix(&name, ".lock").exists());
+    }
+
+    #[test]
+    fn a_file_in_the_way_of_an_outputs_folder_is_said_before_the_work() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("data.mcap");
+        std::fs::write(&file, "x").unwrap();
+        let e = format!("{:#}", check_not_folder(&file.join("deeper/out.json")).unwrap_err());
+        assert!(e.contains("data.mcap is a file, not a folder"), "{e}");
+        check_not_folder(&dir.path().join("new/deeper/out.json")).unwrap();
+    }
 }

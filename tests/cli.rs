@@ -65,11 +65,30 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(err.starts_with("error:") && !err.contains("panicked"), "{args:?}: {err}");
     }
     assert!(!never_made.exists(), "a failed train left its output folder behind");
+    // Thread counts past any machine's, before any work (40 000 stalled a training start).
+    for args in [
+        vec!["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--threads", "40000"],
+        vec!["collect", "--episodes", "1", "--seconds", "0.1", "--jobs", "0", "--out", &format!("{train_out}.mcap")],
+        vec!["eval", "--checkpoint", g1_model, "--evals", "1", "--steps", "2", "--jobs", "5000", "--out", train_out.as_str()],
+    ] {
+        let out = dldl(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.code() == Some(1) && err.contains("must be 1..=1024"), "{args:?}: {err}");
+    }
+    assert!(!never_made.exists(), "a refused run left its output folder behind");
+    // record takes the x eval scores.
+    let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--x", "1e30", "--seconds", "0.1"]).stderr).to_string();
+    assert!(err.starts_with("error: --x 1000000000000000000000000000000: must be a number in [-50, 50]"), "{err}");
     // A robot that is not the checkpoint's: an error naming both.
     let out = dldl(&["record", "--checkpoint", g1_model, "--robot", "h1_2", "--seconds", "0.1"]);
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
+    // The lab alike, before any window or offscreen device (it ran Phi alone, exit 0).
+    let out = dldl(&["lab", "--offscreen", "--quit-after", "0", "--checkpoint", g1_model, "--robot", "h1_2"]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("(give --robot g1)"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
     // An exported model cannot be encoded with: said before the dataset is read.
@@ -113,6 +132,10 @@ fn commands_never_write_over_what_they_did_not_make() {
     let eval_rrd = keep("ev.rrd", b"an evaluation's heat maps");
     keep("ev.json", br#"{"entries": [], "robot": "g1"}"#);
     keep("ev2.json", br#"{"entries": [], "robot": "g1"}"#);
+    // Another evaluation running to that name (held here as it would hold it).
+    let held = bag.replace("bag.mcap", "held");
+    let _running = dldl::fsutil::OutputLock::take(Path::new(&held), "evaluation").unwrap();
+    let under_a_file = format!("{precious}/ev");
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
@@ -121,6 +144,8 @@ fn commands_never_write_over_what_they_did_not_make() {
         // A dataset there already, or the .partial an interrupted run left, is kept.
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", precious.as_str()], "exists: pass --replace"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", precious.as_str()], "exists: pass --replace"),
+        // A task label that `--tasks` and the outputs' names could not take.
+        (vec!["dataset", "import-ros2", bag.as_str(), "--out", &bag.replace("bag.mcap", "new.mcap"), "--task", ""], "--task: task name \"\" is not a word"),
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", left.as_str()], "do not read as a dataset of this tool's"),
         // Sizes past any use are refused before anything runs.
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "100000000000", "--steps", "2"], "--evals must be 1..=1000000"),
@@ -137,6 +162,10 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["record", "--seconds", "0.1", "--out", &bag.replace("bag.mcap", "ev2.rrd")], "is the name of the evaluation"),
         // An evaluation's files must not be what it reads (its model's latent library).
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
+        // Refused before the episodes, not after them when the files are written: the
+        // results would be lost, or left beside the other run's recording.
+        (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", held.as_str()], "held.lock is being written by another evaluation"),
+        (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", under_a_file.as_str()], "precious.mcap is a file, not a folder"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{ensure, Context, Result};
+use anyhow::{Context, Result};
 
 use super::PhysicsArgs;
 use crate::data::collect::{collect, CollectConfig};
@@ -69,7 +69,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
         params: a.physics.params(),
     };
     cfg.validate()?;
-    ensure!(a.jobs != Some(0), "--jobs must be at least 1");
+    super::check_threads("--jobs", a.jobs)?;
     crate::interrupt::watch()?;
     // No more threads than episodes: the rest would only wait.
     // Without --jobs, rayon's own count (RAYON_NUM_THREADS, else the cores).

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use crate::data;
 
@@ -69,6 +69,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
     match cmd {
         DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task, replace } => {
             crate::fsutil::check_output("--out", &out, "mcap", &[&bag])?;
+            crate::data::store::check_task_name(&task).context("--task")?;
             // The import writes OUT.partial first: that must not be the bag either.
             let partial = crate::fsutil::with_suffix(&out, ".partial");
             if crate::fsutil::same_file(&partial, &bag) {

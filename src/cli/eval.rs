@@ -124,7 +124,7 @@ pub enum ArchiveCommand {
 /// Workers for `--jobs` (default: rayon's count), at most one per episode: `--jobs
 /// 100000` would start as many threads for nothing.
 fn pool(jobs: Option<usize>, episodes: usize) -> Result<rayon::ThreadPool> {
-    ensure!(jobs != Some(0), "--jobs must be at least 1");
+    super::check_threads("--jobs", jobs)?;
     let threads = jobs.unwrap_or_else(rayon::current_num_threads).min(episodes.max(1));
     rayon::ThreadPoolBuilder::new().num_threads(threads).build().context("cannot start the worker threads")
 }
@@ -197,6 +197,9 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     crate::viz::check_logging_on()?;
     let inputs = inputs_of(cfg);
     check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv, .txt and .rrd")?;
+    // Held until every file is written: two runs given one name left one's results
+    // beside the other's recording.
+    let _lock = crate::fsutil::OutputLock::take(out, "evaluation")?;
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
@@ -276,7 +279,7 @@ const MAX_EVALS: usize = 1_000_000;
 const MAX_X: f64 = 50.0;
 
 /// An evaluation's `--x`: a number within [`MAX_X`].
-fn check_x(x: f64) -> Result<()> {
+pub(super) fn check_x(x: f64) -> Result<()> {
     ensure!(x.is_finite() && x.abs() <= MAX_X, "--x {x}: must be a number in [-{MAX_X}, {MAX_X}] (`--mode baseline` and `--mode policy` are the limits)");
     Ok(())
 }

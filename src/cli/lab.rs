@@ -171,6 +171,10 @@ pub fn lab(a: LabArgs) -> Result<()> {
     let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
     // A checkpoint named at the start must load: the panel would run Phi alone.
     let model = checkpoint.as_deref().map(|p| check_exists(p).and_then(|()| crate::lab::model::Model::load(p))).transpose()?;
+    // As `record` refuses it: the panel would run Phi alone, saying so only there.
+    if let Some(m) = model.as_ref().filter(|m| m.robot != a.robot) {
+        bail!("--robot {}, but checkpoint {} is for robot '{}' (give --robot {})", a.robot, m.path.display(), m.robot, m.robot);
+    }
     let mut c = Controls::new(&a.robot, &a.task, checkpoint);
     c.x = a.x.unwrap_or(c.x);
     c.speed = a.speed;

@@ -15,6 +15,19 @@ use clap::{Parser, Subcommand};
 
 use crate::sim::SimParams;
 
+/// The most threads a `--jobs` or `--threads` starts: more is a typo (40 000 stalled a
+/// training run's start for minutes on 2 cores).
+pub const MAX_THREADS: usize = 1024;
+
+/// A thread count given as `flag`: 1..=[`MAX_THREADS`].
+pub fn check_threads(flag: &str, n: Option<usize>) -> Result<()> {
+    if let Some(n) = n.filter(|n| !(1..=MAX_THREADS).contains(n)) {
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        anyhow::bail!("{flag} {n}: must be 1..={MAX_THREADS} (this machine has {cores} cores)");
+    }
+    Ok(())
+}
+
 #[derive(Parser, Debug)]
 #[command(name = "dldl", version, about = "DLDL lab: Unitree humanoids in a simulated warehouse, recorded to Rerun")]
 pub struct Cli {

@@ -186,9 +186,8 @@ pub fn record(a: RecordArgs) -> Result<()> {
 /// `record --checkpoint`: the fused rollout of `dldl eval` and the lab, logged.
 fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: &Sink) -> Result<()> {
     use crate::eval::{Execution, Rollout};
-    if a.x.is_nan() {
-        bail!("--x is NaN");
-    }
+    // The range `eval` takes: what is recorded can be scored.
+    super::eval::check_x(a.x)?;
     let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
     m.warn_if_physics_differs(&robot, &a.physics.params());
     if m.task != task {

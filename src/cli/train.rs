@@ -82,7 +82,7 @@ fn with_ext(base: &Path, ext: &str) -> PathBuf {
 pub fn set_threads(threads: Option<usize>) -> Result<()> {
     crate::learn::keep_freed_memory();
     if let Some(n) = threads {
-        ensure!(n >= 1, "--threads must be at least 1");
+        super::check_threads("--threads", Some(n))?;
         rayon::ThreadPoolBuilder::new().num_threads(n).build_global().context("cannot set the thread count")?;
     }
     Ok(())

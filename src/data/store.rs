@@ -74,9 +74,20 @@ impl Physics {
     }
 }
 
+/// A task's name as a dataset holds it: a word, which `--tasks` lists (comma-separated),
+/// scene zones and output names take. An empty one imported was only refused later,
+/// by eval, as an empty `--tasks` entry.
+pub fn check_task_name(name: &str) -> Result<()> {
+    if name.is_empty() || name.chars().any(|c| c.is_whitespace() || c.is_control() || matches!(c, ',' | '/' | '\\')) {
+        bail!("task name {name:?} is not a word (no spaces, commas or slashes)");
+    }
+    Ok(())
+}
+
 impl Layout {
-    /// A layout a dataset can hold: names for both sides and a control rate.
+    /// A layout a dataset can hold: names for both sides, a task name and a control rate.
     pub fn validate(&self) -> Result<()> {
+        check_task_name(&self.task).context("the layout's task")?;
         if self.obs_names.is_empty() || self.action_names.is_empty() {
             bail!("the layout names {} observation and {} action components; both need at least one", self.obs_names.len(), self.action_names.len());
         }

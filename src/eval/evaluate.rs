@@ -148,7 +148,11 @@ impl EvalReport {
     }
 
     pub fn mean_survival(&self) -> f64 {
-        self.records.iter().map(|r| r.survival_steps as f64).sum::<f64>() / self.records.len().max(1) as f64
+        if self.records.is_empty() {
+            // Not an empty f64 sum, which is -0 (a shard holding none printed "-0").
+            return 0.0;
+        }
+        self.records.iter().map(|r| r.survival_steps as f64).sum::<f64>() / self.records.len() as f64
     }
 }
 
@@ -304,6 +308,8 @@ mod tests {
     #[test]
     fn an_episode_with_no_alive_step_fills_no_cell() {
         let mut report = EvalReport { records: vec![], archives: vec![Archive::velocity(10)], fallbacks: FallbackTotals::default() };
+        // None yet (a shard that holds none): 0, printed "0", not "-0".
+        assert_eq!(format!("{:.0}", report.mean_survival()), "0");
         report.file(record(0, "contact", 0)).unwrap();
         assert_eq!(report.archives[0].scores.iter().flatten().count(), 0);
         report.file(EvalRecord { velocity: [0.1, 0.0, 0.0], ..record(40, "fall", 0) }).unwrap();
