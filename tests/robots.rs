@@ -156,7 +156,18 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     // parry's contact query panicked on a link scaled to 1e20 m.
     let boxed = TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, r#"<box size="1e20 0.1 0.1"/>"#);
     let e = err(&boxed);
-    assert!(e.contains("bad.urdf") && e.contains("box size must be positive and at most 10 m"), "{e}");
+    assert!(e.contains("bad.urdf") && e.contains("box size must be 0.0001 to 10 m"), "{e}");
+    // Nor point-sized (the sim ran with a 1e-30 m pelvis).
+    let e = err(&TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, r#"<box size="1e-30 0.1 0.1"/>"#));
+    assert!(e.contains("bad.urdf") && e.contains("box size must be 0.0001 to 10 m, got 0.000000000"), "{e}");
+    let stl = std::env::temp_dir().join(format!("dldl-tiny-{}.stl", std::process::id()));
+    // A tetrahedron with 1 m edges along the axes, as ASCII STL.
+    let [o, x, y, z] = ["0 0 0", "1 0 0", "0 1 0", "0 0 1"];
+    let facets: String = [[o, y, x], [o, x, z], [o, z, y], [x, y, z]].iter().map(|[a, b, c]| format!("facet normal 0 0 0\nouter loop\nvertex {a}\nvertex {b}\nvertex {c}\nendloop\nendfacet\n")).collect();
+    std::fs::write(&stl, format!("solid t\n{facets}endsolid t\n")).unwrap();
+    let e = err(&TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, &format!(r#"<mesh filename="{}" scale="1e-30 1e-30 1e-30"/>"#, stl.display())));
+    std::fs::remove_file(&stl).unwrap();
+    assert!(e.contains("bad.urdf") && e.contains("spans 1e-30 m, under 0.0001 m"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"<mesh filename="nope.STL"/>"#, r#"<mesh filename="nope.STL" scale="0 0 0"/>"#));
     assert!(e.contains("bad.urdf") && e.contains("scale [0.0, 0.0, 0.0] must be positive"), "{e}");
     // Finite, but every simulation step turned NaN on it.

@@ -48,7 +48,7 @@ fn override_shape(o: &ShapeOverride) -> Result<Shape> {
         Translation3::new(o.xyz[0], o.xyz[1], o.xyz[2]),
         UnitQuaternion::from_euler_angles(o.rpy[0], o.rpy[1], o.rpy[2]),
     );
-    let ok = |n: usize| o.size.len() == n && o.size.iter().all(|v| *v > 0.0);
+    let ok = |n: usize| o.size.len() == n && o.size.iter().all(|v| (super::urdf::MIN_LINK_SIZE..=super::urdf::MAX_LINK_SIZE).contains(v));
     let geom = match o.kind.as_str() {
         "box" if ok(3) => Geom::Box { half: Vector3::new(o.size[0], o.size[1], o.size[2]) / 2.0 },
         "cylinder" if ok(2) => Geom::Cylinder { radius: o.size[0], half_length: o.size[1] / 2.0 },

@@ -87,6 +87,10 @@ fn inertial(link: &urdf_rs::Link) -> Result<Inertial> {
 /// this large is a typo.
 pub const MAX_LINK_SIZE: f64 = 10.0;
 
+/// The smallest collision shape size taken (m): 0.1 mm, against the official URDFs'
+/// smallest 5 mm; a point-sized shape (a scale of 1e-30) is a typo, not a part.
+pub const MIN_LINK_SIZE: f64 = 1e-4;
+
 /// The heaviest link taken (kg): the G1's pelvis is under 4 kg, a whole H1-2 about 70.
 const MAX_LINK_MASS: f64 = 1e4;
 
@@ -98,10 +102,10 @@ fn geom(
     warnings: &mut Vec<String>,
 ) -> Result<Option<(Geom, Isometry3<f64>)>> {
     let positive = |v: f64, what: &str| -> Result<f64> {
-        if v.is_finite() && v > 0.0 && v <= MAX_LINK_SIZE {
+        if v.is_finite() && (MIN_LINK_SIZE..=MAX_LINK_SIZE).contains(&v) {
             Ok(v)
         } else {
-            bail!("link '{}': {what} must be positive and at most {MAX_LINK_SIZE} m, got {v}", link.name)
+            bail!("link '{}': {what} must be {MIN_LINK_SIZE} to {MAX_LINK_SIZE} m, got {v}", link.name)
         }
     };
     let id = Isometry3::identity();
@@ -135,7 +139,13 @@ fn geom(
                 bail!("link '{}': mesh {filename} scale {scale:?} must be positive", link.name);
             }
             match mesh::load_stl_points(&path, scale) {
-                Ok(points) if points.iter().all(|p| p.coords.amax() <= MAX_LINK_SIZE) => (Geom::Hull { points, source: path }, id),
+                Ok(points) if points.iter().all(|p| p.coords.amax() <= MAX_LINK_SIZE) => {
+                    let span = (0..3).map(|k| points.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max) - points.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min)).fold(0.0, f64::max);
+                    if span < MIN_LINK_SIZE {
+                        bail!("link '{}': mesh {} at scale {scale:?} spans {span:e} m, under {MIN_LINK_SIZE} m", link.name, path.display());
+                    }
+                    (Geom::Hull { points, source: path }, id)
+                }
                 Ok(_) => bail!("link '{}': mesh {} at scale {scale:?} reaches past {MAX_LINK_SIZE} m from the link", link.name, path.display()),
                 Err(e) => {
                     let proxy = proxy_box(link)?;
