@@ -737,9 +737,12 @@ fn record_with_a_checkpoint_logs_the_latent_its_map_and_the_poe_split() {
     assert_eq!(temporal.get("/latent_map/g1"), Some(&1), "the latent's place on the map, logged once (it does not change)");
     assert_eq!(temporal.get("/latent_map/library"), Some(&1), "the library, logged once at the first step");
     assert!(!statics.contains("/latent_map/library"));
-    // Laid out as the lab is: the latent plot (its legend hidden) has a view.
+    // Laid out as the lab is: the latent, velocity and PoE plots' legends (hidden, in
+    // the bottom left, hidden) and two y ranges (velocity, PoE); the events without
+    // their path column.
     let blueprint = common::blueprint_entities(&out);
-    assert_eq!(blueprint.iter().filter(|e| e.ends_with("/PlotLegend")).count(), 1, "{blueprint:?}");
+    let count = |end: &str| blueprint.iter().filter(|e| e.ends_with(end)).count();
+    assert_eq!((count("/PlotLegend"), count("/ScalarAxis"), count("/TextLogColumns")), (3, 2, 1), "{blueprint:?}");
     // The robot and events; velocity, base velocity, height and joints (tabs); the
     // latent, its map, the PoE split: every plot logged has a view.
     assert_eq!(common::blueprint_views(&out), 9, "{blueprint:?}");

@@ -423,9 +423,10 @@ impl SimLoop {
         for (i, (r, scored)) in self.rollouts.iter().zip(self.scored.iter_mut()).enumerate() {
             if r.is_over() && !*scored {
                 let out = r.outcome();
-                let how = r.ep_ending().map_or_else(|| out.ending.clone(), |e| e.describe());
+                let ending = r.ep_ending();
+                let how = ending.as_ref().map_or_else(|| out.ending.clone(), |e| e.describe());
                 if let Some(last) = self.last_episodes.get_mut(i) {
-                    *last = Some(format!("{} steps, {how}", out.survival_steps));
+                    *last = Some(last_episode_line(out.survival_steps, ending.as_ref(), &how));
                 }
                 // As eval: no alive step, no descriptor to file.
                 if out.survival_steps > 0 {
@@ -988,6 +989,17 @@ fn log_steps(outputs: &mut [&mut Output], steps: &Steps) -> Result<()> {
     steps.iter().enumerate().try_for_each(|(k, (frames, lab_step))| log_frames(outputs, frames, *lab_step, k == last))
 }
 
+/// The panel's line on an ended episode: the steps survived, as eval scores them; one
+/// that ended early ended on the step after them, the step its event is logged at (the
+/// panel said 94 steps where the event's time was step 95's).
+fn last_episode_line(survival_steps: u64, ending: Option<&crate::control::episode::Ending>, how: &str) -> String {
+    use crate::control::episode::Ending;
+    match ending {
+        Some(Ending::Fall(_) | Ending::Contact) => format!("{survival_steps} steps survived, then {how} on step {}", survival_steps + 1),
+        _ => format!("{survival_steps} steps, {how}"),
+    }
+}
+
 /// Logs `frames` (one per rollout that stepped) at `lab_step` into every output, with
 /// their rows where the output's stride takes them, or `whole`, or a rollout ended
 /// there. The timeline is set here because a stream's time is per thread.
@@ -1050,6 +1062,16 @@ pub fn execution(c: &Controls, has_policy: bool) -> Execution {
 #[cfg(test)]
 mod tests {
     use super::viewer_stride;
+
+    /// An episode that fell or touched is said to have ended on the step after those
+    /// survived (its event's step); one that ran out its time, in all its steps.
+    #[test]
+    fn the_last_episode_line_names_the_step_it_ended_on() {
+        use crate::control::episode::Ending;
+        let fell = Ending::Fall(crate::sim::Fall::Tilted { degrees: 46.0 });
+        assert_eq!(super::last_episode_line(94, Some(&fell), &fell.describe()), format!("94 steps survived, then {} on step 95", fell.describe()));
+        assert_eq!(super::last_episode_line(2000, Some(&Ending::TimeLimit), "ran to the time limit"), "2000 steps, ran to the time limit");
+    }
 
     /// Two robots step on threads at the priority of the thread that first steps them
     /// (the window's sim thread: nice 10), not on rayon's global pool.

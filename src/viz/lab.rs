@@ -6,7 +6,9 @@
 use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical};
 
-use super::{paths, view_with_eye, Eye, Layout};
+use rerun::blueprint::components::Corner2D;
+
+use super::{paths, view_with_eye, Eye, Layout, PlotLook, VELOCITY_Y_RANGE};
 
 /// The layout for robots `names` (the first robot, then the second if there is one),
 /// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice) and
@@ -37,18 +39,24 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
     }
     // 16 (or 32) latent series: the legend would cover the plot; hovering names a line.
     let latent: rerun::blueprint::ContainerLike = TimeSeriesView::new("Latent z (a line per dimension; hover for its name)").with_origin(paths::LATENT_PLOTS).into();
-    let no_legend = match &latent {
-        rerun::blueprint::ContainerLike::View(v) => vec![v.blueprint_path()],
-        _ => vec![],
-    };
+    // On the descriptor's range (a fall's vz no longer sets it), the legend in the
+    // bottom left: below the walk (vx forward, vy small) and over the oldest steps,
+    // not the newest the view follows on its right.
+    let velocity: rerun::blueprint::ContainerLike = TimeSeriesView::new("Velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into();
+    // Two shares near 1 and near 0 in a short view: any corner's legend covers one;
+    // the title says which is which.
+    let poe: rerun::blueprint::ContainerLike = TimeSeriesView::new("PoE: Phi's share of the action (the robot's colour), fallback share (red, 0 when none)").with_origin(paths::POE_PLOTS).into();
+    let events: rerun::blueprint::ContainerLike = TextLogView::new("Events").with_origin(paths::INFO).into();
+    let text_logs = super::view_path(&events).into_iter().collect();
+    let plots = [PlotLook::of(&latent, None, None), PlotLook::of(&velocity, Some(Corner2D::LeftBottom), Some(VELOCITY_Y_RANGE)), PlotLook::of(&poe, None, Some([-0.05, 1.05]))].into_iter().flatten().collect();
     let blueprint = Blueprint::new(Horizontal::new([
-        Vertical::new([Horizontal::new(views).into(), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
+        Vertical::new([Horizontal::new(views).into(), events]).with_row_shares([5.0, 1.0]).into(),
         Vertical::new([
             // The body's plots behind the velocity's tab: logged every step, shown on a
             // click (a hidden tab costs the renderer nothing).
             // Short titles: four tabs share the column.
             Tabs::new([
-                TimeSeriesView::new("Velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into(),
+                velocity,
                 TimeSeriesView::new("Base velocity").with_origin(paths::BASE_PLOTS).into(),
                 TimeSeriesView::new("Height").with_origin(paths::HEIGHT_PLOTS).into(),
                 TimeSeriesView::new("Joints").with_origin(paths::JOINT_PLOTS).into(),
@@ -56,7 +64,7 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
             .into(),
             latent,
             Spatial2DView::new("Latent map (library, principal directions)").with_origin(paths::LATENT_MAP).into(),
-            TimeSeriesView::new("PoE: Phi's share of the action, fallback share").with_origin(paths::POE_PLOTS).into(),
+            poe,
         ])
         .with_row_shares([2.0, 2.0, 2.0, 1.0])
         .into(),
@@ -72,5 +80,5 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
     } else {
         blueprint.with_time_panel(TimePanel::new().with_timeline(timeline))
     };
-    Layout { blueprint, eyes, no_legend }
+    Layout { blueprint, eyes, plots, text_logs }
 }

@@ -41,8 +41,13 @@ pub fn blueprint(camera: Option<(Eye, String)>, walking: bool) -> Layout {
     let mut eyes = vec![];
     let mut plots: Vec<ContainerLike> = vec![];
     let mut shares = vec![];
+    let mut looks = vec![];
+    let events: ContainerLike = TextLogView::new("Events").with_origin(paths::INFO).into();
+    let text_logs = view_path(&events).into_iter().collect();
     if walking {
-        plots.push(TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into());
+        let velocity = TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into();
+        looks.extend(PlotLook::of(&velocity, Some(rerun::blueprint::components::Corner2D::LeftBottom), Some(VELOCITY_Y_RANGE)));
+        plots.push(velocity);
         shares.push(2.0);
     }
     plots.extend([
@@ -52,12 +57,12 @@ pub fn blueprint(camera: Option<(Eye, String)>, walking: bool) -> Layout {
     ]);
     shares.extend([2.0, 1.0, 2.0]);
     let blueprint = Blueprint::new(Horizontal::new([
-        Vertical::new([view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), camera, &mut eyes), TextLogView::new("Events").with_origin(paths::INFO).into()]).with_row_shares([5.0, 1.0]).into(),
+        Vertical::new([view_with_eye(Spatial3DView::new("Warehouse").with_origin(paths::WORLD), camera, &mut eyes), events]).with_row_shares([5.0, 1.0]).into(),
         Vertical::new(plots).with_row_shares(shares).into(),
     ])
     .with_column_shares([3.0, 2.0]))
     .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME));
-    Layout { blueprint, eyes, no_legend: vec![] }
+    Layout { blueprint, eyes, plots: looks, text_logs }
 }
 
 
@@ -88,10 +93,45 @@ impl Eye {
 pub struct Layout {
     pub blueprint: Blueprint,
     pub eyes: Vec<ViewEye>,
-    /// Time series views (their blueprint paths) drawn without a legend: one of many
-    /// series told apart by colour alone, whose legend would cover the plot.
-    pub no_legend: Vec<rerun::EntityPath>,
+    /// How some time series views draw (their legend, their y range): set as the eyes
+    /// are, the builder having no view properties either.
+    pub plots: Vec<PlotLook>,
+    /// Text log views (blueprint paths) drawn without their entity path column: every
+    /// event is at one path, and the column took the width the messages need.
+    pub text_logs: Vec<rerun::EntityPath>,
 }
+
+/// A time series view's legend and y range.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlotLook {
+    /// The view's blueprint path.
+    pub view: rerun::EntityPath,
+    /// The corner the legend sits in; none: no legend (series told apart by colour and
+    /// named on hover, where a legend would cover the plot).
+    pub legend: Option<rerun::blueprint::components::Corner2D>,
+    /// The y axis's range at the start (zoomable), instead of the data's: one series'
+    /// spikes (a falling base's vz) flattened the others.
+    pub y_range: Option<[f64; 2]>,
+}
+
+impl PlotLook {
+    /// The look of `view` (a time series view as a layout's entry).
+    pub fn of(view: &ContainerLike, legend: Option<rerun::blueprint::components::Corner2D>, y_range: Option<[f64; 2]>) -> Option<Self> {
+        Some(Self { view: view_path(view)?, legend, y_range })
+    }
+}
+
+/// A view's blueprint path (none for a container).
+pub fn view_path(view: &ContainerLike) -> Option<rerun::EntityPath> {
+    match view {
+        ContainerLike::View(v) => Some(v.blueprint_path()),
+        _ => None,
+    }
+}
+
+/// The velocity plots' y range at the start (m/s): the archive's descriptor bounds,
+/// +-0.5 m/s, with room around them.
+pub const VELOCITY_Y_RANGE: [f64; 2] = [-0.6, 0.6];
 
 /// A 3-D view's camera: where it starts and the entity it then tracks.
 #[derive(Clone, Debug, PartialEq)]
@@ -105,7 +145,7 @@ pub struct ViewEye {
 
 impl From<Blueprint> for Layout {
     fn from(blueprint: Blueprint) -> Self {
-        Layout { blueprint, eyes: vec![], no_legend: vec![] }
+        Layout { blueprint, eyes: vec![], plots: vec![], text_logs: vec![] }
     }
 }
 
@@ -130,7 +170,7 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
         return Ok(());
     }
     let activation = BlueprintActivation { make_active: true, make_default: true };
-    if layout.eyes.is_empty() && layout.no_legend.is_empty() {
+    if layout.eyes.is_empty() && layout.plots.is_empty() && layout.text_logs.is_empty() {
         return layout.blueprint.send(rec, activation).context("cannot send the blueprint");
     }
     // The blueprint's messages as rerun makes them, caught in memory.
@@ -157,8 +197,19 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
         let controls = EyeControls3D::new().with_position(v.eye.position).with_look_target(v.eye.target).with_tracking_entity(v.follows.as_str());
         eyes.log(format!("{}/EyeControls3D", v.view), &controls)?;
     }
-    for view in &layout.no_legend {
-        eyes.log(format!("{view}/PlotLegend"), &rerun::external::re_sdk_types::blueprint::archetypes::PlotLegend::new().with_visible(false))?;
+    for view in &layout.text_logs {
+        use rerun::external::re_sdk_types::blueprint::{archetypes::TextLogColumns, datatypes::{TextLogColumn, TextLogColumnKind}};
+        let column = |kind, visible: bool| TextLogColumn { kind, visible: visible.into() };
+        let columns = [column(TextLogColumnKind::EntityPath, false), column(TextLogColumnKind::LogLevel, true), column(TextLogColumnKind::Body, true)];
+        eyes.log(format!("{view}/TextLogColumns"), &TextLogColumns::new().with_text_log_columns(columns))?;
+    }
+    for p in &layout.plots {
+        use rerun::external::re_sdk_types::blueprint::archetypes::{PlotLegend, ScalarAxis};
+        let legend = PlotLegend::new().with_visible(p.legend.is_some());
+        eyes.log(format!("{}/PlotLegend", p.view), &p.legend.map_or(legend.clone(), |c| legend.with_corner(c)))?;
+        if let Some(range) = p.y_range {
+            eyes.log(format!("{}/ScalarAxis", p.view), &ScalarAxis::new().with_range(range).with_zoom_lock(false))?;
+        }
     }
     eyes.flush_blocking().context("cannot make the blueprint")?;
     msgs.extend(eye_rows.take().into_iter().filter(|m| matches!(m, LogMsg::ArrowMsg(..))));
@@ -608,9 +659,10 @@ pub fn set_lab_step(rec: &RecordingStream, lab_step: u64) {
     }
 }
 
-/// Writes a one-line event into the recording's log.
-pub fn log_event(rec: &RecordingStream, text: &str) -> Result<()> {
-    rec.log(paths::events(), &rerun::TextLog::new(text))?;
+/// Writes a one-line event into the recording's log at `level`
+/// (`rerun::TextLogLevel::{ERROR, WARN, INFO}`: the Events view colours it).
+pub fn log_event(rec: &RecordingStream, level: &str, text: &str) -> Result<()> {
+    rec.log(paths::events(), &rerun::TextLog::new(text).with_level(level))?;
     Ok(())
 }
 
@@ -652,9 +704,11 @@ mod tests {
         let layout = lab::blueprint(&names, Some(eye));
         let views: Vec<String> = layout.eyes.iter().map(|v| v.view.to_string()).collect();
         assert_eq!(views.len(), 2, "one eye per robot's view");
-        let no_legend: Vec<String> = layout.no_legend.iter().map(|v| v.to_string()).collect();
-        assert_eq!(no_legend.len(), 1, "the latent plot draws no legend");
-        let mut hidden = vec![];
+        // The latent and PoE plots draw no legend, the velocity plot's is in the bottom
+        // left; velocity and PoE start on a set y range.
+        let looks: Vec<(String, Option<u8>, Option<[f64; 2]>)> = layout.plots.iter().map(|p| (p.view.to_string(), p.legend.map(|c| c as u8), p.y_range)).collect();
+        assert_eq!(looks.iter().map(|(_, l, y)| (*l, *y)).collect::<Vec<_>>(), [(None, None), (Some(3), Some(VELOCITY_Y_RANGE)), (None, Some([-0.05, 1.05]))]);
+        let (mut legends, mut ranges) = (vec![], vec![]);
         let follows: Vec<String> = layout.eyes.iter().map(|v| v.follows.clone()).collect();
         let (rec, storage) = RecordingStreamBuilder::new(APP_ID).memory().unwrap();
         send_layout(&rec, layout).unwrap();
@@ -679,7 +733,12 @@ mod tests {
             } else if let Some(view) = path.strip_suffix("/PlotLegend") {
                 use rerun::external::re_sdk_types::blueprint::archetypes::PlotLegend;
                 let visible: Vec<bool> = chunk.iter_slices::<bool>(PlotLegend::descriptor_visible().component).flat_map(|r| r.iter().collect::<Vec<bool>>()).collect();
-                hidden.push((view.to_string(), visible));
+                let corner: Vec<u8> = chunk.iter_slices::<u8>(PlotLegend::descriptor_corner().component).flat_map(|r| r.to_vec()).collect();
+                legends.push((view.to_string(), visible, corner));
+            } else if let Some(view) = path.strip_suffix("/ScalarAxis") {
+                use rerun::external::re_sdk_types::blueprint::archetypes::ScalarAxis;
+                let range: Vec<[f64; 2]> = chunk.iter_slices::<[f64; 2]>(ScalarAxis::descriptor_range().component).flat_map(|r| r.to_vec()).collect();
+                ranges.push((view.to_string(), range));
             } else if views.contains(&path) {
                 blueprint_views.push(path);
             }
@@ -697,7 +756,14 @@ mod tests {
         blueprint_views.sort();
         blueprint_views.dedup();
         assert_eq!(blueprint_views.len(), 2, "the eyes' views are the blueprint's: {views:?}");
-        assert_eq!(hidden, vec![(no_legend[0].clone(), vec![false])], "the latent plot's legend, hidden");
+        legends.sort();
+        ranges.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut want_legends: Vec<_> = looks.iter().map(|(v, l, _)| (v.clone(), vec![l.is_some()], l.iter().copied().collect::<Vec<u8>>())).collect();
+        want_legends.sort();
+        assert_eq!(legends, want_legends, "each plot's legend, as its look says");
+        let mut want_ranges: Vec<_> = looks.iter().filter_map(|(v, _, y)| Some((v.clone(), vec![(*y)?]))).collect();
+        want_ranges.sort_by(|a, b| a.0.cmp(&b.0));
+        assert_eq!(ranges, want_ranges, "the y ranges set");
     }
 
     #[test]

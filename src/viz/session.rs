@@ -274,7 +274,7 @@ impl StepLog {
         self.latent_point(&f.latent)?;
         let name = &self.name;
         if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
-            log_event(&self.rec, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
+            log_event(&self.rec, rerun::TextLogLevel::WARN, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
         }
         if let Some(Ending::Fall(fall)) = &f.ending {
             self.fall(Some(fall), s.step.state.time)?;
@@ -319,7 +319,7 @@ impl StepLog {
 
     pub fn fall(&self, fall: Option<&crate::sim::Fall>, at: f64) -> Result<()> {
         if let Some(f) = fall {
-            log_event(&self.rec, &format!("{} fell at t = {at:.2} s: {f}", self.name))?;
+            log_event(&self.rec, rerun::TextLogLevel::ERROR, &format!("{} fell at t = {at:.2} s: {f}", self.name))?;
         }
         Ok(())
     }
@@ -351,7 +351,7 @@ impl StepLog {
                 self.seen.push(*pair);
                 let text = format!("{}, t = {:.2} s: {}", self.name, state.time, describe_contact(&self.robot, self.scene.as_deref(), pair));
                 log::info!("{text}");
-                log_event(&self.rec, &text)?;
+                log_event(&self.rec, rerun::TextLogLevel::WARN, &text)?;
             }
         }
         Ok(())
@@ -384,7 +384,10 @@ fn log_marker_styles(rec: &RecordingStream, p: &paths::RobotPaths, name: &str) -
     // vx and vy are the walker's, averaged over its last step; vz is the base's own now.
     for (k, label) in ["achieved vx", "achieved vy", "vz (instant)"].iter().enumerate() {
         let c = AXIS_COLOURS[k];
-        rec.log_static(p.achieved[k].clone(), &rerun::SeriesLines::new().with_colors([plot_colour(c, name)]).with_widths([2.0]).with_names([format!("{name} {label}")]))?;
+        // vz swings with each step (nothing commands it): thin, so the vx and vy it
+        // crosses stay readable.
+        let width = if k == 2 { 1.0 } else { 2.0 };
+        rec.log_static(p.achieved[k].clone(), &rerun::SeriesLines::new().with_colors([plot_colour(c, name)]).with_widths([width]).with_names([format!("{name} {label}")]))?;
         if let Some(commanded) = p.commanded.get(k) {
             let pale = plot_colour(c.map(|v| ((v as u16 + 255) / 2) as u8), name);
             rec.log_static(commanded.clone(), &rerun::SeriesLines::new().with_colors([pale]).with_widths([1.0]).with_names([format!("{name} commanded {}", &label[9..])]))?;
