@@ -707,7 +707,10 @@ mod tests {
         // The latent and PoE plots draw no legend, the velocity plot's is in the bottom
         // left; velocity and PoE start on a set y range.
         let looks: Vec<(String, Option<u8>, Option<[f64; 2]>)> = layout.plots.iter().map(|p| (p.view.to_string(), p.legend.map(|c| c as u8), p.y_range)).collect();
-        assert_eq!(looks.iter().map(|(_, l, y)| (*l, *y)).collect::<Vec<_>>(), [(None, None), (Some(3), Some(VELOCITY_Y_RANGE)), (None, Some([-0.05, 1.05]))]);
+        // Two robots: no velocity legend either (10 entries covered the plot).
+        assert_eq!(looks.iter().map(|(_, l, y)| (*l, *y)).collect::<Vec<_>>(), [(None, None), (None, Some(VELOCITY_Y_RANGE)), (None, Some([-0.05, 1.05]))]);
+        let one = lab::blueprint(&names[..1], Some(eye));
+        assert_eq!(one.plots.iter().map(|p| p.legend.map(|c| c as u8)).collect::<Vec<_>>(), [None, Some(3), None], "one robot's velocity legend, bottom left");
         let (mut legends, mut ranges) = (vec![], vec![]);
         let follows: Vec<String> = layout.eyes.iter().map(|v| v.follows.clone()).collect();
         let (rec, storage) = RecordingStreamBuilder::new(APP_ID).memory().unwrap();
