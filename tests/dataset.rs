@@ -287,6 +287,58 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
         assert!((d.action[10 * ad + j] as f64 - (q_next - robot.table.q_default[j]) / 0.25).abs() < 1e-4);
     }
     assert!(import(&bag, &robot, &Ros2Topics::default(), 0.0, "real", &out).is_err());
+
+    // Commands published 1 ms after their state, the first state message gone (so the
+    // states begin after the commands): each action is still its own state's command.
+    // On a grid phased by the topic that began last it was the state before's (5 ms).
+    let p = dir.path().join("lagged.mcap");
+    let bytes = std::fs::read(&bag).unwrap();
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+    let mut first = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        let t0 = *first.get_or_insert(m.log_time);
+        if m.log_time == t0 && m.channel.topic != "/joint_commands" {
+            continue;
+        }
+        if m.channel.topic == "/joint_commands" {
+            m.log_time += 1_000_000;
+            m.publish_time = m.log_time;
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    let rep = import(&p, &robot, &topics, 50.0, "real", &out).unwrap();
+    let d = read(&out, false).unwrap();
+    assert!(rep.transitions >= 95, "{} transitions", rep.transitions);
+    for k in [0usize, 10, 50] {
+        // The grid starts on the first command after the states begin, at 0.02 s.
+        let t = (k + 1) as f64 * 0.02;
+        let s = &d.obs[k * od..(k + 1) * od];
+        for j in [0usize, 9, 22] {
+            let q = 0.1 * (t + j as f64).sin();
+            assert!((s[9 + j] as f64 - (q - robot.table.q_default[j])).abs() < 1e-5, "q_rel {j} at step {k}");
+            let a = (q + 0.05 - robot.table.q_default[j]) / 0.25;
+            assert!((d.action[k * ad + j] as f64 - a).abs() < 1e-4, "action {j} at step {k}: {} against {a}", d.action[k * ad + j]);
+        }
+    }
+
+    // A JointState topic with no velocities or efforts (the command topic read as the
+    // joints): qd is the positions' change per control period, and both are said.
+    let rep = import(&bag, &robot, &Ros2Topics { joints: "/joint_commands".into(), ..Ros2Topics::default() }, 50.0, "real", &out).unwrap();
+    assert!(rep.warnings.iter().any(|w| w.contains("/joint_commands carries no joint velocities")), "{:?}", rep.warnings);
+    assert!(rep.warnings.iter().any(|w| w.contains("/joint_commands carries no joint efforts")), "{:?}", rep.warnings);
+    let d = read(&out, false).unwrap();
+    let qd0 = 9 + n;
+    for k in [1usize, 40] {
+        for j in [0usize, 12] {
+            let (t, before) = (k as f64 * 0.02, (k - 1) as f64 * 0.02);
+            let want = 0.1 * ((t + j as f64).sin() - (before + j as f64).sin()) / 0.02;
+            let s = &d.obs[k * od..(k + 1) * od];
+            assert!((s[qd0 + j] as f64 - want).abs() < 1e-4, "qd {j} at step {k}: {} against {want}", s[qd0 + j]);
+        }
+    }
+    assert_eq!(d.obs[qd0], 0.0, "no velocity before a first difference");
 }
 
 #[test]

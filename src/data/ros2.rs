@@ -176,6 +176,14 @@ pub struct ImportReport {
     pub stats: Stats,
 }
 
+/// `targets` clamped to the robot's joint limits, as a simulated step executes them
+/// (collected actions are the executed, clamped targets), and how many were past them.
+fn within_limits(robot: &Robot, targets: &[f64]) -> (Vec<f64>, usize) {
+    let joints = &robot.model.joints;
+    let past = targets.iter().zip(joints).filter(|(t, j)| **t < j.lower || **t > j.upper).count();
+    (targets.iter().zip(joints).map(|(t, j)| t.clamp(j.lower, j.upper)).collect(), past)
+}
+
 /// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
 pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, task: &str, out: &Path) -> Result<ImportReport> {
     if !(control_hz.is_finite() && control_hz > 0.0 && control_hz <= 10_000.0) {
@@ -290,6 +298,14 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     warnings.push("no gait clock in a real log: clock_sin/cos are 0/1".to_string());
 
     let dt = 1.0 / control_hz;
+    // The grid's phase from the command topic: a tick on each command, the state its
+    // controller saw being the latest before it. On a grid phased by whichever topic
+    // began last, a command published just after its state (1 ms) was paired with the
+    // state before, or not, by the topics' start order alone.
+    let start = match &topics.command {
+        Some(c) => series[c].iter().map(|m| m.0).find(|&t| t >= start - dt * 1e-3).unwrap_or(start),
+        None => start,
+    };
     if end < start || (end - start) / dt < 2.0 {
         bail!("{}: the topics overlap for less than 3 control steps", bag.display());
     }
@@ -314,15 +330,30 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let mut first_heading = None;
     let (mut poses, mut velocities) = (Vec::with_capacity(ticks), Vec::with_capacity(ticks));
     let mut prev_action = vec![0.0; n];
+    let mut prev_q: Option<Vec<f64>> = None;
+    let (mut no_velocity, mut no_effort, mut clamped) = (false, false, 0usize);
     for k in 0..ticks {
         let t = start + k as f64 * dt;
         let js = at(&joints, t, tol);
         let idx = index(js, &topics.joints)?;
-        let (q, qd): (Vec<f64>, Vec<f64>) = idx.iter().map(|&i| (js.position.get(i).copied().unwrap_or(f64::NAN), js.velocity.get(i).copied().unwrap_or(0.0))).unzip();
+        let q: Vec<f64> = idx.iter().map(|&i| js.position.get(i).copied().unwrap_or(f64::NAN)).collect();
         if let Some(j) = q.iter().position(|v| !v.is_finite()) {
             let why = if js.position.get(idx[j]).is_some() { "a non-finite position" } else { "no position" };
             bail!("{}: {} at {t:.3} s has {why} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
         }
+        // JointState may leave velocity empty: then the positions' change over the
+        // control period (0 at the first tick), said in a warning; it had been 0 all
+        // through, silently, and with it the reward's energy term.
+        let qd: Vec<f64> = idx
+            .iter()
+            .enumerate()
+            .map(|(j, &i)| {
+                js.velocity.get(i).copied().unwrap_or_else(|| {
+                    no_velocity = true;
+                    prev_q.as_ref().map_or(0.0, |p| (q[j] - p[j]) / dt)
+                })
+            })
+            .collect();
         // A continuous joint (limits +-pi) may log an unwrapped angle.
         let far = |j: usize, v: f64| {
             let s = &robot.model.joints[j];
@@ -331,7 +362,15 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         };
         // Each input named where it is not a number (the written episode would only say
         // which transition).
-        let effort: Vec<f64> = idx.iter().map(|&i| js.effort.get(i).copied().unwrap_or(0.0)).collect();
+        let effort: Vec<f64> = idx
+            .iter()
+            .map(|&i| {
+                js.effort.get(i).copied().unwrap_or_else(|| {
+                    no_effort = true;
+                    0.0
+                })
+            })
+            .collect();
         for (what, values) in [("velocity", &qd), ("effort", &effort)] {
             if let Some(j) = values.iter().position(|v| !v.is_finite()) {
                 bail!("{}: {} at {t:.3} s has a non-finite {what} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
@@ -363,6 +402,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         if targets.iter().any(|v| !v.is_finite()) {
             bail!("{}: commanded positions at {t:.3} s are missing or not finite", bag.display());
         }
+        let (targets, past) = within_limits(robot, &targets);
+        clamped += past;
         let action = action_of_targets(robot, &targets);
         // The observation from the measured signals; no gait clock in a real log (phase 0).
         let s = assemble(robot, &gravity, &im.angular_velocity, &linvel, &q, &qd, &prev_action, 0.0);
@@ -391,6 +432,16 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         obs_rows.push(s);
         prev_action = action.clone();
         actions.push(action);
+        prev_q = Some(q);
+    }
+    if no_velocity {
+        warnings.push(format!("{} carries no joint velocities: qd is each joint's position change over the control period", topics.joints));
+    }
+    if no_effort {
+        warnings.push(format!("{} carries no joint efforts: the reward's energy term is 0", topics.joints));
+    }
+    if clamped > 0 {
+        warnings.push(format!("{clamped} target joint positions (commanded, or the next measured without a command topic) were past their joint limits and are taken clamped, as the simulation executes a target"));
     }
     debug_assert_eq!(lay.obs_names.len(), obs_rows[0].len());
     let mut writer = DatasetWriter::create(out, lay)?;
@@ -429,4 +480,20 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let stats = writer.finish()?;
     // Said by the caller (`dldl dataset import-ros2` prints each as a note).
     Ok(ImportReport { transitions: steps, seconds: steps as f64 * dt, warnings, stats })
+}
+
+#[cfg(test)]
+mod tests {
+    /// A target past a limit is taken at the limit and counted; one within is kept.
+    #[test]
+    fn targets_past_the_joint_limits_are_clamped_and_counted() {
+        let robot = crate::robot::Robot::by_name("g1").unwrap();
+        let joints = &robot.model.joints;
+        let mut targets: Vec<f64> = joints.iter().map(|j| 0.5 * (j.lower + j.upper)).collect();
+        targets[3] = joints[3].upper + 1.0;
+        targets[5] = joints[5].lower - 0.1;
+        let (clamped, past) = super::within_limits(&robot, &targets);
+        assert_eq!(past, 2);
+        assert_eq!((clamped[3], clamped[5], clamped[0]), (joints[3].upper, joints[5].lower, targets[0]));
+    }
 }
