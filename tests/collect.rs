@@ -58,6 +58,12 @@ fn collected_transitions_chain_and_carry_the_episode_description() {
         // With a style switch: first style, the switch time, then the second style.
         assert_eq!(ep.style_names.len(), 21);
         assert_eq!(ep.style_names[10], "switch_at_s");
+        // The time the second style took over, as a gait step began (the clock near
+        // phase 0 or pi), not the time drawn (anywhere in a step).
+        let at = ep.style_values[10];
+        let k = (at * 50.0).round() as usize;
+        let od = tr[k].obs.len();
+        assert!((at * 50.0 - k as f64).abs() < 1e-6 && tr[k].obs[od - 2].abs() < 0.2, "{task}: switch at {at} s, clock sin {}", tr[k].obs[od - 2]);
         for (k, t) in tr.iter().enumerate() {
             assert_eq!((t.episode, t.step as usize), (1, k));
             assert_eq!(t.done, k + 1 == tr.len());

@@ -157,6 +157,9 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     ep.end_on_contact = true;
     let mut style = first;
     let mut due_at_step: Option<u64> = None;
+    // When the second style took over (its label): not the drawn time, up to a step
+    // before it, and none if the episode ended first (it had been labelled switched).
+    let mut switched_at: Option<f64> = None;
     let mut transitions = Vec::with_capacity((ep.max_steps as usize).min(1 << 16));
     let ending = loop {
         // The second style takes over when the first step after its time begins:
@@ -167,6 +170,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
             }
             if due_at_step.is_some_and(|n| ep.walker.steps_begun() >= n) {
                 style = second;
+                switched_at.get_or_insert(ep.sim.time());
             }
         }
         // The task line: back onto it (and round the open zone's box), on top of the drawn style.
@@ -195,7 +199,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     };
     let mut style_names: Vec<String> = GaitStyle::names().iter().map(|s| s.to_string()).collect();
     let mut style_values: Vec<f64> = first.to_array().to_vec();
-    if let Some((at, second)) = switch {
+    if let (Some((_, second)), Some(at)) = (switch, switched_at) {
         style_names.push("switch_at_s".into());
         style_values.push(at);
         style_names.extend(GaitStyle::names().iter().map(|n| format!("switch.{n}")));
