@@ -1187,6 +1187,24 @@ fn a_viewer_that_fails_to_open_pauses_the_loop_with_the_error_until_play_tries_a
     assert_eq!(*opened.lock().unwrap(), 2);
 }
 
+/// A layout change (robot B added) whose viewer failed to open, then a reset while
+/// paused: the new layout is still owed, so the reset opens it, not the two robots'
+/// loggers into the old one-robot recording (B had no shapes or view there).
+#[test]
+fn a_reset_after_a_failed_layout_change_opens_the_new_layout() {
+    let dir = tempfile::tempdir().unwrap();
+    let (flaky, opened) = viewer_failing_at(2);
+    let mut sim = tiny_loop_viewed(dir.path(), 5.0, flaky);
+    sim.tick().unwrap();
+    sim.controls.lock().unwrap().second = Some(dldl::lab::LatentChoice::Library(1));
+    assert!(sim.tick().is_err(), "the second layout's viewer fails to open");
+    assert!(!sim.controls.lock().unwrap().playing, "paused on the error");
+    sim.controls.lock().unwrap().reset_requests += 1;
+    sim.tick().unwrap();
+    assert_eq!(*opened.lock().unwrap(), 3, "the reset opened the two robots' layout");
+    assert_eq!(sim.rollouts.len(), 2);
+}
+
 /// The record toggle turned on mid-episode: the file's view anchor goes on from where
 /// the viewer's has come to (the robot has walked on), not from the task's view; with
 /// the viewer's stream off, from where the robot has come to.

@@ -208,6 +208,8 @@ pub struct SimLoop {
     /// episode started in a recording that goes on (its start pose has a time of its
     /// own, after the last step of the episode before).
     lab_step: u64,
+    /// A new layout (robots, zone) failed to start: the next episode opens it.
+    layout_owed: bool,
     /// Step requests already served.
     steps_served: u64,
     /// The window over which the real-time factor is measured.
@@ -255,6 +257,7 @@ impl SimLoop {
             episodes: 0,
             session_steps: 0,
             lab_step: 0,
+            layout_owed: false,
             steps_served: 0,
             rtf_window: (Instant::now(), 0),
             rtf: 0.0,
@@ -710,6 +713,10 @@ impl SimLoop {
     /// Both robots from the task's start (perturbed by the episode seed); with
     /// `new_layout`, in a new viewer recording.
     fn start_episode(&mut self, c: &Controls, new_layout: bool) -> Result<()> {
+        // A new layout whose start failed is still owed: a reset or a model change
+        // after it would otherwise log the new robots into the old layout's recording.
+        let new_layout = new_layout || self.layout_owed;
+        self.layout_owed = new_layout;
         self.drain(Held::All)?;
         if new_layout {
             self.last_episodes.clear();
@@ -753,6 +760,7 @@ impl SimLoop {
         };
         // Its stride is set before anything is logged to it (`thin_viewer`).
         self.viewer = Some(Output { logs: viewer, ..Output::default() });
+        self.layout_owed = false;
         self.names = names.clone();
         if let Some(rec) = self.file.as_ref().map(|(_, f)| f.rec.clone()) {
             // A file begun with no rollout (after an error) has no scene or shapes yet.
