@@ -431,9 +431,14 @@ impl SimLoop {
                 if let Some(last) = self.last_episodes.get_mut(i) {
                     *last = Some(last_episode_line(out.survival_steps, ending.as_ref(), &how));
                 }
-                // As eval: no alive step, no descriptor to file.
+                // As eval: no alive step, no descriptor to file. One that cannot be
+                // filed (a blown-up step's NaN velocity) is an error after the step is
+                // logged: returned here, it had lost the step, its fall event with it.
                 if out.survival_steps > 0 {
-                    lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64)?;
+                    if let Err(e) = lock(&self.status).archive.add(&out.velocity, out.survival_steps as f64) {
+                        let name = self.names.get(i).map_or("a robot", |n| n.as_str());
+                        failed = failed.or(Some(e.context(format!("{name}'s episode could not be scored"))));
+                    }
                 }
                 *scored = true;
             }
