@@ -120,12 +120,18 @@ pub(super) fn start(controls: Controls, opts: &mut WindowOptions) -> Result<Star
     // Two robots step on a pool of the sim thread's own, at its nice 10 (`step_rollouts`).
     rayon::ThreadPoolBuilder::new().build_global().ok();
     let sim_thread = {
-        let stop = stop.clone();
+        let (stop, status) = (stop.clone(), status.clone());
         std::thread::Builder::new().name("dldl-lab-sim".into()).spawn(move || {
             // The window comes first: where cores are few, a sim at full speed gets what
             // the UI and the rasterizer leave (docs/lab.md: 14 % less frame time).
             viz::lower_this_threads_priority();
-            sim.run(stop)
+            // A panic is shown in the panel as an error is (the window had gone on with
+            // a frozen status and said nothing until it closed).
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| sim.run(stop))).unwrap_or_else(|panic| {
+                let said = format!("the simulation thread panicked: {}", super::panic_message(panic.as_ref()));
+                lock(&status).error = Some(said.clone());
+                Err(anyhow!(said))
+            })
         }).context("cannot start the simulation thread")?
     };
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().context("cannot start the viewer's async runtime")?;

@@ -46,3 +46,19 @@ pub fn default_latent_of(model: &std::path::Path) -> anyhow::Result<usize> {
 pub fn has_display() -> bool {
     ["DISPLAY", "WAYLAND_DISPLAY"].iter().any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))
 }
+
+/// What a caught panic said (its `&str` or `String` payload; empty otherwise).
+pub fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_panics_message_is_read_from_either_payload() {
+        let formatted = std::panic::catch_unwind(|| panic!("at step {}", 3)).unwrap_err();
+        assert_eq!(super::panic_message(formatted.as_ref()), "at step 3");
+        let plain = std::panic::catch_unwind(|| panic!("plain")).unwrap_err();
+        assert_eq!(super::panic_message(plain.as_ref()), "plain");
+    }
+}

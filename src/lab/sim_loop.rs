@@ -140,10 +140,7 @@ impl Logger {
                         }
                     };
                     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job))
-                        .unwrap_or_else(|panic| {
-                            let why = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned());
-                            Err(anyhow::anyhow!("the lab's logging panicked: {}", why.unwrap_or_default()))
-                        });
+                        .unwrap_or_else(|panic| Err(anyhow::anyhow!("the lab's logging panicked: {}", super::panic_message(panic.as_ref()))));
                     if tx.send((outputs, result)).is_err() {
                         break;
                     }
