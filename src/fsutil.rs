@@ -113,6 +113,43 @@ pub fn lock_partial(partial: &Path, what: &str) -> Result<std::fs::File> {
     anyhow::bail!("{} kept being replaced while it was being locked", partial.display())
 }
 
+/// FNV-1a (64 bit): a fingerprint that stays the same across builds and machines
+/// (std's hasher may change between Rust releases). Not cryptographic: it catches
+/// mistakes, as two files of one size with other contents.
+pub struct Fnv1a(u64);
+
+impl Default for Fnv1a {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Fnv1a {
+    pub fn eat(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.0 ^= *b as u64;
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+
+    /// 16 hex digits.
+    pub fn hex(&self) -> String {
+        format!("{:016x}", self.0)
+    }
+}
+
+/// [`Fnv1a`] of a file's contents, or why it could not be read.
+pub fn file_fingerprint(path: &Path) -> String {
+    match std::fs::read(path) {
+        Ok(bytes) => {
+            let mut h = Fnv1a::default();
+            h.eat(&bytes);
+            h.hex()
+        }
+        Err(e) => format!("unreadable ({e})"),
+    }
+}
+
 /// One run's hold on the outputs it writes as `NAME.*` (`NAME.lock`, locked as
 /// [`lock_partial`] locks): a second run given the same name is refused before its
 /// work, not left to write its results over the first's, beside the first's other

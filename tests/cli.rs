@@ -166,6 +166,8 @@ fn commands_never_write_over_what_they_did_not_make() {
         // results would be lost, or left beside the other run's recording.
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", held.as_str()], "held.lock is being written by another evaluation"),
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", under_a_file.as_str()], "precious.mcap is a file, not a folder"),
+        // A merge into a running evaluation's name alike (it wrote beside its recording).
+        (vec!["archive", "merge", &bag.replace("bag.mcap", "ev.json"), &bag.replace("bag.mcap", "ev2.json"), "--out", held.as_str()], "held.lock is being written by another evaluation"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();

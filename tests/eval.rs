@@ -285,6 +285,27 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     }
     let e = fails(&["eval", "--checkpoint", &ck_file, "--mode", "baseline", "--latents", "library", "--evals", "1", "--steps", "2"]);
     assert!(e.contains("takes no latent"), "{e}");
+    // An AWAC model's policy alone is not labelled as DLDL's pi.
+    let said = dldl_cmd(&["eval", "--checkpoint", &awac_ck, "--mode", "policy", "--evals", "1", "--steps", "2", "--c", "2", "--out", &d("awac-alone")]);
+    assert!(said.contains("AWAC alone") && !said.contains("pi alone"), "{said}");
+    // A shard holding no evaluation still checks its task (it wrote results for one the
+    // scene does not have).
+    let e = fails(&["eval", "--checkpoint", &ck_file, "--task", "roof", "--evals", "2", "--steps", "5", "--c", "2", "--shard", "5/10", "--out", &d("none")]);
+    assert!(e.contains("task roof") && e.contains("no task 'roof'"), "{e}");
+    // Shards of a model changed between them, its name and size the same, do not merge:
+    // the run records the file's content.
+    std::fs::create_dir_all(d("m")).unwrap();
+    let moved = d("m/model.safetensors");
+    std::fs::copy(&ck_file, &moved).unwrap();
+    dldl_cmd(&["eval", "--checkpoint", &moved, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "0/2", "--out", &d("m/s0")]);
+    let mut bytes = std::fs::read(&moved).unwrap();
+    // The lowest mantissa byte of the file's last f32: another, still finite weight.
+    let at = bytes.len() - 4;
+    bytes[at] ^= 1;
+    std::fs::write(&moved, bytes).unwrap();
+    dldl_cmd(&["eval", "--checkpoint", &moved, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "1/2", "--out", &d("m/s1")]);
+    let e = fails(&["archive", "merge", &d("m/s0.json"), &d("m/s1.json"), "--out", &d("m/merged")]);
+    assert!(e.contains("different runs") && e.contains("model.safetensors") && e.contains("content"), "{e}");
     // A shard's default name says which it is: two shards in one folder replaced each other.
     let said = dldl_cmd(&["eval", "--checkpoint", &ck_file, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "1/2"]);
     assert!(said.contains("wrote evals/ck-open-x-2.4-shard1of2.json"), "{said}");

@@ -199,7 +199,7 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv, .txt and .rrd")?;
     // Held until every file is written: two runs given one name left one's results
     // beside the other's recording.
-    let _lock = crate::fsutil::OutputLock::take(out, "evaluation")?;
+    let _lock = crate::fsutil::OutputLock::take(out, "evaluation or merge")?;
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
@@ -296,6 +296,8 @@ fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
 pub fn eval(a: EvalArgs) -> Result<()> {
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
+    // Said as `--task` (the checkpoint's own, when not given): `config` says `--tasks`.
+    ensure!(!task.trim().is_empty(), "--task is empty{}", if a.task.is_none() { format!(" (the task {} was trained on)", a.checkpoint.display()) } else { String::new() });
     // Flags a mode would not use are refused rather than ignored (a --stochastic Phi run
     // ran as a plain one, but its results would not merge with one).
     match a.mode {
@@ -334,7 +336,7 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
     let mut cfg = config(&a.common, a.tasks.clone(), a.x.clone())?;
     for t in &a.tasks {
         if !crate::sim::scene::TASKS.contains(&t.as_str()) {
-            bail!("unknown task '{t}' ({})", crate::sim::scene::TASKS.join(", "));
+            bail!("--tasks: unknown task '{t}' ({})", crate::sim::scene::TASKS.join(", "));
         }
         let path = |template: &str| PathBuf::from(template.replace("{robot}", &a.robot).replace("{task}", t));
         cfg.checkpoints.insert(t.clone(), path(&a.checkpoints));
@@ -362,6 +364,9 @@ pub fn archive(c: ArchiveCommand) -> Result<()> {
     match c {
         ArchiveCommand::Merge { inputs, out } => {
             check_out_name(&out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv and .txt")?;
+            // As eval and sweep hold it: a merge into a running evaluation's name left
+            // its results beside that run's recording.
+            let _lock = crate::fsutil::OutputLock::take(&out, "evaluation or merge")?;
             let mut merged = SweepResult::load_json(&inputs[0])?;
             for p in &inputs[1..] {
                 let r = SweepResult::load_json(p)?;

@@ -32,6 +32,9 @@ pub enum RowKind {
     PolicyOnly,
     /// The latent-free AWAC policy fused with Phi at the row's x.
     Awac,
+    /// The AWAC policy alone (`eval --mode policy` of a latent-free model): it was
+    /// labelled "pi alone", as if DLDL's.
+    AwacPolicyOnly,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -47,6 +50,7 @@ impl Row {
             (RowKind::Awac, Some(x)) => format!("AWAC x={x}"),
             (RowKind::Baseline, _) => "Phi alone".into(),
             (RowKind::PolicyOnly, _) => "pi alone".into(),
+            (RowKind::AwacPolicyOnly, _) => "AWAC alone".into(),
             (k, None) => format!("{k:?}"),
         }
     }
@@ -58,6 +62,7 @@ impl Row {
             (RowKind::Awac, Some(x)) => format!("awac_x{x}"),
             (RowKind::Baseline, _) => "phi".into(),
             (RowKind::PolicyOnly, _) => "dldl_pi".into(),
+            (RowKind::AwacPolicyOnly, _) => "awac_pi".into(),
             (k, None) => format!("{k:?}").to_lowercase(),
         }
     }
@@ -120,7 +125,9 @@ pub struct SweepResult {
 }
 
 /// The settings of a run besides those [`SweepResult`] names: the execution, the
-/// physics, the scene and the models (file name and size).
+/// physics, the scene and the models (file name, size and content fingerprint, with
+/// the latent library's when library latents are drawn). Name and size alone let a
+/// retrained model of one architecture, or another zone's, pass for the run's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunOf {
     pub stochastic: bool,
@@ -129,18 +136,24 @@ pub struct RunOf {
     pub iterations: usize,
     pub control_hz: f64,
     pub scene: String,
-    /// Per task, "NAME.safetensors (N bytes)" of the DLDL model, then of the AWAC one.
+    /// Per task, "NAME.safetensors (N bytes, content F)" of the DLDL model (and of its
+    /// library, with library latents), then of the AWAC one.
     pub models: BTreeMap<String, Vec<String>>,
 }
 
 impl RunOf {
     fn of(cfg: &SweepConfig, robot: &Robot) -> Self {
-        let file = |p: &PathBuf| {
-            let name = p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-            format!("{name} ({} bytes)", std::fs::metadata(p).map(|m| m.len()).unwrap_or(0))
-        };
-        let models = cfg.tasks.iter().map(|t| (t.clone(), cfg.checkpoints.get(t).into_iter().chain(cfg.awac.get(t)).map(file).collect())).collect();
-        let scene = cfg.scene.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let file = |p: &PathBuf| format!("{} ({} bytes, content {})", name(p), std::fs::metadata(p).map(|m| m.len()).unwrap_or(0), crate::fsutil::file_fingerprint(p));
+        let models = cfg
+            .tasks
+            .iter()
+            .map(|t| {
+                let library = cfg.checkpoints.get(t).filter(|_| cfg.library).map(|m| library_path(m));
+                (t.clone(), cfg.checkpoints.get(t).into_iter().chain(library.as_ref()).chain(cfg.awac.get(t)).map(file).collect())
+            })
+            .collect();
+        let scene = format!("{} (content {})", name(&cfg.scene), crate::fsutil::file_fingerprint(&cfg.scene));
         Self { stochastic: cfg.stochastic, dt: cfg.params.dt, iterations: cfg.params.solver_iterations(robot), control_hz: cfg.params.control_hz, scene, models }
     }
 
@@ -203,6 +216,11 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             log::warn!("{why}: its rows score a policy as initialised");
         }
         let policy = Arc::new(Policy::from_checkpoint(&ckpt).with_context(|| format!("checkpoint {}", path.display()))?);
+        // Checked before any episode, not inside each: a shard holding none wrote results
+        // for a task or scene that do not exist, or a rate the policy does not act at.
+        let hz = cfg.params.control_hz;
+        ensure!((policy.control_hz - hz).abs() <= 1e-9 * hz, "{}: the policy was trained at {} Hz control, this run steps at {hz} Hz (`--control-hz {}`)", path.display(), policy.control_hz, policy.control_hz);
+        crate::sim::scene::Scene::load(&cfg.scene, robot.config.nominal_height, None)?.task(task).with_context(|| format!("task {task}"))?;
         let latents = if cfg.library {
             ensure!(!policy.latent_free, "{} is an AWAC (latent-free) model: it takes no latent, so it has no latent library (use --latents random, which it ignores; `dldl sweep` takes it as --awac)", path.display());
             let lib = LatentLibrary::load_for(&library_path(path), path, &ckpt).with_context(|| crate::learn::encode::how_to_encode(path, ckpt.acting_only))?;
@@ -236,7 +254,8 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             add(Row { kind: RowKind::Baseline, x: None }, Execution::Baseline, None);
         }
         if cfg.policy_only {
-            add(Row { kind: RowKind::PolicyOnly, x: None }, Execution::policy_only(cfg.stochastic), Some(policy.clone()));
+            let alone = if ckpt.config.latent_free { RowKind::AwacPolicyOnly } else { RowKind::PolicyOnly };
+            add(Row { kind: alone, x: None }, Execution::policy_only(cfg.stochastic), Some(policy.clone()));
         }
         if let Some(awac_path) = cfg.awac.get(task) {
             let ck = Checkpoint::read(awac_path).with_context(|| format!("train it with `dldl train --awac --dataset ... --out {}`", awac_path.with_extension("").display()))?;
@@ -427,11 +446,21 @@ impl SweepResult {
 
     /// Merges shards of the same sweep (cell-wise max of the archives).
     pub fn merge(&mut self, other: &SweepResult) -> Result<()> {
-        ensure!(
-            (self.robot.as_str(), self.evals, self.steps, self.seed, &self.cells, self.latents.as_str())
-                == (other.robot.as_str(), other.evals, other.steps, other.seed, &other.cells, other.latents.as_str()),
-            "the results are of different sweeps (robot, evals, steps, seed, c or latents differ)"
-        );
+        // Each setting that differs, with both values (one line for all had said only
+        // that one of six did).
+        let mut d = vec![];
+        let mut differ = |what: &str, a: String, b: String| {
+            if a != b {
+                d.push(format!("{what} {a} against {b}"));
+            }
+        };
+        differ("robot", self.robot.clone(), other.robot.clone());
+        differ("evals", self.evals.to_string(), other.evals.to_string());
+        differ("steps", self.steps.to_string(), other.steps.to_string());
+        differ("seed", self.seed.to_string(), other.seed.to_string());
+        differ("c", format!("{:?}", self.cells), format!("{:?}", other.cells));
+        differ("latents", self.latents.clone(), other.latents.clone());
+        ensure!(d.is_empty(), "the results are of different sweeps: {}", d.join("; "));
         match (&self.run, &other.run) {
             (Some(a), Some(b)) => {
                 let d = a.differences(b);

@@ -267,23 +267,17 @@ impl Checkpoint {
     /// (biases too before 2026-12-18), so a checkpoint and its exports agree and a
     /// retrained policy does not. Not a cryptographic hash: it catches mistakes.
     pub fn policy_id(&self) -> String {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        let mut eat = |bytes: &[u8]| {
-            for b in bytes {
-                h ^= *b as u64;
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
-        };
+        let mut h = crate::fsutil::Fnv1a::default();
         for (name, t) in self.tensors.iter().filter(|(n, _)| n.starts_with("nets.policy.")) {
-            eat(name.as_bytes());
+            h.eat(name.as_bytes());
             for s in &t.shape {
-                eat(&(*s as u64).to_le_bytes());
+                h.eat(&(*s as u64).to_le_bytes());
             }
             for v in &t.values {
-                eat(&half::f16::from_f32(*v).to_le_bytes());
+                h.eat(&half::f16::from_f32(*v).to_le_bytes());
             }
         }
-        format!("{h:016x}")
+        h.hex()
     }
 
     /// Why its policy is as initialised, if it is: the run stopped within T_init (only

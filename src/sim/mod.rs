@@ -46,18 +46,19 @@ impl Default for SimParams {
 
 impl SimParams {
     pub fn validate(&self) -> Result<()> {
+        // Named by their flags (`PhysicsArgs`), where every one of them comes from.
         if !(self.dt.is_finite() && self.dt >= 1e-4 && self.dt <= 0.02) {
-            bail!("physics dt {} s is outside [0.1 ms, 20 ms]", self.dt);
+            bail!("--dt {}: the physics step must be within [0.1 ms, 20 ms]", self.dt);
         }
         if let Some(n) = self.iterations.filter(|n| !SOLVER_ITERATIONS.contains(n)) {
-            bail!("solver iterations {n} outside {SOLVER_ITERATIONS:?}");
+            bail!("--iterations {n}: solver substeps must be within {SOLVER_ITERATIONS:?}");
         }
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            bail!("control rate {} Hz is not positive", self.control_hz);
+            bail!("--control-hz {}: the control rate must be positive", self.control_hz);
         }
         let n = self.substeps_f();
         if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
-            bail!("control period 1/{} s is not a whole number of physics steps of {} s", self.control_hz, self.dt);
+            bail!("--control-hz {}: its period, 1/{} s, is not a whole number of physics steps of --dt {} s", self.control_hz, self.control_hz, self.dt);
         }
         Ok(())
     }
