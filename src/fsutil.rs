@@ -150,7 +150,11 @@ pub fn file_fingerprint(path: &Path) -> String {
     }
 }
 
-/// One run's hold on the outputs it writes as `NAME.*` (`NAME.lock`, locked as
+/// What an [`OutputLock`]'s file holds: a file at its name holding anything else is
+/// not one of ours and is left alone (`--out Cargo` had deleted a `Cargo.lock`).
+const LOCK_MARK: &[u8] = b"dldl output lock\n";
+
+/// One run's hold on the outputs it writes as `NAME.*` (`NAME.dldl-lock`, locked as
 /// [`lock_partial`] locks): a second run given the same name is refused before its
 /// work, not left to write its results over the first's, beside the first's other
 /// files. Dropped, the lock file goes, and the folders made for it if nothing else was
@@ -163,12 +167,20 @@ pub struct OutputLock {
 }
 
 impl OutputLock {
-    /// Takes `NAME.lock` for a run of `what` (in messages).
+    /// Takes `NAME.dldl-lock` for a run of `what` (in messages).
     pub fn take(name: &Path, what: &str) -> Result<Self> {
-        let path = with_suffix(name, ".lock");
+        use std::io::Write;
+        let path = with_suffix(name, ".dldl-lock");
+        // An empty one is a lock another run has just made and not yet marked.
+        if let Ok(there) = std::fs::read(&path) {
+            if !there.is_empty() && there != LOCK_MARK {
+                anyhow::bail!("{} is there and is not a dldl lock: give another --out", path.display());
+            }
+        }
         let made = path.ancestors().skip(1).take_while(|d| !d.as_os_str().is_empty() && !d.exists()).map(Path::to_path_buf).collect();
         create_parent(&path)?;
-        let file = lock_partial(&path, what)?;
+        let mut file = lock_partial(&path, what)?;
+        file.set_len(0).and_then(|()| file.write_all(LOCK_MARK)).with_context(|| format!("cannot write {}", path.display()))?;
         Ok(Self { path, made, _file: file })
     }
 }
@@ -224,14 +236,22 @@ mod tests {
         let name = dir.path().join("made/evals/run");
         let first = OutputLock::take(&name, "evaluation").unwrap();
         let e = format!("{:#}", OutputLock::take(&name, "evaluation").err().expect("a second hold"));
-        assert!(e.contains("run.lock is being written by another evaluation"), "{e}");
+        assert!(e.contains("run.dldl-lock is being written by another evaluation"), "{e}");
         drop(first);
         assert!(!dir.path().join("made").exists(), "the lock file and the folders made for it are gone");
         // Taken again once free; a folder with a result in it stays.
         let again = OutputLock::take(&name, "evaluation").unwrap();
         std::fs::write(with_suffix(&name, ".json"), "{}").unwrap();
         drop(again);
-        assert!(with_suffix(&name, ".json").exists() && !with_suffix(&name, ".lock").exists());
+        assert!(with_suffix(&name, ".json").exists() && !with_suffix(&name, ".dldl-lock").exists());
+        // A killed run's lock is taken over; a file there that is not a lock is kept.
+        std::fs::write(with_suffix(&name, ".dldl-lock"), LOCK_MARK).unwrap();
+        drop(OutputLock::take(&name, "evaluation").unwrap());
+        let other = dir.path().join("Cargo");
+        std::fs::write(with_suffix(&other, ".dldl-lock"), "[[package]]").unwrap();
+        let e = format!("{:#}", OutputLock::take(&other, "evaluation").err().expect("not a lock"));
+        assert!(e.contains("is not a dldl lock"), "{e}");
+        assert_eq!(std::fs::read_to_string(with_suffix(&other, ".dldl-lock")).unwrap(), "[[package]]");
     }
 
     #[test]
