@@ -288,13 +288,15 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
     }
     assert!(import(&bag, &robot, &Ros2Topics::default(), 0.0, "real", &out).is_err());
 
-    // Commands published 1 ms after their state, the first state message gone (so the
-    // states begin after the commands): each action is still its own state's command.
-    // On a grid phased by the topic that began last it was the state before's (5 ms).
+    // Commands published 0.8-1.2 ms after their state (jitter), the first state message
+    // gone (so the states begin after the commands): each action is still its own
+    // state's command. On a grid phased by the topic that began last it was the state
+    // before's (5 ms); on ticks exactly on the commands, jitter moved it to the command
+    // before.
     let p = dir.path().join("lagged.mcap");
     let bytes = std::fs::read(&bag).unwrap();
     let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
-    let mut first = None;
+    let (mut first, mut commands_seen) = (None, 0u64);
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let mut m = m.unwrap();
         let t0 = *first.get_or_insert(m.log_time);
@@ -302,7 +304,8 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
             continue;
         }
         if m.channel.topic == "/joint_commands" {
-            m.log_time += 1_000_000;
+            commands_seen += 1;
+            m.log_time += if commands_seen % 2 == 0 { 1_200_000 } else { 800_000 };
             m.publish_time = m.log_time;
         }
         w.write(&m).unwrap();
@@ -324,8 +327,20 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
     }
 
     // A JointState topic with no velocities or efforts (the command topic read as the
-    // joints): qd is the positions' change per control period, and both are said.
-    let rep = import(&bag, &robot, &Ros2Topics { joints: "/joint_commands".into(), ..Ros2Topics::default() }, 50.0, "real", &out).unwrap();
+    // joints), one message dropped (at 0.5 s): qd is the positions' change over the
+    // samples' time apart, held while no new sample comes, and both are said.
+    let p = dir.path().join("dropped.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+    let mut first = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let t0 = *first.get_or_insert(m.log_time);
+        if !(m.channel.topic == "/joint_commands" && m.log_time - t0 == 500_000_000) {
+            w.write(&m).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    let rep = import(&p, &robot, &Ros2Topics { joints: "/joint_commands".into(), ..Ros2Topics::default() }, 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("/joint_commands carries no joint velocities")), "{:?}", rep.warnings);
     assert!(rep.warnings.iter().any(|w| w.contains("/joint_commands carries no joint efforts")), "{:?}", rep.warnings);
     let d = read(&out, false).unwrap();
@@ -339,6 +354,12 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
         }
     }
     assert_eq!(d.obs[qd0], 0.0, "no velocity before a first difference");
+    // Tick 25 (0.5 s) holds the 0.48 s sample: its velocity is the one before; tick 26
+    // differences 0.52 s against 0.48 s, over 0.04 s.
+    let qd_at = |k: usize| d.obs[k * od + qd0] as f64;
+    assert_eq!(qd_at(25), qd_at(24), "held with its sample");
+    let want = 0.1 * ((0.52f64).sin() - (0.48f64).sin()) / 0.04;
+    assert!((qd_at(26) - want).abs() < 1e-4, "qd across the gap: {} against {want}", qd_at(26));
 }
 
 #[test]
@@ -422,6 +443,13 @@ fn a_layout_or_a_row_that_does_not_fit_is_an_error_naming_the_file() {
     let (_, ts) = episode(0, 4);
     write_raw(&p, &layout_json, &ts);
     assert_eq!(read(&p, false).unwrap().len(), 4, "the hand-written file itself reads");
+    // A task name that the writer now refuses still reads (files written before the
+    // check), and the writer refuses it.
+    let old_task = Layout { task: "re/l".into(), ..layout() };
+    write_raw(&p, &serde_json::to_string(&old_task).unwrap(), &ts);
+    assert_eq!(read(&p, false).unwrap().layout().task, "re/l");
+    let e = format!("{:#}", dldl::data::store::DatasetWriter::create(&dir.path().join("new.mcap"), old_task).err().expect("refused"));
+    assert!(e.contains("new.mcap") && e.contains("task name \"re/l\" is not a word"), "{e}");
     // No names: training divided by zero on this.
     let empty = serde_json::to_string(&Layout { obs_names: vec![], action_names: vec![], ..layout() }).unwrap();
     write_raw(&p, &empty, &[]);

@@ -178,10 +178,12 @@ pub struct ImportReport {
 
 /// `targets` clamped to the robot's joint limits, as a simulated step executes them
 /// (collected actions are the executed, clamped targets), and how many were past them.
+/// A continuous joint's (limits +-pi) are left as they are: a log may unwrap its angle.
 fn within_limits(robot: &Robot, targets: &[f64]) -> (Vec<f64>, usize) {
     let joints = &robot.model.joints;
-    let past = targets.iter().zip(joints).filter(|(t, j)| **t < j.lower || **t > j.upper).count();
-    (targets.iter().zip(joints).map(|(t, j)| t.clamp(j.lower, j.upper)).collect(), past)
+    let continuous = |j: &crate::robot::model::JointSpec| j.lower <= -std::f64::consts::PI + 1e-6 && j.upper >= std::f64::consts::PI - 1e-6;
+    let past = targets.iter().zip(joints).filter(|(t, j)| !continuous(j) && (**t < j.lower || **t > j.upper)).count();
+    (targets.iter().zip(joints).map(|(t, j)| if continuous(j) { *t } else { t.clamp(j.lower, j.upper) }).collect(), past)
 }
 
 /// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
@@ -298,7 +300,9 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     warnings.push("no gait clock in a real log: clock_sin/cos are 0/1".to_string());
 
     let dt = 1.0 / control_hz;
-    // The grid's phase from the command topic: a tick on each command, the state its
+    // The grid's phase from the command topic: a tick on each command (the latest
+    // within half a period after the tick, so jitter does not move it to the one
+    // before), the observation sampled at the command's own time, the state its
     // controller saw being the latest before it. On a grid phased by whichever topic
     // began last, a command published just after its state (1 ms) was paired with the
     // state before, or not, by the topics' start order alone.
@@ -317,8 +321,10 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     // thousandth of a period.
     let tol = dt * 1e-3;
     fn at<T>(s: &[(f64, T)], t: f64, tol: f64) -> &T {
-        let k = s.partition_point(|(ts, _)| *ts <= t + tol);
-        &s[k.saturating_sub(1)].1
+        &s[index_at(s, t, tol)].1
+    }
+    fn index_at<T>(s: &[(f64, T)], t: f64, tol: f64) -> usize {
+        s.partition_point(|(ts, _)| *ts <= t + tol).saturating_sub(1)
     }
     let reward = Reward::for_robot(robot);
     // Recorded on a robot (or another simulator): not our physics.
@@ -330,27 +336,45 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let mut first_heading = None;
     let (mut poses, mut velocities) = (Vec::with_capacity(ticks), Vec::with_capacity(ticks));
     let mut prev_action = vec![0.0; n];
-    let mut prev_q: Option<Vec<f64>> = None;
+    // The joint sample last used (its time and positions) and the velocities taken
+    // from it, for a JointState with none.
+    let mut prev_sample: Option<(usize, f64, Vec<f64>)> = None;
+    let mut prev_qd = vec![0.0; n];
     let (mut no_velocity, mut no_effort, mut clamped) = (false, false, 0usize);
     for k in 0..ticks {
-        let t = start + k as f64 * dt;
-        let js = at(&joints, t, tol);
+        let tick = start + k as f64 * dt;
+        // The command of this tick and the time everything else is sampled at.
+        let (t, command) = match &commands {
+            Some(c) => {
+                let i = index_at(c, tick + 0.5 * dt, tol);
+                (c[i].0, Some(&c[i].1))
+            }
+            None => (tick, None),
+        };
+        let js_index = index_at(&joints, t, tol);
+        let (js_time, js) = (joints[js_index].0, &joints[js_index].1);
         let idx = index(js, &topics.joints)?;
         let q: Vec<f64> = idx.iter().map(|&i| js.position.get(i).copied().unwrap_or(f64::NAN)).collect();
         if let Some(j) = q.iter().position(|v| !v.is_finite()) {
             let why = if js.position.get(idx[j]).is_some() { "a non-finite position" } else { "no position" };
             bail!("{}: {} at {t:.3} s has {why} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
         }
-        // JointState may leave velocity empty: then the positions' change over the
-        // control period (0 at the first tick), said in a warning; it had been 0 all
-        // through, silently, and with it the reward's energy term.
+        // JointState may leave velocity empty: then the positions' change since the
+        // last sample, over the samples' own time apart (a dropped message, a topic
+        // slower than the grid), the last one held while no new sample has come; 0 at
+        // the first. Said in a warning: it had been 0 all through, silently, and with it
+        // the reward's energy term.
         let qd: Vec<f64> = idx
             .iter()
             .enumerate()
             .map(|(j, &i)| {
                 js.velocity.get(i).copied().unwrap_or_else(|| {
                     no_velocity = true;
-                    prev_q.as_ref().map_or(0.0, |p| (q[j] - p[j]) / dt)
+                    match &prev_sample {
+                        Some((pi, pt, pq)) if *pi != js_index && js_time > *pt => (q[j] - pq[j]) / (js_time - pt),
+                        Some(_) => prev_qd[j],
+                        None => 0.0,
+                    }
                 })
             })
             .collect();
@@ -389,11 +413,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         if !linvel.iter().all(|v| v.is_finite()) {
             bail!("{}: {} at {t:.3} s has a non-finite linear velocity", bag.display(), topics.odometry.as_deref().unwrap_or("odometry"));
         }
-        let targets: Vec<f64> = match &commands {
-            Some(c) => {
-                let cmd = at(c, t, tol);
-                index(cmd, topics.command.as_deref().unwrap_or(""))?.iter().map(|&i| cmd.position.get(i).copied().unwrap_or(f64::NAN)).collect()
-            }
+        let targets: Vec<f64> = match command {
+            Some(cmd) => index(cmd, topics.command.as_deref().unwrap_or(""))?.iter().map(|&i| cmd.position.get(i).copied().unwrap_or(f64::NAN)).collect(),
             None => {
                 let next = at(&joints, t + dt, tol);
                 index(next, &topics.joints)?.iter().map(|&i| next.position.get(i).copied().unwrap_or(f64::NAN)).collect()
@@ -432,7 +453,10 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         obs_rows.push(s);
         prev_action = action.clone();
         actions.push(action);
-        prev_q = Some(q);
+        if prev_sample.as_ref().is_none_or(|(pi, _, _)| *pi != js_index) {
+            prev_sample = Some((js_index, js_time, q.clone()));
+        }
+        prev_qd = qd.clone();
     }
     if no_velocity {
         warnings.push(format!("{} carries no joint velocities: qd is each joint's position change over the control period", topics.joints));

@@ -85,9 +85,10 @@ pub fn check_task_name(name: &str) -> Result<()> {
 }
 
 impl Layout {
-    /// A layout a dataset can hold: names for both sides, a task name and a control rate.
+    /// A layout a dataset can hold: names for both sides and a control rate. (The task
+    /// name is checked where a dataset is written, not here: files written before the
+    /// check stay readable.)
     pub fn validate(&self) -> Result<()> {
-        check_task_name(&self.task).context("the layout's task")?;
         if self.obs_names.is_empty() || self.action_names.is_empty() {
             bail!("the layout names {} observation and {} action components; both need at least one", self.obs_names.len(), self.action_names.len());
         }
@@ -206,7 +207,7 @@ impl DatasetWriter {
 
     /// As [`DatasetWriter::create`], with chunks of about `chunk_bytes` uncompressed.
     pub fn with_chunk_size(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
-        layout.validate().with_context(|| format!("cannot write dataset {}", path.display()))?;
+        layout.validate().and_then(|()| check_task_name(&layout.task).context("the layout's task")).with_context(|| format!("cannot write dataset {}", path.display()))?;
         crate::fsutil::create_parent(path)?;
         crate::fsutil::check_not_folder(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
