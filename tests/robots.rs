@@ -206,6 +206,8 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1/robot.toml");
     let text = std::fs::read_to_string(src).unwrap();
     let cfg = dir.path().join("robot.toml");
+    // The URDF beside it: the gain bounds are checked per joint, against the model.
+    std::fs::copy(Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1/g1.urdf"), dir.path().join("g1.urdf")).unwrap();
     std::fs::write(&cfg, text.replace("urdf = \"g1.urdf\"", "urdf = \"g1.urdf\"\nbogus = 1")).unwrap();
     let e = format!("{:#}", Robot::from_config(&cfg).unwrap_err());
     assert!(e.contains("robot.toml") && e.contains("bogus"), "{e}");
@@ -217,9 +219,10 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
         ("min_base_height = 0.30", "min_base_height = inf", "fall"),
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),
-        // Finite, but stiffer than the simulation steps (the knee walks at 2x).
-        ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = 1500.0", "'knee': kp 1500 and kd 4 (times walking's 2 and 8: 3000 and 32) are past 2000"),
-        ("q = 0.3,  kp = 150.0, kd = 4.0", "q = 0.3,  kp = 150.0, kd = 101.0", "are past 2000 N m/rad and 800 N m s/rad"),
+        // Finite, but stiffer than the simulation steps (the knee walks at 2x and 8x).
+        ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = 1500.0", "joint 'left_knee_joint' (group 'knee'): kp 1500, 3000 walking (2x) is past 2000 N m/rad"),
+        ("q = 0.3,  kp = 150.0, kd = 4.0", "q = 0.3,  kp = 150.0, kd = 101.0", "(group 'knee'): kd 101, 808 walking (8x) is past 800 N m s/rad"),
+        ("match = \"waist\",       q = 0.0,  kp = 300.0", "match = \"waist\",       q = 0.0,  kp = 2001.0", "joint 'waist_yaw_joint' (group 'waist'): kp 2001 is past 2000"),
         ("solver_iterations = 1", "solver_iterations = 0", "solver_iterations"),
         ("step_duration = [0.36, 0.5]", "step_duration = [0.5, 0.36]", "gait.step_duration"),
         ("double_support = [0.1, 0.3]", "double_support = [0.1, 0.9]", "gait.double_support"),
@@ -229,6 +232,9 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         let e = format!("{:#}", Robot::from_config(&cfg).unwrap_err());
         assert!(e.contains("robot.toml") && e.contains(says), "{to}: {e}");
     }
+    // The walking scales are the legs' alone: a waist at 1200 runs at 1200, and loads.
+    std::fs::write(&cfg, text.replace("match = \"waist\",       q = 0.0,  kp = 300.0", "match = \"waist\",       q = 0.0,  kp = 1200.0")).unwrap();
+    Robot::from_config(&cfg).unwrap();
 }
 
 /// A robots folder whose g1 file names itself h1_2 is refused: files, checkpoints and

@@ -44,7 +44,7 @@ pub struct RobotConfig {
     pub path: PathBuf,
 }
 
-/// The stiffest PD gains a joint may have (walking's scales included). The G1 with
+/// The stiffest PD gains a joint may run at (a leg joint's times walking's scales). The G1 with
 /// every joint at kp 1000 (2000 walking) stood and walked until it fell as a robot
 /// does; at kp 1500 (3000 walking) its first steps flung it at metres per second
 /// (2026-12-24). kd up to 800 walking (100 x 8) stayed sound; the shipped robots
@@ -243,16 +243,6 @@ impl RobotConfig {
         if !(w.kp_scale.is_finite() && w.kp_scale > 0.0 && w.kd_scale.is_finite() && w.kd_scale > 0.0) {
             bail!("walking: gain scales must be positive");
         }
-        // With the walking scales, as a leg joint would have them.
-        for g in &self.joints {
-            let (kp, kd) = (g.kp * w.kp_scale.max(1.0), g.kd * w.kd_scale.max(1.0));
-            if kp > MAX_KP || kd > MAX_KD {
-                bail!(
-                    "joint group '{}': kp {} and kd {} (times walking's {} and {}: {kp} and {kd}) are past {MAX_KP} N m/rad and {MAX_KD} N m s/rad, stiffer than the simulation steps (the G1 walking with kp 3000 was flung at metres per second)",
-                    g.pattern, g.kp, g.kd, w.kp_scale, w.kd_scale
-                );
-            }
-        }
         for o in self.convert.iter().flat_map(|c| &c.shapes) {
             if !o.size.iter().chain(&o.xyz).chain(&o.rpy).all(|v| v.is_finite()) {
                 bail!("shape override for '{}': numbers must be finite", o.link);
@@ -294,6 +284,21 @@ impl RobotConfig {
                 .with_context(|| format!("{}: no [[joints]] entry matches joint '{}'", self.path.display(), j.name))?;
             if g.q < j.lower || g.q > j.upper {
                 bail!("{}: default q {} of '{}' is outside its limits [{}, {}]", self.path.display(), g.q, j.name, j.lower, j.upper);
+            }
+            // As the joint runs: a leg joint (`[walking].legs`) at the walking scales too.
+            let w = &self.walking;
+            let leg = w.legs.iter().any(|p| j.name.contains(p.as_str()));
+            for (what, gain, scale, max, unit) in [("kp", g.kp, w.kp_scale, MAX_KP, "N m/rad"), ("kd", g.kd, w.kd_scale, MAX_KD, "N m s/rad")] {
+                let walking = if leg { gain * scale.max(1.0) } else { gain };
+                if walking > max {
+                    let scaled = if leg && scale > 1.0 { format!(", {walking} walking ({scale}x)") } else { String::new() };
+                    bail!(
+                        "{}: joint '{}' (group '{}'): {what} {gain}{scaled} is past {max} {unit}, stiffer than the simulation steps (the G1 walking with kp 3000 was flung at metres per second)",
+                        self.path.display(),
+                        j.name,
+                        g.pattern
+                    );
+                }
             }
             t.q_default.push(g.q);
             t.kp.push(g.kp);
