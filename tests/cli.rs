@@ -88,7 +88,7 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     let out = dldl(&["lab", "--offscreen", "--quit-after", "0", "--checkpoint", g1_model, "--robot", "h1_2"]);
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert_eq!(out.status.code(), Some(1), "{err}");
-    assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("(give --robot g1)"), "{err}");
+    assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("(give --robot g1, or leave it out)"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["robot", "info", "--urdf", &bad]).stderr).to_string();
     assert!(err.contains("broken.urdf"), "{err}");
     // An exported model cannot be encoded with: said before the dataset is read.
@@ -164,10 +164,10 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", exported_library.as_str()], "is the input"),
         // Refused before the episodes, not after them when the files are written: the
         // results would be lost, or left beside the other run's recording.
-        (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", held.as_str()], "held.lock is being written by another evaluation"),
+        (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", held.as_str()], "held.dldl-lock is being written by another evaluation"),
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", under_a_file.as_str()], "precious.mcap is a file, not a folder"),
         // A merge into a running evaluation's name alike (it wrote beside its recording).
-        (vec!["archive", "merge", &bag.replace("bag.mcap", "ev.json"), &bag.replace("bag.mcap", "ev2.json"), "--out", held.as_str()], "held.lock is being written by another evaluation"),
+        (vec!["archive", "merge", &bag.replace("bag.mcap", "ev.json"), &bag.replace("bag.mcap", "ev2.json"), "--out", held.as_str()], "held.dldl-lock is being written by another evaluation"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();

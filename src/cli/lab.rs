@@ -1,6 +1,6 @@
 //! `dldl lab`, `dldl export`, and what `cargo run --release` does with no arguments.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 
@@ -15,9 +15,9 @@ use re_viewer::external::re_memory::MemoryLimit;
 
 #[derive(clap::Args, Debug)]
 pub struct LabArgs {
-    /// Robot: g1 or h1_2.
-    #[arg(long, default_value = "g1")]
-    pub robot: String,
+    /// Robot: g1 or h1_2 (default: the --checkpoint's robot, else g1).
+    #[arg(long)]
+    pub robot: Option<String>,
     /// Task (zone): open, side or sneak.
     #[arg(long, default_value = "open")]
     pub task: String,
@@ -142,7 +142,9 @@ fn check_args(a: &LabArgs) -> Result<()> {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");
     }
     // The loop would fail at its first pass, shown only in the panel.
-    crate::robot::Robot::by_name(&a.robot).context("--robot")?;
+    if let Some(robot) = &a.robot {
+        crate::robot::Robot::by_name(robot).context("--robot")?;
+    }
     crate::sim::scene::Scene::load(&default_scene_path(), 1.0, Some(&a.task)).context("--task")?;
     crate::control::stand::check_duration(a.seconds)?;
     if let Some(p) = &a.screenshot {
@@ -168,14 +170,16 @@ fn check_args(a: &LabArgs) -> Result<()> {
 
 pub fn lab(a: LabArgs) -> Result<()> {
     check_args(&a)?;
-    let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&a.robot, &a.task)) };
     // A checkpoint named at the start must load: the panel would run Phi alone.
-    let model = checkpoint.as_deref().map(|p| check_exists(p).and_then(|()| crate::lab::model::Model::load(p))).transpose()?;
-    // As `record` refuses it: the panel would run Phi alone, saying so only there.
-    if let Some(m) = model.as_ref().filter(|m| m.robot != a.robot) {
-        bail!("--robot {}, but checkpoint {} is for robot '{}' (give --robot {})", a.robot, m.path.display(), m.robot, m.robot);
-    }
-    let mut c = Controls::new(&a.robot, &a.task, checkpoint);
+    let load = |p: &Path| check_exists(p).and_then(|()| crate::lab::model::Model::load(p));
+    let named = a.checkpoint.as_deref().filter(|_| !a.no_checkpoint).map(load).transpose()?;
+    let robot = lab_robot(a.robot.as_deref(), named.as_ref().map(|m| m.robot.as_str()), named.as_ref().map(|m| m.path.as_path()))?;
+    let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&robot, &a.task)) };
+    let model = match named {
+        Some(m) => Some(m),
+        None => checkpoint.as_deref().map(load).transpose()?,
+    };
+    let mut c = Controls::new(&robot, &a.task, checkpoint);
     c.x = a.x.unwrap_or(c.x);
     c.speed = a.speed;
     c.record = a.record;
@@ -211,6 +215,18 @@ pub fn lab(a: LabArgs) -> Result<()> {
     run_window(c, opts)
 }
 
+/// The lab's robot: `--robot` if given, else the named checkpoint's, else g1. A
+/// `--robot` that is not the checkpoint's is refused, as `record` refuses it (the panel
+/// would run Phi alone, saying so only there).
+fn lab_robot(given: Option<&str>, checkpoints: Option<&str>, path: Option<&Path>) -> Result<String> {
+    match (given, checkpoints) {
+        (Some(r), Some(m)) if r != m => bail!("--robot {r}, but checkpoint {} is for robot '{m}' (give --robot {m}, or leave it out)", path.map_or(String::new(), |p| p.display().to_string())),
+        (Some(r), _) => Ok(r.to_string()),
+        (None, Some(m)) => Ok(m.to_string()),
+        (None, None) => Ok("g1".to_string()),
+    }
+}
+
 /// `--memory-limit`: what the Rerun viewer's own `--memory-limit` takes (`4GB`, `25%`).
 fn parse_memory_limit(s: &str) -> Result<MemoryLimit, String> {
     match MemoryLimit::parse(s) {
@@ -237,7 +253,7 @@ pub fn default_run() -> Result<()> {
     if crate::lab::has_display() {
         println!("opening the lab: G1, open zone, {}, library latent {k} (`dldl lab --help` for more)", model.display());
         return lab(LabArgs {
-            robot: "g1".into(),
+            robot: Some("g1".into()),
             task: "open".into(),
             checkpoint: Some(model),
             no_checkpoint: false,
@@ -334,6 +350,18 @@ pub fn export(a: ExportArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    /// The checkpoint's robot when none is given (an H1-2 model was refused against the
+    /// default g1), a given one that differs refused.
+    #[test]
+    fn the_labs_robot_is_the_checkpoints_unless_given() {
+        use super::lab_robot;
+        assert_eq!(lab_robot(None, Some("h1_2"), None).unwrap(), "h1_2");
+        assert_eq!(lab_robot(None, None, None).unwrap(), "g1");
+        assert_eq!(lab_robot(Some("h1_2"), None, None).unwrap(), "h1_2");
+        let e = format!("{:#}", lab_robot(Some("g1"), Some("h1_2"), Some(std::path::Path::new("h.safetensors"))).unwrap_err());
+        assert!(e.contains("--robot g1, but checkpoint h.safetensors is for robot 'h1_2'"), "{e}");
+    }
+
     #[test]
     fn window_sizes_parse_or_say_why() {
         assert_eq!(super::parse_size("1280x800"), Ok([1280.0, 800.0]));
