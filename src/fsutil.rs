@@ -138,14 +138,22 @@ impl Fnv1a {
     }
 }
 
-/// [`Fnv1a`] of a file's contents, or why it could not be read.
+/// [`Fnv1a`] of a file's contents, read in pieces (a model may be large), or why it
+/// could not be read.
 pub fn file_fingerprint(path: &Path) -> String {
-    match std::fs::read(path) {
-        Ok(bytes) => {
-            let mut h = Fnv1a::default();
-            h.eat(&bytes);
-            h.hex()
+    use std::io::Read;
+    let mut h = Fnv1a::default();
+    let read = std::fs::File::open(path).and_then(|mut f| {
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            match f.read(&mut buf)? {
+                0 => return Ok(()),
+                n => h.eat(&buf[..n]),
+            }
         }
+    });
+    match read {
+        Ok(()) => h.hex(),
         Err(e) => format!("unreadable ({e})"),
     }
 }

@@ -280,6 +280,9 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             bail!("{task}: the row {} comes twice (a latent-free AWAC model belongs in --awac only, not also as the DLDL checkpoint)", row.label());
         }
     }
+    // Before the episodes: the files as they were evaluated (a model trained over in
+    // the meantime would otherwise be recorded as the run's).
+    let run = last_robot.map(|r| RunOf::of(cfg, &r));
     let reports = evaluate_all(&settings, shard, progress)?;
     Ok(SweepResult {
         robot: robot_name.unwrap_or_default(),
@@ -290,7 +293,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         latents: if cfg.library { "library" } else { "random" }.into(),
         shards: vec![format!("{}/{}", shard.part, shard.count)],
         entries: labels.into_iter().zip(reports).map(|((task, row), report)| Entry { task, row, report }).collect(),
-        run: last_robot.map(|r| RunOf::of(cfg, &r)),
+        run,
     })
 }
 

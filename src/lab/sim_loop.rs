@@ -426,7 +426,7 @@ impl SimLoop {
                 let ending = r.ep_ending();
                 let how = ending.as_ref().map_or_else(|| out.ending.clone(), |e| e.describe());
                 if let Some(last) = self.last_episodes.get_mut(i) {
-                    *last = Some(last_episode_line(out.survival_steps, ending.as_ref(), &how));
+                    *last = Some(last_episode_line(out.survival_steps, ending.as_ref(), &how, r.ep.sim.time()));
                 }
                 // As eval: no alive step, no descriptor to file. One that cannot be
                 // filed (a blown-up step's NaN velocity) is an error after the step is
@@ -1000,12 +1000,13 @@ fn log_steps(outputs: &mut [&mut Output], steps: &Steps) -> Result<()> {
 }
 
 /// The panel's line on an ended episode: the steps survived, as eval scores them; one
-/// that ended early ended on the step after them, the step its event is logged at (the
-/// panel said 94 steps where the event's time was step 95's).
-fn last_episode_line(survival_steps: u64, ending: Option<&crate::control::episode::Ending>, how: &str) -> String {
+/// that ended early ended on the step after them, at `at` (s), the time its event
+/// names (the panel said 94 steps beside an event at step 95's time; the events view's
+/// step column is the lab's, which runs on across episodes).
+fn last_episode_line(survival_steps: u64, ending: Option<&crate::control::episode::Ending>, how: &str, at: f64) -> String {
     use crate::control::episode::Ending;
     match ending {
-        Some(Ending::Fall(_) | Ending::Contact) => format!("{survival_steps} steps survived, then {how} on step {}", survival_steps + 1),
+        Some(Ending::Fall(_) | Ending::Contact) => format!("{survival_steps} steps survived, then {how} at t = {at:.2} s"),
         _ => format!("{survival_steps} steps, {how}"),
     }
 }
@@ -1073,14 +1074,14 @@ pub fn execution(c: &Controls, has_policy: bool) -> Execution {
 mod tests {
     use super::viewer_stride;
 
-    /// An episode that fell or touched is said to have ended on the step after those
-    /// survived (its event's step); one that ran out its time, in all its steps.
+    /// An episode that fell or touched is said to have ended after the steps it
+    /// survived, at its event's time; one that ran out its time, in all its steps.
     #[test]
     fn the_last_episode_line_names_the_step_it_ended_on() {
         use crate::control::episode::Ending;
         let fell = Ending::Fall(crate::sim::Fall::Tilted { degrees: 46.0 });
-        assert_eq!(super::last_episode_line(94, Some(&fell), &fell.describe()), format!("94 steps survived, then {} on step 95", fell.describe()));
-        assert_eq!(super::last_episode_line(2000, Some(&Ending::TimeLimit), "ran to the time limit"), "2000 steps, ran to the time limit");
+        assert_eq!(super::last_episode_line(94, Some(&fell), &fell.describe(), 1.9), format!("94 steps survived, then {} at t = 1.90 s", fell.describe()));
+        assert_eq!(super::last_episode_line(2000, Some(&Ending::TimeLimit), "ran to the time limit", 40.0), "2000 steps, ran to the time limit");
     }
 
     /// Two robots step on threads at the priority of the thread that first steps them
