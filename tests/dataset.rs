@@ -326,6 +326,37 @@ fn a_ros2_bag_converts_into_our_layout_with_its_values_resampled() {
         }
     }
 
+    // Commands at 25 Hz on the 50 Hz grid: each is held over two ticks while the
+    // observations go on (sampled at the command's time, every other transition had
+    // its state twice).
+    let p = dir.path().join("slow-commands.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+    let (mut first, mut commands_seen) = (None, 0u64);
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        first.get_or_insert(m.log_time);
+        if m.channel.topic == "/joint_commands" {
+            commands_seen += 1;
+            if commands_seen % 2 == 0 {
+                continue;
+            }
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    import(&p, &robot, &topics, 50.0, "real", &out).unwrap();
+    let d = read(&out, false).unwrap();
+    for k in [0usize, 1, 2, 3, 41] {
+        let t = k as f64 * 0.02;
+        let s = &d.obs[k * od..(k + 1) * od];
+        let q = 0.1 * t.sin();
+        assert!((s[9] as f64 - (q - robot.table.q_default[0])).abs() < 1e-5, "q_rel 0 at step {k}: the state of its own tick");
+        // The command in force: the one at the tick, or held from the tick before.
+        let tc = (k / 2 * 2) as f64 * 0.02;
+        let a = (0.1 * tc.sin() + 0.05 - robot.table.q_default[0]) / 0.25;
+        assert!((d.action[k * ad] as f64 - a).abs() < 1e-4, "action 0 at step {k}: {} against {a}", d.action[k * ad]);
+    }
+
     // A JointState topic with no velocities or efforts (the command topic read as the
     // joints), one message dropped (at 0.5 s): qd is the positions' change over the
     // samples' time apart, held while no new sample comes, and both are said.

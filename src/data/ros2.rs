@@ -178,12 +178,10 @@ pub struct ImportReport {
 
 /// `targets` clamped to the robot's joint limits, as a simulated step executes them
 /// (collected actions are the executed, clamped targets), and how many were past them.
-/// A continuous joint's (limits +-pi) are left as they are: a log may unwrap its angle.
 fn within_limits(robot: &Robot, targets: &[f64]) -> (Vec<f64>, usize) {
     let joints = &robot.model.joints;
-    let continuous = |j: &crate::robot::model::JointSpec| j.lower <= -std::f64::consts::PI + 1e-6 && j.upper >= std::f64::consts::PI - 1e-6;
-    let past = targets.iter().zip(joints).filter(|(t, j)| !continuous(j) && (**t < j.lower || **t > j.upper)).count();
-    (targets.iter().zip(joints).map(|(t, j)| if continuous(j) { *t } else { t.clamp(j.lower, j.upper) }).collect(), past)
+    let past = targets.iter().zip(joints).filter(|(t, j)| **t < j.lower || **t > j.upper).count();
+    (targets.iter().zip(joints).map(|(t, j)| t.clamp(j.lower, j.upper)).collect(), past)
 }
 
 /// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
@@ -300,12 +298,13 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     warnings.push("no gait clock in a real log: clock_sin/cos are 0/1".to_string());
 
     let dt = 1.0 / control_hz;
-    // The grid's phase from the command topic: a tick on each command (the latest
-    // within half a period after the tick, so jitter does not move it to the one
-    // before), the observation sampled at the command's own time, the state its
-    // controller saw being the latest before it. On a grid phased by whichever topic
-    // began last, a command published just after its state (1 ms) was paired with the
-    // state before, or not, by the topics' start order alone.
+    // The grid's phase from the command topic (its first message at or after the
+    // start); each tick samples the observation topics at the tick, and takes the
+    // first command at or after the joint sample it used, before the next tick (the
+    // controller's answer to that state, whatever its jitter), else the command in
+    // force. On a grid phased by whichever topic began last, a command published just
+    // after its state (1 ms) was paired with the state before, or not, by the topics'
+    // start order alone; commands slower than the grid hold, the observations go on.
     let start = match &topics.command {
         Some(c) => series[c].iter().map(|m| m.0).find(|&t| t >= start - dt * 1e-3).unwrap_or(start),
         None => start,
@@ -336,44 +335,38 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let mut first_heading = None;
     let (mut poses, mut velocities) = (Vec::with_capacity(ticks), Vec::with_capacity(ticks));
     let mut prev_action = vec![0.0; n];
-    // The joint sample last used (its time and positions) and the velocities taken
-    // from it, for a JointState with none.
-    let mut prev_sample: Option<(usize, f64, Vec<f64>)> = None;
-    let mut prev_qd = vec![0.0; n];
     let (mut no_velocity, mut no_effort, mut clamped) = (false, false, 0usize);
     for k in 0..ticks {
-        let tick = start + k as f64 * dt;
-        // The command of this tick and the time everything else is sampled at.
-        let (t, command) = match &commands {
-            Some(c) => {
-                let i = index_at(c, tick + 0.5 * dt, tol);
-                (c[i].0, Some(&c[i].1))
-            }
-            None => (tick, None),
-        };
+        let t = start + k as f64 * dt;
         let js_index = index_at(&joints, t, tol);
         let (js_time, js) = (joints[js_index].0, &joints[js_index].1);
+        let command = commands.as_ref().map(|c| {
+            let answer = c.partition_point(|(tc, _)| *tc < js_time - tol);
+            let i = if answer < c.len() && c[answer].0 < t + dt - tol { answer } else { index_at(c, t, tol) };
+            &c[i].1
+        });
         let idx = index(js, &topics.joints)?;
         let q: Vec<f64> = idx.iter().map(|&i| js.position.get(i).copied().unwrap_or(f64::NAN)).collect();
         if let Some(j) = q.iter().position(|v| !v.is_finite()) {
             let why = if js.position.get(idx[j]).is_some() { "a non-finite position" } else { "no position" };
             bail!("{}: {} at {t:.3} s has {why} for {}", bag.display(), topics.joints, robot.model.joints[j].name);
         }
-        // JointState may leave velocity empty: then the positions' change since the
-        // last sample, over the samples' own time apart (a dropped message, a topic
-        // slower than the grid), the last one held while no new sample has come; 0 at
-        // the first. Said in a warning: it had been 0 all through, silently, and with it
-        // the reward's energy term.
+        // JointState may leave velocity empty: then the change from the topic's
+        // message before this one, over their own time apart (a dropped message, a
+        // topic slower or faster than the grid); 0 at the topic's first message. Said
+        // in a warning: it had been 0 all through, silently, and with it the reward's
+        // energy term.
+        let before = js_index.checked_sub(1).map(|b| &joints[b]).filter(|(tb, _)| *tb < js_time);
+        let before_idx = before.map(|(_, b)| index(b, &topics.joints)).transpose()?;
         let qd: Vec<f64> = idx
             .iter()
             .enumerate()
             .map(|(j, &i)| {
                 js.velocity.get(i).copied().unwrap_or_else(|| {
                     no_velocity = true;
-                    match &prev_sample {
-                        Some((pi, pt, pq)) if *pi != js_index && js_time > *pt => (q[j] - pq[j]) / (js_time - pt),
-                        Some(_) => prev_qd[j],
-                        None => 0.0,
+                    match (before, &before_idx) {
+                        (Some((tb, b)), Some(bi)) => b.position.get(bi[j]).map_or(0.0, |qb| (q[j] - qb) / (js_time - tb)),
+                        _ => 0.0,
                     }
                 })
             })
@@ -453,13 +446,9 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         obs_rows.push(s);
         prev_action = action.clone();
         actions.push(action);
-        if prev_sample.as_ref().is_none_or(|(pi, _, _)| *pi != js_index) {
-            prev_sample = Some((js_index, js_time, q.clone()));
-        }
-        prev_qd = qd.clone();
     }
     if no_velocity {
-        warnings.push(format!("{} carries no joint velocities: qd is each joint's position change over the control period", topics.joints));
+        warnings.push(format!("{} carries no joint velocities: qd is each joint's position change from the topic's message before, over their time apart", topics.joints));
     }
     if no_effort {
         warnings.push(format!("{} carries no joint efforts: the reward's energy term is 0", topics.joints));
