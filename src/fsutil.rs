@@ -179,9 +179,14 @@ impl OutputLock {
     pub fn take(name: &Path, what: &str) -> Result<Self> {
         use std::io::Write;
         let path = with_suffix(name, ".dldl-lock");
-        // An empty one is a lock another run has just made and not yet marked.
-        if let Ok(there) = std::fs::read(&path) {
-            if !there.is_empty() && there != LOCK_MARK {
+        // An empty one is a lock another run has just made and not yet marked. Read no
+        // more than a mark's length, and never from what is not a plain file (a FIFO
+        // there would hang the read).
+        if let Ok(meta) = std::fs::symlink_metadata(&path) {
+            use std::io::Read;
+            let mut there = vec![];
+            let read = meta.is_file() && std::fs::File::open(&path).and_then(|f| f.take(LOCK_MARK.len() as u64 + 1).read_to_end(&mut there)).is_ok();
+            if !read || !(there.is_empty() || there == LOCK_MARK) {
                 anyhow::bail!("{} is there and is not a dldl lock: give another --out", path.display());
             }
         }
@@ -260,6 +265,15 @@ mod tests {
         let e = format!("{:#}", OutputLock::take(&other, "evaluation").err().expect("not a lock"));
         assert!(e.contains("is not a dldl lock"), "{e}");
         assert_eq!(std::fs::read_to_string(with_suffix(&other, ".dldl-lock")).unwrap(), "[[package]]");
+        // Nor is a FIFO there read (the read would wait for a writer for ever).
+        #[cfg(unix)]
+        {
+            let fifo = dir.path().join("pipe");
+            let c = std::ffi::CString::new(with_suffix(&fifo, ".dldl-lock").to_str().unwrap()).unwrap();
+            assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+            let e = format!("{:#}", OutputLock::take(&fifo, "evaluation").err().expect("not a lock"));
+            assert!(e.contains("is not a dldl lock"), "{e}");
+        }
     }
 
     #[test]

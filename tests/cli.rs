@@ -84,6 +84,12 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.starts_with("error: --robot h1_2, but checkpoint") && err.contains("for robot 'g1'"), "{err}");
+    // Without --robot the lab takes the checkpoint's (an H1-2 model was refused against
+    // the default g1): the next check, the latent, is what it stops at here.
+    let h1_side = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/h1_2-side.safetensors");
+    let out = dldl(&["lab", "--offscreen", "--quit-after", "0", "--checkpoint", h1_side, "--latent", "99999"]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.code() == Some(1) && err.starts_with("error: --latent") && !err.contains("--robot"), "{err}");
     // The lab alike, before any window or offscreen device (it ran Phi alone, exit 0).
     let out = dldl(&["lab", "--offscreen", "--quit-after", "0", "--checkpoint", g1_model, "--robot", "h1_2"]);
     let err = String::from_utf8_lossy(&out.stderr).to_string();

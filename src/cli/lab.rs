@@ -18,9 +18,9 @@ pub struct LabArgs {
     /// Robot: g1 or h1_2 (default: the --checkpoint's robot, else g1).
     #[arg(long)]
     pub robot: Option<String>,
-    /// Task (zone): open, side or sneak.
-    #[arg(long, default_value = "open")]
-    pub task: String,
+    /// Task (zone): open, side or sneak (default: the --checkpoint's task, else open).
+    #[arg(long)]
+    pub task: Option<String>,
     /// Checkpoint to act with (default: the shipped model for robot and task, if any).
     #[arg(long, conflicts_with = "no_checkpoint")]
     pub checkpoint: Option<PathBuf>,
@@ -145,7 +145,9 @@ fn check_args(a: &LabArgs) -> Result<()> {
     if let Some(robot) = &a.robot {
         crate::robot::Robot::by_name(robot).context("--robot")?;
     }
-    crate::sim::scene::Scene::load(&default_scene_path(), 1.0, Some(&a.task)).context("--task")?;
+    if let Some(task) = &a.task {
+        crate::sim::scene::Scene::load(&default_scene_path(), 1.0, Some(task)).context("--task")?;
+    }
     crate::control::stand::check_duration(a.seconds)?;
     if let Some(p) = &a.screenshot {
         crate::fsutil::check_output("--screenshot", p, "png", &[])?;
@@ -174,12 +176,20 @@ pub fn lab(a: LabArgs) -> Result<()> {
     let load = |p: &Path| check_exists(p).and_then(|()| crate::lab::model::Model::load(p));
     let named = a.checkpoint.as_deref().filter(|_| !a.no_checkpoint).map(load).transpose()?;
     let robot = lab_robot(a.robot.as_deref(), named.as_ref().map(|m| m.robot.as_str()), named.as_ref().map(|m| m.path.as_path()))?;
-    let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&robot, &a.task)) };
+    // The named checkpoint's zone unless --task is given, as `record` takes it (one the
+    // warehouse lacks, an imported log's "real", gives open); its robot checked before
+    // the window (the loop would fail at its first pass, shown only in the panel).
+    let zones = crate::sim::scene::TASKS;
+    let task = a.task.clone().or_else(|| named.as_ref().map(|m| m.task.clone()).filter(|t| zones.contains(&t.as_str()))).unwrap_or_else(|| "open".to_string());
+    if let Some(m) = &named {
+        crate::robot::Robot::by_name(&robot).with_context(|| format!("the robot of {}", m.path.display()))?;
+    }
+    let checkpoint = if a.no_checkpoint { None } else { a.checkpoint.clone().or_else(|| default_checkpoint(&robot, &task)) };
     let model = match named {
         Some(m) => Some(m),
         None => checkpoint.as_deref().map(load).transpose()?,
     };
-    let mut c = Controls::new(&robot, &a.task, checkpoint);
+    let mut c = Controls::new(&robot, &task, checkpoint);
     c.x = a.x.unwrap_or(c.x);
     c.speed = a.speed;
     c.record = a.record;
@@ -254,7 +264,7 @@ pub fn default_run() -> Result<()> {
         println!("opening the lab: G1, open zone, {}, library latent {k} (`dldl lab --help` for more)", model.display());
         return lab(LabArgs {
             robot: Some("g1".into()),
-            task: "open".into(),
+            task: Some("open".into()),
             checkpoint: Some(model),
             no_checkpoint: false,
             latent: Some(k.to_string()),
