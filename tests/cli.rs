@@ -76,6 +76,9 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(out.status.code() == Some(1) && err.contains("must be 1..=1024"), "{args:?}: {err}");
     }
     assert!(!never_made.exists(), "a refused run left its output folder behind");
+    // --steps is named as the flag, not the config key.
+    let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--steps", "0"]).stderr).to_string();
+    assert!(err.starts_with("error: --steps 0: main-loop iterations must be 1..="), "{err}");
     // record takes the x eval scores.
     let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--x", "1e30", "--seconds", "0.1"]).stderr).to_string();
     assert!(err.starts_with("error: --x 1000000000000000000000000000000: must be a number in [-50, 50]"), "{err}");

@@ -112,6 +112,10 @@ fn check_same_dataset(ck: &Checkpoint, dataset: &crate::data::Dataset, path: &Pa
 
 pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads)?;
+    // Named as the flag (the config's check says `steps`, its own key).
+    if let Some(s) = a.steps.filter(|s| !(1..=crate::learn::config::MAX_STEPS).contains(s)) {
+        bail!("--steps {s}: main-loop iterations must be 1..={}", crate::learn::config::MAX_STEPS);
+    }
     let base = base_name(&a.out);
     let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
     let dev = device(&a.device)?;
@@ -170,7 +174,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // What a run that stopped before its first checkpoint left is a look at where it
         // went wrong: not replaced unasked.
         if let Some(left) = [&csv_path, &rrd_path].into_iter().find(|p| p.exists()) {
-            bail!("{} is there without a checkpoint {}: an earlier run's, stopped before its first save; remove it (and its .metrics.csv / .train.rrd) or choose another --out", left.display(), ckpt_path.display());
+            bail!("{} is there without a checkpoint {}: an earlier run's, stopped before its first save; remove what it left ({}.metrics.csv, .train.rrd, .train.rrd.partial) or choose another --out", left.display(), ckpt_path.display(), base.display());
         }
         let awac: &[(&str, &str)] = if a.awac { &[("--awac", "latent_free=true"), ("--awac", "init_steps=0")] } else { &[] };
         let mut config = TrainConfig::load_as(a.config.as_deref(), awac, &a.set)?;
