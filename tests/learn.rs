@@ -547,6 +547,35 @@ fn train_resume_and_encode_from_the_command_line() {
     assert!(!dir.path().join("g1run.metrics.csv").exists());
 }
 
+/// A run that ended inside a metrics window (its total off the log_every grid),
+/// resumed with more steps, goes on with that window: its CSV and checkpoint are an
+/// unstopped run's (it had kept a short row and started a new window there).
+#[test]
+fn a_finished_run_resumed_further_has_the_metrics_of_an_unstopped_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("modes.mcap");
+    write_modes(&file, 16);
+    let f = file.to_str().unwrap();
+    let run = |out: &str, steps: usize| {
+        let args = tiny_train(f, dir.path().join(out).to_str().unwrap(), steps, 3, 3);
+        let r = dldl_cmd(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    };
+    // T_init 4 then 12 steps, logging every 3: rows after steps 3, 4, 6, 9, 12, 15, 16.
+    run("whole", 12);
+    // 4 steps (a total of 8, a short window 7..8), then on to 12.
+    run("parts", 4);
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", dir.path().join("parts").to_str().unwrap(), "--steps", "12", "--resume"]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let read = |name: &str| std::fs::read(dir.path().join(name)).unwrap();
+    assert!(read("whole.safetensors") == read("parts.safetensors"), "the checkpoints differ");
+    // Every column but the wall-clock seconds.
+    let rows = |name: &str| -> Vec<String> {
+        String::from_utf8(read(name)).unwrap().lines().map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 2).map(|(_, c)| c).collect::<Vec<_>>().join(",")).collect()
+    };
+    assert_eq!(rows("parts.metrics.csv"), rows("whole.metrics.csv"));
+}
+
 /// A metrics window that would span the end of T_init ends there: no row averages
 /// T_init steps with main-loop ones under either phase's name.
 #[test]

@@ -127,7 +127,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     // The log is made (its `.partial` locked) before the metrics CSV is touched: a
     // second run given this --out is refused before it empties the first's CSV.
     let open_log = || TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display()));
-    let (mut dldl, data, log, mut csv, kept) = if a.resume {
+    let (mut dldl, data, log, mut csv, kept, carried) = if a.resume {
         ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
@@ -140,6 +140,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         check_same_dataset(&ck, &dataset, &a.dataset, &ckpt_path)?;
         let data = TrainingData::from_dataset(&dataset, Some(ck.norm.clone())).with_context(|| format!("dataset {}", a.dataset.display()))?;
         let step = ck.step;
+        let saved_window = ck.metrics_window.as_deref().map(|w| Window::from_json(w, &ckpt_path.display().to_string())).transpose()?;
         let mut dldl = ck.into_trainer(&dev).with_context(|| format!("checkpoint {}", ckpt_path.display()))?;
         if let Some(s) = a.steps {
             dldl.config.steps = s;
@@ -159,14 +160,17 @@ pub fn train(a: TrainArgs) -> Result<()> {
             log::warn!("{}: not there; the resumed run's metrics (and its {}) start at step {step}", csv_path.display(), rrd_path.display());
         }
         let log = open_log()?;
-        let (csv, kept) = match MetricsCsv::resume(&csv_path, step) {
+        // A run that ended inside a metrics window, resumed to go further: the window
+        // goes on, its short row dropped, so the rows are an unstopped run's.
+        let carried = saved_window.filter(|w| dldl.total_steps() > step && w.from < step);
+        let (csv, kept) = match MetricsCsv::resume(&csv_path, carried.as_ref().map_or(step, |w| w.from)) {
             Ok(r) => r,
             Err(e) => {
                 log.discard();
                 return Err(e);
             }
         };
-        (dldl, data, log, csv, kept)
+        (dldl, data, log, csv, kept, carried)
     } else {
         if ckpt_path.exists() {
             bail!("{} exists: pass --resume to continue it, or choose another --out", ckpt_path.display());
@@ -197,7 +201,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         crate::fsutil::create_parent(&base)?;
         let log = open_log()?;
         match MetricsCsv::create(&csv_path) {
-            Ok(csv) => (dldl, data, log, csv, vec![]),
+            Ok(csv) => (dldl, data, log, csv, vec![], None),
             Err(e) => {
                 log.discard();
                 return Err(e);
@@ -229,8 +233,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     bar.set_position(dldl.step as u64);
     let start = Instant::now();
     let mut last = None;
-    let mut window_from = dldl.step;
-    let mut window = Window::default();
+    let mut window_from = carried.as_ref().map_or(dldl.step, |w| w.from);
+    let mut window = carried.unwrap_or_default();
     crate::interrupt::watch()?;
     let mut said_finishing = false;
     // A metrics window ends every log_every steps, at the end of T_init (so no row
@@ -261,6 +265,16 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let full = t + 1 == window_end(t);
         let stepped = (|| -> Result<()> {
             let m = dldl.train_step(&data, full)?;
+            // The run's end off a window boundary: the window is saved with it, so that
+            // a resume with more steps goes on with it, this step as an unstopped run
+            // takes it (without the MI estimate, which only a window's last step makes).
+            let boundary = (t + 1).is_multiple_of(c.log_every) || t + 1 == c.init_steps;
+            let tail = (full && t + 1 == total && !boundary).then(|| {
+                let mut w = window.clone();
+                w.add(&crate::learn::trainer::StepMetrics { mi_estimate: f64::NAN, ..m.clone() });
+                w.from = window_from;
+                w.to_json()
+            });
             window.add(&m);
             if full {
                 // One row per window: the means over its steps.
@@ -276,7 +290,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 window_from = t + 1;
             }
             if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
-                checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+                checkpoint::save_with_window(&dldl, &data.layout, &data.norm, &ckpt_path, tail)?;
             }
             Ok(())
         })();

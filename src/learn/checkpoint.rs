@@ -32,6 +32,10 @@ pub struct Checkpoint {
     pub tensors: BTreeMap<String, HostTensor>,
     /// Written by [`Checkpoint::export_acting`]: the policy and normaliser only.
     pub acting_only: bool,
+    /// The metrics window a run's last step closed short of its `log_every` boundary
+    /// (`metrics::Window::to_json`), saved with the run's end so that a resume with
+    /// more steps goes on with it and its rows are an unstopped run's.
+    pub metrics_window: Option<String>,
 }
 
 /// The named Adam states and the module each belongs to.
@@ -77,6 +81,12 @@ fn serialize_sorted(views: Vec<(String, TensorView)>, meta: HashMap<String, Stri
 
 /// Writes the full training state of `dldl` to `path` (atomically).
 pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Result<()> {
+    save_with_window(dldl, layout, norm, path, None)
+}
+
+/// [`save`], with the metrics window the run ended inside (see
+/// [`Checkpoint::metrics_window`]).
+pub fn save_with_window(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path, metrics_window: Option<String>) -> Result<()> {
     let mut tensors: Vec<(String, HostTensor)> = vec![];
     let nets = export(&dldl.nets);
     for (name, t) in &nets {
@@ -114,6 +124,9 @@ pub fn save(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &Path) -> Res
     meta.insert("dims".to_string(), format!("{} {} {}", dldl.dims.state, dldl.dims.action, dldl.dims.latent));
     meta.insert("step".to_string(), dldl.step.to_string());
     meta.insert("adam_steps".to_string(), serde_json::to_string(&adam_steps)?);
+    if let Some(w) = metrics_window {
+        meta.insert("metrics_window".to_string(), w);
+    }
 
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
         .into_iter()
@@ -185,7 +198,8 @@ impl Checkpoint {
         if let Some(i) = norm.mean.iter().position(|m| !m.is_finite()) {
             bail!("{what}: `norm.mean` component {i} is not finite");
         }
-        let ck = Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only };
+        let metrics_window = meta.get("metrics_window").cloned();
+        let ck = Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only, metrics_window };
         ck.check_network_shapes().with_context(|| format!("{what}: its config and its tensors disagree"))?;
         Ok(ck)
     }

@@ -150,8 +150,11 @@ fn read_noting(path: &Path) -> Result<(Vec<Row>, Vec<String>)> {
 /// Averages each metric over the steps of one logging window (NaN entries, the
 /// columns a step did not compute, are left out), so policy-step losses show up
 /// whichever step closes the window.
-#[derive(Default)]
+#[derive(Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Window {
+    /// The step the window began at.
+    #[serde(default)]
+    pub from: usize,
     sums: Vec<(f64, usize)>,
 }
 
@@ -167,6 +170,17 @@ impl Window {
                 s.1 += 1;
             }
         }
+    }
+
+    /// As a checkpoint holds it (f64s round-trip exactly).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("numbers and counts serialise")
+    }
+
+    /// A window saved by [`Self::to_json`] in `what` (for the message).
+    pub fn from_json(text: &str, what: &str) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        serde_json::from_str(text).with_context(|| format!("{what}: bad metrics_window"))
     }
 
     /// No step since the window (re)started.
