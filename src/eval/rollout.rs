@@ -170,10 +170,7 @@ impl Rollout {
             }
         }
         ensure!(latent.len() == policy.latent_dim, "latent has {} values, the policy takes {}", latent.len(), policy.latent_dim);
-        // Its observations (the previous action, the gait clock) and its actions are per
-        // control step: at another rate it sees and does something else.
-        let hz = self.ep.sim.params.control_hz;
-        ensure!((policy.control_hz - hz).abs() <= 1e-9 * hz, "the policy was trained at {} Hz control, this run steps at {hz} Hz (`--control-hz {}`)", policy.control_hz, policy.control_hz);
+        policy.check_rate(self.ep.sim.params.control_hz)?;
         self.policy = Some(policy);
         self.latent = latent;
         self.execution = execution;

@@ -218,8 +218,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         let policy = Arc::new(Policy::from_checkpoint(&ckpt).with_context(|| format!("checkpoint {}", path.display()))?);
         // Checked before any episode, not inside each: a shard holding none wrote results
         // for a task or scene that do not exist, or a rate the policy does not act at.
-        let hz = cfg.params.control_hz;
-        ensure!((policy.control_hz - hz).abs() <= 1e-9 * hz, "{}: the policy was trained at {} Hz control, this run steps at {hz} Hz (`--control-hz {}`)", path.display(), policy.control_hz, policy.control_hz);
+        policy.check_rate(cfg.params.control_hz).with_context(|| format!("{}", path.display()))?;
         crate::sim::scene::Scene::load(&cfg.scene, robot.config.nominal_height, None)?.task(task).with_context(|| format!("task {task}"))?;
         let latents = if cfg.library {
             ensure!(!policy.latent_free, "{} is an AWAC (latent-free) model: it takes no latent, so it has no latent library (use --latents random, which it ignores; `dldl sweep` takes it as --awac)", path.display());

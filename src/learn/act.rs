@@ -57,6 +57,14 @@ pub struct ActionDist {
 }
 
 impl Policy {
+    /// A run stepping at `hz` may act with it: its observations (the previous action,
+    /// the gait clock) and its actions are per control step, so at another rate it
+    /// sees and does something else.
+    pub fn check_rate(&self, hz: f64) -> Result<()> {
+        ensure!((self.control_hz - hz).abs() <= 1e-9 * hz, "the policy was trained at {} Hz control, this run steps at {hz} Hz (`--control-hz {}`)", self.control_hz, self.control_hz);
+        Ok(())
+    }
+
     /// The policy of `ckpt`; shapes are checked against the checkpoint's dimensions.
     pub fn from_checkpoint(ckpt: &Checkpoint) -> Result<Self> {
         Self::build(ckpt, false)
