@@ -233,8 +233,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     bar.set_position(dldl.step as u64);
     let start = Instant::now();
     let mut last = None;
-    let mut window_from = carried.as_ref().map_or(dldl.step, |w| w.from);
-    let mut window = carried.unwrap_or_default();
+    let mut window = carried.unwrap_or_else(|| Window::starting_at(dldl.step));
     crate::interrupt::watch()?;
     let mut said_finishing = false;
     // A metrics window ends every log_every steps, at the end of T_init (so no row
@@ -272,13 +271,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
             let tail = (full && t + 1 == total && !boundary).then(|| {
                 let mut w = window.clone();
                 w.add(&crate::learn::trainer::StepMetrics { mi_estimate: f64::NAN, ..m.clone() });
-                w.from = window_from;
                 w.to_json()
             });
             window.add(&m);
             if full {
                 // One row per window: the means over its steps.
-                let row = window.take(&m);
+                let steps = t + 1 - window.from;
+                let row = window.take(&m, t + 1);
                 csv.append(&row, start.elapsed().as_secs_f64())?;
                 log.log(row.step, &row.columns())?;
                 bar.set_message(if row.init {
@@ -286,8 +285,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 } else {
                     format!("Q {:.4} pi {:.3} q {:.3} l {:.4} I {:.3} MI {:.2}", row.loss_critic, row.loss_policy, row.loss_posterior, row.loss_likelihood, row.loss_mi, row.mi_estimate)
                 });
-                last = Some((row, t + 1 - window_from));
-                window_from = t + 1;
+                last = Some((row, steps));
             }
             if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
                 checkpoint::save_with_window(&dldl, &data.layout, &data.norm, &ckpt_path, tail)?;

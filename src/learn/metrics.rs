@@ -150,15 +150,19 @@ fn read_noting(path: &Path) -> Result<(Vec<Row>, Vec<String>)> {
 /// Averages each metric over the steps of one logging window (NaN entries, the
 /// columns a step did not compute, are left out), so policy-step losses show up
 /// whichever step closes the window.
-#[derive(Clone, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     /// The step the window began at.
-    #[serde(default)]
     pub from: usize,
     sums: Vec<(f64, usize)>,
 }
 
 impl Window {
+    /// An empty window beginning at step `from`.
+    pub fn starting_at(from: usize) -> Self {
+        Self { from, sums: vec![] }
+    }
+
     pub fn add(&mut self, m: &StepMetrics) {
         let cols = m.columns();
         if self.sums.is_empty() {
@@ -188,12 +192,14 @@ impl Window {
         self.sums.is_empty()
     }
 
-    /// The window's means in the shape of the last step's metrics; the window restarts.
-    pub fn take(&mut self, last: &StepMetrics) -> StepMetrics {
+    /// The window's means in the shape of the last step's metrics; the window restarts
+    /// at step `next`.
+    pub fn take(&mut self, last: &StepMetrics, next: usize) -> StepMetrics {
         let mut out = last.clone();
         let means: Vec<f64> = self.sums.iter().map(|(s, n)| if *n > 0 { s / *n as f64 } else { f64::NAN }).collect();
         out.set_columns(&means);
         self.sums.clear();
+        self.from = next;
         out
     }
 }
