@@ -39,8 +39,8 @@ pub fn check_not_folder(path: &Path) -> Result<()> {
 /// The folders above `path` are folders, or can be made: the nearest that exists is
 /// not a file.
 fn check_folder_can_be(path: &Path) -> Result<()> {
-    let dirs = path.ancestors().skip(1).take_while(|d| !d.as_os_str().is_empty());
-    if let Some(file) = dirs.filter(|d| d.exists()).take(1).find(|d| !d.is_dir()) {
+    let mut dirs = path.ancestors().skip(1).take_while(|d| !d.as_os_str().is_empty());
+    if let Some(file) = dirs.find(|d| d.exists()).filter(|d| !d.is_dir()) {
         anyhow::bail!("{} cannot be written: {} is a file, not a folder", path.display(), file.display());
     }
     Ok(())
@@ -138,22 +138,24 @@ impl Fnv1a {
     }
 }
 
+/// A sink bytes are hashed into (`std::io::copy` feeds it a file in pieces).
+impl std::io::Write for Fnv1a {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.eat(bytes);
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
 /// [`Fnv1a`] of a file's contents, read in pieces (a model may be large), or why it
 /// could not be read.
 pub fn file_fingerprint(path: &Path) -> String {
-    use std::io::Read;
     let mut h = Fnv1a::default();
-    let read = std::fs::File::open(path).and_then(|mut f| {
-        let mut buf = vec![0u8; 1 << 20];
-        loop {
-            match f.read(&mut buf)? {
-                0 => return Ok(()),
-                n => h.eat(&buf[..n]),
-            }
-        }
-    });
-    match read {
-        Ok(()) => h.hex(),
+    match std::fs::File::open(path).and_then(|mut f| std::io::copy(&mut f, &mut h)) {
+        Ok(_) => h.hex(),
         Err(e) => format!("unreadable ({e})"),
     }
 }
