@@ -6,9 +6,7 @@
 use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical};
 
-use rerun::blueprint::components::Corner2D;
-
-use super::{paths, view_with_eye, Eye, Layout, PlotLook, VELOCITY_Y_RANGE};
+use super::{paths, view_with_eye, Eye, Layout, PlotLook};
 
 /// The layout for robots `names` (the first robot, then the second if there is one),
 /// each 3-D view's camera starting at `eye` (the task's; else the viewer's choice) and
@@ -39,18 +37,15 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
     }
     // 16 (or 32) latent series: the legend would cover the plot; hovering names a line.
     let latent: rerun::blueprint::ContainerLike = TimeSeriesView::new("Latent z (a line per dimension; hover for its name)").with_origin(paths::LATENT_PLOTS).into();
-    // On the descriptor's range (a fall's vz no longer sets it), the legend in the
-    // bottom left: below the walk (vx forward, vy small) and over the oldest steps,
-    // not the newest the view follows on its right. Two robots' 10 entries covered
-    // most of the plot: none then (hovering names a line; B's are A's colours, darker).
-    let velocity_legend = (names.len() == 1).then_some(Corner2D::LeftBottom);
+    // Two robots' 10 legend entries covered most of the plot: none then (hovering names
+    // a line; B's are A's colours, darker).
     let velocity: rerun::blueprint::ContainerLike = TimeSeriesView::new("Velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into();
     // Two shares near 1 and near 0 in a short view: any corner's legend covers one;
     // the title says which is which.
     let poe: rerun::blueprint::ContainerLike = TimeSeriesView::new("PoE: Phi's share of the action (the robot's colour), fallback share (red, 0 when none)").with_origin(paths::POE_PLOTS).into();
     let events: rerun::blueprint::ContainerLike = TextLogView::new("Events").with_origin(paths::INFO).into();
     let text_logs = super::view_path(&events).into_iter().collect();
-    let plots = [PlotLook::of(&latent, None, None), PlotLook::of(&velocity, velocity_legend, Some(VELOCITY_Y_RANGE)), PlotLook::of(&poe, None, Some([-0.05, 1.05]))].into_iter().flatten().collect();
+    let plots = [PlotLook::of(&latent, None, None), PlotLook::velocity(&velocity, names.len() == 1), PlotLook::of(&poe, None, Some([-0.05, 1.05]))].into_iter().flatten().collect();
     let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), events]).with_row_shares([5.0, 1.0]).into(),
         Vertical::new([

@@ -46,7 +46,7 @@ pub fn blueprint(camera: Option<(Eye, String)>, walking: bool) -> Layout {
     let text_logs = view_path(&events).into_iter().collect();
     if walking {
         let velocity = TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into();
-        looks.extend(PlotLook::of(&velocity, Some(rerun::blueprint::components::Corner2D::LeftBottom), Some(VELOCITY_Y_RANGE)));
+        looks.extend(PlotLook::velocity(&velocity, true));
         plots.push(velocity);
         shares.push(2.0);
     }
@@ -64,7 +64,6 @@ pub fn blueprint(camera: Option<(Eye, String)>, walking: bool) -> Layout {
     .with_time_panel(TimePanel::new().with_timeline(paths::SIM_TIME));
     Layout { blueprint, eyes, plots: looks, text_logs }
 }
-
 
 /// A recording laid out as a walking one, its camera the viewer's choice.
 pub fn open(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
@@ -119,6 +118,14 @@ impl PlotLook {
     pub fn of(view: &ContainerLike, legend: Option<rerun::blueprint::components::Corner2D>, y_range: Option<[f64; 2]>) -> Option<Self> {
         Some(Self { view: view_path(view)?, legend, y_range })
     }
+
+    /// A commanded-vs-achieved velocity view's look: on [`VELOCITY_Y_RANGE`] (a fall's
+    /// vz no longer sets it), its legend (`with_legend`) in the bottom left, below the
+    /// walk (vx forward, vy small) and over the oldest steps, not the newest the view
+    /// follows on its right.
+    pub fn velocity(view: &ContainerLike, with_legend: bool) -> Option<Self> {
+        Self::of(view, with_legend.then_some(rerun::blueprint::components::Corner2D::LeftBottom), Some(VELOCITY_Y_RANGE))
+    }
 }
 
 /// A view's blueprint path (none for a container).
@@ -151,10 +158,10 @@ impl From<Blueprint> for Layout {
 
 /// `view` as a layout's entry, its `camera` (an eye and the entity it follows; if
 /// any) noted in `eyes`.
-pub fn view_with_eye(view: impl Into<rerun::blueprint::ContainerLike>, camera: Option<(Eye, String)>, eyes: &mut Vec<ViewEye>) -> rerun::blueprint::ContainerLike {
+pub fn view_with_eye(view: impl Into<ContainerLike>, camera: Option<(Eye, String)>, eyes: &mut Vec<ViewEye>) -> ContainerLike {
     let view = view.into();
-    if let (Some((eye, follows)), rerun::blueprint::ContainerLike::View(v)) = (camera, &view) {
-        eyes.push(ViewEye { view: v.blueprint_path(), eye, follows });
+    if let (Some((eye, follows)), Some(path)) = (camera, view_path(&view)) {
+        eyes.push(ViewEye { view: path, eye, follows });
     }
     view
 }
@@ -206,7 +213,11 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
     for p in &layout.plots {
         use rerun::external::re_sdk_types::blueprint::archetypes::{PlotLegend, ScalarAxis};
         let legend = PlotLegend::new().with_visible(p.legend.is_some());
-        eyes.log(format!("{}/PlotLegend", p.view), &p.legend.map_or(legend.clone(), |c| legend.with_corner(c)))?;
+        let legend = match p.legend {
+            Some(corner) => legend.with_corner(corner),
+            None => legend,
+        };
+        eyes.log(format!("{}/PlotLegend", p.view), &legend)?;
         if let Some(range) = p.y_range {
             eyes.log(format!("{}/ScalarAxis", p.view), &ScalarAxis::new().with_range(range).with_zoom_lock(false))?;
         }
