@@ -356,7 +356,9 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         // topic slower or faster than the grid); 0 at the topic's first message. Said
         // in a warning: it had been 0 all through, silently, and with it the reward's
         // energy term.
-        let before = js_index.checked_sub(1).map(|b| &joints[b]).filter(|(tb, _)| *tb < js_time);
+        // (Looked up only where a velocity is missing: the names' match costs every tick.)
+        let missing = idx.iter().any(|&i| js.velocity.get(i).is_none());
+        let before = js_index.checked_sub(1).map(|b| &joints[b]).filter(|(tb, _)| missing && *tb < js_time);
         let before_idx = before.map(|(_, b)| index(b, &topics.joints)).transpose()?;
         let qd: Vec<f64> = idx
             .iter()
