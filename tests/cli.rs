@@ -79,6 +79,12 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     // --steps is named as the flag, not the config key.
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--steps", "0"]).stderr).to_string();
     assert!(err.starts_with("error: --steps 0: main-loop iterations must be 1..="), "{err}");
+    // Two flags for one key: refused, not one silently winning; a cadence error names
+    // its --set. Both before the dataset (not there) is read.
+    let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--steps", "5", "--set", "steps=6"]).stderr).to_string();
+    assert!(err.starts_with("error: --steps 5 and --set steps=6 both set the main-loop iterations"), "{err}");
+    let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "log_every=7"]).stderr).to_string();
+    assert!(err.starts_with("error: the config from --set log_every=7: cannot train with it: checkpoint_every (500)"), "{err}");
     // record takes the x eval scores.
     let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--x", "1e30", "--seconds", "0.1"]).stderr).to_string();
     assert!(err.starts_with("error: --x 1000000000000000000000000000000: must be a number in [-50, 50]"), "{err}");

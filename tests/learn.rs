@@ -44,9 +44,14 @@ fn write_modes(path: &Path, steps: u32) {
 
 /// [`write_modes`], its layout labelled with `robot`.
 fn write_modes_as(path: &Path, steps: u32, robot: &str) {
+    write_modes_in(path, steps, robot, "modes")
+}
+
+/// [`write_modes_as`], its task (zone) `task`.
+fn write_modes_in(path: &Path, steps: u32, robot: &str, task: &str) {
     let layout = Layout {
         robot: robot.into(),
-        task: "modes".into(),
+        task: task.into(),
         control_hz: 50.0,
         obs_names: vec!["s0".into(), "s1".into(), "s2".into()],
         action_names: vec!["a0".into(), "a1".into()],
@@ -64,7 +69,7 @@ fn write_modes_as(path: &Path, steps: u32, robot: &str) {
         let ep = Episode {
             episode: k as u32,
             robot: robot.into(),
-            task: "modes".into(),
+            task: task.into(),
             seed: k as u64,
             steps,
             termination: "time_limit".into(),
@@ -526,6 +531,14 @@ fn train_resume_and_encode_from_the_command_line() {
     assert_eq!(lib.episodes.len(), 4);
     assert_eq!(lib.episodes[2].style["mode"], 2.0);
     assert_eq!(lib.episodes[2].latent.len(), 2);
+    // Another zone's episodes encode, with a warning that eval and the lab run them in
+    // the checkpoint's zone.
+    let elsewhere = dir.path().join("elsewhere.mcap");
+    write_modes_in(&elsewhere, 16, "synthetic", "elsewhere");
+    let r = dldl_cmd(&["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", elsewhere.to_str().unwrap(), "--out", dir.path().join("elsewhere.latents.json").to_str().unwrap()]);
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success() && e.contains("episodes from task 'elsewhere'") && e.contains("trained on 'modes'"), "{e}");
+    assert!(!String::from_utf8_lossy(&dldl_cmd(&["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", f]).stderr).contains("episodes from task"));
 
     // A bad override is an error naming the key, and leaves no folder behind (the
     // output's folder is made only once the inputs and the config are good).

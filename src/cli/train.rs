@@ -110,6 +110,26 @@ fn check_same_dataset(ck: &Checkpoint, dataset: &crate::data::Dataset, path: &Pa
     Ok(())
 }
 
+/// A new run's config: defaults, `--config`, `--awac`, `--set`, then `--steps`, each
+/// named in the errors by where it came from.
+fn new_run_config(a: &TrainArgs) -> Result<TrainConfig> {
+    let mut named: Vec<(&str, String)> = vec![];
+    if a.awac {
+        named.extend([("--awac", "latent_free=true".to_string()), ("--awac", "init_steps=0".to_string())]);
+    }
+    if let Some(s) = a.steps {
+        // Both given, one would silently win.
+        if let Some(set) = a.set.iter().find(|item| item.split('=').next().is_some_and(|key| key.trim() == "steps")) {
+            bail!("--steps {s} and --set {set} both set the main-loop iterations: give one");
+        }
+        named.push(("--steps", format!("steps={s}")));
+    }
+    let named: Vec<(&str, &str)> = named.iter().map(|(flag, item)| (*flag, item.as_str())).collect();
+    let config = TrainConfig::load_to_train(a.config.as_deref(), &named, &a.set)?;
+    ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
+    Ok(config)
+}
+
 pub fn train(a: TrainArgs) -> Result<()> {
     set_threads(a.threads)?;
     // Named as the flag (the config's check says `steps`, its own key).
@@ -122,6 +142,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     for out in [&ckpt_path, &csv_path, &rrd_path] {
         crate::fsutil::check_not_input("--out", out, &[&a.dataset])?;
     }
+    // A new run's config is checked before its dataset is read (seconds for a large one).
+    let config = if a.resume { None } else { Some(new_run_config(&a)?) };
     let dataset = crate::data::read(&a.dataset, false)?;
 
     // The log is made (its `.partial` locked) before the metrics CSV is touched: a
@@ -180,14 +202,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if let Some(left) = [&csv_path, &rrd_path].into_iter().find(|p| p.exists()) {
             bail!("{} is there without a checkpoint {}: an earlier run's, stopped before its first save; remove what it left ({}.metrics.csv, .train.rrd, .train.rrd.partial) or choose another --out", left.display(), ckpt_path.display(), base.display());
         }
-        let awac: &[(&str, &str)] = if a.awac { &[("--awac", "latent_free=true"), ("--awac", "init_steps=0")] } else { &[] };
-        let mut config = TrainConfig::load_as(a.config.as_deref(), awac, &a.set)?;
-        ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
-        if let Some(s) = a.steps {
-            config.steps = s;
-        }
-        config.check_trainable()?;
-        config.check_cadence()?;
+        let config = config.expect("a new run's config is loaded before its dataset");
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
         // A dataset labelled with one of our robots must be that robot's layout: a model
         // of it would otherwise train, then be refused by every rollout.
@@ -359,6 +374,16 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     crate::fsutil::create_parent(&out)?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;
+    // Allowed (another zone's styles, read by this posterior), but eval and the lab run
+    // the library's latents in the checkpoint's zone, not the one they came from.
+    let (data_task, ck_task) = (&dataset.layout().task, &ck.layout.task);
+    if data_task != ck_task {
+        log::warn!(
+            "{}: episodes from task '{data_task}', checkpoint {} was trained on '{ck_task}': the library holds '{data_task}' behaviours as this posterior reads them, and eval and the lab run them in '{ck_task}'",
+            a.dataset.display(),
+            a.checkpoint.display()
+        );
+    }
     // One pass over the data, then the fits (about 20 s for 200 episodes on 2 cores).
     let spin = spinner(format!("encoding {} episodes, {} transitions", dataset.episodes.len(), dataset.len()));
     let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?);

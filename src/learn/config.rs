@@ -107,6 +107,21 @@ impl TrainConfig {
     /// [`Self::load`] with `named` overrides first, each `(flag, name=value)` (`--awac`
     /// sets two keys), said by their flag in the errors.
     pub fn load_as(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<Self> {
+        Self::load_with_sources(file, named, overrides).map(|(config, _)| config)
+    }
+
+    /// [`Self::load_as`] for a new training run: also [`Self::check_trainable`] and
+    /// [`Self::check_cadence`], whose errors say where the config came from as the
+    /// loading's own do (`--set log_every=7` was not named).
+    pub fn load_to_train(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<Self> {
+        let (config, what) = Self::load_with_sources(file, named, overrides)?;
+        config.check_trainable().and_then(|()| config.check_cadence()).with_context(|| format!("{what}: cannot train with it"))?;
+        Ok(config)
+    }
+
+    /// The config and what it came from ("the default config", "the config from
+    /// tiny.toml, --set seed=3").
+    fn load_with_sources(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<(Self, String)> {
         let defaults: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
         let mut table = defaults.clone();
         // Where each value given came from, for the errors.
@@ -147,7 +162,7 @@ impl TrainConfig {
         let mut sources: Vec<&str> = given.iter().map(|(_, from)| from.as_str()).collect();
         sources.dedup();
         let what = if sources.is_empty() { "the default config".to_string() } else { format!("the config from {}", sources.join(", ")) };
-        Self::from_toml(&toml::to_string(&table)?, &what)
+        Ok((Self::from_toml(&toml::to_string(&table)?, &what)?, what))
     }
 
     pub fn to_toml(&self) -> String {
@@ -346,5 +361,11 @@ mod tests {
         assert!(format!("{:#}", odd.check_cadence().unwrap_err()).contains("multiple of log_every (30)"));
         odd.check_trainable().unwrap();
         TrainConfig::load(None, &["log_every=50".into()]).unwrap().check_cadence().unwrap();
+        // For a new run both checks say where the values came from.
+        let e = format!("{:#}", TrainConfig::load_to_train(None, &[], &["log_every=30".into()]).unwrap_err());
+        assert!(e.starts_with("the config from --set log_every=30: cannot train with it: checkpoint_every (500) must be a multiple of log_every (30)"), "{e}");
+        let e = format!("{:#}", TrainConfig::load_to_train(Some(&file), &[("--steps", "steps=0")], &[]).unwrap_err());
+        assert!(e.contains("tiny.toml, --steps: cannot train with it: steps (main-loop iterations) must be 1..="), "{e}");
+        TrainConfig::load_to_train(None, &[], &["log_every=50".into()]).unwrap();
     }
 }
