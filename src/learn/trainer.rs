@@ -68,19 +68,27 @@ pub struct StepMetrics {
     pub init: bool,
     /// Whether this main-loop step updated the policy and the inference networks (lines 10-13).
     pub policy_step: bool,
+    /// T_init's `inference_init_loss`.
     pub loss_init: f64,
+    /// Lines 7-9: both critics' TD error.
     pub loss_critic: f64,
+    /// Eq. (34), line 12.
     pub loss_policy: f64,
+    /// Eq. (23), line 13.
     pub loss_posterior: f64,
+    /// L_l, line 13.
     pub loss_likelihood: f64,
+    /// L_I, Eq. (12), before its weight lambda_mi.
     pub loss_mi: f64,
     pub q_mean: f64,
     pub advantage_mean: f64,
     pub advantage_max: f64,
+    /// W_pi, Eq. (30).
     pub w_pi_mean: f64,
     pub w_pi_max: f64,
     /// Fraction of W_pi at the clamp.
     pub w_pi_clamped: f64,
+    /// W_q, Eq. (19).
     pub w_q_mean: f64,
     pub w_q_max: f64,
     /// Mean posterior standard deviation.
