@@ -87,6 +87,21 @@ fn collected_transitions_chain_and_carry_the_episode_description() {
     }
 }
 
+/// A fall is terminal (the critic does not bootstrap through it), only at the last
+/// transition; the clock's end is not (the test above).
+#[test]
+fn a_fall_ends_the_episode_as_terminated() {
+    let r = g1();
+    // Noise of 2 action units (0.5 rad on every joint target) fells the robot in a few steps.
+    let cfg = CollectConfig { seconds: 4.0, action_noise: 2.0, switch_probability: 0.0, ..small("open") };
+    let (ep, tr) = collect_episode(&r, &cfg, 0).unwrap();
+    assert_eq!(ep.termination, "fall");
+    assert!(tr.len() < 200 && ep.steps as usize == tr.len(), "{} steps", tr.len());
+    let last = tr.last().unwrap();
+    assert!(last.done && last.terminated);
+    assert!(tr[..tr.len() - 1].iter().all(|t| !t.done && !t.terminated));
+}
+
 #[test]
 fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
     use rand::SeedableRng;

@@ -114,6 +114,46 @@ fn unusable_policy_outputs_fall_back_to_phi_and_are_counted() {
     assert_eq!(r.outcome().fallbacks.total(), 10);
 }
 
+/// The QD score and descriptor of a rollout, counted here from its steps: every step
+/// at a time limit; at a fall, the steps before the one that fell. The velocity is the
+/// mean base velocity over those steps.
+#[test]
+fn a_rollouts_survival_and_velocity_are_its_steps_before_an_ending_fall() {
+    let robot = walking_g1();
+    for push in [None, Some(200.0)] {
+        let mut r = Rollout::new(&robot, &default_scene_path(), "open", Default::default(), 1.0, 3).unwrap();
+        let mut velocities = vec![];
+        let mut last_ending = None;
+        while !r.is_over() {
+            if velocities.len() == 5 {
+                if let Some(side) = push {
+                    // A sideways shove of 200 N·s over 0.1 s: far past what Phi recovers from (30).
+                    r.ep.sim.push(nalgebra::Vector3::new(0.0, side, 0.0), 0.1).unwrap();
+                }
+            }
+            let s = r.step().unwrap();
+            velocities.push(s.step.state.base_linvel);
+            last_ending = s.step.ending.clone();
+        }
+        let counted = match (push, last_ending) {
+            (None, Some(dldl::control::episode::Ending::TimeLimit)) => velocities.len(),
+            (Some(_), Some(dldl::control::episode::Ending::Fall(_) | dldl::control::episode::Ending::Contact)) => velocities.len() - 1,
+            (p, e) => panic!("push {p:?} ended with {e:?}"),
+        };
+        let o = r.outcome();
+        assert_eq!(o.survival_steps as usize, counted, "push {push:?}: {} steps", velocities.len());
+        let mean = velocities[..counted].iter().sum::<nalgebra::Vector3<f64>>() / counted as f64;
+        let v = [mean.x, mean.y, mean.z];
+        assert!(o.velocity.iter().zip(v).all(|(a, b)| (a - b).abs() < 1e-12), "push {push:?}: {:?} vs {v:?}", o.velocity);
+        if push.is_none() {
+            assert_eq!(counted, 50, "1 s at 50 Hz");
+            assert!(v[0] > 0.05, "Phi walks forward in the open zone: {v:?}");
+        } else {
+            assert!(counted > 5 && counted < 50);
+        }
+    }
+}
+
 #[test]
 fn the_executed_action_is_the_poe_mean_of_phi_and_pi() {
     let robot = walking_g1();

@@ -174,4 +174,26 @@ mod tests {
         let n = Normalizer::fit(&[0.0, 4.0], 1);
         assert_eq!((n.mean[0], n.std[0]), (2.0, 2.0));
     }
+
+    /// The critic bootstraps through a time limit and not through a fall: the mask is
+    /// `terminated`'s, not `done`'s (which ends both episodes).
+    #[test]
+    fn a_time_limit_bootstraps_and_a_fall_does_not() {
+        let layout = crate::data::Layout { robot: "synthetic".into(), task: "t".into(), control_hz: 50.0, obs_names: vec!["s".into()], action_names: vec!["a".into()], physics: None };
+        // Episode 0 runs 3 steps to its time limit, episode 1 falls at its 2nd.
+        let (episode, done, terminated) = (vec![0, 0, 0, 1, 1], vec![false, false, true, false, true], vec![false, false, false, false, true]);
+        let ds = Dataset {
+            layout: Some(layout),
+            step: vec![0, 1, 2, 0, 1],
+            obs: vec![0.0, 1.0, 2.0, 3.0, 4.0],
+            next_obs: vec![1.0, 2.0, 3.0, 4.0, 5.0],
+            action: vec![0.1; 5],
+            reward: vec![1.0; 5],
+            episode,
+            done,
+            terminated,
+            ..Default::default()
+        };
+        assert_eq!(TrainingData::from_dataset(&ds, None).unwrap().not_done, vec![1.0, 1.0, 1.0, 1.0, 0.0]);
+    }
 }
