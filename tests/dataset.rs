@@ -60,6 +60,16 @@ fn write(path: &std::path::Path, episodes: u32, steps: u32, chunk: u64) -> Vec<(
     all
 }
 
+/// Row `i` of `d` is transition `t`, every field (5 observations, 3 actions).
+fn assert_row(d: &dldl::data::Dataset, i: usize, t: &Transition) {
+    assert_eq!(&d.obs[i * 5..i * 5 + 5], &t.obs[..]);
+    assert_eq!(&d.next_obs[i * 5..i * 5 + 5], &t.next_obs[..]);
+    assert_eq!(&d.action[i * 3..i * 3 + 3], &t.action[..]);
+    assert_eq!((d.reward[i], d.done[i], d.terminated[i], d.episode[i], d.step[i]), (t.reward, t.done, t.terminated, t.episode, t.step));
+    assert_eq!(&d.base_pose[i * 7..i * 7 + 7], &t.base_pose[..]);
+    assert_eq!(&d.base_velocity[i * 6..i * 6 + 6], &t.base_velocity[..]);
+}
+
 #[test]
 fn a_dataset_reads_back_exactly() {
     let dir = tempfile::tempdir().unwrap();
@@ -73,12 +83,7 @@ fn a_dataset_reads_back_exactly() {
     let ts: Vec<&Transition> = all.iter().flat_map(|(_, t)| t).collect();
     assert_eq!(d.len(), ts.len());
     for (i, t) in ts.iter().enumerate() {
-        assert_eq!(&d.obs[i * 5..i * 5 + 5], &t.obs[..]);
-        assert_eq!(&d.next_obs[i * 5..i * 5 + 5], &t.next_obs[..]);
-        assert_eq!(&d.action[i * 3..i * 3 + 3], &t.action[..]);
-        assert_eq!((d.reward[i], d.done[i], d.terminated[i], d.episode[i], d.step[i]), (t.reward, t.done, t.terminated, t.episode, t.step));
-        assert_eq!(&d.base_pose[i * 7..i * 7 + 7], &t.base_pose[..]);
-        assert_eq!(&d.base_velocity[i * 6..i * 6 + 6], &t.base_velocity[..]);
+        assert_row(&d, i, t);
     }
     // Normalisation statistics from the writer match the data.
     // Every component's mean and sample std (n - 1), computed here in two passes; a
@@ -137,7 +142,9 @@ fn salvage_writes_the_whole_episodes_of_a_cut_file_into_a_dataset() {
         assert_eq!(ep, want_ep);
         let rows: Vec<usize> = (0..d.len()).filter(|&i| d.episode[i] == ep.episode).collect();
         assert_eq!(rows.len(), want.len());
-        assert_eq!(d.reward[rows[0]], want[0].reward);
+        for (&i, t) in rows.iter().zip(want) {
+            assert_row(&d, i, t);
+        }
     }
     // An interrupted collect's NAME.mcap.partial salvaged to NAME.mcap: the writer's own
     // .partial is the input, refused before anything is touched; and an existing

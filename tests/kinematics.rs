@@ -47,13 +47,30 @@ fn leg_ik_reaches_poses_made_by_forward_kinematics() {
     }
 }
 
+/// The chain's FK (which the IK test above checks itself with) against the whole body's,
+/// position and orientation, at standing and at random leg poses of both robots.
 #[test]
 fn forward_kinematics_of_the_chain_matches_the_whole_body_fk() {
-    let r = Robot::by_name("g1").unwrap();
-    let chain = Chain::to_link(&r.model, r.feet[1]).unwrap();
-    let poses = r.model.forward_kinematics(&nalgebra::Isometry3::identity(), &r.table.q_default);
-    let (tip, _) = chain.forward(&r.model, &r.table.q_default);
-    assert!((tip.translation.vector - poses[r.feet[1]].translation.vector).norm() < 1e-12);
+    let mut rng = Lcg(11);
+    for name in ["g1", "h1_2"] {
+        let r = Robot::by_name(name).unwrap();
+        for &foot in &r.feet {
+            let chain = Chain::to_link(&r.model, foot).unwrap();
+            for trial in 0..20 {
+                let mut q = r.table.q_default.clone();
+                if trial > 0 {
+                    for &j in &chain.joints {
+                        let s = &r.model.joints[j];
+                        q[j] = s.lower + rng.next() * (s.upper - s.lower);
+                    }
+                }
+                let whole = r.model.forward_kinematics(&nalgebra::Isometry3::identity(), &q)[foot];
+                let (tip, _) = chain.forward(&r.model, &q);
+                let (dp, dr) = ((tip.translation.vector - whole.translation.vector).norm(), tip.rotation.angle_to(&whole.rotation));
+                assert!(dp < 1e-12 && dr < 1e-9, "{name} foot {foot} trial {trial}: {dp} m, {dr} rad");
+            }
+        }
+    }
 }
 
 #[test]

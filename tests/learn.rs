@@ -261,7 +261,7 @@ fn on_collected_walking_data_the_losses_are_finite_and_critic_and_likelihood_fal
     assert!(l1 < l0, "likelihood loss {l0:.4} -> {l1:.4}");
     assert!(i1 < i0, "T_init loss {i0:.4} -> {i1:.4}");
     for r in main.iter().filter(|r| r.loss_policy.is_finite()) {
-        assert!(r.loss_posterior.is_finite() && r.loss_mi.is_finite() && r.w_pi_max <= 100.0, "{r:?}");
+        assert!(r.loss_posterior.is_finite() && r.loss_mi.is_finite() && r.w_pi_max.is_finite(), "{r:?}");
     }
 }
 

@@ -109,6 +109,13 @@ fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achiev
     let ramps_up = commanded.windows(2).all(|w| w[1] >= w[0]) && commanded.iter().all(|v| (0.0..=0.2 + 1e-9).contains(v));
     assert!(ramps_up && commanded[commanded.len() - 1] > 0.19, "{commanded:?}");
     assert_ne!(commanded, achieved);
+    // The last row of each achieved series is the walker's own figure (vx, vy) and the
+    // base's vertical velocity (vz), each on its own axis.
+    let got = ep.walker.achieved_velocity();
+    let last = |e: &str| *series(e).last().unwrap();
+    assert_eq!((last("/plots/velocity/g1/achieved/vx"), last("/plots/velocity/g1/achieved/vy")), (got.x, got.y));
+    assert_eq!(last("/plots/velocity/g1/achieved/vz"), ep.sim.state().base_linvel.z);
+    assert_ne!(got.x, got.y);
 }
 
 #[test]

@@ -83,6 +83,21 @@ fn the_acceptance_harness_runs_seeds_and_g1_survives_a_small_push() {
     assert_ne!(out[0].velocity, out[1].velocity);
 }
 
+/// Phi in the warehouse's zones (README: it "side-steps the corridor, sneaks under the
+/// shutter, steers around the box"): each scenario, two seeds, reaches its goal
+/// untouched and standing.
+#[test]
+fn the_g1_side_steps_the_corridor_sneaks_under_the_shutter_and_walks_round_the_box() {
+    use dldl::control::check::{run_scenario, scenarios};
+    let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let all = scenarios(&r);
+    for prefix in ["side-step", "sneak", "forward"] {
+        let sc = all.iter().find(|s| s.name.starts_with(prefix)).unwrap();
+        let out = run_scenario(&r, sc, 2, SimParams::default()).unwrap();
+        assert!(out.iter().all(|o| !o.fell && o.contact_steps == 0 && o.reached_goal), "{}: {out:?}", sc.name);
+    }
+}
+
 #[test]
 fn sampled_styles_stay_in_the_documented_ranges_and_overrides_are_checked() {
     use rand::SeedableRng;
@@ -101,8 +116,11 @@ fn sampled_styles_stay_in_the_documented_ranges_and_overrides_are_checked() {
             let (min, max) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(*x), b.max(*x)));
             assert!(min < lo + 0.2 * (hi - lo) && max > hi - 0.2 * (hi - lo), "{name} {pname}: [{min}, {max}]");
         }
+        // Lateral speed and turn rate are each zero in about half the draws, both in a quarter.
         let straight = styles.iter().filter(|s| s.lateral_speed == 0.0).count();
-        assert!((60..140).contains(&straight), "{straight}");
+        let no_turn = styles.iter().filter(|s| s.turn_rate == 0.0).count();
+        let neither = styles.iter().filter(|s| s.lateral_speed == 0.0 && s.turn_rate == 0.0).count();
+        assert!((60..140).contains(&straight) && (60..140).contains(&no_turn) && (25..75).contains(&neither), "{straight} {no_turn} {neither}");
     }
     let r = Robot::by_name("g1").unwrap();
     let s = GaitStyle::in_place(&r).with_overrides("body_height=0.1, step_duration=0.45").unwrap();

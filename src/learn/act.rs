@@ -239,7 +239,9 @@ mod tests {
     #[test]
     fn f16_kernel_gives_the_scalar_loops_bits() {
         if !acts_in_f16() {
-            return; // no F16C: acting uses the f32 weights
+            // No F16C: acting uses the f32 weights, and there is no kernel to check.
+            eprintln!("f16_kernel_gives_the_scalar_loops_bits: SKIPPED, this CPU has no F16C");
+            return;
         }
         let (rows, n) = (11, 21);
         let x: Vec<f32> = (0..rows).map(|i| if i % 3 == 1 { 0.0 } else { (i as f32 * 0.37).sin() * 1.7 }).collect();
