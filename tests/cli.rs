@@ -316,3 +316,41 @@ fn export_refuses_an_untrained_policy_and_an_empty_library() {
     assert!(!out.status.success() && err.contains("m.latents.json: the latent library holds no entry"), "{err}");
     assert!(!to.exists());
 }
+
+/// `record --checkpoint` runs eval's three modes, each under a default name saying
+/// which (three runs had all written recordings/g1-open.rrd), and refuses what a
+/// mode does not use.
+#[test]
+fn record_runs_evals_modes_under_names_that_say_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let g1_model = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors");
+    let run = |extra: &[&str]| {
+        let args = [&["record", "--checkpoint", g1_model, "--seconds", "0.1"], extra].concat();
+        Command::new(env!("CARGO_BIN_EXE_dldl")).current_dir(dir.path()).args(args).output().unwrap()
+    };
+    for (extra, said, file) in [
+        (&["--mode", "baseline"][..], "no latent, Phi alone", "g1-open-open-phi.rrd"),
+        (&["--mode", "policy", "--latent", "2"][..], "library latent 2, pi alone", "g1-open-open-pi-latent2.rrd"),
+        (&["--x", "-3.6", "--seed", "4"][..], "random latent (seed 4), x -3.6", "g1-open-open-x-3.6-random4.rrd"),
+    ] {
+        let out = run(extra);
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(out.status.success() && text.contains(said), "{extra:?}: {text} {}", String::from_utf8_lossy(&out.stderr));
+        assert!(dir.path().join("recordings").join(file).is_file(), "{extra:?}: {text}");
+    }
+    for (extra, why) in [
+        (&["--mode", "policy", "--x", "3"][..], "--x: pi alone (--mode policy) has no x"),
+        (&["--mode", "baseline", "--latent", "2"][..], "--latent 2: Phi alone (--mode baseline) takes no latent"),
+    ] {
+        let out = run(extra);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.code() == Some(1) && err.starts_with(&format!("error: {why}")), "{extra:?}: {err}");
+    }
+    // A checkpoint named as `train --out` takes it, without its extension: said which file is meant.
+    let err = String::from_utf8_lossy(&run(&[]).stderr).to_string();
+    assert!(!err.contains("did you mean"), "{err}");
+    let bare = g1_model.trim_end_matches(".safetensors");
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["record", "--checkpoint", bare, "--seconds", "0.1"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(err.contains(&format!("(did you mean {g1_model}?)")), "{err}");
+}

@@ -348,7 +348,15 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     assert!(e.contains("different runs") && e.contains("model.safetensors") && e.contains("content"), "{e}");
     // A shard's default name says which it is: two shards in one folder replaced each other.
     let said = dldl_cmd(&["eval", "--checkpoint", &ck_file, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "1/2"]);
-    assert!(said.contains("wrote evals/ck-open-x-2.4-shard1of2.json"), "{said}");
+    assert!(said.contains("wrote evals/ck-open-x-2.4-shard1of2.json") && !said.contains("replacing"), "{said}");
+    // As do the settings that make another evaluation of the setting (they had replaced
+    // each other's files); a rerun of one replaces its files, saying so.
+    let cwd = tempfile::tempdir().unwrap();
+    for rerun in [false, true] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).current_dir(cwd.path()).args(["eval", "--checkpoint", &ck_file, "--evals", "2", "--steps", "5", "--c", "2", "--stochastic", "--seed", "3"]).output().unwrap();
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success() && said.contains("wrote evals/ck-open-x-2.4-stochastic-seed3.json") && said.contains("(replacing an earlier evaluation's)") == rerun, "{said}");
+    }
     // encode always writes its own library name, whatever a cut-short run left there.
     std::fs::write(d("ck.latents.json"), "{\"checkpoint\": ").unwrap();
     dldl_cmd(&["encode", "--checkpoint", &format!("{ck}.safetensors"), "--dataset", &data]);

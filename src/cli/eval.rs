@@ -68,7 +68,7 @@ pub struct EvalArgs {
     pub common: EvalCommon,
     /// Output name: writes NAME.json (results, mergeable), NAME.csv, NAME.txt (the printed table) and NAME.rrd (heat maps, profiles).
     /// Default: evals/<checkpoint>-<task>-<mode>, the mode x<X>, phi or pi (evals/g1-sneak-sneak-x-2.4),
-    /// with -shard<k>of<n> after it for a shard.
+    /// then -library, -stochastic and -seed<S> when given (not 0), and -shard<k>of<n> for a shard.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -85,7 +85,8 @@ pub struct SweepArgs {
     /// Robot: g1 or h1_2 (fills {robot} in --checkpoints and --awac).
     #[arg(long, default_value = "g1")]
     pub robot: String,
-    /// DLDL checkpoint per task; {robot} and {task} are replaced by the robot and task names.
+    /// One path template for every task's DLDL checkpoint (not a list): {robot} and {task}
+    /// are replaced by the robot and each task's name.
     #[arg(long, default_value = "checkpoints/{robot}-{task}.safetensors")]
     pub checkpoints: String,
     /// Latent-free AWAC checkpoint per task ({robot}, {task} replaced); "none" leaves the AWAC rows out.
@@ -130,8 +131,7 @@ fn pool(jobs: Option<usize>, episodes: usize) -> Result<rayon::ThreadPool> {
 }
 
 fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(total as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {per_sec} eta {eta}  {msg}").expect("valid template"));
+    let bar = crate::progress::bar(total as u64, "{bar:30} {pos}/{len} episodes {per_sec} eta {eta}  {msg}");
     bar.set_message(what.to_string());
     bar
 }
@@ -200,6 +200,7 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     // Held until every file is written: two runs given one name left one's results
     // beside the other's recording.
     let _lock = crate::fsutil::OutputLock::take(out, "evaluation or merge")?;
+    let replacing = crate::fsutil::with_suffix(out, ".json").exists();
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
@@ -230,10 +231,11 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     }
     let threads = pool.current_num_threads();
     println!(
-        "{} episodes in {secs:.1} s on {threads} thread{}; wrote {}.json, .csv, .txt and .rrd",
+        "{} episodes in {secs:.1} s on {threads} thread{}; wrote {}.json, .csv, .txt and .rrd{}",
         settings * per_setting,
         if threads == 1 { "" } else { "s" },
-        out.display()
+        out.display(),
+        if replacing { " (replacing an earlier evaluation's)" } else { "" }
     );
     Ok(result)
 }
@@ -355,9 +357,24 @@ pub fn sweep(a: SweepArgs) -> Result<()> {
 
 /// The default `--out`: `name`, or for a shard `name-shard<k>of<n>`, so that shards run
 /// in one folder do not replace each other's files.
+/// `name` with the settings that make another evaluation of the same model, task and
+/// mode: two runs that differ in them had replaced each other's files under one name.
 fn default_out(name: String, common: &EvalCommon) -> Result<PathBuf> {
     let shard = Shard::parse(&common.shard)?;
-    Ok(PathBuf::from(if shard.count > 1 { format!("{name}-shard{}of{}", shard.part, shard.count) } else { name }))
+    let mut name = name;
+    if common.latents == LatentArg::Library {
+        name.push_str("-library");
+    }
+    if common.stochastic {
+        name.push_str("-stochastic");
+    }
+    if common.seed != 0 {
+        name.push_str(&format!("-seed{}", common.seed));
+    }
+    if shard.count > 1 {
+        name.push_str(&format!("-shard{}of{}", shard.part, shard.count));
+    }
+    Ok(PathBuf::from(name))
 }
 
 pub fn archive(c: ArchiveCommand) -> Result<()> {

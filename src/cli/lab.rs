@@ -60,6 +60,7 @@ pub struct LabArgs {
     /// Save a PNG of the window after --screenshot-after seconds, then close.
     #[arg(long)]
     pub screenshot: Option<PathBuf>,
+    /// Seconds after the window opens that --screenshot is taken.
     #[arg(long, default_value_t = 10.0, requires = "screenshot")]
     pub screenshot_after: f64,
     /// Close after this many seconds and print the frame times.
@@ -179,8 +180,7 @@ pub fn lab(a: LabArgs) -> Result<()> {
     // The named checkpoint's zone unless --task is given, as `record` takes it (one the
     // warehouse lacks, an imported log's "real", gives open); its robot checked before
     // the window (the loop would fail at its first pass, shown only in the panel).
-    let zones = crate::sim::scene::TASKS;
-    let task = a.task.clone().or_else(|| named.as_ref().map(|m| m.task.clone()).filter(|t| zones.contains(&t.as_str()))).unwrap_or_else(|| "open".to_string());
+    let task = zone_task(a.task.as_deref(), named.as_ref().map(|m| m.task.as_str()));
     if let Some(m) = &named {
         crate::robot::Robot::by_name(&robot).with_context(|| format!("the robot of {}", m.path.display()))?;
     }
@@ -225,10 +225,16 @@ pub fn lab(a: LabArgs) -> Result<()> {
     run_window(c, opts)
 }
 
+/// The zone the lab and `record` run: `--task` if given, else the checkpoint's task if
+/// it is one of the warehouse's zones (an imported log's "real" is not), else open.
+pub(super) fn zone_task(given: Option<&str>, checkpoints: Option<&str>) -> String {
+    given.or(checkpoints.filter(|t| crate::sim::scene::TASKS.contains(t))).unwrap_or("open").to_string()
+}
+
 /// The lab's robot: `--robot` if given, else the named checkpoint's, else g1. A
 /// `--robot` that is not the checkpoint's is refused, as `record` refuses it (the panel
 /// would run Phi alone, saying so only there).
-fn lab_robot(given: Option<&str>, checkpoints: Option<&str>, path: Option<&Path>) -> Result<String> {
+pub(super) fn lab_robot(given: Option<&str>, checkpoints: Option<&str>, path: Option<&Path>) -> Result<String> {
     match (given, checkpoints) {
         (Some(r), Some(m)) if r != m => bail!("--robot {r}, but checkpoint {} is for robot '{m}' (give --robot {m}, or leave it out)", path.map_or(String::new(), |p| p.display().to_string())),
         (Some(r), _) => Ok(r.to_string()),

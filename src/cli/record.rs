@@ -21,7 +21,8 @@ pub struct RecordArgs {
     /// Robot: g1 or h1_2 (default: the checkpoint's, else g1).
     #[arg(long)]
     pub robot: Option<String>,
-    /// Task (zone) to start in: open, side or sneak (default: the checkpoint's, else sneak).
+    /// Task (zone) to start in: open, side or sneak (default: the checkpoint's if it is
+    /// one, else open, as the lab takes it).
     #[arg(long)]
     pub task: Option<String>,
     /// Load only the task's zone instead of the whole warehouse (a --checkpoint rollout,
@@ -31,7 +32,9 @@ pub struct RecordArgs {
     /// Simulated seconds.
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
-    /// Output .rrd (default recordings/<robot>-<task>.rrd).
+    /// Output .rrd. Default: recordings/<robot>-<task>.rrd standing, <robot>-<task>-walk.rrd
+    /// walking, and with --checkpoint <checkpoint>-<task>-<mode>-<latent>.rrd (the mode
+    /// x<X>, phi or pi as eval names it; the latent `latent<K>` or `random<seed>`).
     #[arg(long, conflicts_with_all = ["spawn", "connect"])]
     pub out: Option<PathBuf>,
     /// Stream to a newly spawned Rerun viewer (`rerun` on PATH) instead of a file.
@@ -67,10 +70,15 @@ pub struct RecordArgs {
     /// episode in the checkpoint's latent library (NAME.latents.json).
     #[arg(long, default_value = "random", requires = "checkpoint")]
     pub latent: String,
-    /// With --checkpoint: the baseline covariance exponent x (Sigma_Phi = exp(x) I);
-    /// `inf` runs the policy alone.
-    #[arg(long, default_value_t = -2.4, allow_hyphen_values = true, requires = "checkpoint")]
-    pub x: f64,
+    /// With --checkpoint: the baseline covariance exponent x (Sigma_Phi = exp(x) I), in
+    /// [-50, 50] (default -2.4; only with --mode fused).
+    #[arg(long, allow_hyphen_values = true, requires = "checkpoint")]
+    pub x: Option<f64>,
+    /// With --checkpoint: what acts, as `eval --mode` (fused: the PoE of Phi and pi at
+    /// --x; baseline: Phi alone, eval's x -> -inf; policy: pi alone, x -> +inf, Phi
+    /// still taking over where pi's action is unusable).
+    #[arg(long, value_enum, default_value_t = super::eval::ModeArg::Fused, requires = "checkpoint")]
+    pub mode: super::eval::ModeArg,
     /// With --checkpoint: execute a sample of the fused Gaussian instead of its mean.
     #[arg(long, requires = "checkpoint")]
     pub stochastic: bool,
@@ -118,17 +126,29 @@ pub fn record(a: RecordArgs) -> Result<()> {
         bail!("--speed, --lateral, --turn and --style command the walking controller: add --controller walk");
     }
     let model = a.checkpoint.as_deref().map(crate::lab::model::Model::load).transpose()?;
-    let task = a.task.clone().or_else(|| model.as_ref().map(|m| m.task.clone())).unwrap_or_else(|| "sneak".into());
-    let robot_name = match (&model, &a.robot) {
-        (Some(m), Some(r)) if &m.robot != r => bail!("--robot {r}, but checkpoint {} is for robot '{}'", m.path.display(), m.robot),
-        (Some(m), _) => m.robot.clone(),
-        (None, r) => r.clone().unwrap_or_else(|| "g1".into()),
+    let task = super::lab::zone_task(a.task.as_deref(), model.as_ref().map(|m| m.task.as_str()));
+    let robot_name = super::lab::lab_robot(a.robot.as_deref(), model.as_ref().map(|m| m.robot.as_str()), model.as_ref().map(|m| m.path.as_path()))?;
+    let execution = model.as_ref().map(|_| fused_execution(&a)).transpose()?;
+    let default_name = match (&model, &execution) {
+        (Some(m), Some((_, mode))) => {
+            let stem = m.path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
+            let latent = if a.mode == super::eval::ModeArg::Baseline || m.policy.latent_free {
+                String::new()
+            } else if a.latent == "random" {
+                format!("-random{}", a.seed)
+            } else {
+                format!("-latent{}", a.latent)
+            };
+            format!("{stem}-{task}-{mode}{latent}")
+        }
+        _ if a.controller == Controller::Walk => format!("{robot_name}-{task}-walk"),
+        _ => format!("{robot_name}-{task}"),
     };
     let sink = match (&a.out, a.spawn, &a.connect) {
         (_, true, _) => Sink::Spawn,
         (_, _, Some(addr)) => Sink::Connect(addr.clone()),
         (Some(p), _, _) => Sink::File(p.clone()),
-        (None, _, _) => Sink::File(PathBuf::from(format!("recordings/{robot_name}-{task}.rrd"))),
+        (None, _, _) => Sink::File(PathBuf::from(format!("recordings/{default_name}.rrd"))),
     };
     if let Sink::File(p) = &sink {
         if !viz::is_rrd(p) {
@@ -138,8 +158,8 @@ pub fn record(a: RecordArgs) -> Result<()> {
     }
     // The first Ctrl-C ends the recording at the next step, closed under its name.
     crate::interrupt::watch()?;
-    if let Some(model) = model {
-        record_fused(&a, &model, &task, &sink)?;
+    if let (Some(model), Some((execution, _))) = (model, execution) {
+        record_fused(&a, &model, &task, execution, &sink)?;
         if let Sink::File(p) = &sink {
             println!("wrote {}", p.display());
         }
@@ -183,27 +203,55 @@ pub fn record(a: RecordArgs) -> Result<()> {
     Ok(())
 }
 
+/// `record --checkpoint`'s execution from `--mode`, `--x` and `--stochastic` (refused
+/// where the mode does not use them, as eval refuses them), and its name as eval's.
+fn fused_execution(a: &RecordArgs) -> Result<(crate::eval::Execution, String)> {
+    use super::eval::ModeArg;
+    use crate::eval::Execution;
+    match a.mode {
+        ModeArg::Fused => {
+            let x = a.x.unwrap_or(-2.4);
+            // The range `eval` takes: what is recorded can be scored.
+            super::eval::check_x(x)?;
+            Ok((Execution::Fused { x, stochastic: a.stochastic }, format!("x{x}")))
+        }
+        ModeArg::Baseline => {
+            anyhow::ensure!(a.x.is_none(), "--x: Phi alone (--mode baseline) has no x; it is the limit x -> -inf");
+            anyhow::ensure!(!a.stochastic, "--stochastic: Phi alone (--mode baseline) executes its mean target; there is nothing to sample");
+            anyhow::ensure!(a.latent == "random", "--latent {}: Phi alone (--mode baseline) takes no latent", a.latent);
+            Ok((Execution::Baseline, "phi".into()))
+        }
+        ModeArg::Policy => {
+            anyhow::ensure!(a.x.is_none(), "--x: pi alone (--mode policy) has no x; it is the limit x -> +inf");
+            Ok((Execution::policy_only(a.stochastic), "pi".into()))
+        }
+    }
+}
+
 /// `record --checkpoint`: the fused rollout of `dldl eval` and the lab, logged.
-fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, sink: &Sink) -> Result<()> {
+fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, execution: crate::eval::Execution, sink: &Sink) -> Result<()> {
     use crate::eval::{Execution, Rollout};
-    // The range `eval` takes: what is recorded can be scored.
-    super::eval::check_x(a.x)?;
     let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
     m.warn_if_physics_differs(&robot, &a.physics.params());
     if m.task != task {
         log::warn!("{} was trained on task {}, recorded on {task}", m.path.display(), m.task);
     }
     let choice = crate::lab::LatentChoice::parse(&a.latent, a.seed)?;
-    m.check_asked(&choice)?;
-    let latent = m.latent(&choice)?;
-    let execution = Execution::Fused { x: a.x, stochastic: a.stochastic };
-    let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?.with_policy(m.policy.clone(), latent, execution)?;
+    let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?;
+    let (acting, latent_said) = match execution {
+        Execution::Baseline => ("Phi alone".to_string(), "no latent".to_string()),
+        Execution::Fused { x, .. } => {
+            m.check_asked(&choice)?;
+            r = r.with_policy(m.policy.clone(), m.latent(&choice)?, execution)?;
+            let acting = if x == f64::INFINITY { "pi alone".to_string() } else { format!("x {x}") };
+            (acting, if m.policy.latent_free { "no latent (AWAC)".to_string() } else { choice.describe() })
+        }
+    };
     let o = record_rollout(&mut r, sink, m.map.clone())?;
     println!(
-        "{} {task}, {}, x {}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
+        "{} {task}, {latent_said}, {acting}{}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
         robot.config.name,
-        if m.policy.latent_free { "no latent (AWAC)".to_string() } else { choice.describe() },
-        a.x,
+        if matches!(execution, Execution::Fused { stochastic: true, .. }) { ", stochastic" } else { "" },
         o.survival_steps,
         o.ending,
         o.velocity[0],

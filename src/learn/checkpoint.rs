@@ -150,7 +150,11 @@ impl Checkpoint {
     /// Reads and checks a checkpoint; every problem names the file.
     pub fn read(path: &Path) -> Result<Self> {
         let what = path.display();
-        let bytes = std::fs::read(path).with_context(|| format!("cannot read checkpoint {what}"))?;
+        // `train --out` takes NAME, every reader NAME.safetensors: a missing file with
+        // one beside it by that name is said so.
+        let named = crate::fsutil::with_suffix(path, ".safetensors");
+        let hint = if !path.exists() && named.is_file() { format!(" (did you mean {}?)", named.display()) } else { String::new() };
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read checkpoint {what}{hint}"))?;
         let st = SafeTensors::deserialize(&bytes).with_context(|| format!("{what}: not a safetensors file (truncated or corrupt?)"))?;
         let (_, header) = SafeTensors::read_metadata(&bytes).with_context(|| format!("{what}: bad safetensors header"))?;
         let meta = header.metadata().clone().unwrap_or_default();
