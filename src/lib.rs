@@ -11,6 +11,7 @@ pub mod fsutil;
 pub mod interrupt;
 pub mod lab;
 pub mod learn;
+pub mod progress;
 pub mod robot;
 pub mod sim;
 pub mod viz;

@@ -505,6 +505,19 @@ fn train_resume_and_encode_from_the_command_line() {
     // Starting again over an existing checkpoint is refused; --resume extends it.
     let r = dldl_cmd(&args);
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("pass --resume"));
+    // The first command again with --resume: its --set values are the checkpoint's, so
+    // taken; the run is at its total, so nothing is trained and no file touched.
+    let files = ["ck/run.safetensors", "ck/run.metrics.csv", "ck/run.train.rrd"].map(|f| std::fs::read(dir.path().join(f)).unwrap());
+    let mut again = args.clone();
+    again.push("--resume");
+    let r = dldl_cmd(&again);
+    assert!(r.status.success() && String::from_utf8_lossy(&r.stdout).contains("nothing to train"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(files, ["ck/run.safetensors", "ck/run.metrics.csv", "ck/run.train.rrd"].map(|f| std::fs::read(dir.path().join(f)).unwrap()));
+    // A --set that is not the checkpoint's is refused, naming it with both values.
+    let mut other = again.clone();
+    other.extend(["--set", "alpha_q=0.5"]);
+    let e = String::from_utf8_lossy(&dldl_cmd(&other).stderr).to_string();
+    assert!(e.contains("would change alpha_q (the checkpoint's 1.0, given 0.5)"), "{e}");
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "10", "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 14);

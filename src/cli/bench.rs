@@ -612,7 +612,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let mut loop_cpu = [0.0; 2];
     // The rounds' closing flushes (wall s), logging off and on.
     let mut closing = [0.0; 2];
-    let bar = indicatif::ProgressBar::new(3 * a.rounds as u64);
+    let bar = crate::progress::bar(3 * a.rounds as u64, "{bar:40} {pos}/{len} loop runs  {elapsed}");
     crate::interrupt::watch()?;
     for _ in 0..a.rounds {
         if crate::interrupt::requested() {

@@ -75,8 +75,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
     // Without --jobs, rayon's own count (RAYON_NUM_THREADS, else the cores).
     let jobs = a.jobs.unwrap_or_else(rayon::current_num_threads);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(jobs.min(a.episodes.max(1) as usize)).build().context("cannot start the worker threads")?;
-    let bar = indicatif::ProgressBar::new(a.episodes as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed} (eta {eta})").expect("valid template"));
+    let bar = crate::progress::bar(a.episodes as u64, "{bar:40} {pos}/{len} episodes  {elapsed} (eta {eta})");
     let t = Instant::now();
     pool.install(|| collect(&robot, &cfg, &out, |done| bar.set_position(done as u64)))?;
     bar.finish_and_clear();

@@ -54,6 +54,8 @@ pub enum DatasetCommand {
         /// nav_msgs/Odometry topic for the base linear velocity (twist in the base frame).
         #[arg(long)]
         odometry: Option<String>,
+        /// The rate the topics are resampled to, one transition a tick (Hz): the control
+        /// rate a model trained on the dataset acts at (eval and the lab step at 50).
         #[arg(long, default_value_t = 50.0)]
         control_hz: f64,
         /// Task label stored in the dataset.
@@ -80,7 +82,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             }
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry };
-            let spin = super::train::spinner(format!("importing {}", bag.display()));
+            let spin = crate::progress::spinner(format!("importing {}", bag.display()));
             let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out);
             spin.finish_and_clear();
             let r = r?;

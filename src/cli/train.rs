@@ -57,15 +57,6 @@ pub struct EncodeArgs {
     pub out: Option<PathBuf>,
 }
 
-/// A spinner with the elapsed time, for work with no count to show.
-pub fn spinner(what: String) -> indicatif::ProgressBar {
-    let s = indicatif::ProgressBar::new_spinner();
-    s.set_style(indicatif::ProgressStyle::with_template("{spinner} {msg} {elapsed}").expect("valid template"));
-    s.set_message(what);
-    s.enable_steady_tick(std::time::Duration::from_millis(200));
-    s
-}
-
 /// `checkpoints/NAME` or `checkpoints/NAME.safetensors` -> `checkpoints/NAME`.
 fn base_name(out: &Path) -> PathBuf {
     if out.extension().is_some_and(|e| e == "safetensors") {
@@ -110,6 +101,17 @@ fn check_same_dataset(ck: &Checkpoint, dataset: &crate::data::Dataset, path: &Pa
     Ok(())
 }
 
+/// The keys, but `steps`, whose values differ between a checkpoint's config and one
+/// given again, each with both values.
+fn config_differences(have: &TrainConfig, given: &TrainConfig) -> Vec<String> {
+    let table = |c: &TrainConfig| toml::Value::try_from(c).ok().and_then(|v| v.as_table().cloned()).unwrap_or_default();
+    let (have, given) = (table(have), table(given));
+    have.iter()
+        .filter(|(key, value)| key.as_str() != "steps" && given.get(key.as_str()) != Some(value))
+        .map(|(key, value)| format!("{key} (the checkpoint's {value}, given {})", given.get(key.as_str()).map_or("none".to_string(), |v| v.to_string())))
+        .collect()
+}
+
 /// A new run's config: defaults, `--config`, `--awac`, `--set`, then `--steps`, each
 /// named in the errors by where it came from.
 fn new_run_config(a: &TrainArgs) -> Result<TrainConfig> {
@@ -125,6 +127,10 @@ fn new_run_config(a: &TrainArgs) -> Result<TrainConfig> {
         named.push(("--steps", format!("steps={s}")));
     }
     let named: Vec<(&str, &str)> = named.iter().map(|(flag, item)| (*flag, item.as_str())).collect();
+    ensure!(
+        !a.awac || !a.set.iter().any(|item| item.split('=').next().is_some_and(|key| key.trim() == "init_steps") && !item.ends_with("=0")),
+        "--awac trains the latent-free baseline, which has no inference networks to initialise: leave out --set init_steps (it sets 0)"
+    );
     let config = TrainConfig::load_to_train(a.config.as_deref(), &named, &a.set)?;
     ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
     Ok(config)
@@ -150,15 +156,20 @@ pub fn train(a: TrainArgs) -> Result<()> {
     // second run given this --out is refused before it empties the first's CSV.
     let open_log = || TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display()));
     let (mut dldl, data, log, mut csv, kept, carried) = if a.resume {
-        ensure!(a.config.is_none() && a.set.is_empty() && !a.awac, "--resume continues with the checkpoint's own config; --config, --set and --awac would change the run");
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
+        // The first run's own command with --resume added is taken: its --config, --set
+        // and --awac must give the checkpoint's config (but for steps).
+        if a.config.is_some() || !a.set.is_empty() || a.awac {
+            let differ = config_differences(&ck.config, &new_run_config(&a)?);
+            ensure!(differ.is_empty(), "--resume continues with the checkpoint's own config; --config, --set and --awac here would change {}", differ.join(", "));
+        }
         ensure!(
             !ck.acting_only,
             "--resume: {} is an exported model (`dldl export`: the policy alone, without the critics, inference networks and Adam moments); resume from its training checkpoint",
             ckpt_path.display()
         );
-        ck.check_layout(dataset.layout(), &ckpt_path)?;
+        ck.check_layout(dataset.layout(), &ckpt_path).with_context(|| format!("--resume on dataset {}", a.dataset.display()))?;
         check_same_dataset(&ck, &dataset, &a.dataset, &ckpt_path)?;
         let data = TrainingData::from_dataset(&dataset, Some(ck.norm.clone())).with_context(|| format!("dataset {}", a.dataset.display()))?;
         let step = ck.step;
@@ -174,6 +185,11 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // Only forward: a total before the checkpoint's step would rewrite the metrics
         // and leave the checkpoint as it was.
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
+        if dldl.total_steps() == step {
+            // Nothing to train: said, and every file left as it is.
+            println!("{} is at step {step}, its run's total ({} steps with T_init {}): nothing to train; give a larger --steps to go on", ckpt_path.display(), dldl.total_steps(), dldl.config.init_steps);
+            return Ok(());
+        }
         let library = crate::eval::sweep::library_path(&ckpt_path);
         if library.exists() && dldl.total_steps() > step {
             log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode` it again (eval --latents library refuses a library of another policy, the lab and record take only random latents then)", library.display());
@@ -237,14 +253,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
         dataset.episodes.len(),
         dldl.dims.state,
         dldl.dims.action,
-        dldl.dims.latent,
+        if c.latent_free { "none (AWAC)".to_string() } else { dldl.dims.latent.to_string() },
         dldl.step,
         total,
         c.init_steps,
         a.device
     );
-    let bar = indicatif::ProgressBar::new(total as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta}  {msg}").expect("valid template"));
+    let bar = crate::progress::bar(total as u64, "{bar:30} {pos}/{len} {per_sec} eta {eta}  {msg}");
     bar.set_position(dldl.step as u64);
     let start = Instant::now();
     let mut last = None;
@@ -385,7 +400,7 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
         );
     }
     // One pass over the data, then the fits (about 20 s for 200 episodes on 2 cores).
-    let spin = spinner(format!("encoding {} episodes, {} transitions", dataset.episodes.len(), dataset.len()));
+    let spin = crate::progress::spinner(format!("encoding {} episodes, {} transitions", dataset.episodes.len(), dataset.len()));
     let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?);
     spin.finish_and_clear();
     let lib = lib?;

@@ -500,8 +500,7 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, layout: impl FnOnce(&str, 
         if let Some(eye) = eye {
             log.follow(FollowCamera::new(eye));
         }
-        let bar = indicatif::ProgressBar::new(h.steps);
-        bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})").expect("valid template"));
+        let bar = crate::progress::bar(h.steps, "{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})");
         let mut r = Recorder { log, sink, flush_every: h.control_hz.round().max(1.0) as u64, bar };
         let out = body(&mut r);
         let stopped = out.as_ref().err().is_some_and(crate::interrupt::is_interrupted);
