@@ -69,15 +69,15 @@ impl CollectConfig {
         if self.episodes == 0 {
             bail!("--episodes must be at least 1");
         }
-        crate::control::stand::check_duration(self.seconds)?;
+        crate::control::stand::check_duration(self.seconds).context("--seconds")?;
         self.params.validate()?;
         // Before the dataset's file is made: a run refused here leaves none.
         crate::control::episode::control_steps(self.seconds, self.params.control_hz)?;
         if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
-            bail!("action noise {} must be finite and >= 0", self.action_noise);
+            bail!("--action-noise {} must be finite and >= 0", self.action_noise);
         }
         if !(0.0..=1.0).contains(&self.switch_probability) {
-            bail!("style switch probability {} outside [0, 1]", self.switch_probability);
+            bail!("--switch-probability {} outside [0, 1]", self.switch_probability);
         }
         self.params.validate()
     }
@@ -250,10 +250,12 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     // dropped, what is written stays in the .partial.
     let partial = writer.partial().to_path_buf();
     let earlier = if out.exists() { format!(", {} is as it was", out.display()) } else { String::new() };
+    // The name salvage takes (not `out` itself: its writer would start in this .partial).
+    let salvaged = crate::fsutil::with_suffix(&out.with_extension(""), "-salvaged.mcap");
     let stopped = |done: u32| {
-        let partial = partial.display();
+        let (partial, salvaged) = (partial.display(), salvaged.display());
         anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
-            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out NEW.mcap` makes a dataset of them){earlier}",
+            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}",
             cfg.episodes,
         ))
     };

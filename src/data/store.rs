@@ -223,9 +223,10 @@ impl DatasetWriter {
             match leftover(&partial)? {
                 Leftover::Empty => log::warn!("{}: a leftover of {left} bytes with our layout and no complete chunk of episodes (a run stopped before its first, or cut inside it), taken over", partial.display()),
                 Leftover::Messages => bail!(
-                    "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out NEW.mcap` makes a dataset of its whole episodes; remove it to start again",
+                    "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out {}` makes a dataset of its whole episodes; remove it to start again",
                     partial.display(),
-                    partial.display()
+                    partial.display(),
+                    crate::fsutil::with_suffix(&path.with_extension(""), "-salvaged.mcap").display()
                 ),
                 Leftover::Foreign(why) => bail!("{} is in the way ({left} bytes that do not read as a dataset of this tool's: {why}); remove it to start again", partial.display()),
             }

@@ -235,7 +235,23 @@ pub fn run_window(controls: Controls, mut opts: WindowOptions) -> Result<()> {
     let result = eframe::run_native("dldl lab", native, Box::new(move |cc| lab_app(cc, parts).map(|app| Box::new(app) as Box<dyn eframe::App>).map_err(|e| format!("{e:#}").into())));
     drop(_guard);
     let scripted = opts.quit_after.is_some();
-    finish(s, result.map_err(|e| anyhow!("the lab window failed: {e}")), &frames, scripted)
+    finish(s, result.map_err(window_error), &frames, scripted)
+}
+
+/// eframe's error, with what to do when the display named is not there (a DISPLAY left
+/// over from another session: winit's message names only its own source file).
+fn window_error(e: eframe::Error) -> anyhow::Error {
+    match e {
+        eframe::Error::Winit(_) | eframe::Error::WinitEventLoop(_) => {
+            let var = |name: &str| std::env::var(name).map_or("unset".to_string(), |v| format!("'{v}'"));
+            anyhow!(
+                "the lab window failed: {e}; no display could be opened (DISPLAY {}, WAYLAND_DISPLAY {}): start that display or Xvfb, or unset them for a headless run (`dldl` alone records the default; `dldl lab --offscreen` draws with no window)",
+                var("DISPLAY"),
+                var("WAYLAND_DISPLAY")
+            )
+        }
+        e => anyhow!("the lab window failed: {e}"),
+    }
 }
 
 pub(super) struct LabApp {

@@ -99,7 +99,7 @@ pub fn how_to_encode(model: &Path, acting_only: bool) -> String {
 /// policy on the data with those latents and with random ones (`limits`: the joint limits
 /// in action units, to count where the policy's mean leaves them).
 pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limits: Option<&ActionLimits>, device: &Device) -> Result<LatentLibrary> {
-    ckpt.check_layout(dataset.layout(), names.0)?;
+    ckpt.check_layout(dataset.layout(), names.0).with_context(|| format!("dataset {}", names.1.display()))?;
     // The posterior reads a step's transition at the rate it was trained on (the gait
     // clock, the action's change per step): another rate's latents would mean nothing.
     let (have, want) = (dataset.layout().control_hz, ckpt.layout.control_hz);

@@ -40,6 +40,14 @@ impl Robot {
     pub fn by_name(name: &str) -> Result<Self> {
         let path = robots_dir().join(name).join("robot.toml");
         if !path.exists() {
+            // A shipped name whose file is not found: the files, not the name, are missing
+            // (a binary run outside its checkout).
+            if ROBOTS.contains(&name) {
+                anyhow::bail!(
+                    "robot '{name}': no {}; run dldl in the checkout, or set DLDL_HOME to it (the shipped robots/, assets/ and scenes are read from there)",
+                    path.display()
+                );
+            }
             anyhow::bail!("unknown robot '{name}': no {} (shipped: {})", path.display(), ROBOTS.join(", "));
         }
         let robot = Self::from_config(&path)?;

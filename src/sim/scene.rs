@@ -148,6 +148,11 @@ impl Scene {
     pub fn load(path: &Path, scale: f64, only: Option<&str>) -> Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scene {}", path.display()))?;
         let spec: SceneSpec = toml::from_str(&text).with_context(|| format!("invalid scene {}", path.display()))?;
+        // A zone the scene lacks is the asker's error, not the scene's.
+        if let Some(name) = only.filter(|name| !spec.zones.iter().any(|z| z.name == *name)) {
+            let names: Vec<&str> = spec.zones.iter().map(|z| z.name.as_str()).collect();
+            bail!("scene {} has no zone/task '{name}' (have: {})", path.display(), names.join(", "));
+        }
         Self::from_spec(&spec, scale, only).with_context(|| format!("invalid scene {}", path.display())).map(|mut s| {
             s.source = path.to_path_buf();
             s
