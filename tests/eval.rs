@@ -238,6 +238,33 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     for ext in ["csv", "txt", "rrd"] {
         assert!(dir.path().join(format!("whole.{ext}")).exists(), "no whole.{ext}");
     }
+    // Each archive is its records' (velocity descriptor, survival score), rebuilt here;
+    // the CSV's QD and coverage are those archives'; every row of the task ran the same
+    // seeds, and the DLDL rows the same library latents.
+    let result = dldl::eval::sweep::SweepResult::load_json(Path::new(&d("whole.json"))).unwrap();
+    let csv = std::fs::read_to_string(d("whole.csv")).unwrap();
+    let mut csv_rows = csv.lines().skip(1);
+    let seeds = |e: &dldl::eval::sweep::Entry| e.report.records.iter().map(|r| r.seed).collect::<Vec<_>>();
+    let latents = |e: &dldl::eval::sweep::Entry| e.report.records.iter().map(|r| r.latent.clone()).collect::<Vec<_>>();
+    let dldl_rows: Vec<_> = result.entries.iter().filter(|e| matches!(e.row.kind, dldl::eval::sweep::RowKind::Dldl | dldl::eval::sweep::RowKind::PolicyOnly)).collect();
+    assert_eq!(dldl_rows.len(), 3);
+    assert!(dldl_rows.iter().all(|e| latents(e) == latents(dldl_rows[0])));
+    for e in &result.entries {
+        assert_eq!(seeds(e), seeds(&result.entries[0]), "{}", e.row.label());
+        for a in &e.report.archives {
+            let mut rebuilt = dldl::eval::archive::Archive::new(a.lower.clone(), a.upper.clone(), a.cells).unwrap();
+            for r in &e.report.records {
+                rebuilt.add(&r.velocity, r.survival_steps as f64).unwrap();
+            }
+            assert_eq!(rebuilt.scores, a.scores, "{} c={}", e.row.label(), a.cells);
+            let filled: Vec<f64> = a.scores.iter().flatten().copied().collect();
+            let row: Vec<&str> = csv_rows.next().unwrap().split(',').collect();
+            assert_eq!((row[1], row[3]), (e.row.label().as_str(), a.cells.to_string().as_str()));
+            assert_eq!(row[4].parse::<f64>().unwrap(), filled.iter().sum::<f64>(), "{row:?}");
+            assert_eq!(row[5].parse::<usize>().unwrap(), filled.len());
+            assert!((row[6].parse::<f64>().unwrap() - filled.len() as f64 / (a.cells as f64).powi(3)).abs() < 1e-6, "{row:?}");
+        }
+    }
     // The same evaluations on one thread, and split in two shards then merged.
     sweep(&["--jobs", "1"], &d("one"));
     assert_eq!(entries(&dir.path().join("one.json")), whole, "--jobs changed the results");

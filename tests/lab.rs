@@ -833,6 +833,14 @@ fn an_exported_model_acts_like_its_checkpoint_and_cannot_be_resumed() {
 fn the_shipped_models_load_and_fit_the_current_network_layout() {
     let dir = dldl::lab::models_dir();
     let mut seen = 0;
+    // Every robot and zone has its model, named for them (the lab picks them by name).
+    for robot in dldl::robot::ROBOTS {
+        for task in dldl::sim::scene::TASKS {
+            let path = dir.join(format!("{robot}-{task}.safetensors"));
+            let m = dldl::lab::model::Model::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            assert_eq!((m.robot.as_str(), m.task.as_str()), (robot, task), "{}", path.display());
+        }
+    }
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_none_or(|e| e != "safetensors") {
@@ -857,7 +865,7 @@ fn the_shipped_models_load_and_fit_the_current_network_layout() {
         seen += 1;
     }
     assert!(dldl::lab::default_model().exists(), "the lab's default model {} is missing", dldl::lab::default_model().display());
-    assert!(seen >= 1);
+    assert_eq!(seen, dldl::robot::ROBOTS.len() * dldl::sim::scene::TASKS.len());
 }
 
 /// The lab window under Xvfb (Vulkan through lavapipe): it opens, streams, and its
