@@ -256,6 +256,8 @@ fn bench_lab_times_the_embedded_viewers_channel() {
     let episodes = stdout.lines().find(|l| l.contains("episodes finished:")).unwrap_or_else(|| panic!("{stdout}"));
     let counts: Vec<&str> = episodes.split(", ").map(|p| p.rsplit(' ').next().unwrap()).collect();
     assert!(counts.len() == 3 && counts.iter().all(|c| *c == counts[0]), "{episodes}");
+    // And step it alike, to the bit (the counts alone are all 0 in 4 s).
+    assert!(stdout.contains("the robots' last states (time, base pose, joints and their rates) in the three: identical"), "{stdout}");
 }
 
 /// rerun's `RERUN=off` would leave an empty file reported as written: it is an error

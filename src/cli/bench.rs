@@ -658,6 +658,9 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     let bare_done = seed + u64::from(bare.iter().all(|r| r.is_over()));
     // Episodes finished in each loop: alike when the three run the same workload.
     let loops_done: Vec<u64> = loops.iter().map(|l| crate::lab::controls::lock(&l.status).episodes).collect();
+    // And the robots where they are now: one code path steps them alike, to the bit.
+    let poses = |rs: &[Rollout]| rs.iter().map(|r| r.ep.sim.state()).map(|s| (s.time, s.base, s.q, s.qd)).collect::<Vec<_>>();
+    let same_state = loops.iter().all(|l| poses(&l.rollouts) == poses(&bare));
     drop(loops); // closes the files
     drop(channel);
     let messages = taker.map(|t| t.join().map_err(|_| anyhow::anyhow!("the viewer's stand-in thread panicked"))).transpose()?;
@@ -683,6 +686,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     }
     let [bare, off, on] = totals;
     println!("  episodes finished: bare rollout {bare_done}, logging off {}, logging on {}", loops_done[0], loops_done[1]);
+    println!("  the robots' last states (time, base pose, joints and their rates) in the three: {}", if same_state { "identical" } else { "DIFFER: the loops did not step one workload" });
     println!("  the loop's own cost: {:.1} % of wall time over the bare rollout", 100.0 * (1.0 - bare.0 / off.0));
     println!("  logging share: {:.1} % of wall time, {:.1} % of CPU time", 100.0 * (1.0 - off.0 / on.0), 100.0 * (1.0 - off.1 / on.1));
     // A round's closing flush logs what the logging thread would have overlapped with
