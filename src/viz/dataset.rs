@@ -45,9 +45,9 @@ pub fn write_velocity_plot(out: &Path, title: &str, points: &[EpisodePoint]) -> 
     rec.log_static(paths::DATASET_VELOCITY_XY, &rerun::Points2D::new(v.iter().map(|p| [p[0], -p[1]])).with_colors(colours.clone()).with_radii([0.008f32]))?;
     rec.log_static(paths::DATASET_VELOCITY_XZ, &rerun::Points2D::new(v.iter().map(|p| [p[0], -p[2]])).with_colors(colours).with_radii([0.008f32]))?;
     // The QD descriptor's bounds, [-0.5, 0.5] per axis, as a frame of reference.
-    rec.log_static(format!("{}/bounds", paths::DATASET_VELOCITY_3D), &rerun::Boxes3D::from_half_sizes([[0.5f32, 0.5, 0.5]]).with_colors([[90u8, 90, 90]]))?;
+    rec.log_static(paths::dataset_bounds(paths::DATASET_VELOCITY_3D), &rerun::Boxes3D::from_half_sizes([[0.5f32, 0.5, 0.5]]).with_colors([[90u8, 90, 90]]))?;
     for view in [paths::DATASET_VELOCITY_XY, paths::DATASET_VELOCITY_XZ] {
-        rec.log_static(format!("{view}/bounds"), &rerun::Boxes2D::from_mins_and_sizes([[-0.5f32, -0.5]], [[1.0f32, 1.0]]).with_colors([[90u8, 90, 90]]))?;
+        rec.log_static(paths::dataset_bounds(view), &rerun::Boxes2D::from_mins_and_sizes([[-0.5f32, -0.5]], [[1.0f32, 1.0]]).with_colors([[90u8, 90, 90]]))?;
     }
     file.finish()
 }

@@ -25,7 +25,7 @@ fn blueprint(task: &str, row: &str, cells: &[usize]) -> Blueprint {
         .map(|&c| TensorView::new(format!("{task} {row}: archive c={c} (vx x vy, best over vz)")).with_origin(paths::eval_archive(task, row, c)).into())
         .collect();
     for axis in ["vx", "vy", "vz"] {
-        views.push(TimeSeriesView::new(format!("{task} {row}: {axis} of each evaluation")).with_origin(format!("{}/{task}/{row}/velocity/{axis}", paths::EVAL)).into());
+        views.push(TimeSeriesView::new(format!("{task} {row}: {axis} of each evaluation")).with_origin(paths::eval_velocities(task, row, axis)).into());
     }
     views.push(rerun::blueprint::BarChartView::new(format!("{task} {row}: survival steps")).with_origin(paths::eval_survival(task, row)).into());
     Blueprint::new(Grid::new(views))

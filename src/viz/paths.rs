@@ -112,19 +112,32 @@ pub const DATASET_VELOCITY_3D: &str = "dataset/velocity";
 pub const DATASET_VELOCITY_XY: &str = "dataset/velocity_xy";
 pub const DATASET_VELOCITY_XZ: &str = "dataset/velocity_xz";
 
+/// The descriptor's bounds drawn in one of the dataset's velocity views.
+pub fn dataset_bounds(view: &str) -> String {
+    format!("{view}/bounds")
+}
+
 /// Training iterations (init phase and Algorithm 1 together).
 pub const TRAIN_STEP: &str = "train_step";
 pub const TRAIN: &str = "train";
 
-/// One training curve, grouped so each view holds values of one scale.
+/// The training curves' groups, one view each: values of one scale together.
+pub const TRAIN_GROUPS: [&str; 4] = ["loss", "critic", "weights", "posterior"];
+
+/// A group's entity (a view's origin).
+pub fn train_group(group: &str) -> String {
+    format!("{TRAIN}/{group}")
+}
+
+/// One training curve, in its group of [`TRAIN_GROUPS`].
 pub fn train_metric(column: &str) -> String {
     let group = match column {
-        "loss_critic" | "advantage_mean" | "advantage_max" | "q_mean" => "critic",
-        c if c.starts_with("loss_") => "loss",
-        c if c.starts_with("w_") => "weights",
-        _ => "posterior",
+        "loss_critic" | "advantage_mean" | "advantage_max" | "q_mean" => TRAIN_GROUPS[1],
+        c if c.starts_with("loss_") => TRAIN_GROUPS[0],
+        c if c.starts_with("w_") => TRAIN_GROUPS[2],
+        _ => TRAIN_GROUPS[3],
     };
-    format!("{TRAIN}/{group}/{column}")
+    format!("{}/{column}", train_group(group))
 }
 
 /// `dldl eval` / `dldl sweep`: per evaluation setting (task, row).
@@ -142,9 +155,14 @@ pub fn eval_survival(task: &str, row: &str) -> String {
     format!("{EVAL}/{task}/{row}/survival")
 }
 
-/// Evaluation `index`'s base velocity along `axis` (vx, vy, vz).
+/// Every evaluation's base velocity along `axis` (vx, vy, vz): a view's origin.
+pub fn eval_velocities(task: &str, row: &str, axis: &str) -> String {
+    format!("{EVAL}/{task}/{row}/velocity/{axis}")
+}
+
+/// Evaluation `index`'s base velocity along `axis`.
 pub fn eval_velocity(task: &str, row: &str, index: usize, axis: &str) -> String {
-    format!("{EVAL}/{task}/{row}/velocity/{axis}/e{index}")
+    format!("{}/e{index}", eval_velocities(task, row, axis))
 }
 
 /// The latent z the policy is conditioned on, one series per dimension.
@@ -179,9 +197,17 @@ pub fn poe(robot: &str, series: &str) -> String {
     format!("{POE_PLOTS}/{robot}/{series}")
 }
 
+/// The suffix of the lab's second robot's entity name.
+const SECOND: &str = "_b";
+
 /// Entity name of the lab's second robot (the first keeps the robot's own name).
 pub fn second_robot(robot: &str) -> String {
-    format!("{robot}_b")
+    format!("{robot}{SECOND}")
+}
+
+/// Whether entity name `name` is a lab's second robot's ([`second_robot`]).
+pub fn is_second_robot(name: &str) -> bool {
+    name.ends_with(SECOND)
 }
 
 /// Everything drawn for one robot in the 3-D view (for a view's contents).

@@ -374,7 +374,7 @@ const AXIS_COLOURS: [[u8; 3]; 3] = [[60, 150, 255], [70, 200, 90], [235, 80, 80]
 
 /// `c` as robot `name` plots it: robot B's darker, as its lines share A's plots.
 fn plot_colour(c: [u8; 3], name: &str) -> [u8; 3] {
-    if name.ends_with("_b") { c.map(|v| (v as f32 * 0.6) as u8) } else { c }
+    if paths::is_second_robot(name) { c.map(|v| (v as f32 * 0.6) as u8) } else { c }
 }
 
 /// Sizes and colours of the per-step markers and the velocity plots, once (static): the
@@ -407,7 +407,7 @@ fn log_marker_styles(rec: &RecordingStream, p: &paths::RobotPaths, name: &str) -
 
 /// The first robot blue-ish, the second orange (latent map, labels).
 pub fn robot_colour(name: &str) -> [u8; 3] {
-    if name.ends_with("_b") { [255, 150, 40] } else { [60, 170, 255] }
+    if paths::is_second_robot(name) { [255, 150, 40] } else { [60, 170, 255] }
 }
 
 /// The latent library on its two principal directions, each entry labelled with the

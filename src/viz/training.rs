@@ -11,13 +11,8 @@ use super::{paths, FileLog};
 pub struct TrainingLog(FileLog);
 
 fn blueprint() -> Blueprint {
-    let view = |title: &str, group: &str| TimeSeriesView::new(title).with_origin(format!("{}/{group}", paths::TRAIN)).into();
-    Blueprint::new(Grid::new([
-        view("Losses of pi, q, l, L_I and T_init", "loss"),
-        view("Critic: TD loss, mean Q, advantage", "critic"),
-        view("Advantage weights", "weights"),
-        view("Posterior: std and mutual information (nats)", "posterior"),
-    ]))
+    let titles = ["Losses of pi, q, l, L_I and T_init", "Critic: TD loss, mean Q, advantage", "Advantage weights", "Posterior: std and mutual information (nats)"];
+    Blueprint::new(Grid::new(titles.iter().zip(paths::TRAIN_GROUPS).map(|(title, group)| TimeSeriesView::new(*title).with_origin(paths::train_group(group)).into())))
 }
 
 impl TrainingLog {
