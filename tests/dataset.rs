@@ -227,6 +227,24 @@ fn dataset_info_reports_the_contents_and_refuses_a_truncated_file_without_salvag
     assert!(text.contains("4 episodes, 200 transitions"), "{text}");
     assert!(text.contains("survival 50.0 %"), "{text}");
     assert!(text.contains("style step_length"), "{text}");
+    // The episode mean velocity is eval's descriptor: the step that ended a fall is left out.
+    let fell = dir.path().join("fell.mcap");
+    let mut w = DatasetWriter::create(&fell, layout()).unwrap();
+    for e in [0, 1] {
+        let (ep, mut ts) = episode(e, 4);
+        for t in &mut ts {
+            t.base_velocity = vec![0.1; 6];
+        }
+        if e == 1 {
+            assert!(ts[3].terminated);
+            ts[3].base_velocity[0] = 100.0;
+        }
+        w.write_episode(&ep, &ts).unwrap();
+    }
+    w.finish().unwrap();
+    let out = std::process::Command::new(bin).args(["dataset", "info"]).arg(&fell).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("episode mean vx (m/s)   min +0.100  mean +0.100  max +0.100"), "{text}");
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     let out = std::process::Command::new(bin).args(["dataset", "info"]).arg(&path).output().unwrap();

@@ -143,11 +143,16 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
     if let Some(lost) = &d.lost {
         println!("  SALVAGED: {lost}");
     }
-    // Per episode: return, length, average base velocity.
+    // Per episode: return, length, average base velocity. The velocity is eval's QD
+    // descriptor: over the steps before an ending fall or contact (that step's state is
+    // the fall's, not the behaviour's).
     let mut returns: BTreeMap<u32, f64> = BTreeMap::new();
     let mut velocity: BTreeMap<u32, ([f64; 3], usize)> = BTreeMap::new();
     for i in 0..d.len() {
         *returns.entry(d.episode[i]).or_default() += d.reward[i] as f64;
+        if d.terminated[i] {
+            continue;
+        }
         let v = velocity.entry(d.episode[i]).or_default();
         for k in 0..3 {
             v.0[k] += d.base_velocity[i * 6 + k] as f64; // `read` checked 6 per row
@@ -188,6 +193,9 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
     for (k, axis) in ["vx", "vy", "vz"].iter().enumerate() {
         let means: Vec<f64> = velocity.values().map(|(s, n)| s[k] / *n as f64).collect();
         println!("  episode mean {axis} (m/s)   {}", spread(&means));
+    }
+    if velocity.len() < d.episodes.len() {
+        println!("  ({} episodes ended at their first step and have no mean velocity)", d.episodes.len() - velocity.len());
     }
     if let Some(out) = plot {
         let points: Vec<crate::viz::dataset::EpisodePoint> = d

@@ -204,7 +204,8 @@ pub fn run_scenario(robot: &Arc<Robot>, scenario: &Scenario, seeds: u64, params:
 pub struct SweepOutcome {
     pub style: GaitStyle,
     pub fell_at: Option<f64>,
-    /// Mean world-frame base velocity over the alive steps (vx, vy, vz).
+    /// The walk's mean world-frame velocity, its displacement over its time (vx, vy, vz;
+    /// `episode::WalkReport::mean_velocity`, not eval's descriptor).
     pub velocity: Vector3<f64>,
 }
 

@@ -195,7 +195,9 @@ pub struct WalkReport {
     pub seconds: f64,
     pub fall: Option<Fall>,
     pub ending: Ending,
-    /// Mean base velocity over the alive steps (world frame): the QD descriptor.
+    /// The base's displacement over the walk's time (world frame), the step that ended
+    /// it included. Not eval's QD descriptor, which is the mean base velocity over the
+    /// steps before an ending fall or contact (`eval::Rollout::outcome`).
     pub mean_velocity: Vector3<f64>,
     /// Control steps with a non-foot link touching the floor or scene.
     pub non_foot_steps: usize,
