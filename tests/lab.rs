@@ -1350,3 +1350,32 @@ fn picking_the_robot_a_refused_checkpoint_is_for_loads_it() {
     assert!(st.warning.as_deref().is_none_or(|w| !w.contains("running Phi alone")), "{:?}", st.warning);
     assert_eq!(st.latent_dim, 2, "{:?}", st.model);
 }
+
+/// The session archive fills as episodes end, goes on filling when x changes (what the
+/// session explores), and starts again for another zone (or robot, or checkpoint):
+/// one archive of two zones' episodes scores nothing in particular.
+#[test]
+fn the_session_archive_is_of_one_robot_zone_and_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop_of(dir.path(), 0.1);
+    let ticks = |sim: &mut SimLoop, n: usize| (0..n).for_each(|_| {
+        sim.tick().unwrap();
+    });
+    ticks(&mut sim, 12);
+    let (filled, qd, of) = {
+        let st = sim.status.lock().unwrap();
+        (st.archive.filled(), st.archive.qd_score(), st.archive_of.clone())
+    };
+    assert!(filled >= 1 && qd > 0.0, "{filled} cells after two episodes");
+    assert_eq!(of, "g1 open, tiny.safetensors");
+    sim.controls.lock().unwrap().x = -1.0;
+    ticks(&mut sim, 6);
+    let st = sim.status.lock().unwrap().clone();
+    assert!(st.archive.filled() >= filled && st.archive.qd_score() >= qd && st.archive_of == of, "x changed: the archive went on");
+    sim.controls.lock().unwrap().task = "side".into();
+    ticks(&mut sim, 1);
+    let st = sim.status.lock().unwrap().clone();
+    assert_eq!((st.archive.filled(), st.archive_of.as_str()), (0, "g1 side, tiny.safetensors"));
+    ticks(&mut sim, 12);
+    assert!(sim.status.lock().unwrap().archive.filled() >= 1);
+}

@@ -178,8 +178,12 @@ pub struct Status {
     pub recording: Option<PathBuf>,
     /// The recordings written this session, the last one last.
     pub saved: Vec<PathBuf>,
-    /// The session's QD archive (c = 10) over every finished episode of both robots.
+    /// The session's QD archive (c = 10) over every finished episode of both robots,
+    /// since the robot, task or checkpoint last changed (episodes of two robots, zones or
+    /// models in one archive would score nothing in particular).
     pub archive: Archive,
+    /// What the archive holds episodes of: "g1 open, g1-open.safetensors".
+    pub archive_of: String,
     /// What paused the loop; cleared when play is pressed again.
     pub error: Option<String>,
     /// Why the checkpoint did not load (the loop runs Phi alone); cleared by the next load.
@@ -216,6 +220,7 @@ impl Default for Status {
             recording: None,
             saved: vec![],
             archive: Archive::velocity(SESSION_CELLS),
+            archive_of: String::new(),
             error: None,
             model_error: None,
             latent_error: None,

@@ -331,7 +331,7 @@ fn robots_ui(ui: &mut Ui, c: &Controls, st: &Status) {
 /// The session archive: numbers, and a vx-vy heat map of the best survival over vz.
 fn archive_ui(ui: &mut Ui, st: &Status) {
     let a = &st.archive;
-    ui.strong(format!("Session QD archive (c = {})", a.cells)).on_hover_text("every finished episode (of both robots, with two) that had an alive step, filed at its mean velocity (vx, vy, vz) with its survival steps as score; a cell keeps its best score, and QD (Eq. 35) is the sum of the cells' scores");
+    ui.strong(format!("Session QD archive (c = {}): {}", a.cells, st.archive_of)).on_hover_text("every finished episode (of both robots, with two) that had an alive step since the robot, task or checkpoint last changed (it starts empty then; other x and latents go on filling it), filed at its mean velocity (vx, vy, vz) with its survival steps as score; a cell keeps its best score, and QD (Eq. 35) is the sum of the cells' scores");
     ui.label(format!("{} cells filled of {}, QD {:.0}, coverage {:.2} %", a.filled(), a.scores.len(), a.qd_score(), 100.0 * a.coverage()));
     if a.filled() == 0 {
         ui.label(RichText::new("(filled as episodes end)").small());

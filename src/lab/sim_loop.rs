@@ -555,6 +555,14 @@ impl SimLoop {
         // the new one under the same path, and its warnings are the new pair's.
         let model = changed(&|p| p.checkpoint != c.checkpoint || p.robot != c.robot);
         let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);
+        // The session archive is of one robot, zone and model; x and the latents, what
+        // the session explores, go on filling it.
+        if changed(&|p| p.robot != c.robot || p.task != c.task || p.checkpoint != c.checkpoint) {
+            let mut st = lock(&self.status);
+            st.archive = crate::eval::archive::Archive::velocity(super::controls::SESSION_CELLS);
+            let model = c.checkpoint.as_ref().and_then(|p| p.file_name()).map_or("Phi alone".to_string(), |n| n.to_string_lossy().to_string());
+            st.archive_of = format!("{} {}, {model}", c.robot, c.task);
+        }
         // A new layout is sent with the new recording anyway.
         let views = changed(&|p| p.view_resets != c.view_resets) && !layout;
         // A new layout starts a new file: the old one is closed first, so it gets
