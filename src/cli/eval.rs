@@ -231,8 +231,9 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     }
     let threads = pool.current_num_threads();
     println!(
-        "{} episodes in {secs:.1} s on {threads} thread{}; wrote {}.json, .csv, .txt and .rrd{}",
+        "{} episode{} in {secs:.1} s on {threads} thread{}; wrote {}.json, .csv, .txt and .rrd{}",
         settings * per_setting,
+        if settings * per_setting == 1 { "" } else { "s" },
         if threads == 1 { "" } else { "s" },
         out.display(),
         if replacing { " (replacing an earlier evaluation's)" } else { "" }
