@@ -634,6 +634,54 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     assert!(!nan_out.exists());
 }
 
+/// With --header-stamps the topics are aligned on when each message was measured: an
+/// IMU received 30 ms late (its own transport delay) gives the dataset of the bag as
+/// stamped, where the log time shifts its samples; and a bag whose publisher does not
+/// stamp is refused with that mode, naming the topic.
+#[test]
+fn header_stamps_align_topics_on_measurement_time() {
+    use dldl::data::ros2::{import, Ros2Topics};
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/g1_ros2_bag.mcap");
+    let bytes = std::fs::read(&fixture).unwrap();
+    let robot = dldl::robot::Robot::by_name("g1").unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    // The fixture's messages with `edit` applied to /imu's.
+    let edited = |name: &str, edit: &dyn Fn(&mut mcap::Message)| {
+        let p = dir.path().join(name);
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let mut m = m.unwrap();
+            if m.channel.topic == "/imu" {
+                edit(&mut m);
+            }
+            w.write(&m).unwrap();
+        }
+        w.finish().unwrap();
+        p
+    };
+    let late = edited("late.mcap", &|m| m.log_time += 30_000_000);
+    let topics = |header_stamps| Ros2Topics { command: Some("/joint_commands".into()), odometry: Some("/odom".into()), header_stamps, ..Ros2Topics::default() };
+    let imported = |bag: &std::path::Path, header_stamps: bool, name: &str| {
+        let out = dir.path().join(name);
+        import(bag, &robot, &topics(header_stamps), 50.0, "real", &out).unwrap();
+        read(&out, false).unwrap()
+    };
+    // The fixture's stamps are its log times: both modes read it alike.
+    let fixture_data = imported(&fixture, false, "f.mcap");
+    assert_eq!(imported(&fixture, true, "fh.mcap").obs, fixture_data.obs);
+    let by_stamp = imported(&late, true, "lh.mcap");
+    assert_eq!((&by_stamp.obs, &by_stamp.action), (&fixture_data.obs, &fixture_data.action));
+    assert_ne!(imported(&late, false, "l.mcap").obs, fixture_data.obs, "the log time must shift the late IMU's samples");
+    // A stamp of 0 (the 8 bytes after the 4-byte CDR encapsulation header).
+    let unstamped = edited("unstamped.mcap", &|m| {
+        let mut d = m.data.to_vec();
+        d[4..12].fill(0);
+        m.data = d.into();
+    });
+    let e = format!("{:#}", import(&unstamped, &robot, &topics(true), 50.0, "real", &dir.path().join("u.mcap")).unwrap_err());
+    assert!(e.contains("on /imu") && e.contains("header stamp is 0"), "{e}");
+}
+
 /// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is
 /// kept when it holds an episode, and taken over when it holds none.
 #[test]

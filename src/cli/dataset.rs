@@ -54,6 +54,11 @@ pub enum DatasetCommand {
         /// nav_msgs/Odometry topic for the base linear velocity (twist in the base frame).
         #[arg(long)]
         odometry: Option<String>,
+        /// Align the topics on their messages' header stamps (when each was measured)
+        /// instead of the bag's log time (when the recorder received it: each topic's
+        /// transport delay shifts it).
+        #[arg(long)]
+        header_stamps: bool,
         /// The rate the topics are resampled to, one transition a tick (Hz): the control
         /// rate a model trained on the dataset acts at (eval and the lab step at 50).
         #[arg(long, default_value_t = 50.0)]
@@ -69,7 +74,7 @@ pub enum DatasetCommand {
 
 pub fn run(cmd: DatasetCommand) -> Result<()> {
     match cmd {
-        DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, control_hz, task, replace } => {
+        DatasetCommand::ImportRos2 { bag, robot, out, joints, imu, command, odometry, header_stamps, control_hz, task, replace } => {
             crate::fsutil::check_output("--out", &out, "mcap", &[&bag])?;
             crate::data::store::check_task_name(&task).context("--task")?;
             // The import writes OUT.partial first: that must not be the bag either.
@@ -81,7 +86,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
                 anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
             }
             let robot = crate::robot::Robot::by_name(&robot)?;
-            let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry };
+            let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry, header_stamps };
             let spin = crate::progress::spinner(format!("importing {}", bag.display()));
             let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out);
             spin.finish_and_clear();

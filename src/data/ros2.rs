@@ -151,12 +151,30 @@ pub struct Ros2Topics {
     /// Base velocity (nav_msgs/Odometry, twist in the base frame); without it the
     /// observation's base linear velocity is zero (a warning says so).
     pub odometry: Option<String>,
+    /// Align the topics on their messages' header stamps (when each was measured)
+    /// instead of the bag's log time (when the recorder received it, after each topic's
+    /// own transport delay).
+    pub header_stamps: bool,
 }
 
 impl Default for Ros2Topics {
     fn default() -> Self {
-        Self { joints: "/joint_states".into(), imu: "/imu".into(), command: None, odometry: None }
+        Self { joints: "/joint_states".into(), imu: "/imu".into(), command: None, odometry: None, header_stamps: false }
     }
+}
+
+/// A message's std_msgs/Header stamp in ns since the epoch (every type imported begins
+/// with one). A zero stamp (a publisher that does not stamp) is an error.
+fn header_stamp_ns(data: &[u8]) -> Result<u64> {
+    let mut c = Cdr::new(data)?;
+    let (sec, nsec) = (c.u32()? as i32, c.u32()?);
+    if sec < 0 || nsec >= 1_000_000_000 {
+        bail!("its header stamp ({sec} s, {nsec} ns) is not a time");
+    }
+    if (sec, nsec) == (0, 0) {
+        bail!("its header stamp is 0 (its publisher does not stamp it): import on the log time, without --header-stamps");
+    }
+    Ok(sec as u64 * 1_000_000_000 + nsec as u64)
 }
 
 /// The longest time without a message on a topic that resampling bridges (s).
@@ -207,7 +225,12 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
                     if encoding != "cdr" {
                         bail!("topic {topic} is '{encoding}', expected ROS 2 CDR");
                     }
-                    raw.entry(topic.clone()).or_default().push((header.log_time, data.into_owned()));
+                    let t = if topics.header_stamps {
+                        header_stamp_ns(&data).with_context(|| format!("a message on {topic} at log time {} ns", header.log_time))?
+                    } else {
+                        header.log_time
+                    };
+                    raw.entry(topic.clone()).or_default().push((t, data.into_owned()));
                 }
             }
             _ => {}
@@ -224,11 +247,12 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     }
     // Messages a little out of order are sorted below; a topic whose time jumps back
     // further is two logs in one file, which sorting would interleave.
+    let clock = if topics.header_stamps { "header stamp" } else { "log time" };
     for (topic, msgs) in &raw {
         if let Some(k) = (1..msgs.len()).find(|&k| msgs[k - 1].0.saturating_sub(msgs[k].0) > MAX_BACKWARDS_NS) {
             let back = (msgs[k - 1].0 - msgs[k].0) as f64 * 1e-9;
             bail!(
-                "{}: on {topic} the log time goes back {back:.3} s at message {k}: two logs in one file, or a clock that was set back while recording? (split the bag at that message, by message order: a cut by time cannot part times that overlap; then import the parts on their own)",
+                "{}: on {topic} the {clock} goes back {back:.3} s at message {k}: two logs in one file, or a clock that was set back while recording? (split the bag at that message, by message order: a cut by time cannot part times that overlap; then import the parts on their own)",
                 bag.display()
             );
         }
