@@ -101,11 +101,13 @@ fn format_row(r: &Row) -> String {
     line
 }
 
-/// `,value`, or a bare `,` for a value the step did not compute.
+/// `,value`, or a bare `,` for a value the step did not compute. The shortest text
+/// that reads back as `v` exactly: a resumed run's Rerun curves are re-logged from
+/// these rows, and with 7 digits they had been rounded against the first run's log.
 fn push_cell(line: &mut String, v: f64) {
     line.push(',');
     if v.is_finite() {
-        line.push_str(&format!("{v:.6e}"));
+        line.push_str(&format!("{v:e}"));
     }
 }
 
@@ -219,5 +221,20 @@ mod tests {
         let (_, kept) = super::MetricsCsv::resume(&path, 30).unwrap();
         assert_eq!(kept.iter().map(|r| r.step).collect::<Vec<_>>(), vec![9, 19, 29]);
         assert_eq!(super::read(&path).unwrap().len(), 3, "the file holds the kept rows");
+    }
+
+    /// A row reads back as the values appended, to the bit (not to 7 digits).
+    #[test]
+    fn a_row_reads_back_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.csv");
+        let mut csv = super::MetricsCsv::create(&path).unwrap();
+        let mut m = crate::learn::StepMetrics::new(7, false);
+        let values: Vec<f64> = (0..m.columns().len()).map(|k| (0.1 + 0.2) * (k as f64 + 1.0).powf(7.3) / 3.0).collect();
+        m.set_columns(&values);
+        csv.append(&m, 1.0).unwrap();
+        let rows = super::read(&path).unwrap();
+        let got: Vec<f64> = rows[0].values.iter().skip(2).map(|(_, v)| *v).collect();
+        assert_eq!(got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), values.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
     }
 }

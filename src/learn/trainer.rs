@@ -98,7 +98,7 @@ pub struct StepMetrics {
 }
 
 impl StepMetrics {
-    fn new(step: usize, init: bool) -> Self {
+    pub(crate) fn new(step: usize, init: bool) -> Self {
         let n = f64::NAN;
         Self {
             step,
