@@ -404,3 +404,38 @@ fn a_policy_of_another_joint_order_is_refused() {
     let joints = &robot.model.joints;
     assert!(e.contains(&format!("the policy's action component 0 is '{}', robot g1's is '{}'", joints[1].name, joints[0].name)), "{e}");
 }
+
+/// A file the run reads changed while it ran (here the scene, which each episode reads
+/// again): the results would mix two versions under the first's fingerprint, and are
+/// refused, naming it. Unchanged, the same run goes through.
+#[test]
+fn a_file_changed_during_a_run_is_refused() {
+    use dldl::eval::evaluate::Shard;
+    use dldl::eval::sweep::{run, SweepConfig};
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("warehouse.toml");
+    std::fs::copy(default_scene_path(), &scene).unwrap();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/g1-open.safetensors");
+    let cfg = SweepConfig {
+        tasks: vec!["open".into()],
+        xs: vec![-2.4],
+        cells: vec![2],
+        evals: 2,
+        steps: 5,
+        seed: 0,
+        checkpoints: [("open".to_string(), model)].into(),
+        awac: Default::default(),
+        baseline: false,
+        policy_only: false,
+        library: false,
+        stochastic: false,
+        scene: scene.clone(),
+        params: Default::default(),
+        robot: None,
+    };
+    let whole = Shard { part: 0, count: 1 };
+    run(&cfg, whole, &|| {}).unwrap();
+    let edit = std::sync::Once::new();
+    let e = run(&cfg, whole, &|| edit.call_once(|| std::fs::write(&scene, std::fs::read_to_string(&scene).unwrap() + "\n# edited\n").unwrap())).unwrap_err();
+    assert!(format!("{e:#}").contains("warehouse.toml changed while the run read it"), "{e:#}");
+}

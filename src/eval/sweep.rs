@@ -181,8 +181,24 @@ impl RunOf {
 }
 
 /// Loads what a sweep needs and runs every (task, row) in one parallel queue.
+/// The content fingerprint of every file a run reads (models, libraries, the scene),
+/// by path.
+fn contents(cfg: &SweepConfig) -> Vec<(PathBuf, String)> {
+    let libraries = cfg.checkpoints.values().filter(|_| cfg.library).map(|m| library_path(m));
+    let files = cfg.checkpoints.values().cloned().chain(libraries).chain(cfg.awac.values().cloned()).chain([cfg.scene.clone()]);
+    files.map(|p| {
+        let f = if p.exists() { crate::fsutil::file_fingerprint(&p) } else { "none".into() };
+        (p, f)
+    })
+    .collect()
+}
+
 pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
     ensure!(!cfg.tasks.is_empty() && !cfg.cells.is_empty(), "a sweep needs at least one task and one c");
+    // Taken before anything is read and again after the episodes: a file changed in
+    // between (a model trained over, an edited scene, read again by each episode) would
+    // give results of two versions under one's name.
+    let read_before = contents(cfg);
     let mut settings: Vec<(EvalSetting, Option<Arc<Policy>>)> = vec![];
     let mut labels: Vec<(String, Row)> = vec![];
     let mut robot_name = None;
@@ -283,6 +299,8 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
     // the meantime would otherwise be recorded as the run's).
     let run = last_robot.map(|r| RunOf::of(cfg, &r));
     let reports = evaluate_all(&settings, shard, progress)?;
+    let changed: Vec<String> = read_before.iter().zip(contents(cfg)).filter(|(a, b)| **a != *b).map(|((p, _), _)| p.display().to_string()).collect();
+    ensure!(changed.is_empty(), "{} changed while the run read {}: its results would mix two versions, and are not kept; run it again", changed.join(", "), if changed.len() == 1 { "it" } else { "them" });
     Ok(SweepResult {
         robot: robot_name.unwrap_or_default(),
         evals: cfg.evals,
