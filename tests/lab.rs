@@ -353,6 +353,10 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     sim.controls.lock().unwrap().record = false;
     sim.tick().unwrap();
     let saved: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
+    // Named for robot, zone and the UTC second it began: lab-g1-open-YYYYMMDD-HHMMSSZ.rrd.
+    let name = saved.file_name().unwrap().to_string_lossy().to_string();
+    let stamp = name.strip_prefix("lab-g1-open-").and_then(|s| s.strip_suffix("Z.rrd")).unwrap_or_else(|| panic!("{name}"));
+    assert!(stamp.len() == 15 && stamp.chars().enumerate().all(|(i, c)| if i == 8 { c == '-' } else { c.is_ascii_digit() }) && stamp.starts_with("20"), "{name}");
     let (temporal, statics, timelines) = decode(&saved);
     assert!(timelines.contains("lab_step"), "{timelines:?}");
     // Steps are logged while the next ones run: stopping the recording still writes

@@ -821,7 +821,8 @@ impl SimLoop {
 
     fn start_file(&mut self, c: &Controls) -> Result<()> {
         self.drain(Held::All)?;
-        let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis());
+        // UTC to the second, readable and in time order; two in one second get `-2`.
+        let stamp = jiff::Timestamp::now().strftime("%Y%m%d-%H%M%SZ");
         let path = crate::viz::unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
         let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), self.layout(&names))?;
