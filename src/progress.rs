@@ -18,6 +18,17 @@ pub fn bar(len: u64, template: &str) -> ProgressBar {
     bar
 }
 
+/// [`bar`] at `pos` of `len` already done (a resumed run): drawn first from there,
+/// its rate and ETA counting only what this run does.
+pub fn bar_from(len: u64, pos: u64, template: &str) -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::hidden());
+    bar.set_style(ProgressStyle::with_template(template).expect("valid template"));
+    bar.set_position(pos);
+    bar.reset_eta();
+    bar.set_draw_target(target());
+    bar
+}
+
 /// A spinner with the elapsed time, for work with no count to show.
 pub fn spinner(what: String) -> ProgressBar {
     let s = ProgressBar::with_draw_target(None, target());

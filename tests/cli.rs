@@ -333,7 +333,8 @@ fn record_runs_evals_modes_under_names_that_say_them() {
     for (extra, said, file) in [
         (&["--mode", "baseline"][..], "no latent, Phi alone", "g1-open-open-phi.rrd"),
         (&["--mode", "policy", "--latent", "2"][..], "library latent 2, pi alone", "g1-open-open-pi-latent2.rrd"),
-        (&["--x", "-3.6", "--seed", "4"][..], "random latent (seed 4), x -3.6", "g1-open-open-x-3.6-random4.rrd"),
+        (&["--x", "-3.6", "--seed", "4"][..], "random latent (seed 4), x -3.6", "g1-open-open-x-3.6-seed4.rrd"),
+        (&["--x", "-3.6", "--seed", "4", "--stochastic"][..], "random latent (seed 4), x -3.6, stochastic", "g1-open-open-x-3.6-stochastic-seed4.rrd"),
     ] {
         let out = run(extra);
         let text = String::from_utf8_lossy(&out.stdout).to_string();
@@ -355,4 +356,8 @@ fn record_runs_evals_modes_under_names_that_say_them() {
     let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["record", "--checkpoint", bare, "--seconds", "0.1"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(err.contains(&format!("(did you mean {g1_model}?)")), "{err}");
+    // A shipped robot's files not where a variable points: which variable, and to where.
+    let out = Command::new(env!("CARGO_BIN_EXE_dldl")).env("DLDL_ROBOTS", "/no/such/robots").args(["record", "--seconds", "0.1"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(err.contains("robot 'g1': no /no/such/robots/g1/robot.toml; DLDL_ROBOTS is set to '/no/such/robots'"), "{err}");
 }

@@ -1382,4 +1382,8 @@ fn the_session_archive_is_of_one_robot_zone_and_model() {
     assert_eq!((st.archive.filled(), st.archive_of.as_str()), (0, "g1 side, tiny.safetensors"));
     ticks(&mut sim, 12);
     assert!(sim.status.lock().unwrap().archive.filled() >= 1);
+    // A checkpoint that does not load: the archive is named for what runs, Phi alone.
+    sim.controls.lock().unwrap().checkpoint = Some(dir.path().join("missing.safetensors"));
+    ticks(&mut sim, 1);
+    assert_eq!(sim.status.lock().unwrap().archive_of, "g1 side, Phi alone");
 }

@@ -518,6 +518,9 @@ fn train_resume_and_encode_from_the_command_line() {
     other.extend(["--set", "alpha_q=0.5"]);
     let e = String::from_utf8_lossy(&dldl_cmd(&other).stderr).to_string();
     assert!(e.contains("would change alpha_q (the checkpoint's 1.0, given 0.5)"), "{e}");
+    // Only some of its --set: the rest are the defaults, said so.
+    let e = String::from_utf8_lossy(&dldl_cmd(&["train", "--dataset", f, "--out", o, "--set", "batch_size=16", "--resume"]).stderr).to_string();
+    assert!(e.contains("latent_dim (the checkpoint's 2, the default, not given here, 16)") && !e.contains("batch_size"), "{e}");
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "10", "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 14);
@@ -534,6 +537,14 @@ fn train_resume_and_encode_from_the_command_line() {
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("ends before the checkpoint's step 14"), "{}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(dldl::learn::metrics::read(&dir.path().join("ck/run.metrics.csv")).unwrap().len(), 7);
 
+    // A `steps` among the first command's --set is the new total, as --steps is (it had
+    // been dropped, the run going on to its old total).
+    let mut by_set: Vec<&str> = [&args[..5], &args[7..]].concat();
+    assert_eq!(args[5], "--steps");
+    by_set.extend(["--set", "steps=12", "--resume"]);
+    let r = dldl_cmd(&by_set);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, 16);
     // An --out in a folder not there yet is made.
     let deep = dir.path().join("libs/new/run.latents.json");
     let r = dldl_cmd(&["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", f, "--out", deep.to_str().unwrap()]);

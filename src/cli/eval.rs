@@ -104,7 +104,8 @@ pub struct SweepArgs {
     #[command(flatten)]
     pub common: EvalCommon,
     /// Output name: writes NAME.json, NAME.csv, NAME.txt (the table) and NAME.rrd.
-    /// Default: sweeps/table3 (G1), sweeps/table3-h1_2 (H1-2), with -shard<k>of<n> after it for a shard.
+    /// Default: sweeps/table3 (G1), sweeps/table3-h1_2 (H1-2), then -library, -stochastic
+    /// and -seed<S> when given (not 0), and -shard<k>of<n> for a shard.
     #[arg(long)]
     pub out: Option<PathBuf>,
 }

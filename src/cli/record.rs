@@ -33,8 +33,8 @@ pub struct RecordArgs {
     #[arg(long, default_value_t = 10.0)]
     pub seconds: f64,
     /// Output .rrd. Default: recordings/<robot>-<task>.rrd standing, <robot>-<task>-walk.rrd
-    /// walking, and with --checkpoint <checkpoint>-<task>-<mode>-<latent>.rrd (the mode
-    /// x<X>, phi or pi as eval names it; the latent `latent<K>` or `random<seed>`).
+    /// walking, and with --checkpoint <checkpoint>-<task>-<mode>.rrd (the mode x<X>, phi
+    /// or pi, as eval names it), then -latent<K>, -stochastic and -seed<S> when given.
     #[arg(long, conflicts_with_all = ["spawn", "connect"])]
     pub out: Option<PathBuf>,
     /// Stream to a newly spawned Rerun viewer (`rerun` on PATH) instead of a file.
@@ -132,14 +132,12 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let default_name = match (&model, &execution) {
         (Some(m), Some((_, mode))) => {
             let stem = m.path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
-            let latent = if a.mode == super::eval::ModeArg::Baseline || m.policy.latent_free {
-                String::new()
-            } else if a.latent == "random" {
-                format!("-random{}", a.seed)
-            } else {
-                format!("-latent{}", a.latent)
-            };
-            format!("{stem}-{task}-{mode}{latent}")
+            // As eval names its runs, with the library entry: every setting that makes
+            // another rollout (the seed draws the start, and a random latent).
+            let latent = if a.latent == "random" || a.mode == super::eval::ModeArg::Baseline || m.policy.latent_free { String::new() } else { format!("-latent{}", a.latent) };
+            let stochastic = if a.stochastic { "-stochastic" } else { "" };
+            let seed = if a.seed != 0 { format!("-seed{}", a.seed) } else { String::new() };
+            format!("{stem}-{task}-{mode}{latent}{stochastic}{seed}")
         }
         _ if a.controller == Controller::Walk => format!("{robot_name}-{task}-walk"),
         _ => format!("{robot_name}-{task}"),

@@ -101,14 +101,41 @@ fn check_same_dataset(ck: &Checkpoint, dataset: &crate::data::Dataset, path: &Pa
     Ok(())
 }
 
+/// The `--set` item that sets `key`, if any (`name=value`, spaces around either allowed).
+fn set_item<'a>(set: &'a [String], key: &str) -> Option<&'a String> {
+    set.iter().find(|item| item.split('=').next().is_some_and(|k| k.trim() == key))
+}
+
+/// The config keys this command gives itself: by `--set`, `--config`'s file, `--awac`
+/// and `--steps` (the rest are the defaults).
+fn keys_given(a: &TrainArgs) -> Result<std::collections::BTreeSet<String>> {
+    let mut keys: std::collections::BTreeSet<String> = a.set.iter().filter_map(|item| item.split('=').next()).map(|k| k.trim().to_string()).collect();
+    if let Some(path) = &a.config {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+        let file: toml::Table = toml::from_str(&text).with_context(|| format!("{}: not valid TOML", path.display()))?;
+        keys.extend(file.keys().cloned());
+    }
+    if a.awac {
+        keys.extend(["latent_free".to_string(), "init_steps".to_string()]);
+    }
+    if a.steps.is_some() {
+        keys.insert("steps".into());
+    }
+    Ok(keys)
+}
+
 /// The keys, but `steps`, whose values differ between a checkpoint's config and one
-/// given again, each with both values.
-fn config_differences(have: &TrainConfig, given: &TrainConfig) -> Vec<String> {
+/// given again, each with both values (`given` is what this command gives itself; the
+/// rest it takes from the defaults, and says so).
+fn config_differences(have: &TrainConfig, asked: &TrainConfig, given: &std::collections::BTreeSet<String>) -> Vec<String> {
     let table = |c: &TrainConfig| toml::Value::try_from(c).ok().and_then(|v| v.as_table().cloned()).unwrap_or_default();
-    let (have, given) = (table(have), table(given));
+    let (have, asked) = (table(have), table(asked));
     have.iter()
-        .filter(|(key, value)| key.as_str() != "steps" && given.get(key.as_str()) != Some(value))
-        .map(|(key, value)| format!("{key} (the checkpoint's {value}, given {})", given.get(key.as_str()).map_or("none".to_string(), |v| v.to_string())))
+        .filter(|(key, value)| key.as_str() != "steps" && asked.get(key.as_str()) != Some(value))
+        .map(|(key, value)| {
+            let how = if given.contains(key.as_str()) { "given" } else { "the default, not given here," };
+            format!("{key} (the checkpoint's {value}, {how} {})", asked.get(key.as_str()).map_or("none".to_string(), |v| v.to_string()))
+        })
         .collect()
 }
 
@@ -121,14 +148,15 @@ fn new_run_config(a: &TrainArgs) -> Result<TrainConfig> {
     }
     if let Some(s) = a.steps {
         // Both given, one would silently win.
-        if let Some(set) = a.set.iter().find(|item| item.split('=').next().is_some_and(|key| key.trim() == "steps")) {
+        if let Some(set) = set_item(&a.set, "steps") {
             bail!("--steps {s} and --set {set} both set the main-loop iterations: give one");
         }
         named.push(("--steps", format!("steps={s}")));
     }
     let named: Vec<(&str, &str)> = named.iter().map(|(flag, item)| (*flag, item.as_str())).collect();
+    let init = set_item(&a.set, "init_steps").and_then(|item| item.split_once('=')).map(|(_, v)| v.trim());
     ensure!(
-        !a.awac || !a.set.iter().any(|item| item.split('=').next().is_some_and(|key| key.trim() == "init_steps") && !item.ends_with("=0")),
+        !a.awac || init.is_none_or(|v| v.parse::<u64>() == Ok(0)),
         "--awac trains the latent-free baseline, which has no inference networks to initialise: leave out --set init_steps (it sets 0)"
     );
     let config = TrainConfig::load_to_train(a.config.as_deref(), &named, &a.set)?;
@@ -160,9 +188,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let ck = Checkpoint::read(&ckpt_path)?;
         // The first run's own command with --resume added is taken: its --config, --set
         // and --awac must give the checkpoint's config (but for steps).
+        // A `steps` of theirs is the new total, as --steps is.
+        let mut steps = a.steps;
         if a.config.is_some() || !a.set.is_empty() || a.awac {
-            let differ = config_differences(&ck.config, &new_run_config(&a)?);
+            let (asked, given) = (new_run_config(&a)?, keys_given(&a)?);
+            let differ = config_differences(&ck.config, &asked, &given);
             ensure!(differ.is_empty(), "--resume continues with the checkpoint's own config; --config, --set and --awac here would change {}", differ.join(", "));
+            if given.contains("steps") {
+                steps = Some(asked.steps);
+            }
         }
         ensure!(
             !ck.acting_only,
@@ -175,7 +209,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         let step = ck.step;
         let saved_window = ck.metrics_window.as_deref().map(|w| Window::from_json(w, &ckpt_path.display().to_string())).transpose()?;
         let mut dldl = ck.into_trainer(&dev).with_context(|| format!("checkpoint {}", ckpt_path.display()))?;
-        if let Some(s) = a.steps {
+        if let Some(s) = steps {
             dldl.config.steps = s;
         }
         dldl.config.check_trainable()?;
@@ -259,8 +293,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         c.init_steps,
         a.device
     );
-    let bar = crate::progress::bar(total as u64, "{bar:30} {pos}/{len} {per_sec} eta {eta}  {msg}");
-    bar.set_position(dldl.step as u64);
+    // From the checkpoint's step, which is not this run's progress (its rate and ETA).
+    let bar = crate::progress::bar_from(total as u64, dldl.step as u64, "{bar:30} {pos}/{len} {per_sec} eta {eta}  {msg}");
     let start = Instant::now();
     let mut last = None;
     let mut window = carried.unwrap_or_else(|| Window::starting_at(dldl.step));

@@ -556,13 +556,8 @@ impl SimLoop {
         let model = changed(&|p| p.checkpoint != c.checkpoint || p.robot != c.robot);
         let reset = changed(&|p| p.reset_requests != c.reset_requests || p.seed != c.seed);
         // The session archive is of one robot, zone and model; x and the latents, what
-        // the session explores, go on filling it.
-        if changed(&|p| p.robot != c.robot || p.task != c.task || p.checkpoint != c.checkpoint) {
-            let mut st = lock(&self.status);
-            st.archive = crate::eval::archive::Archive::velocity(super::controls::SESSION_CELLS);
-            let model = c.checkpoint.as_ref().and_then(|p| p.file_name()).map_or("Phi alone".to_string(), |n| n.to_string_lossy().to_string());
-            st.archive_of = format!("{} {}, {model}", c.robot, c.task);
-        }
+        // the session explores, go on filling it. Named once the model is loaded (below).
+        let new_archive = changed(&|p| p.robot != c.robot || p.task != c.task || p.checkpoint != c.checkpoint);
         // A new layout is sent with the new recording anyway.
         let views = changed(&|p| p.view_resets != c.view_resets) && !layout;
         // A new layout starts a new file: the old one is closed first, so it gets
@@ -613,6 +608,13 @@ impl SimLoop {
                 moved = Controls { latent: LatentChoice::Library(k), second, ..c.clone() };
                 c = &moved;
             }
+        }
+        if new_archive {
+            // Named for what loaded: a checkpoint refused or failed to load runs Phi alone.
+            let model = self.model.as_ref().and_then(|m| m.path.file_name()).map_or("Phi alone".to_string(), |n| n.to_string_lossy().to_string());
+            let mut st = lock(&self.status);
+            st.archive = crate::eval::archive::Archive::velocity(super::controls::SESSION_CELLS);
+            st.archive_of = format!("{} {}, {model}", c.robot, c.task);
         }
         // After the model load: these controls count as applied whatever fails here (see
         // `pass`), so the model must be the new checkpoint's (and robot's) by then.

@@ -43,10 +43,13 @@ impl Robot {
             // A shipped name whose file is not found: the files, not the name, are missing
             // (a binary run outside its checkout).
             if ROBOTS.contains(&name) {
-                anyhow::bail!(
-                    "robot '{name}': no {}; run dldl in the checkout, or set DLDL_HOME to it (the shipped robots/, assets/ and scenes are read from there)",
-                    path.display()
-                );
+                // Where it looked is set by a variable, or not: the fix differs.
+                let set = ["DLDL_ROBOTS", "DLDL_HOME"].into_iter().find_map(|v| std::env::var(v).ok().map(|value| format!("{v} is set to '{value}'")));
+                let fix = match set {
+                    Some(set) => format!("{set}: point it at the checkout (or unset it)"),
+                    None => "run dldl in the checkout, or set DLDL_HOME to it (the shipped robots/, assets/ and scenes are read from there)".to_string(),
+                };
+                anyhow::bail!("robot '{name}': no {}; {fix}", path.display());
             }
             anyhow::bail!("unknown robot '{name}': no {} (shipped: {})", path.display(), ROBOTS.join(", "));
         }
