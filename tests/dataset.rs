@@ -680,6 +680,21 @@ fn header_stamps_align_topics_on_measurement_time() {
     });
     let e = format!("{:#}", import(&unstamped, &robot, &topics(true), 50.0, "real", &dir.path().join("u.mcap")).unwrap_err());
     assert!(e.contains("on /imu") && e.contains("header stamp is 0"), "{e}");
+    // A simulation's clock, every topic stamped from exactly 0: taken (only times
+    // relative to the first count).
+    let p = dir.path().join("sim-time.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        let mut d = m.data.to_vec();
+        let sec = u32::from_le_bytes(d[4..8].try_into().unwrap()) - 1_734_567_890;
+        d[4..8].copy_from_slice(&sec.to_le_bytes());
+        m.data = d.into();
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    let sim_time = imported(&p, true, "st.mcap");
+    assert_eq!((&sim_time.obs, &sim_time.action), (&fixture_data.obs, &fixture_data.action));
 }
 
 /// The `.partial` a writer dropped unfinished leaves (an interrupted or failed run) is

@@ -164,15 +164,12 @@ impl Default for Ros2Topics {
 }
 
 /// A message's std_msgs/Header stamp in ns since the epoch (every type imported begins
-/// with one). A zero stamp (a publisher that does not stamp) is an error.
+/// with one; a simulation's clock starts at 0).
 fn header_stamp_ns(data: &[u8]) -> Result<u64> {
     let mut c = Cdr::new(data)?;
     let (sec, nsec) = (c.u32()? as i32, c.u32()?);
     if sec < 0 || nsec >= 1_000_000_000 {
         bail!("its header stamp ({sec} s, {nsec} ns) is not a time");
-    }
-    if (sec, nsec) == (0, 0) {
-        bail!("its header stamp is 0 (its publisher does not stamp it): import on the log time, without --header-stamps");
     }
     Ok(sec as u64 * 1_000_000_000 + nsec as u64)
 }
@@ -249,6 +246,11 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     // further is two logs in one file, which sorting would interleave.
     let clock = if topics.header_stamps { "header stamp" } else { "log time" };
     for (topic, msgs) in &raw {
+        // A topic stamped 0 throughout is one whose publisher does not stamp (a
+        // simulation's clock starts at 0, and goes on).
+        if topics.header_stamps && msgs.len() > 1 && msgs.iter().all(|(t, _)| *t == 0) {
+            bail!("{}: on {topic} every message's header stamp is 0 (its publisher does not stamp them): import it on the log time, without --header-stamps", bag.display());
+        }
         if let Some(k) = (1..msgs.len()).find(|&k| msgs[k - 1].0.saturating_sub(msgs[k].0) > MAX_BACKWARDS_NS) {
             let back = (msgs[k - 1].0 - msgs[k].0) as f64 * 1e-9;
             bail!(
