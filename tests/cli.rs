@@ -359,5 +359,5 @@ fn record_runs_evals_modes_under_names_that_say_them() {
     // A shipped robot's files not where a variable points: which variable, and to where.
     let out = Command::new(env!("CARGO_BIN_EXE_dldl")).env("DLDL_ROBOTS", "/no/such/robots").args(["record", "--seconds", "0.1"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(err.contains("robot 'g1': no /no/such/robots/g1/robot.toml; DLDL_ROBOTS is set to '/no/such/robots'"), "{err}");
+    assert!(err.contains("robot 'g1': no /no/such/robots/g1/robot.toml; DLDL_ROBOTS is set to '/no/such/robots': point it at a folder holding g1/robot.toml"), "{err}");
 }

@@ -216,12 +216,12 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     let sweep = |extra: &[&str], out: &str| {
         let base = [
             "sweep", "--checkpoints", &format!("{ck}.safetensors"), "--awac", &format!("{awac}.safetensors"), "--tasks", "open", "--x", "-2.4,-4.8", "--evals", "3",
-            "--steps", "25", "--c", "2,5", "--latents", "library", "--out", out,
+            "--steps", "25", "--c", "2,7", "--latents", "library", "--out", out,
         ];
         dldl_cmd(&[&base[..], extra].concat())
     };
     let table = sweep(&["--jobs", "2"], &d("whole"));
-    for row in ["DLDL x=-2.4", "DLDL x=-4.8", "Phi alone", "pi alone", "AWAC x=-2.4", "AWAC x=-4.8", "Forward walking", "c=2", "c=5", "coverage"] {
+    for row in ["DLDL x=-2.4", "DLDL x=-4.8", "Phi alone", "pi alone", "AWAC x=-2.4", "AWAC x=-4.8", "Forward walking", "c=2", "c=7", "coverage"] {
         assert!(table.contains(row), "no `{row}` in the table:\n{table}");
     }
     let whole = entries(&dir.path().join("whole.json"));
@@ -262,7 +262,9 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
             assert_eq!((row[1], row[3]), (e.row.label().as_str(), a.cells.to_string().as_str()));
             assert_eq!(row[4].parse::<f64>().unwrap(), filled.iter().sum::<f64>(), "{row:?}");
             assert_eq!(row[5].parse::<usize>().unwrap(), filled.len());
-            assert!((row[6].parse::<f64>().unwrap() - filled.len() as f64 / (a.cells as f64).powi(3)).abs() < 1e-6, "{row:?}");
+            // Written in full: k / 343 (c = 7) is not a 6-decimal number, and a few cells
+            // of c = 256 had read 0.
+            assert_eq!(row[6].parse::<f64>().unwrap(), filled.len() as f64 / (a.cells as f64).powi(3), "{row:?}");
         }
     }
     // The same evaluations on one thread, and split in two shards then merged.

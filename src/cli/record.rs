@@ -34,7 +34,8 @@ pub struct RecordArgs {
     pub seconds: f64,
     /// Output .rrd. Default: recordings/<robot>-<task>.rrd standing, <robot>-<task>-walk.rrd
     /// walking, and with --checkpoint <checkpoint>-<task>-<mode>.rrd (the mode x<X>, phi
-    /// or pi, as eval names it), then -latent<K>, -stochastic and -seed<S> when given.
+    /// or pi, as eval names it), then -latent<K>, -stochastic and -seed<S> when given (S
+    /// not 0).
     #[arg(long, conflicts_with_all = ["spawn", "connect"])]
     pub out: Option<PathBuf>,
     /// Stream to a newly spawned Rerun viewer (`rerun` on PATH) instead of a file.

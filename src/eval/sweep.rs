@@ -422,7 +422,7 @@ impl SweepResult {
             for a in &e.report.archives {
                 let _ = writeln!(
                     out,
-                    "{},{},{},{},{},{},{:.6},{},{:.1},{},{},{}",
+                    "{},{},{},{},{},{},{},{},{:.1},{},{},{}",
                     e.task,
                     e.row.label(),
                     e.row.x.map(|x| x.to_string()).unwrap_or_default(),

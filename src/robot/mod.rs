@@ -44,10 +44,10 @@ impl Robot {
             // (a binary run outside its checkout).
             if ROBOTS.contains(&name) {
                 // Where it looked is set by a variable, or not: the fix differs.
-                let set = ["DLDL_ROBOTS", "DLDL_HOME"].into_iter().find_map(|v| std::env::var(v).ok().map(|value| format!("{v} is set to '{value}'")));
-                let fix = match set {
-                    Some(set) => format!("{set}: point it at the checkout (or unset it)"),
-                    None => "run dldl in the checkout, or set DLDL_HOME to it (the shipped robots/, assets/ and scenes are read from there)".to_string(),
+                let fix = match (std::env::var("DLDL_ROBOTS"), std::env::var("DLDL_HOME")) {
+                    (Ok(dir), _) => format!("DLDL_ROBOTS is set to '{dir}': point it at a folder holding {name}/robot.toml (the checkout's robots/), or unset it"),
+                    (_, Ok(home)) => format!("DLDL_HOME is set to '{home}': point it at the checkout, or unset it"),
+                    _ => "run dldl in the checkout, or set DLDL_HOME to it (the shipped robots/, assets/ and scenes are read from there)".to_string(),
                 };
                 anyhow::bail!("robot '{name}': no {}; {fix}", path.display());
             }
