@@ -556,12 +556,18 @@ fn a_truncated_file_says_so_even_before_its_layout() {
     }
 }
 
+/// The ROS 2 fixture bag (tests/fixtures/make_ros2_bag.py): its path, its bytes, and
+/// the G1 it was recorded for.
+fn ros2_fixture() -> (std::path::PathBuf, Vec<u8>, dldl::robot::Robot) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/g1_ros2_bag.mcap");
+    let bytes = std::fs::read(&path).unwrap();
+    (path, bytes, dldl::robot::Robot::by_name("g1").unwrap())
+}
+
 #[test]
 fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     use dldl::data::ros2::{import, Ros2Topics};
-    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/g1_ros2_bag.mcap");
-    let bytes = std::fs::read(&fixture).unwrap();
-    let robot = dldl::robot::Robot::by_name("g1").unwrap();
+    let (_, bytes, robot) = ros2_fixture();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("real.mcap");
     // The fixture's messages again, less `topic`'s between `from` and `to` (s).
@@ -641,9 +647,7 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
 #[test]
 fn header_stamps_align_topics_on_measurement_time() {
     use dldl::data::ros2::{import, Ros2Topics};
-    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/g1_ros2_bag.mcap");
-    let bytes = std::fs::read(&fixture).unwrap();
-    let robot = dldl::robot::Robot::by_name("g1").unwrap();
+    let (fixture, bytes, robot) = ros2_fixture();
     let dir = tempfile::tempdir().unwrap();
     // The fixture's messages with `edit` applied to /imu's.
     let edited = |name: &str, edit: &dyn Fn(&mut mcap::Message)| {
