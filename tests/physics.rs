@@ -49,6 +49,14 @@ fn pure_pd_at_the_learned_policy_gains_falls_and_the_fall_is_detected() {
     }
     let (_, t) = fell.expect("a PD-held G1 without balance tips over within 5 s");
     assert!(t > 0.2, "not at once: {t} s");
+    // A blown-up state is a fall too (compared, NaN is neither low nor tilted): the
+    // episode ends there instead of stepping on with NaN targets.
+    let standing = Sim::new(r, None, SimParams::default()).unwrap().state();
+    let mut nan = standing.clone();
+    nan.base.translation.z = f64::NAN;
+    let sim = Sim::new(robot("g1"), None, SimParams::default()).unwrap();
+    assert_eq!(sim.fall(&standing), None);
+    assert!(matches!(sim.fall(&nan), Some(dldl::sim::Fall::NotFinite)), "{:?}", sim.fall(&nan));
 }
 
 #[test]

@@ -83,6 +83,9 @@ impl SimParams {
 pub enum Fall {
     TooLow { height: f64 },
     Tilted { degrees: f64 },
+    /// The base pose is not finite: the simulation blew up. Ended as a fall, not carried
+    /// into the next step (whose NaN targets failed the whole collect or eval run).
+    NotFinite,
 }
 
 impl std::fmt::Display for Fall {
@@ -90,6 +93,7 @@ impl std::fmt::Display for Fall {
         match self {
             Fall::TooLow { height } => write!(f, "base down to {height:.2} m"),
             Fall::Tilted { degrees } => write!(f, "tilted {degrees:.0}°"),
+            Fall::NotFinite => write!(f, "the base pose is not finite (the simulation blew up)"),
         }
     }
 }
@@ -283,7 +287,12 @@ impl Sim {
     /// Fall check on base height above the floor and tilt from upright.
     pub fn fall(&self, state: &SimState) -> Option<Fall> {
         let f = &self.robot.config.fall;
-        let h = state.base.translation.z;
+        let base = &state.base;
+        // Compared below, NaN is neither low nor tilted.
+        if !(base.translation.vector.iter().all(|v| v.is_finite()) && base.rotation.coords.iter().all(|v| v.is_finite())) {
+            return Some(Fall::NotFinite);
+        }
+        let h = base.translation.z;
         if h < f.min_base_height {
             return Some(Fall::TooLow { height: h });
         }
