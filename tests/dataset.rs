@@ -506,6 +506,10 @@ fn a_layout_or_a_row_that_does_not_fit_is_an_error_naming_the_file() {
     assert_eq!(read(&p, false).unwrap().layout().task, "re/l");
     let e = format!("{:#}", dldl::data::store::DatasetWriter::create(&dir.path().join("new.mcap"), old_task).err().expect("refused"));
     assert!(e.contains("new.mcap") && e.contains("task name \"re/l\" is not a word"), "{e}");
+    // Salvage copies such a file as it was written, its task name with it (it failed).
+    let kept = dir.path().join("kept.mcap");
+    assert_eq!(dldl::data::store::salvage(&p, &kept).unwrap().episodes, 1);
+    assert_eq!((read(&kept, false).unwrap().layout().task.as_str(), read(&kept, false).unwrap().len()), ("re/l", 4));
     // No names: training divided by zero on this.
     let empty = serde_json::to_string(&Layout { obs_names: vec![], action_names: vec![], ..layout() }).unwrap();
     write_raw(&p, &empty, &[]);

@@ -207,7 +207,14 @@ impl DatasetWriter {
 
     /// As [`DatasetWriter::create`], with chunks of about `chunk_bytes` uncompressed.
     pub fn with_chunk_size(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
-        layout.validate().and_then(|()| check_task_name(&layout.task).context("the layout's task")).with_context(|| format!("cannot write dataset {}", path.display()))?;
+        check_task_name(&layout.task).context("the layout's task").with_context(|| format!("cannot write dataset {}", path.display()))?;
+        Self::any_task(path, layout, chunk_bytes)
+    }
+
+    /// [`Self::with_chunk_size`] without the task-name check: salvage copies a dataset
+    /// as it was written, an older file's task name included.
+    fn any_task(path: &Path, layout: Layout, chunk_bytes: u64) -> Result<Self> {
+        layout.validate().with_context(|| format!("cannot write dataset {}", path.display()))?;
         crate::fsutil::create_parent(path)?;
         crate::fsutil::check_not_folder(path)?;
         let partial = crate::fsutil::with_suffix(path, ".partial");
@@ -613,7 +620,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
         bail!("--out {} exists: salvage writes a new dataset, never over one (give another name)", out.display());
     }
     let d = read(input, true)?;
-    let mut w = DatasetWriter::create(out, d.layout().clone())?;
+    let mut w = DatasetWriter::any_task(out, d.layout().clone(), 4 << 20)?;
     let (od, ad) = (d.layout().obs_names.len(), d.layout().action_names.len());
     let mut rows: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
     for (i, &e) in d.episode.iter().enumerate() {
