@@ -441,3 +441,37 @@ fn a_file_changed_during_a_run_is_refused() {
     let e = run(&cfg, whole, &|| edit.call_once(|| std::fs::write(&scene, std::fs::read_to_string(&scene).unwrap() + "\n# edited\n").unwrap())).unwrap_err();
     assert!(format!("{e:#}").contains("warehouse.toml changed while the run read it"), "{e:#}");
 }
+
+/// `train --eval-episodes`: each checkpoint written is scored by eval's own run, a row
+/// of NAME.eval.csv each, and the last row is what `dldl eval` prints for the final
+/// checkpoint with the same setting. A dataset with nowhere to run is refused before
+/// any output is made.
+#[test]
+fn training_time_evaluation_scores_each_checkpoint_as_eval_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let mut cfg = dldl::data::collect::CollectConfig::new("open", 2);
+    cfg.seconds = 1.0;
+    dldl::data::collect::collect(&walking_g1(), &cfg, Path::new(&d("g1.mcap")), |_| {}).unwrap();
+    let sets = ["init_steps=2", "latent_dim=2", "batch_size=16", "policy_hidden=16", "critic_hidden=16", "posterior_hidden=16", "likelihood_hidden=16", "log_every=2", "checkpoint_every=2"];
+    let mut args = vec!["train".to_string(), "--dataset".into(), d("g1.mcap"), "--out".into(), d("ck"), "--steps".into(), "4".into(), "--eval-episodes".into(), "2".into(), "--eval-steps".into(), "40".into()];
+    args.extend(sets.iter().flat_map(|s| ["--set".to_string(), s.to_string()]));
+    dldl_cmd(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let csv = std::fs::read_to_string(d("ck.eval.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), vec!["2", "4", "6"], "{csv}");
+    dldl_cmd(&["eval", "--checkpoint", &d("ck.safetensors"), "--evals", "2", "--steps", "40", "--c", "10", "--out", &d("e")]);
+    let result = dldl::eval::sweep::SweepResult::load_json(Path::new(&d("e.json"))).unwrap();
+    let report = &result.entries[0].report;
+    let last = rows.last().unwrap();
+    assert_eq!(last[5].parse::<f64>().unwrap(), report.mean_survival(), "{csv}");
+    assert_eq!(last[6].parse::<f64>().unwrap(), report.archives[0].qd_score(), "{csv}");
+    assert_eq!(last[8].parse::<u64>().unwrap(), report.fallbacks.steps, "{csv}");
+    // An imported log's task is no warehouse zone: refused, nothing written.
+    let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/g1_ros2_bag.mcap");
+    dldl_cmd(&["dataset", "import-ros2", bag, "--robot", "g1", "--out", &d("real.mcap")]);
+    let out = common::dldl(&["train", "--dataset", &d("real.mcap"), "--out", &d("real"), "--steps", "2", "--eval-episodes", "2"]);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("--eval-episodes: the dataset is robot 'g1' in task 'real'"), "{e}");
+    assert!(!Path::new(&d("real.metrics.csv")).exists() && !Path::new(&d("real.train.rrd")).exists());
+}

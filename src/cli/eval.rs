@@ -276,7 +276,7 @@ fn inputs_of(cfg: &SweepConfig) -> Vec<PathBuf> {
 
 /// The most evaluations per setting (a million 40 s episodes is a year of simulated
 /// time; more is a typo).
-const MAX_EVALS: usize = 1_000_000;
+pub(super) const MAX_EVALS: usize = 1_000_000;
 
 /// The largest |x| an evaluation takes: Phi's variance exp(x) is then 1e-22 or 5e21
 /// against pi's, one expert all of the action (the limits are `--mode`s).

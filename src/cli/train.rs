@@ -42,6 +42,75 @@ pub struct TrainArgs {
     /// CPU threads for the tensor kernels (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Training-time evaluation: each checkpoint written is scored as `dldl eval
+    /// --checkpoint NAME.safetensors --evals N --steps S --c 10` scores it (the fused
+    /// controller at x -2.4, random latents, seed 0, in the dataset's zone), a row of
+    /// NAME.eval.csv each. 0: none.
+    #[arg(long, default_value_t = 0)]
+    pub eval_episodes: usize,
+    /// Control steps of each training-time evaluation episode.
+    #[arg(long, default_value_t = 500)]
+    pub eval_steps: u64,
+}
+
+/// The cells per velocity dimension of the training-time evaluation's archive.
+const TRAIN_EVAL_CELLS: usize = 10;
+
+/// `--eval-episodes`: the setting `dldl eval` would score the checkpoint at `path` with
+/// (so the rows are what eval prints for it), checked before training starts.
+fn train_eval_config(a: &TrainArgs, layout: &crate::data::Layout, path: &Path) -> Result<crate::eval::sweep::SweepConfig> {
+    ensure!(
+        crate::robot::ROBOTS.contains(&layout.robot.as_str()) && crate::sim::scene::TASKS.contains(&layout.task.as_str()),
+        "--eval-episodes: the dataset is robot '{}' in task '{}', not one of ours in a warehouse zone, so there is nowhere to run its policy",
+        layout.robot,
+        layout.task
+    );
+    ensure!((1..=super::eval::MAX_EVALS).contains(&a.eval_episodes), "--eval-episodes must be 0..={}", super::eval::MAX_EVALS);
+    ensure!(a.eval_steps >= 1, "--eval-steps must be at least 1");
+    let params = crate::sim::SimParams::default();
+    crate::control::stand::check_duration(a.eval_steps as f64 / params.control_hz).context("--eval-steps")?;
+    Ok(crate::eval::sweep::SweepConfig {
+        tasks: vec![layout.task.clone()],
+        xs: vec![-2.4],
+        cells: vec![TRAIN_EVAL_CELLS],
+        evals: a.eval_episodes,
+        steps: a.eval_steps,
+        seed: 0,
+        checkpoints: [(layout.task.clone(), path.to_path_buf())].into(),
+        awac: Default::default(),
+        baseline: false,
+        policy_only: false,
+        library: false,
+        stochastic: false,
+        scene: crate::sim::scene::default_scene_path(),
+        params,
+        robot: None,
+    })
+}
+
+/// The training-time evaluation's CSV: a row per checkpoint scored.
+const TRAIN_EVAL_HEADER: &str = "step,evals,steps,x,c,mean_survival_steps,qd_score,coverage,fallback_steps\n";
+
+/// Scores the checkpoint just written (eval's own run) and appends its row to `csv`.
+fn train_eval(cfg: &crate::eval::sweep::SweepConfig, step: usize, csv: &Path) -> Result<String> {
+    let result = crate::eval::sweep::run(cfg, crate::eval::evaluate::Shard { part: 0, count: 1 }, &|| {})?;
+    let report = &result.entries[0].report;
+    let archive = &report.archives[0];
+    let row = format!("{step},{},{},-2.4,{TRAIN_EVAL_CELLS},{},{},{},{}\n", cfg.evals, cfg.steps, report.mean_survival(), archive.qd_score(), archive.coverage(), report.fallbacks.steps);
+    let mut file = std::fs::OpenOptions::new().append(true).create(true).open(csv).with_context(|| format!("cannot open {}", csv.display()))?;
+    if file.metadata().map_or(0, |m| m.len()) == 0 {
+        std::io::Write::write_all(&mut file, TRAIN_EVAL_HEADER.as_bytes()).with_context(|| format!("cannot write {}", csv.display()))?;
+    }
+    std::io::Write::write_all(&mut file, row.as_bytes()).with_context(|| format!("cannot write {}", csv.display()))?;
+    Ok(format!(
+        "step {step}: eval of {} episodes of {} steps: mean survival {:.1} steps, QD {} (c = {TRAIN_EVAL_CELLS}), coverage {:.2} %, {} fallback steps",
+        cfg.evals,
+        cfg.steps,
+        report.mean_survival(),
+        archive.qd_score(),
+        100.0 * archive.coverage(),
+        report.fallbacks.steps
+    ))
 }
 
 #[derive(clap::Args, Debug)]
@@ -172,13 +241,16 @@ pub fn train(a: TrainArgs) -> Result<()> {
     }
     let base = base_name(&a.out);
     let (ckpt_path, csv_path, rrd_path) = (with_ext(&base, ".safetensors"), with_ext(&base, ".metrics.csv"), with_ext(&base, ".train.rrd"));
+    let eval_csv = with_ext(&base, ".eval.csv");
     let dev = device(&a.device)?;
-    for out in [&ckpt_path, &csv_path, &rrd_path] {
+    for out in [&ckpt_path, &csv_path, &rrd_path, &eval_csv] {
         crate::fsutil::check_not_input("--out", out, &[&a.dataset])?;
     }
     // A new run's config is checked before its dataset is read (seconds for a large one).
     let config = if a.resume { None } else { Some(new_run_config(&a)?) };
     let dataset = crate::data::read(&a.dataset, false)?;
+    // Checked before any output is made.
+    let eval = (a.eval_episodes > 0).then(|| train_eval_config(&a, dataset.layout(), &ckpt_path)).transpose()?;
 
     // The log is made (its `.partial` locked) before the metrics CSV is touched: a
     // second run given this --out is refused before it empties the first's CSV.
@@ -249,8 +321,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         // What a run that stopped before its first checkpoint left is a look at where it
         // went wrong: not replaced unasked.
-        if let Some(left) = [&csv_path, &rrd_path].into_iter().find(|p| p.exists()) {
-            bail!("{} is there without a checkpoint {}: an earlier run's, stopped before its first save; remove what it left ({}.metrics.csv, .train.rrd, .train.rrd.partial) or choose another --out", left.display(), ckpt_path.display(), base.display());
+        if let Some(left) = [&csv_path, &rrd_path, &eval_csv].into_iter().find(|p| p.exists()) {
+            bail!("{} is there without a checkpoint {}: an earlier run's, stopped before its first save; remove what it left ({}.metrics.csv, .train.rrd, .train.rrd.partial, .eval.csv) or choose another --out", left.display(), ckpt_path.display(), base.display());
         }
         let config = config.expect("a new run's config is loaded before its dataset");
         let data = TrainingData::from_dataset(&dataset, None).with_context(|| format!("dataset {}", a.dataset.display()))?;
@@ -353,6 +425,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
             }
             if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
                 checkpoint::save_with_window(&dldl, &data.layout, &data.norm, &ckpt_path, tail)?;
+                if let Some(cfg) = &eval {
+                    let said = train_eval(cfg, t + 1, &eval_csv).context("the training-time evaluation")?;
+                    bar.suspend(|| eprintln!("{said}"));
+                }
             }
             Ok(())
         })();
