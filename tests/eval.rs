@@ -467,6 +467,11 @@ fn training_time_evaluation_scores_each_checkpoint_as_eval_does() {
     assert_eq!(last[5].parse::<f64>().unwrap(), report.mean_survival(), "{csv}");
     assert_eq!(last[6].parse::<f64>().unwrap(), report.archives[0].qd_score(), "{csv}");
     assert_eq!(last[8].parse::<u64>().unwrap(), report.fallbacks.steps, "{csv}");
+    // It takes none of training's random numbers: the same run without it, the same bytes.
+    let plain: Vec<String> = args.iter().take(7).cloned().chain(args.iter().skip(11).cloned()).map(|s| s.replace(&d("ck"), &d("plain"))).collect();
+    dldl_cmd(&plain.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(std::fs::read(d("plain.safetensors")).unwrap(), std::fs::read(d("ck.safetensors")).unwrap());
+    assert!(!Path::new(&d("plain.eval.csv")).exists());
     // An imported log's task is no warehouse zone: refused, nothing written.
     let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/g1_ros2_bag.mcap");
     dldl_cmd(&["dataset", "import-ros2", bag, "--robot", "g1", "--out", &d("real.mcap")]);
