@@ -472,6 +472,21 @@ fn training_time_evaluation_scores_each_checkpoint_as_eval_does() {
     dldl_cmd(&plain.iter().map(String::as_str).collect::<Vec<_>>());
     assert_eq!(std::fs::read(d("plain.safetensors")).unwrap(), std::fs::read(d("ck.safetensors")).unwrap());
     assert!(!Path::new(&d("plain.eval.csv")).exists());
+    // At the dataset's physics: data at 25 Hz is scored at 25 Hz (it had failed at the
+    // first checkpoint, eval's default 50 Hz refusing the policy).
+    let mut slow = dldl::data::collect::CollectConfig::new("open", 2);
+    slow.seconds = 1.0;
+    slow.params.control_hz = 25.0;
+    dldl::data::collect::collect(&walking_g1(), &slow, Path::new(&d("g1-25.mcap")), |_| {}).unwrap();
+    let at25: Vec<String> = args.iter().map(|s| s.replace(&d("g1.mcap"), &d("g1-25.mcap")).replace(&d("ck"), &d("ck25"))).collect();
+    dldl_cmd(&at25.iter().map(String::as_str).collect::<Vec<_>>());
+    let row25 = std::fs::read_to_string(d("ck25.eval.csv")).unwrap().lines().last().unwrap().to_string();
+    dldl_cmd(&["eval", "--checkpoint", &d("ck25.safetensors"), "--evals", "2", "--steps", "40", "--c", "10", "--control-hz", "25", "--out", &d("e25")]);
+    let r25 = dldl::eval::sweep::SweepResult::load_json(Path::new(&d("e25.json"))).unwrap();
+    assert_eq!(row25.split(',').nth(5).unwrap().parse::<f64>().unwrap(), r25.entries[0].report.mean_survival(), "{row25}");
+    // --eval-steps alone would be ignored: refused.
+    let out = common::dldl(&["train", "--dataset", &d("g1.mcap"), "--out", &d("x"), "--eval-steps", "10"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--eval-episodes"), "{}", String::from_utf8_lossy(&out.stderr));
     // An imported log's task is no warehouse zone: refused, nothing written.
     let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/g1_ros2_bag.mcap");
     dldl_cmd(&["dataset", "import-ros2", bag, "--robot", "g1", "--out", &d("real.mcap")]);

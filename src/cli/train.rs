@@ -44,13 +44,13 @@ pub struct TrainArgs {
     pub threads: Option<usize>,
     /// Training-time evaluation: each checkpoint written is scored as `dldl eval
     /// --checkpoint NAME.safetensors --evals N --steps S --c 10` scores it (the fused
-    /// controller at x -2.4, random latents, seed 0, in the dataset's zone), a row of
-    /// NAME.eval.csv each. 0: none.
+    /// controller at x -2.4, random latents, seed 0, in the dataset's zone, at the
+    /// dataset's physics), a row of NAME.eval.csv each. 0: none.
     #[arg(long, default_value_t = 0)]
     pub eval_episodes: usize,
-    /// Control steps of each training-time evaluation episode.
-    #[arg(long, default_value_t = 500)]
-    pub eval_steps: u64,
+    /// Control steps of each training-time evaluation episode (default 500).
+    #[arg(long, requires = "eval_episodes")]
+    pub eval_steps: Option<u64>,
 }
 
 /// The cells per velocity dimension of the training-time evaluation's archive.
@@ -66,15 +66,22 @@ fn train_eval_config(a: &TrainArgs, layout: &crate::data::Layout, path: &Path) -
         layout.task
     );
     ensure!((1..=super::eval::MAX_EVALS).contains(&a.eval_episodes), "--eval-episodes must be 0..={}", super::eval::MAX_EVALS);
-    ensure!(a.eval_steps >= 1, "--eval-steps must be at least 1");
-    let params = crate::sim::SimParams::default();
-    crate::control::stand::check_duration(a.eval_steps as f64 / params.control_hz).context("--eval-steps")?;
+    let steps = a.eval_steps.unwrap_or(500);
+    ensure!(steps >= 1, "--eval-steps must be at least 1");
+    // The dataset's physics, which the policy acts at (an imported log's none: the
+    // defaults); `eval` with the same --control-hz, --dt and --iterations scores alike.
+    let mut params = crate::sim::SimParams { control_hz: layout.control_hz, ..Default::default() };
+    if let Some(p) = layout.physics {
+        (params.dt, params.iterations) = (p.dt, Some(p.solver_iterations));
+    }
+    params.validate().context("--eval-episodes: the dataset's physics")?;
+    crate::control::stand::check_duration(steps as f64 / params.control_hz).context("--eval-steps")?;
     Ok(crate::eval::sweep::SweepConfig {
         tasks: vec![layout.task.clone()],
         xs: vec![-2.4],
         cells: vec![TRAIN_EVAL_CELLS],
         evals: a.eval_episodes,
-        steps: a.eval_steps,
+        steps,
         seed: 0,
         checkpoints: [(layout.task.clone(), path.to_path_buf())].into(),
         awac: Default::default(),
@@ -91,8 +98,9 @@ fn train_eval_config(a: &TrainArgs, layout: &crate::data::Layout, path: &Path) -
 /// The training-time evaluation's CSV: a row per checkpoint scored.
 const TRAIN_EVAL_HEADER: &str = "step,evals,steps,x,c,mean_survival_steps,qd_score,coverage,fallback_steps\n";
 
-/// Scores the checkpoint just written (eval's own run) and appends its row to `csv`.
-fn train_eval(cfg: &crate::eval::sweep::SweepConfig, step: usize, csv: &Path) -> Result<String> {
+/// Scores the checkpoint just written (eval's own run), appends its row to `csv` and
+/// says it.
+fn train_eval(cfg: &crate::eval::sweep::SweepConfig, step: usize, csv: &Path, bar: &indicatif::ProgressBar) -> Result<()> {
     let result = crate::eval::sweep::run(cfg, crate::eval::evaluate::Shard { part: 0, count: 1 }, &|| {})?;
     let report = &result.entries[0].report;
     let archive = &report.archives[0];
@@ -102,7 +110,7 @@ fn train_eval(cfg: &crate::eval::sweep::SweepConfig, step: usize, csv: &Path) ->
         std::io::Write::write_all(&mut file, TRAIN_EVAL_HEADER.as_bytes()).with_context(|| format!("cannot write {}", csv.display()))?;
     }
     std::io::Write::write_all(&mut file, row.as_bytes()).with_context(|| format!("cannot write {}", csv.display()))?;
-    Ok(format!(
+    let said = format!(
         "step {step}: eval of {} episodes of {} steps: mean survival {:.1} steps, QD {} (c = {TRAIN_EVAL_CELLS}), coverage {:.2} %, {} fallback steps",
         cfg.evals,
         cfg.steps,
@@ -110,7 +118,9 @@ fn train_eval(cfg: &crate::eval::sweep::SweepConfig, step: usize, csv: &Path) ->
         archive.qd_score(),
         100.0 * archive.coverage(),
         report.fallbacks.steps
-    ))
+    );
+    bar.suspend(|| eprintln!("{said}"));
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -398,6 +408,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         let t = dldl.step;
         let full = t + 1 == window_end(t);
+        let saves = (t + 1) % c.checkpoint_every == 0 || t + 1 == total;
         let stepped = (|| -> Result<()> {
             let m = dldl.train_step(&data, full)?;
             // The run's end off a window boundary: the window is saved with it, so that
@@ -423,12 +434,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 });
                 last = Some((row, steps));
             }
-            if (t + 1) % c.checkpoint_every == 0 || t + 1 == total {
+            if saves {
                 checkpoint::save_with_window(&dldl, &data.layout, &data.norm, &ckpt_path, tail)?;
-                if let Some(cfg) = &eval {
-                    let said = train_eval(cfg, t + 1, &eval_csv).context("the training-time evaluation")?;
-                    bar.suspend(|| eprintln!("{said}"));
-                }
             }
             Ok(())
         })();
@@ -443,6 +450,30 @@ pub fn train(a: TrainArgs) -> Result<()> {
             let ckpt = if ckpt_path.exists() { format!("the last checkpoint {} is kept", ckpt_path.display()) } else { "no checkpoint was saved yet".to_string() };
             return Err(e.context(format!("training stopped at step {t}; {ckpt}; {log}")));
         }
+        if let Some(cfg) = eval.as_ref().filter(|_| saves) {
+            // The checkpoint at t + 1 is saved: a failed or stopped evaluation of it
+            // leaves the run there, and says how its row can still be had.
+            if let Err(e) = train_eval(cfg, t + 1, &eval_csv, &bar) {
+                bar.finish_and_clear();
+                log.finish()?;
+                let p = cfg.params;
+                let again = format!(
+                    "`dldl eval --checkpoint {} --evals {} --steps {} --c 10 --control-hz {} --dt {} --iterations {}` scores it",
+                    ckpt_path.display(),
+                    cfg.evals,
+                    cfg.steps,
+                    p.control_hz,
+                    p.dt,
+                    p.solver_iterations(&crate::robot::Robot::by_name(&data.layout.robot)?)
+                );
+                let resume = format!("`dldl train --dataset {} --out {} --resume` goes on from it", a.dataset.display(), base.display());
+                let at = format!("at step {} of {total}, in the training-time evaluation of its checkpoint {} (no row for it in {}; {again})", t + 1, ckpt_path.display(), eval_csv.display());
+                if crate::interrupt::is_interrupted(&e) {
+                    return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped {at}; {resume}")));
+                }
+                return Err(e.context(format!("training stopped {at}; {resume}")));
+            }
+        }
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -451,7 +482,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
         checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
     }
     let secs = start.elapsed().as_secs_f64();
-    println!("wrote {} (step {total}), {}, {} in {secs:.1} s", ckpt_path.display(), csv_path.display(), rrd_path.display());
+    let evals = if eval.is_some() { format!(", {}", eval_csv.display()) } else { String::new() };
+    println!("wrote {} (step {total}), {}, {}{evals} in {secs:.1} s", ckpt_path.display(), csv_path.display(), rrd_path.display());
     if let Some((m, steps)) = last {
         // Means over the last logging window.
         let show = |v: f64| if v.is_finite() { format!("{v:.4}") } else { "-".into() };

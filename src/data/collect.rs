@@ -160,7 +160,7 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
     // When the second style took over (its label): not the drawn time, up to a step
     // before it, and none if the episode ended first (it had been labelled switched).
     let mut switched_at: Option<f64> = None;
-    let mut transitions = Vec::with_capacity((ep.max_steps as usize).min(1 << 16));
+    let mut transitions: Vec<Transition> = Vec::with_capacity((ep.max_steps as usize).min(1 << 16));
     let ending = loop {
         // The second style takes over when the first step after its time begins:
         // changing step duration or stance width mid-step tipped the robot over.
@@ -177,6 +177,15 @@ pub fn collect_episode(robot: &Arc<Robot>, cfg: &CollectConfig, index: u32) -> R
         ep.walker.style = navigator.steer(&style, &ep.sim.state().base);
 
         let step = ep.step(|_, mu| if cfg.action_noise > 0.0 { mu.iter().map(|a| a + noise.sample(&mut rng)).collect() } else { mu.to_vec() })?;
+        if let Some(e @ Ending::Fall(crate::sim::Fall::NotFinite)) = &step.ending {
+            // A blown-up step's values are not finite (the writer refuses them): the
+            // episode ends on the step before, as a fall.
+            if let Some(last) = transitions.last_mut() {
+                (last.done, last.terminated) = (true, true);
+            }
+            log::warn!("episode {index}: {e:?} at {:.2} s, its last step left out", ep.sim.time());
+            break e.clone();
+        }
         let s = &step.state;
         let q = s.base.rotation.coords; // (x, y, z, w)
         transitions.push(Transition {
