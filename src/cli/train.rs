@@ -18,7 +18,8 @@ pub struct TrainArgs {
     /// Offline dataset (MCAP from `dldl collect` or `dldl dataset import-ros2`).
     #[arg(long)]
     pub dataset: PathBuf,
-    /// Output name: writes NAME.safetensors (checkpoint), NAME.metrics.csv and NAME.train.rrd.
+    /// Output name: writes NAME.safetensors (checkpoint), NAME.metrics.csv and NAME.train.rrd
+    /// (and NAME.eval.csv with --eval-episodes).
     #[arg(long)]
     pub out: PathBuf,
     /// Main-loop iterations (the config's `steps`); with --resume, the new total.
