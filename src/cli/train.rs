@@ -1,5 +1,6 @@
 //! `dldl train` (Algorithm 1 on an offline dataset) and `dldl encode` (the latent library).
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -186,28 +187,10 @@ fn set_item<'a>(set: &'a [String], key: &str) -> Option<&'a String> {
     set.iter().find(|item| item.split('=').next().is_some_and(|k| k.trim() == key))
 }
 
-/// The config keys this command gives itself: by `--set`, `--config`'s file, `--awac`
-/// and `--steps` (the rest are the defaults).
-fn keys_given(a: &TrainArgs) -> Result<std::collections::BTreeSet<String>> {
-    let mut keys: std::collections::BTreeSet<String> = a.set.iter().filter_map(|item| item.split('=').next()).map(|k| k.trim().to_string()).collect();
-    if let Some(path) = &a.config {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
-        let file: toml::Table = toml::from_str(&text).with_context(|| format!("{}: not valid TOML", path.display()))?;
-        keys.extend(file.keys().cloned());
-    }
-    if a.awac {
-        keys.extend(["latent_free".to_string(), "init_steps".to_string()]);
-    }
-    if a.steps.is_some() {
-        keys.insert("steps".into());
-    }
-    Ok(keys)
-}
-
 /// The keys, but `steps`, whose values differ between a checkpoint's config and one
 /// given again, each with both values (`given` is what this command gives itself; the
 /// rest it takes from the defaults, and says so).
-fn config_differences(have: &TrainConfig, asked: &TrainConfig, given: &std::collections::BTreeSet<String>) -> Vec<String> {
+fn config_differences(have: &TrainConfig, asked: &TrainConfig, given: &BTreeSet<String>) -> Vec<String> {
     let table = |c: &TrainConfig| toml::Value::try_from(c).ok().and_then(|v| v.as_table().cloned()).unwrap_or_default();
     let (have, asked) = (table(have), table(asked));
     have.iter()
@@ -220,8 +203,9 @@ fn config_differences(have: &TrainConfig, asked: &TrainConfig, given: &std::coll
 }
 
 /// A new run's config: defaults, `--config`, `--awac`, `--set`, then `--steps`, each
-/// named in the errors by where it came from.
-fn new_run_config(a: &TrainArgs) -> Result<TrainConfig> {
+/// named in the errors by where it came from; with it the keys they gave (the rest are
+/// the defaults).
+fn new_run_config(a: &TrainArgs) -> Result<(TrainConfig, BTreeSet<String>)> {
     let mut named: Vec<(&str, String)> = vec![];
     if a.awac {
         named.extend([("--awac", "latent_free=true".to_string()), ("--awac", "init_steps=0".to_string())]);
@@ -239,9 +223,9 @@ fn new_run_config(a: &TrainArgs) -> Result<TrainConfig> {
         !a.awac || init.is_none_or(|v| v.parse::<u64>() == Ok(0)),
         "--awac trains the latent-free baseline, which has no inference networks to initialise: leave out --set init_steps (it sets 0)"
     );
-    let config = TrainConfig::load_to_train(a.config.as_deref(), &named, &a.set)?;
+    let (config, given) = TrainConfig::load_to_train(a.config.as_deref(), &named, &a.set)?;
     ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
-    Ok(config)
+    Ok((config, given))
 }
 
 pub fn train(a: TrainArgs) -> Result<()> {
@@ -258,7 +242,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         crate::fsutil::check_not_input("--out", out, &[&a.dataset])?;
     }
     // A new run's config is checked before its dataset is read (seconds for a large one).
-    let config = if a.resume { None } else { Some(new_run_config(&a)?) };
+    let config = if a.resume { None } else { Some(new_run_config(&a)?.0) };
     let dataset = crate::data::read(&a.dataset, false)?;
     // Checked before any output is made.
     let eval = (a.eval_episodes > 0).then(|| train_eval_config(&a, dataset.layout(), &ckpt_path)).transpose()?;
@@ -274,7 +258,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // A `steps` of theirs is the new total, as --steps is.
         let mut steps = a.steps;
         if a.config.is_some() || !a.set.is_empty() || a.awac {
-            let (asked, given) = (new_run_config(&a)?, keys_given(&a)?);
+            let (asked, given) = new_run_config(&a)?;
             let differ = config_differences(&ck.config, &asked, &given);
             ensure!(differ.is_empty(), "--resume continues with the checkpoint's own config; --config, --set and --awac here would change {}", differ.join(", "));
             if given.contains("steps") {

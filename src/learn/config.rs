@@ -4,6 +4,7 @@
 //! file and the code cannot drift apart. Unknown keys are an error, in files and
 //! in `--set name=value` overrides alike.
 
+use std::collections::BTreeSet;
 use std::path::Path;
 
 use anyhow::{bail, ensure, Context, Result};
@@ -107,21 +108,22 @@ impl TrainConfig {
     /// [`Self::load`] with `named` overrides first, each `(flag, name=value)` (`--awac`
     /// sets two keys), said by their flag in the errors.
     pub fn load_as(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<Self> {
-        Self::load_with_sources(file, named, overrides).map(|(config, _)| config)
+        Self::load_with_sources(file, named, overrides).map(|(config, _, _)| config)
     }
 
     /// [`Self::load_as`] for a new training run: also [`Self::check_trainable`] and
     /// [`Self::check_cadence`], whose errors say where the config came from as the
-    /// loading's own do (`--set log_every=7` was not named).
-    pub fn load_to_train(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<Self> {
-        let (config, what) = Self::load_with_sources(file, named, overrides)?;
+    /// loading's own do (`--set log_every=7` was not named). With it, the keys the file,
+    /// `named` and `overrides` gave (the rest are the defaults).
+    pub fn load_to_train(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<(Self, BTreeSet<String>)> {
+        let (config, what, given) = Self::load_with_sources(file, named, overrides)?;
         config.check_trainable().and_then(|()| config.check_cadence()).with_context(|| format!("{what}: cannot train with it"))?;
-        Ok(config)
+        Ok((config, given))
     }
 
-    /// The config and what it came from ("the default config", "the config from
-    /// tiny.toml, --set seed=3").
-    fn load_with_sources(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<(Self, String)> {
+    /// The config, what it came from ("the default config", "the config from
+    /// tiny.toml, --set seed=3") and the keys given.
+    fn load_with_sources(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<(Self, String, BTreeSet<String>)> {
         let defaults: toml::Table = toml::from_str(DEFAULT_TOML).expect("shipped dldl.toml is valid");
         let mut table = defaults.clone();
         // Where each value given came from, for the errors.
@@ -162,7 +164,8 @@ impl TrainConfig {
         let mut sources: Vec<&str> = given.iter().map(|(_, from)| from.as_str()).collect();
         sources.dedup();
         let what = if sources.is_empty() { "the default config".to_string() } else { format!("the config from {}", sources.join(", ")) };
-        Ok((Self::from_toml(&toml::to_string(&table)?, &what)?, what))
+        let keys = given.into_iter().map(|(key, _)| key).collect();
+        Ok((Self::from_toml(&toml::to_string(&table)?, &what)?, what, keys))
     }
 
     pub fn to_toml(&self) -> String {
@@ -366,6 +369,7 @@ mod tests {
         assert!(e.starts_with("the config from --set log_every=30: cannot train with it: checkpoint_every (500) must be a multiple of log_every (30)"), "{e}");
         let e = format!("{:#}", TrainConfig::load_to_train(Some(&file), &[("--steps", "steps=0")], &[]).unwrap_err());
         assert!(e.contains("tiny.toml, --steps: cannot train with it: steps (main-loop iterations) must be 1..="), "{e}");
-        TrainConfig::load_to_train(None, &[], &["log_every=50".into()]).unwrap();
+        let (_, given) = TrainConfig::load_to_train(Some(&file), &[("--awac", "init_steps=0")], &["log_every=50".into()]).unwrap();
+        assert_eq!(given.into_iter().collect::<Vec<_>>(), ["batch_size", "init_steps", "log_every"], "the file's, the flag's and --set's keys, not the defaults");
     }
 }
