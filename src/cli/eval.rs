@@ -283,7 +283,7 @@ pub(super) const MAX_EVALS: usize = 1_000_000;
 const MAX_X: f64 = 50.0;
 
 /// An evaluation's `--x`: a number within [`MAX_X`].
-pub(super) fn check_x(x: f64) -> Result<()> {
+fn check_x(x: f64) -> Result<()> {
     ensure!(x.is_finite() && x.abs() <= MAX_X, "--x {x}: must be a number in [-{MAX_X}, {MAX_X}] (`--mode baseline` and `--mode policy` are the limits)");
     Ok(())
 }
@@ -297,37 +297,45 @@ fn write_outputs(result: &SweepResult, out: &Path, table: &str) -> Result<()> {
     crate::fsutil::write_atomic(&crate::fsutil::with_suffix(out, ".txt"), table)
 }
 
+/// `--mode` with `--x` and `--stochastic` as `eval` and `record --checkpoint` take them:
+/// the execution, and its name in output names (x<X>, phi, pi). Flags a mode would not
+/// use are refused rather than ignored (a --stochastic Phi run ran as a plain one, but
+/// its results would not merge with one).
+pub(super) fn mode_execution(mode: ModeArg, x: Option<f64>, stochastic: bool) -> Result<(crate::eval::Execution, String)> {
+    use crate::eval::Execution;
+    match mode {
+        ModeArg::Fused => {
+            let x = x.unwrap_or(-2.4);
+            check_x(x)?;
+            Ok((Execution::Fused { x, stochastic }, format!("x{x}")))
+        }
+        ModeArg::Baseline => {
+            ensure!(x.is_none(), "--x: Phi alone (--mode baseline) has no x; it is the limit x -> -inf");
+            ensure!(!stochastic, "--stochastic: Phi alone (--mode baseline) executes its mean target; there is nothing to sample");
+            Ok((Execution::Baseline, "phi".into()))
+        }
+        ModeArg::Policy => {
+            ensure!(x.is_none(), "--x: pi alone (--mode policy) has no x; it is the limit x -> +inf");
+            Ok((Execution::policy_only(stochastic), "pi".into()))
+        }
+    }
+}
+
 pub fn eval(a: EvalArgs) -> Result<()> {
     let ck = crate::learn::Checkpoint::read(&a.checkpoint)?;
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
     // Said as `--task` (the checkpoint's own, when not given): `config` says `--tasks`.
     ensure!(!task.trim().is_empty(), "--task is empty{}", if a.task.is_none() { format!(" (the task {} was trained on)", a.checkpoint.display()) } else { String::new() });
-    // Flags a mode would not use are refused rather than ignored (a --stochastic Phi run
-    // ran as a plain one, but its results would not merge with one).
-    match a.mode {
-        ModeArg::Fused => {}
-        ModeArg::Baseline => {
-            ensure!(a.x.is_none(), "--x: Phi alone (--mode baseline) has no x; it is the limit x -> -inf");
-            ensure!(!a.common.stochastic, "--stochastic: Phi alone (--mode baseline) executes its mean target; there is nothing to sample");
-            ensure!(a.common.latents == LatentArg::Random, "--latents library: Phi alone (--mode baseline) takes no latent");
-        }
-        ModeArg::Policy => ensure!(a.x.is_none(), "--x: pi alone (--mode policy) has no x; it is the limit x -> +inf"),
-    }
-    let x = a.x.unwrap_or(-2.4);
-    check_x(x)?;
+    let (execution, mode) = mode_execution(a.mode, a.x, a.common.stochastic)?;
+    ensure!(a.mode != ModeArg::Baseline || a.common.latents == LatentArg::Random, "--latents library: Phi alone (--mode baseline) takes no latent");
     let mut cfg = config(&a.common, vec![task.clone()], vec![])?;
     cfg.checkpoints.insert(task.clone(), a.checkpoint.clone());
-    match a.mode {
-        ModeArg::Fused => cfg.xs = vec![x],
-        ModeArg::Baseline => cfg.baseline = true,
-        ModeArg::Policy => cfg.policy_only = true,
+    if let (ModeArg::Fused, crate::eval::Execution::Fused { x, .. }) = (a.mode, execution) {
+        cfg.xs = vec![x];
     }
+    cfg.baseline = a.mode == ModeArg::Baseline;
+    cfg.policy_only = a.mode == ModeArg::Policy;
     let stem = a.checkpoint.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "eval".into());
-    let mode = match a.mode {
-        ModeArg::Fused => format!("x{x}"),
-        ModeArg::Baseline => "phi".into(),
-        ModeArg::Policy => "pi".into(),
-    };
     let out = a.out.clone().map_or_else(|| default_out(format!("evals/{stem}-{task}-{mode}"), &a.common), Ok)?;
     run_and_write(&cfg, &a.common, &out, &format!("dldl eval {} {task} {mode}", a.checkpoint.display()))?;
     Ok(())

@@ -202,29 +202,12 @@ pub fn record(a: RecordArgs) -> Result<()> {
     Ok(())
 }
 
-/// `record --checkpoint`'s execution from `--mode`, `--x` and `--stochastic` (refused
-/// where the mode does not use them, as eval refuses them), and its name as eval's.
+/// `record --checkpoint`'s execution and its name, as eval takes `--mode`, `--x` and
+/// `--stochastic` (what is recorded can be scored).
 fn fused_execution(a: &RecordArgs) -> Result<(crate::eval::Execution, String)> {
-    use super::eval::ModeArg;
-    use crate::eval::Execution;
-    match a.mode {
-        ModeArg::Fused => {
-            let x = a.x.unwrap_or(-2.4);
-            // The range `eval` takes: what is recorded can be scored.
-            super::eval::check_x(x)?;
-            Ok((Execution::Fused { x, stochastic: a.stochastic }, format!("x{x}")))
-        }
-        ModeArg::Baseline => {
-            anyhow::ensure!(a.x.is_none(), "--x: Phi alone (--mode baseline) has no x; it is the limit x -> -inf");
-            anyhow::ensure!(!a.stochastic, "--stochastic: Phi alone (--mode baseline) executes its mean target; there is nothing to sample");
-            anyhow::ensure!(a.latent == "random", "--latent {}: Phi alone (--mode baseline) takes no latent", a.latent);
-            Ok((Execution::Baseline, "phi".into()))
-        }
-        ModeArg::Policy => {
-            anyhow::ensure!(a.x.is_none(), "--x: pi alone (--mode policy) has no x; it is the limit x -> +inf");
-            Ok((Execution::policy_only(a.stochastic), "pi".into()))
-        }
-    }
+    let execution = super::eval::mode_execution(a.mode, a.x, a.stochastic)?;
+    anyhow::ensure!(a.mode != super::eval::ModeArg::Baseline || a.latent == "random", "--latent {}: Phi alone (--mode baseline) takes no latent", a.latent);
+    Ok(execution)
 }
 
 /// `record --checkpoint`: the fused rollout of `dldl eval` and the lab, logged.
