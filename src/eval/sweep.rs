@@ -142,9 +142,11 @@ pub struct RunOf {
 }
 
 impl RunOf {
-    fn of(cfg: &SweepConfig, robot: &Robot) -> Self {
+    /// `read` holds the files' fingerprints ([`contents`]), taken before the run read them.
+    fn of(cfg: &SweepConfig, robot: &Robot, read: &[(PathBuf, String)]) -> Self {
         let name = |p: &Path| p.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-        let file = |p: &PathBuf| format!("{} ({} bytes, content {})", name(p), std::fs::metadata(p).map(|m| m.len()).unwrap_or(0), crate::fsutil::file_fingerprint(p));
+        let content = |p: &Path| read.iter().find(|(q, _)| q == p).map_or_else(|| crate::fsutil::file_fingerprint(p), |(_, f)| f.clone());
+        let file = |p: &PathBuf| format!("{} ({} bytes, content {})", name(p), std::fs::metadata(p).map(|m| m.len()).unwrap_or(0), content(p));
         let models = cfg
             .tasks
             .iter()
@@ -153,7 +155,7 @@ impl RunOf {
                 (t.clone(), cfg.checkpoints.get(t).into_iter().chain(library.as_ref()).chain(cfg.awac.get(t)).map(file).collect())
             })
             .collect();
-        let scene = format!("{} (content {})", name(&cfg.scene), crate::fsutil::file_fingerprint(&cfg.scene));
+        let scene = format!("{} (content {})", name(&cfg.scene), content(&cfg.scene));
         Self { stochastic: cfg.stochastic, dt: cfg.params.dt, iterations: cfg.params.solver_iterations(robot), control_hz: cfg.params.control_hz, scene, models }
     }
 
@@ -180,7 +182,6 @@ impl RunOf {
     }
 }
 
-/// Loads what a sweep needs and runs every (task, row) in one parallel queue.
 /// The content fingerprint of every file a run reads (models, libraries, the scene),
 /// by path.
 fn contents(cfg: &SweepConfig) -> Vec<(PathBuf, String)> {
@@ -193,6 +194,7 @@ fn contents(cfg: &SweepConfig) -> Vec<(PathBuf, String)> {
     .collect()
 }
 
+/// Loads what a sweep needs and runs every (task, row) in one parallel queue.
 pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
     ensure!(!cfg.tasks.is_empty() && !cfg.cells.is_empty(), "a sweep needs at least one task and one c");
     // Taken before anything is read and again after the episodes: a file changed in
@@ -295,9 +297,9 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             bail!("{task}: the row {} comes twice (a latent-free AWAC model belongs in --awac only, not also as the DLDL checkpoint)", row.label());
         }
     }
-    // Before the episodes: the files as they were evaluated (a model trained over in
-    // the meantime would otherwise be recorded as the run's).
-    let run = last_robot.map(|r| RunOf::of(cfg, &r));
+    // The files as they were read (a model trained over in the meantime would otherwise
+    // be recorded as the run's); the check below holds them unchanged to the end.
+    let run = last_robot.map(|r| RunOf::of(cfg, &r, &read_before));
     let reports = evaluate_all(&settings, shard, progress)?;
     let changed: Vec<String> = read_before.iter().zip(contents(cfg)).filter(|(a, b)| **a != *b).map(|((p, _), _)| p.display().to_string()).collect();
     ensure!(changed.is_empty(), "{} changed while the run read {}: its results would mix two versions, and are not kept; run it again", changed.join(", "), if changed.len() == 1 { "it" } else { "them" });
