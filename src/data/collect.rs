@@ -259,8 +259,7 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     // dropped, what is written stays in the .partial.
     let partial = writer.partial().to_path_buf();
     let earlier = if out.exists() { format!(", {} is as it was", out.display()) } else { String::new() };
-    // The name salvage takes (not `out` itself: its writer would start in this .partial).
-    let salvaged = crate::fsutil::with_suffix(&out.with_extension(""), "-salvaged.mcap");
+    let salvaged = super::store::salvaged_name(out);
     let stopped = |done: u32| {
         let (partial, salvaged) = (partial.display(), salvaged.display());
         anyhow::Error::new(crate::interrupt::Interrupted).context(format!(

@@ -74,6 +74,15 @@ impl Physics {
     }
 }
 
+/// A dataset's chunks: about this many bytes uncompressed.
+const CHUNK_BYTES: u64 = 4 << 20;
+
+/// The name the hints offer `dldl dataset salvage` for what a run writing `out` left:
+/// not `out` itself, whose writer would start in the `.partial` being salvaged.
+pub fn salvaged_name(out: &Path) -> PathBuf {
+    crate::fsutil::with_suffix(&out.with_extension(""), "-salvaged.mcap")
+}
+
 /// A task's name as a dataset holds it: a word, which `--tasks` lists (comma-separated),
 /// scene zones and output names take. An empty one imported was only refused later,
 /// by eval, as an empty `--tasks` entry.
@@ -202,7 +211,7 @@ pub struct DatasetWriter {
 impl DatasetWriter {
     /// Writes to `PATH.partial`; [`DatasetWriter::finish`] renames it to `path`.
     pub fn create(path: &Path, layout: Layout) -> Result<Self> {
-        Self::with_chunk_size(path, layout, 4 << 20)
+        Self::with_chunk_size(path, layout, CHUNK_BYTES)
     }
 
     /// As [`DatasetWriter::create`], with chunks of about `chunk_bytes` uncompressed.
@@ -233,7 +242,7 @@ impl DatasetWriter {
                     "{} holds {left} bytes an interrupted run left: `dldl dataset salvage {} --out {}` makes a dataset of its whole episodes; remove it to start again",
                     partial.display(),
                     partial.display(),
-                    crate::fsutil::with_suffix(&path.with_extension(""), "-salvaged.mcap").display()
+                    salvaged_name(path).display()
                 ),
                 Leftover::Foreign(why) => bail!("{} is in the way ({left} bytes that do not read as a dataset of this tool's: {why}); remove it to start again", partial.display()),
             }
@@ -614,13 +623,13 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     let partial = crate::fsutil::with_suffix(out, ".partial");
     crate::fsutil::check_output("--out", out, "mcap", &[input])?;
     if crate::fsutil::same_file(input, &partial) {
-        bail!("--out {}: its writer starts in {}, the input; give another name (e.g. {})", out.display(), partial.display(), crate::fsutil::with_suffix(&out.with_extension(""), "-salvaged.mcap").display());
+        bail!("--out {}: its writer starts in {}, the input; give another name (e.g. {})", out.display(), partial.display(), salvaged_name(out).display());
     }
     if out.exists() {
         bail!("--out {} exists: salvage writes a new dataset, never over one (give another name)", out.display());
     }
     let d = read(input, true)?;
-    let mut w = DatasetWriter::any_task(out, d.layout().clone(), 4 << 20)?;
+    let mut w = DatasetWriter::any_task(out, d.layout().clone(), CHUNK_BYTES)?;
     let (od, ad) = (d.layout().obs_names.len(), d.layout().action_names.len());
     let mut rows: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
     for (i, &e) in d.episode.iter().enumerate() {
