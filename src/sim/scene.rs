@@ -142,6 +142,17 @@ pub fn default_scene_path() -> PathBuf {
     crate::fsutil::shipped("assets/scenes/warehouse.toml")
 }
 
+impl SceneSpec {
+    /// A zone (task) named `name` is there, or which are.
+    fn has_zone(&self, name: &str) -> Result<()> {
+        if !self.zones.iter().any(|z| z.name == name) {
+            let names: Vec<&str> = self.zones.iter().map(|z| z.name.as_str()).collect();
+            bail!("no zone/task '{name}' (have: {})", names.join(", "));
+        }
+        Ok(())
+    }
+}
+
 impl Scene {
     /// Loads a scene scaled to robot height `scale` (m). With `only`, just that zone,
     /// moved to the world origin (a task on its own).
@@ -149,9 +160,8 @@ impl Scene {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scene {}", path.display()))?;
         let spec: SceneSpec = toml::from_str(&text).with_context(|| format!("invalid scene {}", path.display()))?;
         // A zone the scene lacks is the asker's error, not the scene's.
-        if let Some(name) = only.filter(|name| !spec.zones.iter().any(|z| z.name == *name)) {
-            let names: Vec<&str> = spec.zones.iter().map(|z| z.name.as_str()).collect();
-            bail!("scene {} has no zone/task '{name}' (have: {})", path.display(), names.join(", "));
+        if let Some(name) = only {
+            spec.has_zone(name).with_context(|| format!("scene {}", path.display()))?;
         }
         Self::from_spec(&spec, scale, only).with_context(|| format!("invalid scene {}", path.display())).map(|mut s| {
             s.source = path.to_path_buf();
@@ -182,10 +192,7 @@ impl Scene {
             }
         }
         if let Some(name) = only {
-            if !spec.zones.iter().any(|z| z.name == name) {
-                let names: Vec<&str> = spec.zones.iter().map(|z| z.name.as_str()).collect();
-                bail!("no zone/task '{name}' (have: {})", names.join(", "));
-            }
+            spec.has_zone(name)?;
         }
         let mut scene = Scene {
             name: spec.name.clone(),
