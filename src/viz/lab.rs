@@ -4,7 +4,7 @@
 //! latent map and the PoE split on the right; the session timeline.
 
 use rerun::blueprint::components::PanelState;
-use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical};
+use rerun::blueprint::{Blueprint, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, Tabs, TimePanel, TimeSeriesView, Vertical};
 
 use super::{paths, view_with_eye, Eye, Layout, PlotLook};
 
@@ -43,8 +43,7 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
     // Two shares near 1 and near 0 in a short view: any corner's legend covers one;
     // the title says which is which.
     let poe: rerun::blueprint::ContainerLike = TimeSeriesView::new("PoE: Phi's share of the action (the robot's colour), fallback share (red, 0 when none)").with_origin(paths::POE_PLOTS).into();
-    let events: rerun::blueprint::ContainerLike = TextLogView::new("Events").with_origin(paths::INFO).into();
-    let text_logs = super::view_path(&events).into_iter().collect();
+    let (events, text_logs) = super::events_view();
     let plots = [PlotLook::of(&latent, None, None), PlotLook::velocity(&velocity, names.len() == 1), PlotLook::of(&poe, None, Some([-0.05, 1.05]))].into_iter().flatten().collect();
     let blueprint = Blueprint::new(Horizontal::new([
         Vertical::new([Horizontal::new(views).into(), events]).with_row_shares([5.0, 1.0]).into(),

@@ -42,8 +42,7 @@ pub fn blueprint(camera: Option<(Eye, String)>, walking: bool) -> Layout {
     let mut plots: Vec<ContainerLike> = vec![];
     let mut shares = vec![];
     let mut looks = vec![];
-    let events: ContainerLike = TextLogView::new("Events").with_origin(paths::INFO).into();
-    let text_logs = view_path(&events).into_iter().collect();
+    let (events, text_logs) = events_view();
     if walking {
         let velocity = TimeSeriesView::new("Commanded vs achieved velocity").with_origin(paths::VELOCITY_PLOTS).into();
         looks.extend(PlotLook::velocity(&velocity, true));
@@ -129,6 +128,14 @@ impl PlotLook {
 }
 
 /// A view's blueprint path (none for a container).
+/// The events (contacts, fallbacks, falls) as a text log, and its path for
+/// [`Layout::text_logs`] (its columns: level and text).
+pub fn events_view() -> (ContainerLike, Vec<rerun::EntityPath>) {
+    let events: ContainerLike = TextLogView::new("Events").with_origin(paths::INFO).into();
+    let text_logs = view_path(&events).into_iter().collect();
+    (events, text_logs)
+}
+
 pub fn view_path(view: &ContainerLike) -> Option<rerun::EntityPath> {
     match view {
         ContainerLike::View(v) => Some(v.blueprint_path()),
