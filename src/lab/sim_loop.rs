@@ -828,7 +828,6 @@ impl SimLoop {
         let path = crate::viz::unused_recording_path(&self.recordings, &format!("lab-{}-{}-{stamp}", c.robot, c.task));
         let names = self.names.clone();
         let file = FileLog::create(&path, &format!("lab {} {}", c.robot, c.task), self.layout(&names))?;
-        let robot = self.robot(&c.robot)?;
         // The episode is under way: the file's anchors go on from the viewer's (which
         // took every step while it was on), or else from where each robot has come to
         // since the task's start.
@@ -843,7 +842,15 @@ impl SimLoop {
                 })
             })
             .collect();
-        let logs = self.loggers(&file.rec, &robot, &self.rollouts, &names, true, &cameras)?;
+        // A file whose loggers cannot start holds nothing of the session: discarded,
+        // not left as an orphaned `.partial` with its lock held.
+        let logs = match self.robot(&c.robot).and_then(|robot| self.loggers(&file.rec, &robot, &self.rollouts, &names, true, &cameras)) {
+            Ok(logs) => logs,
+            Err(e) => {
+                file.discard();
+                return Err(e);
+            }
+        };
         self.file = Some((Output { logs, ..Output::default() }, file));
         lock(&self.status).recording = Some(path);
         Ok(())
