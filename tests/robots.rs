@@ -176,6 +176,14 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     let heavy = TWO_LINKS.replacen(r#"<mass value="1"/>"#, r#"<mass value="1e30"/>"#, 1);
     let e = err(&heavy);
     assert!(e.contains("bad.urdf") && e.contains("link 'a': mass 1e30 kg is past 10000 kg"), "{e}");
+    // Tensors no body has: the simulation blew up in its first step on the first.
+    let e = err(&TWO_LINKS.replacen(r#"ixy="0""#, r#"ixy="1.0""#, 1));
+    assert!(e.contains("bad.urdf") && e.contains("link 'a': no rigid body has this inertia") && e.contains("one is negative"), "{e}");
+    let e = err(&TWO_LINKS.replacen(r#"ixx="0.01""#, r#"ixx="100""#, 1));
+    assert!(e.contains("bad.urdf") && e.contains("link 'a'") && e.contains("the two smaller sum to less than the largest"), "{e}");
+    // A rod's (I1 ~ 0, I2 = I3) and the official hand links' 1e-7 moments are bodies'.
+    load_text(&TWO_LINKS.replacen(r#"ixx="0.01""#, r#"ixx="0""#, 1)).unwrap();
+    load_text(&TWO_LINKS.replace("0.01", "1e-7")).unwrap();
     let e = err(&TWO_LINKS.replace("effort=\"10\"", "effort=\"0\""));
     assert!(e.contains("effort"), "{e}");
     let e = err(&TWO_LINKS.replace(r#"<axis xyz="0 1 0"/>"#, r#"<axis xyz="0 0 0"/>"#));

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use nalgebra::{Isometry3, Matrix3, Translation3, Unit, UnitQuaternion, Vector3};
 use rapier3d_urdf::urdf_rs;
 
-use super::inertia::{combine, equivalent_box, floor_principal, principal};
+use super::inertia::{combine, equivalent_box, floor_principal, principal, MIN_PRINCIPAL_INERTIA};
 use super::mesh;
 use super::model::{Frame, Geom, Inertial, JointSpec, Link, RobotModel, Shape};
 
@@ -72,14 +72,32 @@ fn inertial(link: &urdf_rs::Link) -> Result<Inertial> {
     if let Some((name, v)) = [("ixx", i.ixx), ("iyy", i.iyy), ("izz", i.izz)].into_iter().find(|(_, v)| *v < 0.0) {
         bail!("link '{}': inertia {name} = {v} is negative", link.name);
     }
-    let frame = pose(&link.inertial.origin).with_context(|| format!("link '{}' inertial origin", link.name))?;
     let local = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
+    check_physical(&link.name, &local)?;
+    let frame = pose(&link.inertial.origin).with_context(|| format!("link '{}' inertial origin", link.name))?;
     let rot = frame.rotation.to_rotation_matrix();
     Ok(Inertial {
         mass: m,
         com: frame.translation.vector,
         inertia: rot.matrix() * local * rot.matrix().transpose(),
     })
+}
+
+/// A tensor no rigid body has is refused (the simulation took one and blew up in its
+/// first step): a principal moment below zero, or two that sum to less than the third
+/// (I1 + I2 >= I3 for any mass distribution). Within the floor's reach
+/// ([`MIN_PRINCIPAL_INERTIA`]; the official hand links' 1e-7 moments) and 1 % of the
+/// largest, it passes: rounding in a file.
+fn check_physical(link: &str, inertia: &Matrix3<f64>) -> Result<()> {
+    let (m, _) = principal(inertia);
+    let moments = format!("principal moments {:.3e}, {:.3e}, {:.3e} kg·m²", m[0], m[1], m[2]);
+    if m[0] < -MIN_PRINCIPAL_INERTIA {
+        bail!("link '{link}': no rigid body has this inertia ({moments}: one is negative; check the products ixy, ixz, iyz)");
+    }
+    if m[0] + m[1] < m[2] - (0.01 * m[2]).max(MIN_PRINCIPAL_INERTIA) {
+        bail!("link '{link}': no rigid body has this inertia ({moments}: the two smaller sum to less than the largest)");
+    }
+    Ok(())
 }
 
 /// The largest size a link's shape may have, or its mesh reach from the link's frame
