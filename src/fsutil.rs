@@ -68,10 +68,14 @@ pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
     serde_json::from_str::<serde_json::Value>(&text).is_ok_and(|v| keys.iter().all(|k| v.get(k).is_some()))
 }
 
+/// How every Rerun recording file begins (rerun's `RRF2`, and the `RRF0`/`RRF1` of
+/// earlier versions).
+const RRD_MAGIC: &[u8] = b"RRF";
+
 /// A recording `record` or `dataset info --plot` is to write at `out` must not be (or
-/// pass for) another tool's: a training run's log (`NAME.train.rrd`) or an
-/// evaluation's (`NAME.rrd` beside its result `NAME.json`), there or not. Their own
-/// earlier recordings they may replace.
+/// pass for) another tool's: a training run's log (`NAME.train.rrd`), an
+/// evaluation's (`NAME.rrd` beside its result `NAME.json`), there or not, or a file
+/// that is no recording. Their own earlier recordings they may replace.
 pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
     let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     if name.ends_with(".train.rrd") {
@@ -80,6 +84,15 @@ pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
     let result = out.with_extension("json");
     if json_with_keys(&result, &["entries", "robot"]) {
         anyhow::bail!("{flag} {} is the name of the evaluation {}'s recording: give another name", out.display(), result.display());
+    }
+    // Nor any file that is not a Rerun recording (a text file given `--out x.rrd`).
+    if let Ok(meta) = std::fs::symlink_metadata(out) {
+        use std::io::Read;
+        let mut magic = vec![];
+        let read = meta.is_file() && std::fs::File::open(out).and_then(|f| f.take(RRD_MAGIC.len() as u64).read_to_end(&mut magic)).is_ok();
+        if !read || !(magic.is_empty() || magic == RRD_MAGIC) {
+            anyhow::bail!("{flag} {} exists and is not a Rerun recording (it does not begin as an .rrd does): give another name", out.display());
+        }
     }
     Ok(())
 }

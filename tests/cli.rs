@@ -151,6 +151,9 @@ fn commands_never_write_over_what_they_did_not_make() {
     let held = bag.replace("bag.mcap", "held");
     let _running = dldl::fsutil::OutputLock::take(Path::new(&held), "evaluation").unwrap();
     let under_a_file = format!("{precious}/ev");
+    let notes = keep("notes.rrd", b"someone's notes");
+    let bag2 = keep("bag2.mcap", &std::fs::read(&bag).unwrap());
+    let stray = keep("stray.latents.json", br#"{"foo": 1}"#);
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
@@ -172,6 +175,12 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["record", "--seconds", "0.1", "--out", train_log.as_str()], "is named as a training run's log is"),
         (vec!["dataset", "info", bag.as_str(), "--plot", train_log.as_str()], "is named as a training run's log is"),
         (vec!["record", "--seconds", "0.1", "--out", eval_rrd.as_str()], "is the name of the evaluation"),
+        // Nor a file that is no recording, nor a bag --replace would write over.
+        (vec!["record", "--seconds", "0.1", "--out", notes.as_str()], "exists and is not a Rerun recording"),
+        (vec!["dataset", "info", bag.as_str(), "--plot", notes.as_str()], "exists and is not a Rerun recording"),
+        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", bag2.as_str(), "--replace"], "is not a dataset of this tool's (a message before any layout record)"),
+        // Export writes (or removes) only a latent library beside its model.
+        (vec!["export", "--checkpoint", g1_model, "--out", &stray.replace(".latents.json", ".safetensors")], "stray.latents.json exists and is not a latent library"),
         // Nor take those names when the file is not there (yet, or any more).
         (vec!["record", "--seconds", "0.1", "--out", &bag.replace("bag.mcap", "new.train.rrd")], "is named as a training run's log is"),
         (vec!["record", "--seconds", "0.1", "--out", &bag.replace("bag.mcap", "ev2.rrd")], "is the name of the evaluation"),
@@ -193,6 +202,10 @@ fn commands_never_write_over_what_they_did_not_make() {
     assert_eq!(std::fs::read(bag.replace("bag.mcap", "left.mcap.partial")).unwrap(), b"episodes of a collect stopped by Ctrl-C");
     assert_eq!(std::fs::read(&train_log).unwrap(), b"a training run's curves");
     assert_eq!(std::fs::read(&eval_rrd).unwrap(), b"an evaluation's heat maps");
+    assert_eq!(std::fs::read(&notes).unwrap(), b"someone's notes");
+    assert_eq!(std::fs::read(&bag2).unwrap(), std::fs::read(&bag).unwrap());
+    assert_eq!(std::fs::read(&stray).unwrap(), br#"{"foo": 1}"#);
+    assert!(!Path::new(&stray.replace(".latents.json", ".safetensors")).exists(), "export wrote its model before refusing");
     std::fs::remove_file(&library).unwrap();
     // Export reads the library before it writes: a bad one leaves the old model and
     // its library; none beside the checkpoint removes the replaced model's.

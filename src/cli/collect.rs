@@ -58,6 +58,11 @@ pub fn run(a: CollectArgs) -> Result<()> {
     if out.exists() && !a.replace {
         anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
     }
+    if out.exists() {
+        if let Some(why) = crate::data::store::not_ours(&out)? {
+            anyhow::bail!("{} exists and is not a dataset of this tool's ({why}): --replace writes only over one; choose another --out", out.display());
+        }
+    }
     let cfg = CollectConfig {
         task: a.task.clone(),
         scene: a.scene.clone(),

@@ -340,11 +340,18 @@ pub fn export(a: ExportArgs) -> Result<()> {
             bail!("--out {} exists and is not an exported model (`dldl export` writes only over one); choose another path", a.out.display());
         }
     }
+    // The model's library goes beside it, or an old one there goes: either only over
+    // a latent library (export had replaced a stray NAME.latents.json).
+    let out_library = crate::eval::sweep::library_path(&a.out);
+    crate::fsutil::check_not_folder(&out_library)?;
+    if out_library.exists() && !crate::fsutil::json_with_keys(&out_library, &["checkpoint", "episodes"]) {
+        bail!("{} exists and is not a latent library (export writes or removes only one beside the model): move it or choose another --out", out_library.display());
+    }
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     let size = if bytes >= 1_000_000 { format!("{:.1} MB", bytes as f64 / 1e6) } else { format!("{:.0} kB", bytes as f64 / 1e3) };
     println!("wrote {} ({size}: the policy, its weights in f16, and the normaliser)", a.out.display());
-    let out = crate::eval::sweep::library_path(&a.out);
+    let out = out_library;
     if let Some(mut library) = library {
         library.checkpoint = a.out.display().to_string();
         library.save(&out)?;

@@ -602,6 +602,16 @@ fn leftover(path: &Path) -> Result<Leftover> {
     Ok(Leftover::Foreign(why))
 }
 
+/// Why the file at `path` is not a dataset of this tool's (read as far as its first
+/// message), or None when it is one: what `collect --replace` may write over (a ROS 2
+/// bag at the name is not).
+pub fn not_ours(path: &Path) -> Result<Option<String>> {
+    Ok(match leftover(path)? {
+        Leftover::Empty | Leftover::Messages => None,
+        Leftover::Foreign(why) => Some(why),
+    })
+}
+
 /// What [`salvage`] kept of a damaged dataset.
 pub struct Salvaged {
     pub episodes: usize,
