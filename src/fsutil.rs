@@ -246,12 +246,18 @@ pub fn create_parent(path: &Path) -> Result<()> {
 }
 
 /// Writes `contents` to `path` through a temporary file and a rename, so a crash never
-/// leaves half a file behind.
+/// leaves half a file behind. A write that fails (a full disk) removes its temporary
+/// file: left, it kept the disk full.
 pub fn write_atomic(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
     check_not_folder(path)?;
     let tmp = with_suffix(path, ".tmp");
-    std::fs::write(&tmp, contents).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+    let written = std::fs::write(&tmp, contents)
+        .with_context(|| format!("cannot write {}", tmp.display()))
+        .and_then(|()| std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display())));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 #[cfg(test)]
@@ -288,6 +294,22 @@ mod tests {
             assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
             let e = format!("{:#}", OutputLock::take(&fifo, "evaluation").err().expect("not a lock"));
             assert!(e.contains("is not a dldl lock"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary_one() {
+        // A full disk: Linux's /dev/full takes no byte.
+        #[cfg(target_os = "linux")]
+        {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("ck.safetensors");
+            std::fs::write(&path, "old").unwrap();
+            std::os::unix::fs::symlink("/dev/full", with_suffix(&path, ".tmp")).unwrap();
+            let e = format!("{:#}", write_atomic(&path, "new").unwrap_err());
+            assert!(e.contains("cannot write") && e.contains("ck.safetensors.tmp"), "{e}");
+            assert_eq!(std::fs::read_to_string(&path).unwrap(), "old");
+            assert!(std::fs::symlink_metadata(with_suffix(&path, ".tmp")).is_err(), "the temporary file is left");
         }
     }
 
