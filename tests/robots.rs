@@ -268,3 +268,28 @@ fn a_robot_file_must_carry_its_folders_name() {
         assert!(e.contains("robot.toml") && e.contains("must be two links other than the base 'pelvis'"), "{feet}: {e}");
     }
 }
+
+/// What loading worked around is said by every command that simulates the robot,
+/// once (only `robot info` had said a missing mesh's proxy box).
+#[test]
+fn a_missing_mesh_is_said_once_by_the_commands_that_simulate_the_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let g1 = dir.path().join("g1");
+    std::fs::create_dir(&g1).unwrap();
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1");
+    std::fs::copy(shipped.join("robot.toml"), g1.join("robot.toml")).unwrap();
+    // The pelvis's collision box becomes a mesh that is not there.
+    let urdf = std::fs::read_to_string(shipped.join("g1.urdf")).unwrap();
+    let pelvis = urdf.find("<link name=\"pelvis\"").unwrap();
+    let boxed = pelvis + urdf[pelvis..].find("<collision").unwrap();
+    let from = boxed + urdf[boxed..].find("<box").unwrap();
+    let to = from + urdf[from..].find("/>").unwrap() + 2;
+    std::fs::write(g1.join("g1.urdf"), format!("{}<mesh filename=\"meshes/nothere.STL\"/>{}", &urdf[..from], &urdf[to..])).unwrap();
+    for args in [&["stand", "--seconds", "0.1"][..], &["robot", "info", "--robot", "g1"]] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).env("DLDL_ROBOTS", dir.path()).env_remove("RUST_LOG").output().unwrap();
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{args:?}: {e}");
+        let said = format!("{e}{}", String::from_utf8_lossy(&out.stdout)).matches("nothere.STL unusable").count();
+        assert!(said == 1 && e.contains("robot g1 (") && e.contains("using an inertia-equivalent box"), "{args:?} said it {said} times: {e}");
+    }
+}

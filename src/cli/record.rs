@@ -113,9 +113,6 @@ pub struct StandArgs {
 /// A robot in a scene at a task's start, ready to step.
 pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool, physics: &PhysicsArgs) -> Result<Sim> {
     let robot = Arc::new(Robot::by_name(robot)?);
-    for w in &robot.model.warnings {
-        log::warn!("{w}");
-    }
     Sim::at_task(robot, scene_path, task, alone, physics.params())
 }
 

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use nalgebra::Isometry3;
 
-use crate::robot::{convert, robots_dir, urdf, Robot, RobotConfig};
+use crate::robot::{convert, robots_dir, urdf, Robot, RobotConfig, RobotModel};
 
 #[derive(clap::Subcommand, Debug)]
 pub enum RobotCommand {
@@ -62,7 +62,8 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
                             println!("  bounds {:<28} x [{:+.3}, {:+.3}] y [{:+.3}, {:+.3}] z [{:+.3}, {:+.3}]", l.name, lo.x, hi.x, lo.y, hi.y, lo.z, hi.z);
                         }
                     }
-                    r.model
+                    // Its warnings were said as it loaded (`Robot::by_name`).
+                    RobotModel { warnings: vec![], ..r.model }
                 }
                 (None, Some(p)) => urdf::load(&p, &urdf::LoadOptions { drop_subtrees: drop, use_meshes: !no_meshes })?,
                 (None, None) => anyhow::bail!("give --robot or --urdf"),

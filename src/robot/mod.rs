@@ -25,6 +25,25 @@ pub fn robots_dir() -> PathBuf {
         .unwrap_or_else(|| crate::fsutil::shipped("robots"))
 }
 
+/// What loading a robot worked around (a missing mesh's proxy box, a floored
+/// inertia), said once a process for each URDF: every command that simulates it
+/// loads it, some many times (only `robot info` had said it).
+fn warn_once(robot: &Robot) {
+    use std::collections::HashSet;
+    use std::sync::Mutex;
+    static SAID: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
+    if robot.model.warnings.is_empty() {
+        return;
+    }
+    let urdf = robot.config.urdf_path();
+    let mut said = SAID.lock().unwrap_or_else(|p| p.into_inner());
+    if said.get_or_insert_with(HashSet::new).insert(urdf.clone()) {
+        for w in &robot.model.warnings {
+            log::warn!("robot {} ({}): {w}", robot.config.name, urdf.display());
+        }
+    }
+}
+
 /// A robot ready to simulate: model, config and the per-joint table resolved against each other.
 #[derive(Clone, Debug)]
 pub struct Robot {
@@ -56,6 +75,7 @@ impl Robot {
         let robot = Self::from_config(&path)?;
         // Files, checkpoints and datasets are labelled with this name.
         anyhow::ensure!(robot.config.name == name, "{}: its name is '{}', but it is robot '{name}'s file", path.display(), robot.config.name);
+        warn_once(&robot);
         Ok(robot)
     }
 
