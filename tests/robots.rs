@@ -226,6 +226,10 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("thickness = 0.02", "thickness = 1e30", "sole: 1e30 m is past 10 m"),
         ("max_tilt_deg = 45.0", "max_tilt_deg = 0.0", "fall"),
         ("min_base_height = 0.30", "min_base_height = inf", "fall"),
+        ("min_base_height = 0.30", "min_base_height = 5.0", "fall: min_base_height 5 m is not below nominal_pelvis_height 0.784 m"),
+        // Names that match nothing: the legs walked at standing gains and fell.
+        ("legs = [\"hip\", \"knee\", \"ankle\"]", "legs = [\"hip\", \"nosuch\"]", "[walking] legs entry 'nosuch' matches no joint of"),
+        ("match = [\"pelvis\", \"torso\"]", "match = [\"pelvis\", \"tosro\"]", "collision group 'trunk': match 'tosro' matches no link of"),
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),
         // Finite, but stiffer than the simulation steps (the knee walks at 2x and 8x).
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = 1500.0", "joint 'left_knee_joint' (group 'knee'): kp 1500, 3000 walking (2x) is past 2000 N m/rad"),

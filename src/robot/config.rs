@@ -231,6 +231,9 @@ impl RobotConfig {
         if !(self.fall.min_base_height.is_finite() && self.fall.min_base_height > 0.0 && self.fall.max_tilt_deg > 0.0 && self.fall.max_tilt_deg < 180.0) {
             bail!("fall: thresholds out of range");
         }
+        if self.fall.min_base_height >= self.nominal_pelvis_height {
+            bail!("fall: min_base_height {} m is not below nominal_pelvis_height {} m: the robot standing would count as fallen", self.fall.min_base_height, self.nominal_pelvis_height);
+        }
         if !SOLVER_ITERATIONS.contains(&self.physics.solver_iterations) {
             bail!("physics: solver_iterations {} outside {SOLVER_ITERATIONS:?}", self.physics.solver_iterations);
         }

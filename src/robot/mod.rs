@@ -111,6 +111,17 @@ impl Robot {
         if feet[0] == feet[1] || feet.contains(&0) {
             anyhow::bail!("{}: foot_links {:?} must be two links other than the base '{}'", config.path.display(), config.foot_links, config.base_link);
         }
+        // A name that matches nothing is a typo that changes how the robot runs without a
+        // word: `legs = ["nosuch"]` walked with standing gains and fell.
+        let joint_names = || model.joints.iter().map(|j| j.name.as_str());
+        if let Some(p) = config.walking.legs.iter().find(|p| !joint_names().any(|j| j.contains(p.as_str()))) {
+            anyhow::bail!("{}: [walking] legs entry '{p}' matches no joint of {}", config.path.display(), model.source.display());
+        }
+        for g in &config.collision_groups {
+            if let Some(p) = g.patterns.iter().find(|p| !model.links.iter().any(|l| l.name.contains(p.as_str()))) {
+                anyhow::bail!("{}: collision group '{}': match '{p}' matches no link of {}", config.path.display(), g.name, model.source.display());
+            }
+        }
         Ok(Self { model, config, table, feet })
     }
 }
