@@ -85,6 +85,15 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(err.starts_with("error: --steps 5 and --set steps=6 both set the main-loop iterations"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "log_every=7"]).stderr).to_string();
     assert!(err.starts_with("error: the config from --set log_every=7: cannot train with it: checkpoint_every (500)"), "{err}");
+    for hz in ["0", "nan"] {
+        let err = String::from_utf8_lossy(&dldl(&["record", "--seconds", "1", "--control-hz", hz, "--out", &dir.path().join("hz.rrd").to_string_lossy()]).stderr).to_string();
+        assert!(err.starts_with(&format!("error: --control-hz {}: the control rate must be positive", if hz == "0" { "0" } else { "NaN" })), "{err}");
+    }
+    // A shard that takes no evaluation wrote results of no episode.
+    let shard_out = dir.path().join("sh").to_string_lossy().to_string();
+    let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", g1_model, "--evals", "1", "--steps", "2", "--shard", "1/2", "--out", &shard_out]).stderr).to_string();
+    assert!(err.starts_with("error: --shard 1/2 takes no evaluation of --evals 1") && err.contains("give at least 2 evaluations"), "{err}");
+    assert!(!Path::new(&format!("{shard_out}.json")).exists());
     // record takes the x eval scores.
     let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--x", "1e30", "--seconds", "0.1"]).stderr).to_string();
     assert!(err.starts_with("error: --x 1000000000000000000000000000000: must be a number in [-50, 50]"), "{err}");
