@@ -261,6 +261,29 @@ fn a_latent_library_entry_of_the_wrong_size_names_the_library_file() {
     assert!(out.status.success() && err.contains("a library of robot h1_2") && err.contains("random latents still work"), "{err}");
 }
 
+/// eval names the model or library that does not fit, before any episode (the error
+/// had come from inside evaluation 0, naming neither).
+#[test]
+fn eval_names_a_model_of_another_layout_and_an_empty_library_before_any_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models");
+    let mut ck = dldl::learn::Checkpoint::read(Path::new(&format!("{models}/g1-open.safetensors"))).unwrap();
+    ck.layout.obs_names.swap(3, 4);
+    let swapped = dir.path().join("swapped.safetensors");
+    ck.export_acting(&swapped).unwrap();
+    let out = dir.path().join("ev").to_string_lossy().to_string();
+    let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", swapped.to_str().unwrap(), "--evals", "1", "--steps", "2", "--out", &out]).stderr).to_string();
+    assert!(err.contains("error: checkpoint") && err.contains("swapped.safetensors: the policy's observation component 3 is"), "{err}");
+    let model = dir.path().join("m.safetensors");
+    std::fs::copy(format!("{models}/g1-open.safetensors"), &model).unwrap();
+    let mut lib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap();
+    lib["episodes"] = serde_json::json!([]);
+    std::fs::write(dir.path().join("m.latents.json"), lib.to_string()).unwrap();
+    let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", model.to_str().unwrap(), "--latents", "library", "--evals", "1", "--steps", "2", "--out", &out]).stderr).to_string();
+    assert!(err.contains("m.latents.json: the latent library holds no entry"), "{err}");
+    assert!(!Path::new(&format!("{out}.json")).exists());
+}
+
 #[test]
 fn bench_lab_times_the_embedded_viewers_channel() {
     // Two short rounds: the lab loop logging to the window's channel, a thread taking

@@ -150,25 +150,10 @@ impl Rollout {
         })
     }
 
-    /// Acts with `policy` conditioned on `latent`, executed as `execution`.
+    /// Acts with `policy` conditioned on `latent`, executed as `execution` (it must fit
+    /// the robot: [`check_fits`]).
     pub fn with_policy(mut self, policy: Arc<Policy>, latent: Vec<f32>, execution: Execution) -> Result<Self> {
-        let robot = self.ep.robot();
-        let obs = crate::sim::observation::layout(robot);
-        let (s, a) = (obs.len(), robot.model.joints.len());
-        ensure!(
-            policy.state_dim == s && policy.action_dim == a,
-            "the policy acts on s {} a {} (a model of another robot?), robot {} has s {s} a {a}",
-            policy.state_dim,
-            policy.action_dim,
-            robot.config.name
-        );
-        // The same sizes are not the same meaning: each component as the policy learnt it.
-        let joints: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
-        for (kind, have, want) in [("observation", &policy.obs_names, &obs), ("action", &policy.action_names, &joints)] {
-            if let Some(k) = have.iter().zip(want.iter()).position(|(a, b)| a != b) {
-                bail!("the policy's {kind} component {k} is '{}', robot {}'s is '{}' (trained on another layout: retrain, or convert the robot as it was)", have[k], robot.config.name, want[k]);
-            }
-        }
+        check_fits(&policy, self.ep.robot())?;
         ensure!(latent.len() == policy.latent_dim, "latent has {} values, the policy takes {}", latent.len(), policy.latent_dim);
         policy.check_rate(self.ep.sim.params.control_hz)?;
         self.policy = Some(policy);
@@ -276,4 +261,26 @@ impl Rollout {
         }
         Ok(self.outcome())
     }
+}
+
+/// Whether `policy` acts on `robot`: its observation and action sizes, then each
+/// component's meaning as the policy learnt it (the same sizes are not the same
+/// layout).
+pub fn check_fits(policy: &Policy, robot: &Robot) -> Result<()> {
+    let obs = crate::sim::observation::layout(robot);
+    let (s, a) = (obs.len(), robot.model.joints.len());
+    ensure!(
+        policy.state_dim == s && policy.action_dim == a,
+        "the policy acts on s {} a {} (a model of another robot?), robot {} has s {s} a {a}",
+        policy.state_dim,
+        policy.action_dim,
+        robot.config.name
+    );
+    let joints: Vec<String> = robot.model.joints.iter().map(|j| j.name.clone()).collect();
+    for (kind, have, want) in [("observation", &policy.obs_names, &obs), ("action", &policy.action_names, &joints)] {
+        if let Some(k) = have.iter().zip(want.iter()).position(|(a, b)| a != b) {
+            bail!("the policy's {kind} component {k} is '{}', robot {}'s is '{}' (trained on another layout: retrain, or convert the robot as it was)", have[k], robot.config.name, want[k]);
+        }
+    }
+    Ok(())
 }

@@ -237,10 +237,12 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         // Checked before any episode, not inside each: a shard holding none wrote results
         // for a task or scene that do not exist, or a rate the policy does not act at.
         policy.check_rate(cfg.params.control_hz).with_context(|| format!("{}", path.display()))?;
+        crate::eval::rollout::check_fits(&policy, &robot).with_context(|| format!("checkpoint {}", path.display()))?;
         crate::sim::scene::Scene::load(&cfg.scene, robot.config.nominal_height, None)?.task(task).with_context(|| format!("task {task}"))?;
         let latents = if cfg.library {
             ensure!(!policy.latent_free, "{} is an AWAC (latent-free) model: it takes no latent, so it has no latent library (use --latents random, which it ignores; `dldl sweep` takes it as --awac)", path.display());
             let lib = LatentLibrary::load_for(&library_path(path), path, &ckpt).with_context(|| crate::learn::encode::how_to_encode(path, ckpt.acting_only))?;
+            ensure!(!lib.episodes.is_empty(), "{}: the latent library holds no entry (encoded from an empty dataset?): encode it again, or use --latents random", library_path(path).display());
             Latents::Library(Arc::new(lib))
         } else {
             Latents::Random
