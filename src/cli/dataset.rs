@@ -129,6 +129,17 @@ fn spread(values: &[f64]) -> String {
     format!("min {lo:+.3}  mean {mean:+.3}  max {hi:+.3}")
 }
 
+/// The first value of `d` that is not finite: what the networks read
+/// (`learn::data::check_finite`), then the base velocity, eval's QD descriptor.
+fn not_finite(d: &data::Dataset) -> Option<String> {
+    if let Err(e) = crate::learn::data::check_finite(d) {
+        return Some(format!("{e:#}"));
+    }
+    let i = d.base_velocity.iter().position(|v| !v.is_finite())?;
+    let t = i / 6;
+    Some(format!("the dataset's base velocity component {} is {} at transition {t} (episode {}, step {})", i % 6, d.base_velocity[i], d.episode[t], d.step[t]))
+}
+
 fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -> Result<()> {
     if let Some(out) = plot {
         crate::fsutil::check_output("--plot", out, "rrd", &[file])?;
@@ -147,6 +158,10 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
     println!("  {} episodes, {} transitions, {per} on disk", d.episodes.len(), d.len());
     if let Some(lost) = &d.lost {
         println!("  SALVAGED: {lost}");
+    }
+    // Said before the figures it spoils (a NaN return, a NaN mean velocity).
+    if let Some(why) = not_finite(&d) {
+        println!("  NOT FINITE: {why}; `dldl train` refuses this dataset, and the figures below may read NaN");
     }
     // Per episode: return, length, average base velocity. The velocity is eval's QD
     // descriptor: over the steps before an ending fall or contact (that step's state is
