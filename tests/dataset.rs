@@ -876,3 +876,24 @@ fn transitions_that_disagree_with_their_episode_record_are_refused() {
     let e = refused("split.mcap", &split);
     assert!(e.contains("episode 0's transitions are split"), "{e}");
 }
+
+/// Bytes past the end magic were read past in silence (salvage said the file was
+/// whole): an appended tail, or two datasets joined.
+#[test]
+fn bytes_after_the_end_of_the_file_are_an_error_and_salvage_keeps_what_came_before() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.mcap");
+    write(&path, 2, 10, 16 << 10);
+    let bytes = std::fs::read(&path).unwrap();
+    for (name, tail) in [("garbage.mcap", vec![0x5au8; 1000]), ("twice.mcap", bytes.clone())] {
+        let joined = dir.path().join(name);
+        std::fs::write(&joined, [bytes.as_slice(), tail.as_slice()].concat()).unwrap();
+        let e = format!("{:#}", read(&joined, false).unwrap_err());
+        assert!(e.contains(name) && e.contains(&format!("{} bytes after the file's end magic, at byte {}", tail.len(), bytes.len())), "{e}");
+        let d = read(&joined, true).unwrap();
+        assert_eq!(d.len(), 20, "{name}: the first file's transitions");
+        assert!(d.lost.as_deref().is_some_and(|l| l.contains("bytes after the file's end magic")), "{:?}", d.lost);
+    }
+    // The file itself reads whole.
+    assert!(read(&path, false).unwrap().lost.is_none());
+}

@@ -47,6 +47,13 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
             },
         }
     }
+    // The reader stops at the end magic: what follows was never read (bytes appended,
+    // or two files joined into one), and is not passed over in silence.
+    use std::io::Seek;
+    let at = file.stream_position().with_context(|| format!("cannot read {}", path.display()))?;
+    if at < file_len {
+        return Ok(Some(format!("{} bytes after the file's end magic, at byte {at} (appended to, or two files joined?)", file_len - at)));
+    }
     Ok(None)
 }
 
