@@ -140,6 +140,15 @@ fn a_missing_mesh_becomes_a_proxy_with_a_warning_naming_it() {
     let m = load_text(&TWO_LINKS.replace("nope.STL", "/dev/zero")).unwrap();
     assert!(m.warnings.len() == 1 && m.warnings[0].contains("/dev/zero is not a regular file"), "{:?}", m.warnings);
     assert!(matches!(m.links[1].collisions[0].geom, Geom::Box { .. }));
+    // A flat mesh bounds no solid: the simulation could not build its hull.
+    let dir = tempfile::tempdir().unwrap();
+    let flat = dir.path().join("flat.stl");
+    let [o, x, y, xy] = ["0 0 0", "0.1 0 0", "0 0.1 0", "0.1 0.1 0"];
+    let facets: String = [[o, x, y], [x, xy, y]].iter().map(|[a, b, c]| format!("facet normal 0 0 1\nouter loop\nvertex {a}\nvertex {b}\nvertex {c}\nendloop\nendfacet\n")).collect();
+    std::fs::write(&flat, format!("solid f\n{facets}endsolid f\n")).unwrap();
+    let m = load_text(&TWO_LINKS.replace("nope.STL", flat.to_str().unwrap())).unwrap();
+    assert!(m.warnings.len() == 1 && m.warnings[0].contains("flat.stl: its vertices lie on one plane or line") && m.warnings[0].contains("inertia-equivalent box"), "{:?}", m.warnings);
+    assert!(matches!(m.links[1].collisions[0].geom, Geom::Box { .. }));
 }
 
 #[test]

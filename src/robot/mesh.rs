@@ -54,3 +54,26 @@ pub fn load_stl_points(path: &Path, scale: [f64; 3]) -> Result<Vec<Point3<f64>>>
     }
     Ok(pts)
 }
+
+/// The collision shape is the points' convex hull, which needs a volume: points on one
+/// plane or line were taken, and failed when the simulation built the hull.
+pub fn check_solid(path: &Path, pts: &[Point3<f64>]) -> Result<()> {
+    let thickness = thinnest_spread(pts);
+    if !(thickness >= MIN_HULL_THICKNESS) {
+        anyhow::bail!("STL mesh {}: its vertices lie on one plane or line (spread {thickness:.1e} m across), so they bound no solid", path.display());
+    }
+    Ok(())
+}
+
+/// The least spread (m, a standard deviation) a mesh's vertices may have in their
+/// thinnest direction: a micrometre, far below any link's shape.
+const MIN_HULL_THICKNESS: f64 = 1e-6;
+
+/// The standard deviation of `pts` along their thinnest direction (the covariance's
+/// smallest eigenvalue's root): 0 for points on one plane.
+fn thinnest_spread(pts: &[Point3<f64>]) -> f64 {
+    let n = pts.len() as f64;
+    let mean = pts.iter().map(|p| p.coords).sum::<nalgebra::Vector3<f64>>() / n;
+    let cov = pts.iter().map(|p| (p.coords - mean) * (p.coords - mean).transpose()).sum::<nalgebra::Matrix3<f64>>() / n;
+    nalgebra::SymmetricEigen::new(cov).eigenvalues.min().max(0.0).sqrt()
+}

@@ -156,21 +156,25 @@ fn geom(
             if !scale.iter().all(|s| s.is_finite() && *s > 0.0) {
                 bail!("link '{}': mesh {filename} scale {scale:?} must be positive", link.name);
             }
+            let mut unusable = |e: anyhow::Error| -> Result<Option<(Geom, Isometry3<f64>)>> {
+                let proxy = proxy_box(link)?;
+                let instead = if proxy.is_some() { "an inertia-equivalent box" } else { "no shape (massless link)" };
+                warnings.push(format!("link '{}': mesh {} unusable ({e:#}); using {instead} instead", link.name, path.display()));
+                Ok(proxy)
+            };
             match mesh::load_stl_points(&path, scale) {
                 Ok(points) if points.iter().all(|p| p.coords.amax() <= MAX_LINK_SIZE) => {
                     let span = (0..3).map(|k| points.iter().map(|p| p[k]).fold(f64::NEG_INFINITY, f64::max) - points.iter().map(|p| p[k]).fold(f64::INFINITY, f64::min)).fold(0.0, f64::max);
                     if span < MIN_LINK_SIZE {
                         bail!("link '{}': mesh {} at scale {scale:?} spans {span:e} m, under {MIN_LINK_SIZE} m", link.name, path.display());
                     }
-                    (Geom::Hull { points, source: path }, id)
+                    if let Err(e) = mesh::check_solid(&path, &points) {
+                        return unusable(e);
+                    }
+                    (Geom::Hull { points, source: path.clone() }, id)
                 }
                 Ok(_) => bail!("link '{}': mesh {} at scale {scale:?} reaches past {MAX_LINK_SIZE} m from the link", link.name, path.display()),
-                Err(e) => {
-                    let proxy = proxy_box(link)?;
-                    let instead = if proxy.is_some() { "an inertia-equivalent box" } else { "no shape (massless link)" };
-                    warnings.push(format!("link '{}': mesh {} unusable ({e:#}); using {instead} instead", link.name, path.display()));
-                    return Ok(proxy);
-                }
+                Err(e) => return unusable(e),
             }
         }
     }))
