@@ -897,3 +897,25 @@ fn bytes_after_the_end_of_the_file_are_an_error_and_salvage_keeps_what_came_befo
     // The file itself reads whole.
     assert!(read(&path, false).unwrap().lost.is_none());
 }
+
+/// A damaged record's error is one plain line: mcap's parser's message had carried
+/// colour codes, a boxed backtrace and its source paths.
+#[test]
+fn a_damaged_records_error_is_plain_text() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.mcap");
+    write(&path, 2, 10, 16 << 10);
+    let bytes = std::fs::read(&path).unwrap();
+    let flipped = dir.path().join("flipped.mcap");
+    let mut parse_errors = 0;
+    for at in (0..bytes.len() - 8).step_by(24) {
+        let mut b = bytes.clone();
+        b[at..at + 8].fill(0xff);
+        std::fs::write(&flipped, &b).unwrap();
+        let Err(e) = read(&flipped, false) else { continue };
+        let e = format!("{e:#}");
+        assert!(!e.contains('\u{1b}') && !e.contains("Backtrace") && !e.contains(".rs:") && !e.contains('\n'), "flipped at {at}: {e}");
+        parse_errors += usize::from(e.contains(", while parsing field"));
+    }
+    assert!(parse_errors > 0, "no flip reached the record parser");
+}

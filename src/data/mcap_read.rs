@@ -35,7 +35,7 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
     let mut reader = LinearReader::new_with_options(options);
     while let Some(event) = reader.next_event() {
         match event {
-            Err(e) => return Ok(Some(e.to_string())),
+            Err(e) => return Ok(Some(plain(&e))),
             Ok(LinearReadEvent::ReadRequest(n)) => {
                 let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
                 reader.notify_read(got);
@@ -43,7 +43,7 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
             Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => f(TopLevel::Chunk(data))?,
             Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
                 Ok(r) => f(TopLevel::Record(r))?,
-                Err(e) => return Ok(Some(format!("bad record (opcode {opcode:#04x}): {e}"))),
+                Err(e) => return Ok(Some(format!("bad record (opcode {opcode:#04x}): {}", plain(&e)))),
             },
         }
     }
@@ -61,7 +61,7 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
 /// and handed to `f` in order. A chunk that is damaged (bad lengths, bad compressed
 /// data, a CRC that does not match) is an error, possibly after some of its records.
 pub fn chunk_records(body: &[u8], mut f: impl FnMut(Record<'_>) -> Result<()>) -> Result<()> {
-    let (uncompressed, compressed) = match mcap::parse_record(op::CHUNK, body).context("bad chunk header")? {
+    let (uncompressed, compressed) = match mcap::parse_record(op::CHUNK, body).map_err(|e| anyhow::anyhow!("bad chunk header: {}", plain(&e)))? {
         Record::Chunk { header, .. } => (header.uncompressed_size, header.compressed_size),
         _ => bail!("not a chunk"),
     };
@@ -80,7 +80,7 @@ pub fn chunk_records(body: &[u8], mut f: impl FnMut(Record<'_>) -> Result<()>) -
     let head: Vec<u8> = std::iter::once(op::CHUNK).chain((body.len() as u64).to_le_bytes()).collect();
     let (mut head, mut rest) = (&head[..], body);
     while let Some(event) = reader.next_event() {
-        match event.context("bad chunk")? {
+        match event.map_err(|e| anyhow::anyhow!("bad chunk: {}", plain(&e)))? {
             LinearReadEvent::ReadRequest(n) => {
                 let from = if head.is_empty() { &mut rest } else { &mut head };
                 let k = n.min(from.len());
@@ -88,8 +88,40 @@ pub fn chunk_records(body: &[u8], mut f: impl FnMut(Record<'_>) -> Result<()>) -
                 reader.notify_read(k);
                 *from = &from[k..];
             }
-            LinearReadEvent::Record { opcode, data } => f(mcap::parse_record(opcode, data).with_context(|| format!("bad record (opcode {opcode:#04x}) in a chunk"))?)?,
+            LinearReadEvent::Record { opcode, data } => f(mcap::parse_record(opcode, data).map_err(|e| anyhow::anyhow!("bad record (opcode {opcode:#04x}) in a chunk: {}", plain(&e)))?)?,
         }
     }
     Ok(())
+}
+
+/// An mcap error as one plain line: its parser's (binrw's) message carries terminal
+/// colour codes, a boxed backtrace and the parser's source paths, which read as a
+/// crash. Kept: the message, the error and what was being parsed.
+pub fn plain(e: &mcap::McapError) -> String {
+    // The message and its sources, as `{:#}` shows a chain.
+    let mut text = e.to_string();
+    let mut source = std::error::Error::source(e);
+    while let Some(s) = source {
+        text = format!("{}: {s}", text.trim_end_matches([':', ' ']));
+        source = s.source();
+    }
+    // Colour codes: ESC [ ... m.
+    let mut clean = String::with_capacity(text.len());
+    let mut chars = text.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            chars.by_ref().find(|&c| c == 'm');
+        } else {
+            clean.push(c);
+        }
+    }
+    let parts: Vec<&str> = clean
+        .lines()
+        .map(|l| l.trim())
+        // The box's rules, the source lines, and the frame numbers.
+        .filter(|l| !l.is_empty() && !l.contains('━') && !l.starts_with("at "))
+        .map(|l| l.split_once(": ").filter(|(n, _)| n.chars().all(|c| c.is_ascii_digit())).map_or(l, |(_, rest)| rest))
+        .map(|l| l.strip_prefix("Error: ").unwrap_or(l))
+        .collect();
+    parts.join(" ").replace(":  ", ": ").replace(" While parsing", ", while parsing").trim_end_matches(':').to_string()
 }
