@@ -147,7 +147,9 @@ fn task_styles_do_what_the_task_needs_and_bad_settings_are_errors() {
 fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_are() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("d.mcap");
-    std::fs::write(&out, b"an earlier dataset").unwrap();
+    // An earlier dataset (--replace writes only over one).
+    collect(&g1(), &CollectConfig { episodes: 1, seconds: 0.1, ..small("open") }, &out, |_| {}).unwrap();
+    let earlier = std::fs::read(&out).unwrap();
     let partial = dir.path().join("d.mcap.partial");
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_dldl"))
         .args(["collect", "--episodes", "2000", "--seconds", "1", "--jobs", "1", "--replace", "--out"])
@@ -170,5 +172,5 @@ fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_a
     let err = String::from_utf8_lossy(&done.stderr);
     assert_eq!(done.status.code(), Some(130), "{err}");
     assert!(err.contains("of 2000 episodes;") && err.contains("d.mcap.partial holds them"), "{err}");
-    assert_eq!(std::fs::read(&out).unwrap(), b"an earlier dataset");
+    assert!(std::fs::read(&out).unwrap() == earlier, "the earlier dataset changed");
 }
