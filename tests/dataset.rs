@@ -543,6 +543,17 @@ fn a_layout_or_a_row_that_does_not_fit_is_an_error_naming_the_file() {
         let e = format!("{:#}", read(&p, false).unwrap_err());
         assert!(e.contains("raw.mcap") && e.contains(says), "{e}");
     }
+    // An ending before the last step, the episode going on (the critic's mask cut it).
+    for (field, says) in [("terminated", "transition 1 (episode 0, step 1) ends its episode (terminated), but step 2 follows"), ("done", "(episode 0, step 2) ends its episode (done)")] {
+        let mut early = ts.clone();
+        match field {
+            "terminated" => early[1].terminated = true,
+            _ => early[2].done = true,
+        }
+        write_raw(&p, &layout_json, &early);
+        let e = format!("{:#}", read(&p, false).unwrap_err());
+        assert!(e.contains("raw.mcap") && e.contains(says), "{e}");
+    }
     // One row a value short, one a value long: the rest must not shift.
     let mut odd = ts.clone();
     odd[1].obs.pop();

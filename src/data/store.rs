@@ -488,8 +488,8 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
 }
 
 /// Each episode has one record, and its transitions are steps 0..steps in order with
-/// no other episode's between them (as `write_episode` writes them); every transition
-/// belongs to a recorded episode. A file that breaks this would be trained on with
+/// no other episode's between them (as `write_episode` writes them), only the last
+/// ending it (done, terminated); every transition belongs to a recorded episode. A file that breaks this would be trained on with
 /// transitions counted twice or out of place.
 fn check_episodes(d: &Dataset) -> Result<()> {
     let mut records: BTreeMap<u32, &Episode> = BTreeMap::new();
@@ -522,6 +522,11 @@ fn check_episodes(d: &Dataset) -> Result<()> {
         }
         if k >= rec.steps as usize {
             bail!("episode {e} has more transitions than the {} steps its record says", rec.steps);
+        }
+        // An ending before the last step would cut the bootstrapped return there (the
+        // critic's mask) while the episode goes on.
+        if k > 0 && (d.done[i - 1] || d.terminated[i - 1]) {
+            bail!("transition {} (episode {e}, step {}) ends its episode ({}), but step {k} follows", i - 1, k - 1, if d.terminated[i - 1] { "terminated" } else { "done" });
         }
         current = Some((e, k + 1));
     }
