@@ -59,7 +59,7 @@ pub fn load_stl_points(path: &Path, scale: [f64; 3]) -> Result<Vec<Point3<f64>>>
 /// plane or line were taken, and failed when the simulation built the hull.
 pub fn check_solid(path: &Path, pts: &[Point3<f64>]) -> Result<()> {
     let thickness = thinnest_spread(pts);
-    if !(thickness >= MIN_HULL_THICKNESS) {
+    if thickness.is_nan() || thickness < MIN_HULL_THICKNESS {
         anyhow::bail!("STL mesh {}: its vertices lie on one plane or line (spread {thickness:.1e} m across), so they bound no solid", path.display());
     }
     Ok(())
