@@ -89,11 +89,13 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         let err = String::from_utf8_lossy(&dldl(&["record", "--seconds", "1", "--control-hz", hz, "--out", &dir.path().join("hz.rrd").to_string_lossy()]).stderr).to_string();
         assert!(err.starts_with(&format!("error: --control-hz {}: the control rate must be positive", if hz == "0" { "0" } else { "NaN" })), "{err}");
     }
-    // A shard that takes no evaluation wrote results of no episode.
+    // A shard that takes no evaluation writes results of no episode (merged as any
+    // shard), and says so.
     let shard_out = dir.path().join("sh").to_string_lossy().to_string();
-    let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", g1_model, "--evals", "1", "--steps", "2", "--shard", "1/2", "--out", &shard_out]).stderr).to_string();
-    assert!(err.starts_with("error: --shard 1/2 takes no evaluation of --evals 1") && err.contains("give at least 2 evaluations"), "{err}");
-    assert!(!Path::new(&format!("{shard_out}.json")).exists());
+    let out = dldl(&["eval", "--checkpoint", g1_model, "--evals", "1", "--steps", "2", "--shard", "1/2", "--out", &shard_out]);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success() && err.contains("--shard 1/2 takes no evaluation of --evals 1 (it runs those i with i % 2 == 1): its files will hold no episode"), "{err}");
+    assert!(Path::new(&format!("{shard_out}.json")).exists());
     // record takes the x eval scores.
     let err = String::from_utf8_lossy(&dldl(&["record", "--checkpoint", g1_model, "--x", "1e30", "--seconds", "0.1"]).stderr).to_string();
     assert!(err.starts_with("error: --x 1000000000000000000000000000000: must be a number in [-50, 50]"), "{err}");

@@ -205,8 +205,11 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
     let per_setting = (0..cfg.evals).filter(|&i| shard.contains(i)).count();
-    // Its files would hold no episode (evaluations i with i % n == k: none below k).
-    anyhow::ensure!(per_setting > 0, "--shard {} takes no evaluation of --evals {} (it runs those i with i % {} == {}): give at least {} evaluations, or fewer shards", common.shard, cfg.evals, shard.count, shard.part, shard.part + 1);
+    // Written all the same (a script running shards 0..n of any --evals merges them
+    // all), but said: its files hold no episode.
+    if per_setting == 0 {
+        log::warn!("--shard {} takes no evaluation of --evals {} (it runs those i with i % {} == {}): its files will hold no episode", common.shard, cfg.evals, shard.count, shard.part);
+    }
     crate::interrupt::watch()?;
     let bar = progress_bar(settings * per_setting, title);
     let start = std::time::Instant::now();
