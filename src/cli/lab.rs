@@ -57,7 +57,8 @@ pub struct LabArgs {
     /// With `--viewer connect`: the viewer's address.
     #[arg(long, default_value = "rerun+http://127.0.0.1:9876/proxy")]
     pub connect: String,
-    /// Save a PNG of the window after --screenshot-after seconds, then close.
+    /// Save a PNG of the window after --screenshot-after seconds, then close (with
+    /// --quit-after, at that time instead).
     #[arg(long)]
     pub screenshot: Option<PathBuf>,
     /// Seconds after the window opens that --screenshot is taken.

@@ -347,6 +347,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         log.log(r.step, &cols)?;
     }
     let c = dldl.config.clone();
+    let latent_free = c.latent_free;
     println!(
         "training on {} ({} transitions, {} episodes; s {} a {} z {}), steps {}..{} (T_init {}), device {}",
         a.dataset.display(),
@@ -414,6 +415,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 log.log(row.step, &row.columns())?;
                 bar.set_message(if row.init {
                     format!("init {:.4}", row.loss_init)
+                } else if latent_free {
+                    // AWAC has no posterior, likelihood or L_I: their NaNs read as divergence.
+                    format!("Q {:.4} pi {:.3}", row.loss_critic, row.loss_policy)
                 } else {
                     format!("Q {:.4} pi {:.3} q {:.3} l {:.4} I {:.3} MI {:.2}", row.loss_critic, row.loss_policy, row.loss_posterior, row.loss_likelihood, row.loss_mi, row.mi_estimate)
                 });
