@@ -394,6 +394,9 @@ fn bad_checkpoints_are_clear_errors() {
     };
     let e = read_back(&|c| c.norm.std[1] = 0.0, "zero-std.safetensors");
     assert!(e.contains("zero-std.safetensors") && e.contains("`norm.std` component 1"), "{e}");
+    // Finite but past any observation: every step fell back to Phi, with no word.
+    let e = read_back(&|c| c.norm.mean[0] = 3e38, "far-mean.safetensors");
+    assert!(e.contains("far-mean.safetensors") && e.contains("`norm.mean` component 0") && e.contains("is 3e38, past 1e6"), "{e}");
     let e = read_back(&|c| c.tensors.get_mut("nets.policy.net.layers.1.bias").unwrap().values[1] = f32::NAN, "nan.safetensors");
     assert!(e.contains("nan.safetensors: tensor `nets.policy.net.layers.1.bias` holds a non-finite value at index 1"), "{e}");
     let e = read_back(&|c| c.config.policy_hidden = 1 << 40, "huge.safetensors");

@@ -20,6 +20,10 @@ use crate::fsutil::{create_parent, write_atomic};
 
 pub const FORMAT: &str = "dldl-checkpoint-1";
 
+/// The largest normaliser mean or std a checkpoint may hold: the observations are
+/// joint angles, rates and base velocities, far below it.
+const MAX_NORM: f32 = 1e6;
+
 /// A checkpoint read back: everything needed to resume, encode or act.
 #[derive(Clone, Debug)]
 pub struct Checkpoint {
@@ -201,6 +205,13 @@ impl Checkpoint {
         }
         if let Some(i) = norm.mean.iter().position(|m| !m.is_finite()) {
             bail!("{what}: `norm.mean` component {i} is not finite");
+        }
+        // Finite but past any observation (joint angles, rates, velocities): every
+        // input is then far out and every step falls back to Phi, with no word.
+        for (name, values) in [("norm.mean", &norm.mean), ("norm.std", &norm.std)] {
+            if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| v.abs() > MAX_NORM) {
+                bail!("{what}: `{name}` component {i} ({}) is {v:e}, past {MAX_NORM:e}: no observation is that large (a corrupt file?)", layout.obs_names.get(i).map(String::as_str).unwrap_or("?"));
+            }
         }
         let metrics_window = meta.get("metrics_window").cloned();
         let ck = Self { config, dims, layout, norm, step, adam_steps, tensors, acting_only, metrics_window };
