@@ -89,6 +89,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         let err = String::from_utf8_lossy(&dldl(&["record", "--seconds", "1", "--control-hz", hz, "--out", &dir.path().join("hz.rrd").to_string_lossy()]).stderr).to_string();
         assert!(err.starts_with(&format!("error: --control-hz {}: the control rate must be positive", if hz == "0" { "0" } else { "NaN" })), "{err}");
     }
+    let err = String::from_utf8_lossy(&dldl(&["collect", "--episodes", "1", "--seconds", "0.1", "--action-noise", "1e9", "--out", &dir.path().join("n.mcap").to_string_lossy()]).stderr).to_string();
+    assert!(err.starts_with("error: --action-noise 1000000000 is past 2"), "{err}");
     // A shard that takes no evaluation writes results of no episode (merged as any
     // shard), and says so.
     let shard_out = dir.path().join("sh").to_string_lossy().to_string();

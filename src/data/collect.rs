@@ -51,6 +51,9 @@ pub fn default_action_noise(task: &str) -> f64 {
     }
 }
 
+/// The largest `--action-noise` taken (action units).
+pub const MAX_ACTION_NOISE: f64 = 2.0;
+
 impl CollectConfig {
     pub fn new(task: &str, episodes: u32) -> Self {
         Self {
@@ -75,6 +78,11 @@ impl CollectConfig {
         crate::control::episode::control_steps(self.seconds, self.params.control_hz)?;
         if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
             bail!("--action-noise {} must be finite and >= 0", self.action_noise);
+        }
+        // 2 is 0.5 rad of noise on each joint target: past it the data is noise, not
+        // Phi's corrections (0.3 already ends half the open zone's episodes).
+        if self.action_noise > MAX_ACTION_NOISE {
+            bail!("--action-noise {} is past {MAX_ACTION_NOISE} (action units; 0.3 is the open zone's default)", self.action_noise);
         }
         if !(0.0..=1.0).contains(&self.switch_probability) {
             bail!("--switch-probability {} outside [0, 1]", self.switch_probability);
