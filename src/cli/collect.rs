@@ -35,7 +35,7 @@ pub struct CollectArgs {
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
     /// Std of the Gaussian noise on Phi's action (action units; 0.1 = 0.025 rad).
-    /// Default: the task's, 0.3 for open and 0.15 for side and sneak.
+    /// Default: the task's, 0.3 for open and 0.15 for side and sneak; at most 2.
     #[arg(long)]
     pub action_noise: Option<f64>,
     /// Chance of switching to a second style mid-episode.
