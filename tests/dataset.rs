@@ -930,3 +930,34 @@ fn a_damaged_records_error_is_plain_text() {
     }
     assert!(parse_errors > 0, "no flip reached the record parser");
 }
+
+/// An episode that ends before its last step, or holds a value that is not finite,
+/// is refused on reading with salvage's hint; salvage then leaves it out and keeps the
+/// rest (it had copied it, or failed in its writer, and the hint looped).
+#[test]
+fn salvage_leaves_out_episodes_that_end_early_or_are_not_finite() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, spoil) in [("early", 0), ("nan-pose", 1)] {
+        let path = dir.path().join(format!("{name}.mcap"));
+        let (ep0, ts0) = episode(0, 5);
+        let (ep1, mut ts1) = episode(1, 4);
+        let (ep2, ts2) = episode(2, 3);
+        match spoil {
+            0 => ts1[1].done = true,
+            _ => ts1[2].base_pose[0] = f32::NAN,
+        }
+        let mut messages = messages_of(ep0, ts0);
+        messages.extend(messages_of(ep1, ts1));
+        messages.extend(messages_of(ep2, ts2));
+        write_messages(&path, &messages);
+        if spoil == 0 {
+            let e = format!("{:#}", read(&path, false).unwrap_err());
+            assert!(e.contains("ends its episode (done), but step 2 follows; `dldl dataset salvage"), "{e}");
+        }
+        let out = dir.path().join(format!("{name}-kept.mcap"));
+        let s = dldl::data::store::salvage(&path, &out).unwrap();
+        assert_eq!((s.episodes, s.transitions, s.broken_episodes, s.partial_episodes), (2, 8, 1, 0), "{name}");
+        let d = read(&out, false).unwrap();
+        assert_eq!(d.episodes.iter().map(|e| e.episode).collect::<Vec<_>>(), [0, 2], "{name}");
+    }
+}

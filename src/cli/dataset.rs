@@ -105,14 +105,17 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             if s.partial_episodes > 0 {
                 left += &format!("; left out {} episodes only partly there", s.partial_episodes);
             }
+            if s.broken_episodes > 0 {
+                left += &format!("; left out {} episodes ending before their last step or holding a value that is not finite", s.broken_episodes);
+            }
             if s.duplicate_records > 0 {
                 left += &format!("; ignored {} second records of an episode", s.duplicate_records);
             }
             println!("wrote {}: {} whole episodes, {} transitions{left}", out.display(), s.episodes, s.transitions);
-            let read = match (&s.lost, s.partial_episodes + s.duplicate_records) {
+            let read = match (&s.lost, s.partial_episodes + s.broken_episodes + s.duplicate_records) {
                 (Some(lost), _) => lost.as_str(),
                 (None, 0) => "the file was whole, nothing lost",
-                (None, _) => "every chunk was readable, but its episodes did not match their records (see above)",
+                (None, _) => "every chunk was readable, but some episodes were not whole or sound (left out, as said)",
             };
             println!("  reading {}: {read}", file.display());
             Ok(())

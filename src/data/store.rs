@@ -623,6 +623,9 @@ pub struct Salvaged {
     pub transitions: usize,
     /// Episodes only partly there (a lost chunk held the rest), left out.
     pub partial_episodes: usize,
+    /// Whole episodes that end before their last step or hold a non-finite value
+    /// (which reading refuses), left out.
+    pub broken_episodes: usize,
     /// Second records of an episode, left out (its first is kept).
     pub duplicate_records: usize,
     /// What could not be read (None: the file was whole).
@@ -650,7 +653,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     for (i, &e) in d.episode.iter().enumerate() {
         rows.entry(e).or_default().push(i);
     }
-    let (mut episodes, mut transitions, mut partial_episodes) = (0, 0, 0);
+    let (mut episodes, mut transitions, mut partial_episodes, mut broken_episodes) = (0, 0, 0, 0);
     let mut seen = std::collections::BTreeSet::new();
     let mut duplicates = 0;
     for ep in &d.episodes {
@@ -667,6 +670,16 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
         let whole = held.len() == ep.steps as usize && held.iter().enumerate().all(|(k, &i)| d.step[i] as usize == k);
         if !whole {
             partial_episodes += 1;
+            continue;
+        }
+        // Whole, but not a dataset's episode: one ending before its last step (with
+        // steps after it), or holding a value that is not finite; reading refuses both.
+        let last = held.len() - 1;
+        let ends_early = held[..last].iter().any(|&i| d.done[i] || d.terminated[i]);
+        let finite = |v: &[f32], w: usize| held.iter().all(|&i| v[i * w..(i + 1) * w].iter().all(|x| x.is_finite()));
+        let values_finite = finite(&d.obs, od) && finite(&d.next_obs, od) && finite(&d.action, ad) && finite(&d.reward, 1) && finite(&d.base_pose, 7) && finite(&d.base_velocity, 6);
+        if ends_early || !values_finite {
+            broken_episodes += 1;
             continue;
         }
         let ts: Vec<Transition> = held
@@ -697,10 +710,10 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     if episodes == 0 {
         let _ = discard_saying(w);
         let lost = d.lost.as_deref().map(|l| format!("; {l}")).unwrap_or_default();
-        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part{lost})", input.display(), d.len());
+        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part, {broken_episodes} ending early or not finite{lost})", input.display(), d.len());
     }
     w.finish()?;
-    Ok(Salvaged { episodes, transitions, partial_episodes, duplicate_records: duplicates, lost: d.lost })
+    Ok(Salvaged { episodes, transitions, partial_episodes, broken_episodes, duplicate_records: duplicates, lost: d.lost })
 }
 
 enum Row {
