@@ -192,6 +192,7 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["record", "--seconds", "0.1", "--out", notes.as_str()], "exists and is not a Rerun recording"),
         (vec!["dataset", "info", bag.as_str(), "--plot", notes.as_str()], "exists and is not a Rerun recording"),
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", bag2.as_str(), "--replace"], "is not a dataset of this tool's (a message before any layout record)"),
+        (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag2.as_str(), "--replace"], "is not a dataset of this tool's (a message before any layout record)"),
         // Export writes (or removes) only a latent library beside its model.
         (vec!["export", "--checkpoint", g1_model, "--out", &stray.replace(".latents.json", ".safetensors")], "stray.latents.json exists and is not a latent library"),
         // Nor take those names when the file is not there (yet, or any more).
@@ -216,6 +217,10 @@ fn commands_never_write_over_what_they_did_not_make() {
     assert_eq!(std::fs::read(&train_log).unwrap(), b"a training run's curves");
     assert_eq!(std::fs::read(&eval_rrd).unwrap(), b"an evaluation's heat maps");
     assert_eq!(std::fs::read(&notes).unwrap(), b"someone's notes");
+    // An empty file at the name holds nothing to lose: --replace writes over it.
+    let empty = keep("empty.mcap", b"");
+    let out = dldl(&["collect", "--episodes", "1", "--seconds", "0.1", "--out", &empty, "--replace"]);
+    assert!(out.status.success() && dldl::data::read(Path::new(&empty), false).is_ok(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(std::fs::read(&bag2).unwrap(), std::fs::read(&bag).unwrap());
     assert_eq!(std::fs::read(&stray).unwrap(), br#"{"foo": 1}"#);
     assert!(!Path::new(&stray.replace(".latents.json", ".safetensors")).exists(), "export wrote its model before refusing");

@@ -248,17 +248,22 @@ fn dataset_info_reports_the_contents_and_refuses_a_truncated_file_without_salvag
     // A value that is not finite (no writer of ours makes one) is said before the
     // figures it spoils: what train reads, then eval's descriptor.
     let layout_json = serde_json::to_string(&layout()).unwrap();
-    for (field, says) in [("reward", "the dataset's reward is NaN at transition 2 (episode 0, step 2)"), ("base_velocity", "the dataset's base velocity component 1 is NaN at transition 2 (episode 0, step 2)")] {
+    for (field, says) in [
+        ("reward", "the dataset's reward is NaN at transition 2 (episode 0, step 2); `dldl train` refuses this dataset"),
+        ("base_velocity", "the dataset's base velocity component 1 is NaN at transition 2 (episode 0, step 2); train does not read it"),
+        ("base_pose", "the dataset's base pose component 1 is NaN at transition 2 (episode 0, step 2); train does not read it"),
+    ] {
         let (_, mut ts) = episode(0, 4);
         match field {
             "reward" => ts[2].reward = f32::NAN,
+            "base_pose" => ts[2].base_pose[1] = f32::NAN,
             _ => ts[2].base_velocity[1] = f32::NAN,
         }
         let nan = dir.path().join("nan.mcap");
         write_raw(&nan, &layout_json, &ts);
         let out = std::process::Command::new(bin).args(["dataset", "info"]).arg(&nan).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(out.status.success() && text.contains(&format!("NOT FINITE: {says}; `dldl train` refuses this dataset")), "{field}: {text}{}", String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success() && text.contains(&format!("NOT FINITE: {says}")), "{field}: {text}{}", String::from_utf8_lossy(&out.stderr));
     }
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();

@@ -55,14 +55,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
     let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("datasets/{}-{}.mcap", a.robot, a.task)));
     crate::fsutil::check_output("--out", &out, "mcap", &[&a.scene])?;
-    if out.exists() && !a.replace {
-        anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
-    }
-    if out.exists() {
-        if let Some(why) = crate::data::store::not_ours(&out)? {
-            anyhow::bail!("{} exists and is not a dataset of this tool's ({why}): --replace writes only over one; choose another --out", out.display());
-        }
-    }
+    crate::data::store::check_replaceable(&out, a.replace)?;
     let cfg = CollectConfig {
         task: a.task.clone(),
         scene: a.scene.clone(),

@@ -82,9 +82,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             if crate::fsutil::same_file(&partial, &bag) {
                 anyhow::bail!("--out {}: the import writes {} first, which is the bag being read; give another name", out.display(), partial.display());
             }
-            if out.exists() && !replace {
-                anyhow::bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
-            }
+            crate::data::store::check_replaceable(&out, replace)?;
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry, header_stamps };
             let spin = crate::progress::spinner(format!("importing {}", bag.display()));
@@ -132,15 +130,26 @@ fn spread(values: &[f64]) -> String {
     format!("min {lo:+.3}  mean {mean:+.3}  max {hi:+.3}")
 }
 
-/// The first value of `d` that is not finite: what the networks read
-/// (`learn::data::check_finite`), then the base velocity, eval's QD descriptor.
+/// The first value of `d` that is not finite, and what refuses it: what the networks
+/// read (`learn::data::check_finite`: train), then the base pose and velocity (the
+/// QD descriptor and the plot read them; salvage leaves such an episode out).
 fn not_finite(d: &data::Dataset) -> Option<String> {
     if let Err(e) = crate::learn::data::check_finite(d) {
-        return Some(format!("{e:#}"));
+        return Some(format!("{e:#}; `dldl train` refuses this dataset"));
     }
-    let i = d.base_velocity.iter().position(|v| !v.is_finite())?;
-    let t = i / 6;
-    Some(format!("the dataset's base velocity component {} is {} at transition {t} (episode {}, step {})", i % 6, d.base_velocity[i], d.episode[t], d.step[t]))
+    for (name, values, width) in [("base pose", &d.base_pose, 7), ("base velocity", &d.base_velocity, 6)] {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            let t = i / width;
+            return Some(format!(
+                "the dataset's {name} component {} is {} at transition {t} (episode {}, step {}); train does not read it, the figures below and --plot do, and `dldl dataset salvage` leaves that episode out",
+                i % width,
+                values[i],
+                d.episode[t],
+                d.step[t]
+            ));
+        }
+    }
+    None
 }
 
 fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -> Result<()> {
@@ -164,7 +173,7 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
     }
     // Said before the figures it spoils (a NaN return, a NaN mean velocity).
     if let Some(why) = not_finite(&d) {
-        println!("  NOT FINITE: {why}; `dldl train` refuses this dataset, and the figures below may read NaN");
+        println!("  NOT FINITE: {why}");
     }
     // Per episode: return, length, average base velocity. The velocity is eval's QD
     // descriptor: over the steps before an ending fall or contact (that step's state is

@@ -607,14 +607,22 @@ fn leftover(path: &Path) -> Result<Leftover> {
     Ok(Leftover::Foreign(why))
 }
 
-/// Why the file at `path` is not a dataset of this tool's (read as far as its first
-/// message), or None when it is one: what `collect --replace` may write over (a ROS 2
-/// bag at the name is not).
-pub fn not_ours(path: &Path) -> Result<Option<String>> {
-    Ok(match leftover(path)? {
-        Leftover::Empty | Leftover::Messages => None,
-        Leftover::Foreign(why) => Some(why),
-    })
+/// A dataset `collect` or `import-ros2` is to write at `out`: a file there is kept
+/// unless `replace`, and even then written over only if it is a dataset of this
+/// tool's (read as far as its first message) or empty; a ROS 2 bag, or any other
+/// file at the name, is not.
+pub fn check_replaceable(out: &Path, replace: bool) -> Result<()> {
+    let Ok(meta) = std::fs::metadata(out) else { return Ok(()) };
+    if !replace {
+        bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());
+    }
+    if meta.len() == 0 {
+        return Ok(());
+    }
+    if let Leftover::Foreign(why) = leftover(out)? {
+        bail!("{} exists and is not a dataset of this tool's ({why}): --replace writes only over one; choose another --out", out.display());
+    }
+    Ok(())
 }
 
 /// What [`salvage`] kept of a damaged dataset.
