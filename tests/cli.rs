@@ -167,6 +167,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     let notes = keep("notes.rrd", b"someone's notes");
     let bag2 = keep("bag2.mcap", &std::fs::read(&bag).unwrap());
     let stray = keep("stray.latents.json", br#"{"foo": 1}"#);
+    let sweep_csv = keep("cc-g1.csv", b"someone's table");
     for (args, says) in [
         (vec!["encode", "--checkpoint", exported.as_str(), "--dataset", bag.as_str(), "--out", exported.as_str()], "should end in .json"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag.as_str()], "is the input"),
@@ -193,6 +194,7 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["dataset", "info", bag.as_str(), "--plot", notes.as_str()], "exists and is not a Rerun recording"),
         (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", bag2.as_str(), "--replace"], "is not a dataset of this tool's (a message before any layout record)"),
         (vec!["dataset", "import-ros2", bag.as_str(), "--out", bag2.as_str(), "--replace"], "is not a dataset of this tool's (a message before any layout record)"),
+        (vec!["check-controller", "--robots", "g1", "--sweep", "2", "--sweep-seconds", "0.2", "--sweep-out", &sweep_csv.replace("cc-g1.csv", "cc.csv")], "cc-g1.csv exists and is not a controller sweep's CSV"),
         // Export writes (or removes) only a latent library beside its model.
         (vec!["export", "--checkpoint", g1_model, "--out", &stray.replace(".latents.json", ".safetensors")], "stray.latents.json exists and is not a latent library"),
         // Nor take those names when the file is not there (yet, or any more).
@@ -217,6 +219,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     assert_eq!(std::fs::read(&train_log).unwrap(), b"a training run's curves");
     assert_eq!(std::fs::read(&eval_rrd).unwrap(), b"an evaluation's heat maps");
     assert_eq!(std::fs::read(&notes).unwrap(), b"someone's notes");
+    assert_eq!(std::fs::read(&sweep_csv).unwrap(), b"someone's table");
     // An empty file at the name holds nothing to lose: --replace writes over it.
     let empty = keep("empty.mcap", b"");
     let out = dldl(&["collect", "--episodes", "1", "--seconds", "0.1", "--out", &empty, "--replace"]);

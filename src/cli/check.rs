@@ -111,6 +111,15 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
         // F.csv names the files F-<robot>.csv: a folder (`out/`) or another extension
         // (`d.mcap` -> `d-g1.csv`) would be written as something it does not say.
         crate::fsutil::check_output("--sweep-out", path, "csv", &[])?;
+        // Written only over a sweep's own CSV: a file of that name holding anything else
+        // was replaced without a word.
+        for name in &a.robots {
+            let file = sweep_csv(path, name);
+            let ours = std::fs::read_to_string(&file).map(|t| t.starts_with(&sweep_header()));
+            if file.exists() && !matches!(ours, Ok(true)) {
+                anyhow::bail!("{} exists and is not a controller sweep's CSV (its header is not `{}`): give another --sweep-out", file.display(), sweep_header().trim_end());
+            }
+        }
         crate::fsutil::create_parent(path)?;
     }
     for name in &a.robots {
@@ -155,9 +164,8 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
             println!("    {pname:<15} [{lo:>6.3}, {hi:>6.3}]  {:>8} / {:<8}", rate(&|v| v < lo + third), rate(&|v| v > hi - third));
         }
         if let Some(path) = &a.sweep_out {
-            let stem = path.with_extension("");
-            let file = std::path::PathBuf::from(format!("{}-{name}.csv", stem.display()));
-            let mut text = format!("seed,{},fell_at,vx,vy,vz\n", GaitStyle::names().join(","));
+            let file = sweep_csv(path, name);
+            let mut text = sweep_header();
             for (i, o) in out.iter().enumerate() {
                 let style: Vec<String> = o.style.to_array().iter().map(|v| format!("{v:.5}")).collect();
                 let fell = o.fell_at.map(|t| format!("{t:.2}")).unwrap_or_default();
@@ -168,4 +176,14 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `--sweep-out F.csv`'s file for robot `name`: `F-<name>.csv`.
+fn sweep_csv(path: &std::path::Path, name: &str) -> std::path::PathBuf {
+    std::path::PathBuf::from(format!("{}-{name}.csv", path.with_extension("").display()))
+}
+
+/// The sweep CSV's first line.
+fn sweep_header() -> String {
+    format!("seed,{},fell_at,vx,vy,vz\n", GaitStyle::names().join(","))
 }
