@@ -249,15 +249,38 @@ pub fn create_parent(path: &Path) -> Result<()> {
 /// leaves half a file behind. A write that fails (a full disk) removes its temporary
 /// file: left, it kept the disk full.
 pub fn write_atomic(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
+    stage(path, contents)?.put_in_place()
+}
+
+/// `contents` written beside `path` (`path.tmp`), not yet in its place: for two files
+/// that go together (a model and its library), each staged before either is moved.
+/// Dropped unplaced, the temporary file goes.
+pub struct Staged {
+    tmp: PathBuf,
+    path: PathBuf,
+}
+
+/// Stages `contents` for `path`; a write that fails (a full disk) removes its
+/// temporary file: left, it kept the disk full.
+pub fn stage(path: &Path, contents: impl AsRef<[u8]>) -> Result<Staged> {
     check_not_folder(path)?;
-    let tmp = with_suffix(path, ".tmp");
-    let written = std::fs::write(&tmp, contents)
-        .with_context(|| format!("cannot write {}", tmp.display()))
-        .and_then(|()| std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display())));
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
+    let staged = Staged { tmp: with_suffix(path, ".tmp"), path: path.to_path_buf() };
+    std::fs::write(&staged.tmp, contents).with_context(|| format!("cannot write {}", staged.tmp.display()))?;
+    Ok(staged)
+}
+
+impl Staged {
+    /// Moves the staged file to its path.
+    pub fn put_in_place(self) -> Result<()> {
+        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("cannot move {} to {}", self.tmp.display(), self.path.display()))
     }
-    written
+}
+
+impl Drop for Staged {
+    fn drop(&mut self) {
+        // Gone already once put in place.
+        let _ = std::fs::remove_file(&self.tmp);
+    }
 }
 
 #[cfg(test)]

@@ -220,6 +220,17 @@ fn commands_never_write_over_what_they_did_not_make() {
     assert_eq!(std::fs::read(&eval_rrd).unwrap(), b"an evaluation's heat maps");
     assert_eq!(std::fs::read(&notes).unwrap(), b"someone's notes");
     assert_eq!(std::fs::read(&sweep_csv).unwrap(), b"someone's table");
+    // A library that cannot be written (a full disk: Linux's /dev/full) stops the
+    // export before its model: a new model had been left without its library.
+    #[cfg(target_os = "linux")]
+    {
+        let full = dir.path().join("full.safetensors");
+        std::os::unix::fs::symlink("/dev/full", dir.path().join("full.latents.json.tmp")).unwrap();
+        let out = dldl(&["export", "--checkpoint", g1_model, "--out", full.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("cannot write") && err.contains("full.latents.json.tmp"), "{err}");
+        assert!(!full.exists(), "the model was written without its library");
+    }
     // An empty file at the name holds nothing to lose: --replace writes over it.
     let empty = keep("empty.mcap", b"");
     let out = dldl(&["collect", "--episodes", "1", "--seconds", "0.1", "--out", &empty, "--replace"]);

@@ -348,14 +348,20 @@ pub fn export(a: ExportArgs) -> Result<()> {
     if out_library.exists() && !crate::fsutil::json_with_keys(&out_library, &["checkpoint", "episodes"]) {
         bail!("{} exists and is not a latent library (export writes or removes only one beside the model): move it or choose another --out", out_library.display());
     }
+    // The library is staged before the model is written, and put in place after: a
+    // disk that fills between them had left a new model without its library.
+    let library = library.map(|mut l| {
+        l.checkpoint = a.out.display().to_string();
+        l
+    });
+    let staged = library.as_ref().map(|l| l.stage(&out_library)).transpose()?;
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     let size = if bytes >= 1_000_000 { format!("{:.1} MB", bytes as f64 / 1e6) } else { format!("{:.0} kB", bytes as f64 / 1e3) };
     println!("wrote {} ({size}: the policy, its weights in f16, and the normaliser)", a.out.display());
     let out = out_library;
-    if let Some(mut library) = library {
-        library.checkpoint = a.out.display().to_string();
-        library.save(&out)?;
+    if let (Some(library), Some(staged)) = (library, staged) {
+        staged.put_in_place()?;
         println!("wrote {} ({} latents)", out.display(), library.episodes.len());
     } else {
         if ck.config.latent_free {

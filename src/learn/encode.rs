@@ -244,6 +244,11 @@ impl LatentLibrary {
         write_atomic(path, &serde_json::to_string_pretty(self)?)
     }
 
+    /// Written beside `path`, to be put in place with the model it goes with.
+    pub fn stage(&self, path: &Path) -> Result<crate::fsutil::Staged> {
+        crate::fsutil::stage(path, serde_json::to_string_pretty(self)?)
+    }
+
     /// The library at `path` (beside `model`, read as `ck`), which must be of its robot,
     /// hold latents of its size and, when the library says, come from its policy.
     pub fn load_for(path: &Path, model: &Path, ck: &Checkpoint) -> Result<Self> {
