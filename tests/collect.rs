@@ -174,3 +174,21 @@ fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_a
     assert!(err.contains("of 2000 episodes;") && err.contains("d.mcap.partial holds them"), "{err}");
     assert!(std::fs::read(&out).unwrap() == earlier, "the earlier dataset changed");
 }
+
+/// An error after some episodes were written (here the scene file gone between two
+/// batches) says where they are kept: the .partial, which salvage makes a dataset of
+/// (a full disk had left it unnamed, and the next run refused it).
+#[test]
+fn an_error_after_written_episodes_names_the_partial_that_holds_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("scene.toml");
+    std::fs::copy(dldl::sim::scene::default_scene_path(), &scene).unwrap();
+    let cfg = CollectConfig { episodes: 8, seconds: 0.1, scene: scene.clone(), ..small("open") };
+    let out = dir.path().join("d.mcap");
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let e = pool.install(|| collect(&g1(), &cfg, &out, |_| drop(std::fs::remove_file(&scene)))).unwrap_err();
+    let e = format!("{e:#}");
+    assert!(e.contains("stopped after 4 of 8 episodes") && e.contains("d.mcap.partial holds them"), "{e}");
+    let kept = dir.path().join("kept.mcap");
+    assert_eq!(dldl::data::store::salvage(&dir.path().join("d.mcap.partial"), &kept).unwrap().episodes, 4);
+}

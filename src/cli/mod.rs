@@ -51,8 +51,9 @@ impl Cli {
 pub enum Command {
     /// Run the simulation (standing balance or the walking controller) and write or stream a Rerun recording.
     ///
-    /// Ctrl-C ends it after the step under way, with the file closed under its name
-    /// (exit status 130); a second Ctrl-C exits at once.
+    /// Ctrl-C ends it after the step under way, with the file closed under its name, or
+    /// as NAME.interrupted.rrd when an earlier recording is there (kept); exit status
+    /// 130; a second Ctrl-C exits at once.
     Record(record::RecordArgs),
     /// Run the walking controller's acceptance scenarios over seeds and print the table.
     CheckController(check::CheckArgs),

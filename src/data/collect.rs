@@ -275,6 +275,16 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
             cfg.episodes,
         ))
     };
+    // Any other error: the episodes already written stay in the .partial, and the
+    // error says so (a full disk had left it unnamed, and the next run refused it).
+    let kept = |e: anyhow::Error, done: u32, writer: DatasetWriter| {
+        if done == 0 {
+            let _ = crate::data::store::discard_saying(writer);
+            return e.context(format!("nothing written{earlier}"));
+        }
+        let (partial, salvaged) = (partial.display(), salvaged.display());
+        e.context(format!("stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}", cfg.episodes))
+    };
     while done < cfg.episodes {
         let end = (done + batch).min(cfg.episodes);
         let episodes: Vec<_> = match (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(stopped(done)) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>() {
@@ -284,10 +294,12 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
                 let _ = crate::data::store::discard_saying(writer);
                 return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped before the first episode was written: nothing written{earlier}")));
             }
-            Err(e) => return Err(e),
+            Err(e) => return Err(kept(e, done, writer)),
         };
         for (msg, transitions) in &episodes {
-            writer.write_episode(msg, transitions)?;
+            if let Err(e) = writer.write_episode(msg, transitions) {
+                return Err(kept(e, done, writer));
+            }
         }
         done = end;
         progress(done);

@@ -208,10 +208,14 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
     for task in &cfg.tasks {
         let path = cfg.checkpoints.get(task).with_context(|| format!("no DLDL checkpoint for task {task}"))?;
         if !path.exists() {
-            bail!(
-                "{} not found. `checkpoints/` holds what `dldl train` writes and is not in git; on a fresh clone sweep the shipped models: --checkpoints 'assets/models/{{robot}}-{{task}}.safetensors' --awac none",
-                path.display()
-            );
+            // The fresh-clone hint is for the default folder's names, not the user's.
+            if path.starts_with("checkpoints") {
+                bail!(
+                    "{} not found. `checkpoints/` holds what `dldl train` writes and is not in git; on a fresh clone sweep the shipped models: --checkpoints 'assets/models/{{robot}}-{{task}}.safetensors' --awac none",
+                    path.display()
+                );
+            }
+            bail!("{} not found (task {task} of --checkpoints)", path.display());
         }
         let ckpt = Checkpoint::read(path)?;
         if let Some(want) = &cfg.robot {
