@@ -86,11 +86,17 @@ pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
         anyhow::bail!("{flag} {} is the name of the evaluation {}'s recording: give another name", out.display(), result.display());
     }
     // Nor any file that is not a Rerun recording (a text file given `--out x.rrd`).
-    if let Ok(meta) = std::fs::symlink_metadata(out) {
+    // (Through a link to one, as the writer goes; a FIFO or device is not read.)
+    if let Ok(meta) = std::fs::metadata(out) {
         use std::io::Read;
+        if !meta.is_file() {
+            anyhow::bail!("{flag} {} exists and is not a file: give another name", out.display());
+        }
         let mut magic = vec![];
-        let read = meta.is_file() && std::fs::File::open(out).and_then(|f| f.take(RRD_MAGIC.len() as u64).read_to_end(&mut magic)).is_ok();
-        if !read || !(magic.is_empty() || magic == RRD_MAGIC) {
+        std::fs::File::open(out)
+            .and_then(|f| f.take(RRD_MAGIC.len() as u64).read_to_end(&mut magic))
+            .with_context(|| format!("{flag} {} exists and cannot be read to see what it is", out.display()))?;
+        if !(magic.is_empty() || magic == RRD_MAGIC) {
             anyhow::bail!("{flag} {} exists and is not a Rerun recording (it does not begin as an .rrd does): give another name", out.display());
         }
     }
@@ -256,7 +262,8 @@ pub fn write_atomic(path: &Path, contents: impl AsRef<[u8]>) -> Result<()> {
 /// that go together (a model and its library), each staged before either is moved.
 /// Dropped unplaced, the temporary file goes.
 pub struct Staged {
-    tmp: PathBuf,
+    /// None once put in place: the name is no longer this write's.
+    tmp: Option<PathBuf>,
     path: PathBuf,
 }
 
@@ -264,22 +271,31 @@ pub struct Staged {
 /// temporary file: left, it kept the disk full.
 pub fn stage(path: &Path, contents: impl AsRef<[u8]>) -> Result<Staged> {
     check_not_folder(path)?;
-    let staged = Staged { tmp: with_suffix(path, ".tmp"), path: path.to_path_buf() };
-    std::fs::write(&staged.tmp, contents).with_context(|| format!("cannot write {}", staged.tmp.display()))?;
+    let tmp = with_suffix(path, ".tmp");
+    let staged = Staged { tmp: Some(tmp.clone()), path: path.to_path_buf() };
+    std::fs::write(&tmp, contents).with_context(|| format!("cannot write {}", tmp.display()))?;
     Ok(staged)
 }
 
 impl Staged {
     /// Moves the staged file to its path.
-    pub fn put_in_place(self) -> Result<()> {
-        std::fs::rename(&self.tmp, &self.path).with_context(|| format!("cannot move {} to {}", self.tmp.display(), self.path.display()))
+    pub fn put_in_place(mut self) -> Result<()> {
+        let tmp = self.tmp.take().expect("staged until put in place");
+        let moved = std::fs::rename(&tmp, &self.path).with_context(|| format!("cannot move {} to {}", tmp.display(), self.path.display()));
+        if moved.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        moved
     }
 }
 
 impl Drop for Staged {
     fn drop(&mut self) {
-        // Gone already once put in place.
-        let _ = std::fs::remove_file(&self.tmp);
+        // Not put in place: its temporary file goes. Once moved, the `.tmp` name may be
+        // another write's, and is left alone.
+        if let Some(tmp) = &self.tmp {
+            let _ = std::fs::remove_file(tmp);
+        }
     }
 }
 

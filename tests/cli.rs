@@ -87,7 +87,7 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(err.starts_with("error: the config from --set log_every=7: cannot train with it: checkpoint_every (500)"), "{err}");
     for hz in ["0", "nan"] {
         let err = String::from_utf8_lossy(&dldl(&["record", "--seconds", "1", "--control-hz", hz, "--out", &dir.path().join("hz.rrd").to_string_lossy()]).stderr).to_string();
-        assert!(err.starts_with(&format!("error: --control-hz {}: the control rate must be positive", if hz == "0" { "0" } else { "NaN" })), "{err}");
+        assert!(err.starts_with(&format!("error: --control-hz {}: the control rate must be a finite positive number", if hz == "0" { "0" } else { "NaN" })), "{err}");
     }
     let err = String::from_utf8_lossy(&dldl(&["collect", "--episodes", "1", "--seconds", "0.1", "--action-noise", "1e9", "--out", &dir.path().join("n.mcap").to_string_lossy()]).stderr).to_string();
     assert!(err.starts_with("error: --action-noise 1000000000 is past 2"), "{err}");
@@ -230,6 +230,15 @@ fn commands_never_write_over_what_they_did_not_make() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && err.contains("cannot write") && err.contains("full.latents.json.tmp"), "{err}");
         assert!(!full.exists(), "the model was written without its library");
+    }
+    // A link to a recording is written through, as to the recording.
+    #[cfg(unix)]
+    {
+    let rec = dir.path().join("mine.rrd");
+    assert!(dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]).status.success());
+    std::os::unix::fs::symlink(&rec, dir.path().join("link.rrd")).unwrap();
+    let out = dldl(&["record", "--seconds", "0.1", "--out", dir.path().join("link.rrd").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     }
     // An empty file at the name holds nothing to lose: --replace writes over it.
     let empty = keep("empty.mcap", b"");

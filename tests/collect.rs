@@ -172,6 +172,7 @@ fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_a
     let err = String::from_utf8_lossy(&done.stderr);
     assert_eq!(done.status.code(), Some(130), "{err}");
     assert!(err.contains("of 2000 episodes;") && err.contains("d.mcap.partial holds them"), "{err}");
+    assert_eq!(err.matches("holds them").count(), 1, "said once: {err}");
     assert!(std::fs::read(&out).unwrap() == earlier, "the earlier dataset changed");
 }
 

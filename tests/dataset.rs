@@ -905,13 +905,34 @@ fn bytes_after_the_end_of_the_file_are_an_error_and_salvage_keeps_what_came_befo
         let joined = dir.path().join(name);
         std::fs::write(&joined, [bytes.as_slice(), tail.as_slice()].concat()).unwrap();
         let e = format!("{:#}", read(&joined, false).unwrap_err());
-        assert!(e.contains(name) && e.contains(&format!("{} bytes after the file's end magic, at byte {}", tail.len(), bytes.len())), "{e}");
+        assert!(e.contains(&format!("{name} has bytes past its end: read whole")) && e.contains(&format!("then {} bytes after the file's end magic, from byte {}", tail.len(), bytes.len())), "{e}");
         let d = read(&joined, true).unwrap();
         assert_eq!(d.len(), 20, "{name}: the first file's transitions");
         assert!(d.lost.as_deref().is_some_and(|l| l.contains("bytes after the file's end magic")), "{:?}", d.lost);
     }
     // The file itself reads whole.
     assert!(read(&path, false).unwrap().lost.is_none());
+}
+
+/// An episode of no step (a collect whose first step blew up writes one) is a
+/// dataset's episode: written, read, and salvaged (salvage's early-ending check
+/// panicked on it); the writer refuses an episode that ends before its last step.
+#[test]
+fn an_episode_of_no_step_is_salvaged_and_the_writer_refuses_an_early_ending() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("z.mcap");
+    let mut w = DatasetWriter::create(&path, layout()).unwrap();
+    let (ep0, ts0) = episode(0, 3);
+    w.write_episode(&ep0, &ts0).unwrap();
+    w.write_episode(&episode(1, 0).0, &[]).unwrap();
+    let (ep2, mut ts2) = episode(2, 4);
+    ts2[1].terminated = true;
+    let e = format!("{:#}", w.write_episode(&ep2, &ts2).unwrap_err());
+    assert!(e.contains("episode 2: step 1 ends it (terminated), but step 2 follows"), "{e}");
+    w.finish().unwrap();
+    assert_eq!(read(&path, false).unwrap().episodes.len(), 2);
+    let s = dldl::data::store::salvage(&path, &dir.path().join("zs.mcap")).unwrap();
+    assert_eq!((s.episodes, s.transitions, s.broken_episodes), (2, 3, 0));
 }
 
 /// A damaged record's error is one plain line: mcap's parser's message had carried

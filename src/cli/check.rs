@@ -115,7 +115,8 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
         // was replaced without a word.
         for name in &a.robots {
             let file = sweep_csv(path, name);
-            let ours = std::fs::read_to_string(&file).map(|t| t.starts_with(&sweep_header()));
+            // (An empty one holds nothing to lose.)
+            let ours = std::fs::read_to_string(&file).map(|t| t.is_empty() || t.starts_with(&sweep_header()));
             if file.exists() && !matches!(ours, Ok(true)) {
                 anyhow::bail!("{} exists and is not a controller sweep's CSV (its header is not `{}`): give another --sweep-out", file.display(), sweep_header().trim_end());
             }

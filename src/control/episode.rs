@@ -103,7 +103,7 @@ pub struct Episode {
 pub fn control_steps(seconds: f64, control_hz: f64) -> Result<u64> {
     // The rate's own error, not an episode "shorter than inf s".
     if !(control_hz.is_finite() && control_hz > 0.0) {
-        bail!("--control-hz {control_hz}: the control rate must be positive");
+        bail!("--control-hz {control_hz}: the control rate must be a finite positive number");
     }
     let steps = (seconds * control_hz).round() as u64;
     if steps == 0 {

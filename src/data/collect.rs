@@ -268,40 +268,31 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     let partial = writer.partial().to_path_buf();
     let earlier = if out.exists() { format!(", {} is as it was", out.display()) } else { String::new() };
     let salvaged = super::store::salvaged_name(out);
-    let stopped = |done: u32| {
-        let (partial, salvaged) = (partial.display(), salvaged.display());
-        anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
-            "stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}",
-            cfg.episodes,
-        ))
-    };
-    // Any other error: the episodes already written stay in the .partial, and the
-    // error says so (a full disk had left it unnamed, and the next run refused it).
-    let kept = |e: anyhow::Error, done: u32, writer: DatasetWriter| {
-        if done == 0 {
+    // Ctrl-C or any other error: the episodes already written stay in the .partial,
+    // and the error says where (a full disk had left it unnamed, and the next run
+    // refused it); with none written, the .partial goes.
+    let ended = |e: anyhow::Error, written: u32, writer: DatasetWriter| {
+        if written == 0 {
             let _ = crate::data::store::discard_saying(writer);
-            return e.context(format!("nothing written{earlier}"));
+            return e.context(format!("stopped before the first episode was written: nothing written{earlier}"));
         }
         let (partial, salvaged) = (partial.display(), salvaged.display());
-        e.context(format!("stopped after {done} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}", cfg.episodes))
+        e.context(format!("stopped after {written} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}", cfg.episodes))
     };
     while done < cfg.episodes {
         let end = (done + batch).min(cfg.episodes);
-        let episodes: Vec<_> = match (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(stopped(done)) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>() {
+        let episodes: Vec<_> = match (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(crate::interrupt::Interrupted.into()) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>() {
             Ok(e) => e,
-            // Stopped before any episode was written: the .partial holds nothing.
-            Err(e) if done == 0 && crate::interrupt::is_interrupted(&e) => {
-                let _ = crate::data::store::discard_saying(writer);
-                return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped before the first episode was written: nothing written{earlier}")));
-            }
-            Err(e) => return Err(kept(e, done, writer)),
+            Err(e) => return Err(ended(e, done, writer)),
         };
+        // Counted as written, so that a write failing inside a batch says what is kept.
         for (msg, transitions) in &episodes {
             if let Err(e) = writer.write_episode(msg, transitions) {
-                return Err(kept(e, done, writer));
+                return Err(ended(e, done, writer));
             }
+            done += 1;
         }
-        done = end;
+        debug_assert_eq!(done, end);
         progress(done);
     }
     writer.finish()

@@ -21,11 +21,30 @@ pub enum TopLevel<'a> {
     Chunk(&'a [u8]),
 }
 
+/// Where a file stopped being read before its last byte.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Stop {
+    /// Truncated or corrupt: why.
+    Unreadable(String),
+    /// Read whole to its end magic, with `bytes` more after it from byte `at` (a tail
+    /// appended, or two files joined into one).
+    AfterEnd { bytes: u64, at: u64 },
+}
+
+impl std::fmt::Display for Stop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Stop::Unreadable(why) => f.write_str(why),
+            Stop::AfterEnd { bytes, at } => write!(f, "{bytes} byte{} after the file's end magic, from byte {at} (appended to, or two files joined?)", if *bytes == 1 { "" } else { "s" }),
+        }
+    }
+}
+
 /// Reads the file at `path` record by record, in order, handing each to `f`; chunks are
-/// handed packed, for [`chunk_records`]. Returns where the file stopped being readable
-/// (truncated or corrupt), or None when it read to the end; an error from `f` or from
-/// reading the file is returned as is.
-pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>) -> Result<Option<String>> {
+/// handed packed, for [`chunk_records`]. Returns where the file stopped being read
+/// ([`Stop`]), or None when it read to its end; an error from `f` or from reading the
+/// file is returned as is.
+pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>) -> Result<Option<Stop>> {
     let mut file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     let file_len = file.metadata().with_context(|| format!("cannot read {}", path.display()))?.len();
     let options = LinearReaderOptions::default()
@@ -35,7 +54,7 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
     let mut reader = LinearReader::new_with_options(options);
     while let Some(event) = reader.next_event() {
         match event {
-            Err(e) => return Ok(Some(plain(&e))),
+            Err(e) => return Ok(Some(Stop::Unreadable(plain(&e)))),
             Ok(LinearReadEvent::ReadRequest(n)) => {
                 let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
                 reader.notify_read(got);
@@ -43,16 +62,17 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
             Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => f(TopLevel::Chunk(data))?,
             Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
                 Ok(r) => f(TopLevel::Record(r))?,
-                Err(e) => return Ok(Some(format!("bad record (opcode {opcode:#04x}): {}", plain(&e)))),
+                Err(e) => return Ok(Some(Stop::Unreadable(format!("bad record (opcode {opcode:#04x}): {}", plain(&e))))),
             },
         }
     }
-    // The reader stops at the end magic: what follows was never read (bytes appended,
-    // or two files joined into one), and is not passed over in silence.
+    // The reader stops at the end magic, having asked for exactly the bytes up to it:
+    // what follows was never read, and is not passed over in silence. (mcap's own
+    // `check_finishes_after_end_magic` says so too, but not where.)
     use std::io::Seek;
     let at = file.stream_position().with_context(|| format!("cannot read {}", path.display()))?;
     if at < file_len {
-        return Ok(Some(format!("{} bytes after the file's end magic, at byte {at} (appended to, or two files joined?)", file_len - at)));
+        return Ok(Some(Stop::AfterEnd { bytes: file_len - at, at }));
     }
     Ok(None)
 }

@@ -13,7 +13,7 @@ use mcap::records::{MessageHeader, Metadata, Record};
 use prost::Message;
 use serde::{Deserialize, Serialize};
 
-use super::mcap_read::{chunk_records, read_top_level, TopLevel};
+use super::mcap_read::{chunk_records, read_top_level, Stop, TopLevel};
 use super::messages::{descriptor_set, Episode, Transition, EPISODE, TRANSITION};
 
 pub const FORMAT: &str = "dldl-dataset/1";
@@ -300,6 +300,11 @@ impl DatasetWriter {
         if let Some((k, t)) = transitions.iter().enumerate().find(|(k, t)| t.episode != e || t.step as usize != *k) {
             bail!("episode {e}: transition {k} is step {} of episode {}", t.step, t.episode);
         }
+        if let Some((_, before)) = transitions.split_last() {
+            if let Some(t) = before.iter().find(|t| t.done || t.terminated) {
+                bail!("episode {e}: step {} ends it ({}), but step {} follows", t.step, if t.terminated { "terminated" } else { "done" }, t.step + 1);
+            }
+        }
         for t in transitions {
             if let Some(why) = self.layout.misfit(t) {
                 bail!(why);
@@ -448,17 +453,21 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
         }
         Ok(())
     })?;
-    let failure = stopped.map(|e| format!("unreadable after {chunks_ok} chunks ({} transitions): {e}", data.len()));
+    // Cut short, or read whole with more after its end: said as what it is.
+    let failure = stopped.map(|stop| match stop {
+        Stop::Unreadable(why) => ("is truncated or corrupt", format!("unreadable after {chunks_ok} chunks ({} transitions): {why}", data.len())),
+        after @ Stop::AfterEnd { .. } => ("has bytes past its end", format!("read whole ({chunks_ok} chunks, {} transitions), then {after}", data.len())),
+    });
     let Some(layout) = data.layout.clone() else {
         match failure {
-            Some(f) => bail!("{} is truncated or corrupt before its layout record: {f}", path.display()),
+            Some((_, f)) => bail!("{} is truncated or corrupt before its layout record: {f}", path.display()),
             None => bail!("{} is not a dldl dataset (no layout record)", path.display()),
         }
     };
     let mut lost = Vec::new();
-    if let Some(f) = failure {
+    if let Some((what, f)) = failure {
         if !salvage {
-            bail!("dataset {} is truncated or corrupt: {f}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), path.display());
+            bail!("dataset {} {what}: {f}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), path.display());
         }
         lost.push(format!("the rest of the file ({f})"));
     }
@@ -631,8 +640,8 @@ pub struct Salvaged {
     pub transitions: usize,
     /// Episodes only partly there (a lost chunk held the rest), left out.
     pub partial_episodes: usize,
-    /// Whole episodes that end before their last step or hold a non-finite value
-    /// (which reading refuses), left out.
+    /// Whole episodes that end before their last step (which reading refuses) or hold
+    /// a non-finite value (which train refuses, and the writer), left out.
     pub broken_episodes: usize,
     /// Second records of an episode, left out (its first is kept).
     pub duplicate_records: usize,
@@ -681,9 +690,10 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
             continue;
         }
         // Whole, but not a dataset's episode: one ending before its last step (with
-        // steps after it), or holding a value that is not finite; reading refuses both.
-        let last = held.len() - 1;
-        let ends_early = held[..last].iter().any(|&i| d.done[i] || d.terminated[i]);
+        // steps after it), which reading refuses, or holding a value that is not
+        // finite, which train and the writer refuse.
+        // (An episode of no step, a blow-up at its first, has nothing to end early.)
+        let ends_early = held.split_last().is_some_and(|(_, before)| before.iter().any(|&i| d.done[i] || d.terminated[i]));
         let finite = |v: &[f32], w: usize| held.iter().all(|&i| v[i * w..(i + 1) * w].iter().all(|x| x.is_finite()));
         let values_finite = finite(&d.obs, od) && finite(&d.next_obs, od) && finite(&d.action, ad) && finite(&d.reward, 1) && finite(&d.base_pose, 7) && finite(&d.base_velocity, 6);
         if ends_early || !values_finite {

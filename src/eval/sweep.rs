@@ -209,7 +209,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
         let path = cfg.checkpoints.get(task).with_context(|| format!("no DLDL checkpoint for task {task}"))?;
         if !path.exists() {
             // The fresh-clone hint is for the default folder's names, not the user's.
-            if path.starts_with("checkpoints") {
+            if path.components().any(|c| c.as_os_str() == "checkpoints") {
                 bail!(
                     "{} not found. `checkpoints/` holds what `dldl train` writes and is not in git; on a fresh clone sweep the shipped models: --checkpoints 'assets/models/{{robot}}-{{task}}.safetensors' --awac none",
                     path.display()

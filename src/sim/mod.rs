@@ -54,7 +54,7 @@ impl SimParams {
             bail!("--iterations {n}: solver substeps must be within {SOLVER_ITERATIONS:?}");
         }
         if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            bail!("--control-hz {}: the control rate must be positive", self.control_hz);
+            bail!("--control-hz {}: the control rate must be a finite positive number", self.control_hz);
         }
         let n = self.substeps_f();
         if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {

@@ -127,7 +127,6 @@ impl PlotLook {
     }
 }
 
-/// A view's blueprint path (none for a container).
 /// The events (contacts, fallbacks, falls) as a text log, and its path for
 /// [`Layout::text_logs`] (its columns: level and text).
 pub fn events_view() -> (ContainerLike, Vec<rerun::EntityPath>) {
@@ -136,6 +135,7 @@ pub fn events_view() -> (ContainerLike, Vec<rerun::EntityPath>) {
     (events, text_logs)
 }
 
+/// A view's blueprint path (none for a container).
 pub fn view_path(view: &ContainerLike) -> Option<rerun::EntityPath> {
     match view {
         ContainerLike::View(v) => Some(v.blueprint_path()),
