@@ -258,17 +258,23 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
     Robot::from_config(&cfg).unwrap();
 }
 
-/// A robots folder whose g1 file names itself h1_2 is refused: files, checkpoints and
-/// datasets would carry the wrong name.
-#[test]
-fn a_robot_file_must_carry_its_folders_name() {
+/// A scratch robots folder (for `DLDL_ROBOTS`) holding `g1/` with the shipped
+/// robot.toml, and the shipped folder (for the URDF, as is or edited).
+fn scratch_g1() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let g1 = dir.path().join("g1");
     std::fs::create_dir(&g1).unwrap();
     let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1");
-    for f in ["robot.toml", "g1.urdf"] {
-        std::fs::copy(shipped.join(f), g1.join(f)).unwrap();
-    }
+    std::fs::copy(shipped.join("robot.toml"), g1.join("robot.toml")).unwrap();
+    (dir, g1, shipped)
+}
+
+/// A robots folder whose g1 file names itself h1_2 is refused: files, checkpoints and
+/// datasets would carry the wrong name.
+#[test]
+fn a_robot_file_must_carry_its_folders_name() {
+    let (dir, g1, shipped) = scratch_g1();
+    std::fs::copy(shipped.join("g1.urdf"), g1.join("g1.urdf")).unwrap();
     let text = std::fs::read_to_string(g1.join("robot.toml")).unwrap();
     std::fs::write(g1.join("robot.toml"), text.replace("name = \"g1\"", "name = \"h1_2\"")).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dldl")).args(["robot", "info", "--robot", "g1"]).env("DLDL_ROBOTS", dir.path()).output().unwrap();
@@ -286,11 +292,7 @@ fn a_robot_file_must_carry_its_folders_name() {
 /// once (only `robot info` had said a missing mesh's proxy box).
 #[test]
 fn a_missing_mesh_is_said_once_by_the_commands_that_simulate_the_robot() {
-    let dir = tempfile::tempdir().unwrap();
-    let g1 = dir.path().join("g1");
-    std::fs::create_dir(&g1).unwrap();
-    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/g1");
-    std::fs::copy(shipped.join("robot.toml"), g1.join("robot.toml")).unwrap();
+    let (dir, g1, shipped) = scratch_g1();
     // The pelvis's collision box becomes a mesh that is not there.
     let urdf = std::fs::read_to_string(shipped.join("g1.urdf")).unwrap();
     let pelvis = urdf.find("<link name=\"pelvis\"").unwrap();
