@@ -293,7 +293,25 @@ impl DatasetWriter {
 
     /// Appends one episode: its description, then its transitions in order.
     pub fn write_episode(&mut self, episode: &Episode, transitions: &[Transition]) -> Result<()> {
-        // What `read` holds a dataset to (`check_episodes`), before anything is written.
+        self.check_episode(episode, transitions)?;
+        let dt_ns = (1e9 / self.layout.control_hz) as u64;
+        let time = self.transitions * dt_ns;
+        self.write(self.episode_channel, time, &episode.encode_to_vec())?;
+        for t in transitions {
+            self.obs_stats.push(&t.obs);
+            self.action_stats.push(&t.action);
+            let time = self.transitions * dt_ns;
+            self.write(self.transition_channel, time, &t.encode_to_vec())?;
+            self.transitions += 1;
+        }
+        self.written.insert(episode.episode);
+        Ok(())
+    }
+
+    /// Why [`Self::write_episode`] would refuse this episode, before anything is
+    /// written: what `read` holds a dataset to (`check_episodes`), the layout's sizes,
+    /// and finite values.
+    fn check_episode(&self, episode: &Episode, transitions: &[Transition]) -> Result<()> {
         let e = episode.episode;
         ensure!(!self.written.contains(&e), "episode {e} is written already");
         ensure!(transitions.len() == episode.steps as usize, "episode {e}: {} transitions, its record says {} steps", transitions.len(), episode.steps);
@@ -315,17 +333,6 @@ impl DatasetWriter {
                 bail!("transition {}/{} has a non-finite value: {name}[{i}] = {}", t.episode, t.step, values[i]);
             }
         }
-        let dt_ns = (1e9 / self.layout.control_hz) as u64;
-        let time = self.transitions * dt_ns;
-        self.write(self.episode_channel, time, &episode.encode_to_vec())?;
-        for t in transitions {
-            self.obs_stats.push(&t.obs);
-            self.action_stats.push(&t.action);
-            let time = self.transitions * dt_ns;
-            self.write(self.transition_channel, time, &t.encode_to_vec())?;
-            self.transitions += 1;
-        }
-        self.written.insert(e);
         Ok(())
     }
 
@@ -689,17 +696,6 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
             partial_episodes += 1;
             continue;
         }
-        // Whole, but not a dataset's episode: one ending before its last step (with
-        // steps after it), which reading refuses, or holding a value that is not
-        // finite, which train and the writer refuse.
-        // (An episode of no step, a blow-up at its first, has nothing to end early.)
-        let ends_early = held.split_last().is_some_and(|(_, before)| before.iter().any(|&i| d.done[i] || d.terminated[i]));
-        let finite = |v: &[f32], w: usize| held.iter().all(|&i| v[i * w..(i + 1) * w].iter().all(|x| x.is_finite()));
-        let values_finite = finite(&d.obs, od) && finite(&d.next_obs, od) && finite(&d.action, ad) && finite(&d.reward, 1) && finite(&d.base_pose, 7) && finite(&d.base_velocity, 6);
-        if ends_early || !values_finite {
-            broken_episodes += 1;
-            continue;
-        }
         let ts: Vec<Transition> = held
             .iter()
             .map(|&i| Transition {
@@ -715,6 +711,13 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
                 base_velocity: d.base_velocity[i * 6..(i + 1) * 6].to_vec(),
             })
             .collect();
+        // Whole, but not a dataset's episode, as the writer would refuse it: one ending
+        // before its last step (which reading refuses too), or holding a value that is
+        // not finite. Its checks come before anything is written.
+        if w.check_episode(ep, &ts).is_err() {
+            broken_episodes += 1;
+            continue;
+        }
         if let Err(e) = w.write_episode(ep, &ts) {
             // Not left behind holding episodes: a rerun would refuse its own scratch.
             let _ = discard_saying(w);
