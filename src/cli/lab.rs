@@ -359,10 +359,9 @@ pub fn export(a: ExportArgs) -> Result<()> {
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
     let size = if bytes >= 1_000_000 { format!("{:.1} MB", bytes as f64 / 1e6) } else { format!("{:.0} kB", bytes as f64 / 1e3) };
     println!("wrote {} ({size}: the policy, its weights in f16, and the normaliser)", a.out.display());
-    let out = out_library;
     if let (Some(library), Some(staged)) = (library, staged) {
         staged.put_in_place()?;
-        println!("wrote {} ({} latents)", out.display(), library.episodes.len());
+        println!("wrote {} ({} latents)", out_library.display(), library.episodes.len());
     } else {
         if ck.config.latent_free {
             println!("no latent library: an AWAC (latent-free) model takes no latent");
@@ -370,9 +369,9 @@ pub fn export(a: ExportArgs) -> Result<()> {
             println!("no latent library at {} (run `dldl encode` first to ship one)", lib.display());
         }
         // One left from the model this export replaced is that model's, not this one's.
-        if out.exists() {
-            std::fs::remove_file(&out).with_context(|| format!("cannot remove {}, the replaced model's latent library", out.display()))?;
-            println!("removed {}: it was the replaced model's latent library", out.display());
+        if out_library.exists() {
+            std::fs::remove_file(&out_library).with_context(|| format!("cannot remove {}, the replaced model's latent library", out_library.display()))?;
+            println!("removed {}: it was the replaced model's latent library", out_library.display());
         }
     }
     Ok(())

@@ -347,7 +347,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
         log.log(r.step, &cols)?;
     }
     let c = dldl.config.clone();
-    let latent_free = c.latent_free;
     println!(
         "training on {} ({} transitions, {} episodes; s {} a {} z {}), steps {}..{} (T_init {}), device {}",
         a.dataset.display(),
@@ -415,7 +414,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 log.log(row.step, &row.columns())?;
                 bar.set_message(if row.init {
                     format!("init {:.4}", row.loss_init)
-                } else if latent_free {
+                } else if c.latent_free {
                     // AWAC has no posterior, likelihood or L_I: their NaNs read as divergence.
                     format!("Q {:.4} pi {:.3}", row.loss_critic, row.loss_policy)
                 } else {

@@ -102,9 +102,7 @@ pub struct Episode {
 /// The control steps an episode of `seconds` runs at `control_hz`: at least one.
 pub fn control_steps(seconds: f64, control_hz: f64) -> Result<u64> {
     // The rate's own error, not an episode "shorter than inf s".
-    if !(control_hz.is_finite() && control_hz > 0.0) {
-        bail!("--control-hz {control_hz}: the control rate must be a finite positive number");
-    }
+    crate::sim::check_control_hz(control_hz)?;
     let steps = (seconds * control_hz).round() as u64;
     if steps == 0 {
         bail!("an episode of {seconds} s is shorter than one control step ({} s)", 1.0 / control_hz);

@@ -29,15 +29,14 @@ pub fn robots_dir() -> PathBuf {
 /// inertia), said once a process for each URDF: every command that simulates it
 /// loads it, some many times (only `robot info` had said it).
 fn warn_once(robot: &Robot) {
-    use std::collections::HashSet;
+    use std::collections::BTreeSet;
     use std::sync::Mutex;
-    static SAID: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
+    static SAID: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
     if robot.model.warnings.is_empty() {
         return;
     }
     let urdf = robot.config.urdf_path();
-    let mut said = SAID.lock().unwrap_or_else(|p| p.into_inner());
-    if said.get_or_insert_with(HashSet::new).insert(urdf.clone()) {
+    if SAID.lock().unwrap_or_else(|p| p.into_inner()).insert(urdf.clone()) {
         for w in &robot.model.warnings {
             log::warn!("robot {} ({}): {w}", robot.config.name, urdf.display());
         }

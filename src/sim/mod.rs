@@ -44,6 +44,14 @@ impl Default for SimParams {
     }
 }
 
+/// A control rate (`--control-hz`) is a finite positive number.
+pub fn check_control_hz(hz: f64) -> Result<()> {
+    if !(hz.is_finite() && hz > 0.0) {
+        bail!("--control-hz {hz}: the control rate must be a finite positive number");
+    }
+    Ok(())
+}
+
 impl SimParams {
     pub fn validate(&self) -> Result<()> {
         // Named by their flags (`PhysicsArgs`), where every one of them comes from.
@@ -53,9 +61,7 @@ impl SimParams {
         if let Some(n) = self.iterations.filter(|n| !SOLVER_ITERATIONS.contains(n)) {
             bail!("--iterations {n}: solver substeps must be within {SOLVER_ITERATIONS:?}");
         }
-        if !(self.control_hz.is_finite() && self.control_hz > 0.0) {
-            bail!("--control-hz {}: the control rate must be a finite positive number", self.control_hz);
-        }
+        check_control_hz(self.control_hz)?;
         let n = self.substeps_f();
         if (n - n.round()).abs() > 1e-6 || n.round() < 1.0 {
             bail!("--control-hz {}: its period, 1/{} s, is not a whole number of physics steps of --dt {} s", self.control_hz, self.control_hz, self.dt);
