@@ -243,3 +243,35 @@ fn a_reset_after_a_push_reports_no_motion() {
     assert_eq!((s.base_linvel.norm(), s.base_angvel.norm()), (0.0, 0.0));
     assert!(s.link_com_vel.iter().all(|v| v.norm() == 0.0), "{:?}", s.link_com_vel);
 }
+
+/// The effort limit binds in the physics, not only in the PD law: with its knees
+/// allowed 1 N·m the same balance loop that holds the G1 up on the URDF's limits
+/// (139 N·m) lets it sink. (At its 0.3 rad crouch the knees need a few N·m: at 2 N·m
+/// it falls, at 5 it stands, measured when this test was written.)
+#[test]
+fn knees_limited_below_the_robots_weight_cannot_hold_it_up() {
+    let full = robot("g1");
+    let knees: Vec<usize> = full.model.joints.iter().enumerate().filter(|(_, j)| j.name.contains("knee")).map(|(i, _)| i).collect();
+    assert_eq!(knees.len(), 2);
+    let mut weak = (*full).clone();
+    for &k in &knees {
+        assert!(weak.model.joints[k].effort > 100.0, "the URDF's knee limit");
+        weak.model.joints[k].effort = 1.0;
+    }
+    let sag = |r: Arc<Robot>| {
+        let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+        let start = sim.state().base.translation.z;
+        let ctrl = StandController::new(r);
+        let mut lowest = start;
+        let rep = run_standing(&mut sim, &ctrl, 2.0, |_, s, _, _| {
+            lowest = lowest.min(s.base.translation.z);
+            Ok(())
+        })
+        .unwrap();
+        (start - lowest, rep.fall.is_some())
+    };
+    let (sank, fell) = sag(full);
+    assert!(sank < 0.02 && !fell, "on the URDF's limits: sank {sank} m, fell {fell}");
+    let (sank, fell) = sag(Arc::new(weak));
+    assert!(sank > 0.1 && fell, "knees at 1 N·m: sank {sank} m, fell {fell}");
+}
