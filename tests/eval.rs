@@ -85,6 +85,25 @@ fn unusable_policy_outputs_fall_back_to_phi_and_are_counted() {
     }
     assert_eq!((r.fallbacks.non_finite, r.fallbacks.out_of_bounds), (10, 0));
 
+    // Pushed over with the NaN policy: the step that fell fell back too, so the
+    // fallbacks are every step taken, and the record's steps (the share's denominator)
+    // count that step, which survival does not.
+    let mut r = rollout(&robot, Policy::from_checkpoint(&bad).unwrap(), -2.4);
+    for _ in 0..5 {
+        r.step().unwrap();
+    }
+    r.ep.sim.push(nalgebra::Vector3::new(0.0, 200.0, 0.0), 0.1).unwrap();
+    let o = r.run(|_, s| {
+        assert!(s.fallback.is_some());
+        Ok(())
+    })
+    .unwrap();
+    assert!(matches!(o.ending.as_str(), "fall" | "contact"), "{}", o.ending);
+    assert_eq!(o.survival_steps + 1, r.ep.steps);
+    assert_eq!(o.fallbacks.total(), r.ep.steps);
+    let record = dldl::eval::evaluate::EvalRecord { index: 0, seed: 3, latent: vec![], library_episode: None, survival_steps: o.survival_steps, velocity: o.velocity, ending: o.ending.clone(), fallback_steps: o.fallbacks.total(), profile: vec![] };
+    assert_eq!(record.steps_taken(), record.fallback_steps, "a fallback share of 1");
+
     // NaN in a hidden unit: the ReLU must pass it on (f32::max(NaN, 0) is 0).
     let mut hidden_nan = ck.clone();
     hidden_nan.tensors.get_mut("nets.policy.net.layers.0.bias").unwrap().values[0] = f32::NAN;

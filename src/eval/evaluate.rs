@@ -292,17 +292,6 @@ mod tests {
         EvalRecord { index: 0, seed: 0, latent: vec![], library_episode: None, survival_steps, velocity: [0.0; 3], ending: ending.into(), fallback_steps, profile: vec![] }
     }
 
-    /// An episode that fell back on every step, the fatal one too, has a fallback share
-    /// of 1: the step that ended it is taken (it is not alive).
-    #[test]
-    fn the_fallback_share_counts_the_step_that_ended_an_episode() {
-        let records = vec![record(10, "fall", 11), record(0, "contact", 1), record(2000, "time_limit", 2000)];
-        let steps: u64 = records.iter().map(|r| r.fallback_steps).sum();
-        let report = EvalReport { records, archives: vec![], fallbacks: FallbackTotals { steps, ..Default::default() } };
-        assert_eq!(report.steps(), 11 + 1 + 2000);
-        assert_eq!(report.fallbacks.steps, report.steps());
-    }
-
     /// An evaluation that ended on its first step fills no cell (it has no descriptor),
     /// and still counts in the mean survival.
     #[test]
