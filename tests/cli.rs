@@ -231,14 +231,19 @@ fn commands_never_write_over_what_they_did_not_make() {
         assert!(!out.status.success() && err.contains("cannot write") && err.contains("full.latents.json.tmp"), "{err}");
         assert!(!full.exists(), "the model was written without its library");
     }
-    // A link to a recording is written through, as to the recording.
+    // A link to a recording passes the check (it is read through), and the new
+    // recording takes the link's name as a rename does: the one it led to is kept.
     #[cfg(unix)]
     {
     let rec = dir.path().join("mine.rrd");
     assert!(dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]).status.success());
-    std::os::unix::fs::symlink(&rec, dir.path().join("link.rrd")).unwrap();
-    let out = dldl(&["record", "--seconds", "0.1", "--out", dir.path().join("link.rrd").to_str().unwrap()]);
+    let mine = std::fs::read(&rec).unwrap();
+    let link = dir.path().join("link.rrd");
+    std::os::unix::fs::symlink(&rec, &link).unwrap();
+    let out = dldl(&["record", "--seconds", "0.2", "--out", link.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(std::fs::read(&rec).unwrap(), mine, "the recording the link led to changed");
+    assert!(std::fs::symlink_metadata(&link).unwrap().is_file() && std::fs::read(&link).unwrap() != mine, "the new recording is at the link's name");
     }
     // An empty file at the name holds nothing to lose: --replace writes over it.
     let empty = keep("empty.mcap", b"");
@@ -427,8 +432,9 @@ fn record_runs_evals_modes_under_names_that_say_them() {
         assert!(out.status.code() == Some(1) && err.starts_with(&format!("error: {why}")), "{extra:?}: {err}");
     }
     // A checkpoint named as `train --out` takes it, without its extension: said which file is meant.
-    let err = String::from_utf8_lossy(&run(&[]).stderr).to_string();
-    assert!(!err.contains("did you mean"), "{err}");
+    let plain = run(&[]);
+    let err = String::from_utf8_lossy(&plain.stderr).to_string();
+    assert!(plain.status.success() && !err.contains("did you mean"), "{err}");
     let bare = g1_model.trim_end_matches(".safetensors");
     let out = Command::new(env!("CARGO_BIN_EXE_dldl")).args(["record", "--checkpoint", bare, "--seconds", "0.1"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr).to_string();

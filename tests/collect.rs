@@ -174,6 +174,11 @@ fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_a
     assert!(err.contains("of 2000 episodes;") && err.contains("d.mcap.partial holds them"), "{err}");
     assert_eq!(err.matches("holds them").count(), 1, "said once: {err}");
     assert!(std::fs::read(&out).unwrap() == earlier, "the earlier dataset changed");
+    // The count said is what the .partial holds, whole.
+    let said: usize = err.split("stopped after ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("no count in: {err}"));
+    let kept = dldl::data::store::salvage(&partial, &dir.path().join("kept.mcap")).unwrap();
+    assert!(said >= 1 && said < 2000, "{err}");
+    assert_eq!((kept.episodes, kept.partial_episodes, kept.broken_episodes), (said, 0, 0), "{err}");
 }
 
 /// An error after some episodes were written (here the scene file gone between two

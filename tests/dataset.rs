@@ -70,6 +70,17 @@ fn assert_row(d: &dldl::data::Dataset, i: usize, t: &Transition) {
     assert_eq!(&d.base_velocity[i * 6..i * 6 + 6], &t.base_velocity[..]);
 }
 
+/// Every row of a salvaged read is a transition as written, each at most once: what
+/// salvage keeps is whole, not shifted or made up.
+fn assert_rows_as_written(d: &dldl::data::Dataset, all: &[(Episode, Vec<Transition>)]) {
+    let mut seen = std::collections::BTreeSet::new();
+    for i in 0..d.len() {
+        let (e, s) = (d.episode[i], d.step[i]);
+        assert!(seen.insert((e, s)), "row {i}: episode {e} step {s} twice");
+        assert_row(d, i, &all[e as usize].1[s as usize]);
+    }
+}
+
 #[test]
 fn a_dataset_reads_back_exactly() {
     let dir = tempfile::tempdir().unwrap();
@@ -118,6 +129,7 @@ fn a_truncated_file_is_an_error_and_salvage_keeps_the_complete_chunks() {
     assert!(e.contains("cut.mcap") && e.contains("truncated"), "{e}");
     let d = read(&cut, true).unwrap();
     assert!(!d.is_empty() && d.len() < total, "{} of {total}", d.len());
+    assert_rows_as_written(&d, &all);
     assert!(d.lost.as_deref().unwrap().contains("lost"), "{:?}", d.lost);
     assert!(d.stats.is_none(), "the statistics record sits at the end");
 }
@@ -183,6 +195,7 @@ fn a_corrupt_chunk_is_an_error_and_salvage_skips_it() {
     assert!(e.contains("bad.mcap") && (e.contains("corrupt") || e.contains("truncated")), "{e}");
     let d = read(&bad, true).unwrap();
     assert!(!d.is_empty() && d.len() < total, "{} of {total}", d.len());
+    assert_rows_as_written(&d, &all);
     assert!(d.lost.is_some());
 }
 
@@ -602,7 +615,7 @@ fn ros2_fixture() -> (std::path::PathBuf, Vec<u8>, dldl::robot::Robot) {
 #[test]
 fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     use dldl::data::ros2::{import, Ros2Topics};
-    let (_, bytes, robot) = ros2_fixture();
+    let (path, bytes, robot) = ros2_fixture();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("real.mcap");
     // The fixture's messages again, less `topic`'s between `from` and `to` (s).
@@ -632,27 +645,57 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let rep = import(&with_gap(0.3), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
     assert!(rep.warnings.iter().any(|w| w.contains("/imu: the longest gap, 30")), "{:?}", rep.warnings);
     // A topic whose time jumps back (two logs in one file) is refused, not interleaved;
-    // one message 20 ms out of order is sorted in.
-    let shifted = |name: &str, by_ns: u64, all: bool| {
+    // one message 20 ms out of order is sorted in. (The /imu message 1 s in, moved
+    // back and marked with an angular velocity the fixture's IMU never has (its others
+    // are all alike); `in_order`: the same messages written in time order.)
+    let shifted = |name: &str, by_ns: u64, all: bool, in_order: bool| {
         let p = dir.path().join(name);
-        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
-        let (mut first, mut done) = (None, false);
+        let (mut first, mut done, mut msgs) = (None, false, vec![]);
         for m in mcap::MessageStream::new(&bytes).unwrap() {
             let mut m = m.unwrap();
             let t0 = *first.get_or_insert(m.log_time);
-            if m.channel.topic == "/imu" && m.log_time - t0 > 1_000_000_000 && !done {
+            if m.channel.topic == "/imu" && m.log_time - t0 >= 1_000_000_000 && !done {
                 m.log_time -= by_ns;
                 m.publish_time = m.log_time;
+                let mut data = m.data.to_vec();
+                let at = data.len() - 24 * 8;
+                data[at..at + 8].copy_from_slice(&0.7f64.to_le_bytes());
+                m.data = data.into();
                 done = !all;
             }
-            w.write(&m).unwrap();
+            msgs.push(m);
+        }
+        if in_order {
+            msgs.sort_by_key(|m| m.log_time);
+        }
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+        for m in &msgs {
+            w.write(m).unwrap();
         }
         w.finish().unwrap();
         p
     };
-    let e = format!("{:#}", import(&shifted("back.mcap", 500_000_000, true), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
+    let e = format!("{:#}", import(&shifted("back.mcap", 500_000_000, true, false), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap_err());
     assert!(e.contains("back.mcap") && e.contains("on /imu the log time goes back 0.") && e.contains("two logs in one file"), "{e}");
-    import(&shifted("jitter.mcap", 20_000_000, false), &robot, &Ros2Topics::default(), 50.0, "real", &out).unwrap();
+    let rows_of = |p: &std::path::Path| {
+        let o = dir.path().join("rows.mcap");
+        let _ = std::fs::remove_file(&o);
+        import(p, &robot, &Ros2Topics::default(), 50.0, "real", &o).unwrap();
+        dldl::data::read(&o, false).unwrap()
+    };
+    let jitter = rows_of(&shifted("jitter.mcap", 20_000_000, false, false));
+    let (in_order, unmoved, plain) = (rows_of(&shifted("in_order.mcap", 20_000_000, false, true)), rows_of(&shifted("unmoved.mcap", 0, false, false)), rows_of(&path));
+    assert!(jitter.len() == in_order.len() && jitter.obs == in_order.obs, "not as if written in order");
+    // The marked sample is held one control step (20 ms) earlier than where it was.
+    let marked = |d: &dldl::data::Dataset| -> Vec<usize> {
+        assert_eq!(d.len(), plain.len());
+        let s = d.obs.len() / d.len();
+        (0..d.len()).filter(|&i| d.obs[i * s..(i + 1) * s] != plain.obs[i * s..(i + 1) * s]).collect()
+    };
+    let (moved, there) = (marked(&jitter), marked(&unmoved));
+    assert!(there.len() == 1 && (45..=55).contains(&there[0]), "the marked sample held at {there:?}");
+    assert_eq!(moved, vec![there[0] - 1], "moved back 20 ms");
+
     // A NaN angular velocity is named by topic and time, before anything is written.
     // (An Imu message ends in 24 f64s: angular velocity, its covariance, linear
     // acceleration, its covariance.)

@@ -202,6 +202,59 @@ fn the_executed_action_is_the_poe_mean_of_phi_and_pi() {
     }
 }
 
+/// Stochastic execution runs a draw of N(mu_f, Sigma_f) (Eqs. 36-38): the executed
+/// actions, standardised by the fused mean and variance, are standard normal; the draws
+/// are the rollout's seed's, the same on a rerun and others for another seed.
+#[test]
+fn stochastic_execution_samples_the_fused_gaussian_from_the_rollouts_seed() {
+    let robot = walking_g1();
+    let dir = tempfile::tempdir().unwrap();
+    let ck = tiny_checkpoint(&robot, dir.path());
+    let policy = Arc::new(Policy::from_checkpoint(&ck).unwrap());
+    let x = -2.4;
+    let run = |seed: u64| {
+        let mut r = Rollout::new(&robot, &default_scene_path(), "open", Default::default(), 1.0, seed)
+            .unwrap()
+            .with_policy(policy.clone(), vec![0.5, -0.5], Execution::Fused { x, stochastic: true })
+            .unwrap();
+        let (mut actions, mut standardised) = (vec![], vec![]);
+        for _ in 0..12 {
+            let obs = r.ep.observation().to_vec();
+            let d = policy.act(&obs, &[0.5, -0.5]).unwrap();
+            let s = r.step().unwrap();
+            if s.fallback.is_none() {
+                let f = fuse(&s.step.mu_phi, x, &d.mean, &d.var).unwrap();
+                standardised.extend(s.step.action.iter().zip(f.mean.iter().zip(&f.var)).map(|(a, (m, v))| (a - m) / v.sqrt()));
+            }
+            actions.push(s.step.action);
+        }
+        (actions, standardised)
+    };
+    let (a, z) = run(3);
+    assert!(z.len() >= 8 * robot.model.joints.len(), "{} fused components", z.len());
+    let n = z.len() as f64;
+    let mean = z.iter().sum::<f64>() / n;
+    let std = (z.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    assert!(mean.abs() < 0.25 && (0.8..1.2).contains(&std), "standardised draws: mean {mean}, std {std} over {n}");
+    assert_eq!(run(3).0, a, "the same seed, the same draws");
+    assert_ne!(run(4).0[0], a[0], "another seed, other draws");
+}
+
+/// AWAC's policy is trained without a latent (zeros in its place): acting, it ignores
+/// the z it is given, where a DLDL policy does not.
+#[test]
+fn a_latent_free_policy_ignores_the_latent() {
+    let robot = walking_g1();
+    let dir = tempfile::tempdir().unwrap();
+    let mut ck = tiny_checkpoint(&robot, dir.path());
+    let obs: Vec<f64> = (0..ck.dims.state).map(|k| (k as f64 * 0.37).sin()).collect();
+    let act = |ck: &dldl::learn::Checkpoint, z: &[f32]| Policy::from_checkpoint(ck).unwrap().act(&obs, z).unwrap().mean;
+    assert_ne!(act(&ck, &[0.9, -0.9]), act(&ck, &[-0.9, 0.9]), "DLDL's policy reads z");
+    ck.config.latent_free = true;
+    assert_eq!(act(&ck, &[0.9, -0.9]), act(&ck, &[-0.9, 0.9]));
+    assert_eq!(act(&ck, &[0.9, -0.9]), act(&ck, &[0.0, 0.0]), "as with zeros in z's place");
+}
+
 fn dldl_cmd(args: &[&str]) -> String {
     let out = common::dldl(args);
     assert!(out.status.success(), "dldl {args:?} failed:\n{}", String::from_utf8_lossy(&out.stderr));

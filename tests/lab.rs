@@ -820,14 +820,9 @@ fn an_exported_model_acts_like_its_checkpoint_and_cannot_be_resumed() {
     let (a, b) = (dldl::learn::act::Policy::from_checkpoint(&ck).unwrap(), dldl::learn::act::Policy::from_checkpoint(&small).unwrap());
     let obs: Vec<f64> = (0..ck.dims.state).map(|k| (k as f64 * 0.37).sin()).collect();
     let (da, db) = (a.act(&obs, &[0.3, -0.6]).unwrap(), b.act(&obs, &[0.3, -0.6]).unwrap());
-    if dldl::learn::act::acts_in_f16() {
-        // The checkpoint acts with f16 weights and f32 biases, and so does its export.
-        assert_eq!((&da.mean, &da.var), (&db.mean, &db.var), "the export acts differently from its checkpoint");
-    } else {
-        // The checkpoint acts in f32 here, its export with f16 weights.
-        let diff = da.mean.iter().zip(&db.mean).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-        assert!(diff < 5e-3, "exported policy differs by {diff}");
-    }
+    // The checkpoint acts with its weights rounded to f16 and f32 biases, on every CPU
+    // (with F16C or without), and so does its export: bit for bit.
+    assert_eq!((&da.mean, &da.var), (&db.mean, &db.var), "the export acts differently from its checkpoint");
     let Err(err) = small.into_trainer(&dldl::learn::device("cpu").unwrap()) else { panic!("an exported model resumed") };
     assert!(format!("{err:#}").contains("holds only the policy"), "{err:#}");
     assert!(std::fs::metadata(&out).unwrap().len() < std::fs::metadata(dir.path().join("tiny.safetensors")).unwrap().len() / 4);
@@ -1366,15 +1361,17 @@ fn the_session_archive_is_of_one_robot_zone_and_model() {
         sim.tick().unwrap();
     });
     ticks(&mut sim, 12);
-    let (filled, qd, of) = {
+    let (filled, qd, of, episodes) = {
         let st = sim.status.lock().unwrap();
-        (st.archive.filled(), st.archive.qd_score(), st.archive_of.clone())
+        (st.archive.filled(), st.archive.qd_score(), st.archive_of.clone(), st.episodes)
     };
-    assert!(filled >= 1 && qd > 0.0, "{filled} cells after two episodes");
+    assert!(filled >= 1 && qd > 0.0 && episodes == 2, "{filled} cells after {episodes} episodes");
     assert_eq!(of, "g1 open, tiny.safetensors");
     sim.controls.lock().unwrap().x = -1.0;
     ticks(&mut sim, 6);
     let st = sim.status.lock().unwrap().clone();
+    // An episode ended at the new x, and went into the same archive.
+    assert_eq!(st.episodes, episodes + 1);
     assert!(st.archive.filled() >= filled && st.archive.qd_score() >= qd && st.archive_of == of, "x changed: the archive went on");
     sim.controls.lock().unwrap().task = "side".into();
     ticks(&mut sim, 1);

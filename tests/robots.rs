@@ -77,9 +77,23 @@ fn nominal_heights_in_the_config_match_forward_kinematics() {
         let (lo, hi) = r.model.collision_bounds(&poses);
         assert!((-lo.z - r.config.nominal_pelvis_height).abs() < 0.01, "{name}: pelvis {}", -lo.z);
         assert!((hi.z - lo.z - r.config.nominal_height).abs() < 0.01, "{name}: height {}", hi.z - lo.z);
-        // A flat sole: the lowest points of both feet are the sole undersides.
+        // A flat sole: the lowest points of both feet, and of the whole robot, are the
+        // undersides of the feet's boxes, level (four corners at the lowest z).
         for f in r.feet {
-            assert!(r.model.links[f].collisions.iter().any(|s| matches!(s.geom, Geom::Box { .. })));
+            let mut corners: Vec<f64> = vec![];
+            for s in &r.model.links[f].collisions {
+                if let Geom::Box { half } = s.geom {
+                    for k in 0..8 {
+                        let sign = |bit: usize| if k >> bit & 1 == 1 { 1.0 } else { -1.0 };
+                        let c = nalgebra::Point3::new(sign(0) * half.x, sign(1) * half.y, sign(2) * half.z);
+                        corners.push((poses[f] * s.pose * c).z);
+                    }
+                }
+            }
+            corners.sort_by(f64::total_cmp);
+            assert!(corners.len() >= 8, "{name}: foot {f} has a box");
+            assert!((corners[0] - lo.z).abs() < 1e-9, "{name}: foot {f}'s box is {} m above the lowest point", corners[0] - lo.z);
+            assert!(corners[3] - corners[0] < 1e-3, "{name}: foot {f}'s sole is not level: {:?}", &corners[..4]);
         }
     }
 }

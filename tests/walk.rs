@@ -61,6 +61,43 @@ fn walk(robot: &str, speed: f64, seconds: f64) -> (Option<f64>, f64) {
     (None, (sim.state().base.translation.x - x0) / sim.time())
 }
 
+/// The walker's achieved velocity (what the lab and `record` plot against the
+/// command) is the base's own travel: at each touchdown, the distance the base moved
+/// since the one before over the step's duration, in the heading frame (so its length
+/// is that of the world-frame travel).
+#[test]
+fn the_achieved_velocity_is_the_base_travel_between_touchdowns() {
+    let r = Arc::new(Robot::by_name("g1").unwrap().for_walking());
+    let mut sim = Sim::new(r.clone(), None, SimParams::default()).unwrap();
+    let style = GaitStyle::forward(&r, 0.3);
+    let mut w = Walker::new(r.clone(), &sim.state(), style, 0.02).unwrap();
+    let mut touchdowns = vec![];
+    let mut last = w.achieved_velocity();
+    for _ in 0..250 {
+        let state = sim.state();
+        let (t, _, _) = w.act(&state);
+        if w.achieved_velocity() != last {
+            last = w.achieved_velocity();
+            touchdowns.push((sim.time(), state.base.translation.vector.xy(), last));
+        }
+        sim.set_targets(&t).unwrap();
+        sim.step_control();
+    }
+    assert!(sim.fall(&sim.state()).is_none());
+    assert!(touchdowns.len() >= 8, "{} touchdowns in 5 s", touchdowns.len());
+    for pair in touchdowns.windows(2) {
+        let ((t0, p0, _), (t1, p1, v)) = (pair[0], pair[1]);
+        assert!((t1 - t0 - style.step_duration).abs() < 0.021, "touchdowns {t0} and {t1} s, steps of {} s", style.step_duration);
+        let travel = (p1 - p0).norm() / style.step_duration;
+        assert!((v.norm() - travel).abs() < 1e-9, "achieved {v:?} against the base's {travel} m/s");
+        assert!(v.x > 0.0 && v.y.abs() < v.x, "forward: {v:?}");
+    }
+    // Over the late steps, about the commanded speed.
+    let late: Vec<f64> = touchdowns[touchdowns.len() - 4..].iter().map(|t| t.2.x).collect();
+    let mean = late.iter().sum::<f64>() / late.len() as f64;
+    assert!((mean - 0.3).abs() < 0.06, "late touchdowns at {late:?} m/s");
+}
+
 #[test]
 fn both_robots_walk_forward_at_their_speed_on_flat_floor() {
     for (robot, speed) in [("g1", 0.3), ("h1_2", 0.4)] {
