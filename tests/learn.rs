@@ -475,6 +475,32 @@ fn a_mean_target_action_changes_the_critic_target_and_nothing_drawn_before_it() 
     assert_ne!(sampled.loss_critic, mean.loss_critic);
 }
 
+/// `posterior_kl_weight` (not in Algorithm 1) keeps line 13's posterior near N(0, I):
+/// the same run's library latents sit closer to the prior's centre with it, and 0
+/// leaves the run as it was.
+#[test]
+fn the_posterior_kl_weight_holds_the_latents_near_the_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let (file, ds, data) = modes_data(dir.path(), 64);
+    let dims = Dims { state: 3, action: 2, latent: 2 };
+    let library_rms = |extra: &[&str]| {
+        let mut set = vec!["init_steps=0", "steps=300", "posterior_hidden=64", "likelihood_hidden=64"];
+        set.extend_from_slice(extra);
+        let mut dldl = Dldl::new(tiny(&set), dims, &device());
+        run(&mut dldl, &data, 300);
+        let path = dir.path().join("kl.safetensors");
+        checkpoint::save(&dldl, &data.layout, &data.norm, &path).unwrap();
+        let lib = dldl::learn::encode::encode(&Checkpoint::read(&path).unwrap(), &ds, (&path, &file), None, &device()).unwrap();
+        let z: Vec<f32> = lib.episodes.iter().flat_map(|e| e.latent.clone()).collect();
+        (z.iter().map(|v| (v * v) as f64).sum::<f64>() / z.len() as f64).sqrt()
+    };
+    let (free, held, zero) = (library_rms(&[]), library_rms(&["posterior_kl_weight=50"]), library_rms(&["posterior_kl_weight=0"]));
+    eprintln!("library latent rms: {free} without the KL term, {held} with it");
+    assert!(held < 0.5 * free, "library latent rms {held} with the KL term, {free} without");
+    assert_eq!(zero, free, "weight 0 is the run without it");
+    assert!(TrainConfig::load(None, &["posterior_kl_weight=-1".into()]).is_err());
+}
+
 fn dldl_cmd(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_dldl")).args(args).output().unwrap()
 }

@@ -79,6 +79,12 @@ pub struct TrainConfig {
     /// checkpoints, hence the default.
     #[serde(default)]
     pub policy_nll_beta: f64,
+    /// Line 13 also minimises T_init's KL to N(0, I) at this weight (`losses::prior_term`;
+    /// 0 is Algorithm 1 as printed): without it the posterior's scale drifts off the
+    /// U(-1, 1) that random latents are drawn from (docs/training.md). Absent from older
+    /// checkpoints, hence the default.
+    #[serde(default)]
+    pub posterior_kl_weight: f64,
     pub adam_beta1: f64,
     pub adam_beta2: f64,
     pub adam_eps: f64,
@@ -213,10 +219,11 @@ impl TrainConfig {
             ensure!((0.0..1.0).contains(&v), "{name} must be in [0, 1) (got {v})");
         }
         ensure!(
-            [self.lambda_mi, self.init_kl_weight].iter().all(|v| v.is_finite() && *v >= 0.0 && (*v as f32).is_finite()),
-            "lambda_mi and init_kl_weight must be numbers >= 0 within f32's range (got {}, {})",
+            [self.lambda_mi, self.init_kl_weight, self.posterior_kl_weight].iter().all(|v| v.is_finite() && *v >= 0.0 && (*v as f32).is_finite()),
+            "lambda_mi, init_kl_weight and posterior_kl_weight must be numbers >= 0 within f32's range (got {}, {}, {})",
             self.lambda_mi,
-            self.init_kl_weight
+            self.init_kl_weight,
+            self.posterior_kl_weight
         );
         // exp(2 * 20) is 2e17, past any action's variance; further would overflow f32's exp.
         for (name, v) in [("log_std_min", self.log_std_min), ("log_std_max", self.log_std_max)] {

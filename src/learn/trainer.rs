@@ -376,11 +376,14 @@ impl Dldl {
                 let grads = loss_pi.backward();
                 (policy_adam.step(policy, &grads, c.lr_policy), value)
             },
-            // Line 13, L_q + L_l.
+            // Line 13, L_q + L_l (and, with `posterior_kl_weight`, T_init's KL to the prior).
             || {
+                let data_dim = sa.dims()[1];
                 let loss_lik = likelihood_loss(likelihood.forward(z_reparam), sa);
                 let (l_q, l_l) = (scalar(&loss_post), scalar(&loss_lik));
-                ((loss_post + loss_lik).backward(), l_q, l_l)
+                let loss = loss_post + loss_lik;
+                let loss = if c.posterior_kl_weight > 0.0 { loss + prior_term(q.mean.clone(), q.log_std.clone(), c.posterior_kl_weight, data_dim) } else { loss };
+                (loss.backward(), l_q, l_l)
             },
         );
         self.nets.policy = policy;
