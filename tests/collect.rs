@@ -177,7 +177,7 @@ fn ctrl_c_during_collect_keeps_the_earlier_dataset_and_says_where_the_episodes_a
     // The count said is what the .partial holds, whole.
     let said: usize = err.split("stopped after ").nth(1).and_then(|r| r.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("no count in: {err}"));
     let kept = dldl::data::store::salvage(&partial, &dir.path().join("kept.mcap")).unwrap();
-    assert!(said >= 1 && said < 2000, "{err}");
+    assert!((1..2000).contains(&said), "{err}");
     assert_eq!((kept.episodes, kept.partial_episodes, kept.broken_episodes), (said, 0, 0), "{err}");
 }
 
