@@ -1370,7 +1370,7 @@ fn the_session_archive_is_of_one_robot_zone_and_model() {
     sim.controls.lock().unwrap().x = -1.0;
     ticks(&mut sim, 6);
     let st = sim.status.lock().unwrap().clone();
-    // An episode ended at the new x, and went into the same archive.
+    // An episode ended at the new x, and the archive was not started again.
     assert_eq!(st.episodes, episodes + 1);
     assert!(st.archive.filled() >= filled && st.archive.qd_score() >= qd && st.archive_of == of, "x changed: the archive went on");
     sim.controls.lock().unwrap().task = "side".into();

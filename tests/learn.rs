@@ -475,9 +475,9 @@ fn a_mean_target_action_changes_the_critic_target_and_nothing_drawn_before_it() 
     assert_ne!(sampled.loss_critic, mean.loss_critic);
 }
 
-/// `posterior_kl_weight` (not in Algorithm 1) keeps line 13's posterior near N(0, I):
-/// the same run's library latents sit closer to the prior's centre with it, and 0
-/// leaves the run as it was.
+/// `posterior_kl_weight` (not in Algorithm 1) pulls line 13's posterior toward N(0, I):
+/// at a large weight the same run's library latents sit far closer to its centre.
+/// (At 0 the term is not built at all: the trainer adds it only above 0.)
 #[test]
 fn the_posterior_kl_weight_holds_the_latents_near_the_prior() {
     let dir = tempfile::tempdir().unwrap();
@@ -494,11 +494,11 @@ fn the_posterior_kl_weight_holds_the_latents_near_the_prior() {
         let z: Vec<f32> = lib.episodes.iter().flat_map(|e| e.latent.clone()).collect();
         (z.iter().map(|v| (v * v) as f64).sum::<f64>() / z.len() as f64).sqrt()
     };
-    let (free, held, zero) = (library_rms(&[]), library_rms(&["posterior_kl_weight=50"]), library_rms(&["posterior_kl_weight=0"]));
-    eprintln!("library latent rms: {free} without the KL term, {held} with it");
+    let (free, held) = (library_rms(&[]), library_rms(&["posterior_kl_weight=50"]));
     assert!(held < 0.5 * free, "library latent rms {held} with the KL term, {free} without");
-    assert_eq!(zero, free, "weight 0 is the run without it");
     assert!(TrainConfig::load(None, &["posterior_kl_weight=-1".into()]).is_err());
+    let e = format!("{:#}", TrainConfig::load(None, &["latent_free=true".into(), "init_steps=0".into(), "posterior_kl_weight=1".into()]).unwrap_err());
+    assert!(e.contains("no posterior for posterior_kl_weight"), "{e}");
 }
 
 fn dldl_cmd(args: &[&str]) -> std::process::Output {

@@ -115,7 +115,9 @@ fn a_walking_recording_logs_the_plan_the_support_polygon_and_commanded_vs_achiev
     let last = |e: &str| *series(e).last().unwrap();
     assert_eq!((last("/plots/velocity/g1/achieved/vx"), last("/plots/velocity/g1/achieved/vy")), (got.x, got.y));
     assert_eq!(last("/plots/velocity/g1/achieved/vz"), ep.sim.state().base_linvel.z);
-    // (That figure is the base's own travel: tests/walk.rs checks it.)
+    // The two axes differ, so a swap would show. (That figure is the base's own
+    // travel: tests/walk.rs checks it.)
+    assert_ne!(got.x, got.y);
 }
 
 #[test]

@@ -292,6 +292,16 @@ mod tests {
         EvalRecord { index: 0, seed: 0, latent: vec![], library_episode: None, survival_steps, velocity: [0.0; 3], ending: ending.into(), fallback_steps, profile: vec![] }
     }
 
+    /// The fallback share's denominator: the steps each episode took, the one that
+    /// ended it by a fall or contact included, a time limit adding none. (That every
+    /// such step counts as a fallback when it falls back: tests/eval.rs.)
+    #[test]
+    fn the_steps_taken_count_the_step_that_ended_an_episode() {
+        let records = vec![record(10, "fall", 0), record(0, "contact", 0), record(2000, "time_limit", 0)];
+        let report = EvalReport { records, archives: vec![], fallbacks: FallbackTotals::default() };
+        assert_eq!(report.steps(), 11 + 1 + 2000);
+    }
+
     /// An evaluation that ended on its first step fills no cell (it has no descriptor),
     /// and still counts in the mean survival.
     #[test]

@@ -80,9 +80,9 @@ pub struct TrainConfig {
     #[serde(default)]
     pub policy_nll_beta: f64,
     /// Line 13 also minimises T_init's KL to N(0, I) at this weight (`losses::prior_term`;
-    /// 0 is Algorithm 1 as printed): without it the posterior's scale drifts off the
-    /// U(-1, 1) that random latents are drawn from (docs/training.md). Absent from older
-    /// checkpoints, hence the default.
+    /// 0 is Algorithm 1 as printed): without it nothing ties the posterior's latents to
+    /// the U(-1, 1) box random latents are drawn from (docs/training.md). Absent from
+    /// older checkpoints, hence the default.
     #[serde(default)]
     pub posterior_kl_weight: f64,
     pub adam_beta1: f64,
@@ -231,6 +231,10 @@ impl TrainConfig {
         }
         ensure!(self.log_std_min < self.log_std_max, "log_std_min must be below log_std_max");
         ensure!((0.0..=1.0).contains(&self.policy_nll_beta), "policy_nll_beta must be in [0, 1] (got {})", self.policy_nll_beta);
+        ensure!(
+            !self.latent_free || self.posterior_kl_weight == 0.0,
+            "latent_free (AWAC) has no posterior for posterior_kl_weight to act on: leave it at 0"
+        );
         ensure!(
             !self.latent_free || self.init_steps == 0,
             "latent_free (AWAC) has no inference networks to initialise: set init_steps=0 (`dldl train --awac` does)"

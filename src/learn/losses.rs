@@ -123,7 +123,8 @@ pub fn inference_init_loss(
 
 /// The ELBO's KL part on [`likelihood_loss`]'s scale, `kl_weight * 2 KL(q || N(0, I)) /
 /// dim([s, a])`: T_init's, and (`posterior_kl_weight`, not in Algorithm 1) line 13's,
-/// which holds the posterior near the prior that random latents are drawn from.
+/// which pulls the posterior toward N(0, I), whose bulk covers the U(-1, 1) box random
+/// latents are drawn from.
 pub fn prior_term(posterior_mean: Tensor<2>, posterior_log_std: Tensor<2>, kl_weight: f64, data_dim: usize) -> Tensor<1> {
     kl_to_standard_normal(posterior_mean, posterior_log_std).mul_scalar(2.0 * kl_weight / data_dim as f64)
 }
