@@ -139,7 +139,7 @@ impl TrainConfig {
             let user: toml::Table =
                 toml::from_str(&text).with_context(|| format!("{}: not valid TOML", path.display()))?;
             for (key, value) in user {
-                ensure!(table.contains_key(&key), "{}: unknown config key `{key}`", path.display());
+                ensure!(table.contains_key(&key), "{}: unknown config key `{key}`{}", path.display(), did_you_mean(&key, &defaults));
                 given.push((key.clone(), path.display().to_string()));
                 table.insert(key, value);
             }
@@ -147,7 +147,7 @@ impl TrainConfig {
         let named = named.iter().map(|(flag, item)| (flag.to_string(), item.to_string()));
         for (from, item) in named.chain(overrides.iter().map(|item| (format!("--set {item}"), item.clone()))) {
             let (key, value) = parse_override(&item)?;
-            ensure!(table.contains_key(&key), "{from}: unknown config key `{key}`");
+            ensure!(table.contains_key(&key), "{from}: unknown config key `{key}`{}", did_you_mean(&key, &defaults));
             given.push((key.clone(), from));
             table.insert(key, value);
         }
@@ -301,6 +301,16 @@ fn parse_override(item: &str) -> Result<(String, toml::Value)> {
     Ok((key, value))
 }
 
+/// " (did you mean `KEY`?)" for the known key closest to a mistyped one, if any is
+/// close; else nothing.
+fn did_you_mean(key: &str, known: &toml::Table) -> String {
+    let best = known.keys().map(|k| (strsim::jaro_winkler(key, k), k)).max_by(|a, b| a.0.total_cmp(&b.0));
+    match best {
+        Some((score, k)) if score >= 0.85 => format!(" (did you mean `{k}`?)"),
+        _ => String::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -323,7 +333,11 @@ mod tests {
         let c = TrainConfig::load(None, &["batch_size=32".into(), "alpha_q=0.5".into()]).unwrap();
         assert_eq!((c.batch_size, c.alpha_q), (32, 0.5));
         let e = TrainConfig::load(None, &["batch=32".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("unknown config key `batch`"), "{e:#}");
+        assert!(format!("{e:#}").contains("unknown config key `batch` (did you mean `batch_size`?)"), "{e:#}");
+        let e = TrainConfig::load(None, &["posterior_kl_weigth=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").ends_with("unknown config key `posterior_kl_weigth` (did you mean `posterior_kl_weight`?)"), "{e:#}");
+        let e = TrainConfig::load(None, &["zzz=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").ends_with("unknown config key `zzz`"), "no key is close: {e:#}");
         let e = TrainConfig::load(None, &["gamma=1.5".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("gamma must be in [0, 1]"), "{e:#}");
         let e = TrainConfig::load(None, &["batch_size=many".into()]).unwrap_err();
