@@ -146,6 +146,10 @@ fn commands_never_write_over_what_they_did_not_make() {
     let exported = keep("exported.safetensors", &model);
     let out = dldl(&["export", "--checkpoint", &exported, "--out", &exported]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Into a folder not there yet, as every other command's output: it is made.
+    let deep = dir.path().join("models/new/mine.safetensors");
+    let out = dldl(&["export", "--checkpoint", g1_model, "--out", deep.to_str().unwrap()]);
+    assert!(out.status.success() && deep.is_file() && deep.with_file_name("mine.latents.json").is_file(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
     assert_eq!(std::fs::read(&other).unwrap(), b"not a model");
     // An output that is the command's own input is refused before anything runs.

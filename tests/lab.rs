@@ -966,6 +966,10 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     // The screenshot's default 10 s would come after the end.
     let out = lab(&["--offscreen", "--quit-after", "2", "--screenshot", "late.png"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not before --quit-after"), "{}", String::from_utf8_lossy(&out.stderr));
+    // Without --quit-after a screenshot ends the run once taken, as in the window.
+    let only = dir.path().join("only.png");
+    let out = lab(&["--offscreen", "--size", "640x480", "--seconds", "5", "--screenshot", only.to_str().unwrap(), "--screenshot-after", "1"]);
+    assert!(out.status.success() && only.is_file(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 /// The robot is in the picture: its links' light blue-grey (`viz`'s [200, 200, 210]:

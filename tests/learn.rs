@@ -584,6 +584,11 @@ fn train_resume_and_encode_from_the_command_line() {
     assert_eq!(lib.episodes.len(), 4);
     assert_eq!(lib.episodes[2].style["mode"], 2.0);
     assert_eq!(lib.episodes[2].latent.len(), 2);
+    // Training on past the library's policy says so at once (eval and the lab refuse
+    // the library after it).
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "14", "--resume"]);
+    let e = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success() && e.contains("run.latents.json was encoded for the policy before this run") && e.contains("dldl encode --checkpoint"), "{e}");
     // Another zone's episodes encode, with a warning that eval and the lab run them in
     // the checkpoint's zone.
     let elsewhere = dir.path().join("elsewhere.mcap");

@@ -58,7 +58,7 @@ pub struct LabArgs {
     #[arg(long, default_value = "rerun+http://127.0.0.1:9876/proxy")]
     pub connect: String,
     /// Save a PNG of the window after --screenshot-after seconds, then close (with
-    /// --quit-after, at that time instead).
+    /// --quit-after, which must be later, at that time instead).
     #[arg(long)]
     pub screenshot: Option<PathBuf>,
     /// Seconds after the window opens that --screenshot is taken.
@@ -89,9 +89,10 @@ pub struct LabArgs {
     pub viewer_rate: ViewerRate,
     /// Draw the lab offscreen, with no window and no display: the same app, its frames
     /// drawn back to back on the GPU (or lavapipe) and waited for, for --quit-after
-    /// seconds; then the frame times, with the drawing's own. For measuring the
-    /// window's frame time where no display can be had.
-    #[arg(long, requires = "quit_after")]
+    /// seconds (or, without it, until --screenshot is taken); then the frame times,
+    /// with the drawing's own. For measuring the window's frame time where no display
+    /// can be had.
+    #[arg(long)]
     pub offscreen: bool,
     #[command(flatten)]
     pub physics: PhysicsArgs,
@@ -354,6 +355,7 @@ pub fn export(a: ExportArgs) -> Result<()> {
         l.checkpoint = a.out.display().to_string();
         l
     });
+    crate::fsutil::create_parent(&a.out)?;
     let staged = library.as_ref().map(|l| l.stage(&out_library)).transpose()?;
     ck.export_acting(&a.out)?;
     let bytes = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);

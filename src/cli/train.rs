@@ -388,7 +388,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             bar.finish_and_clear();
             checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
             log.finish()?;
-            let msg = format!("stopped at step {} of {total}; saved {} (`dldl train --dataset {} --out {} --resume` goes on from it)", dldl.step, ckpt_path.display(), a.dataset.display(), base.display());
+            let msg = format!("stopped at step {} of {total}; saved {} ({} goes on from it)", dldl.step, ckpt_path.display(), resume_command(&a, &base));
             return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(msg));
         }
         let t = dldl.step;
@@ -454,7 +454,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                     p.dt,
                     p.solver_iterations(&crate::robot::Robot::by_name(&data.layout.robot)?)
                 );
-                let resume = format!("`dldl train --dataset {} --out {} --resume` goes on from it", a.dataset.display(), base.display());
+                let resume = format!("{} goes on from it", resume_command(&a, &base));
                 let at = format!("at step {} of {total}, in the training-time evaluation of its checkpoint {} (no row for it in {}; {again})", t + 1, ckpt_path.display(), eval_csv.display());
                 if crate::interrupt::is_interrupted(&e) {
                     return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped {at}; {resume}")));
@@ -470,6 +470,12 @@ pub fn train(a: TrainArgs) -> Result<()> {
         checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
     }
     let secs = start.elapsed().as_secs_f64();
+    // A library beside the checkpoint was encoded for the policy this run has changed:
+    // said now, not when eval or the lab refuse it.
+    let library = with_ext(&base, ".latents.json");
+    if library.exists() {
+        log::warn!("{} was encoded for the policy before this run: `dldl encode --checkpoint {} --dataset {}` makes it again", library.display(), ckpt_path.display(), a.dataset.display());
+    }
     let evals = if eval.is_some() { format!(", {}", eval_csv.display()) } else { String::new() };
     println!("wrote {} (step {total}), {}, {}{evals} in {secs:.1} s", ckpt_path.display(), csv_path.display(), rrd_path.display());
     if let Some((m, steps)) = last {
@@ -489,6 +495,13 @@ pub fn train(a: TrainArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The command that resumes this run, with its training-time evaluation (a resume
+/// without `--eval-episodes` scores none of its checkpoints).
+fn resume_command(a: &TrainArgs, base: &Path) -> String {
+    let eval = if a.eval_episodes > 0 { format!(" --eval-episodes {} --eval-steps {}", a.eval_episodes, a.eval_steps.unwrap_or(500)) } else { String::new() };
+    format!("`dldl train --dataset {} --out {} --resume{eval}`", a.dataset.display(), base.display())
 }
 
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
@@ -577,5 +590,21 @@ mod tests {
         assert!(e.contains("g1-open.mcap") && e.contains("action layout differs") && e.contains("#0"), "{e}");
         let synthetic = crate::data::Layout { robot: "synthetic".into(), ..ours };
         assert!(action_limits_of(&synthetic, path).unwrap().is_none());
+    }
+
+    /// The resume command a stopped run prints keeps its training-time evaluation: a
+    /// resume without `--eval-episodes` had scored none of its checkpoints.
+    #[test]
+    fn the_resume_command_keeps_the_runs_evaluation() {
+        #[derive(clap::Parser)]
+        struct Wrap {
+            #[command(flatten)]
+            a: TrainArgs,
+        }
+        let parse = |extra: &[&str]| <Wrap as clap::Parser>::try_parse_from(["train", "--dataset", "d.mcap", "--out", "ck/run"].iter().chain(extra)).unwrap().a;
+        let base = Path::new("ck/run");
+        assert_eq!(resume_command(&parse(&[]), base), "`dldl train --dataset d.mcap --out ck/run --resume`");
+        assert_eq!(resume_command(&parse(&["--eval-episodes", "3"]), base), "`dldl train --dataset d.mcap --out ck/run --resume --eval-episodes 3 --eval-steps 500`");
+        assert_eq!(resume_command(&parse(&["--eval-episodes", "3", "--eval-steps", "80"]), base), "`dldl train --dataset d.mcap --out ck/run --resume --eval-episodes 3 --eval-steps 80`");
     }
 }

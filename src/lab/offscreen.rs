@@ -30,12 +30,16 @@ pub fn run_offscreen(controls: Controls, mut opts: WindowOptions) -> Result<()> 
     if opts.viewer != Viewer::Embedded {
         bail!("the offscreen lab draws the embedded viewer: --viewer spawn/connect has nothing to draw");
     }
-    let Some(quit_after) = opts.quit_after else { bail!("the offscreen lab needs --quit-after S: it has no window to close") };
-    if let Some((_, after)) = &opts.screenshot {
-        if *after >= quit_after {
-            bail!("--screenshot-after {after} is not before --quit-after {quit_after}: the offscreen lab would end first");
+    // With a screenshot and no --quit-after it closes once the picture is taken, as
+    // the window does.
+    let quit_after = match (opts.quit_after, &opts.screenshot) {
+        (Some(quit_after), Some((_, after))) if *after >= quit_after => {
+            bail!("--screenshot-after {after} is not before --quit-after {quit_after}: the offscreen lab would end first")
         }
-    }
+        (Some(quit_after), _) => quit_after,
+        (None, Some((_, after))) => *after,
+        (None, None) => bail!("the offscreen lab needs --quit-after S (or --screenshot F): it has no window to close"),
+    };
     let [w, h] = opts.size.unwrap_or([1600.0, 1000.0]);
     let mut s = start(controls, &mut opts)?;
     let frames = std::sync::Arc::new(std::sync::Mutex::new(None));
