@@ -240,7 +240,11 @@ fn commands_never_write_over_what_they_did_not_make() {
     #[cfg(unix)]
     {
     let rec = dir.path().join("mine.rrd");
-    assert!(dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]).status.success());
+    let first = dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]);
+    assert!(first.status.success() && !String::from_utf8_lossy(&first.stdout).contains("replacing"));
+    // Its own earlier recording it replaces, and says so.
+    let again = dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]);
+    assert!(again.status.success() && String::from_utf8_lossy(&again.stdout).contains("mine.rrd (replacing an earlier recording)"), "{}", String::from_utf8_lossy(&again.stdout));
     let mine = std::fs::read(&rec).unwrap();
     let link = dir.path().join("link.rrd");
     std::os::unix::fs::symlink(&rec, &link).unwrap();

@@ -152,12 +152,15 @@ pub fn record(a: RecordArgs) -> Result<()> {
         }
         crate::fsutil::check_not_others_recording("--out", p)?;
     }
+    // Said, as eval says it: the default names of two models with one file stem
+    // (assets/models/g1-open, checkpoints/g1-open) are one name.
+    let replacing = if matches!(&sink, Sink::File(p) if p.exists()) { " (replacing an earlier recording)" } else { "" };
     // The first Ctrl-C ends the recording at the next step, closed under its name.
     crate::interrupt::watch()?;
     if let (Some(model), Some((execution, _))) = (model, execution) {
         record_fused(&a, &model, &task, execution, &sink)?;
         if let Sink::File(p) = &sink {
-            println!("wrote {}", p.display());
+            println!("wrote {}{replacing}", p.display());
         }
         return Ok(());
     }
@@ -194,7 +197,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
         }
     }
     if let Sink::File(p) = &sink {
-        println!("wrote {}", p.display());
+        println!("wrote {}{replacing}", p.display());
     }
     Ok(())
 }
