@@ -540,7 +540,8 @@ fn train_resume_and_encode_from_the_command_line() {
     let mut again = args.clone();
     again.push("--resume");
     let r = dldl_cmd(&again);
-    assert!(r.status.success() && String::from_utf8_lossy(&r.stdout).contains("nothing to train"), "{}", String::from_utf8_lossy(&r.stderr));
+    let said = String::from_utf8_lossy(&r.stdout).to_string();
+    assert!(r.status.success() && said.contains("is at step 10, its run's total (6 main-loop steps and T_init's 4): nothing to train") && said.contains("give more than 6"), "{said} {}", String::from_utf8_lossy(&r.stderr));
     assert_eq!(files, ["ck/run.safetensors", "ck/run.metrics.csv", "ck/run.train.rrd"].map(|f| std::fs::read(dir.path().join(f)).unwrap()));
     // A --set that is not the checkpoint's is refused, naming it with both values.
     let mut other = again.clone();
@@ -584,11 +585,11 @@ fn train_resume_and_encode_from_the_command_line() {
     assert_eq!(lib.episodes.len(), 4);
     assert_eq!(lib.episodes[2].style["mode"], 2.0);
     assert_eq!(lib.episodes[2].latent.len(), 2);
-    // Training on past the library's policy says so at once (eval and the lab refuse
-    // the library after it).
+    // Training on past the library's policy says so, with the command that encodes it
+    // again (eval and the lab refuse the library after it).
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", "14", "--resume"]);
     let e = String::from_utf8_lossy(&r.stderr);
-    assert!(r.status.success() && e.contains("run.latents.json was encoded for the policy before this run") && e.contains("dldl encode --checkpoint"), "{e}");
+    assert!(r.status.success() && e.contains("run.latents.json: encoded from the checkpoint at step 16") && e.contains("`dldl encode --checkpoint"), "{e}");
     // Another zone's episodes encode, with a warning that eval and the lab run them in
     // the checkpoint's zone.
     let elsewhere = dir.path().join("elsewhere.mcap");

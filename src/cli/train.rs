@@ -288,12 +288,18 @@ pub fn train(a: TrainArgs) -> Result<()> {
         ensure!(dldl.total_steps() >= step, "--resume: --steps {} (the new total, {} with T_init) ends before the checkpoint's step {step}", dldl.config.steps, dldl.total_steps());
         if dldl.total_steps() == step {
             // Nothing to train: said, and every file left as it is.
-            println!("{} is at step {step}, its run's total ({} steps with T_init {}): nothing to train; give a larger --steps to go on", ckpt_path.display(), dldl.total_steps(), dldl.config.init_steps);
+            println!(
+                "{} is at step {step}, its run's total ({} main-loop steps and T_init's {}): nothing to train; --steps counts the main loop's, so give more than {} to go on",
+                ckpt_path.display(),
+                dldl.config.steps,
+                dldl.config.init_steps,
+                dldl.config.steps
+            );
             return Ok(());
         }
         let library = crate::eval::sweep::library_path(&ckpt_path);
         if library.exists() && dldl.total_steps() > step {
-            log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode` it again (eval --latents library refuses a library of another policy, the lab and record take only random latents then)", library.display());
+            log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode --checkpoint {} --dataset {}` makes it again (eval --latents library refuses a library of another policy, the lab and record take only random latents then)", library.display(), ckpt_path.display(), a.dataset.display());
         }
         if !csv_path.exists() {
             log::warn!("{}: not there; the resumed run's metrics (and its {}) start at step {step}", csv_path.display(), rrd_path.display());
@@ -470,12 +476,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
         checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
     }
     let secs = start.elapsed().as_secs_f64();
-    // A library beside the checkpoint was encoded for the policy this run has changed:
-    // said now, not when eval or the lab refuse it.
-    let library = with_ext(&base, ".latents.json");
-    if library.exists() {
-        log::warn!("{} was encoded for the policy before this run: `dldl encode --checkpoint {} --dataset {}` makes it again", library.display(), ckpt_path.display(), a.dataset.display());
-    }
     let evals = if eval.is_some() { format!(", {}", eval_csv.display()) } else { String::new() };
     println!("wrote {} (step {total}), {}, {}{evals} in {secs:.1} s", ckpt_path.display(), csv_path.display(), rrd_path.display());
     if let Some((m, steps)) = last {
