@@ -195,28 +195,45 @@ fn contents(cfg: &SweepConfig) -> Vec<(PathBuf, String)> {
 }
 
 /// Loads what a sweep needs and runs every (task, row) in one parallel queue.
+/// Every model file the sweep reads is there, or all that are not are named at once,
+/// each with how it is made (before any episode: a sweep had stopped at the first,
+/// one run per missing file).
+pub fn check_models_there(cfg: &SweepConfig) -> Result<()> {
+    let mut missing = vec![];
+    for task in &cfg.tasks {
+        if let Some(path) = cfg.checkpoints.get(task).filter(|p| !p.exists()) {
+            missing.push(format!("{} (task {task} of --checkpoints: `dldl train --dataset ... --out {}`)", path.display(), path.with_extension("").display()));
+        }
+        if let Some(path) = cfg.awac.get(task).filter(|p| !p.exists()) {
+            missing.push(format!("{} (task {task} of --awac: `dldl train --awac --dataset ... --out {}`)", path.display(), path.with_extension("").display()));
+        }
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    // The fresh-clone hint is for the default folder's names, not the user's.
+    let default_folder = cfg.checkpoints.values().chain(cfg.awac.values()).any(|p| !p.exists() && p.components().any(|c| c.as_os_str() == "checkpoints"));
+    let hint = if default_folder {
+        "; `checkpoints/` holds what `dldl train` writes and is not in git: on a fresh clone sweep the shipped models, --checkpoints 'assets/models/{robot}-{task}.safetensors' --awac none"
+    } else {
+        ""
+    };
+    bail!("not found: {}{hint}", missing.join(", "))
+}
+
 pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
     ensure!(!cfg.tasks.is_empty() && !cfg.cells.is_empty(), "a sweep needs at least one task and one c");
     // Taken before anything is read and again after the episodes: a file changed in
     // between (a model trained over, an edited scene, read again by each episode) would
     // give results of two versions under one's name.
     let read_before = contents(cfg);
+    check_models_there(cfg)?;
     let mut settings: Vec<(EvalSetting, Option<Arc<Policy>>)> = vec![];
     let mut labels: Vec<(String, Row)> = vec![];
     let mut robot_name = None;
     let mut last_robot: Option<Arc<Robot>> = None;
     for task in &cfg.tasks {
         let path = cfg.checkpoints.get(task).with_context(|| format!("no DLDL checkpoint for task {task}"))?;
-        if !path.exists() {
-            // The fresh-clone hint is for the default folder's names, not the user's.
-            if path.components().any(|c| c.as_os_str() == "checkpoints") {
-                bail!(
-                    "{} not found. `checkpoints/` holds what `dldl train` writes and is not in git; on a fresh clone sweep the shipped models: --checkpoints 'assets/models/{{robot}}-{{task}}.safetensors' --awac none",
-                    path.display()
-                );
-            }
-            bail!("{} not found (task {task} of --checkpoints)", path.display());
-        }
         let ckpt = Checkpoint::read(path)?;
         if let Some(want) = &cfg.robot {
             ensure!(ckpt.layout.robot == *want, "{} is a model of robot {}, not --robot {want}", path.display(), ckpt.layout.robot);
@@ -281,7 +298,7 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
             add(Row { kind: alone, x: None }, Execution::policy_only(cfg.stochastic), Some(policy.clone()));
         }
         if let Some(awac_path) = cfg.awac.get(task) {
-            let ck = Checkpoint::read(awac_path).with_context(|| format!("train it with `dldl train --awac --dataset ... --out {}`", awac_path.with_extension("").display()))?;
+            let ck = Checkpoint::read(awac_path)?;
             ensure!(ck.config.latent_free, "{} is not a latent-free (AWAC) checkpoint", awac_path.display());
             if let Some(why) = ck.untrained(awac_path) {
                 log::warn!("{why}: its rows score a policy as initialised");
