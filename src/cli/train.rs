@@ -469,6 +469,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
             }
         }
         bar.inc(1);
+        if t + 1 == c.init_steps {
+            // The main loop's steps take about twice T_init's: its ETA from its own rate.
+            bar.reset_eta();
+        }
     }
     bar.finish_and_clear();
     log.finish()?;
