@@ -241,7 +241,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     {
     let rec = dir.path().join("mine.rrd");
     let first = dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]);
-    assert!(first.status.success() && !String::from_utf8_lossy(&first.stdout).contains("replacing"));
+    assert!(first.status.success() && !String::from_utf8_lossy(&first.stdout).contains("replacing"), "{}", String::from_utf8_lossy(&first.stderr));
     // Its own earlier recording it replaces, and says so.
     let again = dldl(&["record", "--seconds", "0.1", "--out", rec.to_str().unwrap()]);
     assert!(again.status.success() && String::from_utf8_lossy(&again.stdout).contains("mine.rrd (replacing an earlier recording)"), "{}", String::from_utf8_lossy(&again.stdout));

@@ -393,7 +393,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     // A sweep's models must be there and be --robot's, before any evaluation runs.
     let out = common::dldl(&["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]);
     let e = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && e.contains("not found: ") && e.contains("none-open.safetensors (task open of --checkpoints: `dldl train"), "{e}");
+    assert!(!out.status.success() && e.contains("not found: ") && e.contains("none-open.safetensors (task open of --checkpoints: `dldl train") && !e.contains("not in git"), "{e}");
     // The default names (`checkpoints/`, not in git) get the fresh clone's hint; every
     // missing model is named at once, the AWAC ones with their own command.
     let out = common::dldl(&["sweep", "--awac", "none", "--tasks", "open"]);
@@ -401,6 +401,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     assert!(!out.status.success() && e.contains("checkpoints/g1-open.safetensors (task open") && e.contains("assets/models/{robot}-{task}.safetensors"), "{e}");
     let out = common::dldl(&["sweep"]);
     let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{e}");
     for t in ["open", "side", "sneak"] {
         assert!(e.contains(&format!("checkpoints/g1-{t}.safetensors (task {t} of --checkpoints")) && e.contains(&format!("checkpoints/g1-{t}-awac.safetensors (task {t} of --awac: `dldl train --awac")), "{t}: {e}");
     }

@@ -58,7 +58,7 @@ pub struct LabArgs {
     #[arg(long, default_value = "rerun+http://127.0.0.1:9876/proxy")]
     pub connect: String,
     /// Save a PNG of the window after --screenshot-after seconds, then close (with
-    /// --quit-after, which must be later, at that time instead).
+    /// --quit-after, at that time instead; offscreen it must be later).
     #[arg(long)]
     pub screenshot: Option<PathBuf>,
     /// Seconds after the window opens that --screenshot is taken.
@@ -140,6 +140,9 @@ fn check_args(a: &LabArgs) -> Result<()> {
     if a.offscreen && a.viewer != ViewerArg::Embedded {
         let name = clap::ValueEnum::to_possible_value(&a.viewer).map(|v| v.get_name().to_string()).unwrap_or_default();
         bail!("--offscreen draws the embedded viewer; with --viewer {name} there is only the panel's window");
+    }
+    if a.offscreen && a.quit_after.is_none() && a.screenshot.is_none() {
+        bail!("the offscreen lab needs --quit-after S (or --screenshot F): it has no window to close");
     }
     if a.memory_limit.is_some() && a.viewer != ViewerArg::Embedded {
         bail!("--memory-limit is the embedded viewer's; a viewer outside the window has its own (`rerun --memory-limit`)");

@@ -299,7 +299,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
         }
         let library = crate::eval::sweep::library_path(&ckpt_path);
         if library.exists() && dldl.total_steps() > step {
-            log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode --checkpoint {} --dataset {}` makes it again (eval --latents library refuses a library of another policy, the lab and record take only random latents then)", library.display(), ckpt_path.display(), a.dataset.display());
+            // Encoded from the dataset the library names, which need not be the training one.
+            let dataset = crate::learn::encode::LatentLibrary::load(&library).map(|l| l.dataset).unwrap_or_else(|_| a.dataset.display().to_string());
+            log::warn!("{}: encoded from the checkpoint at step {step}; once this run has trained on, `dldl encode --checkpoint {} --dataset {dataset}` makes it again (eval --latents library refuses a library of another policy, the lab and record take only random latents then)", library.display(), ckpt_path.display());
         }
         if !csv_path.exists() {
             log::warn!("{}: not there; the resumed run's metrics (and its {}) start at step {step}", csv_path.display(), rrd_path.display());
@@ -504,8 +506,21 @@ pub fn train(a: TrainArgs) -> Result<()> {
 /// The command that resumes this run, with its training-time evaluation (a resume
 /// without `--eval-episodes` scores none of its checkpoints).
 fn resume_command(a: &TrainArgs, base: &Path) -> String {
-    let eval = if a.eval_episodes > 0 { format!(" --eval-episodes {} --eval-steps {}", a.eval_episodes, a.eval_steps.unwrap_or(500)) } else { String::new() };
-    format!("`dldl train --dataset {} --out {} --resume{eval}`", a.dataset.display(), base.display())
+    let mut more = String::new();
+    if a.eval_episodes > 0 {
+        more.push_str(&format!(" --eval-episodes {}", a.eval_episodes));
+        if let Some(steps) = a.eval_steps {
+            more.push_str(&format!(" --eval-steps {steps}"));
+        }
+    }
+    // Where it trains goes on as it was (a cuda run's resume had gone on on the CPU).
+    if a.device != "cpu" {
+        more.push_str(&format!(" --device {}", a.device));
+    }
+    if let Some(threads) = a.threads {
+        more.push_str(&format!(" --threads {threads}"));
+    }
+    format!("`dldl train --dataset {} --out {} --resume{more}`", a.dataset.display(), base.display())
 }
 
 pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
@@ -608,7 +623,7 @@ mod tests {
         let parse = |extra: &[&str]| <Wrap as clap::Parser>::try_parse_from(["train", "--dataset", "d.mcap", "--out", "ck/run"].iter().chain(extra)).unwrap().a;
         let base = Path::new("ck/run");
         assert_eq!(resume_command(&parse(&[]), base), "`dldl train --dataset d.mcap --out ck/run --resume`");
-        assert_eq!(resume_command(&parse(&["--eval-episodes", "3"]), base), "`dldl train --dataset d.mcap --out ck/run --resume --eval-episodes 3 --eval-steps 500`");
-        assert_eq!(resume_command(&parse(&["--eval-episodes", "3", "--eval-steps", "80"]), base), "`dldl train --dataset d.mcap --out ck/run --resume --eval-episodes 3 --eval-steps 80`");
+        assert_eq!(resume_command(&parse(&["--eval-episodes", "3"]), base), "`dldl train --dataset d.mcap --out ck/run --resume --eval-episodes 3`");
+        assert_eq!(resume_command(&parse(&["--eval-episodes", "3", "--eval-steps", "80", "--threads", "2"]), base), "`dldl train --dataset d.mcap --out ck/run --resume --eval-episodes 3 --eval-steps 80 --threads 2`");
     }
 }

@@ -194,7 +194,6 @@ fn contents(cfg: &SweepConfig) -> Vec<(PathBuf, String)> {
     .collect()
 }
 
-/// Loads what a sweep needs and runs every (task, row) in one parallel queue.
 /// Every model file the sweep reads is there, or all that are not are named at once,
 /// each with how it is made (before any episode: a sweep had stopped at the first,
 /// one run per missing file).
@@ -221,6 +220,7 @@ pub fn check_models_there(cfg: &SweepConfig) -> Result<()> {
     bail!("not found: {}{hint}", missing.join(", "))
 }
 
+/// Loads what a sweep needs and runs every (task, row) in one parallel queue.
 pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
     ensure!(!cfg.tasks.is_empty() && !cfg.cells.is_empty(), "a sweep needs at least one task and one c");
     // Taken before anything is read and again after the episodes: a file changed in

@@ -302,11 +302,23 @@ fn parse_override(item: &str) -> Result<(String, toml::Value)> {
 }
 
 /// " (did you mean `KEY`?)" for the known key closest to a mistyped one, if any is
-/// close; else nothing.
+/// close; else nothing. The same words in another order come first (`policy_lr` is
+/// `lr_policy`, which Jaro-Winkler's weight on a shared prefix would miss for
+/// `policy_layers`); two keys about as close are both named.
 fn did_you_mean(key: &str, known: &toml::Table) -> String {
-    let best = known.keys().map(|k| (strsim::jaro_winkler(key, k), k)).max_by(|a, b| a.0.total_cmp(&b.0));
-    match best {
-        Some((score, k)) if score >= 0.85 => format!(" (did you mean `{k}`?)"),
+    fn words(k: &str) -> Vec<&str> {
+        let mut w: Vec<&str> = k.split('_').collect();
+        w.sort_unstable();
+        w
+    }
+    if let Some(k) = known.keys().find(|k| words(k) == words(key)) {
+        return format!(" (did you mean `{k}`?)");
+    }
+    let mut scored: Vec<(f64, &String)> = known.keys().map(|k| (strsim::jaro_winkler(key, k), k)).collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    match scored.as_slice() {
+        [(a, k), (b, l), ..] if *a >= 0.85 && a - b < 0.02 => format!(" (did you mean `{k}` or `{l}`?)"),
+        [(a, k), ..] if *a >= 0.85 => format!(" (did you mean `{k}`?)"),
         _ => String::new(),
     }
 }
@@ -336,6 +348,10 @@ mod tests {
         assert!(format!("{e:#}").contains("unknown config key `batch` (did you mean `batch_size`?)"), "{e:#}");
         let e = TrainConfig::load(None, &["posterior_kl_weigth=1".into()]).unwrap_err();
         assert!(format!("{e:#}").ends_with("unknown config key `posterior_kl_weigth` (did you mean `posterior_kl_weight`?)"), "{e:#}");
+        let e = TrainConfig::load(None, &["policy_lr=1e-4".into()]).unwrap_err();
+        assert!(format!("{e:#}").ends_with("(did you mean `lr_policy`?)"), "the same words in another order: {e:#}");
+        let e = TrainConfig::load(None, &["log_std=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").ends_with("(did you mean `log_std_max` or `log_std_min`?)"), "two as close: {e:#}");
         let e = TrainConfig::load(None, &["zzz=1".into()]).unwrap_err();
         assert!(format!("{e:#}").ends_with("unknown config key `zzz`"), "no key is close: {e:#}");
         let e = TrainConfig::load(None, &["gamma=1.5".into()]).unwrap_err();
