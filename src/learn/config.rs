@@ -344,16 +344,18 @@ mod tests {
     fn overrides_apply_and_unknown_keys_fail() {
         let c = TrainConfig::load(None, &["batch_size=32".into(), "alpha_q=0.5".into()]).unwrap();
         assert_eq!((c.batch_size, c.alpha_q), (32, 0.5));
-        let e = TrainConfig::load(None, &["batch=32".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("unknown config key `batch` (did you mean `batch_size`?)"), "{e:#}");
-        let e = TrainConfig::load(None, &["posterior_kl_weigth=1".into()]).unwrap_err();
-        assert!(format!("{e:#}").ends_with("unknown config key `posterior_kl_weigth` (did you mean `posterior_kl_weight`?)"), "{e:#}");
-        let e = TrainConfig::load(None, &["policy_lr=1e-4".into()]).unwrap_err();
-        assert!(format!("{e:#}").ends_with("(did you mean `lr_policy`?)"), "the same words in another order: {e:#}");
-        let e = TrainConfig::load(None, &["log_std=1".into()]).unwrap_err();
-        assert!(format!("{e:#}").ends_with("(did you mean `log_std_max` or `log_std_min`?)"), "two as close: {e:#}");
-        let e = TrainConfig::load(None, &["zzz=1".into()]).unwrap_err();
-        assert!(format!("{e:#}").ends_with("unknown config key `zzz`"), "no key is close: {e:#}");
+        // A mistyped key, with the known key it is closest to: a typo; the same words in
+        // another order; two as close; none close.
+        for (given, said) in [
+            ("batch=32", "unknown config key `batch` (did you mean `batch_size`?)"),
+            ("posterior_kl_weigth=1", "unknown config key `posterior_kl_weigth` (did you mean `posterior_kl_weight`?)"),
+            ("policy_lr=1e-4", "(did you mean `lr_policy`?)"),
+            ("log_std=1", "(did you mean `log_std_max` or `log_std_min`?)"),
+            ("zzz=1", "unknown config key `zzz`"),
+        ] {
+            let e = format!("{:#}", TrainConfig::load(None, &[given.into()]).unwrap_err());
+            assert!(e.ends_with(said), "{given}: {e}");
+        }
         let e = TrainConfig::load(None, &["gamma=1.5".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("gamma must be in [0, 1]"), "{e:#}");
         let e = TrainConfig::load(None, &["batch_size=many".into()]).unwrap_err();
