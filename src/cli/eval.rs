@@ -210,7 +210,7 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     if per_setting == 0 {
         log::warn!("--shard {} takes no evaluation of --evals {} (it runs those i with i % {} == {}): its files will hold no episode", common.shard, cfg.evals, shard.count, shard.part);
     }
-    // Named before the progress bar shows (the sweep checks again as it reads them).
+    // Every missing model named before the progress bar shows.
     sweep::check_models_there(cfg)?;
     crate::interrupt::watch()?;
     let bar = progress_bar(settings * per_setting, title);

@@ -195,23 +195,25 @@ fn contents(cfg: &SweepConfig) -> Vec<(PathBuf, String)> {
 }
 
 /// Every model file the sweep reads is there, or all that are not are named at once,
-/// each with how it is made (before any episode: a sweep had stopped at the first,
-/// one run per missing file).
+/// each with how it is made: the command line's check, before its progress bar and any
+/// episode (a sweep had stopped at the first, one run per missing file). [`run`]
+/// itself reads them as they are.
 pub fn check_models_there(cfg: &SweepConfig) -> Result<()> {
-    let mut missing = vec![];
+    let mut missing: Vec<(&PathBuf, String)> = vec![];
     for task in &cfg.tasks {
         if let Some(path) = cfg.checkpoints.get(task).filter(|p| !p.exists()) {
-            missing.push(format!("{} (task {task} of --checkpoints: `dldl train --dataset ... --out {}`)", path.display(), path.with_extension("").display()));
+            missing.push((path, format!("{} (task {task} of --checkpoints: `dldl train --dataset ... --out {}`)", path.display(), path.with_extension("").display())));
         }
         if let Some(path) = cfg.awac.get(task).filter(|p| !p.exists()) {
-            missing.push(format!("{} (task {task} of --awac: `dldl train --awac --dataset ... --out {}`)", path.display(), path.with_extension("").display()));
+            missing.push((path, format!("{} (task {task} of --awac: `dldl train --awac --dataset ... --out {}`)", path.display(), path.with_extension("").display())));
         }
     }
     if missing.is_empty() {
         return Ok(());
     }
     // The fresh-clone hint is for the default folder's names, not the user's.
-    let default_folder = cfg.checkpoints.values().chain(cfg.awac.values()).any(|p| !p.exists() && p.components().any(|c| c.as_os_str() == "checkpoints"));
+    let default_folder = missing.iter().any(|(p, _)| p.components().any(|c| c.as_os_str() == "checkpoints"));
+    let missing: Vec<String> = missing.into_iter().map(|(_, said)| said).collect();
     let hint = if default_folder {
         "; `checkpoints/` holds what `dldl train` writes and is not in git: on a fresh clone sweep the shipped models, --checkpoints 'assets/models/{robot}-{task}.safetensors' --awac none"
     } else {
@@ -227,7 +229,6 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
     // between (a model trained over, an edited scene, read again by each episode) would
     // give results of two versions under one's name.
     let read_before = contents(cfg);
-    check_models_there(cfg)?;
     let mut settings: Vec<(EvalSetting, Option<Arc<Policy>>)> = vec![];
     let mut labels: Vec<(String, Row)> = vec![];
     let mut robot_name = None;
