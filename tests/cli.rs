@@ -83,6 +83,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     // its --set. Both before the dataset (not there) is read.
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--steps", "5", "--set", "steps=6"]).stderr).to_string();
     assert!(err.starts_with("error: --steps 5 and --set steps=6 both set the main-loop iterations"), "{err}");
+    let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "seed=1", "--set", "seed=2"]).stderr).to_string();
+    assert!(err.starts_with("error: --set seed=1 and --set seed=2 both set `seed`: give one"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "log_every=7"]).stderr).to_string();
     assert!(err.starts_with("error: the config from --set log_every=7: cannot train with it: checkpoint_every (500)"), "{err}");
     for hz in ["0", "nan"] {
@@ -142,7 +144,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     // checkpoint, the one it reads included).
     let other = keep("notes.safetensors", b"not a model");
     let out = dldl(&["export", "--checkpoint", g1_model, "--out", &other]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is not an exported model"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("does not read as an exported model"), "{}", String::from_utf8_lossy(&out.stderr));
     let exported = keep("exported.safetensors", &model);
     let out = dldl(&["export", "--checkpoint", &exported, "--out", &exported]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -150,6 +152,14 @@ fn commands_never_write_over_what_they_did_not_make() {
     let deep = dir.path().join("models/new/mine.safetensors");
     let out = dldl(&["export", "--checkpoint", g1_model, "--out", deep.to_str().unwrap()]);
     assert!(out.status.success() && deep.is_file() && deep.with_file_name("mine.latents.json").is_file(), "{}", String::from_utf8_lossy(&out.stderr));
+    // A corrupt earlier export is said as corrupt (not as a training checkpoint), with
+    // what to do, and left as it is.
+    let mut bytes = std::fs::read(&deep).unwrap();
+    *bytes.last_mut().unwrap() ^= 1;
+    std::fs::write(&deep, &bytes).unwrap();
+    let err = String::from_utf8_lossy(&dldl(&["export", "--checkpoint", g1_model, "--out", deep.to_str().unwrap()]).stderr).to_string();
+    assert!(err.contains("does not read as an exported model") && err.contains("does not match the digest") && err.contains("remove it"), "{err}");
+    assert_eq!(std::fs::read(&deep).unwrap(), bytes);
     assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
     assert_eq!(std::fs::read(&other).unwrap(), b"not a model");
     // An output that is the command's own input is refused before anything runs.
@@ -326,6 +336,15 @@ fn eval_names_a_model_of_another_layout_and_an_empty_library_before_any_episode(
     std::fs::write(dir.path().join("m.latents.json"), lib.to_string()).unwrap();
     let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", model.to_str().unwrap(), "--latents", "library", "--evals", "1", "--steps", "2", "--out", &out]).stderr).to_string();
     assert!(err.contains("m.latents.json: the latent library holds no entry"), "{err}");
+    assert!(!Path::new(&format!("{out}.json")).exists());
+    // A library encoded for another policy (its id not the model's: a run trained on
+    // since) is named before the progress bar, whose first line shows at once off a
+    // terminal: it had drawn "0/1 episodes" first.
+    lib["episodes"] = serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap()["episodes"].clone();
+    lib["policy_id"] = serde_json::json!("0123456789abcdef");
+    std::fs::write(dir.path().join("m.latents.json"), lib.to_string()).unwrap();
+    let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", model.to_str().unwrap(), "--latents", "library", "--evals", "1", "--steps", "2", "--out", &out]).stderr).to_string();
+    assert!(err.contains("m.latents.json: encoded for another policy") && !err.contains("episodes"), "{err}");
     assert!(!Path::new(&format!("{out}.json")).exists());
 }
 

@@ -451,9 +451,17 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     std::fs::copy(&ck_file, &moved).unwrap();
     dldl_cmd(&["eval", "--checkpoint", &moved, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "0/2", "--out", &d("m/s0")]);
     let mut bytes = std::fs::read(&moved).unwrap();
-    // The lowest mantissa byte of the file's last f32: another, still finite weight.
+    // The lowest mantissa byte of the file's last f32: another, still finite weight,
+    // with the header's digest of the data made again (as a retrained model's is).
     let at = bytes.len() - 4;
     bytes[at] ^= 1;
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut digest = dldl::fsutil::Fnv1a::default();
+    digest.eat(&bytes[8 + n..]);
+    let header = String::from_utf8(bytes[8..8 + n].to_vec()).unwrap();
+    let key = "\"content_fnv1a\":\"";
+    let k = 8 + header.find(key).unwrap() + key.len();
+    bytes[k..k + 16].copy_from_slice(digest.hex().as_bytes());
     std::fs::write(&moved, bytes).unwrap();
     dldl_cmd(&["eval", "--checkpoint", &moved, "--evals", "2", "--steps", "5", "--c", "2", "--shard", "1/2", "--out", &d("m/s1")]);
     let e = fails(&["archive", "merge", &d("m/s0.json"), &d("m/s1.json"), "--out", &d("m/merged")]);

@@ -426,6 +426,25 @@ fn bad_checkpoints_are_clear_errors() {
     std::fs::write(&cut, b"hello").unwrap();
     let e = format!("{:#}", Checkpoint::read(&cut).unwrap_err());
     assert!(e.contains("cut.safetensors"), "{e}");
+    // One bit flipped in a weight, the header whole: refused by the digest in the header
+    // (safetensors checks sizes only; the file had loaded as another model). The last
+    // byte is in the data section, a checkpoint and an export alike.
+    let exported = dir.path().join("exported.safetensors");
+    ck.export_acting(&exported).unwrap();
+    for (name, good) in [("flipped.safetensors", &path), ("flipped-export.safetensors", &exported)] {
+        let mut bytes = std::fs::read(good).unwrap();
+        *bytes.last_mut().unwrap() ^= 0x10;
+        let flipped = dir.path().join(name);
+        std::fs::write(&flipped, &bytes).unwrap();
+        let e = format!("{:#}", Checkpoint::read(&flipped).unwrap_err());
+        assert!(e.contains(&format!("{name}: its tensor data does not match the digest in its header")), "{e}");
+    }
+    Checkpoint::read(&exported).unwrap();
+    // Files written before the digest (the shipped models) are read unchecked.
+    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors")).unwrap();
+    let n = u64::from_le_bytes(shipped[..8].try_into().unwrap()) as usize;
+    assert!(!String::from_utf8_lossy(&shipped[8..8 + n]).contains("content_fnv1a"));
+    Checkpoint::read(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors"))).unwrap();
 }
 
 #[test]
@@ -487,15 +506,20 @@ fn the_posterior_kl_weight_holds_the_latents_near_the_prior() {
         let mut set = vec!["init_steps=0", "steps=300", "posterior_hidden=64", "likelihood_hidden=64"];
         set.extend_from_slice(extra);
         let mut dldl = Dldl::new(tiny(&set), dims, &device());
-        run(&mut dldl, &data, 300);
+        let metrics = run(&mut dldl, &data, 300);
         let path = dir.path().join("kl.safetensors");
         checkpoint::save(&dldl, &data.layout, &data.norm, &path).unwrap();
         let lib = dldl::learn::encode::encode(&Checkpoint::read(&path).unwrap(), &ds, (&path, &file), None, &device()).unwrap();
         let z: Vec<f32> = lib.episodes.iter().flat_map(|e| e.latent.clone()).collect();
-        (z.iter().map(|v| (v * v) as f64).sum::<f64>() / z.len() as f64).sqrt()
+        // The `kl_prior` metric over the last 50 steps, beside the library.
+        let kl: Vec<f64> = metrics[250..].iter().map(|m| m.kl_prior).collect();
+        assert!(kl.iter().all(|v| v.is_finite() && *v >= 0.0), "{kl:?}");
+        ((z.iter().map(|v| (v * v) as f64).sum::<f64>() / z.len() as f64).sqrt(), kl.iter().sum::<f64>() / kl.len() as f64)
     };
-    let (free, held) = (library_rms(&[]), library_rms(&["posterior_kl_weight=50"]));
+    let ((free, free_kl), (held, held_kl)) = (library_rms(&[]), library_rms(&["posterior_kl_weight=50"]));
     assert!(held < 0.5 * free, "library latent rms {held} with the KL term, {free} without");
+    // And the metric shows it while training.
+    assert!(held_kl < 0.5 * free_kl, "kl_prior {held_kl} with the KL term, {free_kl} without");
     assert!(TrainConfig::load(None, &["posterior_kl_weight=-1".into()]).is_err());
     let e = format!("{:#}", TrainConfig::load(None, &["latent_free=true".into(), "init_steps=0".into(), "posterior_kl_weight=1".into()]).unwrap_err());
     assert!(e.contains("no posterior for posterior_kl_weight"), "{e}");

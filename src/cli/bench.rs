@@ -471,6 +471,7 @@ fn train(a: TrainBenchArgs) -> Result<()> {
     let robot = Robot::by_name(&a.robot)?;
     let layout = crate::data::collect::layout(&robot, "bench", &SimParams::default());
     let (s, act) = (layout.obs_names.len(), layout.action_names.len());
+    crate::learn::config::check_each_key_once(&a.set)?;
     let mut config = crate::learn::TrainConfig::load(None, &a.set)?;
     // Its sizes must fit; it runs no main loop, logs and checkpoints nothing.
     config.check_fits()?;

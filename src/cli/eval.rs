@@ -212,11 +212,13 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     }
     // Every missing model named before the progress bar shows.
     sweep::check_models_there(cfg)?;
+    // And every file read and checked (a stale library, a model of another robot).
+    let prepared = sweep::prepare(cfg)?;
     crate::interrupt::watch()?;
     let bar = progress_bar(settings * per_setting, title);
     let start = std::time::Instant::now();
     let pool = pool(common.jobs, settings * per_setting)?;
-    let result = pool.install(|| sweep::run(cfg, shard, &|| bar.inc(1)))?;
+    let result = pool.install(|| prepared.run(shard, &|| bar.inc(1)))?;
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let table = result.table();

@@ -340,9 +340,11 @@ pub fn export(a: ExportArgs) -> Result<()> {
     // Export drops what training needs: it never writes over a training checkpoint
     // (the one it reads included).
     if a.out.exists() {
-        let held = crate::learn::Checkpoint::read(&a.out).map(|c| c.acting_only);
-        if !matches!(held, Ok(true)) {
-            bail!("--out {} exists and is not an exported model (`dldl export` writes only over one); choose another path", a.out.display());
+        match crate::learn::Checkpoint::read(&a.out).map(|c| c.acting_only) {
+            Ok(true) => {}
+            Ok(false) => bail!("--out {} exists and is not an exported model (`dldl export` writes only over one); choose another path", a.out.display()),
+            // A corrupt earlier export is said as what it is, not as a training checkpoint.
+            Err(e) => bail!("--out {} exists and does not read as an exported model (`dldl export` writes only over one): {e:#}; remove it or choose another path", a.out.display()),
         }
     }
     // The model's library goes beside it, or an old one there goes: either only over

@@ -29,7 +29,7 @@ pub struct TrainArgs {
     /// A TOML file of config fields (any subset of assets/configs/dldl.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Override one config field, e.g. --set batch_size=128 (repeatable).
+    /// Override one config field, e.g. --set batch_size=128 (repeatable, each key once).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     pub set: Vec<String>,
     /// Continue from NAME.safetensors, bit for bit as if never interrupted.
@@ -206,6 +206,7 @@ fn config_differences(have: &TrainConfig, asked: &TrainConfig, given: &BTreeSet<
 /// named in the errors by where it came from; with it the keys they gave (the rest are
 /// the defaults).
 fn new_run_config(a: &TrainArgs) -> Result<(TrainConfig, BTreeSet<String>)> {
+    crate::learn::config::check_each_key_once(&a.set)?;
     let mut named: Vec<(&str, String)> = vec![];
     if a.awac {
         named.extend([("--awac", "latent_free=true".to_string()), ("--awac", "init_steps=0".to_string())]);
@@ -351,7 +352,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 
     let total = dldl.total_steps();
     for r in &kept {
-        let cols: Vec<(&str, f64)> = r.values.iter().skip(2).map(|(k, v)| (k.as_str(), *v)).collect();
+        let cols: Vec<(&str, f64)> = r.values.iter().filter(|(k, _)| k != "phase" && k != "seconds").map(|(k, v)| (k.as_str(), *v)).collect();
         log.log(r.step, &cols)?;
     }
     let c = dldl.config.clone();

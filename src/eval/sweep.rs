@@ -224,6 +224,24 @@ pub fn check_models_there(cfg: &SweepConfig) -> Result<()> {
 
 /// Loads what a sweep needs and runs every (task, row) in one parallel queue.
 pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
+    prepare(cfg)?.run(shard, progress)
+}
+
+/// A sweep loaded and checked, its episodes not yet run: what [`prepare`] read.
+pub struct Prepared {
+    /// The sweep it was prepared for: its episodes and the files held unchanged.
+    cfg: SweepConfig,
+    settings: Vec<(EvalSetting, Option<Arc<Policy>>)>,
+    labels: Vec<(String, Row)>,
+    robot_name: Option<String>,
+    run: Option<RunOf>,
+    read_before: Vec<(PathBuf, String)>,
+}
+
+/// Reads and checks every model and library a sweep needs, before any episode: the
+/// command line calls it before its progress bar, so a wrong file (a stale library, a
+/// model of another robot) is said with nothing drawn.
+pub fn prepare(cfg: &SweepConfig) -> Result<Prepared> {
     ensure!(!cfg.tasks.is_empty() && !cfg.cells.is_empty(), "a sweep needs at least one task and one c");
     // Taken before anything is read and again after the episodes: a file changed in
     // between (a model trained over, an edited scene, read again by each episode) would
@@ -324,20 +342,29 @@ pub fn run(cfg: &SweepConfig, shard: Shard, progress: &(dyn Fn() + Sync)) -> Res
     // The files as they were read (a model trained over in the meantime would otherwise
     // be recorded as the run's); the check below holds them unchanged to the end.
     let run = last_robot.map(|r| RunOf::of(cfg, &r, &read_before));
-    let reports = evaluate_all(&settings, shard, progress)?;
-    let changed: Vec<String> = read_before.iter().zip(contents(cfg)).filter(|(a, b)| **a != *b).map(|((p, _), _)| p.display().to_string()).collect();
-    ensure!(changed.is_empty(), "{} changed while the run read {}: its results would mix two versions, and are not kept; run it again", changed.join(", "), if changed.len() == 1 { "it" } else { "them" });
-    Ok(SweepResult {
-        robot: robot_name.unwrap_or_default(),
-        evals: cfg.evals,
-        steps: cfg.steps,
-        seed: cfg.seed,
-        cells: cfg.cells.clone(),
-        latents: if cfg.library { "library" } else { "random" }.into(),
-        shards: vec![format!("{}/{}", shard.part, shard.count)],
-        entries: labels.into_iter().zip(reports).map(|((task, row), report)| Entry { task, row, report }).collect(),
-        run,
-    })
+    Ok(Prepared { cfg: cfg.clone(), settings, labels, robot_name, run, read_before })
+}
+
+impl Prepared {
+    /// The episodes of `shard`, then the check that no file read changed meanwhile.
+    pub fn run(self, shard: Shard, progress: &(dyn Fn() + Sync)) -> Result<SweepResult> {
+        let Prepared { cfg, settings, labels, robot_name, run, read_before } = self;
+        let cfg = &cfg;
+        let reports = evaluate_all(&settings, shard, progress)?;
+        let changed: Vec<String> = read_before.iter().zip(contents(cfg)).filter(|(a, b)| **a != *b).map(|((p, _), _)| p.display().to_string()).collect();
+        ensure!(changed.is_empty(), "{} changed while the run read {}: its results would mix two versions, and are not kept; run it again", changed.join(", "), if changed.len() == 1 { "it" } else { "them" });
+        Ok(SweepResult {
+            robot: robot_name.unwrap_or_default(),
+            evals: cfg.evals,
+            steps: cfg.steps,
+            seed: cfg.seed,
+            cells: cfg.cells.clone(),
+            latents: if cfg.library { "library" } else { "random" }.into(),
+            shards: vec![format!("{}/{}", shard.part, shard.count)],
+            entries: labels.into_iter().zip(reports).map(|((task, row), report)| Entry { task, row, report }).collect(),
+            run,
+        })
+    }
 }
 
 /// Column headings of Table III.

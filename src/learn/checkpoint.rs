@@ -20,6 +20,10 @@ use crate::fsutil::{create_parent, write_atomic};
 
 pub const FORMAT: &str = "dldl-checkpoint-1";
 
+/// The metadata key of the tensor data's digest (files written before 2026-12-24, the
+/// shipped models among them, have none and are read unchecked).
+const CONTENT_KEY: &str = "content_fnv1a";
+
 /// The largest normaliser mean or std a checkpoint may hold: the observations are
 /// joint angles, rates and base velocities, far below it.
 const MAX_NORM: f32 = 1e6;
@@ -67,13 +71,21 @@ fn adam_module(name: &str) -> &'static str {
 /// `safetensors::serialize` with the header's keys in sorted order. safetensors writes its
 /// metadata map in HashMap order, so the same checkpoint got different bytes on every
 /// write; with the header rewritten sorted (same length: the data offsets stay, and
-/// readers order tensors by offset) equal contents give equal files.
-fn serialize_sorted(views: Vec<(String, TensorView)>, meta: HashMap<String, String>) -> Result<Vec<u8>> {
+/// readers order tensors by offset) equal contents give equal files. The metadata's
+/// [`CONTENT_KEY`] is the [`Fnv1a`](crate::fsutil::Fnv1a) of the data after the
+/// header: safetensors checks the header and the sizes, not the bytes, so a flipped bit
+/// in a weight had loaded as a model.
+fn serialize_sorted(views: Vec<(String, TensorView)>, mut meta: HashMap<String, String>) -> Result<Vec<u8>> {
+    // A placeholder of the digest's length, so the header keeps its length.
+    meta.insert(CONTENT_KEY.to_string(), "0".repeat(16));
     let mut data = safetensors::serialize(views, Some(meta))?;
     let n = u64::from_le_bytes(data[..8].try_into().expect("8 bytes")) as usize;
     let mut header: BTreeMap<String, serde_json::Value> = serde_json::from_slice(&data[8..8 + n])?;
     if let Some(m) = header.remove("__metadata__") {
-        let m: BTreeMap<String, String> = serde_json::from_value(m)?;
+        let mut m: BTreeMap<String, String> = serde_json::from_value(m)?;
+        let mut digest = crate::fsutil::Fnv1a::default();
+        digest.eat(&data[8 + n..]);
+        m.insert(CONTENT_KEY.to_string(), digest.hex());
         header.insert("__metadata__".into(), serde_json::to_value(m)?);
     }
     let mut text = serde_json::to_string(&header)?;
@@ -164,6 +176,14 @@ impl Checkpoint {
         let meta = header.metadata().clone().unwrap_or_default();
         let get = |k: &str| meta.get(k).with_context(|| format!("{what}: not a DLDL checkpoint (no `{k}` in its metadata)"));
         ensure!(get("format")? == FORMAT, "{what}: checkpoint format {} is not {FORMAT}", get("format")?);
+        if let Some(want) = meta.get(CONTENT_KEY) {
+            // The data section starts after the 8-byte length and the header it gives
+            // (deserialize above has checked both).
+            let n = u64::from_le_bytes(bytes[..8].try_into().expect("deserialized")) as usize;
+            let mut digest = crate::fsutil::Fnv1a::default();
+            digest.eat(&bytes[8 + n..]);
+            ensure!(digest.hex() == *want, "{what}: its tensor data does not match the digest in its header ({} against {want}): the file is corrupt (a flipped bit, a part written over); remove it, then train, copy or export it again", digest.hex());
+        }
         let config = TrainConfig::from_toml(get("config")?, &format!("{what} (config)"))?;
         let layout: Layout = serde_json::from_str(get("layout")?).with_context(|| format!("{what}: bad layout"))?;
         layout.validate().with_context(|| format!("{what}: bad layout"))?;

@@ -289,6 +289,22 @@ impl TrainConfig {
     }
 }
 
+/// The command line's `--set` items each name another key. Two of one key had let the
+/// last win silently (a script's default and the user's value, say), whichever was
+/// meant. ([`TrainConfig::load`] itself applies them in order: a caller's defaults,
+/// then its extras.)
+pub fn check_each_key_once(overrides: &[String]) -> Result<()> {
+    let mut set_by: Vec<(String, &String)> = vec![];
+    for item in overrides {
+        let (key, _) = parse_override(item)?;
+        if let Some((_, earlier)) = set_by.iter().find(|(k, _)| *k == key) {
+            bail!("--set {earlier} and --set {item} both set `{key}`: give one");
+        }
+        set_by.push((key, item));
+    }
+    Ok(())
+}
+
 /// `name=value`, the value read as TOML (numbers, booleans) or else as a string.
 fn parse_override(item: &str) -> Result<(String, toml::Value)> {
     let Some((key, raw)) = item.split_once('=') else { bail!("--set {item}: expected name=value") };
@@ -374,6 +390,14 @@ mod tests {
         // Two wrong values: the first named, with its own error.
         let e = format!("{:#}", TrainConfig::load(None, &["batch_size=many".into(), "seed=-1".into()]).unwrap_err());
         assert!(e.starts_with("--set batch_size=many: `batch_size` = \"many\"") && !e.contains("-1"), "{e}");
+        // One key set twice by --set is refused, naming both (the last had won
+        // silently); a file's value and a --set of the same key is an override.
+        let e = format!("{:#}", check_each_key_once(&["seed=1".into(), "batch_size=32".into(), "seed = 2".into()]).unwrap_err());
+        assert_eq!(e, "--set seed=1 and --set seed = 2 both set `seed`: give one");
+        check_each_key_once(&["seed=1".into(), "batch_size=32".into()]).unwrap();
+        let seeded = dir.path().join("seeded.toml");
+        std::fs::write(&seeded, "seed = 5\n").unwrap();
+        assert_eq!(TrainConfig::load(Some(&seeded), &["seed=3".into()]).unwrap().seed, 3);
         // A flag's own keys are said by the flag.
         let e = format!("{:#}", TrainConfig::load_as(None, &[("--awac", "latent_free=true")], &["gamma=2".into()]).unwrap_err());
         assert!(e.contains("the config from --awac, --set gamma=2"), "{e}");

@@ -50,10 +50,22 @@ impl MetricsCsv {
                 kept.push(r);
             }
         }
-        if !notes.is_empty() || !out_of_order.is_empty() {
+        // A column this version no longer writes (renamed or dropped) is not kept.
+        let header_line = header();
+        let written: Vec<&str> = header_line.trim_end().split(',').collect();
+        let mut dropped: Vec<&str> = vec![];
+        for (k, _) in kept.iter().flat_map(|r| &r.values) {
+            if !written.contains(&k.as_str()) && !dropped.contains(&k.as_str()) {
+                dropped.push(k);
+            }
+        }
+        if !notes.is_empty() || !out_of_order.is_empty() || !dropped.is_empty() {
             let mut said = notes;
             if !out_of_order.is_empty() {
                 said.push(format!("rows of steps {} repeat or go back", out_of_order.join(", ")));
+            }
+            if !dropped.is_empty() {
+                said.push(format!("column{} {} (no longer written)", if dropped.len() == 1 { "" } else { "s" }, dropped.join(", ")));
             }
             log::warn!("{}: left out on resuming: {}", path.display(), said.join("; "));
         }
@@ -85,9 +97,16 @@ impl MetricsCsv {
     }
 }
 
+/// A kept row in the current header's columns, by name: a column the earlier run did
+/// not write is left empty (a row written by position had shifted every column after).
 fn format_row(r: &Row) -> String {
     let mut line = format!("{}", r.step);
-    for (k, v) in &r.values {
+    let header = header();
+    for k in header.trim_end().split(',').skip(1) {
+        let Some((_, v)) = r.values.iter().find(|(name, _)| name == k) else {
+            line.push(',');
+            continue;
+        };
         if k == "phase" {
             line.push_str(if *v == 1.0 { ",init" } else { ",main" });
         } else if k == "seconds" {
@@ -149,31 +168,47 @@ fn read_noting(path: &Path) -> Result<(Vec<Row>, Vec<String>)> {
     Ok((rows, notes))
 }
 
+/// The metric columns before `kl_prior` (2026-12-24), in order: a window saved by a
+/// checkpoint then holds its sums in this order, without their names.
+const COLUMNS_BEFORE_NAMES: [&str; 16] = [
+    "loss_init", "loss_critic", "loss_policy", "loss_posterior", "loss_likelihood", "loss_mi", "q_mean", "advantage_mean",
+    "advantage_max", "w_pi_mean", "w_pi_max", "w_pi_clamped", "w_q_mean", "w_q_max", "posterior_std", "mi_estimate",
+];
+
 /// Averages each metric over the steps of one logging window (NaN entries, the
 /// columns a step did not compute, are left out), so policy-step losses show up
 /// whichever step closes the window.
-#[derive(Clone, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     /// The step the window began at.
     pub from: usize,
+    /// The column of each of `sums`, by name: a window saved before a column was added
+    /// goes on with the others (by position, `add` would have dropped the new one and
+    /// `take` panicked on the count).
+    #[serde(default)]
+    names: Vec<String>,
     sums: Vec<(f64, usize)>,
 }
 
 impl Window {
     /// An empty window beginning at step `from`.
     pub fn starting_at(from: usize) -> Self {
-        Self { from, sums: vec![] }
+        Self { from, names: vec![], sums: vec![] }
     }
 
     pub fn add(&mut self, m: &StepMetrics) {
-        let cols = m.columns();
-        if self.sums.is_empty() {
-            self.sums = vec![(0.0, 0); cols.len()];
-        }
-        for (s, (_, v)) in self.sums.iter_mut().zip(cols) {
+        for (name, v) in m.columns() {
+            let k = match self.names.iter().position(|n| n == name) {
+                Some(k) => k,
+                None => {
+                    self.names.push(name.to_string());
+                    self.sums.push((0.0, 0));
+                    self.sums.len() - 1
+                }
+            };
             if v.is_finite() {
-                s.0 += v;
-                s.1 += 1;
+                self.sums[k].0 += v;
+                self.sums[k].1 += 1;
             }
         }
     }
@@ -186,7 +221,13 @@ impl Window {
     /// A window saved by [`Self::to_json`] in `what` (for the message).
     pub fn from_json(text: &str, what: &str) -> anyhow::Result<Self> {
         use anyhow::Context;
-        serde_json::from_str(text).with_context(|| format!("{what}: bad metrics_window"))
+        let mut w: Self = serde_json::from_str(text).with_context(|| format!("{what}: bad metrics_window"))?;
+        if w.names.is_empty() && !w.sums.is_empty() {
+            anyhow::ensure!(w.sums.len() == COLUMNS_BEFORE_NAMES.len(), "{what}: bad metrics_window: {} unnamed sums, not {}", w.sums.len(), COLUMNS_BEFORE_NAMES.len());
+            w.names = COLUMNS_BEFORE_NAMES.map(String::from).to_vec();
+        }
+        anyhow::ensure!(w.names.len() == w.sums.len(), "{what}: bad metrics_window: {} names for {} sums", w.names.len(), w.sums.len());
+        Ok(w)
     }
 
     /// No step since the window (re)started.
@@ -198,8 +239,13 @@ impl Window {
     /// at step `next`.
     pub fn take(&mut self, last: &StepMetrics, next: usize) -> StepMetrics {
         let mut out = last.clone();
-        let means: Vec<f64> = self.sums.iter().map(|(s, n)| if *n > 0 { s / *n as f64 } else { f64::NAN }).collect();
+        let mean = |name: &str| match self.names.iter().position(|n| n == name).map(|k| self.sums[k]) {
+            Some((s, n)) if n > 0 => s / n as f64,
+            _ => f64::NAN,
+        };
+        let means: Vec<f64> = last.columns().iter().map(|(name, _)| mean(name)).collect();
         out.set_columns(&means);
+        self.names.clear();
         self.sums.clear();
         self.from = next;
         out
@@ -221,6 +267,58 @@ mod tests {
         let (_, kept) = super::MetricsCsv::resume(&path, 30).unwrap();
         assert_eq!(kept.iter().map(|r| r.step).collect::<Vec<_>>(), vec![9, 19, 29]);
         assert_eq!(super::read(&path).unwrap().len(), 3, "the file holds the kept rows");
+    }
+
+    /// A window a checkpoint saved before `kl_prior` (its sums unnamed, in the old
+    /// column order) goes on by name: its means land in their own columns, and the new
+    /// column holds the steps after the resume. By position, `take` had panicked.
+    #[test]
+    fn a_window_saved_before_a_column_was_added_goes_on_by_name() {
+        let old = format!(r#"{{"from": 40, "sums": [{}]}}"#, (0..16).map(|k| format!("[{}, 2]", 2.0 * (k as f64 + 1.0))).collect::<Vec<_>>().join(", "));
+        let mut w = super::Window::from_json(&old, "old.safetensors").unwrap();
+        let mut m = crate::learn::StepMetrics::new(42, false);
+        m.kl_prior = 9.0;
+        m.loss_critic = 5.0;
+        w.add(&m);
+        let row = w.take(&m, 43);
+        // Each old column k held 2 (k + 1) over 2 steps: a mean of k + 1.
+        let got: std::collections::BTreeMap<&str, f64> = row.columns().into_iter().collect();
+        for (k, name) in super::COLUMNS_BEFORE_NAMES.iter().enumerate() {
+            let want = if *name == "loss_critic" { (2.0 * 2.0 + 5.0) / 3.0 } else { k as f64 + 1.0 };
+            assert_eq!(got[name], want, "{name}");
+        }
+        assert_eq!(got["kl_prior"], 9.0);
+        assert!(super::Window::from_json(r#"{"from": 1, "sums": [[1.0, 1]]}"#, "bad.safetensors").unwrap_err().to_string().contains("bad.safetensors: bad metrics_window: 1 unnamed sums, not 16"));
+        // Round trip of a new window keeps the names.
+        let mut w = super::Window::starting_at(0);
+        w.add(&m);
+        let back = super::Window::from_json(&w.to_json(), "new").unwrap().take(&m, 1);
+        let bits = |m: &crate::learn::StepMetrics| m.columns().into_iter().map(|(n, v)| (n, v.to_bits())).collect::<Vec<_>>();
+        assert_eq!(bits(&back), bits(&m));
+    }
+
+    /// A metrics CSV written before `kl_prior` resumes with its rows in their own
+    /// columns (by name), the new column empty in them.
+    #[test]
+    fn an_older_csv_resumes_by_column_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.csv");
+        let names = super::COLUMNS_BEFORE_NAMES;
+        let row = |step: usize| format!("{step},main,1.500,{}\n", (0..names.len()).map(|k| format!("{}", k + 1)).collect::<Vec<_>>().join(","));
+        // With a column this version does not write: left out (and warned).
+        let row = |step: usize| format!("{},7", row(step).trim_end());
+        std::fs::write(&path, format!("step,phase,seconds,{},gone\n{}\n{}\n", names.join(","), row(9), row(19))).unwrap();
+        let (_, kept) = super::MetricsCsv::resume(&path, 30).unwrap();
+        assert_eq!(kept.len(), 2);
+        let back = super::read(&path).unwrap();
+        assert_eq!(back.len(), 2);
+        let get = |r: &super::Row, name: &str| r.values.iter().find(|(n, _)| n == name).map(|(_, v)| *v).unwrap();
+        for (k, name) in names.iter().enumerate() {
+            assert_eq!(get(&back[1], name), k as f64 + 1.0, "{name}");
+        }
+        assert!(get(&back[1], "kl_prior").is_nan());
+        assert!(back[1].values.iter().all(|(n, _)| n != "gone") && !std::fs::read_to_string(&path).unwrap().contains("gone"));
+        assert_eq!((get(&back[1], "phase"), get(&back[1], "seconds")), (0.0, 1.5));
     }
 
     /// A row reads back as the values appended, to the bit (not to 7 digits).

@@ -93,6 +93,10 @@ pub struct StepMetrics {
     pub w_q_max: f64,
     /// Mean posterior standard deviation.
     pub posterior_std: f64,
+    /// Mean KL(q(z | s, a) || N(0, I)) in nats over the batch: how far the posterior has
+    /// gone from the prior (Algorithm 1's main loop does not hold it there;
+    /// `posterior_kl_weight` adds `weight * 2 KL / dim([s, a])` to line 13).
+    pub kl_prior: f64,
     /// Minibatch mutual-information estimate I(z; s, a) in nats (see `losses`).
     pub mi_estimate: f64,
 }
@@ -119,6 +123,7 @@ impl StepMetrics {
             w_q_mean: n,
             w_q_max: n,
             posterior_std: n,
+            kl_prior: n,
             mi_estimate: n,
         }
     }
@@ -146,6 +151,7 @@ impl StepMetrics {
             &mut self.w_q_mean,
             &mut self.w_q_max,
             &mut self.posterior_std,
+            &mut self.kl_prior,
             &mut self.mi_estimate,
         ];
         assert_eq!(fields.len(), values.len(), "one value per column");
@@ -172,6 +178,7 @@ impl StepMetrics {
             ("w_q_mean", self.w_q_mean),
             ("w_q_max", self.w_q_max),
             ("posterior_std", self.posterior_std),
+            ("kl_prior", self.kl_prior),
             ("mi_estimate", self.mi_estimate),
         ]
     }
@@ -483,15 +490,26 @@ fn host(t: &Tensor<2>) -> Vec<f32> {
 const MI_ESTIMATE_ROWS: usize = 1024;
 
 fn posterior_metrics(m: &mut StepMetrics, q: &GaussianOut, z: &Tensor<2>, full: bool) {
-    let log_std = host(&q.log_std);
+    let (mean, log_std) = (host(&q.mean), host(&q.log_std));
     m.posterior_std = log_std.iter().map(|v| (*v as f64).exp()).sum::<f64>() / log_std.len() as f64;
+    let rows = q.mean.dims()[0];
+    m.kl_prior = kl_to_standard_normal_host(&mean, &log_std) / rows as f64;
     if full {
         // Pairwise over the rows: at most the batch's first MI_ESTIMATE_ROWS (a batch of
         // 65536 took minutes a metrics row).
         let d = q.mean.dims()[1];
         let n = q.mean.dims()[0].min(MI_ESTIMATE_ROWS) * d;
-        m.mi_estimate = mutual_information_estimate(&host(&q.mean)[..n], &log_std[..n], &host(z)[..n], d);
+        m.mi_estimate = mutual_information_estimate(&mean[..n], &log_std[..n], &host(z)[..n], d);
     }
+}
+
+/// KL(N(mean, exp(log_std)^2) || N(0, I)) summed over every row and dimension, in f64:
+/// [`kl_to_standard_normal`] on the host, for the metrics.
+fn kl_to_standard_normal_host(mean: &[f32], log_std: &[f32]) -> f64 {
+    mean.iter().zip(log_std).map(|(&m, &l)| {
+        let (m, l) = (m as f64, l as f64);
+        0.5 * (m * m + (2.0 * l).exp() - 2.0 * l - 1.0)
+    }).sum()
 }
 
 fn weight_metrics(m: &mut StepMetrics, adv: &Tensor<2>, w_pi: &Tensor<2>, w_q: &Tensor<2>, max: f64) {
@@ -505,4 +523,22 @@ fn weight_metrics(m: &mut StepMetrics, adv: &Tensor<2>, w_pi: &Tensor<2>, w_q: &
     m.w_pi_clamped = wp.iter().filter(|w| **w as f64 >= max).count() as f64 / wp.len() as f64;
     m.w_q_mean = mean(&wq);
     m.w_q_max = maxv(&wq);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The metric's host KL is the loss's KL (`kl_to_standard_normal`, a batch mean)
+    /// summed over the rows, and 0 at the prior itself.
+    #[test]
+    fn the_kl_prior_metric_is_the_losses_kl() {
+        let device = burn::tensor::Device::flex();
+        let (mean, log_std) = (vec![0.5f32, -1.0, 2.0, 0.0, 0.1, -0.3], vec![0.0f32, -0.5, 0.7, 0.2, -2.0, 0.0]);
+        let t = |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [3, 2]), &device);
+        let want = kl_to_standard_normal(t(&mean), t(&log_std)).into_data().try_to_vec::<f32>().unwrap()[0] as f64 * 3.0;
+        let got = kl_to_standard_normal_host(&mean, &log_std);
+        assert!((got - want).abs() < 1e-5 * want, "{got} against {want}");
+        assert_eq!(kl_to_standard_normal_host(&[0.0; 4], &[0.0; 4]), 0.0);
+    }
 }

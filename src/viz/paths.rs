@@ -122,7 +122,7 @@ pub const TRAIN_STEP: &str = "train_step";
 pub const TRAIN: &str = "train";
 
 /// The training curves' groups, one view each: values of one scale together.
-pub const TRAIN_GROUPS: [&str; 4] = ["loss", "critic", "weights", "posterior"];
+pub const TRAIN_GROUPS: [&str; 5] = ["loss", "critic", "weights", "posterior", "prior"];
 
 /// A group's entity (a view's origin).
 pub fn train_group(group: &str) -> String {
@@ -135,6 +135,9 @@ pub fn train_metric(column: &str) -> String {
         "loss_critic" | "advantage_mean" | "advantage_max" | "q_mean" => TRAIN_GROUPS[1],
         c if c.starts_with("loss_") => TRAIN_GROUPS[0],
         c if c.starts_with("w_") => TRAIN_GROUPS[2],
+        // Tens to hundreds of nats where the posterior has left the prior: on its own
+        // axis, not flattening the std and the MI estimate.
+        "kl_prior" => TRAIN_GROUPS[4],
         _ => TRAIN_GROUPS[3],
     };
     format!("{}/{column}", train_group(group))

@@ -11,7 +11,7 @@ use super::{paths, FileLog};
 pub struct TrainingLog(FileLog);
 
 fn blueprint() -> Blueprint {
-    let titles = ["Losses of pi, q, l, L_I and T_init", "Critic: TD loss, mean Q, advantage", "Advantage weights", "Posterior: std and mutual information (nats)"];
+    let titles = ["Losses of pi, q, l, L_I and T_init", "Critic: TD loss, mean Q, advantage", "Advantage weights", "Posterior: std and mutual information (nats)", "Posterior's KL to the prior N(0, I) (nats)"];
     Blueprint::new(Grid::new(titles.iter().zip(paths::TRAIN_GROUPS).map(|(title, group)| TimeSeriesView::new(*title).with_origin(paths::train_group(group)).into())))
 }
 
