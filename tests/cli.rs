@@ -85,6 +85,9 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(err.starts_with("error: --steps 5 and --set steps=6 both set the main-loop iterations"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "seed=1", "--set", "seed=2"]).stderr).to_string();
     assert!(err.starts_with("error: --set seed=1 and --set seed=2 both set `seed`: give one"), "{err}");
+    // The training bench takes --set the same way, and refuses the same, before any step.
+    let err = String::from_utf8_lossy(&dldl(&["bench", "train", "--set", "seed=1", "--set", "seed=2"]).stderr).to_string();
+    assert!(err.starts_with("error: --set seed=1 and --set seed=2 both set `seed`: give one"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "log_every=7"]).stderr).to_string();
     assert!(err.starts_with("error: the config from --set log_every=7: cannot train with it: checkpoint_every (500)"), "{err}");
     for hz in ["0", "nan"] {
