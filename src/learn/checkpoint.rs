@@ -68,6 +68,16 @@ fn adam_module(name: &str) -> &'static str {
     }
 }
 
+/// The [`CONTENT_KEY`] of a safetensors file's bytes: the [`Fnv1a`](crate::fsutil::Fnv1a)
+/// of its data section, after the 8-byte header length and the header (both checked
+/// by the caller).
+fn data_digest(file: &[u8]) -> String {
+    let n = u64::from_le_bytes(file[..8].try_into().expect("8 bytes")) as usize;
+    let mut digest = crate::fsutil::Fnv1a::default();
+    digest.eat(&file[8 + n..]);
+    digest.hex()
+}
+
 /// `safetensors::serialize` with the header's keys in sorted order. safetensors writes its
 /// metadata map in HashMap order, so the same checkpoint got different bytes on every
 /// write; with the header rewritten sorted (same length: the data offsets stay, and
@@ -83,9 +93,7 @@ fn serialize_sorted(views: Vec<(String, TensorView)>, mut meta: HashMap<String, 
     let mut header: BTreeMap<String, serde_json::Value> = serde_json::from_slice(&data[8..8 + n])?;
     if let Some(m) = header.remove("__metadata__") {
         let mut m: BTreeMap<String, String> = serde_json::from_value(m)?;
-        let mut digest = crate::fsutil::Fnv1a::default();
-        digest.eat(&data[8 + n..]);
-        m.insert(CONTENT_KEY.to_string(), digest.hex());
+        m.insert(CONTENT_KEY.to_string(), data_digest(&data));
         header.insert("__metadata__".into(), serde_json::to_value(m)?);
     }
     let mut text = serde_json::to_string(&header)?;
@@ -177,12 +185,9 @@ impl Checkpoint {
         let get = |k: &str| meta.get(k).with_context(|| format!("{what}: not a DLDL checkpoint (no `{k}` in its metadata)"));
         ensure!(get("format")? == FORMAT, "{what}: checkpoint format {} is not {FORMAT}", get("format")?);
         if let Some(want) = meta.get(CONTENT_KEY) {
-            // The data section starts after the 8-byte length and the header it gives
-            // (deserialize above has checked both).
-            let n = u64::from_le_bytes(bytes[..8].try_into().expect("deserialized")) as usize;
-            let mut digest = crate::fsutil::Fnv1a::default();
-            digest.eat(&bytes[8 + n..]);
-            ensure!(digest.hex() == *want, "{what}: its tensor data does not match the digest in its header ({} against {want}): the file is corrupt (a flipped bit, a part written over); remove it, then train, copy or export it again", digest.hex());
+            // deserialize above has checked the length and the header it gives.
+            let got = data_digest(&bytes);
+            ensure!(got == *want, "{what}: its tensor data does not match the digest in its header ({got} against {want}): the file is corrupt (a flipped bit, a part written over); remove it, then train, copy or export it again");
         }
         let config = TrainConfig::from_toml(get("config")?, &format!("{what} (config)"))?;
         let layout: Layout = serde_json::from_str(get("layout")?).with_context(|| format!("{what}: bad layout"))?;

@@ -18,9 +18,13 @@ pub struct MetricsCsv {
     seconds_before: f64,
 }
 
+/// The columns after `step`, in the file's order.
+fn row_columns() -> Vec<&'static str> {
+    [vec!["phase", "seconds"], StepMetrics::column_names()].concat()
+}
+
 fn header() -> String {
-    let cols: Vec<&str> = StepMetrics::column_names();
-    format!("step,phase,seconds,{}\n", cols.join(","))
+    format!("step,{}\n", row_columns().join(","))
 }
 
 /// A CSV row read back: step and the named values.
@@ -51,8 +55,7 @@ impl MetricsCsv {
             }
         }
         // A column this version no longer writes (renamed or dropped) is not kept.
-        let header_line = header();
-        let written: Vec<&str> = header_line.trim_end().split(',').collect();
+        let written = row_columns();
         let mut dropped: Vec<&str> = vec![];
         for (k, _) in kept.iter().flat_map(|r| &r.values) {
             if !written.contains(&k.as_str()) && !dropped.contains(&k.as_str()) {
@@ -72,7 +75,7 @@ impl MetricsCsv {
         let rows = kept;
         let mut text = header();
         for r in &rows {
-            text.push_str(&format_row(r));
+            text.push_str(&format_row(r, &written));
         }
         write_atomic(path, &text)?;
         let seconds_before = rows.last().and_then(|r| r.values.iter().find(|(k, _)| k == "seconds")).map_or(0.0, |(_, v)| *v).max(0.0);
@@ -97,12 +100,11 @@ impl MetricsCsv {
     }
 }
 
-/// A kept row in the current header's columns, by name: a column the earlier run did
-/// not write is left empty (a row written by position had shifted every column after).
-fn format_row(r: &Row) -> String {
+/// A kept row in `columns` (the current [`row_columns`]), by name: a column the earlier
+/// run did not write is left empty (a row written by position had shifted every column after).
+fn format_row(r: &Row, columns: &[&str]) -> String {
     let mut line = format!("{}", r.step);
-    let header = header();
-    for k in header.trim_end().split(',').skip(1) {
+    for &k in columns {
         let Some((_, v)) = r.values.iter().find(|(name, _)| name == k) else {
             line.push(',');
             continue;
