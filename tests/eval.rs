@@ -118,6 +118,37 @@ fn unusable_policy_outputs_fall_back_to_phi_and_are_counted() {
     let e = Rollout::new(&robot, &default_scene_path(), "open", Default::default(), 1.0, 3).unwrap().with_policy(Arc::new(slow), vec![0.5, -0.5], Execution::Baseline).err().unwrap();
     assert!(e.to_string().contains("trained at 25 Hz control, this run steps at 50 Hz"), "{e}");
 
+    // A policy that fails inside a step (here the PoE refuses x = NaN) after Phi has
+    // been asked: the physics goes ahead with Phi's action. `step` is an error; the
+    // step is kept for `step_kept` and `run`'s callback (a log shows it and why).
+    let mut r = rollout(&robot, Policy::from_checkpoint(&ck).unwrap(), f64::NAN);
+    let (s, failed) = r.step_kept().unwrap();
+    let why = format!("{:#}", failed.expect("the policy's error"));
+    assert!(why.contains("the policy failed in this step; it went ahead with Phi's action") && why.contains("x is NaN"), "{why}");
+    assert_eq!((s.policy_failed.as_deref(), &s.step.action, r.ep.steps), (Some(why.as_str()), &s.step.mu_phi, 1));
+    assert!(format!("{:#}", r.step().err().expect("an error")).contains("x is NaN"));
+    assert_eq!(r.ep.steps, 2, "the physics stepped");
+    let mut seen = vec![];
+    let e = r
+        .run(|r, s| {
+            seen.push((r.ep.steps, s.policy_failed.is_some()));
+            Ok(())
+        })
+        .unwrap_err();
+    assert!(format!("{e:#}").contains("x is NaN"));
+    assert_eq!(seen, vec![(3, true)], "run's callback sees the failed step, then it ends");
+    // `record` of such a rollout: the step and the event saying why are in the file
+    // left behind.
+    let mut r = rollout(&robot, Policy::from_checkpoint(&ck).unwrap(), f64::NAN);
+    let out = dir.path().join("failed.rrd");
+    let e = dldl::viz::session::record_rollout(&mut r, &dldl::viz::Sink::File(out.clone()), None).unwrap_err();
+    assert!(format!("{e:#}").contains("x is NaN"), "{e:#}");
+    let partial = dldl::viz::partial_path(&out);
+    assert!(!out.exists() && partial.exists(), "the failed run's file is left as its .partial");
+    assert_eq!(common::pose_steps_partial(&partial, "g1", robot.model.links.len()), 1, "the failed step (record logs no start pose)");
+    let events = common::event_texts(&partial);
+    assert!(events.iter().any(|t| t.starts_with("g1, t = 0.02 s: the policy failed in this step") && t.contains("x is NaN")), "{events:?}");
+
     // A mean far past the joint limits (1000 action units on the last joint).
     let mut far = ck.clone();
     far.tensors.get_mut(out_bias).unwrap().values[a - 1] = 1000.0;

@@ -598,6 +598,53 @@ fn one_robots_failed_step_keeps_the_others_and_its_error_clears_on_resume() {
     assert_eq!(steps_of(&temporal, "g1"), Some(1 + before + 1), "A's steps");
 }
 
+/// A robot whose policy fails inside a step (the physics went ahead with Phi's action)
+/// pauses the loop; that step is logged, with an event saying why.
+#[test]
+fn a_policy_that_fails_inside_a_step_pauses_the_loop_and_its_step_is_logged_with_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = tiny_loop(dir.path());
+    sim.controls.lock().unwrap().record = true;
+    for _ in 0..5 {
+        sim.tick().unwrap();
+    }
+    let before = sim.rollouts[0].ep.steps as usize;
+    // The PoE refuses x = NaN after Phi has been asked for its action.
+    sim.rollouts[0].execution = Execution::Fused { x: f64::NAN, stochastic: false };
+    let err = format!("{:#}", sim.tick().unwrap_err());
+    assert!(err.contains("g1's control step failed") && err.contains("x is NaN"), "{err}");
+    assert_eq!(sim.rollouts[0].ep.steps as usize, before + 1, "the physics stepped with Phi's action");
+    assert!(!sim.controls.lock().unwrap().playing, "the error paused the loop");
+    sim.controls.lock().unwrap().record = false;
+    sim.tick().unwrap();
+    let saved: PathBuf = sim.status.lock().unwrap().saved.last().cloned().expect("a saved recording");
+    let (temporal, _, _) = decode(&saved);
+    assert_eq!(steps_of(&temporal, "g1"), Some(1 + before + 1), "the start pose, the steps, the failed one");
+    let events = common::event_texts(&saved);
+    assert!(events.iter().any(|t| t.starts_with("g1, t = ") && t.contains("the policy failed in this step") && t.contains("x is NaN")), "{events:?}");
+}
+
+/// A change made while the loop applies the controls (x moved as the viewer opens, as
+/// it may be during a long model load) applies before the next step, not after it.
+#[test]
+fn a_change_made_while_the_controls_apply_takes_effect_at_the_next_step() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_checkpoint(&walking_g1(), dir.path());
+    tiny_library(dir.path(), 3);
+    let controls = Arc::new(Mutex::new(Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")))));
+    let panel = controls.clone();
+    let open: OpenViewer = Box::new(move |_: &str, _: Layout| {
+        panel.lock().unwrap().x = -1.0;
+        Ok(rerun::RecordingStream::disabled())
+    });
+    let mut sim = SimLoop::new(controls, default_scene_path(), Default::default(), 5.0, open);
+    sim.recordings = dir.path().join("recordings");
+    assert!(!sim.tick().unwrap(), "no step at the x the panel has moved from");
+    assert_eq!(sim.session_steps(), 0);
+    assert!(sim.tick().unwrap());
+    assert_eq!((sim.session_steps(), x_of(&sim)), (1, -1.0), "the first step is at the new x");
+}
+
 /// A record toggle whose file cannot be made turns itself off and says why beside it,
 /// while the loop runs on; the message goes once a file starts.
 #[test]

@@ -605,7 +605,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     }
     // Each lab loop's first tick ran one step: so does the bare rollout (not timed).
     let mut pool = None;
-    crate::lab::sim_loop::step_rollouts(&mut bare, &mut pool)?.into_iter().flatten().collect::<Result<Vec<_>>>()?;
+    step_bare(&mut bare, &mut pool)?;
     // (wall, cpu) of the bare rollout, logging off, logging on.
     let mut totals = [(0.0, 0.0); 3];
     // Where the lab loop's thread spent that wall time, logging off and on.
@@ -630,7 +630,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
                 bare = new(seed)?;
             }
             // As the lab steps them (two side by side on two cores).
-            crate::lab::sim_loop::step_rollouts(&mut bare, &mut pool)?.into_iter().flatten().collect::<Result<Vec<_>>>()?;
+            step_bare(&mut bare, &mut pool)?;
         }
         totals[0].0 += t0.elapsed().as_secs_f64();
         totals[0].1 += cpu_seconds() - cpu0;
@@ -733,6 +733,16 @@ fn parse_fused_iters(s: &str) -> Result<usize, String> {
     }
 }
 
+/// One step of the bare rollouts as the lab steps them
+/// ([`crate::lab::sim_loop::step_rollouts`]); a step the policy failed in is an error.
+fn step_bare(bare: &mut [crate::eval::Rollout], pool: &mut Option<rayon::ThreadPool>) -> Result<()> {
+    for s in crate::lab::sim_loop::step_rollouts(bare, pool)?.into_iter().flatten() {
+        if let (_, Some(e)) = s? {
+            return Err(e);
+        }
+    }
+    Ok(())
+}
 
 #[cfg(test)]
 mod tests {

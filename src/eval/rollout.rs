@@ -79,6 +79,9 @@ pub struct RolloutStep {
     /// Mean over joints of Phi's weight in the executed action (1: all Phi, 0: all pi).
     pub phi_share: f64,
     pub fallback: Option<Fallback>,
+    /// Why the policy failed in this step, when it did ([`Rollout::step_kept`]): the
+    /// physics went ahead with Phi's action, and a log shows the step and why.
+    pub policy_failed: Option<String>,
 }
 
 /// How an evaluation went: the QD archive's score and descriptor.
@@ -171,8 +174,19 @@ impl Rollout {
         self.ending.is_some()
     }
 
-    /// One control step: steer Phi along the task line, fuse, step the physics.
+    /// One control step: steer Phi along the task line, fuse, step the physics. A step
+    /// the policy failed in is an error (the physics went ahead with Phi's action).
     pub fn step(&mut self) -> Result<RolloutStep> {
+        match self.step_kept()? {
+            (s, None) => Ok(s),
+            (_, Some(e)) => Err(e),
+        }
+    }
+
+    /// [`Self::step`], keeping a step the policy failed in: the physics has stepped with
+    /// Phi's action, so the step comes back (to be logged, its `policy_failed` said)
+    /// with the policy's error beside it. An error here is a step not taken.
+    pub fn step_kept(&mut self) -> Result<(RolloutStep, Option<anyhow::Error>)> {
         ensure!(self.ending.is_none(), "the rollout is over ({:?})", self.ending);
         if let Some(p) = &self.policy {
             // Before the physics: a latent of the wrong size fails with no step taken.
@@ -236,10 +250,9 @@ impl Rollout {
         self.ending = step.ending.clone();
         self.last_phi_share = phi_share;
         self.last_fell_back = fallback.is_some();
-        if let Some(e) = step_error {
-            return Err(e.context("the policy failed in this step; it went ahead with Phi's action"));
-        }
-        Ok(RolloutStep { step, mu_pi, phi_share, fallback })
+        let failed = step_error.map(|e| e.context("the policy failed in this step; it went ahead with Phi's action"));
+        let policy_failed = failed.as_ref().map(|e| format!("{e:#}"));
+        Ok((RolloutStep { step, mu_pi, phi_share, fallback, policy_failed }, failed))
     }
 
     /// Survival steps and the velocity descriptor so far.
@@ -253,11 +266,15 @@ impl Rollout {
         }
     }
 
-    /// Steps to the end; `on_step` sees each step.
+    /// Steps to the end; `on_step` sees each step, one the policy failed in too (then
+    /// the policy's error ends the run).
     pub fn run(&mut self, mut on_step: impl FnMut(&Rollout, RolloutStep) -> Result<()>) -> Result<Outcome> {
         while !self.is_over() {
-            let s = self.step()?;
+            let (s, failed) = self.step_kept()?;
             on_step(self, s)?;
+            if let Some(e) = failed {
+                return Err(e);
+            }
         }
         Ok(self.outcome())
     }

@@ -315,20 +315,26 @@ impl SimLoop {
             // pauses the loop again and shows again).
             lock(&self.status).error = None;
         }
-        if let Err(e) = self.apply(&c) {
-            // Not retried on every pass (the error would flicker and the model reload
-            // each millisecond): these controls count as applied, nothing runs, and the
-            // next change, reset or play tries again. The record toggle counts as applied
-            // only if a file is open (the error may have come between closing the old
-            // one and starting the new): otherwise the next pass starts one.
-            let record = self.file.is_some();
-            self.applied = Some(Controls { record, ..c });
-            self.rollouts.clear();
-            return Err(e);
-        }
+        let logged = match self.apply(&c) {
+            Ok(logged) => logged,
+            Err(e) => {
+                // Not retried on every pass (the error would flicker and the model reload
+                // each millisecond): these controls count as applied, nothing runs, and
+                // the next change, reset or play tries again. The record toggle counts as
+                // applied only if a file is open (the error may have come between closing
+                // the old one and starting the new): otherwise the next pass starts one.
+                let record = self.file.is_some();
+                self.applied = Some(Controls { record, ..c });
+                self.rollouts.clear();
+                return Err(e);
+            }
+        };
         // Served here whatever follows: a request is not kept to fire after a reset.
         let requested = c.step_requests > self.steps_served;
         self.steps_served = c.step_requests;
+        // Steps that failed to log while the controls applied pause the loop; the
+        // episode stays where it is.
+        logged?;
         if self.rollouts.is_empty() {
             // After an error: play tries again.
             if c.playing {
@@ -365,9 +371,10 @@ impl SimLoop {
             self.publish_if_rate_due();
             return Ok(false);
         }
-        // A pause pressed while this pass applied the controls (a model load or a viewer
-        // opening can take seconds) is not a step late: the next pass applies it.
-        if c.playing && !lock(&self.controls).playing {
+        // A change made while this pass applied the controls (a model load or a viewer
+        // opening can take seconds), a pause among them, is not a step late: the next
+        // pass applies it, then steps.
+        if self.applied.as_ref() != Some(&*lock(&self.controls)) {
             return Ok(false);
         }
         self.step()?;
@@ -408,11 +415,17 @@ impl SimLoop {
         // then the error pauses the loop.
         let mut failed = None;
         for ((i, r), s) in self.rollouts.iter_mut().enumerate().zip(stepped) {
+            let name = self.names.get(i).map_or("a robot", |n| n.as_str());
             let s = match s {
                 None => continue,
-                Some(Ok(s)) => s,
+                Some(Ok((s, policy_failed))) => {
+                    // The physics stepped (with Phi's action): logged, its event saying why.
+                    if let Some(e) = policy_failed {
+                        failed = failed.or(Some(e.context(format!("{name}'s control step failed"))));
+                    }
+                    s
+                }
                 Some(Err(e)) => {
-                    let name = self.names.get(i).map_or("a robot", |n| n.as_str());
                     failed = failed.or(Some(e.context(format!("{name}'s control step failed"))));
                     continue;
                 }
@@ -545,8 +558,11 @@ impl SimLoop {
     }
 
     /// Applies changed controls: a new robot, task, checkpoint, reset or second robot
-    /// restarts the episode; x, mode and latents change the running rollouts.
-    fn apply(&mut self, given: &Controls) -> Result<()> {
+    /// restarts the episode; x, mode and latents change the running rollouts. An error
+    /// is controls that could not be applied (the loop then has no rollouts); `Ok(Err)`
+    /// is steps that failed to log on the way (the file closed or the views reset),
+    /// with the controls applied and the episode kept.
+    fn apply(&mut self, given: &Controls) -> Result<Result<()>> {
         let prev = self.applied.clone();
         let mut c = given;
         let changed = |f: &dyn Fn(&Controls) -> bool| prev.as_ref().is_none_or(f);
@@ -565,12 +581,13 @@ impl SimLoop {
         let refile = changed(&|p| p.record != c.record) || (layout && c.record);
         // A file that cannot be closed is reported beside the toggle (and kept there
         // when the next one starts in this pass); the loop runs on. Steps that failed
-        // to log pause it, as any logging error does, once the file is closed.
+        // to log pause it, as any logging error does, once the controls are applied:
+        // the log missed them, the episode goes on.
         let mut close_failed = false;
-        let mut drained = Ok(());
+        let mut logged = Ok(());
         if refile {
             let closed;
-            (drained, closed) = self.stop_file();
+            (logged, closed) = self.stop_file();
             if let Err(e) = closed {
                 record_failed(&self.status, e);
                 close_failed = true;
@@ -616,9 +633,6 @@ impl SimLoop {
             st.archive = crate::eval::archive::Archive::velocity(super::controls::SESSION_CELLS);
             st.archive_of = format!("{} {}, {model}", c.robot, c.task);
         }
-        // After the model load: these controls count as applied whatever fails here (see
-        // `pass`), so the model must be the new checkpoint's (and robot's) by then.
-        drained?;
         if layout || model || reset {
             if changed(&|p| p.seed != c.seed) {
                 self.episode_seed = c.seed;
@@ -657,10 +671,11 @@ impl SimLoop {
             }
         }
         if views {
-            // The logging thread may hold the viewer's output: take it back first.
-            self.reclaim(true)?;
+            // The logging thread may hold the viewer's output: take it back first. Its
+            // job's error and the layout's are logging errors, as above.
+            logged = logged.and(self.reclaim(true));
             if let Some(rec) = self.viewer.as_ref().and_then(|v| v.rec()) {
-                crate::viz::send_layout(rec, self.layout(&self.names)).context("cannot reset the views")?;
+                logged = logged.and(crate::viz::send_layout(rec, self.layout(&self.names)).context("cannot reset the views"));
             }
         }
         if prev.as_ref() != Some(c) {
@@ -669,7 +684,7 @@ impl SimLoop {
         // The record toggle counts as applied only with a file open: one that waits
         // for an episode starts on the pass after it.
         self.applied = Some(Controls { record: self.file.is_some(), ..c.clone() });
-        Ok(())
+        Ok(logged)
     }
 
     fn load_model(&mut self, c: &Controls) {
@@ -1051,8 +1066,9 @@ fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutFrame)], lab
     Ok(())
 }
 
-/// One rollout's step, `None` when it was already over.
-pub type StepResult = Option<Result<crate::eval::RolloutStep>>;
+/// One rollout's step (`Rollout::step_kept`: with the policy's error, when it failed in
+/// a step the physics took), `None` when it was already over.
+pub type StepResult = Option<Result<(crate::eval::RolloutStep, Option<anyhow::Error>)>>;
 
 /// One control step of every rollout not over; two step side by side on two cores, on
 /// `pool` (made on first use, by the calling thread).
@@ -1070,9 +1086,9 @@ pub fn step_rollouts(rollouts: &mut [Rollout], pool: &mut Option<rayon::ThreadPo
                 rayon::ThreadPoolBuilder::new().num_threads(rollouts.len()).thread_name(|i| format!("lab-sim-{i}")).build().context("cannot start the threads that step two robots")?,
             ),
         };
-        Ok(pool.install(|| rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect()))
+        Ok(pool.install(|| rollouts.par_iter_mut().map(|r| (!r.is_over()).then(|| r.step_kept())).collect()))
     } else {
-        Ok(rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step())).collect())
+        Ok(rollouts.iter_mut().map(|r| (!r.is_over()).then(|| r.step_kept())).collect())
     }
 }
 
@@ -1131,6 +1147,40 @@ mod tests {
         };
         assert_eq!(nice.len(), 2, "the pool's two threads, alive while it is");
         assert!(nice.iter().all(|&n| n >= 10), "nice values {nice:?}");
+    }
+
+    /// Steps that fail to log as the record toggle closes its file pause the loop with
+    /// the error; the episode stays and play goes on with it (it was discarded, as
+    /// when controls fail to apply).
+    #[test]
+    fn a_logging_error_as_the_file_closes_pauses_the_loop_and_keeps_the_episode() {
+        use super::{lock, Controls, SimLoop};
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = Controls::new("g1", "open", None);
+        c.record = true;
+        let open: super::OpenViewer = Box::new(|_: &str, _| Ok(rerun::RecordingStream::disabled()));
+        let mut sim = SimLoop::new(std::sync::Arc::new(std::sync::Mutex::new(c)), crate::sim::scene::default_scene_path(), Default::default(), 5.0, open);
+        sim.recordings = dir.path().to_path_buf();
+        // The steps stay pending: no hand-off within the hour, and the file's flush
+        // falls due only at step 50.
+        sim.handoff_every = std::time::Duration::from_secs(3600);
+        for _ in 0..5 {
+            assert!(sim.tick().unwrap());
+        }
+        assert_eq!(sim.pending.len(), 5);
+        // The file's loggers lost: its pending steps cannot be logged.
+        sim.file.as_mut().unwrap().0.logs.clear();
+        let steps = sim.rollouts[0].ep.steps;
+        lock(&sim.controls).record = false;
+        let e = sim.tick().unwrap_err();
+        assert!(format!("{e:#}").contains("no logger for robot 0"), "{e:#}");
+        assert!(!lock(&sim.controls).playing, "paused");
+        assert!(sim.file.is_none() && lock(&sim.status).saved.len() == 1, "the file is closed");
+        assert_eq!((sim.rollouts.len(), sim.rollouts[0].ep.steps), (1, steps), "the episode is kept");
+        lock(&sim.controls).playing = true;
+        assert!(sim.tick().unwrap());
+        assert_eq!(sim.rollouts[0].ep.steps, steps + 1, "play goes on with the same episode");
+        assert_eq!(lock(&sim.status).error, None);
     }
 
     #[test]

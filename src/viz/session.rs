@@ -247,9 +247,9 @@ impl StepLog {
     }
 
     /// [`Self::rollout_step`]; with `rows` false only what happened at the step (a new
-    /// contact, the first fallback, a fall, a latent moved on the map), not its rows of
-    /// poses, markers and plots: the lab's viewer at full speed takes one step's rows
-    /// in a few (`lab::sim_loop`), and no event is lost.
+    /// contact, the first fallback, a failed policy, a fall, a latent moved on the
+    /// map), not its rows of poses, markers and plots: the lab's viewer at full speed
+    /// takes one step's rows in a few (`lab::sim_loop`), and no event is lost.
     pub fn rollout_step_thinned(&mut self, f: &RolloutFrame, rows: bool) -> Result<()> {
         let s = &f.s;
         // The anchor's filter takes every step handed here, its rows logged or not: a
@@ -275,6 +275,9 @@ impl StepLog {
         let name = &self.name;
         if let (Some(why), 1) = (&s.fallback, f.fallbacks) {
             log_event(&self.rec, rerun::TextLogLevel::WARN, &format!("{name}, t = {:.2} s: first fallback to Phi: {}", s.step.state.time, describe_fallback(why, &self.robot)))?;
+        }
+        if let Some(why) = &s.policy_failed {
+            log_event(&self.rec, rerun::TextLogLevel::ERROR, &format!("{name}, t = {:.2} s: {why}", s.step.state.time))?;
         }
         if let Some(Ending::Fall(fall)) = &f.ending {
             self.fall(Some(fall), s.step.state.time)?;
@@ -510,6 +513,10 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, layout: impl FnOnce(&str, 
             r.log.send_series()?;
             r.bar.finish_and_clear();
             flush(&rec, sink)?;
+        } else if let Err(e) = r.log.send_series() {
+            // The plots up to the error, for the partial file left behind; the error
+            // that ended the run is the one returned.
+            log::warn!("the plots' last rows were not logged: {e:#}");
         }
         if stopped {
             eprintln!("stopped by Ctrl-C after {steps} of {} control steps", h.steps);

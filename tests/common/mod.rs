@@ -113,6 +113,17 @@ pub fn times_of(path: &std::path::Path, entity: &str, timeline: &'static str) ->
     times
 }
 
+/// The events view's texts in a recording (one whole or left by a failed run), in file order.
+pub fn event_texts(path: &std::path::Path) -> Vec<String> {
+    let (entity, mut texts) = (format!("/{}", dldl::viz::paths::events()), vec![]);
+    for_each_chunk(path, false, |chunk| {
+        if chunk.entity_path().to_string() == entity {
+            texts.extend(chunk.iter_slices::<String>(rerun::TextLog::descriptor_text().component).flatten().map(|t| t.as_str().to_string()));
+        }
+    });
+    texts
+}
+
 /// Control steps of robot `name` in a recording still being written: the rows of its
 /// `link_poses` entity over its links.
 pub fn pose_steps_partial(path: &std::path::Path, name: &str, links: usize) -> usize {
