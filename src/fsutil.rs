@@ -46,6 +46,28 @@ fn check_folder_can_be(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Bytes an unprivileged writer may still put on the filesystem holding `path` (or
+/// its nearest folder that exists); `None` where that cannot be asked.
+pub fn free_bytes(path: &Path) -> Option<u64> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::ffi::OsStrExt;
+        let there = path.ancestors().find(|p| p.exists() && !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = std::ffi::CString::new(there.as_os_str().as_bytes()).ok()?;
+        let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+        // SAFETY: a NUL-terminated path and a statvfs to fill, both live for the call.
+        if unsafe { libc::statvfs(name.as_ptr(), &mut st) } != 0 {
+            return None;
+        }
+        Some((st.f_bavail as u64).saturating_mul(st.f_frsize as u64))
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
+}
+
 /// An output path given as `flag` must end in `.ext` and must not be one of the
 /// command's `inputs` (writing it would replace what is being read).
 pub fn check_output(flag: &str, out: &Path, ext: &str, inputs: &[&Path]) -> Result<()> {

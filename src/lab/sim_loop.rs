@@ -63,6 +63,17 @@ enum Held {
 
 /// The viewer's and the file's outputs, handed to the logging thread and back.
 type Outputs = (Option<Output>, Option<Output>);
+
+/// What the loop got when it looked for the logging thread's job ([`SimLoop::reclaim`]).
+enum Back {
+    /// The outputs, the job's steps' logging result and its file flush's.
+    Done((Outputs, Result<()>, Result<()>)),
+    NotYet,
+    /// The thread is gone (not reached: it catches panics).
+    Gone,
+    /// Held for good by the record toggle's file, whose writer stopped: why.
+    Stuck(String),
+}
 /// Control steps not logged yet: each step's frames (rollout index, frame) and its lab step.
 type Steps = Vec<(Vec<(usize, RolloutFrame)>, u64)>;
 /// The record toggle's file flush, started by the logging thread after a job's steps.
@@ -87,6 +98,9 @@ const HANDOFF_EVERY: Duration = Duration::from_millis(20);
 pub const SHOWN_RATE_WINDOWS: usize = 4;
 /// Steps held at most while the logging thread is busy; then the loop waits for it.
 const MAX_PENDING: usize = 100;
+/// How long the loop waits for the logging thread before it looks at the record
+/// toggle's file again ([`SimLoop::reclaim`]).
+const LOGGER_WAIT_SLICE: Duration = Duration::from_millis(500);
 
 /// The robot steps a wall second (rows of one robot's poses, markers and plots) the
 /// window's viewer is to be sent: five times real time for one robot, so below 10x
@@ -114,7 +128,7 @@ pub fn viewer_stride(rate: Option<f64>, robot_steps: f64) -> u64 {
 /// hid (docs/lab.md).
 struct Logger {
     jobs: mpsc::Sender<(Outputs, Steps, Option<Flush>)>,
-    done: mpsc::Receiver<(Outputs, Result<()>)>,
+    done: mpsc::Receiver<(Outputs, Result<()>, Result<()>)>,
     /// The outputs are with the thread.
     busy: bool,
     last_handoff: Instant,
@@ -129,19 +143,21 @@ impl Logger {
             .spawn(move || {
                 crate::viz::lower_this_threads_priority();
                 // Ends when the loop drops its sender. The outputs always go back, a
-                // panic in logging included (as an error).
+                // panic in logging included (as an error), with the steps' logging
+                // result and the file flush's apart (a flush that fails ends the file).
                 for (mut outputs, steps, flush) in rx {
-                    let job = || -> Result<()> {
+                    let job = || -> (Result<()>, Result<()>) {
                         let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
-                        log_steps(&mut outs, &steps)?;
-                        match (flush, outputs.1.as_mut()) {
-                            (Some(flush), Some(file)) => flush_file(file, flush),
+                        let logged = log_steps(&mut outs, &steps);
+                        let flushed = match (&logged, flush, outputs.1.as_mut()) {
+                            (Ok(()), Some(flush), Some(file)) => flush_file(file, flush),
                             _ => Ok(()),
-                        }
+                        };
+                        (logged, flushed)
                     };
-                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job))
-                        .unwrap_or_else(|panic| Err(anyhow::anyhow!("the lab's logging panicked: {}", super::panic_message(panic.as_ref()))));
-                    if tx.send((outputs, result)).is_err() {
+                    let (logged, flushed) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job))
+                        .unwrap_or_else(|panic| (Err(anyhow::anyhow!("the lab's logging panicked: {}", super::panic_message(panic.as_ref()))), Ok(())));
+                    if tx.send((outputs, logged, flushed)).is_err() {
                         break;
                     }
                 }
@@ -224,6 +240,10 @@ pub struct SimLoop {
     viewer_stride: u64,
     /// A model loaded already, taken by the first load of its checkpoint.
     pub preloaded: Option<Model>,
+    /// How long the record toggle's file may go without growing while the loop waits
+    /// for the logging thread, its disk not full, before the logging is given up
+    /// ([`Self::reclaim`]; `viz::FLUSH_STALL_TIMEOUT`).
+    pub logging_stall: Duration,
 }
 
 impl SimLoop {
@@ -265,6 +285,7 @@ impl SimLoop {
             viewer_rate: None,
             viewer_stride: 1,
             preloaded: None,
+            logging_stall: crate::viz::FLUSH_STALL_TIMEOUT,
         }
     }
 
@@ -392,12 +413,14 @@ impl SimLoop {
         let pending = std::mem::take(&mut self.pending);
         self.thin_viewer();
         let mut outputs: Vec<&mut Output> = self.viewer.iter_mut().chain(self.file.iter_mut().map(|(o, _)| o)).collect();
-        let mut logged = log_steps(&mut outputs, &pending).and_then(|()| outputs.iter_mut().try_for_each(|o| o.send_series(which)));
+        let logged = log_steps(&mut outputs, &pending).and_then(|()| outputs.iter_mut().try_for_each(|o| o.send_series(which)));
         // A file flush that fell due while the logging thread was busy, and no step
         // followed to carry it (paused, or the episode over), goes out with these steps.
         if std::mem::take(&mut self.file_flush_due) {
             if let (Ok(()), Some((o, f))) = (&logged, &mut self.file) {
-                logged = flush_file(o, f.flusher());
+                if let Err(e) = flush_file(o, f.flusher()) {
+                    self.file_failed(e);
+                }
             }
         }
         self.times.logging_here += t0.elapsed();
@@ -517,29 +540,82 @@ impl SimLoop {
     }
 
     /// Takes the outputs back if the logging thread has them and is done (or, with
-    /// `wait`, once it is); its job's result.
+    /// `wait`, once it is); its job's result. While the record toggle's file is open,
+    /// the wait is in slices, watching the file: a writer that stopped (a full disk)
+    /// can hold the thread for ever (`viz::WriteWatch`), and then the logging is
+    /// given up ([`Self::give_up_logging`]) rather than the loop, and the window's
+    /// close with it, held too.
     fn reclaim(&mut self, wait: bool) -> Result<()> {
         let Some(logger) = self.logger.as_mut().filter(|l| l.busy) else { return Ok(()) };
         let t0 = Instant::now();
-        let back = if wait {
-            logger.done.recv().map_err(|_| mpsc::TryRecvError::Disconnected)
-        } else {
-            logger.done.try_recv()
+        let mut watch = self.file.as_ref().map(|(_, f)| crate::viz::WriteWatch::new(f.partial(), self.logging_stall));
+        let back = loop {
+            if !wait {
+                break match logger.done.try_recv() {
+                    Ok(job) => Back::Done(job),
+                    Err(mpsc::TryRecvError::Empty) => Back::NotYet,
+                    Err(mpsc::TryRecvError::Disconnected) => Back::Gone,
+                };
+            }
+            match logger.done.recv_timeout(LOGGER_WAIT_SLICE) {
+                Ok(job) => break Back::Done(job),
+                Err(mpsc::RecvTimeoutError::Disconnected) => break Back::Gone,
+                Err(mpsc::RecvTimeoutError::Timeout) => {
+                    if let Some(why) = watch.as_mut().and_then(|w| w.stuck()) {
+                        break Back::Stuck(why);
+                    }
+                }
+            }
         };
         self.times.handoff += t0.elapsed();
         match back {
-            Ok((outputs, result)) => {
+            Back::Done((outputs, logged, flushed)) => {
                 logger.busy = false;
                 self.put_back(outputs);
-                result
+                if let Err(e) = flushed {
+                    self.file_failed(e);
+                }
+                logged
             }
-            Err(mpsc::TryRecvError::Empty) => Ok(()),
-            Err(mpsc::TryRecvError::Disconnected) => {
+            Back::NotYet => Ok(()),
+            Back::Gone => {
                 // Not reached (the thread catches panics); its outputs are gone.
                 self.logger = None;
                 Err(anyhow::anyhow!("the lab's logging thread has stopped; the viewer and file loggers are lost"))
             }
+            Back::Stuck(why) => Err(self.give_up_logging(&why)),
         }
+    }
+
+    /// The logging thread is held for good by the record toggle's file, whose writer
+    /// stopped (`why`): the thread is let go with the viewer's and the file's outputs
+    /// it holds. The file is left as its `.partial` (named at the lab's exit), the
+    /// toggle turns off, and the episode ends, since its viewer recording can take no
+    /// more: play starts the next in a new one.
+    fn give_up_logging(&mut self, why: &str) -> anyhow::Error {
+        self.logger = None;
+        self.viewer = None;
+        self.pending.clear();
+        self.rollouts.clear();
+        self.layout_owed = true;
+        let name = self.file.as_ref().map_or("?".into(), |(_, f)| f.partial().display().to_string());
+        self.file_failed(anyhow::anyhow!("cannot write {name}: {why}"));
+        anyhow::anyhow!("the lab's logging was held up by the record toggle's file {name}: {why}. The episode's viewer recording is lost: play starts the next episode in a new one")
+    }
+
+    /// The record toggle's file cannot be written (its disk full, its writer stopped):
+    /// given up as its `.partial` (named at the lab's exit, as a file that could not
+    /// be closed), the toggle off with why beside it; the loop runs on.
+    fn file_failed(&mut self, e: anyhow::Error) {
+        if let Some((_, f)) = self.file.take() {
+            let partial = f.partial().to_path_buf();
+            f.abandon();
+            let mut st = lock(&self.status);
+            st.recording = None;
+            st.unclosed.push(partial);
+        }
+        lock(&self.controls).record = false;
+        record_failed(&self.status, e.context("the recording stopped; its file is left as it is"));
     }
 
     /// The viewer's stride as the last measured rate asks ([`viewer_stride`]), while
@@ -1149,25 +1225,41 @@ mod tests {
         assert!(nice.iter().all(|&n| n >= 10), "nice values {nice:?}");
     }
 
+    /// A Phi-alone loop recording into `dir`, 3 steps in, whose steps stay pending (no
+    /// hand-off within the hour; the file's flush falls due at step 50).
+    fn recording_loop(dir: &std::path::Path) -> super::SimLoop {
+        let mut c = super::Controls::new("g1", "open", None);
+        c.record = true;
+        let open: super::OpenViewer = Box::new(|_: &str, _| Ok(rerun::RecordingStream::disabled()));
+        let mut sim = super::SimLoop::new(std::sync::Arc::new(std::sync::Mutex::new(c)), crate::sim::scene::default_scene_path(), Default::default(), 5.0, open);
+        sim.recordings = dir.to_path_buf();
+        sim.handoff_every = std::time::Duration::from_secs(3600);
+        for _ in 0..3 {
+            assert!(sim.tick().unwrap());
+        }
+        sim
+    }
+
+    /// Hands the logging thread the outputs and the pending steps with `flush` for the
+    /// file, as a hand-off does; the file's `.partial`.
+    fn hand_off_with(sim: &mut super::SimLoop, flush: super::Flush) -> std::path::PathBuf {
+        let outputs = (sim.viewer.take(), sim.file.as_mut().map(|(o, _)| std::mem::take(o)));
+        let steps = std::mem::take(&mut sim.pending);
+        let logger = sim.logger.as_mut().expect("started by the first step");
+        logger.jobs.send((outputs, steps, Some(flush))).unwrap();
+        logger.busy = true;
+        sim.file.as_ref().unwrap().1.partial().to_path_buf()
+    }
+
     /// Steps that fail to log as the record toggle closes its file pause the loop with
     /// the error; the episode stays and play goes on with it (it was discarded, as
     /// when controls fail to apply).
     #[test]
     fn a_logging_error_as_the_file_closes_pauses_the_loop_and_keeps_the_episode() {
-        use super::{lock, Controls, SimLoop};
+        use super::lock;
         let dir = tempfile::tempdir().unwrap();
-        let mut c = Controls::new("g1", "open", None);
-        c.record = true;
-        let open: super::OpenViewer = Box::new(|_: &str, _| Ok(rerun::RecordingStream::disabled()));
-        let mut sim = SimLoop::new(std::sync::Arc::new(std::sync::Mutex::new(c)), crate::sim::scene::default_scene_path(), Default::default(), 5.0, open);
-        sim.recordings = dir.path().to_path_buf();
-        // The steps stay pending: no hand-off within the hour, and the file's flush
-        // falls due only at step 50.
-        sim.handoff_every = std::time::Duration::from_secs(3600);
-        for _ in 0..5 {
-            assert!(sim.tick().unwrap());
-        }
-        assert_eq!(sim.pending.len(), 5);
+        let mut sim = recording_loop(dir.path());
+        assert_eq!(sim.pending.len(), 3);
         // The file's loggers lost: its pending steps cannot be logged.
         sim.file.as_mut().unwrap().0.logs.clear();
         let steps = sim.rollouts[0].ep.steps;
@@ -1181,6 +1273,59 @@ mod tests {
         assert!(sim.tick().unwrap());
         assert_eq!(sim.rollouts[0].ep.steps, steps + 1, "play goes on with the same episode");
         assert_eq!(lock(&sim.status).error, None);
+    }
+
+    /// A logging thread held for good by the record toggle's file (rerun's flush waits
+    /// for ever once its file writer has stopped, as on a full disk) is let go once the
+    /// file has not grown for the stall: the loop pauses, the file is left as its
+    /// `.partial` and named, the toggle turns off, and play starts a new episode.
+    #[test]
+    fn a_logging_thread_held_by_a_stopped_file_is_let_go_and_play_starts_afresh() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        sim.logging_stall = std::time::Duration::from_millis(300);
+        // A flush that does not end (until the test does).
+        let (release, held) = std::sync::mpsc::channel::<()>();
+        let partial = hand_off_with(
+            &mut sim,
+            Box::new(move || {
+                let _ = held.recv();
+                Ok(())
+            }),
+        );
+        // Closing the file waits for the thread.
+        lock(&sim.controls).record = false;
+        let e = format!("{:#}", sim.tick().unwrap_err());
+        assert!(e.contains("held up by the record toggle's file") && e.contains("made no progress for 0.3 s"), "{e}");
+        let st = lock(&sim.status).clone();
+        assert_eq!(st.unclosed, vec![partial.clone()]);
+        assert!(st.recording.is_none() && st.record_error.is_some() && partial.exists(), "{st:?}");
+        assert!(!lock(&sim.controls).playing && !lock(&sim.controls).record && sim.rollouts.is_empty());
+        lock(&sim.controls).playing = true;
+        sim.tick().unwrap();
+        assert!(sim.tick().unwrap(), "a new episode steps");
+        assert!(sim.viewer.is_some() && sim.rollouts[0].ep.steps == 1);
+        drop(release);
+    }
+
+    /// A record toggle's file whose flush fails (`viz::flush_regularly` on a full disk)
+    /// is given up as its `.partial`: the toggle turns off with why beside it, and the
+    /// loop runs on with the same episode.
+    #[test]
+    fn a_file_whose_flush_fails_turns_the_toggle_off_and_the_loop_runs_on() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        let partial = hand_off_with(&mut sim, Box::new(|| anyhow::bail!("its disk is full (0 bytes free)")));
+        sim.reclaim(true).unwrap();
+        let st = lock(&sim.status).clone();
+        assert!(st.record_error.as_deref().is_some_and(|e| e.contains("the recording stopped") && e.contains("disk is full")), "{st:?}");
+        assert_eq!((st.unclosed, st.recording), (vec![partial], None));
+        assert!(sim.file.is_none() && !lock(&sim.controls).record);
+        let steps = sim.rollouts[0].ep.steps;
+        assert!(sim.tick().unwrap() && sim.tick().unwrap(), "the loop runs on");
+        assert_eq!((sim.rollouts[0].ep.steps, lock(&sim.status).error.clone()), (steps + 2, None));
     }
 
     #[test]

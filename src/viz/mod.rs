@@ -336,6 +336,19 @@ impl FileLog {
         move || flush_regularly(&rec, &sink)
     }
 
+    /// Where it is written until it is finished.
+    pub fn partial(&self) -> &Path {
+        &self.partial
+    }
+
+    /// Gives up a recording whose writer has stopped ([`WriteWatch`]): left as its
+    /// `.partial`, its lock let go, its stream not waited for (dropping its last handle
+    /// would join rerun's stuck thread).
+    pub fn abandon(self) {
+        std::mem::forget(self.rec);
+        release(&self.partial);
+    }
+
     /// Flushes and moves the recording into place.
     pub fn finish(self) -> Result<()> {
         self.finish_within(FLUSH_STALL_TIMEOUT)
@@ -441,7 +454,15 @@ fn check_listening(url: &str) -> Result<()> {
 /// viewer's is [`flush`].
 pub fn flush_regularly(rec: &RecordingStream, sink: &Sink) -> Result<()> {
     match sink {
-        Sink::File(path) => rec.flush_async().with_context(|| format!("cannot write recording {}", path.display())),
+        Sink::File(path) => {
+            // A flush not waited for says nothing of a writer that stopped (rerun 0.36
+            // logs its write error and goes on taking rows): a full disk is asked here.
+            let partial = partial_path(path);
+            if let Some(free) = crate::fsutil::free_bytes(&partial).filter(|f| *f < DISK_FULL_BELOW) {
+                anyhow::bail!("cannot write recording {}: its disk is full ({free} bytes free)", partial.display());
+            }
+            rec.flush_async().with_context(|| format!("cannot write recording {}", path.display()))
+        }
         Sink::Spawn | Sink::Connect(_) => flush(rec, sink),
     }
 }
@@ -470,26 +491,68 @@ fn flush_file(rec: &RecordingStream, partial: &Path, stall: std::time::Duration)
 }
 
 /// Flushes `rec` (`what` in errors), waiting as long as `file` (if any) keeps
-/// growing, and giving up after `stall` with no growth.
+/// growing, and giving up once it counts as stuck ([`WriteWatch`]).
 pub fn flush_or_give_up(rec: &RecordingStream, what: &str, file: Option<&Path>, stall: std::time::Duration) -> Result<()> {
-    let size = || file.and_then(|f| std::fs::metadata(f).ok()).map(|m| m.len());
-    let (mut last, mut since) = (size(), std::time::Instant::now());
+    let mut watch = file.map(|f| WriteWatch::new(f, stall));
+    let since = std::time::Instant::now();
     loop {
-        match rec.flush_with_timeout(stall.min(std::time::Duration::from_secs(5))) {
+        match rec.flush_with_timeout(stall.min(std::time::Duration::from_secs(1))) {
             Ok(()) => return Ok(()),
             Err(rerun::sink::SinkFlushError::Timeout) => {
-                let now = size();
-                if now != last {
-                    (last, since) = (now, std::time::Instant::now());
-                } else if since.elapsed() >= stall {
+                let why = match &mut watch {
+                    Some(w) => w.stuck(),
+                    None => (since.elapsed() >= stall).then(|| format!("it made no progress for {} s", stall.as_secs_f64())),
+                };
+                if let Some(why) = why {
                     // The stream's sending thread waits on for ever, and dropping the
                     // stream's last handle would join it: this one is never dropped.
                     std::mem::forget(rec.clone());
-                    anyhow::bail!("cannot write {what}: its writer made no progress for {} s (stopped by a write error, such as a full disk?)", stall.as_secs_f64());
+                    anyhow::bail!("cannot write {what}: {why}");
                 }
             }
             Err(e) => return Err(e).with_context(|| format!("cannot write {what}")),
         }
+    }
+}
+
+/// Below this many bytes free, a recording that stopped growing is on a full disk.
+pub const DISK_FULL_BELOW: u64 = 1 << 20;
+
+/// Watches a recording rerun's writer thread is writing, for a writer that has
+/// stopped: rerun 0.36's stops at a write error (a full disk) and can leave queued a
+/// flush that nothing answers, so waiting on a flush, or on a thread that flushes,
+/// can be for ever.
+pub struct WriteWatch {
+    file: std::path::PathBuf,
+    stall: std::time::Duration,
+    last: Option<u64>,
+    since: std::time::Instant,
+}
+
+impl WriteWatch {
+    pub fn new(file: &Path, stall: std::time::Duration) -> Self {
+        let mut w = Self { file: file.to_path_buf(), stall, last: None, since: std::time::Instant::now() };
+        w.last = w.size();
+        w
+    }
+
+    fn size(&self) -> Option<u64> {
+        std::fs::metadata(&self.file).ok().map(|m| m.len())
+    }
+
+    /// Why the writer counts as stopped, looked at now: the file has not grown since
+    /// the last look and its disk is full (under [`DISK_FULL_BELOW`] free), or it has
+    /// not grown for `stall`.
+    pub fn stuck(&mut self) -> Option<String> {
+        let now = self.size();
+        if now != self.last {
+            (self.last, self.since) = (now, std::time::Instant::now());
+            return None;
+        }
+        if let Some(free) = crate::fsutil::free_bytes(&self.file).filter(|f| *f < DISK_FULL_BELOW) {
+            return Some(format!("its disk is full ({free} bytes free; the file stopped growing at {} bytes)", now.unwrap_or(0)));
+        }
+        (self.since.elapsed() >= self.stall).then(|| format!("its writer made no progress for {} s (stopped by a write error, such as a full disk?)", self.stall.as_secs_f64()))
     }
 }
 
@@ -710,6 +773,27 @@ pub(crate) fn nice_of_threads(name: &str) -> Vec<i64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A recording that grows is not stuck; one that stops is, once it has not grown
+    /// for the stall (its disk here is not full).
+    #[test]
+    fn a_write_watch_counts_a_file_stuck_only_once_it_stops_growing_for_the_stall() {
+        use std::io::Write;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.rrd.partial");
+        let mut f = std::fs::File::create(&path).unwrap();
+        assert!(crate::fsutil::free_bytes(&path).is_some_and(|b| b >= super::DISK_FULL_BELOW), "this test's disk has room");
+        let mut w = super::WriteWatch::new(&path, std::time::Duration::from_millis(500));
+        f.write_all(b"RRF2").unwrap();
+        assert_eq!(w.stuck(), None, "it grew");
+        assert_eq!(w.stuck(), None, "not grown, within the stall");
+        std::thread::sleep(std::time::Duration::from_millis(600));
+        assert!(w.stuck().is_some_and(|why| why.contains("made no progress for 0.5 s")));
+        f.write_all(b"more").unwrap();
+        assert_eq!(w.stuck(), None, "it grew again");
+        // A folder that does not exist yet is asked of its nearest that does.
+        assert!(crate::fsutil::free_bytes(&dir.path().join("a/b/c")).is_some());
+    }
 
     /// Each 3-D view's eye, and the anchor it follows, is a row of the blueprint's own
     /// store, at the view's path, before the command that makes the blueprint active.
