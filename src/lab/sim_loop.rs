@@ -548,7 +548,8 @@ impl SimLoop {
     fn reclaim(&mut self, wait: bool) -> Result<()> {
         let Some(logger) = self.logger.as_mut().filter(|l| l.busy) else { return Ok(()) };
         let t0 = Instant::now();
-        let mut watch = self.file.as_ref().map(|(_, f)| crate::viz::WriteWatch::new(f.partial(), self.logging_stall));
+        // Made at the first slice that passes: a look at the file's size.
+        let mut watch: Option<Option<crate::viz::WriteWatch>> = None;
         let back = loop {
             if !wait {
                 break match logger.done.try_recv() {
@@ -561,6 +562,7 @@ impl SimLoop {
                 Ok(job) => break Back::Done(job),
                 Err(mpsc::RecvTimeoutError::Disconnected) => break Back::Gone,
                 Err(mpsc::RecvTimeoutError::Timeout) => {
+                    let watch = watch.get_or_insert_with(|| self.file.as_ref().map(|(_, f)| crate::viz::WriteWatch::new(f.partial(), self.logging_stall)));
                     if let Some(why) = watch.as_mut().and_then(|w| w.stuck()) {
                         break Back::Stuck(why);
                     }
