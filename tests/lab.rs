@@ -632,9 +632,10 @@ fn a_change_made_while_the_controls_apply_takes_effect_at_the_next_step() {
     tiny_checkpoint(&walking_g1(), dir.path());
     tiny_library(dir.path(), 3);
     let controls = Arc::new(Mutex::new(Controls::new("g1", "open", Some(dir.path().join("tiny.safetensors")))));
-    let panel = controls.clone();
+    let (panel, mut opened) = (controls.clone(), 0.0);
     let open: OpenViewer = Box::new(move |_: &str, _: Layout| {
-        panel.lock().unwrap().x = -1.0;
+        opened += 1.0;
+        panel.lock().unwrap().x = -opened;
         Ok(rerun::RecordingStream::disabled())
     });
     let mut sim = SimLoop::new(controls, default_scene_path(), Default::default(), 5.0, open);
@@ -643,6 +644,16 @@ fn a_change_made_while_the_controls_apply_takes_effect_at_the_next_step() {
     assert_eq!(sim.session_steps(), 0);
     assert!(sim.tick().unwrap());
     assert_eq!((sim.session_steps(), x_of(&sim)), (1, -1.0), "the first step is at the new x");
+    // Paused, a step asked for with a second robot (a new layout): x moves as it opens,
+    // and the step asked for runs on the next pass, at that x.
+    {
+        let mut c = sim.controls.lock().unwrap();
+        (c.playing, c.second, c.step_requests) = (false, Some(dldl::lab::LatentChoice::Library(1)), c.step_requests + 1);
+    }
+    assert!(!sim.tick().unwrap());
+    assert!(sim.tick().unwrap(), "the step asked for is kept");
+    assert_eq!((sim.session_steps(), x_of(&sim), sim.rollouts.len()), (2, -2.0, 2));
+    assert!(!sim.tick().unwrap(), "and runs once");
 }
 
 /// A record toggle whose file cannot be made turns itself off and says why beside it,

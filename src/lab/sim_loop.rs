@@ -149,6 +149,8 @@ impl Logger {
                     let job = || -> (Result<()>, Result<()>) {
                         let mut outs: Vec<&mut Output> = outputs.0.iter_mut().chain(outputs.1.iter_mut()).collect();
                         let logged = log_steps(&mut outs, &steps);
+                        // After steps that failed to log, the due flush waits for the
+                        // next (a simulated second on).
                         let flushed = match (&logged, flush, outputs.1.as_mut()) {
                             (Ok(()), Some(flush), Some(file)) => flush_file(file, flush),
                             _ => Ok(()),
@@ -352,7 +354,7 @@ impl SimLoop {
         };
         // Served here whatever follows: a request is not kept to fire after a reset.
         let requested = c.step_requests > self.steps_served;
-        self.steps_served = c.step_requests;
+        let served_before = std::mem::replace(&mut self.steps_served, c.step_requests);
         // Steps that failed to log while the controls applied pause the loop; the
         // episode stays where it is.
         logged?;
@@ -395,7 +397,11 @@ impl SimLoop {
         // A change made while this pass applied the controls (a model load or a viewer
         // opening can take seconds), a pause among them, is not a step late: the next
         // pass applies it, then steps.
+        // A step asked for stays asked for.
         if self.applied.as_ref() != Some(&*lock(&self.controls)) {
+            if requested {
+                self.steps_served = served_before;
+            }
             return Ok(false);
         }
         self.step()?;
@@ -509,6 +515,10 @@ impl SimLoop {
     fn hand_off(&mut self) -> Result<()> {
         let full = self.pending.len() >= MAX_PENDING;
         let back = self.reclaim(full);
+        if back.is_err() && self.logger.is_none() {
+            // The thread was let go with the outputs: nothing to hand a new one.
+            return back;
+        }
         self.thin_viewer();
         let every = self.handoff_every;
         let logger = match self.logger.take() {
@@ -548,7 +558,7 @@ impl SimLoop {
     fn reclaim(&mut self, wait: bool) -> Result<()> {
         let Some(logger) = self.logger.as_mut().filter(|l| l.busy) else { return Ok(()) };
         let t0 = Instant::now();
-        // Made at the first slice that passes: a look at the file's size.
+        // Made once a slice has passed (a wait that short is no writer stopped).
         let mut watch: Option<Option<crate::viz::WriteWatch>> = None;
         let back = loop {
             if !wait {
@@ -561,12 +571,15 @@ impl SimLoop {
             match logger.done.recv_timeout(LOGGER_WAIT_SLICE) {
                 Ok(job) => break Back::Done(job),
                 Err(mpsc::RecvTimeoutError::Disconnected) => break Back::Gone,
-                Err(mpsc::RecvTimeoutError::Timeout) => {
-                    let watch = watch.get_or_insert_with(|| self.file.as_ref().map(|(_, f)| crate::viz::WriteWatch::new(f.partial(), self.logging_stall)));
-                    if let Some(why) = watch.as_mut().and_then(|w| w.stuck()) {
-                        break Back::Stuck(why);
+                Err(mpsc::RecvTimeoutError::Timeout) => match &mut watch {
+                    // Its first look is the size the next slice's is compared with.
+                    None => watch = Some(self.file.as_ref().map(|(_, f)| crate::viz::WriteWatch::new(f.partial(), self.logging_stall))),
+                    Some(w) => {
+                        if let Some(why) = w.as_mut().and_then(|w| w.stuck()) {
+                            break Back::Stuck(why);
+                        }
                     }
-                }
+                },
             }
         };
         self.times.handoff += t0.elapsed();
@@ -602,7 +615,7 @@ impl SimLoop {
         self.layout_owed = true;
         let name = self.file.as_ref().map_or("?".into(), |(_, f)| f.partial().display().to_string());
         self.file_failed(anyhow::anyhow!("cannot write {name}: {why}"));
-        anyhow::anyhow!("the lab's logging was held up by the record toggle's file {name}: {why}. The episode's viewer recording is lost: play starts the next episode in a new one")
+        anyhow::anyhow!("the lab's logging thread was held up while the record toggle's file {name} stopped being written: {why}. The episode's viewer recording is lost: play starts the next episode in a new one")
     }
 
     /// The record toggle's file cannot be written (its disk full, its writer stopped):
@@ -736,7 +749,9 @@ impl SimLoop {
         }
         // With no rollouts (after an error) the file waits for the episode that play
         // starts, so that it gets that episode's layout.
-        if refile && c.record && !self.rollouts.is_empty() {
+        // Not if the toggle turned itself off in this pass (the file closed above could
+        // not be written: a second one would fail alike, and clear the message why).
+        if refile && c.record && lock(&self.controls).record && !self.rollouts.is_empty() {
             match self.start_file(c) {
                 Ok(()) if !close_failed => lock(&self.status).record_error = None,
                 Ok(()) => {}
@@ -1299,7 +1314,7 @@ mod tests {
         // Closing the file waits for the thread.
         lock(&sim.controls).record = false;
         let e = format!("{:#}", sim.tick().unwrap_err());
-        assert!(e.contains("held up by the record toggle's file") && e.contains("made no progress for 0.3 s"), "{e}");
+        assert!(e.contains("held up while the record toggle's file") && e.contains("made no progress for 0.3 s"), "{e}");
         let st = lock(&sim.status).clone();
         assert_eq!(st.unclosed, vec![partial.clone()]);
         assert!(st.recording.is_none() && st.record_error.is_some() && partial.exists(), "{st:?}");
@@ -1328,6 +1343,24 @@ mod tests {
         let steps = sim.rollouts[0].ep.steps;
         assert!(sim.tick().unwrap() && sim.tick().unwrap(), "the loop runs on");
         assert_eq!((sim.rollouts[0].ep.steps, lock(&sim.status).error.clone()), (steps + 2, None));
+    }
+
+    /// A file whose flush fails as a new layout closes it is not followed by another
+    /// in that pass (it would fail alike, and clear the message why).
+    #[test]
+    fn a_file_that_fails_as_a_new_layout_closes_it_starts_no_other() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        let partial = hand_off_with(&mut sim, Box::new(|| anyhow::bail!("its disk is full (0 bytes free)")));
+        lock(&sim.controls).second = Some(super::LatentChoice::Library(0));
+        sim.tick().unwrap();
+        let st = lock(&sim.status).clone();
+        assert!(st.record_error.as_deref().is_some_and(|e| e.contains("disk is full")), "{st:?}");
+        assert_eq!((st.recording, st.unclosed, sim.rollouts.len()), (None, vec![partial.clone()], 2));
+        assert!(sim.file.is_none() && !lock(&sim.controls).record);
+        let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+        assert_eq!(files, vec![partial]);
     }
 
     #[test]

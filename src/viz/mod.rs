@@ -515,7 +515,9 @@ pub fn flush_or_give_up(rec: &RecordingStream, what: &str, file: Option<&Path>, 
     }
 }
 
-/// Below this many bytes free, a recording that stopped growing is on a full disk.
+/// Below this many bytes free, a file recording's disk counts as full: its regular
+/// flush is an error ([`flush_regularly`]), and one that stopped growing is stuck
+/// ([`WriteWatch`]).
 pub const DISK_FULL_BELOW: u64 = 1 << 20;
 
 /// Watches a recording rerun's writer thread is writing, for a writer that has
