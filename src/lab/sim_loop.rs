@@ -74,6 +74,7 @@ enum Back {
     /// Held for good by the record toggle's file, whose writer stopped: why.
     Stuck(String),
 }
+
 /// Control steps not logged yet: each step's frames (rollout index, frame) and its lab step.
 type Steps = Vec<(Vec<(usize, RolloutFrame)>, u64)>;
 /// The record toggle's file flush, started by the logging thread after a job's steps.
@@ -352,7 +353,8 @@ impl SimLoop {
                 return Err(e);
             }
         };
-        // Served here whatever follows: a request is not kept to fire after a reset.
+        // Served here whatever follows (but a pass that leaves its step to the next, below):
+        // a request is not kept to fire after a reset.
         let requested = c.step_requests > self.steps_served;
         let served_before = std::mem::replace(&mut self.steps_served, c.step_requests);
         // Steps that failed to log while the controls applied pause the loop; the
@@ -396,8 +398,7 @@ impl SimLoop {
         }
         // A change made while this pass applied the controls (a model load or a viewer
         // opening can take seconds), a pause among them, is not a step late: the next
-        // pass applies it, then steps.
-        // A step asked for stays asked for.
+        // pass applies it, then steps (a step asked for stays asked for).
         if self.applied.as_ref() != Some(&*lock(&self.controls)) {
             if requested {
                 self.steps_served = served_before;
