@@ -64,10 +64,13 @@ enum Held {
 /// The viewer's and the file's outputs, handed to the logging thread and back.
 type Outputs = (Option<Output>, Option<Output>);
 
+/// A job the logging thread gives back: the outputs, the steps' logging result and
+/// the file flush's.
+type JobDone = (Outputs, Result<()>, Result<()>);
+
 /// What the loop got when it looked for the logging thread's job ([`SimLoop::reclaim`]).
 enum Back {
-    /// The outputs, the job's steps' logging result and its file flush's.
-    Done((Outputs, Result<()>, Result<()>)),
+    Done(JobDone),
     NotYet,
     /// The thread is gone (not reached: it catches panics).
     Gone,
@@ -129,7 +132,7 @@ pub fn viewer_stride(rate: Option<f64>, robot_steps: f64) -> u64 {
 /// hid (docs/lab.md).
 struct Logger {
     jobs: mpsc::Sender<(Outputs, Steps, Option<Flush>)>,
-    done: mpsc::Receiver<(Outputs, Result<()>, Result<()>)>,
+    done: mpsc::Receiver<JobDone>,
     /// The outputs are with the thread.
     busy: bool,
     last_handoff: Instant,
@@ -559,28 +562,32 @@ impl SimLoop {
     fn reclaim(&mut self, wait: bool) -> Result<()> {
         let Some(logger) = self.logger.as_mut().filter(|l| l.busy) else { return Ok(()) };
         let t0 = Instant::now();
-        // Made once a slice has passed (a wait that short is no writer stopped).
-        let mut watch: Option<Option<crate::viz::WriteWatch>> = None;
-        let back = loop {
-            if !wait {
-                break match logger.done.try_recv() {
-                    Ok(job) => Back::Done(job),
-                    Err(mpsc::TryRecvError::Empty) => Back::NotYet,
-                    Err(mpsc::TryRecvError::Disconnected) => Back::Gone,
-                };
-            }
-            match logger.done.recv_timeout(LOGGER_WAIT_SLICE) {
-                Ok(job) => break Back::Done(job),
-                Err(mpsc::RecvTimeoutError::Disconnected) => break Back::Gone,
-                Err(mpsc::RecvTimeoutError::Timeout) => match &mut watch {
-                    // Its first look is the size the next slice's is compared with.
-                    None => watch = Some(self.file.as_ref().map(|(_, f)| crate::viz::WriteWatch::new(f.partial(), self.logging_stall))),
-                    Some(w) => {
-                        if let Some(why) = w.as_mut().and_then(|w| w.stuck()) {
-                            break Back::Stuck(why);
+        let back = if wait {
+            // The file's watch is made once a slice has passed (a wait that short is no
+            // writer stopped); its first look is the size the next slice's is compared with.
+            let mut watch: Option<crate::viz::WriteWatch> = None;
+            loop {
+                match logger.done.recv_timeout(LOGGER_WAIT_SLICE) {
+                    Ok(job) => break Back::Done(job),
+                    Err(mpsc::RecvTimeoutError::Disconnected) => break Back::Gone,
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        let Some((_, file)) = &self.file else { continue };
+                        match &mut watch {
+                            None => watch = Some(crate::viz::WriteWatch::new(file.partial(), self.logging_stall)),
+                            Some(w) => {
+                                if let Some(why) = w.stuck() {
+                                    break Back::Stuck(why);
+                                }
+                            }
                         }
                     }
-                },
+                }
+            }
+        } else {
+            match logger.done.try_recv() {
+                Ok(job) => Back::Done(job),
+                Err(mpsc::TryRecvError::Empty) => Back::NotYet,
+                Err(mpsc::TryRecvError::Disconnected) => Back::Gone,
             }
         };
         self.times.handoff += t0.elapsed();
@@ -630,8 +637,9 @@ impl SimLoop {
             st.recording = None;
             st.unclosed.push(partial);
         }
-        lock(&self.controls).record = false;
+        // Why beside the toggle, then the toggle off (the panel reads the controls first).
         record_failed(&self.status, e.context("the recording stopped; its file is left as it is"));
+        lock(&self.controls).record = false;
     }
 
     /// The viewer's stride as the last measured rate asks ([`viewer_stride`]), while
