@@ -199,3 +199,48 @@ fn the_series_buffer_sends_every_row_at_its_own_time_with_its_own_values() {
     assert_eq!(vectors, (0..7).map(|i| (i, (0..i % 3).map(|k| [k as f32, 0.0, 1.0]).collect())).collect::<Vec<_>>());
     assert_eq!(origins, (0..7).map(|i| (i, (0..i % 3).map(|_| [i as f32, 0.0, 0.0]).collect())).collect::<Vec<_>>());
 }
+
+/// A recording whose file stops taking bytes (a file-size limit: the disk has room)
+/// ends the run with the writer's own error, not a wait for a flush; the steps written
+/// before it stay readable in the `.partial`, and the earlier recording at `--out`
+/// stays.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_recording_whose_file_cannot_grow_fails_with_why_and_keeps_what_was_written() {
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r.rrd");
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/g1-open.safetensors");
+    let record = |seconds: &str| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dldl"));
+        cmd.args(["record", "--latent", "1", "--x", "-3.6", "--seconds", seconds, "--checkpoint"]).arg(&model).arg("--out").arg(&out).current_dir(dir.path()).env_remove("DLDL_HOME").env_remove("RERUN");
+        cmd
+    };
+    let earlier = record("1").output().unwrap();
+    assert!(earlier.status.success(), "{}", String::from_utf8_lossy(&earlier.stderr));
+    let earlier = std::fs::read(&out).unwrap();
+    let mut cmd = record("40");
+    // SAFETY: async-signal-safe calls only, in the child before exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            // A write past the limit then fails with EFBIG instead of killing the process.
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            let limit = libc::rlimit { rlim_cur: 1_000_000, rlim_max: 1_000_000 };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let run = cmd.output().unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "{err}");
+    // The run's own error says why (rerun's writer only logged it, and the run then
+    // waited on a flush).
+    let last = err.lines().rfind(|l| l.starts_with("error: ")).unwrap_or_default();
+    assert!(last.contains("cannot write recording") && last.contains("r.rrd.partial") && last.contains("File too large"), "{err}");
+    assert!(std::fs::read(&out).unwrap() == earlier, "the earlier recording is kept");
+    let partial = dldl::viz::partial_path(&out);
+    let rows = common::decode_partial(&partial);
+    assert!(rows.get("/world/robot/g1/link_poses").is_some_and(|&n| n > 0), "{rows:?}");
+}

@@ -74,7 +74,7 @@ enum Back {
     NotYet,
     /// The thread is gone (not reached: it catches panics).
     Gone,
-    /// Held for good by the record toggle's file, whose writer stopped: why.
+    /// Held for good by the record toggle's file, whose writer is held: why.
     Stuck(String),
 }
 
@@ -555,8 +555,8 @@ impl SimLoop {
 
     /// Takes the outputs back if the logging thread has them and is done (or, with
     /// `wait`, once it is); its job's result. While the record toggle's file is open,
-    /// the wait is in slices, watching the file: a writer that stopped (a full disk)
-    /// can hold the thread for ever (`viz::WriteWatch`), and then the logging is
+    /// the wait is in slices, watching the file: a writer held inside a write (a
+    /// network disk that stopped answering) can hold the thread for ever (`viz::WriteWatch`), and then the logging is
     /// given up ([`Self::give_up_logging`]) rather than the loop, and the window's
     /// close with it, held too.
     fn reclaim(&mut self, wait: bool) -> Result<()> {
@@ -564,7 +564,7 @@ impl SimLoop {
         let t0 = Instant::now();
         let back = if wait {
             // The file's watch is made once a slice has passed (a wait that short is no
-            // writer stopped); its first look is the size the next slice's is compared with.
+            // writer held); its first look is the size the next slice's is compared with.
             let mut watch: Option<crate::viz::WriteWatch> = None;
             loop {
                 match logger.done.recv_timeout(LOGGER_WAIT_SLICE) {
@@ -626,7 +626,7 @@ impl SimLoop {
         anyhow::anyhow!("the lab's logging thread was held up while the record toggle's file {name} stopped being written: {why}. The episode's viewer recording is lost: play starts the next episode in a new one")
     }
 
-    /// The record toggle's file cannot be written (its disk full, its writer stopped):
+    /// The record toggle's file cannot be written (its disk full, a write failed):
     /// given up as its `.partial` (named at the lab's exit, as a file that could not
     /// be closed), the toggle off with why beside it; the loop runs on.
     fn file_failed(&mut self, e: anyhow::Error) {
@@ -1301,8 +1301,8 @@ mod tests {
         assert_eq!(lock(&sim.status).error, None);
     }
 
-    /// A logging thread held for good by the record toggle's file (rerun's flush waits
-    /// for ever once its file writer has stopped, as on a full disk) is let go once the
+    /// A logging thread held for good by the record toggle's file (its writer held
+    /// inside a write, a flush waiting behind it) is let go once the
     /// file has not grown for the stall: the loop pauses, the file is left as its
     /// `.partial` and named, the toggle turns off, and play starts a new episode.
     #[test]

@@ -6,6 +6,7 @@ pub mod eval;
 pub mod follow;
 pub mod lab;
 pub mod paths;
+pub mod rrd_file;
 pub mod series;
 pub mod session;
 pub mod training;
@@ -252,7 +253,9 @@ fn open_bare(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
             crate::fsutil::create_parent(path)?;
             let partial = partial_path(path);
             claim(&partial)?;
-            at_background_priority(|| b.save(&partial)).with_context(|| format!("cannot write recording {}", partial.display())).inspect_err(|_| release(&partial))?
+            let (rec, status) = at_background_priority(|| stream_to_file(b, &partial)).inspect_err(|_| release(&partial))?;
+            watch_claim(&partial, status);
+            rec
         }
         Sink::Spawn => b.spawn().context("cannot spawn a Rerun viewer (is `rerun` on PATH?)")?,
         Sink::Connect(addr) => {
@@ -260,6 +263,16 @@ fn open_bare(sink: &Sink, recording_name: &str) -> Result<RecordingStream> {
             b.connect_grpc_opts(addr.clone()).with_context(|| format!("cannot connect to viewer at {addr}"))?
         }
     })
+}
+
+/// A stream written to `partial` by our [`rrd_file::RrdFile`] (rerun's `FileSink`
+/// does not say when it fails), and what happens to that writing.
+fn stream_to_file(b: RecordingStreamBuilder, partial: &Path) -> Result<(RecordingStream, std::sync::Arc<rrd_file::WriteStatus>)> {
+    let sink = rrd_file::RrdFile::create(partial)?;
+    let status = sink.status();
+    let (_, store_info, properties, batcher_config, batcher_hooks, _) = b.into_args();
+    let rec = RecordingStream::new(store_info, properties, batcher_config, batcher_hooks, Box::new(sink)).with_context(|| format!("cannot write recording {}", partial.display()))?;
+    Ok((rec, status))
 }
 
 /// rerun's `RERUN` environment variable (`off`, `0`, `false`) makes every stream a
@@ -273,8 +286,8 @@ pub fn check_logging_on() -> Result<()> {
 }
 
 /// Runs `f` on a thread at background priority (nice 10), so the threads it starts
-/// inherit it: rerun's chunk batcher and file writer, which encode and write a
-/// recording while the simulation runs. On a machine with few cores the scheduler then
+/// inherit it: rerun's chunk batcher and sending thread and our file writer, which
+/// encode and write a recording while the simulation runs. On a machine with few cores the scheduler then
 /// gives the simulation's thread precedence over them.
 fn at_background_priority<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     std::thread::scope(|s| {
@@ -341,9 +354,9 @@ impl FileLog {
         &self.partial
     }
 
-    /// Gives up a recording whose writer has stopped ([`WriteWatch`]): left as its
-    /// `.partial`, its lock let go, its stream not waited for (dropping its last handle
-    /// would join rerun's stuck thread).
+    /// Gives up a recording whose writer failed or is held ([`WriteWatch`]): left as
+    /// its `.partial`, its lock let go, its stream not waited for (dropping its last
+    /// handle would join a held writer's thread).
     pub fn abandon(self) {
         std::mem::forget(self.rec);
         release(&self.partial);
@@ -383,10 +396,15 @@ pub fn close_file(rec: RecordingStream, path: &Path) -> Result<()> {
 }
 
 /// [`close_file`], the recording meant for `path` moved to `to` instead.
+/// A recording whose writing failed (its footer included) is not moved: it stays the
+/// `.partial` it is, readable up to the error.
 pub fn close_file_as(rec: RecordingStream, path: &Path, to: &Path) -> Result<()> {
     drop(rec);
     let partial = partial_path(path);
-    let moved = std::fs::rename(&partial, to).with_context(|| format!("cannot move {} to {}", partial.display(), to.display()));
+    let moved = match write_error(&partial) {
+        Some(e) => Err(anyhow::anyhow!("{e}; the recording is left as {}, readable up to there", partial.display())),
+        None => std::fs::rename(&partial, to).with_context(|| format!("cannot move {} to {}", partial.display(), to.display())),
+    };
     release(&partial);
     moved
 }
@@ -417,18 +435,40 @@ pub fn unused_recording_path(dir: &Path, stem: &str) -> std::path::PathBuf {
 /// two runs given one `--out` would otherwise write into one file, each truncating
 /// the other's stream. The lock goes with the process, so a killed run's file is
 /// taken over by the next.
-static WRITING: std::sync::Mutex<std::collections::BTreeMap<std::path::PathBuf, std::fs::File>> = std::sync::Mutex::new(std::collections::BTreeMap::new());
+/// Beside each lock, its writer's status once the file is being written.
+static WRITING: std::sync::Mutex<std::collections::BTreeMap<std::path::PathBuf, Claim>> = std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+struct Claim {
+    _lock: std::fs::File,
+    status: Option<std::sync::Arc<rrd_file::WriteStatus>>,
+}
+
+fn writing() -> std::sync::MutexGuard<'static, std::collections::BTreeMap<std::path::PathBuf, Claim>> {
+    WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 /// Locks `partial` for this run, or says who holds it.
 fn claim(partial: &Path) -> Result<()> {
     let file = crate::fsutil::lock_partial(partial, "recording")?;
-    WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner).insert(partial.to_path_buf(), file);
+    writing().insert(partial.to_path_buf(), Claim { _lock: file, status: None });
     Ok(())
+}
+
+/// Keeps the status of the writing of `partial` (claimed) beside its lock.
+fn watch_claim(partial: &Path, status: std::sync::Arc<rrd_file::WriteStatus>) {
+    if let Some(c) = writing().get_mut(partial) {
+        c.status = Some(status);
+    }
+}
+
+/// Why the writing of `partial`, a recording this process writes, failed, if it did.
+pub fn write_error(partial: &Path) -> Option<String> {
+    writing().get(partial).and_then(|c| c.status.as_ref()?.error().map(str::to_string))
 }
 
 /// Lets `partial` go (after it was moved into place, or given up).
 fn release(partial: &Path) {
-    WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner).remove(partial);
+    writing().remove(partial);
 }
 
 /// Fails fast when nothing listens at a viewer URL (the SDK would retry forever).
@@ -455,9 +495,12 @@ fn check_listening(url: &str) -> Result<()> {
 pub fn flush_regularly(rec: &RecordingStream, sink: &Sink) -> Result<()> {
     match sink {
         Sink::File(path) => {
-            // A flush not waited for says nothing of a writer that stopped (rerun 0.36
-            // logs its write error and goes on taking rows): a full disk is asked here.
+            // A flush not waited for says nothing itself: the writer's error, and a
+            // disk about to fill, are asked here.
             let partial = partial_path(path);
+            if let Some(e) = write_error(&partial) {
+                anyhow::bail!("{e}");
+            }
             if let Some(free) = crate::fsutil::free_bytes(&partial).filter(|f| *f < DISK_FULL_BELOW) {
                 anyhow::bail!("cannot write recording {}: its disk is full ({free} bytes free)", partial.display());
             }
@@ -478,11 +521,10 @@ pub fn flush(rec: &RecordingStream, sink: &Sink) -> Result<()> {
     }
 }
 
-/// How long a flush may go without progress before it counts as stuck. rerun 0.36's
-/// file writer, stopped by a write error (a full disk), can leave a flush queued that
-/// nothing answers, and a blocking flush then waits for ever (seen with `ulimit -f`:
-/// about one run in two of `dldl eval` hung). A 300 s `dldl record` wrote its 20 MB in
-/// 6 s here, so a minute with the file not growing is no slow disk.
+/// How long a flush may go without progress before it counts as stuck: a writer that
+/// fails says so at once ([`rrd_file`]), but one held inside a write (a network disk
+/// that stopped answering) holds every flush behind it. A 300 s `dldl record` wrote
+/// its 20 MB in 6 s here, so a minute with the file not growing is no slow disk.
 pub const FLUSH_STALL_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(60);
 
 /// Flushes a file recording written to `partial`: [`flush_or_give_up`] watching it grow.
@@ -510,20 +552,22 @@ pub fn flush_or_give_up(rec: &RecordingStream, what: &str, file: Option<&Path>, 
                     anyhow::bail!("cannot write {what}: {why}");
                 }
             }
-            Err(e) => return Err(e).with_context(|| format!("cannot write {what}")),
+            Err(e) => match file.and_then(write_error) {
+                // The writer's own error names the file.
+                Some(why) => anyhow::bail!("{why}"),
+                None => return Err(e).with_context(|| format!("cannot write {what}")),
+            },
         }
     }
 }
 
 /// Below this many bytes free, a file recording's disk counts as full: its regular
-/// flush is an error ([`flush_regularly`]), and one that stopped growing is stuck
-/// ([`WriteWatch`]).
+/// flush is an error ([`flush_regularly`]), before its writes fail and the disk has
+/// no room left for anything else.
 pub const DISK_FULL_BELOW: u64 = 1 << 20;
 
-/// Watches a recording rerun's writer thread is writing, for a writer that has
-/// stopped: rerun 0.36's stops at a write error (a full disk) and can leave queued a
-/// flush that nothing answers, so waiting on a flush, or on a thread that flushes,
-/// can be for ever.
+/// Watches a recording being written, for a writer held inside a write: every flush
+/// then waits behind it, and so would a thread that flushes, for as long as it is held.
 pub struct WriteWatch {
     file: std::path::PathBuf,
     stall: std::time::Duration,
@@ -542,19 +586,15 @@ impl WriteWatch {
         std::fs::metadata(&self.file).ok().map(|m| m.len())
     }
 
-    /// Why the writer counts as stopped, looked at now: the file has not grown since
-    /// the last look and its disk is full (under [`DISK_FULL_BELOW`] free), or it has
-    /// not grown for `stall`.
+    /// Why the writer counts as stopped, looked at now: the file has not grown for
+    /// `stall`. (A write that fails is no stop: the flush says it at once.)
     pub fn stuck(&mut self) -> Option<String> {
         let now = self.size();
         if now != self.last {
             (self.last, self.since) = (now, std::time::Instant::now());
             return None;
         }
-        if let Some(free) = crate::fsutil::free_bytes(&self.file).filter(|f| *f < DISK_FULL_BELOW) {
-            return Some(format!("its disk is full ({free} bytes free; the file stopped growing at {} bytes)", now.unwrap_or(0)));
-        }
-        (self.since.elapsed() >= self.stall).then(|| format!("its writer made no progress for {} s (stopped by a write error, such as a full disk?)", self.stall.as_secs_f64()))
+        (self.since.elapsed() >= self.stall).then(|| format!("its writer made no progress for {} s (held inside a write?)", self.stall.as_secs_f64()))
     }
 }
 
@@ -884,8 +924,8 @@ mod tests {
         assert_eq!(super::unused_recording_path(d, "lab-g1-open-7"), d.join("lab-g1-open-7-3.rrd"), "one being written counts");
     }
 
-    /// A stream holding one logged row whose sink never answers a flush, as rerun's
-    /// file writer stopped by a write error.
+    /// A stream holding one logged row whose sink never answers a flush, as a writer
+    /// held inside a write (and rerun's own, stopped by a write error).
     fn stuck_stream() -> RecordingStream {
         struct Stuck;
         impl rerun::sink::LogSink for Stuck {
@@ -902,7 +942,7 @@ mod tests {
         rec
     }
 
-    /// A flush that nothing answers (rerun's file writer stopped by a write error) is
+    /// A flush that nothing answers (a writer held inside a write) is
     /// an error naming the file after the timeout, and the stream can then be dropped
     /// without joining its stuck sending thread.
     #[test]
@@ -943,13 +983,13 @@ mod tests {
         // machine may be a while.
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
         let writers = loop {
-            let w = nice_of_threads("file_writer");
+            let w = nice_of_threads("rrd_writer");
             if !w.is_empty() || std::time::Instant::now() > deadline {
                 break w;
             }
             std::thread::sleep(std::time::Duration::from_millis(20));
         };
-        assert!(!writers.is_empty(), "rerun's file writer thread was found");
+        assert!(!writers.is_empty(), "the recording's writer thread was found");
         assert!(writers.iter().all(|&n| n >= 10), "writer nice values {writers:?}");
         assert_eq!(unsafe { libc::getpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t) }, before);
         rec.flush_blocking().unwrap();
