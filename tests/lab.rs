@@ -60,7 +60,7 @@ fn viewer_file(to: PathBuf) -> OpenViewer {
 }
 
 /// The G1's control steps readable in `partial`, read as the loop idles until there are
-/// `at_least` (rerun's writer may lag on a loaded machine) or 30 s have passed.
+/// `at_least` (the file's writer may lag on a loaded machine) or 30 s have passed.
 fn steps_once_written(sim: &mut SimLoop, partial: &Path, at_least: usize) -> usize {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
     loop {
@@ -341,7 +341,7 @@ fn a_second_robot_starts_beside_the_first_and_the_record_toggle_writes_a_readabl
     // sooner still): what a killed lab leaves. Paused, as a lab the user stops to look:
     // its idle passes hand on what the loop still holds (the logging thread may have
     // been busy through the last steps on a loaded machine), the due flush with it.
-    // Read once rerun's writer has caught up.
+    // Read once the file's writer has caught up.
     sim.controls.lock().unwrap().playing = false;
     let recording: PathBuf = sim.status.lock().unwrap().recording.clone().expect("recording");
     let partial = dldl::viz::partial_path(&recording);

@@ -429,7 +429,7 @@ impl SimLoop {
         if std::mem::take(&mut self.file_flush_due) {
             if let (Ok(()), Some((o, f))) = (&logged, &mut self.file) {
                 if let Err(e) = flush_file(o, f.flusher()) {
-                    self.file_failed(e);
+                    self.file_failed(e, false);
                 }
             }
         }
@@ -596,7 +596,7 @@ impl SimLoop {
                 logger.busy = false;
                 self.put_back(outputs);
                 if let Err(e) = flushed {
-                    self.file_failed(e);
+                    self.file_failed(e, false);
                 }
                 logged
             }
@@ -611,7 +611,7 @@ impl SimLoop {
     }
 
     /// The logging thread is held for good by the record toggle's file, whose writer
-    /// stopped (`why`): the thread is let go with the viewer's and the file's outputs
+    /// is held (`why`): the thread is let go with the viewer's and the file's outputs
     /// it holds. The file is left as its `.partial` (named at the lab's exit), the
     /// toggle turns off, and the episode ends, since its viewer recording can take no
     /// more: play starts the next in a new one.
@@ -622,17 +622,22 @@ impl SimLoop {
         self.rollouts.clear();
         self.layout_owed = true;
         let name = self.file.as_ref().map_or("?".into(), |(_, f)| f.partial().display().to_string());
-        self.file_failed(anyhow::anyhow!("cannot write {name}: {why}"));
+        self.file_failed(anyhow::anyhow!("cannot write {name}: {why}"), true);
         anyhow::anyhow!("the lab's logging thread was held up while the record toggle's file {name} stopped being written: {why}. The episode's viewer recording is lost: play starts the next episode in a new one")
     }
 
-    /// The record toggle's file cannot be written (its disk full, a write failed):
-    /// given up as its `.partial` (named at the lab's exit, as a file that could not
-    /// be closed), the toggle off with why beside it; the loop runs on.
-    fn file_failed(&mut self, e: anyhow::Error) {
+    /// The record toggle's file cannot be written (its disk full, a write failed, or
+    /// its writer `held` inside a write): given up as its `.partial` (named at the
+    /// lab's exit, as a file that could not be closed), the toggle off with why beside
+    /// it; the loop runs on.
+    fn file_failed(&mut self, e: anyhow::Error, held: bool) {
         if let Some((_, f)) = self.file.take() {
             let partial = f.partial().to_path_buf();
-            f.abandon();
+            if held {
+                f.abandon();
+            } else {
+                f.give_up();
+            }
             let mut st = lock(&self.status);
             st.recording = None;
             st.unclosed.push(partial);

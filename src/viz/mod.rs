@@ -354,9 +354,16 @@ impl FileLog {
         &self.partial
     }
 
-    /// Gives up a recording whose writer failed or is held ([`WriteWatch`]): left as
-    /// its `.partial`, its lock let go, its stream not waited for (dropping its last
-    /// handle would join a held writer's thread).
+    /// Gives up a recording that cannot be written on (a write failed, its disk full):
+    /// its stream closed, the file left as its `.partial`, its lock let go.
+    pub fn give_up(self) {
+        drop(self.rec);
+        release(&self.partial);
+    }
+
+    /// Gives up a recording whose writer is held ([`WriteWatch`]): left as its
+    /// `.partial`, its lock let go, its stream not waited for (dropping its last
+    /// handle would join the held writer's thread).
     pub fn abandon(self) {
         std::mem::forget(self.rec);
         release(&self.partial);

@@ -73,7 +73,13 @@ impl RrdFile {
             .name("rrd_writer".into())
             .spawn({
                 let status = status.clone();
-                move || write(encoder, &rx, &status)
+                move || {
+                    // Said as any write error is; the queued flushes then find the
+                    // channel gone (`rx` dropped with this thread).
+                    if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| write(encoder, &rx, &status))).is_err() {
+                        status.fail("its writer thread panicked");
+                    }
+                }
             })
             .context("cannot start a recording's writer thread")?;
         Ok(Self { tx: Some(tx), thread: Some(thread), status })
@@ -137,12 +143,12 @@ impl LogSink for RrdFile {
         if !sent {
             return Err(failed("the recording's writer thread has stopped"));
         }
-        // Duration::MAX (a blocking flush) overflows recv_timeout's deadline.
-        let got = if timeout >= Duration::from_secs(1 << 32) { answer.recv().map_err(|_| RecvTimeoutError::Disconnected) } else { answer.recv_timeout(timeout) };
-        match got {
+        // A timeout past any deadline (Duration::MAX, a blocking flush) waits as recv().
+        match answer.recv_timeout(timeout) {
             Ok(result) => result.map_err(|e| failed(&e)),
             Err(RecvTimeoutError::Timeout) => Err(SinkFlushError::Timeout),
-            Err(RecvTimeoutError::Disconnected) => Err(failed("the recording's writer thread has stopped")),
+            // Its thread says why before it lets the channel go.
+            Err(RecvTimeoutError::Disconnected) => Err(failed(self.status.error().unwrap_or("the recording's writer thread has stopped"))),
         }
     }
 
@@ -157,9 +163,7 @@ impl Drop for RrdFile {
     fn drop(&mut self) {
         drop(self.tx.take());
         if let Some(thread) = self.thread.take() {
-            if thread.join().is_err() {
-                self.status.fail("its writer thread panicked");
-            }
+            let _ = thread.join();
         }
     }
 }
@@ -168,13 +172,18 @@ impl Drop for RrdFile {
 mod tests {
     use super::*;
 
-    /// Takes `room` bytes, then fails as a full disk does.
-    struct Room(Arc<std::sync::Mutex<Vec<u8>>>, usize);
+    /// Takes `room` bytes, then fails as a full disk does (or, `panics`, panics once).
+    struct Room(Arc<std::sync::Mutex<Vec<u8>>>, usize, bool);
 
     impl Write for Room {
         fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
             let mut held = self.0.lock().unwrap();
             if held.len() + buf.len() > self.1 {
+                // Once: the encoder's drop, unwinding, writes its footer here again.
+                if std::mem::take(&mut self.2) {
+                    drop(held);
+                    panic!("a writer that panics");
+                }
                 return Err(std::io::Error::from_raw_os_error(libc::ENOSPC));
             }
             held.extend_from_slice(buf);
@@ -183,6 +192,12 @@ mod tests {
         fn flush(&mut self) -> std::io::Result<()> {
             Ok(())
         }
+    }
+
+    /// A writer to `out` started at background priority, as every recording's is
+    /// (the priority test in viz finds each `rrd_writer` thread of the process).
+    fn to(out: Room, path: &Path) -> RrdFile {
+        super::super::at_background_priority(|| RrdFile::to(out, path)).unwrap()
     }
 
     fn stream(sink: RrdFile) -> rerun::RecordingStream {
@@ -204,7 +219,7 @@ mod tests {
     fn a_write_error_is_said_at_the_next_flush_and_nothing_is_written_after_it() {
         let path = Path::new("r.rrd.partial");
         let roomy = Arc::new(std::sync::Mutex::new(vec![]));
-        let rec = stream(RrdFile::to(Room(roomy.clone(), usize::MAX), path).unwrap());
+        let rec = stream(to(Room(roomy.clone(), usize::MAX, false), path));
         log_rows(&rec, 20);
         rec.flush_blocking().unwrap();
         drop(rec);
@@ -213,7 +228,7 @@ mod tests {
         assert!(msgs.len() > 2, "{} messages", msgs.len());
 
         let tight = Arc::new(std::sync::Mutex::new(vec![]));
-        let sink = RrdFile::to(Room(tight.clone(), bytes.len() / 3), path).unwrap();
+        let sink = to(Room(tight.clone(), bytes.len() / 3, false), path);
         let status = sink.status();
         let rec = stream(sink);
         log_rows(&rec, 20);
@@ -225,5 +240,18 @@ mod tests {
         assert!(rec.flush_with_timeout(Duration::from_secs(30)).is_err(), "still failed");
         drop(rec);
         assert_eq!(tight.lock().unwrap().len(), written, "nothing written after the error, the footer included");
+    }
+
+    /// A writer thread that panics is said as a write error is, and no flush waits.
+    #[test]
+    fn a_writer_thread_that_panics_is_said_at_the_next_flush() {
+        let held = Arc::new(std::sync::Mutex::new(vec![]));
+        let sink = to(Room(held, 200, true), Path::new("p.rrd.partial"));
+        let status = sink.status();
+        let rec = stream(sink);
+        log_rows(&rec, 20);
+        let e = rec.flush_with_timeout(Duration::from_secs(30)).unwrap_err().to_string();
+        assert!(e.contains("cannot write recording p.rrd.partial"), "{e}");
+        assert!(status.error().is_some_and(|s| s.contains("its writer thread panicked")), "{:?}", status.error());
     }
 }
