@@ -556,9 +556,10 @@ impl SimLoop {
     /// Takes the outputs back if the logging thread has them and is done (or, with
     /// `wait`, once it is); its job's result. While the record toggle's file is open,
     /// the wait is in slices, watching the file: a writer held inside a write (a
-    /// network disk that stopped answering) can hold the thread for ever (`viz::WriteWatch`), and then the logging is
-    /// given up ([`Self::give_up_logging`]) rather than the loop, and the window's
-    /// close with it, held too.
+    /// network disk that stopped answering) can hold the thread for ever
+    /// (`viz::WriteWatch`), and then the logging is given up
+    /// ([`Self::give_up_logging`]) rather than the loop, and the window's close with
+    /// it, held too.
     fn reclaim(&mut self, wait: bool) -> Result<()> {
         let Some(logger) = self.logger.as_mut().filter(|l| l.busy) else { return Ok(()) };
         let t0 = Instant::now();
@@ -1306,12 +1307,12 @@ mod tests {
         assert_eq!(lock(&sim.status).error, None);
     }
 
-    /// A logging thread held for good by the record toggle's file (its writer held
-    /// inside a write, a flush waiting behind it) is let go once the
+    /// A logging thread held for good while the record toggle's file takes no bytes
+    /// (here its flush is held; a writer held inside a write holds it so) is let go once the
     /// file has not grown for the stall: the loop pauses, the file is left as its
     /// `.partial` and named, the toggle turns off, and play starts a new episode.
     #[test]
-    fn a_logging_thread_held_by_a_stopped_file_is_let_go_and_play_starts_afresh() {
+    fn a_logging_thread_held_while_the_file_takes_no_bytes_is_let_go_and_play_starts_afresh() {
         use super::lock;
         let dir = tempfile::tempdir().unwrap();
         let mut sim = recording_loop(dir.path());
@@ -1328,7 +1329,8 @@ mod tests {
         // Closing the file waits for the thread.
         lock(&sim.controls).record = false;
         let e = format!("{:#}", sim.tick().unwrap_err());
-        assert!(e.contains("held up while the record toggle's file") && e.contains("made no progress for 0.3 s"), "{e}");
+        // The hold here is the flush on the logging thread, not the file's writer.
+        assert!(e.contains("held up while the record toggle's file") && e.contains("took no bytes for 0.3 s while its writer waited for them"), "{e}");
         let st = lock(&sim.status).clone();
         assert_eq!(st.unclosed, vec![partial.clone()]);
         assert!(st.recording.is_none() && st.record_error.is_some() && partial.exists(), "{st:?}");

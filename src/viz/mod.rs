@@ -287,8 +287,8 @@ pub fn check_logging_on() -> Result<()> {
 
 /// Runs `f` on a thread at background priority (nice 10), so the threads it starts
 /// inherit it: rerun's chunk batcher and sending thread and our file writer, which
-/// encode and write a recording while the simulation runs. On a machine with few cores the scheduler then
-/// gives the simulation's thread precedence over them.
+/// encode and write a recording while the simulation runs. On a machine with few
+/// cores the scheduler then gives the simulation's thread precedence over them.
 fn at_background_priority<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     std::thread::scope(|s| {
         s.spawn(|| {
@@ -468,9 +468,14 @@ fn watch_claim(partial: &Path, status: std::sync::Arc<rrd_file::WriteStatus>) {
     }
 }
 
+/// What happens to the writing of `partial`, a recording this process writes.
+fn write_status(partial: &Path) -> Option<std::sync::Arc<rrd_file::WriteStatus>> {
+    writing().get(partial).and_then(|c| c.status.clone())
+}
+
 /// Why the writing of `partial`, a recording this process writes, failed, if it did.
 pub fn write_error(partial: &Path) -> Option<String> {
-    writing().get(partial).and_then(|c| c.status.as_ref()?.error().map(str::to_string))
+    write_status(partial).and_then(|s| s.error().map(str::to_string))
 }
 
 /// Lets `partial` go (after it was moved into place, or given up).
@@ -580,11 +585,13 @@ pub struct WriteWatch {
     stall: std::time::Duration,
     last: Option<u64>,
     since: std::time::Instant,
+    /// Its writer's, when this process writes it: where the hold is.
+    status: Option<std::sync::Arc<rrd_file::WriteStatus>>,
 }
 
 impl WriteWatch {
     pub fn new(file: &Path, stall: std::time::Duration) -> Self {
-        let mut w = Self { file: file.to_path_buf(), stall, last: None, since: std::time::Instant::now() };
+        let mut w = Self { file: file.to_path_buf(), stall, last: None, since: std::time::Instant::now(), status: write_status(file) };
         w.last = w.size();
         w
     }
@@ -593,15 +600,25 @@ impl WriteWatch {
         std::fs::metadata(&self.file).ok().map(|m| m.len())
     }
 
-    /// Why the writer counts as stopped, looked at now: the file has not grown for
-    /// `stall`. (A write that fails is no stop: the flush says it at once.)
+    /// Why the writing counts as stopped, looked at now: the file has not grown for
+    /// `stall`, and where the hold is, when its writer is known: inside its write, or
+    /// before the file (the writer waiting for bytes). A write that fails is no stop:
+    /// the flush says it at once.
     pub fn stuck(&mut self) -> Option<String> {
         let now = self.size();
         if now != self.last {
             (self.last, self.since) = (now, std::time::Instant::now());
             return None;
         }
-        (self.since.elapsed() >= self.stall).then(|| format!("its writer made no progress for {} s (held inside a write?)", self.stall.as_secs_f64()))
+        if self.since.elapsed() < self.stall {
+            return None;
+        }
+        let stall = self.stall.as_secs_f64();
+        Some(match self.status.as_ref().map(|s| s.in_write_for()) {
+            Some(Some(held)) => format!("it took no bytes for {stall} s, its writer inside one write for {:.1} s (a disk that stopped answering?)", held.as_secs_f64()),
+            Some(None) => format!("it took no bytes for {stall} s while its writer waited for them: what held them was before the file (the viewer's stream?)"),
+            None => format!("its writer made no progress for {stall} s (held inside a write?)"),
+        })
     }
 }
 
@@ -842,6 +859,56 @@ mod tests {
         assert_eq!(w.stuck(), None, "it grew again");
         // A folder that does not exist yet is asked of its nearest that does.
         assert!(crate::fsutil::free_bytes(&dir.path().join("a/b/c")).is_some());
+    }
+
+    /// A watched recording that takes no bytes for the stall says where the hold is:
+    /// its writer inside one write, or waiting for bytes (the hold before the file).
+    #[test]
+    fn a_write_watch_says_whether_the_writer_is_held_inside_a_write() {
+        /// Once armed, holds each write until `open` goes.
+        struct Gate(std::sync::Arc<std::sync::atomic::AtomicBool>, std::sync::mpsc::Receiver<()>);
+        impl std::io::Write for Gate {
+            fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+                if self.0.load(std::sync::atomic::Ordering::SeqCst) {
+                    let _ = self.1.recv();
+                }
+                Ok(buf.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let stall = std::time::Duration::from_millis(300);
+        let look = |partial: &Path| {
+            let mut w = WriteWatch::new(partial, stall);
+            std::thread::sleep(stall + std::time::Duration::from_millis(100));
+            w.stuck().unwrap_or_default()
+        };
+        for held in [false, true] {
+            let partial = dir.path().join(format!("{held}.rrd.partial"));
+            claim(&partial).unwrap();
+            let (open, gate) = std::sync::mpsc::channel();
+            let armed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let sink = at_background_priority(|| rrd_file::RrdFile::to(Gate(armed.clone(), gate), &partial)).unwrap();
+            watch_claim(&partial, sink.status());
+            let sinks: Vec<Box<dyn rerun::sink::LogSink>> = vec![Box::new(sink)];
+            let rec = RecordingStreamBuilder::new(APP_ID).set_sinks(sinks).unwrap();
+            // What the stream sends first is written, the gate open.
+            rec.flush_blocking().unwrap();
+            armed.store(held, std::sync::atomic::Ordering::SeqCst);
+            if held {
+                rec.log("x", &rerun::Points2D::new([[0.0, 0.0]])).unwrap();
+                rec.flush_async().unwrap();
+            }
+            let why = look(&partial);
+            // Opened before any assert: the stream's drop waits for the writer.
+            drop(open);
+            drop(rec);
+            release(&partial);
+            let want = if held { "its writer inside one write for" } else { "while its writer waited for them" };
+            assert!(why.contains("took no bytes for 0.3 s") && why.contains(want), "held {held}: {why}");
+        }
     }
 
     /// Each 3-D view's eye, and the anchor it follows, is a row of the blueprint's own

@@ -13,7 +13,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, OnceLock};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use rerun::external::re_build_info::CrateVersion;
@@ -30,12 +30,29 @@ const QUEUE: usize = 1024;
 pub struct WriteStatus {
     path: PathBuf,
     error: OnceLock<String>,
+    /// When the write under way (to the file: a message, a flush, the footer) began.
+    writing_since: std::sync::Mutex<Option<Instant>>,
 }
 
 impl WriteStatus {
     /// Why the file stopped being written (the first error), if it did.
     pub fn error(&self) -> Option<&str> {
         self.error.get().map(String::as_str)
+    }
+
+    /// How long the writer has been inside its write under way; None while it waits
+    /// for something to write.
+    pub fn in_write_for(&self) -> Option<Duration> {
+        self.writing_since.lock().unwrap_or_else(std::sync::PoisonError::into_inner).map(|t| t.elapsed())
+    }
+
+    /// `f`, a write, marked as under way while it runs.
+    fn writing<T>(&self, f: impl FnOnce() -> T) -> T {
+        let mark = |at| *self.writing_since.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = at;
+        mark(Some(Instant::now()));
+        let out = f();
+        mark(None);
+        out
     }
 
     fn fail(&self, what: impl std::fmt::Display) {
@@ -67,7 +84,7 @@ impl RrdFile {
     /// Writes to `out`, named `path` in errors.
     pub fn to(out: impl Write + Send + 'static, path: &Path) -> Result<Self> {
         let encoder = Encoder::new_eager(CrateVersion::LOCAL, EncodingOptions::PROTOBUF_COMPRESSED, out).with_context(|| format!("cannot write recording {}", path.display()))?;
-        let status = Arc::new(WriteStatus { path: path.to_path_buf(), error: OnceLock::new() });
+        let status = Arc::new(WriteStatus { path: path.to_path_buf(), error: OnceLock::new(), writing_since: Default::default() });
         let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE);
         let thread = std::thread::Builder::new()
             .name("rrd_writer".into())
@@ -103,12 +120,12 @@ fn write<W: Write>(encoder: Encoder<W>, rx: &Receiver<Command>, status: &WriteSt
     for cmd in rx {
         match cmd {
             Command::Send(msg) => {
-                if let Some(e) = encoder.as_mut().and_then(|enc| enc.append(&msg).err()) {
+                if let Some(e) = encoder.as_mut().and_then(|enc| status.writing(|| enc.append(&msg)).err()) {
                     stop(&mut encoder, &e);
                 }
             }
             Command::Flush(reply) => {
-                if let Some(e) = encoder.as_mut().and_then(|enc| enc.flush_blocking().err()) {
+                if let Some(e) = encoder.as_mut().and_then(|enc| status.writing(|| enc.flush_blocking()).err()) {
                     stop(&mut encoder, &e);
                 }
                 let _ = reply.send(status.error().map_or(Ok(()), |e| Err(e.to_string())));
@@ -116,7 +133,7 @@ fn write<W: Write>(encoder: Encoder<W>, rx: &Receiver<Command>, status: &WriteSt
         }
     }
     if let Some(mut enc) = encoder {
-        match enc.finish().and_then(|()| enc.flush_blocking()) {
+        match status.writing(|| enc.finish().and_then(|()| enc.flush_blocking())) {
             Ok(()) => drop(enc.into_inner()),
             Err(e) => stop(&mut Some(enc), &e),
         }
