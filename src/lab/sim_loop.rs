@@ -74,7 +74,7 @@ enum Back {
     NotYet,
     /// The thread is gone (not reached: it catches panics).
     Gone,
-    /// Held for good by the record toggle's file, whose writer is held: why.
+    /// Held for good while the record toggle's file took no bytes: why.
     Stuck(String),
 }
 
@@ -429,7 +429,7 @@ impl SimLoop {
         if std::mem::take(&mut self.file_flush_due) {
             if let (Ok(()), Some((o, f))) = (&logged, &mut self.file) {
                 if let Err(e) = flush_file(o, f.flusher()) {
-                    self.file_failed(e, false);
+                    self.file_failed(e);
                 }
             }
         }
@@ -597,7 +597,7 @@ impl SimLoop {
                 logger.busy = false;
                 self.put_back(outputs);
                 if let Err(e) = flushed {
-                    self.file_failed(e, false);
+                    self.file_failed(e);
                 }
                 logged
             }
@@ -611,8 +611,8 @@ impl SimLoop {
         }
     }
 
-    /// The logging thread is held for good by the record toggle's file, whose writer
-    /// is held (`why`): the thread is let go with the viewer's and the file's outputs
+    /// The logging thread is held for good while the record toggle's file takes no
+    /// bytes (`why`: its writer held inside a write, or the hold before the file): the thread is let go with the viewer's and the file's outputs
     /// it holds. The file is left as its `.partial` (named at the lab's exit), the
     /// toggle turns off, and the episode ends, since its viewer recording can take no
     /// more: play starts the next in a new one.
@@ -623,21 +623,23 @@ impl SimLoop {
         self.rollouts.clear();
         self.layout_owed = true;
         let name = self.file.as_ref().map_or("?".into(), |(_, f)| f.partial().display().to_string());
-        self.file_failed(anyhow::anyhow!("cannot write {name}: {why}"), true);
+        self.file_failed(anyhow::anyhow!("cannot write {name}: {why}"));
         anyhow::anyhow!("the lab's logging thread was held up while the record toggle's file {name} stopped being written: {why}. The episode's viewer recording is lost: play starts the next episode in a new one")
     }
 
-    /// The record toggle's file cannot be written (its disk full, a write failed, or
-    /// its writer `held` inside a write): given up as its `.partial` (named at the
-    /// lab's exit, as a file that could not be closed), the toggle off with why beside
-    /// it; the loop runs on.
-    fn file_failed(&mut self, e: anyhow::Error, held: bool) {
+    /// The record toggle's file cannot be written (a write failed, its disk full, or
+    /// the logging held while it took no bytes): given up as its `.partial` (named at
+    /// the lab's exit, as a file that could not be closed), the toggle off with why
+    /// beside it; the loop runs on. Its stream is closed only when its writer has
+    /// stopped at an error; otherwise it may be held, or would write on to a full
+    /// disk, and closing would wait for it.
+    fn file_failed(&mut self, e: anyhow::Error) {
         if let Some((_, f)) = self.file.take() {
             let partial = f.partial().to_path_buf();
-            if held {
-                f.abandon();
-            } else {
+            if crate::viz::write_error(&partial).is_some() {
                 f.give_up();
+            } else {
+                f.abandon();
             }
             let mut st = lock(&self.status);
             st.recording = None;

@@ -354,16 +354,16 @@ impl FileLog {
         &self.partial
     }
 
-    /// Gives up a recording that cannot be written on (a write failed, its disk full):
-    /// its stream closed, the file left as its `.partial`, its lock let go.
+    /// Gives up a recording whose writer stopped at an error: its stream closed (which
+    /// no longer writes), the file left as its `.partial`, its lock let go.
     pub fn give_up(self) {
         drop(self.rec);
         release(&self.partial);
     }
 
-    /// Gives up a recording whose writer is held ([`WriteWatch`]): left as its
-    /// `.partial`, its lock let go, its stream not waited for (dropping its last
-    /// handle would join the held writer's thread).
+    /// Gives up a recording whose writer may be held ([`WriteWatch`]) or is still
+    /// writing: left as its `.partial`, its lock let go, its stream not waited for
+    /// (dropping its last handle would join the writer's thread).
     pub fn abandon(self) {
         std::mem::forget(self.rec);
         release(&self.partial);
@@ -614,6 +614,9 @@ impl WriteWatch {
             return None;
         }
         let stall = self.stall.as_secs_f64();
+        if let Some(e) = self.status.as_ref().and_then(|s| s.error()) {
+            return Some(format!("it took no bytes for {stall} s, its writer stopped ({e})"));
+        }
         Some(match self.status.as_ref().map(|s| s.in_write_for()) {
             Some(Some(held)) => format!("it took no bytes for {stall} s, its writer inside one write for {:.1} s (a disk that stopped answering?)", held.as_secs_f64()),
             Some(None) => format!("it took no bytes for {stall} s while its writer waited for them: what held them was before the file (the viewer's stream?)"),
@@ -900,6 +903,11 @@ mod tests {
             if held {
                 rec.log("x", &rerun::Points2D::new([[0.0, 0.0]])).unwrap();
                 rec.flush_async().unwrap();
+                // The writer (at nice 10) in its write, on a loaded machine too.
+                let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+                while write_status(&partial).unwrap().in_write_for().is_none() && std::time::Instant::now() < deadline {
+                    std::thread::sleep(std::time::Duration::from_millis(10));
+                }
             }
             let why = look(&partial);
             // Opened before any assert: the stream's drop waits for the writer.

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use rerun::external::re_build_info::CrateVersion;
-use rerun::external::re_log_encoding::{Encoder, EncodingOptions};
+use rerun::external::re_log_encoding::{EncodeError, Encoder, EncodingOptions};
 use rerun::log::LogMsg;
 use rerun::sink::{LogSink, SinkFlushError};
 
@@ -46,13 +46,17 @@ impl WriteStatus {
         self.writing_since.lock().unwrap_or_else(std::sync::PoisonError::into_inner).map(|t| t.elapsed())
     }
 
-    /// `f`, a write, marked as under way while it runs.
-    fn writing<T>(&self, f: impl FnOnce() -> T) -> T {
+    /// `f`, a write to the file, marked as under way while it runs; a panic in it is
+    /// its error (unwinding, the encoder's drop would write its footer again).
+    fn writing<T>(&self, f: impl FnOnce() -> Result<T, EncodeError>) -> Result<T, String> {
         let mark = |at| *self.writing_since.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = at;
         mark(Some(Instant::now()));
-        let out = f();
+        let out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
         mark(None);
-        out
+        match out {
+            Ok(done) => done.map_err(|e| e.to_string()),
+            Err(_) => Err("its writer panicked".to_string()),
+        }
     }
 
     fn fail(&self, what: impl std::fmt::Display) {
@@ -91,8 +95,9 @@ impl RrdFile {
             .spawn({
                 let status = status.clone();
                 move || {
-                    // Said as any write error is; the queued flushes then find the
-                    // channel gone (`rx` dropped with this thread).
+                    // A panic outside a write (each write catches its own) is said as
+                    // a write error is; the queued flushes then find the channel gone
+                    // (`rx` dropped with this thread).
                     if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| write(encoder, &rx, &status))).is_err() {
                         status.fail("its writer thread panicked");
                     }
@@ -113,7 +118,7 @@ impl RrdFile {
 fn write<W: Write>(encoder: Encoder<W>, rx: &Receiver<Command>, status: &WriteStatus) {
     let mut encoder = Some(encoder);
     // A failed encoder is unwrapped, not dropped: its drop would try the footer again.
-    let stop = |encoder: &mut Option<Encoder<W>>, e: &dyn std::fmt::Display| {
+    let stop = |encoder: &mut Option<Encoder<W>>, e: &str| {
         status.fail(e);
         let _ = encoder.take().map(Encoder::into_inner);
     };
@@ -157,15 +162,16 @@ impl LogSink for RrdFile {
         }
         let (reply, answer) = std::sync::mpsc::sync_channel(1);
         let sent = self.tx.as_ref().is_some_and(|tx| tx.send(Command::Flush(reply)).is_ok());
+        let stopped = || failed(self.status.error().unwrap_or("the recording's writer thread has stopped"));
         if !sent {
-            return Err(failed("the recording's writer thread has stopped"));
+            return Err(stopped());
         }
         // A timeout past any deadline (Duration::MAX, a blocking flush) waits as recv().
         match answer.recv_timeout(timeout) {
             Ok(result) => result.map_err(|e| failed(&e)),
             Err(RecvTimeoutError::Timeout) => Err(SinkFlushError::Timeout),
             // Its thread says why before it lets the channel go.
-            Err(RecvTimeoutError::Disconnected) => Err(failed(self.status.error().unwrap_or("the recording's writer thread has stopped"))),
+            Err(RecvTimeoutError::Disconnected) => Err(stopped()),
         }
     }
 
@@ -259,9 +265,9 @@ mod tests {
         assert_eq!(tight.lock().unwrap().len(), written, "nothing written after the error, the footer included");
     }
 
-    /// A writer thread that panics is said as a write error is, and no flush waits.
+    /// A write that panics is said as a write error is, and no flush waits.
     #[test]
-    fn a_writer_thread_that_panics_is_said_at_the_next_flush() {
+    fn a_write_that_panics_is_said_at_the_next_flush() {
         let held = Arc::new(std::sync::Mutex::new(vec![]));
         let sink = to(Room(held, 200, true), Path::new("p.rrd.partial"));
         let status = sink.status();
@@ -269,6 +275,7 @@ mod tests {
         log_rows(&rec, 20);
         let e = rec.flush_with_timeout(Duration::from_secs(30)).unwrap_err().to_string();
         assert!(e.contains("cannot write recording p.rrd.partial"), "{e}");
-        assert!(status.error().is_some_and(|s| s.contains("its writer thread panicked")), "{:?}", status.error());
+        assert!(status.error().is_some_and(|s| s.contains("its writer panicked")), "{:?}", status.error());
+        assert_eq!(status.in_write_for(), None, "no write under way");
     }
 }
