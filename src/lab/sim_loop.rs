@@ -247,8 +247,8 @@ pub struct SimLoop {
     /// A model loaded already, taken by the first load of its checkpoint.
     pub preloaded: Option<Model>,
     /// How long the record toggle's file may go without growing while the loop waits
-    /// for the logging thread, its disk not full, before the logging is given up
-    /// ([`Self::reclaim`]; `viz::FLUSH_STALL_TIMEOUT`).
+    /// for the logging thread, before the logging is given up ([`Self::reclaim`];
+    /// `viz::FLUSH_STALL_TIMEOUT`).
     pub logging_stall: Duration,
 }
 
@@ -612,10 +612,11 @@ impl SimLoop {
     }
 
     /// The logging thread is held for good while the record toggle's file takes no
-    /// bytes (`why`: its writer held inside a write, or the hold before the file): the thread is let go with the viewer's and the file's outputs
-    /// it holds. The file is left as its `.partial` (named at the lab's exit), the
-    /// toggle turns off, and the episode ends, since its viewer recording can take no
-    /// more: play starts the next in a new one.
+    /// bytes (`why`: its writer held inside a write, or the hold before the file): the
+    /// thread is let go with the viewer's and the file's outputs it holds. The file is
+    /// left as its `.partial` (named at the lab's exit), the toggle turns off, and the
+    /// episode ends, since its viewer recording can take no more: play starts the next
+    /// in a new one.
     fn give_up_logging(&mut self, why: &str) -> anyhow::Error {
         self.logger = None;
         self.viewer = None;
@@ -1310,9 +1311,9 @@ mod tests {
     }
 
     /// A logging thread held for good while the record toggle's file takes no bytes
-    /// (here its flush is held; a writer held inside a write holds it so) is let go once the
-    /// file has not grown for the stall: the loop pauses, the file is left as its
-    /// `.partial` and named, the toggle turns off, and play starts a new episode.
+    /// (here its flush is held; a writer held inside a write holds it so) is let go
+    /// once the file has not grown for the stall: the loop pauses, the file is left as
+    /// its `.partial` and named, the toggle turns off, and play starts a new episode.
     #[test]
     fn a_logging_thread_held_while_the_file_takes_no_bytes_is_let_go_and_play_starts_afresh() {
         use super::lock;

@@ -354,8 +354,10 @@ impl FileLog {
         &self.partial
     }
 
-    /// Gives up a recording whose writer stopped at an error: its stream closed (which
-    /// no longer writes), the file left as its `.partial`, its lock let go.
+    /// Gives up a recording whose writer is not held: stopped at an error (its stream's
+    /// close then writes nothing), or held with a handle already forgotten by the flush
+    /// that found it ([`flush_or_give_up`]). The stream closed, the file left as its
+    /// `.partial`, its lock let go.
     pub fn give_up(self) {
         drop(self.rec);
         release(&self.partial);
@@ -388,8 +390,7 @@ impl FileLog {
     /// `.partial` is there; a later `--out` of this name may empty it).
     fn finish_within(self, stall: std::time::Duration) -> Result<()> {
         if let Err(e) = flush_file(&self.rec, &self.partial, stall) {
-            drop(self.rec);
-            release(&self.partial);
+            self.give_up();
             return Err(e);
         }
         close_file(self.rec, &self.out)
