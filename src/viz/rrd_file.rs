@@ -220,7 +220,7 @@ mod tests {
     /// A writer to `out` started at background priority, as every recording's is
     /// (the priority test in viz finds each `rrd_writer` thread of the process).
     fn to(out: Room, path: &Path) -> RrdFile {
-        super::super::at_background_priority(|| RrdFile::to(out, path)).unwrap()
+        super::super::stream::at_background_priority(|| RrdFile::to(out, path)).unwrap()
     }
 
     fn stream(sink: RrdFile) -> rerun::RecordingStream {

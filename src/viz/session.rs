@@ -537,7 +537,7 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, layout: impl FnOnce(&str, 
         (Sink::File(path), Err(_)) => {
             log::warn!("incomplete recording left in {}", partial_path(path).display());
             drop(rec);
-            super::release(&partial_path(path));
+            super::stream::release(&partial_path(path));
         }
         // Dropping a stream whose viewer went away blocks on its retries; we are exiting anyway.
         (_, Err(_)) => std::mem::forget(rec),
