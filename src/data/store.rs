@@ -193,8 +193,28 @@ impl Running {
     }
 }
 
+/// An mcap writer given up, not dropped, once a write to it fails: mcap 0.25 leaves its
+/// inner writer unset when starting a chunk fails (a disk with no byte left, where the
+/// chunk's first seek flushes the buffer), and its drop then panicked finishing the
+/// file. The file itself went with the failed write, or is closed at exit.
+struct McapOut<W: std::io::Write + std::io::Seek>(Option<mcap::Writer<W>>);
+
+impl<W: std::io::Write + std::io::Seek> McapOut<W> {
+    /// `f` on the writer, errors naming `partial`; after one, every call fails.
+    fn with<T>(&mut self, partial: &Path, f: impl FnOnce(&mut mcap::Writer<W>) -> mcap::McapResult<T>) -> Result<T> {
+        let Some(w) = self.0.as_mut() else { bail!("cannot write {}: an earlier write to it failed", partial.display()) };
+        f(w).inspect_err(|_| std::mem::forget(self.0.take())).with_context(|| format!("cannot write {}", partial.display()))
+    }
+
+    /// The stream under the writer, finished first.
+    fn finish(mut self, partial: &Path) -> Result<W> {
+        self.with(partial, |w| w.finish())?;
+        Ok(self.0.take().context("the finished writer is there")?.into_inner())
+    }
+}
+
 pub struct DatasetWriter {
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: McapOut<BufWriter<File>>,
     path: PathBuf,
     partial: PathBuf,
     layout: Layout,
@@ -253,16 +273,16 @@ impl DatasetWriter {
             .chunk_size(Some(chunk_bytes))
             .profile("")
             .library(concat!("dldl-lab ", env!("CARGO_PKG_VERSION")));
-        let mut writer = options.create(BufWriter::new(file)).with_context(|| format!("cannot write {}", partial.display()))?;
+        let mut writer = McapOut(Some(options.create(BufWriter::new(file)).with_context(|| format!("cannot write {}", partial.display()))?));
         let schema = descriptor_set();
-        let transition_schema = writer.add_schema(TRANSITION, "protobuf", &schema).with_context(|| format!("cannot write {}", partial.display()))?;
-        let episode_schema = writer.add_schema(EPISODE, "protobuf", &schema).with_context(|| format!("cannot write {}", partial.display()))?;
-        let transition_channel = writer.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new()).with_context(|| format!("cannot write {}", partial.display()))?;
-        let episode_channel = writer.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new()).with_context(|| format!("cannot write {}", partial.display()))?;
+        let transition_schema = writer.with(&partial, |w| w.add_schema(TRANSITION, "protobuf", &schema))?;
+        let episode_schema = writer.with(&partial, |w| w.add_schema(EPISODE, "protobuf", &schema))?;
+        let transition_channel = writer.with(&partial, |w| w.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new()))?;
+        let episode_channel = writer.with(&partial, |w| w.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new()))?;
         let mut meta = BTreeMap::new();
         meta.insert("format".to_string(), FORMAT.to_string());
         meta.insert("layout".to_string(), serde_json::to_string(&layout)?);
-        writer.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta }).with_context(|| format!("cannot write {}", partial.display()))?;
+        writer.with(&partial, |w| w.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta }))?;
         Ok(Self {
             writer,
             path: path.to_path_buf(),
@@ -339,7 +359,7 @@ impl DatasetWriter {
     fn write(&mut self, channel: u16, time: u64, data: &[u8]) -> Result<()> {
         let header = MessageHeader { channel_id: channel, sequence: self.sequence, log_time: time, publish_time: time };
         self.sequence = self.sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(&header, data).with_context(|| format!("cannot write {}", self.partial.display()))
+        self.writer.with(&self.partial, |w| w.write_to_known_channel(&header, data))
     }
 
     /// Writes the statistics record and the summary, then moves the file into place.
@@ -351,9 +371,8 @@ impl DatasetWriter {
         meta.insert("stats".to_string(), serde_json::to_string(&stats)?);
         meta.insert("transitions".to_string(), self.transitions.to_string());
         meta.insert("episodes".to_string(), self.written.len().to_string());
-        self.writer.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta }).with_context(|| format!("cannot write {}", self.partial.display()))?;
-        self.writer.finish().with_context(|| format!("cannot finish {}", self.partial.display()))?;
-        let inner = self.writer.into_inner();
+        self.writer.with(&self.partial, |w| w.write_metadata(&Metadata { name: STATS_RECORD.into(), metadata: meta }))?;
+        let inner = self.writer.finish(&self.partial)?;
         let file = inner.into_inner().map_err(|e| anyhow::anyhow!("cannot flush {}: {}", self.partial.display(), e.error()))?;
         file.sync_all().with_context(|| format!("cannot flush {}", self.partial.display()))?;
         // Moved while still locked: another run cannot claim the name in between.
@@ -778,4 +797,64 @@ fn handle(record: Record<'_>, channels: &mut BTreeMap<u16, String>, rows: &mut V
         _ => {}
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::cell::Cell;
+    use std::io::{Cursor, Seek, SeekFrom, Write};
+    use std::rc::Rc;
+
+    use super::*;
+
+    /// A stream that takes bytes until it is full, then fails every write, flush and
+    /// seek, as a disk with no byte left.
+    struct Filling {
+        bytes: Cursor<Vec<u8>>,
+        full: Rc<Cell<bool>>,
+    }
+
+    impl Filling {
+        fn check(&self) -> std::io::Result<()> {
+            if self.full.get() {
+                return Err(std::io::Error::from_raw_os_error(libc::ENOSPC));
+            }
+            Ok(())
+        }
+    }
+
+    impl Write for Filling {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.check()?;
+            self.bytes.write(buf)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            self.check()
+        }
+    }
+
+    impl Seek for Filling {
+        fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+            self.check()?;
+            self.bytes.seek(to)
+        }
+    }
+
+    /// The first chunk (the schema's) cannot start on a full disk: an error naming the file,
+    /// every later write refused, and the writer dropped without the panic mcap's drop
+    /// gave (`collect` onto a disk with 0 bytes free exited 101).
+    #[test]
+    fn a_dataset_whose_first_chunk_cannot_start_is_an_error_not_a_panic() {
+        let full = Rc::new(Cell::new(false));
+        let stream = Filling { bytes: Cursor::new(vec![]), full: full.clone() };
+        let partial = Path::new("d.mcap.partial");
+        let mut out = McapOut(Some(mcap::WriteOptions::new().create(stream).unwrap()));
+        // The header is written; the schema's chunk starts with a seek, which fails.
+        full.set(true);
+        let e = format!("{:#}", out.with(partial, |w| w.add_schema(TRANSITION, "protobuf", &descriptor_set())).unwrap_err());
+        assert!(e.contains("cannot write d.mcap.partial") && e.contains("No space left"), "{e}");
+        let again = format!("{:#}", out.with(partial, |w| w.add_schema(EPISODE, "protobuf", &descriptor_set())).unwrap_err());
+        assert!(again.contains("an earlier write to it failed"), "{again}");
+        assert!(out.finish(partial).is_err());
+    }
 }
