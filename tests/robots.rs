@@ -154,6 +154,19 @@ fn a_missing_mesh_becomes_a_proxy_with_a_warning_naming_it() {
     let m = load_text(&TWO_LINKS.replace("nope.STL", "/dev/zero")).unwrap();
     assert!(m.warnings.len() == 1 && m.warnings[0].contains("/dev/zero is not a regular file"), "{:?}", m.warnings);
     assert!(matches!(m.links[1].collisions[0].geom, Geom::Box { .. }));
+    // Nor a FIFO, which opening waited on for a writer (a hang).
+    #[cfg(unix)]
+    {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("fifo.stl");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let text = TWO_LINKS.replace("nope.STL", fifo.to_str().unwrap());
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || tx.send(load_text(&text).map(|m| m.warnings)));
+        let warnings = rx.recv_timeout(std::time::Duration::from_secs(20)).expect("loading a URDF whose mesh is a FIFO hung").unwrap();
+        assert!(warnings.len() == 1 && warnings[0].contains("fifo.stl is not a regular file"), "{warnings:?}");
+    }
     // A flat mesh bounds no solid: the simulation could not build its hull.
     let dir = tempfile::tempdir().unwrap();
     let flat = dir.path().join("flat.stl");
@@ -225,6 +238,10 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     assert!(e.contains("not connected to the root 'a'") && e.ends_with(": c, d"), "{e}");
     let e = err("");
     assert!(e.contains("bad.urdf"), "{e}");
+    // urdf-rs parses recursively: 30 000 nested elements overflowed the stack (an abort).
+    let deep = format!("<robot name=\"x\">{}{}</robot>", "<a>".repeat(30_000), "</a>".repeat(30_000));
+    let e = err(&deep);
+    assert!(e.contains("bad.urdf") && e.contains("nested more than 64 deep (at <a>"), "{e}");
     let e = format!("{:#}", urdf::load(Path::new("/nonexistent/x.urdf"), &Default::default()).unwrap_err());
     assert!(e.contains("/nonexistent/x.urdf"), "{e}");
 }

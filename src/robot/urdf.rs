@@ -38,8 +38,35 @@ pub fn load(path: &Path, opts: &LoadOptions) -> Result<RobotModel> {
 
 /// Parses URDF text; mesh paths resolve against `dir`.
 pub fn from_str(text: &str, dir: &Path, opts: &LoadOptions) -> Result<RobotModel> {
+    check_nesting(text)?;
     let robot = urdf_rs::read_from_string(text).map_err(|e| anyhow::anyhow!("malformed XML/URDF: {e}"))?;
     build(&robot, dir, opts)
+}
+
+/// How deep a URDF's elements may nest: a robot's are 5 deep (robot, link, visual,
+/// geometry, mesh). urdf-rs parses recursively, and 30 000 nested elements (a 210 kB
+/// file) overflowed the stack: an abort that named no file.
+const MAX_XML_DEPTH: usize = 64;
+
+/// Refuses elements nested past [`MAX_XML_DEPTH`], read with quick-xml's streaming
+/// reader (no recursion). Malformed XML is left for urdf-rs to say.
+fn check_nesting(text: &str) -> Result<()> {
+    use quick_xml::events::Event;
+    let mut reader = quick_xml::Reader::from_str(text);
+    let mut depth = 0usize;
+    loop {
+        match reader.read_event() {
+            Ok(Event::Start(e)) => {
+                depth += 1;
+                if depth > MAX_XML_DEPTH {
+                    bail!("elements nested more than {MAX_XML_DEPTH} deep (at <{}>, byte {}): no robot's are", String::from_utf8_lossy(e.name().as_ref()), reader.buffer_position());
+                }
+            }
+            Ok(Event::End(_)) => depth = depth.saturating_sub(1),
+            Ok(Event::Eof) | Err(_) => return Ok(()),
+            Ok(_) => {}
+        }
+    }
 }
 
 fn pose(p: &urdf_rs::Pose) -> Result<Isometry3<f64>> {
