@@ -216,6 +216,14 @@ fn layouts_that_do_not_match_are_clear_errors() {
     assert!(w.write_episode(&ep, &ts).is_err());
     ts[1].obs.push(f32::NAN);
     assert!(w.write_episode(&ep, &ts).unwrap_err().to_string().contains("non-finite"));
+    // Finite but past what training takes (what the networks read; the base's are eval's).
+    *ts[1].obs.last_mut().unwrap() = 0.0;
+    ts[1].obs[2] = 3e38;
+    let e = w.write_episode(&ep, &ts).unwrap_err().to_string();
+    assert!(e.contains("transition 0/1 has obs[2] = 3e38, past 1e6"), "{e}");
+    ts[1].obs[2] = 0.0;
+    ts[1].base_pose[0] = 3e38;
+    w.write_episode(&ep, &ts).unwrap();
 }
 
 #[test]
@@ -276,7 +284,7 @@ fn dataset_info_reports_the_contents_and_refuses_a_truncated_file_without_salvag
         write_raw(&nan, &layout_json, &ts);
         let out = std::process::Command::new(bin).args(["dataset", "info"]).arg(&nan).output().unwrap();
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(out.status.success() && text.contains(&format!("NOT FINITE: {says}")), "{field}: {text}{}", String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success() && text.contains(&format!("BAD VALUE: {says}")), "{field}: {text}{}", String::from_utf8_lossy(&out.stderr));
     }
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();

@@ -348,6 +348,13 @@ fn bad_checkpoints_are_clear_errors() {
     nan_ds.obs[4] = f32::NAN;
     let e = format!("{:#}", encode(&ck, &nan_ds).unwrap_err());
     assert!(e.contains(&format!("the dataset's observation component '{}' is NaN at transition 1 (episode", ds.layout().obs_names[1])), "{e}");
+    // Nor of a finite value no observation reaches: it trained into a normaliser that
+    // no checkpoint reader takes (train refuses it the same way, `TrainingData`).
+    nan_ds.obs[4] = 3e38;
+    let e = format!("{:#}", encode(&ck, &nan_ds).unwrap_err());
+    assert!(e.contains(&format!("the dataset's observation component '{}' is 3e38 at transition 1 (episode", ds.layout().obs_names[1])) && e.contains("past 1e6"), "{e}");
+    let e = format!("{:#}", dldl::learn::data::TrainingData::from_dataset(&nan_ds, None).unwrap_err());
+    assert!(e.contains("is 3e38 at transition 1") && e.contains("past 1e6: no observation is that large"), "{e}");
     // Nor of another control rate's steps (resume refuses them too).
     let mut slow_ds = ds.clone();
     slow_ds.layout.as_mut().unwrap().control_hz = 25.0;

@@ -130,11 +130,12 @@ fn spread(values: &[f64]) -> String {
     format!("min {lo:+.3}  mean {mean:+.3}  max {hi:+.3}")
 }
 
-/// The first value of `d` that is not finite, and what refuses it: what the networks
-/// read (`learn::data::check_finite`: train), then the base pose and velocity (the
+/// The first value of `d` that is not finite (or too large for training), and what
+/// refuses it: what the networks
+/// read (`learn::data::check_values`: train), then the base pose and velocity (the
 /// QD descriptor and the plot read them; salvage leaves such an episode out).
-fn not_finite(d: &data::Dataset) -> Option<String> {
-    if let Err(e) = crate::learn::data::check_finite(d) {
+fn bad_value(d: &data::Dataset) -> Option<String> {
+    if let Err(e) = crate::learn::data::check_values(d) {
         return Some(format!("{e:#}; `dldl train` refuses this dataset"));
     }
     for (name, values, width) in [("base pose", &d.base_pose, 7), ("base velocity", &d.base_velocity, 6)] {
@@ -172,8 +173,8 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
         println!("  SALVAGED: {lost}");
     }
     // Said before the figures it spoils (a NaN return, a NaN mean velocity).
-    if let Some(why) = not_finite(&d) {
-        println!("  NOT FINITE: {why}");
+    if let Some(why) = bad_value(&d) {
+        println!("  BAD VALUE: {why}");
     }
     // Per episode: return, length, average base velocity. The velocity is eval's QD
     // descriptor: over the steps before an ending fall or contact (that step's state is

@@ -22,6 +22,10 @@ const MAX_CONTROL_HZ: f64 = 10_000.0;
 pub const TRANSITION_TOPIC: &str = "/dldl/transition";
 pub const EPISODE_TOPIC: &str = "/dldl/episode";
 const LAYOUT_RECORD: &str = "dldl.layout";
+/// The largest observation, action or reward (in size) a dataset may hold, as the
+/// networks read them: joint angles, rates and base velocities are far below it. A
+/// finite 3e38 had trained into a normaliser that no checkpoint reader takes.
+pub const MAX_VALUE: f32 = 1e6;
 const STATS_RECORD: &str = "dldl.stats";
 
 /// What the numbers in a dataset mean.
@@ -351,6 +355,11 @@ impl DatasetWriter {
             if let Some((name, values)) = fields.iter().find(|(_, v)| !v.iter().all(|x| x.is_finite())) {
                 let i = values.iter().position(|x| !x.is_finite()).unwrap_or(0);
                 bail!("transition {}/{} has a non-finite value: {name}[{i}] = {}", t.episode, t.step, values[i]);
+            }
+            // What the networks read (the base pose and velocity are eval's).
+            if let Some((name, values)) = fields[..4].iter().find(|(_, v)| v.iter().any(|x| x.abs() > MAX_VALUE)) {
+                let i = values.iter().position(|x| x.abs() > MAX_VALUE).unwrap_or(0);
+                bail!("transition {}/{} has {name}[{i}] = {:e}, past {MAX_VALUE:e}: no observation, action or reward is that large", t.episode, t.step, values[i]);
             }
         }
         Ok(())
@@ -732,7 +741,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
             .collect();
         // Whole, but not a dataset's episode, as the writer would refuse it: one ending
         // before its last step (which reading refuses too), or holding a value that is
-        // not finite. Its checks come before anything is written.
+        // not finite (or past `MAX_VALUE`, where the networks read it). Its checks come before anything is written.
         if w.check_episode(ep, &ts).is_err() {
             broken_episodes += 1;
             continue;
@@ -750,7 +759,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     if episodes == 0 {
         let _ = discard_saying(w);
         let lost = d.lost.as_deref().map(|l| format!("; {l}")).unwrap_or_default();
-        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part, {broken_episodes} ending early or not finite{lost})", input.display(), d.len());
+        bail!("{}: no whole episode to keep ({} transitions read, {partial_episodes} episodes in part, {broken_episodes} ending early or holding a value not finite or too large{lost})", input.display(), d.len());
     }
     w.finish()?;
     Ok(Salvaged { episodes, transitions, partial_episodes, broken_episodes, duplicate_records: duplicates, lost: d.lost })

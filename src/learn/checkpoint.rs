@@ -24,9 +24,9 @@ pub const FORMAT: &str = "dldl-checkpoint-1";
 /// shipped models among them, have none and are read unchecked).
 const CONTENT_KEY: &str = "content_fnv1a";
 
-/// The largest normaliser mean or std a checkpoint may hold: the observations are
-/// joint angles, rates and base velocities, far below it.
-const MAX_NORM: f32 = 1e6;
+/// The largest normaliser mean or std a checkpoint may hold: the largest observation
+/// training takes.
+const MAX_NORM: f32 = crate::data::store::MAX_VALUE;
 
 /// A checkpoint read back: everything needed to resume, encode or act.
 #[derive(Clone, Debug)]

@@ -83,14 +83,16 @@ pub struct Batch {
     pub action_high: Tensor<2>,
 }
 
-/// Every value a network reads is finite; the first that is not is named by its
-/// transition (episode, step) and component.
-pub fn check_finite(ds: &Dataset) -> Result<()> {
+/// Every value a network reads is finite and within [`crate::data::store::MAX_VALUE`] (a file written by
+/// another tool, or before the writer checked it); the first that
+/// is not is named by its transition (episode, step) and component.
+pub fn check_values(ds: &Dataset) -> Result<()> {
+    use crate::data::store::MAX_VALUE;
     let layout = ds.layout();
     let (obs, act) = (&layout.obs_names, &layout.action_names);
     let columns: [(&str, &[f32], &[String]); 4] = [("observation", &ds.obs, obs), ("action", &ds.action, act), ("next observation", &ds.next_obs, obs), ("reward", &ds.reward, &[])];
     for (name, values, names) in columns {
-        if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+        if let Some(i) = values.iter().position(|x| !(x.is_finite() && x.abs() <= MAX_VALUE)) {
             let width = names.len().max(1);
             let t = i / width;
             let component = names.get(i % width).map(|n| format!(" component '{n}'")).unwrap_or_default();
@@ -98,7 +100,11 @@ pub fn check_finite(ds: &Dataset) -> Result<()> {
                 (Some(e), Some(s)) => format!(" (episode {e}, step {s})"),
                 _ => String::new(),
             };
-            anyhow::bail!("the dataset's {name}{component} is {} at transition {t}{at}", values[i]);
+            let (value, past) = match values[i] {
+                v if v.is_finite() => (format!("{v:e}"), format!(", past {MAX_VALUE:e}: no {name} is that large")),
+                v => (v.to_string(), String::new()),
+            };
+            anyhow::bail!("the dataset's {name}{component} is {value} at transition {t}{at}{past}");
         }
     }
     Ok(())
@@ -111,7 +117,7 @@ impl TrainingData {
         let layout = ds.layout().clone();
         let (state_dim, action_dim, len) = (layout.obs_names.len(), layout.action_names.len(), ds.len());
         ensure!(len > 0, "the dataset has no transitions");
-        check_finite(ds)?;
+        check_values(ds)?;
         let norm = norm.unwrap_or_else(|| Normalizer::fit(&ds.obs, state_dim));
         ensure!(norm.mean.len() == state_dim, "normaliser has {} dimensions, the dataset's states {state_dim}", norm.mean.len());
         let mut action_low = vec![f32::INFINITY; action_dim];

@@ -104,7 +104,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
     // clock, the action's change per step): another rate's latents would mean nothing.
     let (have, want) = (dataset.layout().control_hz, ckpt.layout.control_hz);
     ensure!(have == want, "{}: its steps are at {have} Hz, checkpoint {} was trained on steps at {want} Hz; encode a dataset collected at --control-hz {want}", names.1.display(), names.0.display());
-    super::data::check_finite(dataset).with_context(|| format!("{}", names.1.display()))?;
+    super::data::check_values(dataset).with_context(|| format!("{}", names.1.display()))?;
     let posterior = ckpt.posterior(device)?;
     let (s_dim, a_dim, z_dim) = (ckpt.dims.state, ckpt.dims.action, ckpt.dims.latent);
     let states = ckpt.norm.apply(&dataset.obs);
