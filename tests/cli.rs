@@ -306,6 +306,16 @@ fn a_latent_library_entry_of_the_wrong_size_names_the_library_file() {
     let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "0", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("m.latents.json: entry 3") && err.contains("has 5 values"), "{err}");
+    // A finite latent past any posterior mean (every step fell back to Phi, with no
+    // word), and a negative std, are damage too.
+    for (key, value, says) in [("latent", 1e30, "has a latent component 1e30: not finite or past 1e4"), ("latent_std", -0.5, "has a posterior std -5e-1: not a number from 0 to 1e4")] {
+        let mut lib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap();
+        lib["episodes"][3][key][0] = serde_json::json!(value);
+        std::fs::write(dir.path().join("m.latents.json"), lib.to_string()).unwrap();
+        let out = dldl(&["record", "--checkpoint", model.to_str().unwrap(), "--latent", "3", "--seconds", "0.1", "--out", dir.path().join("r.rrd").to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("m.latents.json: entry 3 (episode") && err.contains(says), "{key}: {err}");
+    }
     // Another robot's library beside the model is refused, naming both.
     let mut lib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(format!("{models}/g1-open.latents.json")).unwrap()).unwrap();
     lib["robot"] = serde_json::json!("h1_2");

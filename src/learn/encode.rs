@@ -32,6 +32,31 @@ pub struct EpisodeLatent {
     pub latent_std: Vec<f32>,
 }
 
+/// The largest latent (or posterior std) component a library holds, in size: the prior is
+/// N(0, I) and the shipped libraries' largest is 74 (g1-open's), so this leaves room for
+/// any trained posterior. A finite 1e30 in a library was taken, and every step of it
+/// fell back to Phi, with no word.
+pub const MAX_LATENT: f32 = 1e4;
+
+impl EpisodeLatent {
+    /// Why this entry is no library's (of `d`-dim latents), if it is not: its latent of
+    /// another size, or a component of it or of its std not finite, past [`MAX_LATENT`],
+    /// or (the std) negative.
+    pub fn unusable(&self, d: usize) -> Option<String> {
+        if self.latent.len() != d {
+            return Some(format!("has {} values, the library says latent_dim {d}", self.latent.len()));
+        }
+        let bad = |v: &f32| !(v.is_finite() && v.abs() <= MAX_LATENT);
+        if let Some(v) = self.latent.iter().find(|v| bad(v)) {
+            return Some(format!("has a latent component {v:e}: not finite or past {MAX_LATENT:e}, where no posterior mean lies"));
+        }
+        if let Some(v) = self.latent_std.iter().find(|v| bad(v) || **v < 0.0) {
+            return Some(format!("has a posterior std {v:e}: not a number from 0 to {MAX_LATENT:e}"));
+        }
+        None
+    }
+}
+
 /// All episodes of a dataset, encoded by one checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LatentLibrary {
@@ -170,8 +195,8 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
     let fit_of = |latents: &[Vec<f32>]| fit_with_latents(ckpt, &policy, &states, dataset, &row_episode, latents, limits, device);
     let data_at_limits = limits.map(|lim| share(dataset.action.chunks_exact(a_dim).map(|a| near_limit(a, lim, AT_LIMIT))));
     // Finite weights can still overflow: a library of NaN latents is not one.
-    if let Some(e) = episodes.iter().find(|e| !e.latent.iter().chain(&e.latent_std).all(|v| v.is_finite())) {
-        bail!("{}: the posterior's latent for episode {} is not finite ({:?}, std {:?}): no library written", names.0.display(), e.episode, e.latent, e.latent_std);
+    if let Some((e, why)) = episodes.iter().find_map(|e| Some((e, e.unusable(z_dim)?))) {
+        bail!("{}: the posterior's latent for episode {} {why} ({:?}, std {:?}): no library written", names.0.display(), e.episode, e.latent, e.latent_std);
     }
     let policy_fit = fit_sum / fit_n.max(1) as f64;
     let (library_fit, random_fit) = (fit_of(&library), fit_of(&random));
@@ -278,8 +303,8 @@ impl LatentLibrary {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read latent library {}", path.display()))?;
         let lib: Self = serde_json::from_str(&text).with_context(|| format!("{}: not a latent library", path.display()))?;
         let d = lib.latent_dim;
-        if let Some((i, e)) = lib.episodes.iter().enumerate().find(|(_, e)| e.latent.len() != d || e.latent.iter().any(|v| !v.is_finite())) {
-            bail!("latent library {}: entry {i} (episode {}) has {} values{}, the library says latent_dim {d}", path.display(), e.episode, e.latent.len(), if e.latent.iter().all(|v| v.is_finite()) { "" } else { " (some not finite)" });
+        if let Some((i, e, why)) = lib.episodes.iter().enumerate().find_map(|(i, e)| Some((i, e, e.unusable(d)?))) {
+            bail!("latent library {}: entry {i} (episode {}) {why}", path.display(), e.episode);
         }
         Ok(lib)
     }
