@@ -313,7 +313,8 @@ pub fn default_run() -> Result<()> {
 
 #[derive(clap::Args, Debug)]
 pub struct ExportArgs {
-    /// A full training checkpoint.
+    /// A training checkpoint; or an exported model, written again as `export` writes
+    /// today (biases in f32, the data's digest), acting the same.
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// The acting-only model to write (policy in f16 + normaliser); its latent library

@@ -93,7 +93,7 @@ pub struct RecordArgs {
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq)]
 pub enum Controller {
     Stand,
-    /// The baseline controller Phi (the DCM walker).
+    /// The baseline controller Phi (the DCM walker); `baseline` names it too.
     #[value(alias = "baseline")]
     Walk,
 }
