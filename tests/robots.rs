@@ -261,6 +261,7 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
     assert!(e.contains("robot.toml") && e.contains("bogus"), "{e}");
     for (from, to, says) in [
         ("nominal_height = 1.315", "nominal_height = nan", "nominal_height"),
+        ("nominal_height = 1.315", "nominal_height = 1315", "nominal_height 1315 m is not a robot height (0.1 to 5 m; in metres, not millimetres)"),
         ("nominal_pelvis_height = 0.784", "nominal_pelvis_height = 2.0", "nominal_pelvis_height"),
         ("bottom = -0.035", "bottom = inf", "sole"),
         ("thickness = 0.02", "thickness = 1e30", "sole: 1e30 m is past 10 m"),

@@ -165,7 +165,9 @@ fn sampled_styles_stay_in_the_documented_ranges_and_overrides_are_checked() {
     let e = GaitStyle::in_place(&r).with_overrides("crouch=0.1").unwrap_err().to_string();
     assert!(e.contains("unknown style parameter 'crouch'"), "{e}");
     let e = GaitStyle::in_place(&r).with_overrides("step_duration=0.01").unwrap_err().to_string();
-    assert!(e.contains("out of range"), "{e}");
+    assert!(e.contains("gait style out of range: step_duration = 0.01 must be over 0.1 s"), "{e}");
+    let e = GaitStyle::in_place(&r).with_overrides("body_height=0.2, body_height=0.1").unwrap_err().to_string();
+    assert!(e.contains("style parameter body_height given twice"), "{e}");
     let e = GaitStyle { turn_rate: 2.0, ..GaitStyle::in_place(&r) }.check_in(&r.config.gait).unwrap_err().to_string();
     assert!(e.contains("turn_rate = 2 outside"), "{e}");
 }

@@ -151,9 +151,13 @@ impl GaitStyle {
     /// Applies `name=value,name=value` overrides (the `--style` argument).
     pub fn with_overrides(mut self, spec: &str) -> Result<Self> {
         let mut v = self.to_array();
+        let mut given = std::collections::BTreeSet::new();
         for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
             let (name, value) = part.split_once('=').ok_or_else(|| anyhow::anyhow!("style override '{part}' is not name=value"))?;
             let k = Self::names().iter().position(|n| *n == name.trim()).ok_or_else(|| anyhow::anyhow!("unknown style parameter '{name}' (known: {})", Self::names().join(", ")))?;
+            if !given.insert(k) {
+                bail!("style parameter {} given twice", Self::names()[k]);
+            }
             v[k] = value.trim().parse().map_err(|e| anyhow::anyhow!("style parameter {name}: '{value}' is not a number ({e})"))?;
         }
         self = Self::from_array(v);
@@ -162,12 +166,19 @@ impl GaitStyle {
     }
 
     pub fn validate(&self) -> Result<()> {
-        let finite = self.to_array();
-        if !finite.iter().all(|v| v.is_finite()) {
-            bail!("gait style has a non-finite parameter: {self:?}");
+        if let Some((name, v)) = Self::names().iter().zip(self.to_array()).find(|(_, v)| !v.is_finite()) {
+            bail!("gait style parameter {name} is {v}, not a number");
         }
-        if !(self.step_duration > 0.1 && (0.0..0.8).contains(&self.double_support) && self.stance_width > 0.0 && self.step_height >= 0.0) {
-            bail!("gait style out of range: {self:?}");
+        // What the walker can take at all (the documented ranges are narrower).
+        let rules = [
+            (self.step_duration > 0.1, "step_duration", self.step_duration, "must be over 0.1 s"),
+            ((0.0..0.8).contains(&self.double_support), "double_support", self.double_support, "must be from 0 to under 0.8"),
+            (self.stance_width > 0.0, "stance_width", self.stance_width, "must be positive"),
+            (self.step_height >= 0.0, "step_height", self.step_height, "must not be negative"),
+        ];
+        let bad: Vec<String> = rules.iter().filter(|(ok, ..)| !ok).map(|(_, name, v, rule)| format!("{name} = {v} {rule}")).collect();
+        if !bad.is_empty() {
+            bail!("gait style out of range: {}", bad.join(", "));
         }
         Ok(())
     }

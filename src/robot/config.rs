@@ -8,6 +8,9 @@ use serde::Deserialize;
 
 use super::model::RobotModel;
 
+/// The tallest robot a config may describe, in metres (the H1-2 is 1.8 m).
+pub const MAX_NOMINAL_HEIGHT: f64 = 5.0;
+
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotConfig {
@@ -210,8 +213,9 @@ impl RobotConfig {
     }
 
     fn validate(&self) -> Result<()> {
-        if !(self.nominal_height.is_finite() && self.nominal_height > 0.1) {
-            bail!("nominal_height {} m is not a robot height", self.nominal_height);
+        // A humanoid's, in metres: 1315 (millimetres) passed and walked as nonsense.
+        if !(self.nominal_height.is_finite() && (0.1..=MAX_NOMINAL_HEIGHT).contains(&self.nominal_height)) {
+            bail!("nominal_height {} m is not a robot height (0.1 to {MAX_NOMINAL_HEIGHT} m; in metres, not millimetres)", self.nominal_height);
         }
         if !(self.nominal_pelvis_height.is_finite() && self.nominal_pelvis_height > 0.0 && self.nominal_pelvis_height < self.nominal_height) {
             bail!("nominal_pelvis_height {} m must lie between 0 and nominal_height", self.nominal_pelvis_height);
