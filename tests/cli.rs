@@ -225,6 +225,9 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", under_a_file.as_str()], "precious.mcap is a file, not a folder"),
         // A merge into a running evaluation's name alike (it wrote beside its recording).
         (vec!["archive", "merge", &bag.replace("bag.mcap", "ev.json"), &bag.replace("bag.mcap", "ev2.json"), "--out", held.as_str()], "held.dldl-lock is being written by another evaluation"),
+        // And a training run: one started while the first had its CSV but no checkpoint
+        // yet was told to remove the first's files.
+        (vec!["train", "--dataset", precious.as_str(), "--steps", "1", "--out", held.as_str()], "held.dldl-lock is being written by another training run"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();

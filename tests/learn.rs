@@ -365,7 +365,7 @@ fn bad_checkpoints_are_clear_errors() {
         *v = if i % 2 == 0 { 3e38 } else { -3e38 };
     }
     let e = format!("{:#}", encode(&huge, &ds).unwrap_err());
-    assert!(e.contains("is not finite") && e.contains("no library written"), "{e}");
+    assert!(e.contains("has a latent component NaN: not finite") && e.contains("no library written"), "{e}");
 
     // A tensor of the wrong shape names the tensor.
     let mut bad = ck.clone();

@@ -242,6 +242,10 @@ pub fn train(a: TrainArgs) -> Result<()> {
     for out in [&ckpt_path, &csv_path, &rrd_path, &eval_csv] {
         crate::fsutil::check_not_input("--out", out, &[&a.dataset])?;
     }
+    // Held before any output is looked at: a second run given this --out, started while
+    // the first had written its CSV but no checkpoint yet, was told to remove the first's
+    // files as an earlier run's.
+    let _hold = crate::fsutil::OutputLock::take(&base, "training run")?;
     // A new run's config is checked before its dataset is read (seconds for a large one).
     let config = if a.resume { None } else { Some(new_run_config(&a)?.0) };
     let dataset = crate::data::read(&a.dataset, false)?;
