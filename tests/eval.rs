@@ -420,6 +420,8 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
         *scores.iter_mut().find(|s| !s.is_null()).unwrap() = serde_json::json!(-5.0);
     });
     assert!(e.contains("holds a score of -5, not 0..=25 survival steps"), "{e}");
+    let e = edit(&|v| v["entries"][0]["report"]["records"][0]["velocity"][0] = serde_json::json!(1e30));
+    assert!(e.contains("edited.json: open DLDL x=-2.4 evaluation") && e.contains("has mean velocity [1e30,") && e.contains("not within 100 m/s"), "{e}");
     assert!(!dir.path().join("part.json").exists());
     // A sweep's models must be there and be --robot's, before any evaluation runs.
     let out = common::dldl(&["sweep", "--checkpoints", &d("none-{task}.safetensors"), "--awac", "none", "--tasks", "open"]);

@@ -500,6 +500,8 @@ impl SweepResult {
     }
 
     pub fn load_json(path: &Path) -> Result<Self> {
+        /// No walk's mean base velocity comes near it (the descriptor's box is +-0.5 m/s).
+        const MAX_DESCRIPTOR_SPEED: f64 = 100.0;
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let r: SweepResult = serde_json::from_str(&text).with_context(|| format!("{}: not a `dldl eval`/`dldl sweep` result", path.display()))?;
         for e in &r.entries {
@@ -512,6 +514,10 @@ impl SweepResult {
                 if let Some(v) = a.scores.iter().flatten().find(|v| !(v.is_finite() && (0.0..=r.steps as f64).contains(*v))) {
                     bail!("{}: archive of {} {} holds a score of {v}, not 0..={} survival steps", path.display(), e.task, e.row.label(), r.steps);
                 }
+            }
+            // The descriptor: a mean base velocity (an edited 1e30 was merged as it was).
+            if let Some(rec) = e.report.records.iter().find(|rec| !rec.velocity.iter().all(|v| v.is_finite() && v.abs() <= MAX_DESCRIPTOR_SPEED)) {
+                bail!("{}: {} {} evaluation {} has mean velocity {:?}, not within {MAX_DESCRIPTOR_SPEED} m/s", path.display(), e.task, e.row.label(), rec.index, rec.velocity);
             }
         }
         Ok(r)
