@@ -272,6 +272,8 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("legs = [\"hip\", \"knee\", \"ankle\"]", "legs = [\"hip\", \"nosuch\"]", "[walking] legs entry 'nosuch' matches no joint of"),
         ("match = [\"pelvis\", \"torso\"]", "match = [\"pelvis\", \"tosro\"]", "collision group 'trunk': match 'tosro' matches no link of"),
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),
+        // A second entry of one match never sets a joint (the first does).
+        ("  { match = \"hip_roll\",", "  { match = \"hip_pitch\",", "[[joints]] match 'hip_pitch' is given twice"),
         // Finite, but stiffer than the simulation steps (the knee walks at 2x and 8x).
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = 1500.0", "joint 'left_knee_joint' (group 'knee'): kp 1500, 3000 walking (2x) is past 2000 N m/rad"),
         ("q = 0.3,  kp = 150.0, kd = 4.0", "q = 0.3,  kp = 150.0, kd = 101.0", "(group 'knee'): kd 101, 808 walking (8x) is past 800 N m s/rad"),

@@ -241,7 +241,11 @@ impl RobotConfig {
         if !SOLVER_ITERATIONS.contains(&self.physics.solver_iterations) {
             bail!("physics: solver_iterations {} outside {SOLVER_ITERATIONS:?}", self.physics.solver_iterations);
         }
-        for g in &self.joints {
+        for (i, g) in self.joints.iter().enumerate() {
+            // The first entry that matches a joint sets it: a second never would.
+            if self.joints[..i].iter().any(|f| f.pattern == g.pattern) {
+                bail!("[[joints]] match '{}' is given twice: the first sets those joints, the second never would", g.pattern);
+            }
             if !([g.kp, g.kd, g.q].iter().all(|v| v.is_finite()) && g.kp >= 0.0 && g.kd >= 0.0) {
                 bail!("joint group '{}': gains must be finite and >= 0, and q finite", g.pattern);
             }
