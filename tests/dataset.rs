@@ -724,6 +724,29 @@ fn a_ros2_bag_with_a_long_gap_is_refused_and_a_short_one_is_reported() {
     let e = format!("{:#}", import(&p, &robot, &Ros2Topics::default(), 50.0, "real", &nan_out).unwrap_err());
     assert!(e.contains("nan.mcap: /imu at 0.000 s has a non-finite orientation or angular velocity"), "{e}");
     assert!(!nan_out.exists());
+
+    // A joint named twice (here the wrist's entry renamed as the ankle's, both 21
+    // bytes) is said as that, not as the joint it leaves missing.
+    let p = dir.path().join("twice.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&p).unwrap())).unwrap();
+    let (from, to) = (b"left_wrist_roll_joint", b"left_ankle_roll_joint");
+    let mut renamed = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let mut m = m.unwrap();
+        if m.channel.topic == "/joint_states" {
+            let mut data = m.data.to_vec();
+            if let Some(at) = data.windows(from.len()).position(|win| win == from) {
+                data[at..at + to.len()].copy_from_slice(to);
+                renamed += 1;
+            }
+            m.data = data.into();
+        }
+        w.write(&m).unwrap();
+    }
+    w.finish().unwrap();
+    assert!(renamed > 0, "the fixture names the wrist joint");
+    let e = format!("{:#}", import(&p, &robot, &Ros2Topics::default(), 50.0, "real", &nan_out).unwrap_err());
+    assert!(e.contains("twice.mcap: /joint_states names joint 'left_ankle_roll_joint' twice (entries"), "{e}");
 }
 
 /// With --header-stamps the topics are aligned on when each message was measured: an

@@ -308,6 +308,10 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
 
     // Each robot joint's index in a JointState, by name.
     let index = |js: &JointState, what: &str| -> Result<Vec<usize>> {
+        // A name given twice is two positions for one joint (and, often, another missing).
+        if let Some((k, n)) = js.name.iter().enumerate().find(|(k, n)| js.name[..*k].contains(n)) {
+            bail!("{}: {what} names joint '{n}' twice (entries {} and {k})", bag.display(), js.name.iter().position(|m| m == n).unwrap_or(0));
+        }
         robot
             .model
             .joints
