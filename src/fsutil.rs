@@ -37,11 +37,24 @@ pub fn check_not_folder(path: &Path) -> Result<()> {
 }
 
 /// The folders above `path` are folders, or can be made: the nearest that exists is
-/// not a file.
+/// a folder this process may write in (a sweep to a read-only folder had run whole,
+/// then failed to write its CSV).
 fn check_folder_can_be(path: &Path) -> Result<()> {
     let mut dirs = path.ancestors().skip(1).take_while(|d| !d.as_os_str().is_empty());
-    if let Some(file) = dirs.find(|d| d.exists()).filter(|d| !d.is_dir()) {
+    let nearest = dirs.find(|d| d.exists());
+    if let Some(file) = nearest.filter(|d| !d.is_dir()) {
         anyhow::bail!("{} cannot be written: {} is a file, not a folder", path.display(), file.display());
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::ffi::OsStrExt;
+        let dir = nearest.unwrap_or(Path::new("."));
+        if let Ok(name) = std::ffi::CString::new(dir.as_os_str().as_bytes()) {
+            // SAFETY: access(2) reads the NUL-terminated path it is given.
+            if unsafe { libc::access(name.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+                anyhow::bail!("{} cannot be written: folder {} is not writable here ({})", path.display(), dir.display(), std::io::Error::last_os_error());
+            }
+        }
     }
     Ok(())
 }
