@@ -982,8 +982,8 @@ fn the_lab_window_opens_under_xvfb_takes_a_screenshot_and_closes_on_ctrl_c() {
 fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("offscreen.png");
-    let lab = |args: &[&str]| {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_dldl")).arg("lab").args(args).env_remove("DISPLAY").env_remove("WAYLAND_DISPLAY").lab_in(dir.path()).spawn().unwrap();
+    let lab_at = |at: &Path, args: &[&str]| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_dldl")).arg("lab").args(args).env_remove("DISPLAY").env_remove("WAYLAND_DISPLAY").lab_in(at).spawn().unwrap();
         // A lab that does not end by itself fails the test rather than hanging it.
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
         while child.try_wait().unwrap().is_none() {
@@ -995,6 +995,7 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
         }
         child.wait_with_output().unwrap()
     };
+    let lab = |args: &[&str]| lab_at(dir.path(), args);
     let out = lab(&["--offscreen", "--quit-after", "5", "--size", "900x600", "--seconds", "5", "--screenshot", png.to_str().unwrap(), "--screenshot-after", "3"]);
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "dldl lab --offscreen:\n{stdout}\n{stderr}");
@@ -1028,6 +1029,13 @@ fn the_lab_draws_offscreen_with_no_display_and_prints_its_frame_times() {
     let only = dir.path().join("only.png");
     let out = lab(&["--offscreen", "--size", "640x480", "--seconds", "5", "--screenshot", only.to_str().unwrap(), "--screenshot-after", "1"]);
     assert!(out.status.success() && only.is_file(), "{}", String::from_utf8_lossy(&out.stderr));
+    // A scripted run whose record toggle failed ends in failure (it said so on stderr,
+    // ran on, and exited 0).
+    let blocked = tempfile::tempdir().unwrap();
+    std::fs::write(blocked.path().join("recordings"), b"a file where the folder goes").unwrap();
+    let out = lab_at(blocked.path(), &["--offscreen", "--quit-after", "1", "--size", "640x480", "--record"]);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.code() == Some(1) && e.contains("error: the record toggle failed:") && e.contains("recordings is a file"), "{e}");
 }
 
 /// The robot is in the picture: its links' light blue-grey (`viz`'s [200, 200, 210]:

@@ -140,7 +140,8 @@ pub(super) fn start(controls: Controls, opts: &mut WindowOptions) -> Result<Star
 
 /// Stops the sim loop once the UI has ended (`ui`: how it ended), then says what the
 /// session left: the frame times, the record toggle's file, recordings not closed.
-/// `scripted` (`--quit-after`): a run that ended paused on the loop's error fails.
+/// `scripted` (`--quit-after`): a run that ended paused on the loop's error, or with its
+/// record toggle failed, fails.
 pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSummary>>, scripted: bool) -> Result<()> {
     s.stop.store(true, Ordering::Relaxed);
     let sim_result = s.sim_thread.join().map_err(|_| anyhow!("the simulation thread panicked"))?;
@@ -163,6 +164,11 @@ pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSumm
     // (in a window the user saw it, and may have closed the window for it).
     if let Some(e) = lock(&s.status).error.clone().filter(|_| scripted) {
         return Err(anyhow!("the lab ended paused on an error: {e}"));
+    }
+    // Nor one whose record toggle failed (turned off, the lab ran on: in a window the
+    // panel shows it; a script had only the line on stderr, and exit status 0).
+    if let Some(e) = lock(&s.status).record_error.clone().filter(|_| scripted) {
+        return Err(anyhow!("the record toggle failed: {e}"));
     }
     if crate::interrupt::requested() {
         return Err(crate::interrupt::Interrupted.into());
