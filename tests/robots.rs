@@ -144,6 +144,22 @@ const TWO_LINKS: &str = r#"<robot name="r">
     <limit lower="-1" upper="1" effort="10" velocity="5"/></joint>
 </robot>"#;
 
+/// Limits that load but are likely slips (degrees for radians, a joint that cannot
+/// move, an effort no motor gives) are said; the official models give no such warning.
+#[test]
+fn implausible_joint_limits_are_said() {
+    for (limit, says) in [
+        (r#"<limit lower="-170" upper="170" effort="10" velocity="5"/>"#, "joint 'j': limits [-170, 170] rad reach past ±2π (given in degrees?)"),
+        (r#"<limit lower="0.5" upper="0.5" effort="10" velocity="5"/>"#, "joint 'j': limits [0.5, 0.5]: it cannot move"),
+        (r#"<limit lower="-1" upper="1" effort="1e38" velocity="5"/>"#, "joint 'j': effort limit 1e38 N·m is past 10000 N·m"),
+    ] {
+        let m = load_text(&TWO_LINKS.replace(r#"<limit lower="-1" upper="1" effort="10" velocity="5"/>"#, limit)).unwrap();
+        assert!(m.warnings.iter().any(|w| w.contains(says)), "{:?}", m.warnings);
+    }
+    let m = load_text(TWO_LINKS).unwrap();
+    assert!(!m.warnings.iter().any(|w| w.contains("joint 'j'")), "{:?}", m.warnings);
+}
+
 #[test]
 fn a_missing_mesh_becomes_a_proxy_with_a_warning_naming_it() {
     let m = load_text(TWO_LINKS).unwrap();

@@ -43,6 +43,9 @@ pub fn from_str(text: &str, dir: &Path, opts: &LoadOptions) -> Result<RobotModel
     build(&robot, dir, opts)
 }
 
+/// A joint effort limit past this is said (N·m): no humanoid's joint comes near it.
+const MAX_PLAUSIBLE_EFFORT: f64 = 1e4;
+
 /// How deep a URDF's elements may nest: a robot's are 5 deep (robot, link, visual,
 /// geometry, mesh). urdf-rs parses recursively, and 30 000 nested elements (a 210 kB
 /// file) overflowed the stack: an abort that named no file.
@@ -297,6 +300,16 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
                         let (effort, velocity) = (joint.limit.effort, joint.limit.velocity);
                         if !(effort.is_finite() && effort > 0.0 && velocity.is_finite() && velocity > 0.0) {
                             bail!("joint '{}': effort {effort} and velocity {velocity} limits must be positive", joint.name);
+                        }
+                        // Loadable, but likely a slip: said, not refused (the official
+                        // models' widest is ±3.4 rad, their strongest 300 N·m).
+                        if lower.abs().max(upper.abs()) > std::f64::consts::TAU {
+                            warnings.push(format!("joint '{}': limits [{lower}, {upper}] rad reach past ±2π (given in degrees?)", joint.name));
+                        } else if lower == upper {
+                            warnings.push(format!("joint '{}': limits [{lower}, {upper}]: it cannot move", joint.name));
+                        }
+                        if effort > MAX_PLAUSIBLE_EFFORT {
+                            warnings.push(format!("joint '{}': effort limit {effort:e} N·m is past {MAX_PLAUSIBLE_EFFORT} N·m: its torque is in effect unclamped", joint.name));
                         }
                         let idx = links.len();
                         let jidx = joints.len();
