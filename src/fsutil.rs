@@ -50,8 +50,9 @@ fn check_folder_can_be(path: &Path) -> Result<()> {
         use std::os::unix::ffi::OsStrExt;
         let dir = nearest.unwrap_or(Path::new("."));
         if let Ok(name) = std::ffi::CString::new(dir.as_os_str().as_bytes()) {
-            // SAFETY: access(2) reads the NUL-terminated path it is given.
-            if unsafe { libc::access(name.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+            // SAFETY: faccessat(2) reads the NUL-terminated path it is given. Asked for
+            // the effective ids, which create the file.
+            if unsafe { libc::faccessat(libc::AT_FDCWD, name.as_ptr(), libc::W_OK | libc::X_OK, libc::AT_EACCESS) } != 0 {
                 anyhow::bail!("{} cannot be written: folder {} is not writable here ({})", path.display(), dir.display(), std::io::Error::last_os_error());
             }
         }

@@ -180,6 +180,8 @@ fn commands_never_write_over_what_they_did_not_make() {
     // Another evaluation running to that name (held here as it would hold it).
     let held = bag.replace("bag.mcap", "held");
     let _running = dldl::fsutil::OutputLock::take(Path::new(&held), "evaluation").unwrap();
+    // And a training run to it (its lock is its own: its files are not an evaluation's).
+    let _training = dldl::fsutil::OutputLock::take(Path::new(&format!("{held}.train")), "training run").unwrap();
     let under_a_file = format!("{precious}/ev");
     let notes = keep("notes.rrd", b"someone's notes");
     let bag2 = keep("bag2.mcap", &std::fs::read(&bag).unwrap());
@@ -227,7 +229,7 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["archive", "merge", &bag.replace("bag.mcap", "ev.json"), &bag.replace("bag.mcap", "ev2.json"), "--out", held.as_str()], "held.dldl-lock is being written by another evaluation"),
         // And a training run: one started while the first had its CSV but no checkpoint
         // yet was told to remove the first's files.
-        (vec!["train", "--dataset", precious.as_str(), "--steps", "1", "--out", held.as_str()], "held.dldl-lock is being written by another training run"),
+        (vec!["train", "--dataset", precious.as_str(), "--steps", "1", "--out", held.as_str()], "held.train.dldl-lock is being written by another training run"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();

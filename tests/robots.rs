@@ -258,6 +258,9 @@ fn malformed_urdfs_get_errors_naming_the_file_and_the_problem() {
     let deep = format!("<robot name=\"x\">{}{}</robot>", "<a>".repeat(30_000), "</a>".repeat(30_000));
     let e = err(&deep);
     assert!(e.contains("bad.urdf") && e.contains("nested more than 64 deep (at <a>"), "{e}");
+    // Nor past what quick-xml refuses and urdf-rs's parser takes (a nameless DOCTYPE).
+    let e = err(&format!("<!DOCTYPE >{deep}"));
+    assert!(e.contains("bad.urdf") && e.contains("malformed XML at byte"), "{e}");
     let e = format!("{:#}", urdf::load(Path::new("/nonexistent/x.urdf"), &Default::default()).unwrap_err());
     assert!(e.contains("/nonexistent/x.urdf"), "{e}");
 }
@@ -290,6 +293,7 @@ fn robot_configs_that_do_not_fit_are_clear_errors() {
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = inf", "gains must be finite"),
         // A second entry of one match never sets a joint (the first does).
         ("  { match = \"hip_roll\",", "  { match = \"hip_pitch\",", "[[joints]] match 'hip_pitch' is given twice"),
+        ("  { match = \"hip_roll\",", "  { match = \"hip_pitch_joint\",", "[[joints]] match 'hip_pitch_joint' comes after 'hip_pitch'"),
         // Finite, but stiffer than the simulation steps (the knee walks at 2x and 8x).
         ("q = 0.3,  kp = 150.0", "q = 0.3,  kp = 1500.0", "joint 'left_knee_joint' (group 'knee'): kp 1500, 3000 walking (2x) is past 2000 N m/rad"),
         ("q = 0.3,  kp = 150.0, kd = 4.0", "q = 0.3,  kp = 150.0, kd = 101.0", "(group 'knee'): kd 101, 808 walking (8x) is past 800 N m s/rad"),

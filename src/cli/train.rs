@@ -244,8 +244,9 @@ pub fn train(a: TrainArgs) -> Result<()> {
     }
     // Held before any output is looked at: a second run given this --out, started while
     // the first had written its CSV but no checkpoint yet, was told to remove the first's
-    // files as an earlier run's.
-    let _hold = crate::fsutil::OutputLock::take(&base, "training run")?;
+    // files as an earlier run's. `NAME.train.dldl-lock`: an evaluation's `NAME.dldl-lock`
+    // guards other files.
+    let _hold = crate::fsutil::OutputLock::take(&with_ext(&base, ".train"), "training run")?;
     // A new run's config is checked before its dataset is read (seconds for a large one).
     let config = if a.resume { None } else { Some(new_run_config(&a)?.0) };
     let dataset = crate::data::read(&a.dataset, false)?;

@@ -167,7 +167,7 @@ impl GaitStyle {
 
     pub fn validate(&self) -> Result<()> {
         if let Some((name, v)) = Self::names().iter().zip(self.to_array()).find(|(_, v)| !v.is_finite()) {
-            bail!("gait style parameter {name} is {v}, not a number");
+            bail!("gait style parameter {name} is {v}, not finite");
         }
         // What the walker can take at all (the documented ranges are narrower).
         let rules = [

@@ -295,5 +295,9 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
         debug_assert_eq!(done, end);
         progress(done);
     }
-    writer.finish()
+    // The last write (statistics and summary) failing leaves every episode in the .partial.
+    writer.finish().map_err(|e| {
+        let (partial, salvaged) = (partial.display(), salvaged.display());
+        e.context(format!("all {done} episodes given to the writer, but the file's end not written; {partial} holds those that reached the disk (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}"))
+    })
 }

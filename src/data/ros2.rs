@@ -13,7 +13,7 @@ use mcap::records::Record;
 
 use super::mcap_read::{chunk_records, read_top_level, TopLevel};
 use super::messages::{Episode, Transition};
-use super::store::{DatasetWriter, Stats};
+use super::store::{DatasetWriter, Stats, MAX_VALUE};
 use crate::control::episode::Reward;
 use crate::robot::Robot;
 use crate::sim::observation::{action_of_targets, assemble};
@@ -308,8 +308,10 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
 
     // Each robot joint's index in a JointState, by name.
     let index = |js: &JointState, what: &str| -> Result<Vec<usize>> {
-        // A name given twice is two positions for one joint (and, often, another missing).
-        if let Some((k, n)) = js.name.iter().enumerate().find(|(k, n)| js.name[..*k].contains(n)) {
+        // One of the robot's joints named twice is two positions for one joint (and,
+        // often, another missing); a joint the robot has not is not read.
+        let robots = |n: &String| robot.model.joints.iter().any(|j| j.name == *n);
+        if let Some((k, n)) = js.name.iter().enumerate().find(|(k, n)| robots(n) && js.name[..*k].contains(n)) {
             bail!("{}: {what} names joint '{n}' twice (entries {} and {k})", bag.display(), js.name.iter().position(|m| m == n).unwrap_or(0));
         }
         robot
@@ -460,8 +462,8 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         let v_dir = world_v.x * heading.cos() + world_v.y * heading.sin();
         let power: f64 = effort.iter().zip(&qd).map(|(e, v)| (e * v).abs()).sum();
         let r = reward.of(if odom.is_some() { v_dir } else { 0.0 }, power, false);
-        if !(r as f32).is_finite() {
-            bail!("{}: at {t:.3} s the reward is {r:e} (power from {}'s effort x velocity {power:e} W), past what the dataset's f32 holds", bag.display(), topics.joints);
+        if !(r.is_finite() && r.abs() <= MAX_VALUE as f64) {
+            bail!("{}: at {t:.3} s the reward is {r:e} (power from {}'s effort x velocity {power:e} W), past the {MAX_VALUE:e} a dataset holds", bag.display(), topics.joints);
         }
         rewards.push(r);
         // Base pose: orientation from the IMU, position unknown (0); velocity in the world frame.
@@ -469,10 +471,11 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         poses.push([0.0, 0.0, 0.0, o.x, o.y, o.z, o.w]);
         let w = im.orientation * im.angular_velocity;
         velocities.push([world_v.x, world_v.y, world_v.z, w.x, w.y, w.z]);
-        // Finite in f64 is not yet finite in the dataset's f32 (1e300 rad/s).
+        // Finite in f64 is not yet a dataset's value (1e300 rad/s; or 1e7 rad/s, a
+        // difference over stamps a microsecond apart): said here, with its time and name.
         for (what, values, names) in [("observation", &s, &lay.obs_names), ("action", &action, &lay.action_names)] {
-            if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !(**v as f32).is_finite()) {
-                bail!("{}: at {t:.3} s {what} component '{}' is {v:e}, past what the dataset's f32 holds", bag.display(), names[i]);
+            if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !(v.is_finite() && v.abs() <= MAX_VALUE as f64)) {
+                bail!("{}: at {t:.3} s {what} component '{}' is {v:e}, past the {MAX_VALUE:e} a dataset holds", bag.display(), names[i]);
             }
         }
         obs_rows.push(s);

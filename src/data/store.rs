@@ -277,16 +277,24 @@ impl DatasetWriter {
             .chunk_size(Some(chunk_bytes))
             .profile("")
             .library(concat!("dldl-lab ", env!("CARGO_PKG_VERSION")));
-        let mut writer = McapOut(Some(options.create(BufWriter::new(file)).with_context(|| format!("cannot write {}", partial.display()))?));
-        let schema = descriptor_set();
-        let transition_schema = writer.with(&partial, |w| w.add_schema(TRANSITION, "protobuf", &schema))?;
-        let episode_schema = writer.with(&partial, |w| w.add_schema(EPISODE, "protobuf", &schema))?;
-        let transition_channel = writer.with(&partial, |w| w.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new()))?;
-        let episode_channel = writer.with(&partial, |w| w.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new()))?;
-        let mut meta = BTreeMap::new();
-        meta.insert("format".to_string(), FORMAT.to_string());
-        meta.insert("layout".to_string(), serde_json::to_string(&layout)?);
-        writer.with(&partial, |w| w.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta }))?;
+        // The header, schemas, channels and layout; a failure among them (a full disk)
+        // takes the emptied `.partial` with it, still locked.
+        let setup = || -> Result<(McapOut<BufWriter<File>>, u16, u16)> {
+            let mut writer = McapOut(Some(options.create(BufWriter::new(file)).with_context(|| format!("cannot write {}", partial.display()))?));
+            let schema = descriptor_set();
+            let transition_schema = writer.with(&partial, |w| w.add_schema(TRANSITION, "protobuf", &schema))?;
+            let episode_schema = writer.with(&partial, |w| w.add_schema(EPISODE, "protobuf", &schema))?;
+            let transition_channel = writer.with(&partial, |w| w.add_channel(transition_schema, TRANSITION_TOPIC, "protobuf", &BTreeMap::new()))?;
+            let episode_channel = writer.with(&partial, |w| w.add_channel(episode_schema, EPISODE_TOPIC, "protobuf", &BTreeMap::new()))?;
+            let mut meta = BTreeMap::new();
+            meta.insert("format".to_string(), FORMAT.to_string());
+            meta.insert("layout".to_string(), serde_json::to_string(&layout)?);
+            writer.with(&partial, |w| w.write_metadata(&Metadata { name: LAYOUT_RECORD.into(), metadata: meta }))?;
+            Ok((writer, transition_channel, episode_channel))
+        };
+        let (writer, transition_channel, episode_channel) = setup().inspect_err(|_| {
+            let _ = std::fs::remove_file(&partial);
+        })?;
         Ok(Self {
             writer,
             path: path.to_path_buf(),

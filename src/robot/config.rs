@@ -242,9 +242,11 @@ impl RobotConfig {
             bail!("physics: solver_iterations {} outside {SOLVER_ITERATIONS:?}", self.physics.solver_iterations);
         }
         for (i, g) in self.joints.iter().enumerate() {
-            // The first entry that matches a joint sets it: a second never would.
-            if self.joints[..i].iter().any(|f| f.pattern == g.pattern) {
-                bail!("[[joints]] match '{}' is given twice: the first sets those joints, the second never would", g.pattern);
+            // The first entry that matches a joint sets it: one whose match holds an
+            // earlier one's (the same, or "hip_pitch" after "hip") never would.
+            if let Some(f) = self.joints[..i].iter().find(|f| g.pattern.contains(&f.pattern)) {
+                let how = if f.pattern == g.pattern { "is given twice".to_string() } else { format!("comes after '{}'", f.pattern) };
+                bail!("[[joints]] match '{}' {how}: every joint it matches is set by the earlier entry, so it never sets one", g.pattern);
             }
             if !([g.kp, g.kd, g.q].iter().all(|v| v.is_finite()) && g.kp >= 0.0 && g.kd >= 0.0) {
                 bail!("joint group '{}': gains must be finite and >= 0, and q finite", g.pattern);

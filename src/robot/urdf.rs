@@ -52,7 +52,7 @@ const MAX_PLAUSIBLE_EFFORT: f64 = 1e4;
 const MAX_XML_DEPTH: usize = 64;
 
 /// Refuses elements nested past [`MAX_XML_DEPTH`], read with quick-xml's streaming
-/// reader (no recursion). Malformed XML is left for urdf-rs to say.
+/// reader (no recursion), and XML it cannot read.
 fn check_nesting(text: &str) -> Result<()> {
     use quick_xml::events::Event;
     let mut reader = quick_xml::Reader::from_str(text);
@@ -66,7 +66,10 @@ fn check_nesting(text: &str) -> Result<()> {
                 }
             }
             Ok(Event::End(_)) => depth = depth.saturating_sub(1),
-            Ok(Event::Eof) | Err(_) => return Ok(()),
+            Ok(Event::Eof) => return Ok(()),
+            // Not passed on: urdf-rs reads with another parser, which takes some of what
+            // quick-xml refuses (a nameless DOCTYPE), and past it the nesting went unseen.
+            Err(e) => bail!("malformed XML at byte {}: {e}", reader.error_position()),
             Ok(_) => {}
         }
     }
