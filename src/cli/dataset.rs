@@ -131,9 +131,9 @@ fn spread(values: &[f64]) -> String {
 }
 
 /// The first value of `d` that is not finite (or too large for training), and what
-/// refuses it: what the networks
-/// read (`learn::data::check_values`: train), then the base pose and velocity (the
-/// QD descriptor and the plot read them; salvage leaves such an episode out).
+/// refuses it: what the networks read (`learn::data::check_values`: train), then the
+/// base pose and velocity (the QD descriptor and the plot read them; salvage leaves
+/// such an episode out).
 fn bad_value(d: &data::Dataset) -> Option<String> {
     if let Err(e) = crate::learn::data::check_values(d) {
         return Some(format!("{e:#}; `dldl train` refuses this dataset"));

@@ -749,7 +749,8 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
             .collect();
         // Whole, but not a dataset's episode, as the writer would refuse it: one ending
         // before its last step (which reading refuses too), or holding a value that is
-        // not finite (or past `MAX_VALUE`, where the networks read it). Its checks come before anything is written.
+        // not finite (or past `MAX_VALUE`, where the networks read it). Its checks come
+        // before anything is written.
         if w.check_episode(ep, &ts).is_err() {
             broken_episodes += 1;
             continue;

@@ -83,8 +83,8 @@ pub struct Batch {
     pub action_high: Tensor<2>,
 }
 
-/// Every value a network reads is finite and within [`crate::data::store::MAX_VALUE`] (a file written by
-/// another tool, or before the writer checked it); the first that
+/// Every value a network reads is finite and within [`crate::data::store::MAX_VALUE`]
+/// (a file written by another tool, or before the writer checked it); the first that
 /// is not is named by its transition (episode, step) and component.
 pub fn check_values(ds: &Dataset) -> Result<()> {
     use crate::data::store::MAX_VALUE;
