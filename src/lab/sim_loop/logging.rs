@@ -465,3 +465,138 @@ pub(super) fn log_frames(outputs: &mut [&mut Output], frames: &[(usize, RolloutF
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::viewer_stride;
+
+    /// A Phi-alone loop recording into `dir`, 3 steps in, whose steps stay pending (no
+    /// hand-off within the hour; the file's flush falls due at step 50).
+    fn recording_loop(dir: &std::path::Path) -> super::SimLoop {
+        let mut c = super::Controls::new("g1", "open", None);
+        c.record = true;
+        let open: super::super::OpenViewer = Box::new(|_: &str, _| Ok(rerun::RecordingStream::disabled()));
+        let mut sim = super::SimLoop::new(std::sync::Arc::new(std::sync::Mutex::new(c)), crate::sim::scene::default_scene_path(), Default::default(), 5.0, open);
+        sim.recordings = dir.to_path_buf();
+        sim.handoff_every = std::time::Duration::from_secs(3600);
+        for _ in 0..3 {
+            assert!(sim.tick().unwrap());
+        }
+        sim
+    }
+
+    /// Hands the logging thread the outputs and the pending steps with `flush` for the
+    /// file, as a hand-off does; the file's `.partial`.
+    fn hand_off_with(sim: &mut super::SimLoop, flush: super::Flush) -> std::path::PathBuf {
+        let outputs = (sim.viewer.take(), sim.file.as_mut().map(|(o, _)| std::mem::take(o)));
+        let steps = std::mem::take(&mut sim.pending);
+        let logger = sim.logger.as_mut().expect("started by the first step");
+        logger.jobs.send((outputs, steps, Some(flush))).unwrap();
+        logger.busy = true;
+        sim.file.as_ref().unwrap().1.partial().to_path_buf()
+    }
+
+    /// Steps that fail to log as the record toggle closes its file pause the loop with
+    /// the error; the episode stays and play goes on with it (it was discarded, as
+    /// when controls fail to apply).
+    #[test]
+    fn a_logging_error_as_the_file_closes_pauses_the_loop_and_keeps_the_episode() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        assert_eq!(sim.pending.len(), 3);
+        // The file's loggers lost: its pending steps cannot be logged.
+        sim.file.as_mut().unwrap().0.logs.clear();
+        let steps = sim.rollouts[0].ep.steps;
+        lock(&sim.controls).record = false;
+        let e = sim.tick().unwrap_err();
+        assert!(format!("{e:#}").contains("no logger for robot 0"), "{e:#}");
+        assert!(!lock(&sim.controls).playing, "paused");
+        assert!(sim.file.is_none() && lock(&sim.status).saved.len() == 1, "the file is closed");
+        assert_eq!((sim.rollouts.len(), sim.rollouts[0].ep.steps), (1, steps), "the episode is kept");
+        lock(&sim.controls).playing = true;
+        assert!(sim.tick().unwrap());
+        assert_eq!(sim.rollouts[0].ep.steps, steps + 1, "play goes on with the same episode");
+        assert_eq!(lock(&sim.status).error, None);
+    }
+
+    /// A logging thread held for good while the record toggle's file takes no bytes
+    /// (here its flush is held; a writer held inside a write holds it so) is let go
+    /// once the file has not grown for the stall: the loop pauses, the file is left as
+    /// its `.partial` and named, the toggle turns off, and play starts a new episode.
+    #[test]
+    fn a_logging_thread_held_while_the_file_takes_no_bytes_is_let_go_and_play_starts_afresh() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        sim.logging_stall = std::time::Duration::from_millis(300);
+        // A flush that does not end (until the test does).
+        let (release, held) = std::sync::mpsc::channel::<()>();
+        let partial = hand_off_with(
+            &mut sim,
+            Box::new(move || {
+                let _ = held.recv();
+                Ok(())
+            }),
+        );
+        // Closing the file waits for the thread.
+        lock(&sim.controls).record = false;
+        let e = format!("{:#}", sim.tick().unwrap_err());
+        // The hold here is the flush on the logging thread, not the file's writer.
+        assert!(e.contains("held up while the record toggle's file") && e.contains("took no bytes for 0.3 s while its writer waited for them"), "{e}");
+        let st = lock(&sim.status).clone();
+        assert_eq!(st.unclosed, vec![partial.clone()]);
+        assert!(st.recording.is_none() && st.record_error.is_some() && partial.exists(), "{st:?}");
+        assert!(!lock(&sim.controls).playing && !lock(&sim.controls).record && sim.rollouts.is_empty());
+        lock(&sim.controls).playing = true;
+        sim.tick().unwrap();
+        assert!(sim.tick().unwrap(), "a new episode steps");
+        assert!(sim.viewer.is_some() && sim.rollouts[0].ep.steps == 1);
+        drop(release);
+    }
+
+    /// A record toggle's file whose flush fails (`viz::flush_regularly` on a full disk)
+    /// is given up as its `.partial`: the toggle turns off with why beside it, and the
+    /// loop runs on with the same episode.
+    #[test]
+    fn a_file_whose_flush_fails_turns_the_toggle_off_and_the_loop_runs_on() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        let partial = hand_off_with(&mut sim, Box::new(|| anyhow::bail!("its disk is full (0 bytes free)")));
+        sim.reclaim(true).unwrap();
+        let st = lock(&sim.status).clone();
+        assert!(st.record_error.as_deref().is_some_and(|e| e.contains("the recording stopped") && e.contains("disk is full")), "{st:?}");
+        assert_eq!((st.unclosed, st.recording), (vec![partial], None));
+        assert!(sim.file.is_none() && !lock(&sim.controls).record);
+        let steps = sim.rollouts[0].ep.steps;
+        assert!(sim.tick().unwrap() && sim.tick().unwrap(), "the loop runs on");
+        assert_eq!((sim.rollouts[0].ep.steps, lock(&sim.status).error.clone()), (steps + 2, None));
+    }
+
+    /// A file whose flush fails as a new layout closes it is not followed by another
+    /// in that pass (it would fail alike, and clear the message why).
+    #[test]
+    fn a_file_that_fails_as_a_new_layout_closes_it_starts_no_other() {
+        use super::lock;
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = recording_loop(dir.path());
+        let partial = hand_off_with(&mut sim, Box::new(|| anyhow::bail!("its disk is full (0 bytes free)")));
+        lock(&sim.controls).second = Some(crate::lab::controls::LatentChoice::Library(0));
+        sim.tick().unwrap();
+        let st = lock(&sim.status).clone();
+        assert!(st.record_error.as_deref().is_some_and(|e| e.contains("disk is full")), "{st:?}");
+        assert_eq!((st.recording, st.unclosed, sim.rollouts.len()), (None, vec![partial.clone()], 2));
+        assert!(sim.file.is_none() && !lock(&sim.controls).record);
+        let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().path()).collect();
+        assert_eq!(files, vec![partial]);
+    }
+
+    #[test]
+    fn the_viewer_is_thinned_only_past_twice_its_rate() {
+        assert_eq!(viewer_stride(None, 1e6), 1);
+        for (steps, stride) in [(0.0, 1), (50.0, 1), (999.0, 1), (1000.0, 2), (1499.0, 2), (2100.0, 4), (f64::NAN, 1)] {
+            assert_eq!(viewer_stride(Some(500.0), steps), stride, "{steps} robot steps a second");
+        }
+    }
+}
