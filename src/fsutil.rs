@@ -106,7 +106,7 @@ pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
 
 /// How every Rerun recording file begins (rerun's `RRF2`, and the `RRF0`/`RRF1` of
 /// earlier versions).
-const RRD_MAGIC: &[u8] = b"RRF";
+pub const RRD_MAGIC: &[u8] = b"RRF";
 
 /// A recording `record` or `dataset info --plot` is to write at `out` must not be (or
 /// pass for) another tool's: a training run's log (`NAME.train.rrd`), an
@@ -168,6 +168,19 @@ pub fn lock_partial(partial: &Path, what: &str) -> Result<std::fs::File> {
     anyhow::bail!("{} kept being replaced while it was being locked", partial.display())
 }
 
+/// Whether another run holds `path` locked as [`lock_partial`] locks it (a `.partial`
+/// being written): a reader then sees a file cut at its last chunk, which it would call
+/// truncated or corrupt. Not opened as a FIFO waits, and a file that cannot be opened is
+/// left for the reader to say.
+pub fn held_by_another_run(path: &Path) -> bool {
+    let mut open = std::fs::OpenOptions::new();
+    open.read(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::custom_flags(&mut open, libc::O_NONBLOCK);
+    let Ok(file) = open.open(path) else { return false };
+    matches!(file.try_lock_shared(), Err(std::fs::TryLockError::WouldBlock))
+}
+
 /// FNV-1a (64 bit): a fingerprint that stays the same across builds and machines
 /// (std's hasher may change between Rust releases). Not cryptographic: it catches
 /// mistakes, as two files of one size with other contents.
@@ -218,6 +231,10 @@ pub fn file_fingerprint(path: &Path) -> String {
 /// What an [`OutputLock`]'s file holds: a file at its name holding anything else is
 /// not one of ours and is left alone (`--out Cargo` had deleted a `Cargo.lock`).
 const LOCK_MARK: &[u8] = b"dldl output lock\n";
+
+/// Who holds `NAME.dldl-lock` (in the refusal): the runs whose files share a NAME (an
+/// evaluation's NAME.json and NAME.rrd, a merge's, a recording's NAME.rrd).
+pub const NAME_LOCK_HOLDERS: &str = "evaluation, merge or recording";
 
 /// One run's hold on the outputs it writes as `NAME.*` (`NAME.dldl-lock`, locked as
 /// [`lock_partial`] locks): a second run given the same name is refused before its

@@ -227,6 +227,9 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["eval", "--checkpoint", exported.as_str(), "--evals", "1", "--steps", "2", "--out", under_a_file.as_str()], "precious.mcap is a file, not a folder"),
         // A merge into a running evaluation's name alike (it wrote beside its recording).
         (vec!["archive", "merge", &bag.replace("bag.mcap", "ev.json"), &bag.replace("bag.mcap", "ev2.json"), "--out", held.as_str()], "held.dldl-lock is being written by another evaluation"),
+        // A recording to an evaluation's NAME.rrd while it runs: each checked the name
+        // only at its start, and the recording ended beside the evaluation's NAME.json.
+        (vec!["record", "--seconds", "0.1", "--out", &format!("{held}.rrd")], "held.dldl-lock is being written by another evaluation, merge or recording"),
         // And a training run: one started while the first had its CSV but no checkpoint
         // yet was told to remove the first's files.
         (vec!["train", "--dataset", precious.as_str(), "--steps", "1", "--out", held.as_str()], "held.train.dldl-lock is being written by another training run"),

@@ -868,6 +868,10 @@ fn a_dataset_being_written_is_refused_to_a_second_writer() {
     first.write_episode(&ep, &ts).unwrap();
     let e = format!("{:#}", DatasetWriter::create(&path, layout()).err().expect("a second writer"));
     assert!(e.contains("d.mcap.partial is being written by another run"), "{e}");
+    // Nor is it read as a damaged file to salvage (it is cut at its last chunk).
+    let salvage = dldl::data::store::salvage(first.partial(), &dir.path().join("s.mcap"));
+    let e = format!("{:#}", salvage.err().expect("a file being written"));
+    assert!(e.contains("d.mcap.partial is being written by a running run"), "{e}");
     first.finish().unwrap();
     assert_eq!(read(&path, false).unwrap().len(), 20, "the first writer's file is whole");
     DatasetWriter::create(&path, layout()).unwrap();

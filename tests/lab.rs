@@ -822,7 +822,7 @@ fn a_killed_record_leaves_a_readable_partial_file() {
     // A second run given the same --out is refused: the two streams would interleave.
     let second = tiny_record(dir.path(), "0.5").0.output().unwrap();
     let e = String::from_utf8_lossy(&second.stderr);
-    assert!(!second.status.success() && e.contains("is being written by another recording"), "{e}");
+    assert!(!second.status.success() && e.contains("is being written by another evaluation, merge or recording"), "{e}");
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(!out.exists(), "a killed run is not moved into place");

@@ -158,6 +158,9 @@ fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -
         crate::fsutil::check_output("--plot", out, "rrd", &[file])?;
         crate::fsutil::check_not_others_recording("--plot", out)?;
     }
+    // As `record` holds it (an evaluation's NAME.rrd is written beside its NAME.json).
+    let _hold = plot.map(|out| crate::fsutil::OutputLock::take(&out.with_extension(""), crate::fsutil::NAME_LOCK_HOLDERS)).transpose()?;
+    data::store::check_not_being_written(file)?;
     let d = data::read(file, salvage)?;
     let l = d.layout();
     let bytes = std::fs::metadata(file)?.len();

@@ -200,7 +200,10 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     check_out_name(out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv, .txt and .rrd")?;
     // Held until every file is written: two runs given one name left one's results
     // beside the other's recording.
-    let _lock = crate::fsutil::OutputLock::take(out, "evaluation or merge")?;
+    let _lock = crate::fsutil::OutputLock::take(out, crate::fsutil::NAME_LOCK_HOLDERS)?;
+    // Watched from here: a Ctrl-C while the models load killed the run with no word;
+    // now no evaluation starts after it, and nothing is written.
+    crate::interrupt::watch()?;
     let replacing = crate::fsutil::with_suffix(out, ".json").exists();
     let shard = Shard::parse(&common.shard)?;
     let settings = cfg.tasks.len() * (cfg.xs.len() * (1 + usize::from(!cfg.awac.is_empty())) + usize::from(cfg.baseline) + usize::from(cfg.policy_only));
@@ -214,7 +217,6 @@ fn run_and_write(cfg: &SweepConfig, common: &EvalCommon, out: &Path, title: &str
     sweep::check_models_there(cfg)?;
     // And every file read and checked (a stale library, a model of another robot).
     let prepared = sweep::prepare(cfg)?;
-    crate::interrupt::watch()?;
     let bar = progress_bar(settings * per_setting, title);
     let start = std::time::Instant::now();
     let pool = pool(common.jobs, settings * per_setting)?;
@@ -402,7 +404,7 @@ pub fn archive(c: ArchiveCommand) -> Result<()> {
             check_out_name(&out, &inputs.iter().map(PathBuf::as_path).collect::<Vec<_>>(), "NAME.json, .csv and .txt")?;
             // As eval and sweep hold it: a merge into a running evaluation's name left
             // its results beside that run's recording.
-            let _lock = crate::fsutil::OutputLock::take(&out, "evaluation or merge")?;
+            let _lock = crate::fsutil::OutputLock::take(&out, crate::fsutil::NAME_LOCK_HOLDERS)?;
             let mut merged = SweepResult::load_json(&inputs[0])?;
             for p in &inputs[1..] {
                 let r = SweepResult::load_json(p)?;

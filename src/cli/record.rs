@@ -152,6 +152,13 @@ pub fn record(a: RecordArgs) -> Result<()> {
         }
         crate::fsutil::check_not_others_recording("--out", p)?;
     }
+    // An evaluation writes NAME.rrd beside its NAME.json: one running to this name (or
+    // a merge) holds NAME.dldl-lock, and so does this run, so neither ends with the
+    // other's file beside its own (each checked the name only at its start).
+    let _hold = match &sink {
+        Sink::File(p) => Some(crate::fsutil::OutputLock::take(&p.with_extension(""), crate::fsutil::NAME_LOCK_HOLDERS)?),
+        _ => None,
+    };
     // Said, as eval says it: the default names of two models with one file stem
     // (assets/models/g1-open, checkpoints/g1-open) are one name.
     let replacing = if matches!(&sink, Sink::File(p) if p.exists()) { " (replacing an earlier recording)" } else { "" };

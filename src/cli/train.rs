@@ -247,6 +247,15 @@ pub fn train(a: TrainArgs) -> Result<()> {
     // files as an earlier run's. `NAME.train.dldl-lock`: an evaluation's `NAME.dldl-lock`
     // guards other files.
     let _hold = crate::fsutil::OutputLock::take(&with_ext(&base, ".train"), "training run")?;
+    // Watched from here: a Ctrl-C while the dataset or checkpoint loads (seconds for a
+    // large one) killed the run with no word; now it stops before any output is made.
+    crate::interrupt::watch()?;
+    let stop_if_asked = || -> Result<()> {
+        if crate::interrupt::requested() {
+            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context("stopped before training began: nothing written"));
+        }
+        Ok(())
+    };
     // A new run's config is checked before its dataset is read (seconds for a large one).
     let config = if a.resume { None } else { Some(new_run_config(&a)?.0) };
     let dataset = crate::data::read(&a.dataset, false)?;
@@ -255,7 +264,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
 
     // The log is made (its `.partial` locked) before the metrics CSV is touched: a
     // second run given this --out is refused before it empties the first's CSV.
-    let open_log = || TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display()));
+    let open_log = || stop_if_asked().and_then(|()| TrainingLog::create(&rrd_path, &format!("DLDL training {}", base.display())));
     let (mut dldl, data, log, mut csv, kept, carried) = if a.resume {
         ensure!(ckpt_path.exists(), "--resume: no checkpoint {} to continue", ckpt_path.display());
         let ck = Checkpoint::read(&ckpt_path)?;
@@ -379,7 +388,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let start = Instant::now();
     let mut last = None;
     let mut window = carried.unwrap_or_else(|| Window::starting_at(dldl.step));
-    crate::interrupt::watch()?;
     let mut said_finishing = false;
     // A metrics window ends every log_every steps, at the end of T_init (so no row
     // mixes T_init steps with main-loop ones) and at the run's end.

@@ -677,6 +677,15 @@ pub fn check_replaceable(out: &Path, replace: bool) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a dataset another run is writing (a running `collect`'s `.partial`): read
+/// now it is cut at its last chunk, and was said to be corrupt and to need salvage.
+pub fn check_not_being_written(path: &Path) -> Result<()> {
+    if crate::fsutil::held_by_another_run(path) {
+        bail!("{} is being written by a running run (it holds the file's lock): wait for it to finish, or stop it (Ctrl-C keeps its whole episodes there)", path.display());
+    }
+    Ok(())
+}
+
 /// What [`salvage`] kept of a damaged dataset.
 pub struct Salvaged {
     pub episodes: usize,
@@ -696,6 +705,7 @@ pub struct Salvaged {
 /// interrupted `collect`'s `.partial`, a file cut short) into a new one at `out`: each
 /// episode whose record and every transition survived, in order.
 pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
+    check_not_being_written(input)?;
     // Its own `.partial` is where the writer goes first: the input an interrupted
     // collect left would be emptied before it is read.
     let partial = crate::fsutil::with_suffix(out, ".partial");

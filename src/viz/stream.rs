@@ -244,8 +244,18 @@ fn writing() -> std::sync::MutexGuard<'static, std::collections::BTreeMap<std::p
     WRITING.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Locks `partial` for this run, or says who holds it.
+/// Locks `partial` for this run, or says who holds it. What is there already is taken
+/// over (and emptied) only if it is a recording's, as a killed run leaves one: a link
+/// or another file at that name was written through.
 fn claim(partial: &Path) -> Result<()> {
+    if let Ok(meta) = std::fs::symlink_metadata(partial) {
+        use std::io::Read;
+        let mut head = vec![];
+        let ours = meta.is_file() && std::fs::File::open(partial).and_then(|f| f.take(3).read_to_end(&mut head)).is_ok() && (head.is_empty() || head == crate::fsutil::RRD_MAGIC);
+        if !ours {
+            anyhow::bail!("{} is there and is not a recording being written (a link, or another file): remove it or choose another name", partial.display());
+        }
+    }
     let file = crate::fsutil::lock_partial(partial, "recording")?;
     writing().insert(partial.to_path_buf(), Claim { _lock: file, status: None });
     Ok(())
@@ -612,5 +622,29 @@ mod tests {
         let again = open(&sink, "again").unwrap();
         close_file(again, &out).unwrap();
         assert!(out.exists());
+    }
+
+    /// A `.partial` a killed run left (a recording's, or empty) is taken over; a link or
+    /// another file at that name is refused and left as it is (it was written through).
+    #[test]
+    fn only_a_recordings_partial_is_taken_over() {
+        let dir = tempfile::tempdir().unwrap();
+        let notes = dir.path().join("notes.txt");
+        std::fs::write(&notes, b"precious").unwrap();
+        let linked = dir.path().join("l.rrd");
+        std::os::unix::fs::symlink(&notes, partial_path(&linked)).unwrap();
+        let text = dir.path().join("t.rrd");
+        std::fs::write(partial_path(&text), b"notes").unwrap();
+        for out in [&linked, &text] {
+            let e = format!("{:#}", open(&Sink::File(out.clone()), "refused").unwrap_err());
+            assert!(e.contains(".rrd.partial is there and is not a recording being written"), "{e}");
+        }
+        assert_eq!(std::fs::read(&notes).unwrap(), b"precious");
+        assert_eq!(std::fs::read(partial_path(&text)).unwrap(), b"notes");
+        let killed = dir.path().join("k.rrd");
+        std::fs::write(partial_path(&killed), b"RRF2 and the rest of a killed run's").unwrap();
+        let rec = open(&Sink::File(killed.clone()), "taken over").unwrap();
+        close_file(rec, &killed).unwrap();
+        assert!(killed.exists() && !partial_path(&killed).exists());
     }
 }
