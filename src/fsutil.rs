@@ -173,12 +173,18 @@ pub fn lock_partial(partial: &Path, what: &str) -> Result<std::fs::File> {
 /// truncated or corrupt. Not opened as a FIFO waits, and a file that cannot be opened is
 /// left for the reader to say.
 pub fn held_by_another_run(path: &Path) -> bool {
+    let Ok(file) = open_without_waiting(path) else { return false };
+    matches!(file.try_lock_shared(), Err(std::fs::TryLockError::WouldBlock))
+}
+
+/// `path` opened to read, without waiting: opening a FIFO waits for a writer (a hang);
+/// a regular file reads the same either way.
+pub fn open_without_waiting(path: &Path) -> std::io::Result<std::fs::File> {
     let mut open = std::fs::OpenOptions::new();
     open.read(true);
     #[cfg(unix)]
     std::os::unix::fs::OpenOptionsExt::custom_flags(&mut open, libc::O_NONBLOCK);
-    let Ok(file) = open.open(path) else { return false };
-    matches!(file.try_lock_shared(), Err(std::fs::TryLockError::WouldBlock))
+    open.open(path)
 }
 
 /// FNV-1a (64 bit): a fingerprint that stays the same across builds and machines

@@ -30,13 +30,8 @@ const MAX_MESH_BYTES: u64 = 256 << 20;
 
 /// Vertices of an STL file (binary or ASCII), scaled.
 pub fn load_stl_points(path: &Path, scale: [f64; 3]) -> Result<Vec<Point3<f64>>> {
-    // Opened without waiting: opening a FIFO waits for a writer (a hang, before the check
-    // below); a regular file reads the same either way.
-    let mut open = std::fs::OpenOptions::new();
-    open.read(true);
-    #[cfg(unix)]
-    std::os::unix::fs::OpenOptionsExt::custom_flags(&mut open, libc::O_NONBLOCK);
-    let mut file = open.open(path).with_context(|| format!("cannot open mesh {}", path.display()))?;
+    // Opened without waiting for a FIFO's writer (a hang, before the check below).
+    let mut file = crate::fsutil::open_without_waiting(path).with_context(|| format!("cannot open mesh {}", path.display()))?;
     // A mesh named /dev/zero (or a FIFO) would be read without end.
     let meta = file.metadata().with_context(|| format!("cannot read mesh {}", path.display()))?;
     if !meta.is_file() {
