@@ -108,6 +108,21 @@ pub fn json_with_keys(path: &Path, keys: &[&str]) -> bool {
 /// earlier versions).
 pub const RRD_MAGIC: &[u8] = b"RRF";
 
+/// The first `n` bytes of `path` (fewer if it is shorter). Callers look at its kind
+/// first: a FIFO's would wait for a writer.
+pub fn read_head(path: &Path, n: usize) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let mut head = vec![];
+    std::fs::File::open(path)?.take(n as u64).read_to_end(&mut head)?;
+    Ok(head)
+}
+
+/// Whether a file beginning with `head` (its first [`RRD_MAGIC`] bytes) is a Rerun
+/// recording's, or empty (one just made).
+pub fn begins_as_recording(head: &[u8]) -> bool {
+    head.is_empty() || head == RRD_MAGIC
+}
+
 /// A recording `record` or `dataset info --plot` is to write at `out` must not be (or
 /// pass for) another tool's: a training run's log (`NAME.train.rrd`), an
 /// evaluation's (`NAME.rrd` beside its result `NAME.json`), there or not, or a file
@@ -124,15 +139,11 @@ pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
     // Nor any file that is not a Rerun recording (a text file given `--out x.rrd`).
     // (Through a link to one, as the writer goes; a FIFO or device is not read.)
     if let Ok(meta) = std::fs::metadata(out) {
-        use std::io::Read;
         if !meta.is_file() {
             anyhow::bail!("{flag} {} exists and is not a file: give another name", out.display());
         }
-        let mut magic = vec![];
-        std::fs::File::open(out)
-            .and_then(|f| f.take(RRD_MAGIC.len() as u64).read_to_end(&mut magic))
-            .with_context(|| format!("{flag} {} exists and cannot be read to see what it is", out.display()))?;
-        if !(magic.is_empty() || magic == RRD_MAGIC) {
+        let magic = read_head(out, RRD_MAGIC.len()).with_context(|| format!("{flag} {} exists and cannot be read to see what it is", out.display()))?;
+        if !begins_as_recording(&magic) {
             anyhow::bail!("{flag} {} exists and is not a Rerun recording (it does not begin as an .rrd does): give another name", out.display());
         }
     }
@@ -263,10 +274,8 @@ impl OutputLock {
         // more than a mark's length, and never from what is not a plain file (a FIFO
         // there would hang the read).
         if let Ok(meta) = std::fs::symlink_metadata(&path) {
-            use std::io::Read;
-            let mut there = vec![];
-            let read = meta.is_file() && std::fs::File::open(&path).and_then(|f| f.take(LOCK_MARK.len() as u64 + 1).read_to_end(&mut there)).is_ok();
-            if !read || !(there.is_empty() || there == LOCK_MARK) {
+            let there = if meta.is_file() { read_head(&path, LOCK_MARK.len() + 1).ok() } else { None };
+            if !there.is_some_and(|t| t.is_empty() || t == LOCK_MARK) {
                 anyhow::bail!("{} is there and is not a dldl lock: give another --out", path.display());
             }
         }

@@ -268,6 +268,11 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     let partial = writer.partial().to_path_buf();
     let earlier = if out.exists() { format!(", {} is as it was", out.display()) } else { String::new() };
     let salvaged = super::store::salvaged_name(out);
+    // Where the episodes `kept` (as the error has them) are, and how to make a dataset of them.
+    let kept_in_partial = |kept: &str| {
+        let (partial, salvaged) = (partial.display(), salvaged.display());
+        format!("{partial} holds {kept} (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}")
+    };
     // Ctrl-C or any other error: the episodes already written stay in the .partial,
     // and the error says where (a full disk had left it unnamed, and the next run
     // refused it); with none written, the .partial goes.
@@ -276,8 +281,7 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
             let _ = crate::data::store::discard_saying(writer);
             return e.context(format!("stopped before the first episode was written: nothing written{earlier}"));
         }
-        let (partial, salvaged) = (partial.display(), salvaged.display());
-        e.context(format!("stopped after {written} of {} episodes; {partial} holds them (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}", cfg.episodes))
+        e.context(format!("stopped after {written} of {} episodes; {}", cfg.episodes, kept_in_partial("them")))
     };
     while done < cfg.episodes {
         let end = (done + batch).min(cfg.episodes);
@@ -296,8 +300,5 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
         progress(done);
     }
     // The last write (statistics and summary) failing leaves every episode in the .partial.
-    writer.finish().map_err(|e| {
-        let (partial, salvaged) = (partial.display(), salvaged.display());
-        e.context(format!("all {done} episodes given to the writer, but the file's end not written; {partial} holds those that reached the disk (`dldl dataset salvage {partial} --out {salvaged}` makes a dataset of them){earlier}"))
-    })
+    writer.finish().map_err(|e| e.context(format!("all {done} episodes given to the writer, but the file's end not written; {}", kept_in_partial("those that reached the disk"))))
 }

@@ -249,9 +249,8 @@ fn writing() -> std::sync::MutexGuard<'static, std::collections::BTreeMap<std::p
 /// or another file at that name was written through.
 fn claim(partial: &Path) -> Result<()> {
     if let Ok(meta) = std::fs::symlink_metadata(partial) {
-        use std::io::Read;
-        let mut head = vec![];
-        let ours = meta.is_file() && std::fs::File::open(partial).and_then(|f| f.take(3).read_to_end(&mut head)).is_ok() && (head.is_empty() || head == crate::fsutil::RRD_MAGIC);
+        use crate::fsutil::{begins_as_recording, read_head, RRD_MAGIC};
+        let ours = meta.is_file() && read_head(partial, RRD_MAGIC.len()).is_ok_and(|head| begins_as_recording(&head));
         if !ours {
             anyhow::bail!("{} is there and is not a recording being written (a link, or another file): remove it or choose another name", partial.display());
         }
