@@ -123,11 +123,21 @@ pub fn begins_as_recording(head: &[u8]) -> bool {
     head.is_empty() || head == RRD_MAGIC
 }
 
+/// A recording `record` or `dataset info --plot` is to write at `out`, checked as
+/// [`check_not_others_recording`] and held for the run: `NAME.dldl-lock`, which an
+/// evaluation or merge of that NAME holds too (it writes NAME.rrd beside its
+/// NAME.json: a recording started while one ran ended beside its results, since each
+/// checked the name only at its start).
+pub fn hold_recording_name(flag: &str, out: &Path) -> Result<OutputLock> {
+    check_not_others_recording(flag, out)?;
+    OutputLock::take(&out.with_extension(""), NAME_LOCK_HOLDERS)
+}
+
 /// A recording `record` or `dataset info --plot` is to write at `out` must not be (or
 /// pass for) another tool's: a training run's log (`NAME.train.rrd`), an
 /// evaluation's (`NAME.rrd` beside its result `NAME.json`), there or not, or a file
 /// that is no recording. Their own earlier recordings they may replace.
-pub fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
+fn check_not_others_recording(flag: &str, out: &Path) -> Result<()> {
     let name = out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
     if name.ends_with(".train.rrd") {
         anyhow::bail!("{flag} {} is named as a training run's log is (`dldl train` writes NAME.train.rrd): give another name", out.display());

@@ -154,12 +154,13 @@ fn bad_value(d: &data::Dataset) -> Option<String> {
 }
 
 fn info(file: &std::path::Path, salvage: bool, plot: Option<&std::path::Path>) -> Result<()> {
-    if let Some(out) = plot {
-        crate::fsutil::check_output("--plot", out, "rrd", &[file])?;
-        crate::fsutil::check_not_others_recording("--plot", out)?;
-    }
-    // As `record` holds it (an evaluation's NAME.rrd is written beside its NAME.json).
-    let _hold = plot.map(|out| crate::fsutil::OutputLock::take(&out.with_extension(""), crate::fsutil::NAME_LOCK_HOLDERS)).transpose()?;
+    let _hold = match plot {
+        Some(out) => {
+            crate::fsutil::check_output("--plot", out, "rrd", &[file])?;
+            Some(crate::fsutil::hold_recording_name("--plot", out)?)
+        }
+        None => None,
+    };
     data::store::check_not_being_written(file)?;
     let d = data::read(file, salvage)?;
     let l = d.layout();

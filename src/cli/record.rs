@@ -146,17 +146,13 @@ pub fn record(a: RecordArgs) -> Result<()> {
         (Some(p), _, _) => Sink::File(p.clone()),
         (None, _, _) => Sink::File(PathBuf::from(format!("recordings/{default_name}.rrd"))),
     };
-    if let Sink::File(p) = &sink {
-        if !viz::is_rrd(p) {
-            bail!("--out {} should end in .rrd", p.display());
-        }
-        crate::fsutil::check_not_others_recording("--out", p)?;
-    }
-    // An evaluation writes NAME.rrd beside its NAME.json: one running to this name (or
-    // a merge) holds NAME.dldl-lock, and so does this run, so neither ends with the
-    // other's file beside its own (each checked the name only at its start).
     let _hold = match &sink {
-        Sink::File(p) => Some(crate::fsutil::OutputLock::take(&p.with_extension(""), crate::fsutil::NAME_LOCK_HOLDERS)?),
+        Sink::File(p) => {
+            if !viz::is_rrd(p) {
+                bail!("--out {} should end in .rrd", p.display());
+            }
+            Some(crate::fsutil::hold_recording_name("--out", p)?)
+        }
         _ => None,
     };
     // Said, as eval says it: the default names of two models with one file stem
