@@ -182,6 +182,8 @@ fn commands_never_write_over_what_they_did_not_make() {
     let _running = dldl::fsutil::OutputLock::take(Path::new(&held), "evaluation").unwrap();
     // And a training run to it (its lock is its own: its files are not an evaluation's).
     let _training = dldl::fsutil::OutputLock::take(Path::new(&format!("{held}.train")), "training run").unwrap();
+    let held_dataset = format!("{held}.mcap");
+    let _collecting = dldl::fsutil::OutputLock::take(Path::new(&held_dataset), dldl::data::store::DATASET_WRITERS).unwrap();
     let under_a_file = format!("{precious}/ev");
     let notes = keep("notes.rrd", b"someone's notes");
     let bag2 = keep("bag2.mcap", &std::fs::read(&bag).unwrap());
@@ -233,6 +235,11 @@ fn commands_never_write_over_what_they_did_not_make() {
         // And a training run: one started while the first had its CSV but no checkpoint
         // yet was told to remove the first's files.
         (vec!["train", "--dataset", precious.as_str(), "--steps", "1", "--out", held.as_str()], "held.train.dldl-lock is being written by another training run"),
+        // A dataset another run is writing to the name: each run found it free and
+        // moved its file there, the last over the first's.
+        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", held_dataset.as_str()], "held.mcap.dldl-lock is being written by another dataset writer"),
+        (vec!["dataset", "import-ros2", bag.as_str(), "--out", held_dataset.as_str()], "held.mcap.dldl-lock is being written by another dataset writer"),
+        (vec!["dataset", "salvage", precious.as_str(), "--out", held_dataset.as_str()], "held.mcap.dldl-lock is being written by another dataset writer"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();

@@ -659,6 +659,18 @@ fn leftover(path: &Path) -> Result<Leftover> {
     Ok(Leftover::Foreign(why))
 }
 
+/// Who holds a dataset's name (in the message a second writer gets).
+pub const DATASET_WRITERS: &str = "dataset writer (collect, import-ros2 or salvage)";
+
+/// A run's hold on the dataset it is to write at `out` (`OUT.dldl-lock`), taken before
+/// its checks of `out` and kept until its file is in place: a second run to the name
+/// is refused, not left to pass the same checks and then move its file over the
+/// first's. (The writer's lock on `OUT.partial` covers only the writing: a run that
+/// found `out` free just before another moved its file there wrote over it unasked.)
+pub fn hold_dataset_name(out: &Path) -> Result<crate::fsutil::OutputLock> {
+    crate::fsutil::OutputLock::take(out, DATASET_WRITERS)
+}
+
 /// A dataset `collect` or `import-ros2` is to write at `out`: a file there is kept
 /// unless `replace`, and even then written over only if it is a dataset of this
 /// tool's (read as far as its first message) or empty; a ROS 2 bag, or any other
@@ -734,7 +746,7 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
         }
         if crate::interrupt::requested() {
             let _ = discard_saying(w);
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped: nothing written ({} is as it was)", input.display())));
+            return Err(crate::interrupt::stopped(format!("stopped: nothing written ({} is as it was)", input.display())));
         }
         let held = rows.get(&ep.episode).map(Vec::as_slice).unwrap_or_default();
         let whole = held.len() == ep.steps as usize && held.iter().enumerate().all(|(k, &i)| d.step[i] as usize == k);
