@@ -78,6 +78,11 @@ impl std::fmt::Display for Interrupted {
 
 impl std::error::Error for Interrupted {}
 
+/// [`Interrupted`], with `what` the run kept (or did not write) said before it.
+pub fn stopped<C: std::fmt::Display + Send + Sync + 'static>(what: C) -> anyhow::Error {
+    anyhow::Error::new(Interrupted).context(what)
+}
+
 /// `e` is (or wraps) [`Interrupted`].
 pub fn is_interrupted(e: &anyhow::Error) -> bool {
     e.downcast_ref::<Interrupted>().is_some()

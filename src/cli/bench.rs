@@ -378,7 +378,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
     };
     for e in 0..episodes {
         if crate::interrupt::requested() {
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; {}", scrap(w))));
+            return Err(crate::interrupt::stopped(format!("stopped; {}", scrap(w))));
         }
         let n = per_episode.min(a.transitions - written);
         let ts: Vec<Transition> = (0..n)
@@ -620,7 +620,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
             bar.finish_and_clear();
             drop(loops);
             let _ = std::fs::remove_dir_all(&dir);
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped; nothing measured, the scratch folder {} was removed", dir.display())));
+            return Err(crate::interrupt::stopped(format!("stopped; nothing measured, the scratch folder {} was removed", dir.display())));
         }
         // The bare rollout(s), restarted with the next seed when over, as the lab does.
         let (t0, cpu0) = (Instant::now(), cpu_seconds());

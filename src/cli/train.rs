@@ -252,7 +252,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
     crate::interrupt::watch()?;
     let stop_if_asked = || -> Result<()> {
         if crate::interrupt::requested() {
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context("stopped before training began: nothing written"));
+            return Err(crate::interrupt::stopped("stopped before training began: nothing written"));
         }
         Ok(())
     };
@@ -411,7 +411,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
             log.finish()?;
             let msg = format!("stopped at step {} of {total}; saved {} ({} goes on from it)", dldl.step, ckpt_path.display(), resume_command(&a, &base));
-            return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(msg));
+            return Err(crate::interrupt::stopped(msg));
         }
         let t = dldl.step;
         let full = t + 1 == window_end(t);
@@ -479,7 +479,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 let resume = format!("{} goes on from it", resume_command(&a, &base));
                 let at = format!("at step {} of {total}, in the training-time evaluation of its checkpoint {} (no row for it in {}; {again})", t + 1, ckpt_path.display(), eval_csv.display());
                 if crate::interrupt::is_interrupted(&e) {
-                    return Err(anyhow::Error::new(crate::interrupt::Interrupted).context(format!("stopped {at}; {resume}")));
+                    return Err(crate::interrupt::stopped(format!("stopped {at}; {resume}")));
                 }
                 return Err(e.context(format!("training stopped {at}; {resume}")));
             }

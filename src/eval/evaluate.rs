@@ -231,7 +231,7 @@ pub fn evaluate_all(settings: &[(EvalSetting, Option<Arc<Policy>>)], shard: Shar
         .map(|&(k, i)| {
             // Ctrl-C (when watched): no evaluation starts after it; nothing is written.
             if crate::interrupt::requested() {
-                return Err(anyhow::Error::new(crate::interrupt::Interrupted).context("stopped before all evaluations ran; nothing written, the earlier results (if any) are as they were"));
+                return Err(crate::interrupt::stopped("stopped before all evaluations ran; nothing written, the earlier results (if any) are as they were"));
             }
             let (setting, policy) = &settings[k];
             let r = run_one(setting, policy.as_ref(), i)
