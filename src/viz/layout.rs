@@ -175,7 +175,7 @@ pub fn send_layout(rec: &RecordingStream, layout: Layout) -> Result<()> {
         .blueprint()
         .memory()
         .context("cannot make the blueprint")?;
-    eyes.set_time_sequence("blueprint", 0);
+    eyes.set_time_sequence(super::paths::BLUEPRINT_TIME, 0);
     for v in &layout.eyes {
         let controls = EyeControls3D::new().with_position(v.eye.position).with_look_target(v.eye.target).with_tracking_entity(v.follows.as_str());
         eyes.log(format!("{}/EyeControls3D", v.view), &controls)?;

@@ -1,4 +1,6 @@
-//! Every Rerun entity path and timeline, declared in one place.
+//! Every Rerun entity path and timeline, declared in one place. (A blueprint's view
+//! properties, `VIEW/EyeControls3D` and the like, are paths Rerun names itself:
+//! `viz::layout` builds them from the view's path.)
 
 /// Control steps since the start of the episode.
 pub const STEP: &str = "step";
@@ -6,6 +8,8 @@ pub const STEP: &str = "step";
 pub const SIM_TIME: &str = "sim_time";
 /// The lab: control steps since it started, across episodes and resets.
 pub const LAB_STEP: &str = "lab_step";
+/// The blueprint's own timeline (Rerun's name; its view properties are logged at 0).
+pub const BLUEPRINT_TIME: &str = "blueprint";
 
 pub const WORLD: &str = "world";
 pub const SCENE: &str = "world/scene";
