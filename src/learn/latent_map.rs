@@ -54,13 +54,36 @@ impl LatentMap {
         [coord(0), coord(1)]
     }
 
+    /// The library's points' bounding box on the map, `[min, max]` (none: no finite point).
+    pub fn extent(&self) -> Option<[[f32; 2]; 2]> {
+        self.central_extent(0.0)
+    }
+
+    /// The box from the `q` quantile to the `1 - q` quantile of the points along each
+    /// axis (`q` 0: the bounding box), `[min, max]` (none: no finite point).
+    pub fn central_extent(&self, q: f32) -> Option<[[f32; 2]; 2]> {
+        let finite: Vec<&[f32; 2]> = self.points.iter().filter(|p| p.iter().all(|v| v.is_finite())).collect();
+        let n = finite.len();
+        if n == 0 {
+            return None;
+        }
+        let (mut lo, mut hi) = ([0f32; 2], [0f32; 2]);
+        for k in 0..2 {
+            let mut v: Vec<f32> = finite.iter().map(|p| p[k]).collect();
+            v.sort_by(f32::total_cmp);
+            let at = ((q.clamp(0.0, 0.5) * (n - 1) as f32).floor() as usize).min(n - 1);
+            (lo[k], hi[k]) = (v[at], v[n - 1 - at]);
+        }
+        Some([lo, hi])
+    }
+
     /// Half the room the lab's map leaves around a robot's point (its marker and label)
     /// along each axis: 4 % of the library's extent along it (a flat library gets a
     /// flat margin; the view's letterboxing leaves the rest), 1 with none.
     pub fn margin(&self) -> [f32; 2] {
+        let extent = self.extent();
         [0, 1].map(|k| {
-            let (lo, hi) = self.points.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| (lo.min(p[k]), hi.max(p[k])));
-            let e = hi - lo;
+            let e = extent.map_or(0.0, |[lo, hi]| hi[k] - lo[k]);
             if e.is_finite() && e > 0.0 { 0.04 * e } else { 1.0 }
         })
     }
@@ -117,6 +140,10 @@ mod tests {
         // Library points 4 across on the first axis, 1 on the second.
         let m = map.margin();
         assert!((m[0] - 0.16).abs() < 1e-5 && (m[1] - 0.04).abs() < 1e-5, "{m:?}");
+        let [lo, hi] = map.extent().unwrap();
+        assert!([lo[0] + 2.0, lo[1] + 0.5, hi[0] - 2.0, hi[1] - 0.5].iter().all(|d| d.abs() < 1e-5), "{lo:?}..{hi:?}");
+        // Four points: no quantile under a quarter leaves one out.
+        assert_eq!(map.central_extent(0.2), map.extent());
     }
 
     #[test]

@@ -187,6 +187,9 @@ pub const LATENT_MAP_LIBRARY: &str = "latent_map/library";
 /// default bounds hold a lone point's centre only, so a point at their edge (a random
 /// latent off the library) was drawn half outside the view.
 pub const LATENT_MAP_MARGIN: &str = "latent_map/margin";
+/// Unseen corners around the whole library ([`LATENT_MAP_MARGIN`]'s reason): the view's
+/// default bounds leave a cloud's outlying tenth (past its mean +- 2 sigma) out.
+pub const LATENT_MAP_LIBRARY_MARGIN: &str = "latent_map/margin/library";
 
 pub fn latent_map_current(robot: &str) -> String {
     format!("{LATENT_MAP}/{robot}")

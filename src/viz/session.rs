@@ -215,7 +215,10 @@ impl StepLog {
         if std::mem::take(&mut self.library_due) {
             match &self.map {
                 Some(map) => log_latent_map(&self.rec, map)?,
-                None => self.rec.log(paths::LATENT_MAP_LIBRARY, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?,
+                None => {
+                    self.rec.log(paths::LATENT_MAP_LIBRARY, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+                    self.rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+                }
             }
         }
         if std::mem::take(&mut self.clear_point) {
@@ -424,7 +427,27 @@ fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
             .with_colors([[170u8, 170, 170]])
             .with_labels(map.labels.iter().map(|l| l.as_str())),
     )?;
+    if let Some(corners) = library_frame(map) {
+        rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &unseen(corners))?;
+    }
     Ok(())
+}
+
+/// The share of a library's points, at each end of each axis, that the latent map's
+/// view may leave out: the view frames an entity's points by their mean +- 2 sigma
+/// (rerun's `point_cloud_bounds`), which cut a skewed cloud's tail at the view's edge;
+/// the whole bounding box shrank the G1 open library's 198 other points into a corner
+/// for its two far outliers (docs/lab.md, "The latent map's bounds stay the viewer's").
+const LATENT_MAP_LEFT_OUT: f32 = 0.02;
+
+/// The unseen corners that make the latent map's view hold the library's central
+/// points ([`LATENT_MAP_LEFT_OUT`]) and a margin: two points at c +- a are framed as
+/// c +- 2a, so the corners sit at half that extent.
+fn library_frame(map: &LatentMap) -> Option<[[f32; 2]; 2]> {
+    let [lo, hi] = map.central_extent(LATENT_MAP_LEFT_OUT)?;
+    let m = map.margin();
+    let (c, half) = ([0, 1].map(|k| (lo[k] + hi[k]) / 2.0), [0, 1].map(|k| ((hi[k] - lo[k]) / 2.0 + m[k]) / 2.0));
+    Some([[c[0] - half[0], c[1] - half[1]], [c[0] + half[0], c[1] + half[1]]])
 }
 
 /// Points that hold a 2-D view's default bounds and are not drawn.
@@ -564,5 +587,37 @@ fn describe_fallback(why: &Fallback, robot: &Robot) -> String {
             let by = if by >= 1e-3 { format!("{by:.3}") } else { format!("{by:.1e}") };
             format!("target of {joint} {by} rad past its limit{more}")
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What the viewer's 2-D view frames of `points` (rerun's region of interest), `[min, max]`.
+    fn framed(points: &[[f32; 2]]) -> [[f32; 2]; 2] {
+        let v: Vec<glam::Vec3> = points.iter().map(|p| glam::Vec3::new(p[0], p[1], 0.0)).collect();
+        let r = re_viewer::external::re_renderer::util::point_cloud_bounds(&v).region_of_interest;
+        [[r.min.x, r.min.y], [r.max.x, r.max.y]]
+    }
+
+    #[test]
+    fn the_latent_maps_view_holds_the_librarys_bulk_not_its_far_outliers() {
+        // A skewed cloud (a long tail to the right, as the G1 open library's) and two
+        // entries far out on both axes.
+        let mut points: Vec<[f32; 2]> = (0..198).map(|i| [-3.0 * (1.0 - i as f32 / 200.0).ln(), (i as f32 * 0.7).sin()]).collect();
+        points.extend([[60.0, 20.0], [-60.0, -20.0]]);
+        let map = LatentMap { mean: vec![], axes: vec![], scales: vec![], points: points.clone(), labels: vec![] };
+        let inside = |b: [[f32; 2]; 2], p: &[f32; 2]| (0..2).all(|k| b[0][k] <= p[k] && p[k] <= b[1][k]);
+        let central = |b: [[f32; 2]; 2]| points[..198].iter().filter(|p| inside(b, p)).count();
+        // The library's own points leave its tail out of view...
+        let own = framed(&points);
+        assert!(central(own) < 190, "{own:?}: {}", central(own));
+        // ...the unseen corners take in all but the last 2 % at each end...
+        let frame = framed(&library_frame(&map).unwrap());
+        let view = [[own[0][0].min(frame[0][0]), own[0][1].min(frame[0][1])], [own[1][0].max(frame[1][0]), own[1][1].max(frame[1][1])]];
+        assert!(central(view) >= 194, "{view:?}: {}", central(view));
+        // ...and not the two far ones, which would shrink the rest into the middle.
+        assert!(view[1][0] < 20.0 && view[0][0] > -10.0, "{view:?}");
     }
 }
