@@ -116,8 +116,8 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         // In front of its face (1.3), and beside it turned 45 degrees.
         ("start = [-1.0, 0.0, 0.0]", "start = [1.25, 0.0, 0.0]", "starts against object 'cargo_obstacle'"),
         ("start = [-1.0, 0.0, 0.0]", "start = [1.5, 0.35, 0.785]", "starts against object 'cargo_obstacle'"),
-        ("target = [0.0, 0.0, 0.3]", "target = [-3.2, -2.6, 1.8]", "apart"),
-        ("view = { eye = [-3.2, -2.6, 1.8]", "view = { eye = [-3.2, -2.6, nan]", "finite"),
+        ("target = [0.0, 0.0, 0.3]", "target = [-3.2, -2.6, 2.5]", "apart"),
+        ("view = { eye = [-3.2, -2.6, 2.5]", "view = { eye = [-3.2, -2.6, nan]", "finite"),
         // A misspelt kind: the navigator would not steer around it.
         ("kind = \"obstacle\"", "kind = \"obstacles\"", "kind 'obstacles' is none of"),
     ] {

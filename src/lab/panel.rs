@@ -332,7 +332,7 @@ fn robots_ui(ui: &mut Ui, c: &Controls, st: &Status) {
 fn archive_ui(ui: &mut Ui, st: &Status) {
     let a = &st.archive;
     ui.strong(format!("Session QD archive (c = {}): {}", a.cells, st.archive_of)).on_hover_text("every finished episode (of both robots, with two) that had an alive step since the robot, task or checkpoint last changed (it starts empty then; other x and latents go on filling it), filed at its mean velocity (vx, vy, vz) with its survival steps as score; a cell keeps its best score, and QD (Eq. 35) is the sum of the cells' scores");
-    ui.label(format!("{} cells filled of {}, QD {:.0}, coverage {:.2} %", a.filled(), a.scores.len(), a.qd_score(), 100.0 * a.coverage()));
+    ui.label(format!("{} of {} cells ({c}x{c}x{c}) filled, QD {:.0}, coverage {:.2} %", a.filled(), a.scores.len(), a.qd_score(), 100.0 * a.coverage(), c = a.cells));
     if a.filled() == 0 {
         ui.label(RichText::new("(filled as episodes end)").small());
     }
@@ -355,5 +355,5 @@ fn archive_ui(ui: &mut Ui, st: &Status) {
             painter.rect_filled(egui::Rect::from_min_size(min, egui::vec2(size - 1.0, size - 1.0)), 0.0, colour);
         }
     }
-    ui.label(RichText::new(format!("the {c}x{c} vx-vy projection: vx -> right, vy -> up, each [-0.5, 0.5] m/s; colour: the best survival over vz's cells")).small());
+    ui.label(RichText::new(format!("above: vx (right) against vy (up), each over [-0.5, 0.5] m/s in {c} cells; a square's colour: the best survival among the {c} vz cells behind it")).small());
 }

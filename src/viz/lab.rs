@@ -41,8 +41,8 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
     // a line; B's are A's colours, darker).
     let velocity: rerun::blueprint::ContainerLike = TimeSeriesView::new("Velocity (heading frame)").with_origin(paths::VELOCITY_PLOTS).into();
     // Two shares near 1 and near 0 in a short view: any corner's legend covers one;
-    // the title says which is which.
-    let poe: rerun::blueprint::ContainerLike = TimeSeriesView::new("PoE: Phi's share of the action (the robot's colour), fallback share (red, 0 when none)").with_origin(paths::POE_PLOTS).into();
+    // the title says which is which, short enough for the column at 1280 wide.
+    let poe: rerun::blueprint::ContainerLike = TimeSeriesView::new("Phi's share (robot colour), fallback (red)").with_origin(paths::POE_PLOTS).into();
     let (events, text_logs) = super::events_view();
     let plots = [PlotLook::of(&latent, None, None), PlotLook::velocity(&velocity, names.len() == 1), PlotLook::of(&poe, None, Some([-0.05, 1.05]))].into_iter().flatten().collect();
     let blueprint = Blueprint::new(Horizontal::new([
@@ -62,7 +62,9 @@ fn layout(names: &[String], eye: Option<Eye>, timeline: &str, folded: bool) -> L
             Spatial2DView::new("Latent map (library, principal directions)").with_origin(paths::LATENT_MAP).into(),
             poe,
         ])
-        .with_row_shares([2.0, 2.0, 2.0, 1.0])
+        // The velocity's the tallest: at 2 of 7 of 1000 px its axis had one tick (0)
+        // and its legend covered a third of it.
+        .with_row_shares([3.0, 1.5, 2.0, 1.0])
         .into(),
     ])
     .with_column_shares([3.0, 2.0]));
