@@ -183,7 +183,7 @@ fn commands_never_write_over_what_they_did_not_make() {
     // And a training run to it (its lock is its own: its files are not an evaluation's).
     let _training = dldl::fsutil::OutputLock::take(Path::new(&format!("{held}.train")), "training run").unwrap();
     let held_dataset = format!("{held}.mcap");
-    let _collecting = dldl::fsutil::OutputLock::take(Path::new(&held_dataset), dldl::data::store::DATASET_WRITERS).unwrap();
+    let _collecting = dldl::data::store::hold_dataset_name(Path::new(&held_dataset)).unwrap();
     let under_a_file = format!("{precious}/ev");
     let notes = keep("notes.rrd", b"someone's notes");
     let bag2 = keep("bag2.mcap", &std::fs::read(&bag).unwrap());
@@ -237,14 +237,18 @@ fn commands_never_write_over_what_they_did_not_make() {
         (vec!["train", "--dataset", precious.as_str(), "--steps", "1", "--out", held.as_str()], "held.train.dldl-lock is being written by another training run"),
         // A dataset another run is writing to the name: each run found it free and
         // moved its file there, the last over the first's.
-        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", held_dataset.as_str()], "held.mcap.dldl-lock is being written by another dataset writer"),
-        (vec!["dataset", "import-ros2", bag.as_str(), "--out", held_dataset.as_str()], "held.mcap.dldl-lock is being written by another dataset writer"),
-        (vec!["dataset", "salvage", precious.as_str(), "--out", held_dataset.as_str()], "held.mcap.dldl-lock is being written by another dataset writer"),
+        (vec!["collect", "--episodes", "1", "--seconds", "0.1", "--out", held_dataset.as_str()], "held.mcap.dataset.dldl-lock is being written by another dataset writer (the same output path)"),
+        (vec!["dataset", "import-ros2", bag.as_str(), "--out", held_dataset.as_str()], "held.mcap.dataset.dldl-lock is being written by another dataset writer (the same output path)"),
+        (vec!["dataset", "salvage", precious.as_str(), "--out", held_dataset.as_str()], "held.mcap.dataset.dldl-lock is being written by another dataset writer (the same output path)"),
     ] {
         let out = dldl(&args);
         let err = String::from_utf8_lossy(&out.stderr).to_string();
         assert!(out.status.code() == Some(1) && err.contains(says), "{args:?}: {err}");
     }
+    // A recording named for the dataset being written is not refused as one: its lock
+    // is `held.mcap.dldl-lock`, the dataset's `held.mcap.dataset.dldl-lock`.
+    let rec = dldl(&["record", "--seconds", "0.1", "--out", &format!("{held_dataset}.rrd")]);
+    assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
     assert!(std::fs::read(&exported).unwrap() == before, "encode wrote over its checkpoint");
     assert_eq!(std::fs::read(&precious).unwrap(), b"someone's data");
     assert_eq!(std::fs::read(bag.replace("bag.mcap", "left.mcap.partial")).unwrap(), b"episodes of a collect stopped by Ctrl-C");

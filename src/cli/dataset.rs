@@ -99,7 +99,6 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
         DatasetCommand::Info { file, salvage, plot } => info(&file, salvage, plot.as_deref()),
         DatasetCommand::Salvage { file, out } => {
             crate::interrupt::watch()?;
-            let _hold = data::store::hold_dataset_name(&out)?;
             let s = data::store::salvage(&file, &out)?;
             let mut left = String::new();
             if s.partial_episodes > 0 {

@@ -660,15 +660,16 @@ fn leftover(path: &Path) -> Result<Leftover> {
 }
 
 /// Who holds a dataset's name (in the message a second writer gets).
-pub const DATASET_WRITERS: &str = "dataset writer (collect, import-ros2 or salvage)";
+pub const DATASET_WRITERS: &str = "dataset writer";
 
-/// A run's hold on the dataset it is to write at `out` (`OUT.dldl-lock`), taken before
-/// its checks of `out` and kept until its file is in place: a second run to the name
-/// is refused, not left to pass the same checks and then move its file over the
-/// first's. (The writer's lock on `OUT.partial` covers only the writing: a run that
-/// found `out` free just before another moved its file there wrote over it unasked.)
+/// A run's hold on the dataset it is to write at `out` (`OUT.dataset.dldl-lock`, not
+/// `NAME.dldl-lock`, which a recording `NAME.rrd` takes), taken before its checks of
+/// `out` and kept until its file is in place: a second run to the name is refused, not
+/// left to pass the same checks and then move its file over the first's. (The
+/// writer's lock on `OUT.partial` covers only the writing: a run that found `out`
+/// free just before another moved its file there wrote over it unasked.)
 pub fn hold_dataset_name(out: &Path) -> Result<crate::fsutil::OutputLock> {
-    crate::fsutil::OutputLock::take(out, DATASET_WRITERS)
+    crate::fsutil::OutputLock::take(&crate::fsutil::with_suffix(out, ".dataset"), DATASET_WRITERS)
 }
 
 /// A dataset `collect` or `import-ros2` is to write at `out`: a file there is kept
@@ -725,6 +726,8 @@ pub fn salvage(input: &Path, out: &Path) -> Result<Salvaged> {
     if crate::fsutil::same_file(input, &partial) {
         bail!("--out {}: its writer starts in {}, the input; give another name (e.g. {})", out.display(), partial.display(), salvaged_name(out).display());
     }
+    // Held from before its check of `out` until its file is there (see the function).
+    let _hold = hold_dataset_name(out)?;
     if out.exists() {
         bail!("--out {} exists: salvage writes a new dataset, never over one (give another name)", out.display());
     }

@@ -59,8 +59,10 @@ impl LatentMap {
         self.central_extent(0.0)
     }
 
-    /// The box from the `q` quantile to the `1 - q` quantile of the points along each
-    /// axis (`q` 0: the bounding box), `[min, max]` (none: no finite point).
+    /// The box that leaves out the `ceil(q n)` lowest and highest of the `n` points along
+    /// each axis (at most all but the middle one; `q` 0: the bounding box), `[min, max]`
+    /// (none: no finite point). Rounded up, so that a small library's one far outlier
+    /// is left out too.
     pub fn central_extent(&self, q: f32) -> Option<[[f32; 2]; 2]> {
         let finite: Vec<&[f32; 2]> = self.points.iter().filter(|p| p.iter().all(|v| v.is_finite())).collect();
         let n = finite.len();
@@ -71,7 +73,7 @@ impl LatentMap {
         for k in 0..2 {
             let mut v: Vec<f32> = finite.iter().map(|p| p[k]).collect();
             v.sort_by(f32::total_cmp);
-            let at = ((q.clamp(0.0, 0.5) * (n - 1) as f32).floor() as usize).min(n - 1);
+            let at = ((q.clamp(0.0, 0.5) * n as f32).ceil() as usize).min((n - 1) / 2);
             (lo[k], hi[k]) = (v[at], v[n - 1 - at]);
         }
         Some([lo, hi])
@@ -142,8 +144,22 @@ mod tests {
         assert!((m[0] - 0.16).abs() < 1e-5 && (m[1] - 0.04).abs() < 1e-5, "{m:?}");
         let [lo, hi] = map.extent().unwrap();
         assert!([lo[0] + 2.0, lo[1] + 0.5, hi[0] - 2.0, hi[1] - 0.5].iter().all(|d| d.abs() < 1e-5), "{lo:?}..{hi:?}");
-        // Four points: no quantile under a quarter leaves one out.
-        assert_eq!(map.central_extent(0.2), map.extent());
+    }
+
+    #[test]
+    fn the_central_extent_leaves_out_a_share_rounded_up_and_never_the_middle() {
+        let map = |points: Vec<[f32; 2]>| LatentMap { mean: vec![], axes: vec![], scales: vec![], points, labels: vec![] };
+        let m = map(vec![[3.0, 0.0], [100.0, 0.0], [0.0, 0.0], [f32::NAN, 7.0], [1.0, 0.0], [2.0, -5.0]]);
+        // Five finite points: 2 % of them rounds up to one at each end (a small
+        // library's far outlier is left out); the non-finite one is not a point.
+        assert_eq!(m.central_extent(0.02), Some([[1.0, 0.0], [3.0, 0.0]]));
+        assert_eq!(m.extent(), Some([[0.0, -5.0], [100.0, 0.0]]));
+        // Half or more: the middle point alone.
+        assert_eq!(m.central_extent(0.9), Some([[2.0, 0.0], [2.0, 0.0]]));
+        // One or two points: all kept.
+        assert_eq!(map(vec![[1.0, 2.0]]).central_extent(0.4), Some([[1.0, 2.0], [1.0, 2.0]]));
+        assert_eq!(map(vec![[1.0, 2.0], [3.0, 0.0]]).central_extent(0.4), Some([[1.0, 0.0], [3.0, 2.0]]));
+        assert_eq!(map(vec![[f32::INFINITY, 0.0]]).central_extent(0.02), None);
     }
 
     #[test]

@@ -427,8 +427,9 @@ fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
             .with_colors([[170u8, 170, 170]])
             .with_labels(map.labels.iter().map(|l| l.as_str())),
     )?;
-    if let Some(corners) = library_frame(map) {
-        rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &unseen(corners))?;
+    match library_frame(map) {
+        Some(corners) => rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &unseen(corners))?,
+        None => rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?,
     }
     Ok(())
 }
@@ -441,11 +442,12 @@ fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
 const LATENT_MAP_LEFT_OUT: f32 = 0.02;
 
 /// The unseen corners that make the latent map's view hold the library's central
-/// points ([`LATENT_MAP_LEFT_OUT`]) and a margin: two points at c +- a are framed as
-/// c +- 2a, so the corners sit at half that extent.
+/// points ([`LATENT_MAP_LEFT_OUT`]) and a margin of 4 % of their extent (the robot
+/// point's, when they are one point along an axis): two points at c +- a are framed
+/// as c +- 2a, so the corners sit at half that extent.
 fn library_frame(map: &LatentMap) -> Option<[[f32; 2]; 2]> {
     let [lo, hi] = map.central_extent(LATENT_MAP_LEFT_OUT)?;
-    let m = map.margin();
+    let m = [0, 1].map(|k| if hi[k] > lo[k] { 0.04 * (hi[k] - lo[k]) } else { map.margin()[k] });
     let (c, half) = ([0, 1].map(|k| (lo[k] + hi[k]) / 2.0), [0, 1].map(|k| ((hi[k] - lo[k]) / 2.0 + m[k]) / 2.0));
     Some([[c[0] - half[0], c[1] - half[1]], [c[0] + half[0], c[1] + half[1]]])
 }
@@ -603,21 +605,32 @@ mod tests {
 
     #[test]
     fn the_latent_maps_view_holds_the_librarys_bulk_not_its_far_outliers() {
-        // A skewed cloud (a long tail to the right, as the G1 open library's) and two
-        // entries far out on both axes.
-        let mut points: Vec<[f32; 2]> = (0..198).map(|i| [-3.0 * (1.0 - i as f32 / 200.0).ln(), (i as f32 * 0.7).sin()]).collect();
-        points.extend([[60.0, 20.0], [-60.0, -20.0]]);
+        // 184 entries in a skewed cloud (a tail to +x, as the G1 open library's, and one
+        // to -y), and 4 far out at each end of each axis: the 2 % of 200 left out there.
+        let tail = |j: usize| -(1.0 - j as f32 / 200.0).ln();
+        let mut points: Vec<[f32; 2]> = (0..184).map(|i| [3.0 * tail(i), -2.0 * tail((i * 37) % 184)]).collect();
+        let far = |i: usize| 60.0 + i as f32;
+        points.extend((0..4).flat_map(|i| [[far(i), 0.0], [-far(i), 0.0], [0.0, far(i) / 2.0], [0.0, -far(i) / 2.0]]));
         let map = LatentMap { mean: vec![], axes: vec![], scales: vec![], points: points.clone(), labels: vec![] };
         let inside = |b: [[f32; 2]; 2], p: &[f32; 2]| (0..2).all(|k| b[0][k] <= p[k] && p[k] <= b[1][k]);
-        let central = |b: [[f32; 2]; 2]| points[..198].iter().filter(|p| inside(b, p)).count();
-        // The library's own points leave its tail out of view...
+        let cloud_in = |b: [[f32; 2]; 2]| points[..184].iter().filter(|p| inside(b, p)).count();
+        // The library's own points leave its tails out of view...
         let own = framed(&points);
-        assert!(central(own) < 190, "{own:?}: {}", central(own));
-        // ...the unseen corners take in all but the last 2 % at each end...
+        assert!(cloud_in(own) < 178, "{own:?}: {}", cloud_in(own));
+        // ...the unseen corners are framed as the 5th lowest to the 5th highest along
+        // each axis (4 of 200 left out at each end), 4 % of that wider each way...
         let frame = framed(&library_frame(&map).unwrap());
+        for k in 0..2 {
+            let mut v: Vec<f32> = points.iter().map(|p| p[k]).collect();
+            v.sort_by(f32::total_cmp);
+            let (lo, hi) = (v[4], v[195]);
+            let (m, tol) = (0.04 * (hi - lo), 1e-3 * (hi - lo));
+            assert!((frame[0][k] - (lo - m)).abs() < tol && (frame[1][k] - (hi + m)).abs() < tol, "axis {k}: {frame:?} against {lo}..{hi} +- {m}");
+        }
+        // ...so the view holds the whole cloud, and not the far ones, which would
+        // shrink the rest into a corner.
         let view = [[own[0][0].min(frame[0][0]), own[0][1].min(frame[0][1])], [own[1][0].max(frame[1][0]), own[1][1].max(frame[1][1])]];
-        assert!(central(view) >= 194, "{view:?}: {}", central(view));
-        // ...and not the two far ones, which would shrink the rest into the middle.
-        assert!(view[1][0] < 20.0 && view[0][0] > -10.0, "{view:?}");
+        assert_eq!(cloud_in(view), 184, "{view:?}");
+        assert!(view[0][0] > -20.0 && view[1][0] < 20.0 && view[0][1] > -15.0 && view[1][1] < 15.0, "{view:?}");
     }
 }
