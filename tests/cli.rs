@@ -76,6 +76,32 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(out.status.code() == Some(1) && err.contains("must be 1..=1024"), "{args:?}: {err}");
     }
     assert!(!never_made.exists(), "a refused run left its output folder behind");
+    // Flag values past any use, each refused at once and named (a flag fuzz found
+    // these running for minutes or hours, or failing after the work; 2026-12-25).
+    let out = never_made.join("o").to_string_lossy().to_string();
+    for (args, says) in [
+        (vec!["eval", "--checkpoint", g1_model, "--evals", "1", "--steps", "2", "--c", "256", "--out", out.as_str()], "--c 256: each must be 1..=128"),
+        (vec!["eval", "--checkpoint", g1_model, "--evals", "1", "--steps", "2", "--c", "128,10", "--out", out.as_str()], "2098152 cells per setting, more than 2097152"),
+        (vec!["bench", "sim", "--dt", "0.002,nan", "--seconds", "1"], "--dt NaN: the physics step"),
+        (vec!["bench", "sim", "--robots", "g1,t800", "--seconds", "1"], "--robots: unknown robot 't800'"),
+        (vec!["bench", "sim", "--iterations", "2,2", "--seconds", "1"], "--iterations names 2 twice"),
+        (vec!["bench", "controller", "--robots", "g1,g1"], "--robots names g1 twice"),
+        (vec!["check-controller", "--robots", "g1,g1"], "--robots names g1 twice"),
+        (vec!["check-controller", "--sweep-out", &format!("{out}.csv")], "--sweep-out writes the sweep's styles: give --sweep"),
+        (vec!["check-controller", "--sweep", "2", "--only", "forward"], "--only and --contacts choose and list the scenarios"),
+        (vec!["check-controller", "--sweep", "1000000000"], "--sweep 1000000000: must be 1..=100000"),
+        (vec!["check-controller", "--seeds", "1000000000"], "--seeds 1000000000: must be 1..=100000"),
+        (vec!["collect", "--episodes", "4294967295", "--out", &format!("{out}.mcap")], "--episodes 4294967295: must be 1..=1000000"),
+        (vec!["record", "--controller", "walk", "--speed", "1e9", "--seconds", "0.2", "--out", &format!("{out}.rrd")], "--speed 1000000000: must be a number within +-10"),
+        (vec!["record", "--controller", "walk", "--style", "stance_width=1e308", "--seconds", "0.2", "--out", &format!("{out}.rrd")], "stance_width is 1e308: past 10"),
+        (vec!["stand", "--seconds", "0"], "--seconds: duration 0 s must be a positive"),
+        (vec!["bench", "fused", "--seconds", "1e-320"], "--seconds: an episode of 1e-320 s is shorter than one control step"),
+    ] {
+        let run = dldl(&args);
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(run.status.code() == Some(1) && err.contains(says), "{args:?}: {err}");
+    }
+    assert!(!never_made.exists(), "a refused run left its output folder behind");
     // --steps is named as the flag, not the config key.
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--steps", "0"]).stderr).to_string();
     assert!(err.starts_with("error: --steps 0: main-loop iterations must be 1..="), "{err}");
@@ -90,9 +116,10 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     assert!(err.starts_with("error: --set seed=1 and --set seed=2 both set `seed`: give one"), "{err}");
     let err = String::from_utf8_lossy(&dldl(&["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--set", "log_every=7"]).stderr).to_string();
     assert!(err.starts_with("error: the config from --set log_every=7: cannot train with it: checkpoint_every (500)"), "{err}");
-    for hz in ["0", "nan"] {
+    // 1e-320 is positive, and its period inf passed the physics steps' check.
+    for (hz, says) in [("0", "0"), ("nan", "NaN"), ("1e-320", "1e-320"), ("1e5", "100000")] {
         let err = String::from_utf8_lossy(&dldl(&["record", "--seconds", "1", "--control-hz", hz, "--out", &dir.path().join("hz.rrd").to_string_lossy()]).stderr).to_string();
-        assert!(err.starts_with(&format!("error: --control-hz {}: the control rate must be a finite positive number", if hz == "0" { "0" } else { "NaN" })), "{err}");
+        assert!(err.starts_with(&format!("error: --control-hz {says}")) && err.contains("the control rate must be within [1, 10000] Hz"), "{err}");
     }
     let err = String::from_utf8_lossy(&dldl(&["collect", "--episodes", "1", "--seconds", "0.1", "--action-noise", "1e9", "--out", &dir.path().join("n.mcap").to_string_lossy()]).stderr).to_string();
     assert!(err.starts_with("error: --action-noise 1000000000 is past 2"), "{err}");

@@ -155,7 +155,8 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
 fn fused(a: FusedBenchArgs) -> Result<()> {
     use crate::eval::{Execution, Rollout};
     use crate::learn::act::Policy;
-    crate::control::stand::check_duration(a.seconds)?;
+    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
+    crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
     let ck = match &a.checkpoint {
         Some(p) => crate::learn::Checkpoint::read(p)?,
         None => {
@@ -300,10 +301,23 @@ fn pi_against_phi(policy: &crate::learn::act::Policy, z: &[f32], samples: &[(Vec
 }
 
 fn sim(a: SimBenchArgs) -> Result<()> {
-    crate::control::stand::check_duration(a.seconds)?;
+    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
+    crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
+    // Every value checked before the first is timed: a bad last one had failed after
+    // the others' minutes.
+    super::check_once("--robots", &a.robots)?;
+    super::check_once("--dt", &a.dt)?;
+    super::check_once("--iterations", &a.iterations)?;
+    let kinds: Vec<String> = a.mass_matrix.iter().map(|m| format!("{m:?}").to_lowercase()).collect();
+    super::check_once("--mass-matrix", &kinds)?;
+    let robots = a.robots.iter().map(|n| Robot::by_name(n).map(Arc::new).context("--robots")).collect::<Result<Vec<_>>>()?;
+    for &dt in &a.dt {
+        for &iterations in &a.iterations {
+            SimParams { dt, iterations: Some(iterations), ..SimParams::default() }.validate()?;
+        }
+    }
     println!("robot  dof  dt_ms  iters  mass_matrix  steps_per_s  controller_us  realtime_x  height_drift_mm  foot_slide_mm  result");
-    for name in &a.robots {
-        let robot = Arc::new(Robot::by_name(name)?);
+    for (name, robot) in a.robots.iter().zip(robots) {
         for &dt in &a.dt {
             for (&iterations, &mass_matrix) in a.iterations.iter().flat_map(|i| a.mass_matrix.iter().map(move |m| (i, m))) {
                 use_mass_matrix(mass_matrix);
@@ -424,11 +438,12 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
 
 fn controller(a: ControllerBenchArgs) -> Result<()> {
     use crate::control::walk::{GaitStyle, Walker};
-    crate::control::stand::check_duration(a.seconds)?;
+    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
     let steps = crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
+    super::check_once("--robots", &a.robots)?;
+    let robots = a.robots.iter().map(|n| Robot::by_name(n).map(|r| Arc::new(r.for_walking())).context("--robots")).collect::<Result<Vec<_>>>()?;
     println!("robot  speed  controller_us_per_step  realtime_x  result");
-    for name in &a.robots {
-        let robot = Arc::new(Robot::by_name(name)?.for_walking());
+    for (name, robot) in a.robots.iter().zip(robots) {
         let speed = if name == "g1" { 0.3 } else { 0.4 };
         let mut sim = Sim::new(robot.clone(), None, SimParams::default())?;
         let mut walker = Walker::new(robot.clone(), &sim.state(), GaitStyle::forward(&robot, speed), 1.0 / sim.params.control_hz)?;
@@ -551,7 +566,8 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     use crate::eval::{Execution, Rollout};
     use crate::lab::sim_loop::{LoopTimes, OpenViewer};
     use crate::lab::{Controls, LatentChoice, SimLoop};
-    crate::control::stand::check_duration(a.seconds)?;
+    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
+    crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
     ensure!(a.rounds >= 1, "--rounds must be at least 1");
     let model = a.checkpoint.clone().unwrap_or_else(crate::lab::default_model);
     let m = crate::lab::model::Model::load(&model)?;

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use super::PhysicsArgs;
 use crate::control::check::{run_scenario, run_sweep, scenarios};
@@ -42,9 +42,21 @@ pub struct CheckArgs {
     pub physics: PhysicsArgs,
 }
 
+/// The most seeds per scenario, and styles per robot in a sweep (each a walk of its
+/// seconds; more is a typo, run with nothing written until its end).
+const MAX_RUNS: u64 = 100_000;
+
 pub fn run(a: CheckArgs) -> Result<()> {
-    if a.seeds == 0 {
-        anyhow::bail!("--seeds must be at least 1");
+    if !(1..=MAX_RUNS).contains(&a.seeds) {
+        anyhow::bail!("--seeds {}: must be 1..={MAX_RUNS}", a.seeds);
+    }
+    super::check_once("--robots", &a.robots)?;
+    // Each kind's flags with it, not ignored without a word.
+    if a.sweep.is_none() && a.sweep_out.is_some() {
+        anyhow::bail!("--sweep-out writes the sweep's styles: give --sweep STYLES too");
+    }
+    if a.sweep.is_some() && (a.only.is_some() || a.contacts) {
+        anyhow::bail!("--only and --contacts choose and list the scenarios, which --sweep does not run");
     }
     if let Some(n) = a.sweep {
         return sweep(&a, n);
@@ -102,10 +114,10 @@ pub fn run(a: CheckArgs) -> Result<()> {
 }
 
 fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
-    if n == 0 {
-        anyhow::bail!("--sweep needs at least 1 style");
+    if !(1..=MAX_RUNS).contains(&n) {
+        anyhow::bail!("--sweep {n}: must be 1..={MAX_RUNS} styles");
     }
-    crate::control::stand::check_duration(a.sweep_seconds)?;
+    crate::control::stand::check_duration(a.sweep_seconds).context("--sweep-seconds")?;
     // The folder is made (and a bad path found) before the sweep runs, not after.
     if let Some(path) = &a.sweep_out {
         // F.csv names the files F-<robot>.csv: a folder (`out/`) or another extension

@@ -137,23 +137,24 @@ fn progress_bar(total: usize, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
+/// The most cells per velocity dimension `--c` takes; and the cells of all its values
+/// together, per setting, are at most `MAX_C`^3 (2.1 M, 34 MB of archive): c = 256 held
+/// 0.4 GB and wrote 84 MB of JSON for each setting, 16 values near it 5 GB.
+pub const MAX_C: usize = 128;
+
 fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<SweepConfig> {
-    let max_c = (crate::eval::archive::MAX_CELLS as f64).cbrt().round() as usize;
-    ensure!(common.c.iter().all(|&c| (1..=max_c).contains(&c)), "--c values must be in 1..={max_c} (cells per velocity dimension), got {:?}", common.c);
+    if let Some(c) = common.c.iter().find(|&&c| !(1..=MAX_C).contains(&c)) {
+        bail!("--c {c}: each must be 1..={MAX_C} (cells per velocity dimension)");
+    }
+    let cells: usize = common.c.iter().map(|c| c.pow(3)).sum();
+    ensure!(cells <= MAX_C.pow(3), "--c {}: {cells} cells per setting, more than {} (c = {MAX_C} alone; each setting keeps an archive per c, and writes each in its results)", common.c.iter().map(usize::to_string).collect::<Vec<_>>().join(","), MAX_C.pow(3));
     ensure!(common.steps >= 1, "--steps must be at least 1");
     // The evaluations are listed before any runs: 1e11 of them hung in the listing.
     ensure!((1..=MAX_EVALS).contains(&common.evals), "--evals must be 1..={MAX_EVALS} (got {})", common.evals);
     ensure!(tasks.iter().all(|t| !t.trim().is_empty()), "--tasks has an empty name: {:?}", tasks.join(","));
-    // A value twice would run its evaluations twice into one table cell.
-    if let Some(t) = repeated(&tasks) {
-        bail!("--tasks names {t} twice");
-    }
-    if let Some(x) = repeated(&xs) {
-        bail!("--x names {x} twice");
-    }
-    if let Some(c) = repeated(&common.c) {
-        bail!("--c names {c} twice");
-    }
+    super::check_once("--tasks", &tasks)?;
+    super::check_once("--x", &xs)?;
+    super::check_once("--c", &common.c)?;
     let params = common.physics.params();
     params.validate()?;
     crate::control::stand::check_duration(common.steps as f64 / params.control_hz).context("--steps")?;
@@ -177,10 +178,6 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
 }
 
 /// The first value of `values` that an earlier one equals.
-fn repeated<T: PartialEq>(values: &[T]) -> Option<&T> {
-    values.iter().enumerate().find_map(|(i, v)| values[..i].contains(v).then_some(v))
-}
-
 /// Removes `NAME.rrd`, an earlier run's recording beside results just written (`what`)
 /// that would pass for theirs; whether there was one.
 fn remove_earlier_rrd(out: &Path, what: &str) -> Result<bool> {
@@ -295,7 +292,7 @@ const MAX_X: f64 = 50.0;
 
 /// An evaluation's `--x`: a number within [`MAX_X`].
 fn check_x(x: f64) -> Result<()> {
-    ensure!(x.is_finite() && x.abs() <= MAX_X, "--x {x}: must be a number in [-{MAX_X}, {MAX_X}] (`--mode baseline` and `--mode policy` are the limits)");
+    ensure!(x.is_finite() && x.abs() <= MAX_X, "--x {x}: must be a number in [-{MAX_X}, {MAX_X}] (its limits, Phi alone and pi alone, are `eval --mode baseline|policy` and rows of the sweep's own)");
     Ok(())
 }
 

@@ -154,7 +154,7 @@ fn check_args(a: &LabArgs) -> Result<()> {
     if let Some(task) = &a.task {
         crate::sim::scene::Scene::load(&default_scene_path(), 1.0, Some(task)).context("--task")?;
     }
-    crate::control::stand::check_duration(a.seconds)?;
+    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
     if let Some(p) = &a.screenshot {
         crate::fsutil::check_output("--screenshot", p, "png", &[])?;
     }

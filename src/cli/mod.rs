@@ -28,6 +28,15 @@ pub fn check_threads(flag: &str, n: Option<usize>) -> Result<()> {
     Ok(())
 }
 
+/// A list flag's values, each once: one named twice ran (and printed, or wrote its
+/// file) twice, or went into one table cell twice.
+pub fn check_once<T: PartialEq + std::fmt::Display>(flag: &str, values: &[T]) -> Result<()> {
+    if let Some(v) = values.iter().enumerate().find_map(|(i, v)| values[..i].contains(v).then_some(v)) {
+        anyhow::bail!("{flag} names {v} twice");
+    }
+    Ok(())
+}
+
 #[derive(Parser, Debug)]
 #[command(name = "dldl", version, about = "DLDL lab: Unitree humanoids in a simulated warehouse, recorded to Rerun")]
 pub struct Cli {

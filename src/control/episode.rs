@@ -105,7 +105,7 @@ pub fn control_steps(seconds: f64, control_hz: f64) -> Result<u64> {
     crate::sim::check_control_hz(control_hz)?;
     let steps = (seconds * control_hz).round() as u64;
     if steps == 0 {
-        bail!("an episode of {seconds} s is shorter than one control step ({} s)", 1.0 / control_hz);
+        bail!("an episode of {} s is shorter than one control step ({} s)", crate::sim::readable(seconds), 1.0 / control_hz);
     }
     Ok(steps)
 }

@@ -91,11 +91,11 @@ pub struct StandReport {
 /// A run length must be a positive number of seconds, at most [`MAX_SECONDS`].
 pub fn check_duration(seconds: f64) -> anyhow::Result<()> {
     if !(seconds.is_finite() && seconds > 0.0) {
-        anyhow::bail!("duration {seconds} s must be a positive, finite number of seconds");
+        anyhow::bail!("duration {} s must be a positive, finite number of seconds", crate::sim::readable(seconds));
     }
     // Episodes hold their steps in memory: a typo of 1e12 s must not ask for petabytes.
     if seconds > MAX_SECONDS {
-        anyhow::bail!("duration {seconds} s is over a day ({MAX_SECONDS} s), the longest this runs");
+        anyhow::bail!("duration {} s is over a day ({MAX_SECONDS} s), the longest this runs", crate::sim::readable(seconds));
     }
     Ok(())
 }

@@ -169,6 +169,12 @@ impl GaitStyle {
         if let Some((name, v)) = Self::names().iter().zip(self.to_array()).find(|(_, v)| !v.is_finite()) {
             bail!("gait style parameter {name} is {v}, not finite");
         }
+        // Lengths (m), angles (rad), speeds and rates past 10, or a step over 10 s, are
+        // no gait of a humanoid: a stance_width of 1e308 was warned of, run, and its
+        // first step's leg IK gave a NaN action.
+        if let Some((name, v)) = Self::names().iter().zip(self.to_array()).find(|(_, v)| v.abs() > MAX_STYLE_VALUE) {
+            bail!("gait style parameter {name} is {v:e}: past {MAX_STYLE_VALUE} (m, rad, m/s, rad/s or s), no humanoid's gait");
+        }
         // What the walker can take at all (the documented ranges are narrower).
         let rules = [
             (self.step_duration > 0.1, "step_duration", self.step_duration, "must be over 0.1 s"),
@@ -183,6 +189,9 @@ impl GaitStyle {
         Ok(())
     }
 }
+
+/// The largest magnitude [`GaitStyle::validate`] takes of any parameter.
+pub const MAX_STYLE_VALUE: f64 = 10.0;
 
 /// Distance between the sole centres in the default pose.
 fn robot_stance_width(robot: &Robot) -> f64 {

@@ -51,6 +51,10 @@ pub fn default_action_noise(task: &str) -> f64 {
     }
 }
 
+/// The most episodes one dataset is collected with: a million of 20 s is about 0.5 TB
+/// (4294967295 had run on; more is a typo).
+pub const MAX_EPISODES: u32 = 1_000_000;
+
 /// The largest `--action-noise` taken (action units).
 pub const MAX_ACTION_NOISE: f64 = 2.0;
 
@@ -69,8 +73,8 @@ impl CollectConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        if self.episodes == 0 {
-            bail!("--episodes must be at least 1");
+        if !(1..=MAX_EPISODES).contains(&self.episodes) {
+            bail!("--episodes {}: must be 1..={MAX_EPISODES}", self.episodes);
         }
         crate::control::stand::check_duration(self.seconds).context("--seconds")?;
         self.params.validate()?;

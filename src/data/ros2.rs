@@ -201,9 +201,7 @@ fn within_limits(robot: &Robot, targets: &[f64]) -> (Vec<f64>, usize) {
 
 /// Converts the bag at `bag` for `robot` into the dataset `out` (task label `task`).
 pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, task: &str, out: &Path) -> Result<ImportReport> {
-    if !(control_hz.is_finite() && control_hz > 0.0 && control_hz <= 10_000.0) {
-        bail!("control rate {control_hz} Hz must be in (0, 10000]");
-    }
+    crate::sim::check_control_hz(control_hz)?;
     // Log times stay integer nanoseconds until made relative to the first message:
     // absolute epoch seconds in f64 are only good to ~0.2 us, which moved samples
     // stamped on a control tick to the tick before.

@@ -138,7 +138,8 @@ pub fn save_with_window(dldl: &Dldl, layout: &Layout, norm: &Normalizer, path: &
     // An update can leave NaN weights (or an infinite Adam moment) behind a finite loss:
     // they must not replace the last good checkpoint, which resuming could then not read.
     if let Some((name, i)) = non_finite(tensors.iter().map(|(n, t)| (n, t))) {
-        bail!("not saved at step {}: `{name}` holds a non-finite value at index {i} (the run diverged); {} is as it was", dldl.step, path.display());
+        let kept = if path.exists() { format!("{} is as it was", path.display()) } else { format!("nothing written to {}", path.display()) };
+        bail!("not saved at step {}: `{name}` holds a non-finite value at index {i} (the run diverged: a loss weight or learning rate too large?); {kept}", dldl.step);
     }
 
     let mut meta = HashMap::new();

@@ -45,9 +45,17 @@ impl Default for SimParams {
 }
 
 /// A control rate (`--control-hz`) is a finite positive number.
+/// `x` as a message gives it: in exponent form when it is far from 1 (1e-320 printed
+/// as 320 digits).
+pub fn readable(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-4..1e7).contains(&x.abs()) { format!("{x:e}") } else { x.to_string() }
+}
+
 pub fn check_control_hz(hz: f64) -> Result<()> {
-    if !(hz.is_finite() && hz > 0.0) {
-        bail!("--control-hz {hz}: the control rate must be a finite positive number");
+    // A period under a second, and no shorter than the shortest physics step: 1e-320
+    // had passed as positive, its period inf, and was blamed on --steps or --seconds.
+    if !(hz.is_finite() && (1.0..=1e4).contains(&hz)) {
+        bail!("--control-hz {}: the control rate must be within [1, 10000] Hz", readable(hz));
     }
     Ok(())
 }
