@@ -105,6 +105,7 @@ fn a_bad_scene_file_is_an_error_naming_it() {
     let good = std::fs::read_to_string(default_scene_path()).unwrap();
     for (from, to, says) in [
         ("floor_friction = 1.0", "floor_friction = -1.0", "floor_friction"),
+        ("floor_friction = 1.0", "floor_friction = 1e308", "floor_friction 1e308 must be a number in [0, 10]"),
         ("size = [0.4, 0.4, 0.4]", "size = [0.4, 0.0, 0.4]", "size"),
         // parry's contact query panicked on this box (an index out of bounds in EPA).
         ("size = [0.4, 0.4, 0.4]", "size = [1e20, 0.4, 0.4]", "within 10000 robot heights"),
@@ -126,6 +127,11 @@ fn a_bad_scene_file_is_an_error_naming_it() {
         let e = format!("{:#}", Scene::load(&p, 1.3, None).unwrap_err());
         assert!(e.contains("broken.toml") && e.contains(says), "{to}: {e}");
     }
+    // A bad object in a zone not loaded is the scene's error too: `collect` of one
+    // zone had taken a scene that `eval` of all refused.
+    std::fs::write(&p, good.replace("size = [3.6, 0.68, 0.5]", "size = [0.0, -0.5, nan]")).unwrap();
+    let e = format!("{:#}", Scene::load(&p, 1.3, Some("open")).unwrap_err());
+    assert!(e.contains("zone 'side' object 'conveyor_belt': size must be positive"), "{e}");
 }
 
 /// The start check's footprint (`START_FOOTPRINT`) holds both robots standing in their

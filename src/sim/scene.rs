@@ -173,8 +173,9 @@ impl Scene {
         if !(scale.is_finite() && scale > 0.1) {
             bail!("robot height {scale} m is not a height");
         }
-        if !(spec.floor_friction.is_finite() && spec.floor_friction >= 0.0) {
-            bail!("floor_friction {} must be a number >= 0", spec.floor_friction);
+        // Past 10 no floor is (rubber on concrete is about 1); 1e308 had been taken.
+        if !(spec.floor_friction.is_finite() && (0.0..=10.0).contains(&spec.floor_friction)) {
+            bail!("floor_friction {} must be a number in [0, 10]", super::readable(spec.floor_friction));
         }
         for (i, z) in spec.zones.iter().enumerate() {
             if spec.zones[..i].iter().any(|o| o.name == z.name) {
@@ -188,6 +189,16 @@ impl Scene {
             if let Some(v) = &z.view {
                 if !v.eye.iter().chain(&v.target).all(|x| x.is_finite()) || v.eye == v.target {
                     bail!("zone '{}': the view's eye and target must be finite and apart", z.name);
+                }
+            }
+            // Every zone's objects, not only the one loaded: `collect` on one zone had
+            // taken a scene that `eval` of all of them refused.
+            for o in &z.objects {
+                if !o.size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= MAX_EXTENT) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
+                    bail!("zone '{}' object '{}': size must be positive, and numbers finite, all within {MAX_EXTENT} robot heights", z.name, o.name);
+                }
+                if !OBJECT_KINDS.contains(&o.kind.as_str()) {
+                    bail!("zone '{}' object '{}': kind '{}' is none of {} (the navigator steers around 'obstacle's only)", z.name, o.name, o.kind, OBJECT_KINDS.join(", "));
                 }
             }
         }
@@ -225,12 +236,6 @@ impl Scene {
                 }),
             });
             for o in &z.objects {
-                if !o.size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= MAX_EXTENT) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
-                    bail!("zone '{}' object '{}': size must be positive, and numbers finite, all within {MAX_EXTENT} robot heights", z.name, o.name);
-                }
-                if !OBJECT_KINDS.contains(&o.kind.as_str()) {
-                    bail!("zone '{}' object '{}': kind '{}' is none of {} (the navigator steers around 'obstacle's only)", z.name, o.name, o.kind, OBJECT_KINDS.join(", "));
-                }
                 let c = Vector3::from(o.center) * scale;
                 scene.objects.push(SceneObject {
                     name: o.name.clone(),
