@@ -27,6 +27,9 @@ pub const MAX_MI_LATENT_RANGE: f64 = 1000.0;
 pub const MAX_TRAIN_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
 
 /// Every hyperparameter of the DLDL trainer. Field docs live in `assets/configs/dldl.toml`.
+/// The largest weight a loss term takes (`lambda_mi`, the KL weights).
+pub const MAX_LOSS_WEIGHT: f64 = 1e6;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -218,13 +221,11 @@ impl TrainConfig {
         for (name, v) in [("adam_beta1", self.adam_beta1), ("adam_beta2", self.adam_beta2)] {
             ensure!((0.0..1.0).contains(&v), "{name} must be in [0, 1) (got {v})");
         }
-        ensure!(
-            [self.lambda_mi, self.init_kl_weight, self.posterior_kl_weight].iter().all(|v| v.is_finite() && *v >= 0.0 && (*v as f32).is_finite()),
-            "lambda_mi, init_kl_weight and posterior_kl_weight must be numbers >= 0 within f32's range (got {}, {}, {})",
-            self.lambda_mi,
-            self.init_kl_weight,
-            self.posterior_kl_weight
-        );
+        // Table II's lambda is 1; 1e30 passed, and the run diverged at its second step
+        // with no word of which setting did it.
+        for (name, v) in [("lambda_mi", self.lambda_mi), ("init_kl_weight", self.init_kl_weight), ("posterior_kl_weight", self.posterior_kl_weight)] {
+            ensure!(v.is_finite() && (0.0..=MAX_LOSS_WEIGHT).contains(&v), "{name} must be a number in [0, {MAX_LOSS_WEIGHT:e}] (got {v:e})");
+        }
         // exp(2 * 20) is 2e17, past any action's variance; further would overflow f32's exp.
         for (name, v) in [("log_std_min", self.log_std_min), ("log_std_max", self.log_std_max)] {
             ensure!(v.is_finite() && v.abs() <= 20.0, "{name} must be a number in [-20, 20] (got {v})");
@@ -407,6 +408,10 @@ mod tests {
             assert!(e.contains("within f32's range"), "{v}: {e}");
         }
         TrainConfig::load(None, &["mi_latent_range=1e-30".into()]).unwrap();
+        for v in ["lambda_mi=1e30", "init_kl_weight=-1", "posterior_kl_weight=nan"] {
+            let e = format!("{:#}", TrainConfig::load(None, &[v.into()]).unwrap_err());
+            assert!(e.contains(&format!("{} must be a number in [0, 1e6]", v.split('=').next().unwrap())), "{v}: {e}");
+        }
         let e = format!("{:#}", TrainConfig::load(None, &["mi_latent_range=3e38".into()]).unwrap_err());
         assert!(e.contains("mi_latent_range must be at most 1000"), "{e}");
         for v in ["log_std_max=inf", "log_std_min=-1e30"] {
