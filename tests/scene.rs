@@ -132,6 +132,11 @@ fn a_bad_scene_file_is_an_error_naming_it() {
     std::fs::write(&p, good.replace("size = [3.6, 0.68, 0.5]", "size = [0.0, -0.5, nan]")).unwrap();
     let e = format!("{:#}", Scene::load(&p, 1.3, Some("open")).unwrap_err());
     assert!(e.contains("zone 'side' object 'conveyor_belt': size must be positive"), "{e}");
+    let side_task = "-1.5707963267948966], direction = [1.0, 0.0], goal_distance = 2.4";
+    assert!(good.contains(side_task));
+    std::fs::write(&p, good.replace(side_task, "-1.5707963267948966], direction = [1.0, 0.0], goal_distance = 0.0")).unwrap();
+    let e = format!("{:#}", Scene::load(&p, 1.3, Some("open")).unwrap_err());
+    assert!(e.contains("zone 'side': task needs a direction and a positive goal distance"), "{e}");
 }
 
 /// The start check's footprint (`START_FOOTPRINT`) holds both robots standing in their

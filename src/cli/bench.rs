@@ -82,8 +82,8 @@ pub struct TrainBenchArgs {
     /// 2nd iteration, so the times are taken in pairs.
     #[arg(long, default_value_t = 40, value_parser = parse_even_iters)]
     pub iters: usize,
-    /// Iterations run before the timed ones (not timed).
-    #[arg(long, default_value_t = 6)]
+    /// Iterations run before the timed ones (not timed), at most 1000000.
+    #[arg(long, default_value_t = 6, value_parser = parse_warmup)]
     pub warmup: usize,
     /// CPU threads for the tensor kernels.
     #[arg(long, default_value_t = 2)]
@@ -736,6 +736,15 @@ fn parse_even_iters(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(n) if n >= 2 && n % 2 == 0 && n <= 1_000_000 => Ok(n),
         Ok(n) => Err(format!("{n}: an even number from 2 to 1000000 (the policy updates every 2nd iteration; the times are taken in pairs)")),
+        Err(e) => Err(format!("'{s}': {e}")),
+    }
+}
+
+/// `bench train --warmup`: at most a million (more is a typo, run untimed).
+fn parse_warmup(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n <= 1_000_000 => Ok(n),
+        Ok(n) => Err(format!("{n}: at most 1000000 warm-up iterations")),
         Err(e) => Err(format!("'{s}': {e}")),
     }
 }

@@ -28,12 +28,12 @@ pub struct CheckArgs {
     /// documented `[gait]` ranges on flat floor; print survival and velocity spread.
     #[arg(long, value_name = "STYLES")]
     pub sweep: Option<u64>,
-    /// Seconds per style in the sweep.
-    #[arg(long, default_value_t = 20.0)]
-    pub sweep_seconds: f64,
-    /// First seed of the sweep (style i uses seed + i).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seconds per style in the sweep [default: 20].
+    #[arg(long)]
+    pub sweep_seconds: Option<f64>,
+    /// First seed of the sweep (style i uses seed + i) [default: 0].
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Write every sweep style and its outcome to this CSV (one file per robot:
     /// `<stem>-<robot>.csv`).
     #[arg(long, value_name = "CSV")]
@@ -52,16 +52,17 @@ pub fn run(a: CheckArgs) -> Result<()> {
     }
     super::check_once("--robots", &a.robots)?;
     // Each kind's flags with it, not ignored without a word.
-    if a.sweep.is_none() && a.sweep_out.is_some() {
-        anyhow::bail!("--sweep-out writes the sweep's styles: give --sweep STYLES too");
+    if a.sweep.is_none() && (a.sweep_out.is_some() || a.sweep_seconds.is_some() || a.seed.is_some()) {
+        anyhow::bail!("--sweep-out, --sweep-seconds and --seed set the sweep's styles: give --sweep STYLES too");
     }
     if a.sweep.is_some() && (a.only.is_some() || a.contacts) {
         anyhow::bail!("--only and --contacts choose and list the scenarios, which --sweep does not run");
     }
-    if let Some(n) = a.sweep {
-        return sweep(&a, n);
-    }
+    // Every robot found before the first is run.
     let robots: Vec<(&String, Arc<Robot>)> = a.robots.iter().map(|n| Ok((n, Arc::new(Robot::by_name(n)?.for_walking())))).collect::<Result<_>>()?;
+    if let Some(n) = a.sweep {
+        return sweep(&a, &robots, n);
+    }
     let picked = |robot: &Robot| scenarios(robot).into_iter().filter(|s| a.only.as_ref().is_none_or(|o| s.name.contains(o.as_str()))).collect::<Vec<_>>();
     // Names differ between robots (their speeds): --only must match some robot's.
     if robots.iter().all(|(_, r)| picked(r).is_empty()) {
@@ -113,11 +114,14 @@ pub fn run(a: CheckArgs) -> Result<()> {
     Ok(())
 }
 
-fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
+fn sweep(a: &CheckArgs, robots: &[(&String, Arc<Robot>)], n: u64) -> Result<()> {
+    let (seconds, seed) = (a.sweep_seconds.unwrap_or(20.0), a.seed.unwrap_or(0));
     if !(1..=MAX_RUNS).contains(&n) {
         anyhow::bail!("--sweep {n}: must be 1..={MAX_RUNS} styles");
     }
-    crate::control::stand::check_duration(a.sweep_seconds).context("--sweep-seconds")?;
+    crate::control::stand::check_duration(seconds).context("--sweep-seconds")?;
+    a.physics.params().validate()?;
+    crate::control::episode::control_steps(seconds, a.physics.params().control_hz).context("--sweep-seconds")?;
     // The folder is made (and a bad path found) before the sweep runs, not after.
     if let Some(path) = &a.sweep_out {
         // F.csv names the files F-<robot>.csv: a folder (`out/`) or another extension
@@ -135,15 +139,14 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
         }
         crate::fsutil::create_parent(path)?;
     }
-    for name in &a.robots {
-        let robot = Arc::new(Robot::by_name(name)?.for_walking());
+    for (name, robot) in robots {
         let t = Instant::now();
-        let out = run_sweep(&robot, n, a.sweep_seconds, a.seed, a.physics.params())?;
+        let out = run_sweep(robot, n, seconds, seed, a.physics.params())?;
         let alive: Vec<_> = out.iter().filter(|o| o.fell_at.is_none()).collect();
         println!(
             "{name}: {} styles x {} s from {}'s [gait] ranges: survived {}/{} ({:.1} %), wall {:.0} s",
             n,
-            a.sweep_seconds,
+            seconds,
             robot.config.path.display(),
             alive.len(),
             out.len(),
@@ -182,7 +185,7 @@ fn sweep(a: &CheckArgs, n: u64) -> Result<()> {
             for (i, o) in out.iter().enumerate() {
                 let style: Vec<String> = o.style.to_array().iter().map(|v| format!("{v:.5}")).collect();
                 let fell = o.fell_at.map(|t| format!("{t:.2}")).unwrap_or_default();
-                text += &format!("{},{},{fell},{:.5},{:.5},{:.5}\n", a.seed + i as u64, style.join(","), o.velocity.x, o.velocity.y, o.velocity.z);
+                text += &format!("{},{},{fell},{:.5},{:.5},{:.5}\n", seed + i as u64, style.join(","), o.velocity.x, o.velocity.y, o.velocity.z);
             }
             crate::fsutil::write_atomic(&file, &text)?;
             println!("  wrote {}", file.display());

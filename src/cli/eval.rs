@@ -146,6 +146,7 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     if let Some(c) = common.c.iter().find(|&&c| !(1..=MAX_C).contains(&c)) {
         bail!("--c {c}: each must be 1..={MAX_C} (cells per velocity dimension)");
     }
+    super::check_once("--c", &common.c)?;
     let cells: usize = common.c.iter().map(|c| c.pow(3)).sum();
     ensure!(cells <= MAX_C.pow(3), "--c {}: {cells} cells per setting, more than {} (c = {MAX_C} alone; each setting keeps an archive per c, and writes each in its results)", common.c.iter().map(usize::to_string).collect::<Vec<_>>().join(","), MAX_C.pow(3));
     ensure!(common.steps >= 1, "--steps must be at least 1");
@@ -154,7 +155,6 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     ensure!(tasks.iter().all(|t| !t.trim().is_empty()), "--tasks has an empty name: {:?}", tasks.join(","));
     super::check_once("--tasks", &tasks)?;
     super::check_once("--x", &xs)?;
-    super::check_once("--c", &common.c)?;
     let params = common.physics.params();
     params.validate()?;
     crate::control::stand::check_duration(common.steps as f64 / params.control_hz).context("--steps")?;
@@ -177,7 +177,6 @@ fn config(common: &EvalCommon, tasks: Vec<String>, xs: Vec<f64>) -> Result<Sweep
     })
 }
 
-/// The first value of `values` that an earlier one equals.
 /// Removes `NAME.rrd`, an earlier run's recording beside results just written (`what`)
 /// that would pass for theirs; whether there was one.
 fn remove_earlier_rrd(out: &Path, what: &str) -> Result<bool> {

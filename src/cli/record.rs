@@ -119,7 +119,8 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 pub fn record(a: RecordArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds).context("--seconds")?;
     // Before the file is made: an error from the first step on leaves it as `.partial`.
-    crate::control::episode::control_steps(a.seconds, a.physics.params().control_hz)?;
+    a.physics.params().validate()?;
+    crate::control::episode::control_steps(a.seconds, a.physics.params().control_hz).context("--seconds")?;
     if a.controller == Controller::Stand && a.checkpoint.is_none() && ((a.speed, a.lateral, a.turn) != (0.0, 0.0, 0.0) || !a.style.is_empty()) {
         bail!("--speed, --lateral, --turn and --style command the walking controller: add --controller walk");
     }
@@ -178,7 +179,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
             let sim = Sim::at_task(robot.clone(), &a.scene, &task, a.alone, a.physics.params())?;
             // Named by their flags, not by the style parameters they set.
             for (flag, v) in [("--speed", a.speed), ("--lateral", a.lateral), ("--turn", a.turn)] {
-                anyhow::ensure!(v.is_finite() && v.abs() <= crate::control::walk::MAX_STYLE_VALUE, "{flag} {v}: must be a number within +-{}", crate::control::walk::MAX_STYLE_VALUE);
+                anyhow::ensure!(v.is_finite() && v.abs() <= crate::control::walk::MAX_STYLE_VALUE, "{flag} {}: must be a number within +-{}", crate::sim::readable(v), crate::control::walk::MAX_STYLE_VALUE);
             }
             let mut style = GaitStyle::forward(&robot, a.speed);
             style.lateral_speed = a.lateral;
@@ -269,6 +270,8 @@ fn print_report(sim: &Sim, r: &StandReport) {
 
 pub fn stand(a: StandArgs) -> Result<()> {
     crate::control::stand::check_duration(a.seconds).context("--seconds")?;
+    a.physics.params().validate()?;
+    crate::control::episode::control_steps(a.seconds, a.physics.params().control_hz).context("--seconds")?;
     let robot = Arc::new(Robot::by_name(&a.robot)?);
     let mut sim = Sim::new(robot.clone(), None, a.physics.params())?;
     let ctrl = StandController::new(robot);

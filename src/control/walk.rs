@@ -173,7 +173,7 @@ impl GaitStyle {
         // no gait of a humanoid: a stance_width of 1e308 was warned of, run, and its
         // first step's leg IK gave a NaN action.
         if let Some((name, v)) = Self::names().iter().zip(self.to_array()).find(|(_, v)| v.abs() > MAX_STYLE_VALUE) {
-            bail!("gait style parameter {name} is {v:e}: past {MAX_STYLE_VALUE} (m, rad, m/s, rad/s or s), no humanoid's gait");
+            bail!("gait style parameter {name} is {}: past {MAX_STYLE_VALUE} (m, rad, m/s, rad/s or s), no humanoid's gait", crate::sim::readable(v));
         }
         // What the walker can take at all (the documented ranges are narrower).
         let rules = [

@@ -79,7 +79,7 @@ impl CollectConfig {
         crate::control::stand::check_duration(self.seconds).context("--seconds")?;
         self.params.validate()?;
         // Before the dataset's file is made: a run refused here leaves none.
-        crate::control::episode::control_steps(self.seconds, self.params.control_hz)?;
+        crate::control::episode::control_steps(self.seconds, self.params.control_hz).context("--seconds")?;
         if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
             bail!("--action-noise {} must be finite and >= 0", self.action_noise);
         }

@@ -26,10 +26,10 @@ pub const MAX_MI_LATENT_RANGE: f64 = 1000.0;
 /// each size can be within its bound and their product still far past any memory.
 pub const MAX_TRAIN_BYTES: f64 = 16.0 * (1u64 << 30) as f64;
 
-/// Every hyperparameter of the DLDL trainer. Field docs live in `assets/configs/dldl.toml`.
 /// The largest weight a loss term takes (`lambda_mi`, the KL weights).
 pub const MAX_LOSS_WEIGHT: f64 = 1e6;
 
+/// Every hyperparameter of the DLDL trainer. Field docs live in `assets/configs/dldl.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -224,7 +224,7 @@ impl TrainConfig {
         // Table II's lambda is 1; 1e30 passed, and the run diverged at its second step
         // with no word of which setting did it.
         for (name, v) in [("lambda_mi", self.lambda_mi), ("init_kl_weight", self.init_kl_weight), ("posterior_kl_weight", self.posterior_kl_weight)] {
-            ensure!(v.is_finite() && (0.0..=MAX_LOSS_WEIGHT).contains(&v), "{name} must be a number in [0, {MAX_LOSS_WEIGHT:e}] (got {v:e})");
+            ensure!(v.is_finite() && (0.0..=MAX_LOSS_WEIGHT).contains(&v), "{name} must be a number in [0, {MAX_LOSS_WEIGHT:e}] (got {})", crate::sim::readable(v));
         }
         // exp(2 * 20) is 2e17, past any action's variance; further would overflow f32's exp.
         for (name, v) in [("log_std_min", self.log_std_min), ("log_std_max", self.log_std_max)] {

@@ -44,13 +44,13 @@ impl Default for SimParams {
     }
 }
 
-/// A control rate (`--control-hz`) is a finite positive number.
 /// `x` as a message gives it: in exponent form when it is far from 1 (1e-320 printed
 /// as 320 digits).
 pub fn readable(x: f64) -> String {
     if x != 0.0 && x.is_finite() && !(1e-4..1e7).contains(&x.abs()) { format!("{x:e}") } else { x.to_string() }
 }
 
+/// A control rate (`--control-hz`) within [1, 10000] Hz.
 pub fn check_control_hz(hz: f64) -> Result<()> {
     // A period under a second, and no shorter than the shortest physics step: 1e-320
     // had passed as positive, its period inf, and was blamed on --steps or --seconds.

@@ -186,12 +186,15 @@ impl Scene {
             if !numbers.into_iter().all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
                 bail!("zone '{}': origin and task numbers must be finite and within {MAX_EXTENT} robot heights", z.name);
             }
+            if !(Vector2::from(t.direction).norm() > 1e-9 && t.goal_distance > 0.0) {
+                bail!("zone '{}': task needs a direction and a positive goal distance", z.name);
+            }
             if let Some(v) = &z.view {
                 if !v.eye.iter().chain(&v.target).all(|x| x.is_finite()) || v.eye == v.target {
                     bail!("zone '{}': the view's eye and target must be finite and apart", z.name);
                 }
             }
-            // Every zone's objects, not only the one loaded: `collect` on one zone had
+            // Every zone's task and objects, not only the one loaded: `collect` on one zone had
             // taken a scene that `eval` of all of them refused.
             for o in &z.objects {
                 if !o.size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= MAX_EXTENT) || !o.center.iter().chain([&o.yaw]).all(|v| v.is_finite() && v.abs() <= MAX_EXTENT) {
@@ -216,10 +219,6 @@ impl Scene {
         for z in spec.zones.iter().filter(|z| only.is_none_or(|n| n == z.name)) {
             let origin = if only.is_some() { Vector2::zeros() } else { Vector2::from(z.origin) * scale };
             let d = Vector2::from(z.task.direction);
-            if !(d.norm() > 1e-9 && z.task.goal_distance > 0.0) {
-                // (finite: checked above)
-                bail!("zone '{}': task needs a direction and a positive goal distance", z.name);
-            }
             let [sx, sy, yaw] = z.task.start;
             scene.tasks.push(Task {
                 name: z.name.clone(),
