@@ -155,8 +155,7 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
 fn fused(a: FusedBenchArgs) -> Result<()> {
     use crate::eval::{Execution, Rollout};
     use crate::learn::act::Policy;
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
-    crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
+    crate::control::episode::control_steps_for("--seconds", a.seconds, SimParams::default().control_hz)?;
     let ck = match &a.checkpoint {
         Some(p) => crate::learn::Checkpoint::read(p)?,
         None => {
@@ -301,8 +300,7 @@ fn pi_against_phi(policy: &crate::learn::act::Policy, z: &[f32], samples: &[(Vec
 }
 
 fn sim(a: SimBenchArgs) -> Result<()> {
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
-    crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
+    crate::control::episode::control_steps_for("--seconds", a.seconds, SimParams::default().control_hz)?;
     // Every value checked before the first is timed: a bad last one had failed after
     // the others' minutes.
     super::check_once("--robots", &a.robots)?;
@@ -438,8 +436,7 @@ fn dataset(a: DatasetBenchArgs) -> Result<()> {
 
 fn controller(a: ControllerBenchArgs) -> Result<()> {
     use crate::control::walk::{GaitStyle, Walker};
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
-    let steps = crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
+    let steps = crate::control::episode::control_steps_for("--seconds", a.seconds, SimParams::default().control_hz)?;
     super::check_once("--robots", &a.robots)?;
     let robots = a.robots.iter().map(|n| Robot::by_name(n).map(|r| Arc::new(r.for_walking())).context("--robots")).collect::<Result<Vec<_>>>()?;
     println!("robot  speed  controller_us_per_step  realtime_x  result");
@@ -566,8 +563,7 @@ fn lab(a: LabBenchArgs) -> Result<()> {
     use crate::eval::{Execution, Rollout};
     use crate::lab::sim_loop::{LoopTimes, OpenViewer};
     use crate::lab::{Controls, LatentChoice, SimLoop};
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
-    crate::control::episode::control_steps(a.seconds, SimParams::default().control_hz).context("--seconds")?;
+    crate::control::episode::control_steps_for("--seconds", a.seconds, SimParams::default().control_hz)?;
     ensure!(a.rounds >= 1, "--rounds must be at least 1");
     let model = a.checkpoint.clone().unwrap_or_else(crate::lab::default_model);
     let m = crate::lab::model::Model::load(&model)?;

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use super::PhysicsArgs;
 use crate::control::check::{run_scenario, run_sweep, scenarios};
@@ -119,9 +119,8 @@ fn sweep(a: &CheckArgs, robots: &[(&String, Arc<Robot>)], n: u64) -> Result<()> 
     if !(1..=MAX_RUNS).contains(&n) {
         anyhow::bail!("--sweep {n}: must be 1..={MAX_RUNS} styles");
     }
-    crate::control::stand::check_duration(seconds).context("--sweep-seconds")?;
     a.physics.params().validate()?;
-    crate::control::episode::control_steps(seconds, a.physics.params().control_hz).context("--sweep-seconds")?;
+    crate::control::episode::control_steps_for("--sweep-seconds", seconds, a.physics.params().control_hz)?;
     // The folder is made (and a bad path found) before the sweep runs, not after.
     if let Some(path) = &a.sweep_out {
         // F.csv names the files F-<robot>.csv: a folder (`out/`) or another extension

@@ -55,8 +55,7 @@ pub fn run(a: CollectArgs) -> Result<()> {
     let robot = Arc::new(Robot::by_name(&a.robot)?.for_walking());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("datasets/{}-{}.mcap", a.robot, a.task)));
     crate::fsutil::check_output("--out", &out, "mcap", &[&a.scene])?;
-    let _hold = crate::data::store::hold_dataset_name(&out)?;
-    crate::data::store::check_replaceable(&out, a.replace)?;
+    let _hold = crate::data::store::hold_replaceable(&out, a.replace)?;
     let cfg = CollectConfig {
         task: a.task.clone(),
         scene: a.scene.clone(),

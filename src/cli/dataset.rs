@@ -82,8 +82,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             if crate::fsutil::same_file(&partial, &bag) {
                 anyhow::bail!("--out {}: the import writes {} first, which is the bag being read; give another name", out.display(), partial.display());
             }
-            let _hold = crate::data::store::hold_dataset_name(&out)?;
-            crate::data::store::check_replaceable(&out, replace)?;
+            let _hold = crate::data::store::hold_replaceable(&out, replace)?;
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry, header_stamps };
             let spin = crate::progress::spinner(format!("importing {}", bag.display()));

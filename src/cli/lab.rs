@@ -154,13 +154,12 @@ fn check_args(a: &LabArgs) -> Result<()> {
     if let Some(task) = &a.task {
         crate::sim::scene::Scene::load(&default_scene_path(), 1.0, Some(task)).context("--task")?;
     }
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
     if let Some(p) = &a.screenshot {
         crate::fsutil::check_output("--screenshot", p, "png", &[])?;
     }
     let params = a.physics.params();
     params.validate()?;
-    crate::control::episode::control_steps(a.seconds, params.control_hz).context("--seconds")?;
+    crate::control::episode::control_steps_for("--seconds", a.seconds, params.control_hz)?;
     for (flag, v) in [("--quit-after", a.quit_after), ("--screenshot-after", Some(a.screenshot_after))] {
         if v.is_some_and(|s| !(s.is_finite() && s >= 0.0)) {
             bail!("{flag} {} is not a number of seconds", v.unwrap_or_default());

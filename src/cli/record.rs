@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 
 use super::PhysicsArgs;
 use crate::control::stand::{run_standing, StandReport};
@@ -117,10 +117,9 @@ pub fn setup(robot: &str, scene_path: &std::path::Path, task: &str, alone: bool,
 }
 
 pub fn record(a: RecordArgs) -> Result<()> {
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
     // Before the file is made: an error from the first step on leaves it as `.partial`.
     a.physics.params().validate()?;
-    crate::control::episode::control_steps(a.seconds, a.physics.params().control_hz).context("--seconds")?;
+    crate::control::episode::control_steps_for("--seconds", a.seconds, a.physics.params().control_hz)?;
     if a.controller == Controller::Stand && a.checkpoint.is_none() && ((a.speed, a.lateral, a.turn) != (0.0, 0.0, 0.0) || !a.style.is_empty()) {
         bail!("--speed, --lateral, --turn and --style command the walking controller: add --controller walk");
     }
@@ -269,9 +268,8 @@ fn print_report(sim: &Sim, r: &StandReport) {
 }
 
 pub fn stand(a: StandArgs) -> Result<()> {
-    crate::control::stand::check_duration(a.seconds).context("--seconds")?;
     a.physics.params().validate()?;
-    crate::control::episode::control_steps(a.seconds, a.physics.params().control_hz).context("--seconds")?;
+    crate::control::episode::control_steps_for("--seconds", a.seconds, a.physics.params().control_hz)?;
     let robot = Arc::new(Robot::by_name(&a.robot)?);
     let mut sim = Sim::new(robot.clone(), None, a.physics.params())?;
     let ctrl = StandController::new(robot);

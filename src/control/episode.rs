@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use nalgebra::{Vector2, Vector3};
 
 use super::walk::{GaitStyle, WalkInfo, WalkStatus, Walker};
@@ -99,10 +99,12 @@ pub struct Episode {
     obs: Vec<f64>,
 }
 
-/// The control steps an episode of `seconds` runs at `control_hz`: at least one.
+/// The control steps an episode of `seconds` runs at `control_hz`: a run length
+/// ([`super::stand::check_duration`]) of at least one step.
 pub fn control_steps(seconds: f64, control_hz: f64) -> Result<u64> {
     // The rate's own error, not an episode "shorter than inf s".
     crate::sim::check_control_hz(control_hz)?;
+    super::stand::check_duration(seconds)?;
     let steps = (seconds * control_hz).round() as u64;
     if steps == 0 {
         bail!("an episode of {} s is shorter than one control step ({} s)", crate::sim::readable(seconds), 1.0 / control_hz);
@@ -110,16 +112,22 @@ pub fn control_steps(seconds: f64, control_hz: f64) -> Result<u64> {
     Ok(steps)
 }
 
+/// [`control_steps`] of a length given as `flag`, which its errors name (the rate's
+/// own error is the rate's, not `flag`'s).
+pub fn control_steps_for(flag: &str, seconds: f64, control_hz: f64) -> Result<u64> {
+    crate::sim::check_control_hz(control_hz)?;
+    control_steps(seconds, control_hz).with_context(|| flag.to_string())
+}
+
 impl Episode {
     /// An episode from the sim's current state, the walker started with `style`.
     pub fn new(sim: Sim, style: GaitStyle, direction: Vector2<f64>, seconds: f64) -> Result<Self> {
-        super::stand::check_duration(seconds)?;
+        let max_steps = control_steps(seconds, sim.params.control_hz)?;
         let robot = sim.robot.clone();
         let state = sim.state();
         let walker = Walker::new(robot.clone(), &state, style, 1.0 / sim.params.control_hz)?;
         let prev_action = vec![0.0; robot.model.joints.len()];
         let obs = observe(&robot, &state, &prev_action, walker.gait_phase());
-        let max_steps = control_steps(seconds, sim.params.control_hz)?;
         let direction = if direction.norm() > 1e-9 { direction.normalize() } else { bail!("episode direction is zero") };
         Ok(Self { reward: Reward::for_robot(&robot), sim, walker, direction, end_on_contact: false, max_steps, steps: 0, obs })
     }

@@ -111,7 +111,6 @@ pub fn run_standing(
     seconds: f64,
     mut on_step: impl FnMut(u64, &SimState, &crate::sim::Contacts, &BalanceInfo) -> anyhow::Result<()>,
 ) -> anyhow::Result<StandReport> {
-    check_duration(seconds)?;
     let steps = crate::control::episode::control_steps(seconds, sim.params.control_hz)?;
     let centre = sole_centre(&sim.robot);
     let feet = sim.robot.feet;

@@ -76,10 +76,9 @@ impl CollectConfig {
         if !(1..=MAX_EPISODES).contains(&self.episodes) {
             bail!("--episodes {}: must be 1..={MAX_EPISODES}", self.episodes);
         }
-        crate::control::stand::check_duration(self.seconds).context("--seconds")?;
         self.params.validate()?;
         // Before the dataset's file is made: a run refused here leaves none.
-        crate::control::episode::control_steps(self.seconds, self.params.control_hz).context("--seconds")?;
+        crate::control::episode::control_steps_for("--seconds", self.seconds, self.params.control_hz)?;
         if !(self.action_noise.is_finite() && self.action_noise >= 0.0) {
             bail!("--action-noise {} must be finite and >= 0", self.action_noise);
         }

@@ -672,11 +672,19 @@ pub fn hold_dataset_name(out: &Path) -> Result<crate::fsutil::OutputLock> {
     crate::fsutil::OutputLock::take(&crate::fsutil::with_suffix(out, ".dataset"), DATASET_WRITERS)
 }
 
-/// A dataset `collect` or `import-ros2` is to write at `out`: a file there is kept
-/// unless `replace`, and even then written over only if it is a dataset of this
-/// tool's (read as far as its first message) or empty; a ROS 2 bag, or any other
-/// file at the name, is not.
-pub fn check_replaceable(out: &Path, replace: bool) -> Result<()> {
+/// The dataset `collect` or `import-ros2` is to write at `out`, held
+/// ([`hold_dataset_name`]) and then checked as [`check_replaceable`]: held first, so
+/// that no other run moves its file there after the check.
+pub fn hold_replaceable(out: &Path, replace: bool) -> Result<crate::fsutil::OutputLock> {
+    let hold = hold_dataset_name(out)?;
+    check_replaceable(out, replace)?;
+    Ok(hold)
+}
+
+/// A dataset at `out` is kept unless `replace`, and even then written over only if it
+/// is a dataset of this tool's (read as far as its first message) or empty; a ROS 2
+/// bag, or any other file at the name, is not.
+fn check_replaceable(out: &Path, replace: bool) -> Result<()> {
     let Ok(meta) = std::fs::metadata(out) else { return Ok(()) };
     if !replace {
         bail!("{} exists: pass --replace to write over it, or choose another --out", out.display());

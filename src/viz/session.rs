@@ -216,14 +216,14 @@ impl StepLog {
             match &self.map {
                 Some(map) => log_latent_map(&self.rec, map)?,
                 None => {
-                    self.rec.log(paths::LATENT_MAP_LIBRARY, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
-                    self.rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+                    self.rec.log(paths::LATENT_MAP_LIBRARY, &no_points())?;
+                    self.rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &no_points())?;
                 }
             }
         }
         if std::mem::take(&mut self.clear_point) {
-            self.rec.log(self.paths.latent_map.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
-            self.rec.log(self.paths.latent_map_margin.clone(), &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?;
+            self.rec.log(self.paths.latent_map.clone(), &no_points())?;
+            self.rec.log(self.paths.latent_map_margin.clone(), &no_points())?;
         }
         if latent != self.last_latent.as_slice() {
             if let Some(map) = &self.map {
@@ -427,10 +427,7 @@ fn log_latent_map(rec: &RecordingStream, map: &LatentMap) -> Result<()> {
             .with_colors([[170u8, 170, 170]])
             .with_labels(map.labels.iter().map(|l| l.as_str())),
     )?;
-    match library_frame(map) {
-        Some(corners) => rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &unseen(corners))?,
-        None => rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &rerun::Points2D::new(Vec::<[f32; 2]>::new()))?,
-    }
+    rec.log(paths::LATENT_MAP_LIBRARY_MARGIN, &library_frame(map).map_or_else(no_points, unseen))?;
     Ok(())
 }
 
@@ -450,6 +447,11 @@ fn library_frame(map: &LatentMap) -> Option<[[f32; 2]; 2]> {
     let m = [0, 1].map(|k| if hi[k] > lo[k] { 0.04 * (hi[k] - lo[k]) } else { map.margin()[k] });
     let (c, half) = ([0, 1].map(|k| (lo[k] + hi[k]) / 2.0), [0, 1].map(|k| ((hi[k] - lo[k]) / 2.0 + m[k]) / 2.0));
     Some([[c[0] - half[0], c[1] - half[1]], [c[0] + half[0], c[1] + half[1]]])
+}
+
+/// No points: what was at an entity is drawn no more.
+fn no_points() -> rerun::Points2D {
+    rerun::Points2D::new(Vec::<[f32; 2]>::new())
 }
 
 /// Points that hold a 2-D view's default bounds and are not drawn.
