@@ -9,7 +9,7 @@ fn main() {
     if let Err(e) = dldl::cli::run(dldl::cli::Cli::parse_args()) {
         if dldl::interrupt::is_interrupted(&e) {
             eprintln!("{e:#}");
-            std::process::exit(130);
+            std::process::exit(dldl::interrupt::exit_status());
         }
         eprintln!("error: {e:#}");
         std::process::exit(1);

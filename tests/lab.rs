@@ -834,7 +834,8 @@ fn a_killed_record_leaves_a_readable_partial_file() {
 }
 
 /// Ctrl-C ends a `record` after the step under way: the file is closed under its own
-/// name (no `.partial`) with every step taken, and the exit status is 130.
+/// name (no `.partial`) with every step taken, and the exit status is 130 (143 for
+/// SIGTERM, which stops it the same way).
 #[test]
 fn ctrl_c_ends_a_record_with_its_file_in_place() {
     let dir = tempfile::tempdir().unwrap();
@@ -855,14 +856,16 @@ fn ctrl_c_ends_a_record_with_its_file_in_place() {
     assert!((50..30_000).contains(&said), "{said} steps");
     let (temporal, _, _) = decode(&out);
     assert_eq!(steps_of(&temporal, "g1"), Some(said), "every step taken is in {}", out.display());
-    // Again into the same --out: the whole earlier recording is kept, the cut run
-    // goes beside it.
+    // Again into the same --out, stopped by SIGTERM (what `kill`, `timeout` and a batch
+    // scheduler send) as Ctrl-C stops it: the whole earlier recording is kept, the cut
+    // run goes beside it, and the status is SIGTERM's.
     let (before, beside) = (std::fs::read(&out).unwrap(), dldl::viz::interrupted_path(&out));
     let (child, _) = long_record_past(dir.path(), 50, std::process::Stdio::piped);
-    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
     let done = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&done.stderr);
-    assert_eq!(done.status.code(), Some(130), "{stderr}");
+    assert_eq!(done.status.code(), Some(143), "{stderr}");
+    assert!(stderr.contains("SIGTERM: stopping at the next safe point") && stderr.contains("stopped by SIGTERM after "), "{stderr}");
     assert!(std::fs::read(&out).unwrap() == before && beside.exists() && stderr.contains("is the earlier recording, kept"), "{stderr}");
 }
 

@@ -62,7 +62,7 @@ pub enum Command {
     ///
     /// Ctrl-C ends it after the step under way, with the file closed under its name, or
     /// as NAME.interrupted.rrd when an earlier recording is there (kept); exit status
-    /// 130; a second Ctrl-C exits at once.
+    /// 130; a second Ctrl-C exits at once. SIGTERM does the same (status 143).
     Record(record::RecordArgs),
     /// Run the walking controller's acceptance scenarios over seeds and print the table.
     CheckController(check::CheckArgs),
@@ -90,7 +90,8 @@ pub enum Command {
     /// The lab: the Rerun viewer with a control panel for latents and x, the fused
     /// controller running live (the default when no subcommand is given).
     ///
-    /// Ctrl-C in the terminal closes the window as its close button does (exit status 130).
+    /// Ctrl-C in the terminal closes the window as its close button does (exit status 130;
+    /// SIGTERM too, 143).
     Lab(lab::LabArgs),
     /// Write a checkpoint's acting part (policy in f16, normaliser, latent library):
     /// the small model the lab ships with.

@@ -402,7 +402,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
             let end = window_end(dldl.step);
             let more = end - dldl.step;
             let what = if end == total { " (the run's last)" } else { "" };
-            bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end}{what} (Ctrl-C again ends at once, without a checkpoint)"));
+            bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end}{what} ({} again ends at once, without a checkpoint)", crate::interrupt::cause()));
             said_finishing = true;
         }
         if crate::interrupt::requested() && window.is_empty() {

@@ -546,7 +546,7 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, layout: impl FnOnce(&str, 
             log::warn!("the plots' last rows were not logged: {e:#}");
         }
         if stopped {
-            eprintln!("stopped by Ctrl-C after {steps} of {} control steps", h.steps);
+            eprintln!("stopped by {} after {steps} of {} control steps", crate::interrupt::cause(), h.steps);
         }
         out
     })();
@@ -556,9 +556,9 @@ fn record_with<R>(h: Header, sink: &Sink, what: &str, layout: impl FnOnce(&str, 
             let to = super::interrupted_path(path);
             close_file_as(rec, path, &to)?;
             if to == *path {
-                eprintln!("wrote {} (the steps before Ctrl-C)", path.display());
+                eprintln!("wrote {} (the steps before {})", path.display(), crate::interrupt::cause());
             } else {
-                eprintln!("wrote {} (the steps before Ctrl-C; {} is the earlier recording, kept)", to.display(), path.display());
+                eprintln!("wrote {} (the steps before {}; {} is the earlier recording, kept)", to.display(), crate::interrupt::cause(), path.display());
             }
         }
         (Sink::File(path), Err(_)) => {
