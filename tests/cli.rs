@@ -102,6 +102,8 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         (vec!["record", "--controller", "walk", "--style", "stance_width=1e308", "--seconds", "0.2", "--out", &format!("{out}.rrd")], "stance_width is 1e308: past 10"),
         (vec!["stand", "--seconds", "0"], "--seconds: duration 0 s must be a positive"),
         (vec!["bench", "fused", "--seconds", "1e-320"], "--seconds: an episode of 1e-320 s is shorter than one control step"),
+        // Digits only, as `-0` is refused.
+        (vec!["record", "--checkpoint", g1_model, "--latent", "+1", "--seconds", "0.1", "--out", &format!("{out}.rrd")], "--latent +1: expected `random` or a library index"),
     ] {
         let run = dldl(&args);
         let err = String::from_utf8_lossy(&run.stderr);

@@ -184,7 +184,7 @@ fn sweep(a: &CheckArgs, robots: &[(&String, Arc<Robot>)], n: u64) -> Result<()> 
             for (i, o) in out.iter().enumerate() {
                 let style: Vec<String> = o.style.to_array().iter().map(|v| format!("{v:.5}")).collect();
                 let fell = o.fell_at.map(|t| format!("{t:.2}")).unwrap_or_default();
-                text += &format!("{},{},{fell},{:.5},{:.5},{:.5}\n", seed + i as u64, style.join(","), o.velocity.x, o.velocity.y, o.velocity.z);
+                text += &format!("{},{},{fell},{:.5},{:.5},{:.5}\n", seed.wrapping_add(i as u64), style.join(","), o.velocity.x, o.velocity.y, o.velocity.z);
             }
             crate::fsutil::write_atomic(&file, &text)?;
             println!("  wrote {}", file.display());

@@ -38,9 +38,10 @@ impl LatentChoice {
         if text == "random" {
             return Ok(Self::Random(seed));
         }
+        // Digits only: `+1` as `1` would be the one signed form taken, `-0` refused.
         match text.parse() {
-            Ok(k) => Ok(Self::Library(k)),
-            Err(_) => bail!("--latent {text}: expected `random` or a library index"),
+            Ok(k) if text.bytes().all(|b| b.is_ascii_digit()) => Ok(Self::Library(k)),
+            _ => bail!("--latent {text}: expected `random` or a library index (0, 1, ...)"),
         }
     }
 

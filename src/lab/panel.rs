@@ -204,9 +204,9 @@ fn latent_choice_ui(ui: &mut Ui, choice: &mut LatentChoice, st: &Status, id: &st
                 ui.label(format!("z ~ U(-1, 1)^{} from seed {seed}", st.latent_dim))
                     .on_hover_text("not a library latent: the library's are the posterior's means over whole episodes and can lie far out; the latent map shows where this draw falls");
                 if ui.button(format!("draw another ({id})")).clicked() {
-                    *seed += 1;
+                    *seed = seed.wrapping_add(1);
                     if Some(*seed) == other {
-                        *seed += 1;
+                        *seed = seed.wrapping_add(1);
                     }
                 }
             });

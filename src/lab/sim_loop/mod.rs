@@ -230,7 +230,7 @@ impl SimLoop {
             // kept for after a reset).
             // Play pressed on an ended episode starts the next too.
             if (c.auto_restart && c.playing) || (requested && !c.playing) || resumed {
-                self.episode_seed += 1;
+                self.episode_seed = self.episode_seed.wrapping_add(1);
                 self.start_episode(&c, false)?;
             } else {
                 if c.playing {
