@@ -128,7 +128,7 @@ fn x_of(sim: &SimLoop) -> f64 {
 /// x the user has moved stays where they put it when the zone changes again.
 #[test]
 fn a_zone_picked_in_the_panel_starts_at_its_x_unless_x_was_moved() {
-    use dldl::lab::controls::{DEFAULT_X, G1_SIDE_X};
+    use dldl::lab::controls::{DEFAULT_X, LOWER_X};
     use egui::accesskit::Role;
     let dir = tempfile::tempdir().unwrap();
     let mut sim = tiny_loop(dir.path());
@@ -145,7 +145,7 @@ fn a_zone_picked_in_the_panel_starts_at_its_x_unless_x_was_moved() {
     pick(&mut h, "side");
     let x = || sim.controls.lock().unwrap().x;
     let task = sim.controls.lock().unwrap().task.clone();
-    assert_eq!((task.as_str(), x()), ("side", G1_SIDE_X));
+    assert_eq!((task.as_str(), x()), ("side", LOWER_X));
     pick(&mut h, "sneak");
     assert_eq!(x(), DEFAULT_X);
     pick(&mut h, "side");
@@ -154,7 +154,7 @@ fn a_zone_picked_in_the_panel_starts_at_its_x_unless_x_was_moved() {
     h.key_press(egui::Key::ArrowRight);
     h.run();
     let moved = x();
-    assert!(moved > G1_SIDE_X, "the slider did not move: x {moved}");
+    assert!(moved > LOWER_X, "the slider did not move: x {moved}");
     pick(&mut h, "open");
     assert_eq!(x(), moved, "a moved x stays");
 }

@@ -92,15 +92,23 @@ pub struct Controls {
 /// -2.4 more of its library latents fall (README, "The lab"; docs/training.md).
 pub const DEFAULT_X: f64 = -3.6;
 
-/// The G1 side model's starting x: at -3.6 its library latents 0-3 end 118-145 steps
-/// in, at -4.8 they walk the corridor's 20 s (`dldl record --task side --latent K
-/// --x X --seconds 20`, 2026-12-24); the library sweep says the same.
-pub const G1_SIDE_X: f64 = -4.8;
+/// The starting x of the shipped models whose starting latent falls at [`DEFAULT_X`]:
+/// - G1 side: at -3.6 its library latents 0-3 end 118-145 steps in, at -4.8 they walk
+///   the corridor's 20 s (`dldl record --task side --latent K --x X --seconds 20`,
+///   2026-12-24); the library sweep says the same;
+/// - H1-2 open (the model of 2026-12-25): its starting latent, entry 3, falls at step
+///   914 at -3.6 and walks the lab's 40 s at -4.8 with 11 fallback steps (`dldl record
+///   --robot h1_2 --checkpoint assets/models/h1_2-open.safetensors --latent 3 --x X
+///   --seconds 40`).
+pub const LOWER_X: f64 = -4.8;
 
-/// The x the lab starts `robot` on `task` with: [`DEFAULT_X`], but for the one shipped
-/// model that falls there.
+/// The x the lab starts `robot` on `task` with: [`DEFAULT_X`], but for the shipped
+/// models that fall there ([`LOWER_X`]).
 pub fn starting_x(robot: &str, task: &str) -> f64 {
-    if (robot, task) == ("g1", "side") { G1_SIDE_X } else { DEFAULT_X }
+    match (robot, task) {
+        ("g1", "side") | ("h1_2", "open") => LOWER_X,
+        _ => DEFAULT_X,
+    }
 }
 
 impl Controls {
