@@ -16,14 +16,16 @@
 //! Other commands keep the default (their outputs are written to a temporary file and
 //! renamed, so a kill loses none).
 
-use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::sync::OnceLock;
 
 use anyhow::Result;
 
-static REQUESTED: AtomicBool = AtomicBool::new(false);
-/// The signal that asked first (SIGINT until one has).
-static SIGNAL: AtomicI32 = AtomicI32::new(2);
+/// The signal that asked first; 0 until one has. One atomic, so whoever sees a request
+/// sees which signal made it.
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+/// SIGINT's number, for the status of a run stopped with no signal seen.
+const SIGINT: i32 = 2;
 /// The handler's registration, once: its error, if it failed.
 static INSTALLED: OnceLock<Result<(), String>> = OnceLock::new();
 
@@ -51,7 +53,6 @@ fn install() -> Result<(), String> {
             match FIRST_NS.compare_exchange(0, now, Ordering::SeqCst, Ordering::SeqCst) {
                 Ok(_) => {
                     SIGNAL.store(signal, Ordering::SeqCst);
-                    REQUESTED.store(true, Ordering::SeqCst);
                     // SAFETY: writing a static buffer to stderr.
                     unsafe { libc::write(2, stopping.as_ptr().cast(), stopping.len()) };
                 }
@@ -75,7 +76,7 @@ fn install() -> Result<(), String> {
 
 /// Ctrl-C was pressed, or SIGTERM came, since [`watch`] (never, without it).
 pub fn requested() -> bool {
-    REQUESTED.load(Ordering::Relaxed)
+    SIGNAL.load(Ordering::Relaxed) != 0
 }
 
 /// What asked the run to stop, for its messages: "Ctrl-C" or "SIGTERM".
@@ -86,7 +87,10 @@ pub fn cause() -> &'static str {
 /// The status a stopped run exits with: 128 + the signal's number, as a shell reports
 /// a process the signal killed (130 for Ctrl-C, 143 for SIGTERM).
 pub fn exit_status() -> i32 {
-    128 + SIGNAL.load(Ordering::Relaxed)
+    128 + match SIGNAL.load(Ordering::Relaxed) {
+        0 => SIGINT,
+        s => s,
+    }
 }
 
 /// The error a run ends with when Ctrl-C or SIGTERM stopped it; `main` exits with

@@ -35,7 +35,7 @@ pub struct LabArgs {
     #[arg(long)]
     pub second: Option<String>,
     /// The baseline covariance exponent x (Sigma_Phi = exp(x) I), -6..0 as the panel's slider
-    /// [default: -3.6; -4.8 for the G1 on side and the H1-2 on open, whose models fall at -3.6]
+    /// [default: -3.6; -4.8 for the G1 on side and the H1-2 on open, whose starting latents fall at -3.6]
     #[arg(long, allow_hyphen_values = true)]
     pub x: Option<f64>,
     /// Episode length (simulated seconds; 40 s is `dldl eval`'s 2000 steps).

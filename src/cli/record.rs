@@ -132,7 +132,11 @@ pub fn record(a: RecordArgs) -> Result<()> {
             let stem = m.path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
             // As eval names its runs, with the library entry: every setting that makes
             // another rollout (the seed draws the start, and a random latent).
-            let latent = if a.latent == "random" || a.mode == super::eval::ModeArg::Baseline || m.policy.latent_free { String::new() } else { format!("-latent{}", a.latent) };
+            // The parsed entry, so `--latent 01` names the same file as `--latent 1`.
+            let latent = match crate::lab::LatentChoice::parse(&a.latent, a.seed)? {
+                crate::lab::LatentChoice::Library(k) if a.mode != super::eval::ModeArg::Baseline && !m.policy.latent_free => format!("-latent{k}"),
+                _ => String::new(),
+            };
             let stochastic = if a.stochastic { "-stochastic" } else { "" };
             let seed = if a.seed != 0 { format!("-seed{}", a.seed) } else { String::new() };
             format!("{stem}-{task}-{mode}{latent}{stochastic}{seed}")

@@ -702,7 +702,7 @@ fn check_replaceable(out: &Path, replace: bool) -> Result<()> {
 /// now it is cut at its last chunk, and was said to be corrupt and to need salvage.
 pub fn check_not_being_written(path: &Path) -> Result<()> {
     if crate::fsutil::held_by_another_run(path) {
-        bail!("{} is being written by a running run (it holds the file's lock): wait for it to finish, or stop it (Ctrl-C keeps its whole episodes there)", path.display());
+        bail!("{} is being written by a running run (it holds the file's lock): wait for it to finish, or stop it (Ctrl-C, or SIGTERM from `kill PID`, keeps its whole episodes there)", path.display());
     }
     Ok(())
 }

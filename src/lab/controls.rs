@@ -99,7 +99,8 @@ pub const DEFAULT_X: f64 = -3.6;
 /// - H1-2 open (the model of 2026-12-25): its starting latent, entry 3, falls at step
 ///   914 at -3.6 and walks the lab's 40 s at -4.8 with 11 fallback steps (`dldl record
 ///   --robot h1_2 --checkpoint assets/models/h1_2-open.safetensors --latent 3 --x X
-///   --seconds 40`).
+///   --seconds 40`). One latent: over 10 drawn from the library `sweep` has -3.6 a
+///   little ahead (1983 against 1818 steps), so this is the lab's start, not eval's.
 pub const LOWER_X: f64 = -4.8;
 
 /// The x the lab starts `robot` on `task` with: [`DEFAULT_X`], but for the shipped
