@@ -24,8 +24,6 @@ use anyhow::Result;
 /// The signal that asked first; 0 until one has. One atomic, so whoever sees a request
 /// sees which signal made it.
 static SIGNAL: AtomicI32 = AtomicI32::new(0);
-/// SIGINT's number, for the status of a run stopped with no signal seen.
-const SIGINT: i32 = 2;
 /// The handler's registration, once: its error, if it failed.
 static INSTALLED: OnceLock<Result<(), String>> = OnceLock::new();
 
@@ -87,8 +85,9 @@ pub fn cause() -> &'static str {
 /// The status a stopped run exits with: 128 + the signal's number, as a shell reports
 /// a process the signal killed (130 for Ctrl-C, 143 for SIGTERM).
 pub fn exit_status() -> i32 {
+    // No signal seen (an `Interrupted` made by hand) reads as Ctrl-C's, as `cause` does.
     128 + match SIGNAL.load(Ordering::Relaxed) {
-        0 => SIGINT,
+        0 => libc::SIGINT,
         s => s,
     }
 }

@@ -127,13 +127,15 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let task = super::lab::zone_task(a.task.as_deref(), model.as_ref().map(|m| m.task.as_str()));
     let robot_name = super::lab::lab_robot(a.robot.as_deref(), model.as_ref().map(|m| m.robot.as_str()), model.as_ref().map(|m| m.path.as_path()))?;
     let execution = model.as_ref().map(|_| fused_execution(&a)).transpose()?;
-    let default_name = match (&model, &execution) {
-        (Some(m), Some((_, mode))) => {
+    // Parsed once, before any file is made: it names the default file and picks the latent.
+    let choice = model.as_ref().map(|_| crate::lab::LatentChoice::parse(&a.latent, a.seed)).transpose()?;
+    let default_name = match (&model, &execution, &choice) {
+        (Some(m), Some((_, mode)), Some(choice)) => {
             let stem = m.path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
             // As eval names its runs, with the library entry: every setting that makes
             // another rollout (the seed draws the start, and a random latent).
             // The parsed entry, so `--latent 01` names the same file as `--latent 1`.
-            let latent = match crate::lab::LatentChoice::parse(&a.latent, a.seed)? {
+            let latent = match choice {
                 crate::lab::LatentChoice::Library(k) if a.mode != super::eval::ModeArg::Baseline && !m.policy.latent_free => format!("-latent{k}"),
                 _ => String::new(),
             };
@@ -164,8 +166,8 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let replacing = if matches!(&sink, Sink::File(p) if p.exists()) { " (replacing an earlier recording)" } else { "" };
     // The first Ctrl-C ends the recording at the next step, closed under its name.
     crate::interrupt::watch()?;
-    if let (Some(model), Some((execution, _))) = (model, execution) {
-        record_fused(&a, &model, &task, execution, &sink)?;
+    if let (Some(model), Some((execution, _)), Some(choice)) = (model, execution, choice) {
+        record_fused(&a, &model, &task, execution, &choice, &sink)?;
         if let Sink::File(p) = &sink {
             println!("wrote {}{replacing}", p.display());
         }
@@ -222,20 +224,19 @@ fn fused_execution(a: &RecordArgs) -> Result<(crate::eval::Execution, String)> {
 }
 
 /// `record --checkpoint`: the fused rollout of `dldl eval` and the lab, logged.
-fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, execution: crate::eval::Execution, sink: &Sink) -> Result<()> {
+fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, execution: crate::eval::Execution, choice: &crate::lab::LatentChoice, sink: &Sink) -> Result<()> {
     use crate::eval::{Execution, Rollout};
     let robot = Arc::new(Robot::by_name(&m.robot)?.for_walking());
     m.warn_if_physics_differs(&robot, &a.physics.params());
     if m.task != task {
         log::warn!("{} was trained on task {}, recorded on {task}", m.path.display(), m.task);
     }
-    let choice = crate::lab::LatentChoice::parse(&a.latent, a.seed)?;
     let mut r = Rollout::new(&robot, &a.scene, task, a.physics.params(), a.seconds, a.seed)?;
     let (acting, latent_said) = match execution {
         Execution::Baseline => ("Phi alone".to_string(), "no latent".to_string()),
         Execution::Fused { x, .. } => {
-            m.check_asked(&choice)?;
-            r = r.with_policy(m.policy.clone(), m.latent(&choice)?, execution)?;
+            m.check_asked(choice)?;
+            r = r.with_policy(m.policy.clone(), m.latent(choice)?, execution)?;
             let acting = if x == f64::INFINITY { "pi alone".to_string() } else { format!("x {x}") };
             (acting, if m.policy.latent_free { "no latent (AWAC)".to_string() } else { choice.describe() })
         }
