@@ -707,10 +707,11 @@ fn a_metrics_window_ends_where_t_init_does() {
     assert!(said.contains("last 1 steps to step 9"), "{said}");
 }
 
-/// Ctrl-C during `train`, before its first periodic checkpoint: the metrics window under
-/// way is finished, the run so far saved at that row, and `--resume` goes on from it
-/// with the rows of a run never stopped. The SIGINT comes twice at once (as GNU
-/// `timeout -s INT` sends it): that is one Ctrl-C.
+/// Ctrl-C during `train`, inside a metrics window and before its first periodic
+/// checkpoint: the run stops after the step under way (not at the window's end, which
+/// a scheduler's grace period may not wait for), saved there with the window so far,
+/// and `--resume` goes on to the checkpoint and rows of a run never stopped. The
+/// SIGINT comes twice at once (as GNU `timeout -s INT` sends it): that is one Ctrl-C.
 #[cfg(unix)]
 #[test]
 fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
@@ -719,14 +720,16 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     write_modes(&file, 16);
     let out = dir.path().join("run");
     let (f, o) = (file.to_str().unwrap(), out.to_str().unwrap());
-    let args = tiny_train(f, o, 10_000_000, 5, 10_000_000);
+    // T_init 4 steps, then windows of 100 000: the stop lands inside the first main-loop one.
+    const WINDOW: usize = 100_000;
+    let args = tiny_train(f, o, 10_000_000, WINDOW, 10_000_000);
     let child = Command::new(env!("CARGO_BIN_EXE_dldl")).args(&args).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
-    // Once it has logged a few rows (it watches for Ctrl-C before its first step).
+    // Once it has logged T_init's row (it watches for Ctrl-C before its first step).
     let csv = dir.path().join("run.metrics.csv");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
-    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 4 {
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 2 {
         assert!(std::time::Instant::now() < deadline, "no metrics rows in 60 s");
-        std::thread::sleep(std::time::Duration::from_millis(50));
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
     for _ in 0..2 {
         assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
@@ -737,18 +740,29 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     let said: usize = err.split("stopped at step ").nth(1).and_then(|s| s.split(' ').next()).and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("{err}"));
     assert!(err.contains("--resume` goes on from it"), "{err}");
     let ckpt = dir.path().join("run.safetensors");
-    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said);
-    // The metrics up to the last step trained, whole windows only: every 5 steps, and
-    // one closing at T_init's end (after step 4).
-    let rows = || dldl::learn::metrics::read(&csv).unwrap().iter().map(|r| r.step).collect::<Vec<_>>();
-    assert_eq!(said % 5, 0, "stopped within a window: {err}");
-    let ends: Vec<usize> = std::iter::once(3).chain((1..=said / 5).map(|k| 5 * k - 1)).collect();
-    assert_eq!(rows(), ends, "{err}");
-    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &(said + 3).to_string(), "--resume"]);
+    let stopped = Checkpoint::read(&ckpt).unwrap();
+    assert_eq!(stopped.step, said);
+    // Inside a window: its sums are saved, and no short row is written for it.
+    let rows = |csv: &std::path::Path| dldl::learn::metrics::read(csv).unwrap().iter().map(|r| r.step).collect::<Vec<_>>();
+    assert!(said > 4 && said < WINDOW, "the stop was not inside a window (step {said}): {err}");
+    assert!(stopped.metrics_window.is_some(), "no metrics window saved at step {said}");
+    assert_eq!(rows(&csv), vec![3], "{err}");
+    let main_steps = (said - 4 + 3).to_string();
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &main_steps, "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
-    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said + 3 + 4, "--steps is the main loop's, after T_init's 4");
-    let after = rows();
-    assert!(after.windows(2).all(|w| w[0] < w[1]) && after.contains(&(said - 1)) && after.last() == Some(&(said + 6)), "{after:?}");
+    assert_eq!(Checkpoint::read(&ckpt).unwrap().step, said + 3, "--steps is the main loop's, after T_init's 4");
+    // The same run unstopped.
+    let whole = dir.path().join("whole");
+    let args = tiny_train(f, whole.to_str().unwrap(), said - 4 + 3, WINDOW, 10_000_000);
+    let r = dldl_cmd(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(std::fs::read(&ckpt).unwrap() == std::fs::read(dir.path().join("whole.safetensors")).unwrap(), "the checkpoints differ");
+    // Every column but the wall-clock seconds.
+    let columns = |p: &std::path::Path| -> Vec<String> {
+        std::fs::read_to_string(p).unwrap().lines().map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 2).map(|(_, c)| c).collect::<Vec<_>>().join(",")).collect()
+    };
+    assert_eq!(columns(&csv), columns(&dir.path().join("whole.metrics.csv")));
+    assert_eq!(rows(&csv), vec![3, said + 2], "T_init's row and the run's last, short one");
 }
 
 /// An update that leaves non-finite weights behind is not saved over the last

@@ -388,7 +388,6 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let start = Instant::now();
     let mut last = None;
     let mut window = carried.unwrap_or_else(|| Window::starting_at(dldl.step));
-    let mut said_finishing = false;
     // A metrics window ends every log_every steps, at the end of T_init (so no row
     // mixes T_init steps with main-loop ones) and at the run's end.
     let window_end = |step: usize| {
@@ -396,19 +395,14 @@ pub fn train(a: TrainArgs) -> Result<()> {
         if step < c.init_steps { end.min(c.init_steps) } else { end }
     };
     while dldl.step < total {
-        if crate::interrupt::requested() && !window.is_empty() && !said_finishing {
-            // Stopped at a metrics row, the resumed run's rows are those of a run never
-            // stopped (a short row here would split one window in two).
-            let end = window_end(dldl.step);
-            let more = end - dldl.step;
-            let what = if end == total { " (the run's last)" } else { "" };
-            bar.suspend(|| eprintln!("finishing the metrics window: {more} more steps to step {end}{what} ({} again ends at once, without a checkpoint)", crate::interrupt::cause()));
-            said_finishing = true;
-        }
-        if crate::interrupt::requested() && window.is_empty() {
-            // The run so far is kept: a checkpoint at this step, the log closed.
+        if crate::interrupt::requested() {
+            // Stopped after the step under way, not at the window's end: a scheduler's
+            // grace period (SLURM's KillWait, 30 s) can be shorter than a window. The
+            // window so far goes with the checkpoint, so the resumed run's rows are
+            // those of a run never stopped; no short row is written.
             bar.finish_and_clear();
-            checkpoint::save(&dldl, &data.layout, &data.norm, &ckpt_path)?;
+            let carried = (!window.is_empty()).then(|| window.to_json());
+            checkpoint::save_with_window(&dldl, &data.layout, &data.norm, &ckpt_path, carried)?;
             log.finish()?;
             let msg = format!("stopped at step {} of {total}; saved {} ({} goes on from it)", dldl.step, ckpt_path.display(), resume_command(&a, &base));
             return Err(crate::interrupt::stopped(msg));
