@@ -12,6 +12,8 @@
 //! - `collect` starts no more episodes; the batches written are in the `.partial`;
 //! - `eval` and `sweep` start no more evaluations and write nothing (one in the
 //!   last of them may let the run finish and write as usual);
+//! - `encode` and `dataset import-ros2` stop and write nothing (before they write,
+//!   their output's earlier version as it was);
 //! - `bench dataset` and `bench lab` remove their scratch files.
 //!
 //! Other commands keep the default (their outputs are written to a temporary file and

@@ -85,10 +85,17 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             let _hold = crate::data::store::hold_replaceable(&out, replace)?;
             let robot = crate::robot::Robot::by_name(&robot)?;
             let topics = crate::data::ros2::Ros2Topics { joints, imu, command, odometry, header_stamps };
+            crate::interrupt::watch()?;
             let spin = crate::progress::spinner(format!("importing {}", bag.display()));
             let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out);
             spin.finish_and_clear();
-            let r = r?;
+            let r = match r {
+                Err(e) if crate::interrupt::is_interrupted(&e) => {
+                    let kept = if out.exists() { format!("{} is as it was", out.display()) } else { format!("no {} made", out.display()) };
+                    return Err(crate::interrupt::stopped(format!("stopped: nothing written ({kept})")));
+                }
+                other => other?,
+            };
             for w in &r.warnings {
                 println!("  note: {w}");
             }

@@ -557,6 +557,7 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
         a.checkpoint.display()
     );
     crate::fsutil::create_parent(&out)?;
+    crate::interrupt::watch()?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;
     // Allowed (another zone's styles, read by this posterior), but eval and the lab run
@@ -573,7 +574,14 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let spin = crate::progress::spinner(format!("encoding {} episodes, {} transitions", dataset.episodes.len(), dataset.len()));
     let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?);
     spin.finish_and_clear();
-    let lib = lib?;
+    let kept = if out.exists() { format!("{} is as it was", out.display()) } else { format!("no {} made", out.display()) };
+    let lib = match lib {
+        Err(e) if crate::interrupt::is_interrupted(&e) => return Err(crate::interrupt::stopped(format!("stopped: nothing written ({kept})"))),
+        other => other?,
+    };
+    if crate::interrupt::requested() {
+        return Err(crate::interrupt::stopped(format!("stopped: nothing written ({kept})")));
+    }
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
     println!("policy fit: mean |mu_pi(s, mu_q(s, a)) - a| = {:.3} action units over the dataset", lib.policy_fit);

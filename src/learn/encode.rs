@@ -141,6 +141,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
     let mut sum_std = vec![vec![0f64; z_dim]; n_ep];
     let mut count = vec![0usize; n_ep];
     for start in (0..dataset.len()).step_by(CHUNK) {
+        stop_if_asked()?;
         let end = (start + CHUNK).min(dataset.len());
         let rows = end - start;
         let mut x = Vec::with_capacity(rows * (s_dim + a_dim));
@@ -199,7 +200,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
         bail!("{}: the posterior's latent for episode {} {why} ({:?}, std {:?}): no library written", names.0.display(), e.episode, e.latent, e.latent_std);
     }
     let policy_fit = fit_sum / fit_n.max(1) as f64;
-    let (library_fit, random_fit) = (fit_of(&library), fit_of(&random));
+    let (library_fit, random_fit) = (fit_of(&library)?, fit_of(&random)?);
     if ![policy_fit, library_fit.fit, random_fit.fit].iter().all(|v| v.is_finite()) {
         bail!("{}: the policy's mean is not finite on this dataset (fits {policy_fit}, {}, {}): no library written", names.0.display(), library_fit.fit, random_fit.fit);
     }
@@ -219,11 +220,12 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
 
 /// [`LatentFit`] of the policy's mean on every transition whose episode has a latent.
 #[allow(clippy::too_many_arguments)]
-fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], dataset: &Dataset, row_episode: &[Option<usize>], latents: &[Vec<f32>], limits: Option<&ActionLimits>, device: &Device) -> LatentFit {
+fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], dataset: &Dataset, row_episode: &[Option<usize>], latents: &[Vec<f32>], limits: Option<&ActionLimits>, device: &Device) -> Result<LatentFit> {
     let (s_dim, a_dim, z_dim) = (ckpt.dims.state, ckpt.dims.action, ckpt.dims.latent);
     let rows: Vec<(usize, usize)> = row_episode.iter().enumerate().filter_map(|(r, e)| e.map(|e| (r, e))).collect();
     let (mut abs_sum, mut outside) = (0f64, Vec::with_capacity(rows.len()));
     for chunk in rows.chunks(CHUNK) {
+        stop_if_asked()?;
         let mut x = Vec::with_capacity(chunk.len() * (s_dim + z_dim));
         for &(r, e) in chunk {
             x.extend_from_slice(&states[r * s_dim..(r + 1) * s_dim]);
@@ -240,7 +242,15 @@ fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], datase
             }
         }
     }
-    LatentFit { fit: abs_sum / (rows.len() * a_dim).max(1) as f64, outside_limits: limits.map(|_| share(outside.into_iter())) }
+    Ok(LatentFit { fit: abs_sum / (rows.len() * a_dim).max(1) as f64, outside_limits: limits.map(|_| share(outside.into_iter())) })
+}
+
+/// Ctrl-C or SIGTERM (once `interrupt::watch` runs) ends the encoding between chunks.
+fn stop_if_asked() -> Result<()> {
+    if crate::interrupt::requested() {
+        return Err(crate::interrupt::Interrupted.into());
+    }
+    Ok(())
 }
 
 /// Whether a component of `a` lies within `tol` of (or past) its joint limit.
