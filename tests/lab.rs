@@ -913,6 +913,10 @@ fn the_shipped_models_load_and_fit_the_current_network_layout() {
         assert_eq!(m.policy.action_dim, layout.action_names.len(), "{}", path.display());
         let ck = dldl::learn::Checkpoint::read(&path).unwrap();
         ck.layout.check_matches(&layout, "shipped model").unwrap();
+        // Its data's digest, which the read above checked (a file without one is read unchecked).
+        let bytes = std::fs::read(&path).unwrap();
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        assert!(String::from_utf8_lossy(&bytes[8..8 + n]).contains("\"content_fnv1a\":"), "{} holds no digest: export it again", path.display());
         let lib = m.library.as_ref().unwrap_or_else(|| panic!("{} ships without its latent library", path.display()));
         assert!(!lib.episodes.is_empty());
         // The lab starts on the first entry of an episode that ran its full length.

@@ -447,11 +447,22 @@ fn bad_checkpoints_are_clear_errors() {
         assert!(e.contains(&format!("{name}: its tensor data does not match the digest in its header")), "{e}");
     }
     Checkpoint::read(&exported).unwrap();
-    // Files written before the digest (the shipped models) are read unchecked.
-    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors")).unwrap();
-    let n = u64::from_le_bytes(shipped[..8].try_into().unwrap()) as usize;
-    assert!(!String::from_utf8_lossy(&shipped[8..8 + n]).contains("content_fnv1a"));
-    Checkpoint::read(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors"))).unwrap();
+    // A file written before the digest (the export with its key taken out of the
+    // header) is read unchecked: a flipped low bit of its first value passes.
+    let bytes = std::fs::read(&exported).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    assert!(header["__metadata__"].as_object_mut().unwrap().remove("content_fnv1a").is_some());
+    let mut head = serde_json::to_vec(&header).unwrap();
+    head.resize(head.len().div_ceil(8) * 8, b' ');
+    let mut old = (head.len() as u64).to_le_bytes().to_vec();
+    old.extend_from_slice(&head);
+    let data = old.len();
+    old.extend_from_slice(&bytes[8 + n..]);
+    old[data] ^= 0x01;
+    let before = dir.path().join("before-the-digest.safetensors");
+    std::fs::write(&before, &old).unwrap();
+    Checkpoint::read(&before).unwrap();
 }
 
 #[test]

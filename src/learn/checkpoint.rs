@@ -20,8 +20,8 @@ use crate::fsutil::{create_parent, write_atomic};
 
 pub const FORMAT: &str = "dldl-checkpoint-1";
 
-/// The metadata key of the tensor data's digest (files written before 2026-12-24, the
-/// shipped models among them, have none and are read unchecked).
+/// The metadata key of the tensor data's digest (files written before 2026-12-24 have
+/// none and are read unchecked).
 const CONTENT_KEY: &str = "content_fnv1a";
 
 /// The largest normaliser mean or std a checkpoint may hold: the largest observation
