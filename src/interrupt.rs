@@ -113,6 +113,21 @@ pub fn stopped<C: std::fmt::Display + Send + Sync + 'static>(what: C) -> anyhow:
     anyhow::Error::new(Interrupted).context(what)
 }
 
+/// `Err(Interrupted)` once a stop is requested: a loop's `?` ends the run there.
+pub fn check() -> Result<()> {
+    if requested() {
+        return Err(Interrupted.into());
+    }
+    Ok(())
+}
+
+/// [`stopped`] for a command that writes `out` only at its end: nothing written, and
+/// what is at `out` (an earlier run's file) as it was.
+pub fn nothing_written(out: &std::path::Path) -> anyhow::Error {
+    let kept = if out.exists() { format!("{} is as it was", out.display()) } else { format!("no {} made", out.display()) };
+    stopped(format!("stopped: nothing written ({kept})"))
+}
+
 /// `e` is (or wraps) [`Interrupted`].
 pub fn is_interrupted(e: &anyhow::Error) -> bool {
     e.downcast_ref::<Interrupted>().is_some()

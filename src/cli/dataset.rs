@@ -90,10 +90,7 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             let r = crate::data::ros2::import(&bag, &robot, &topics, control_hz, &task, &out);
             spin.finish_and_clear();
             let r = match r {
-                Err(e) if crate::interrupt::is_interrupted(&e) => {
-                    let kept = if out.exists() { format!("{} is as it was", out.display()) } else { format!("no {} made", out.display()) };
-                    return Err(crate::interrupt::stopped(format!("stopped: nothing written ({kept})")));
-                }
+                Err(e) if crate::interrupt::is_interrupted(&e) => return Err(crate::interrupt::nothing_written(&out)),
                 other => other?,
             };
             for w in &r.warnings {

@@ -574,13 +574,12 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     let spin = crate::progress::spinner(format!("encoding {} episodes, {} transitions", dataset.episodes.len(), dataset.len()));
     let lib = encode(&ck, &dataset, (&a.checkpoint, &a.dataset), limits.as_ref(), &device("cpu")?);
     spin.finish_and_clear();
-    let kept = if out.exists() { format!("{} is as it was", out.display()) } else { format!("no {} made", out.display()) };
     let lib = match lib {
-        Err(e) if crate::interrupt::is_interrupted(&e) => return Err(crate::interrupt::stopped(format!("stopped: nothing written ({kept})"))),
+        Err(e) if crate::interrupt::is_interrupted(&e) => return Err(crate::interrupt::nothing_written(&out)),
         other => other?,
     };
     if crate::interrupt::requested() {
-        return Err(crate::interrupt::stopped(format!("stopped: nothing written ({kept})")));
+        return Err(crate::interrupt::nothing_written(&out));
     }
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());

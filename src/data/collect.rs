@@ -288,7 +288,7 @@ pub fn collect(robot: &Arc<Robot>, cfg: &CollectConfig, out: &Path, mut progress
     };
     while done < cfg.episodes {
         let end = (done + batch).min(cfg.episodes);
-        let episodes: Vec<_> = match (done..end).into_par_iter().map(|i| if crate::interrupt::requested() { Err(crate::interrupt::Interrupted.into()) } else { collect_episode(robot, cfg, i) }).collect::<Result<_>>() {
+        let episodes: Vec<_> = match (done..end).into_par_iter().map(|i| crate::interrupt::check().and_then(|()| collect_episode(robot, cfg, i))).collect::<Result<_>>() {
             Ok(e) => e,
             Err(e) => return Err(ended(e, done, writer)),
         };

@@ -211,9 +211,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
     let mut on_record = |r: Record<'_>| -> Result<()> {
         // Ctrl-C or SIGTERM (once `interrupt::watch` runs): nothing is written yet.
-        if crate::interrupt::requested() {
-            return Err(crate::interrupt::Interrupted.into());
-        }
+        crate::interrupt::check()?;
         match r {
             Record::Channel(c) => {
                 channels.insert(c.id, (c.topic, c.message_encoding));
@@ -371,9 +369,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     let mut prev_action = vec![0.0; n];
     let (mut no_velocity, mut no_effort, mut clamped) = (false, false, 0usize);
     for k in 0..ticks {
-        if crate::interrupt::requested() {
-            return Err(crate::interrupt::Interrupted.into());
-        }
+        crate::interrupt::check()?;
         let t = start + k as f64 * dt;
         let js_index = index_at(&joints, t, tol);
         let (js_time, js) = (joints[js_index].0, &joints[js_index].1);

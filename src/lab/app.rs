@@ -170,10 +170,7 @@ pub(super) fn finish(s: Started, ui: Result<()>, frames: &Mutex<Option<FrameSumm
     if let Some(e) = lock(&s.status).record_error.clone().filter(|_| scripted) {
         return Err(anyhow!("the record toggle failed: {e}"));
     }
-    if crate::interrupt::requested() {
-        return Err(crate::interrupt::Interrupted.into());
-    }
-    Ok(())
+    crate::interrupt::check()
 }
 
 /// What a [`LabApp`] is made of, besides the viewer it makes.

@@ -141,7 +141,7 @@ pub fn encode(ckpt: &Checkpoint, dataset: &Dataset, names: (&Path, &Path), limit
     let mut sum_std = vec![vec![0f64; z_dim]; n_ep];
     let mut count = vec![0usize; n_ep];
     for start in (0..dataset.len()).step_by(CHUNK) {
-        stop_if_asked()?;
+        crate::interrupt::check()?;
         let end = (start + CHUNK).min(dataset.len());
         let rows = end - start;
         let mut x = Vec::with_capacity(rows * (s_dim + a_dim));
@@ -225,7 +225,7 @@ fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], datase
     let rows: Vec<(usize, usize)> = row_episode.iter().enumerate().filter_map(|(r, e)| e.map(|e| (r, e))).collect();
     let (mut abs_sum, mut outside) = (0f64, Vec::with_capacity(rows.len()));
     for chunk in rows.chunks(CHUNK) {
-        stop_if_asked()?;
+        crate::interrupt::check()?;
         let mut x = Vec::with_capacity(chunk.len() * (s_dim + z_dim));
         for &(r, e) in chunk {
             x.extend_from_slice(&states[r * s_dim..(r + 1) * s_dim]);
@@ -243,14 +243,6 @@ fn fit_with_latents(ckpt: &Checkpoint, policy: &Gaussian, states: &[f32], datase
         }
     }
     Ok(LatentFit { fit: abs_sum / (rows.len() * a_dim).max(1) as f64, outside_limits: limits.map(|_| share(outside.into_iter())) })
-}
-
-/// Ctrl-C or SIGTERM (once `interrupt::watch` runs) ends the encoding between chunks.
-fn stop_if_asked() -> Result<()> {
-    if crate::interrupt::requested() {
-        return Err(crate::interrupt::Interrupted.into());
-    }
-    Ok(())
 }
 
 /// Whether a component of `a` lies within `tol` of (or past) its joint limit.

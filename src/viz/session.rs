@@ -478,10 +478,7 @@ impl Recorder<'_> {
             flush_regularly(&self.log.rec, self.sink)?;
         }
         self.bar.inc(1);
-        if crate::interrupt::requested() {
-            return Err(crate::interrupt::Interrupted.into());
-        }
-        Ok(())
+        crate::interrupt::check()
     }
 }
 
