@@ -19,6 +19,17 @@ pub fn shipped(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
 
+/// Where a relative `path` not found here is in the checkout ([`shipped`]'s lookup),
+/// if it is there: for the error that names it (README's commands run from the
+/// checkout, and its `assets/models/...` read relative to the current folder).
+pub fn in_checkout(path: &Path) -> Option<PathBuf> {
+    if path.is_absolute() || path.exists() {
+        return None;
+    }
+    let there = shipped(path.to_str()?);
+    (there != path && there.exists()).then_some(there)
+}
+
 /// `path` with `suffix` appended to its file name (`a.rrd` -> `a.rrd.partial`).
 pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();

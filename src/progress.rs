@@ -8,6 +8,13 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle, TermLike};
 
+/// `n` and `noun`, plural but for one ("1 step", "0 steps", "2 steps"): for the
+/// counts a command prints.
+pub fn counted(n: impl Into<u64>, noun: &str) -> String {
+    let n = n.into();
+    format!("{n} {noun}{}", if n == 1 { "" } else { "s" })
+}
+
 /// How often a bar is written as a line when stderr is not a terminal.
 pub const LOG_EVERY: Duration = Duration::from_secs(30);
 

@@ -65,6 +65,19 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(err.starts_with("error:") && !err.contains("panicked"), "{args:?}: {err}");
     }
     assert!(!never_made.exists(), "a failed train left its output folder behind");
+    // README's relative model paths, run outside the checkout: the error says where the
+    // checkout's file is (sweep's too, not how to train one into assets/).
+    let there = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/models/g1-open.safetensors");
+    for args in [
+        vec!["record", "--checkpoint", "assets/models/g1-open.safetensors", "--seconds", "0.1"],
+        vec!["sweep", "--checkpoints", "assets/models/{robot}-{task}.safetensors", "--awac", "none", "--tasks", "open"],
+    ] {
+        let err = String::from_utf8_lossy(&dldl(&args).stderr).to_string();
+        assert!(err.contains(&format!("relative to the current folder; the checkout's is {there}")) && !err.contains("dldl train"), "{args:?}: {err}");
+    }
+    // An unknown task is said before the warning that the model is evaluated off its own.
+    let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", g1_model, "--task", "sidestep"]).stderr).to_string();
+    assert!(err.contains("--task: unknown task 'sidestep' (open, side, sneak)") && !err.contains("evaluated on"), "{err}");
     // Thread counts past any machine's, before any work (40 000 stalled a training start).
     for args in [
         vec!["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--threads", "40000"],

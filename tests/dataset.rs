@@ -494,8 +494,39 @@ fn a_record_length_past_the_end_of_the_file_is_an_error_not_a_panic() {
         for salvage in [false, true] {
             let e = format!("{:#}", read(&bad, salvage).unwrap_err());
             assert!(e.contains("badlen.mcap") && e.contains("truncated or corrupt"), "{len}: {e}");
+            // Said in words, not as mcap's "length exceeds limit".
+            if len > good.len() as u64 {
+                assert!(e.contains(&format!("says it holds {len} bytes, more than the whole file's {}", good.len())), "{len}: {e}");
+            }
         }
     }
+    // Cut anywhere: `dataset salvage` is offered only where it keeps an episode.
+    let (mut offered, mut not) = (0, 0);
+    for cut in (16..good.len()).step_by(97) {
+        let bad = dir.path().join("cut.mcap");
+        std::fs::write(&bad, &good[..cut]).unwrap();
+        let e = format!("{:#}", read(&bad, false).unwrap_err());
+        if e.contains("dldl dataset salvage") {
+            assert!(!read(&bad, true).unwrap().episodes.is_empty(), "cut at {cut}: {e}");
+            offered += 1;
+        } else {
+            assert!(e.contains("nothing to salvage") || e.contains("before its layout record"), "cut at {cut}: {e}");
+            assert!(read(&bad, true).map_or(true, |d| d.episodes.is_empty()), "cut at {cut}: salvage would keep an episode: {e}");
+            not += 1;
+        }
+    }
+    assert!(offered > 0 && not > 0, "{offered} cuts offered salvage, {not} not");
+    // Not an MCAP file at all: said so.
+    let json = dir.path().join("l.json");
+    std::fs::write(&json, "{\"checkpoint\": 1}").unwrap();
+    let e = format!("{:#}", read(&json, false).unwrap_err());
+    assert!(e.contains("l.json is not an MCAP file"), "{e}");
+    // Shorter than the magic: another file's bytes, or the magic cut short.
+    std::fs::write(&json, "{}").unwrap();
+    assert!(format!("{:#}", read(&json, false).unwrap_err()).contains("l.json is not an MCAP file"));
+    std::fs::write(&json, &good[..5]).unwrap();
+    let e = format!("{:#}", read(&json, false).unwrap_err());
+    assert!(e.contains("truncated or corrupt") && e.contains("ends after 5 bytes, inside MCAP's 8-byte magic"), "{e}");
     // The magic, then nothing but 0xff.
     let junk = dir.path().join("ff.mcap");
     std::fs::write(&junk, [&good[..8], &[0xff; 64][..]].concat()).unwrap();

@@ -590,6 +590,9 @@ fn train_resume_and_encode_from_the_command_line() {
     other.extend(["--set", "alpha_q=0.5"]);
     let e = String::from_utf8_lossy(&dldl_cmd(&other).stderr).to_string();
     assert!(e.contains("would change alpha_q (the checkpoint's 1.0, given 0.5)"), "{e}");
+    // Compared with the checkpoint's, not held to the defaults' checkpoint_every (500).
+    let e = String::from_utf8_lossy(&dldl_cmd(&["train", "--dataset", f, "--out", o, "--set", "log_every=7", "--resume"]).stderr).to_string();
+    assert!(e.contains("log_every (the checkpoint's 2, given 7)") && !e.contains("must be a multiple"), "{e}");
     // Only some of its --set: the rest are the defaults, said so.
     let e = String::from_utf8_lossy(&dldl_cmd(&["train", "--dataset", f, "--out", o, "--set", "batch_size=16", "--resume"]).stderr).to_string();
     assert!(e.contains("latent_dim (the checkpoint's 2, the default, not given here, 16)") && !e.contains("batch_size"), "{e}");

@@ -105,10 +105,10 @@ pub fn run(cmd: DatasetCommand) -> Result<()> {
             let s = data::store::salvage(&file, &out)?;
             let mut left = String::new();
             if s.partial_episodes > 0 {
-                left += &format!("; left out {} episodes only partly there", s.partial_episodes);
+                left += &format!("; left out {} only partly there", crate::progress::counted(s.partial_episodes as u64, "episode"));
             }
             if s.broken_episodes > 0 {
-                left += &format!("; left out {} episodes ending before their last step or holding a value that is not finite", s.broken_episodes);
+                left += &format!("; left out {} ending before their last step or holding a value that is not finite", crate::progress::counted(s.broken_episodes as u64, "episode"));
             }
             if s.duplicate_records > 0 {
                 left += &format!("; ignored {} second records of an episode", s.duplicate_records);

@@ -243,15 +243,15 @@ fn record_fused(a: &RecordArgs, m: &crate::lab::model::Model, task: &str, execut
     };
     let o = record_rollout(&mut r, sink, m.map.clone())?;
     println!(
-        "{} {task}, {latent_said}, {acting}{}: survived {} steps ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} steps fell back to Phi",
+        "{} {task}, {latent_said}, {acting}{}: survived {} ({}), mean velocity ({:+.3}, {:+.3}, {:+.3}) m/s, {} fell back to Phi",
         robot.config.name,
         if matches!(execution, Execution::Fused { stochastic: true, .. }) { ", stochastic" } else { "" },
-        o.survival_steps,
+        crate::progress::counted(o.survival_steps, "step"),
         o.ending,
         o.velocity[0],
         o.velocity[1],
         o.velocity[2],
-        o.fallbacks.total()
+        crate::progress::counted(o.fallbacks.total(), "step")
     );
     Ok(())
 }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use nalgebra::Isometry3;
 
 use crate::robot::{convert, robots_dir, urdf, Robot, RobotConfig, RobotModel};
@@ -73,6 +73,10 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
         }
         RobotCommand::Convert { robot, from, force } => {
             let cfg_path = robots_dir().join(&robot).join("robot.toml");
+            // As every other command says a name it does not know.
+            if !cfg_path.exists() && !crate::robot::ROBOTS.contains(&robot.as_str()) {
+                bail!("unknown robot '{robot}': no {} (shipped: {})", cfg_path.display(), crate::robot::ROBOTS.join(", "));
+            }
             let cfg = RobotConfig::load(&cfg_path)?;
             let opts = cfg.convert.as_ref().map(|c| c.load_options()).unwrap_or_default();
             let mut model = urdf::load(&from, &opts)?;

@@ -202,10 +202,11 @@ fn config_differences(have: &TrainConfig, asked: &TrainConfig, given: &BTreeSet<
         .collect()
 }
 
-/// A new run's config: defaults, `--config`, `--awac`, `--set`, then `--steps`, each
-/// named in the errors by where it came from; with it the keys they gave (the rest are
-/// the defaults).
-fn new_run_config(a: &TrainArgs) -> Result<(TrainConfig, BTreeSet<String>)> {
+/// The config `a` asks for: defaults, `--config`, `--awac`, `--set`, then `--steps`,
+/// each named in the errors by where it came from; with it the keys they gave (the
+/// rest are the defaults). Checked as a new run's (`to_train`), or, for `--resume`,
+/// only read: the keys given are then compared with the checkpoint's.
+fn new_run_config(a: &TrainArgs, to_train: bool) -> Result<(TrainConfig, BTreeSet<String>)> {
     crate::learn::config::check_each_key_once(&a.set)?;
     let mut named: Vec<(&str, String)> = vec![];
     if a.awac {
@@ -224,7 +225,8 @@ fn new_run_config(a: &TrainArgs) -> Result<(TrainConfig, BTreeSet<String>)> {
         !a.awac || init.is_none_or(|v| v.parse::<u64>() == Ok(0)),
         "--awac trains the latent-free baseline, which has no inference networks to initialise: leave out --set init_steps (it sets 0)"
     );
-    let (config, given) = TrainConfig::load_to_train(a.config.as_deref(), &named, &a.set)?;
+    let load = if to_train { TrainConfig::load_to_train } else { TrainConfig::load_given };
+    let (config, given) = load(a.config.as_deref(), &named, &a.set)?;
     ensure!(!a.awac || config.latent_free, "--awac trains the latent-free baseline: --set latent_free=false contradicts it");
     Ok((config, given))
 }
@@ -257,7 +259,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         Ok(())
     };
     // A new run's config is checked before its dataset is read (seconds for a large one).
-    let config = if a.resume { None } else { Some(new_run_config(&a)?.0) };
+    let config = if a.resume { None } else { Some(new_run_config(&a, true)?.0) };
     let dataset = crate::data::read(&a.dataset, false)?;
     // Checked before any output is made.
     let eval = (a.eval_episodes > 0).then(|| train_eval_config(&a, dataset.layout(), &ckpt_path)).transpose()?;
@@ -273,7 +275,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
         // A `steps` of theirs is the new total, as --steps is.
         let mut steps = a.steps;
         if a.config.is_some() || !a.set.is_empty() || a.awac {
-            let (asked, given) = new_run_config(&a)?;
+            let (asked, given) = new_run_config(&a, false)?;
             let differ = config_differences(&ck.config, &asked, &given);
             ensure!(differ.is_empty(), "--resume continues with the checkpoint's own config; --config, --set and --awac here would change {}", differ.join(", "));
             if given.contains("steps") {

@@ -140,7 +140,7 @@ impl GaitStyle {
             .iter()
             .zip(self.to_array())
             .filter(|((_, [lo, hi]), v)| !(lo - 1e-9..=hi + 1e-9).contains(v))
-            .map(|((name, [lo, hi]), v)| format!("{name} = {v} outside [{lo}, {hi}]"))
+            .map(|((name, [lo, hi]), v)| format!("{name} = {} outside [{lo}, {hi}]", six_places(v)))
             .collect();
         if !bad.is_empty() {
             bail!("gait style outside the documented ranges: {}", bad.join(", "));
@@ -188,6 +188,13 @@ impl GaitStyle {
         }
         Ok(())
     }
+}
+
+/// `v` to 6 decimal places, trailing zeros dropped: a style scaled from its range
+/// (2.0075000000000003) said as 2.0075.
+fn six_places(v: f64) -> String {
+    let s = format!("{v:.6}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 /// The largest magnitude [`GaitStyle::validate`] takes of any parameter.
@@ -592,5 +599,16 @@ impl Walker {
         };
         let status = if tilt > p.emergency_tilt_deg { WalkStatus::Emergency { tilt_deg: tilt } } else { WalkStatus::Ok };
         (targets, info, status)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn six_places_drops_float_noise_and_trailing_zeros() {
+        assert_eq!(super::six_places(2.0075000000000003), "2.0075");
+        assert_eq!(super::six_places(0.3), "0.3");
+        assert_eq!(super::six_places(1.0), "1");
+        assert_eq!(super::six_places(-0.1234567), "-0.123457");
     }
 }

@@ -26,6 +26,8 @@ pub enum TopLevel<'a> {
 pub enum Stop {
     /// Truncated or corrupt: why.
     Unreadable(String),
+    /// Not an MCAP file: its first bytes are not MCAP's magic.
+    NotMcap,
     /// Read whole to its end magic, with `bytes` more after it from byte `at` (a tail
     /// appended, or two files joined into one).
     AfterEnd { bytes: u64, at: u64 },
@@ -35,6 +37,7 @@ impl std::fmt::Display for Stop {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Stop::Unreadable(why) => f.write_str(why),
+            Stop::NotMcap => f.write_str("not an MCAP file (it does not begin with MCAP's magic bytes)"),
             Stop::AfterEnd { bytes, at } => write!(f, "{bytes} byte{} after the file's end magic, from byte {at} (appended to, or two files joined?)", if *bytes == 1 { "" } else { "s" }),
         }
     }
@@ -51,17 +54,36 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
         .with_emit_chunks(true)
         .with_validate_chunk_crcs(true)
         .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
+    // A file shorter than the magic is not read as "ended in the middle of a record":
+    // another file's first bytes, or the magic cut short.
+    if file_len < mcap::MAGIC.len() as u64 {
+        let mut head = vec![];
+        file.read_to_end(&mut head).with_context(|| format!("cannot read {}", path.display()))?;
+        return Ok(Some(if mcap::MAGIC.starts_with(&head) { Stop::Unreadable(format!("the file ends after {} bytes, inside MCAP's 8-byte magic", head.len())) } else { Stop::NotMcap }));
+    }
     let mut reader = LinearReader::new_with_options(options);
+    let mut first = true;
     while let Some(event) = reader.next_event() {
         match event {
+            Err(mcap::McapError::BadMagic) if first => return Ok(Some(Stop::NotMcap)),
+            // The limit is the file's size: a record longer than the whole file.
+            Err(mcap::McapError::RecordTooLarge { opcode, len }) => {
+                return Ok(Some(Stop::Unreadable(format!("a record (opcode {opcode:#04x}) says it holds {len} bytes, more than the whole file's {file_len}: the file was cut short inside it, or that length is corrupt"))));
+            }
             Err(e) => return Ok(Some(Stop::Unreadable(plain(&e)))),
             Ok(LinearReadEvent::ReadRequest(n)) => {
                 let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
                 reader.notify_read(got);
             }
-            Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => f(TopLevel::Chunk(data))?,
+            Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => {
+                first = false;
+                f(TopLevel::Chunk(data))?
+            }
             Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
-                Ok(r) => f(TopLevel::Record(r))?,
+                Ok(r) => {
+                    first = false;
+                    f(TopLevel::Record(r))?
+                }
                 Err(e) => return Ok(Some(Stop::Unreadable(format!("bad record (opcode {opcode:#04x}): {}", plain(&e))))),
             },
         }

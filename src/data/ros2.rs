@@ -11,7 +11,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use mcap::records::Record;
 
-use super::mcap_read::{chunk_records, read_top_level, TopLevel};
+use super::mcap_read::{chunk_records, read_top_level, Stop, TopLevel};
 use super::messages::{Episode, Transition};
 use super::store::{DatasetWriter, Stats, MAX_VALUE};
 use crate::control::episode::Reward;
@@ -239,8 +239,10 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         TopLevel::Chunk(body) => chunk_records(body, &mut on_record),
     })
     .with_context(|| format!("cannot import {}", bag.display()))?;
-    if let Some(e) = stopped {
-        bail!("{} is not a readable MCAP file: {e}", bag.display());
+    match stopped {
+        Some(Stop::NotMcap) => bail!("{} is not an MCAP file (it does not begin with MCAP's magic bytes): a bag recorded with `ros2 bag record -s mcap` is one", bag.display()),
+        Some(e) => bail!("{} is not a readable MCAP file: {e}", bag.display()),
+        None => {}
     }
     // Messages a little out of order are sorted below; a topic whose time jumps back
     // further is two logs in one file, which sorting would interleave.

@@ -497,8 +497,13 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
         Ok(())
     })?;
     // Cut short, or read whole with more after its end: said as what it is.
+    if stopped == Some(Stop::NotMcap) {
+        bail!("{} is not an MCAP file (it does not begin with MCAP's magic bytes): give a dataset `dldl collect` or `dldl dataset import-ros2` wrote", path.display());
+    }
     let failure = stopped.map(|stop| match stop {
         Stop::Unreadable(why) => ("is truncated or corrupt", format!("unreadable after {chunks_ok} chunks ({} transitions): {why}", data.len())),
+        // Said above, before any of this.
+        Stop::NotMcap => ("is not an MCAP file", stop.to_string()),
         after @ Stop::AfterEnd { .. } => ("has bytes past its end", format!("read whole ({chunks_ok} chunks, {} transitions), then {after}", data.len())),
     });
     let Some(layout) = data.layout.clone() else {
@@ -510,7 +515,13 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
     let mut lost = Vec::new();
     if let Some((what, f)) = failure {
         if !salvage {
-            bail!("dataset {} {what}: {f}; `dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display(), path.display());
+            // Salvage keeps whole episodes: with no episode record read, none is.
+            let then = if data.episodes.is_empty() {
+                "no episode of it was read whole, so there is nothing to salvage".to_string()
+            } else {
+                format!("`dldl dataset salvage {} --out NEW.mcap` keeps its whole episodes", path.display())
+            };
+            bail!("dataset {} {what}: {f}; {then}", path.display());
         }
         lost.push(format!("the rest of the file ({f})"));
     }

@@ -202,7 +202,11 @@ pub fn check_models_there(cfg: &SweepConfig) -> Result<()> {
     let mut missing: Vec<(&PathBuf, String)> = vec![];
     for task in &cfg.tasks {
         if let Some(path) = cfg.checkpoints.get(task).filter(|p| !p.exists()) {
-            missing.push((path, format!("{} (task {task} of --checkpoints: `dldl train --dataset ... --out {}`)", path.display(), path.with_extension("").display())));
+            let how = match crate::fsutil::in_checkout(path) {
+                Some(there) => format!("relative to the current folder; the checkout's is {}", there.display()),
+                None => format!("`dldl train --dataset ... --out {}`", path.with_extension("").display()),
+            };
+            missing.push((path, format!("{} (task {task} of --checkpoints: {how})", path.display())));
         }
         if let Some(path) = cfg.awac.get(task).filter(|p| !p.exists()) {
             missing.push((path, format!("{} (task {task} of --awac: `dldl train --awac --dataset ... --out {}`)", path.display(), path.with_extension("").display())));

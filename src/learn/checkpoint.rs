@@ -178,7 +178,13 @@ impl Checkpoint {
         // `train --out` takes NAME, every reader NAME.safetensors: a missing file with
         // one beside it by that name is said so.
         let named = crate::fsutil::with_suffix(path, ".safetensors");
-        let hint = if !path.exists() && named.is_file() { format!(" (did you mean {}?)", named.display()) } else { String::new() };
+        let hint = if !path.exists() && named.is_file() {
+            format!(" (did you mean {}?)", named.display())
+        } else if let Some(there) = crate::fsutil::in_checkout(path) {
+            format!(" (relative to the current folder; the checkout's is {})", there.display())
+        } else {
+            String::new()
+        };
         let bytes = std::fs::read(path).with_context(|| format!("cannot read checkpoint {what}{hint}"))?;
         let st = SafeTensors::deserialize(&bytes).with_context(|| format!("{what}: not a safetensors file (truncated or corrupt?)"))?;
         let (_, header) = SafeTensors::read_metadata(&bytes).with_context(|| format!("{what}: bad safetensors header"))?;

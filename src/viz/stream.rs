@@ -296,7 +296,7 @@ fn check_listening(url: &str) -> Result<()> {
             return Ok(());
         }
     }
-    anyhow::bail!("no Rerun viewer is listening at {url} (start one with `rerun --serve-grpc --port PORT`)")
+    anyhow::bail!("no Rerun viewer is listening at {url} (start one with `rerun --port PORT`, the viewer of `pip install rerun-sdk==0.36.3`)")
 }
 
 /// The flush a long recording makes once per simulated second, so a killed run
