@@ -59,7 +59,11 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
     if file_len < mcap::MAGIC.len() as u64 {
         let mut head = vec![];
         file.read_to_end(&mut head).with_context(|| format!("cannot read {}", path.display()))?;
-        return Ok(Some(if mcap::MAGIC.starts_with(&head) { Stop::Unreadable(format!("the file ends after {} bytes, inside MCAP's 8-byte magic", head.len())) } else { Stop::NotMcap }));
+        return Ok(Some(match head.len() {
+            0 => Stop::Unreadable("the file is empty (0 bytes)".into()),
+            n if mcap::MAGIC.starts_with(&head) => Stop::Unreadable(format!("the file ends after {n} bytes, inside MCAP's 8-byte magic")),
+            _ => Stop::NotMcap,
+        }));
     }
     let mut reader = LinearReader::new_with_options(options);
     let mut first = true;

@@ -260,7 +260,7 @@ fn build(robot: &urdf_rs::Robot, dir: &Path, opts: &LoadOptions) -> Result<Robot
     };
     for d in &opts.drop_subtrees {
         if !by_name.contains_key(d.as_str()) {
-            bail!("cannot drop unknown link '{d}'");
+            bail!("cannot drop unknown link '{d}': this URDF's robot '{}' has no such link (another robot's URDF?)", robot.name);
         }
         if d == root {
             bail!("cannot drop the root link '{d}': it is the whole robot");
