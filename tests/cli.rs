@@ -77,7 +77,7 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     }
     // An unknown task is said before the warning that the model is evaluated off its own.
     let err = String::from_utf8_lossy(&dldl(&["eval", "--checkpoint", g1_model, "--task", "sidestep"]).stderr).to_string();
-    assert!(err.contains("--task: unknown task 'sidestep' (open, side, sneak)") && !err.contains("evaluated on"), "{err}");
+    assert!(err.contains("task sidestep") && err.contains("no task 'sidestep'") && !err.contains("evaluated on"), "{err}");
     // Thread counts past any machine's, before any work (40 000 stalled a training start).
     for args in [
         vec!["train", "--dataset", "no-such.mcap", "--out", train_out.as_str(), "--threads", "40000"],

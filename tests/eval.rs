@@ -476,7 +476,7 @@ fn a_tiny_sweep_produces_the_table_the_same_for_any_jobs_and_shards() {
     // A shard holding no evaluation still checks its task (it wrote results for one the
     // scene does not have).
     let e = fails(&["eval", "--checkpoint", &ck_file, "--task", "roof", "--evals", "2", "--steps", "5", "--c", "2", "--shard", "5/10", "--out", &d("none")]);
-    assert!(e.contains("--task: unknown task 'roof' (open, side, sneak)"), "{e}");
+    assert!(e.contains("task roof") && e.contains("no task 'roof'"), "{e}");
     // Shards of a model changed between them, its name and size the same, do not merge:
     // the run records the file's content.
     std::fs::create_dir_all(d("m")).unwrap();

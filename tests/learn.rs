@@ -756,11 +756,20 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     let ckpt = dir.path().join("run.safetensors");
     let stopped = Checkpoint::read(&ckpt).unwrap();
     assert_eq!(stopped.step, said);
-    // Inside a window: its sums are saved, and no short row is written for it.
+    // Inside a window: its sums are saved, and its short row written (as at a run's
+    // end off the grid), without the MI estimate only a window's last step makes.
     let rows = |csv: &std::path::Path| dldl::learn::metrics::read(csv).unwrap().iter().map(|r| r.step).collect::<Vec<_>>();
     assert!(said > 4 && said < WINDOW, "the stop was not inside a window (step {said}): {err}");
     assert!(stopped.metrics_window.is_some(), "no metrics window saved at step {said}");
-    assert_eq!(rows(&csv), vec![3], "{err}");
+    assert_eq!(rows(&csv), vec![3, said - 1], "{err}");
+    let short = dldl::learn::metrics::read(&csv).unwrap().pop().unwrap();
+    let value = |k: &str| short.values.iter().find(|(n, _)| n == k).unwrap().1;
+    assert!(value("loss_critic").is_finite() && value("mi_estimate").is_nan(), "{short:?}");
+    // Resumed to the total it stopped at: nothing to train, the files as they are.
+    let before = [std::fs::read(&ckpt).unwrap(), std::fs::read(&csv).unwrap()];
+    let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &(said - 4).to_string(), "--resume"]);
+    assert!(r.status.success() && String::from_utf8_lossy(&r.stdout).contains("nothing to train"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(before == [std::fs::read(&ckpt).unwrap(), std::fs::read(&csv).unwrap()]);
     let main_steps = (said - 4 + 3).to_string();
     let r = dldl_cmd(&["train", "--dataset", f, "--out", o, "--steps", &main_steps, "--resume"]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));

@@ -82,9 +82,9 @@ pub fn run(a: CollectArgs) -> Result<()> {
     let survived = d.episodes.iter().filter(|e| e.ran_its_length()).count();
     let bytes = std::fs::metadata(&out)?.len();
     println!(
-        "wrote {}: {} episodes ({} survived the {} s, action noise {}), {} transitions in {:.1} s on {} thread(s): {:.0} transitions/s, {:.0} bytes/transition",
+        "wrote {}: {} ({} survived the {} s, action noise {}), {} transitions in {:.1} s on {} thread(s): {:.0} transitions/s, {:.0} bytes/transition",
         out.display(),
-        d.episodes.len(),
+        crate::progress::counted(d.episodes.len() as u64, "episode"),
         survived,
         a.seconds,
         cfg.action_noise,

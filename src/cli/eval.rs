@@ -333,12 +333,13 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
     // Said as `--task` (the checkpoint's own, when not given): `config` says `--tasks`.
     ensure!(!task.trim().is_empty(), "--task is empty{}", if a.task.is_none() { format!(" (the task {} was trained on)", a.checkpoint.display()) } else { String::new() });
-    // Said before the warning that the model is evaluated off its own task.
-    if !crate::sim::scene::TASKS.contains(&task.as_str()) {
-        let tasks = crate::sim::scene::TASKS.join(", ");
-        match a.task {
-            Some(_) => bail!("--task: unknown task '{task}' ({tasks})"),
-            None => bail!("{} was trained on task '{task}', which the warehouse has no zone for (a dataset imported from a log?): give --task, one of {tasks}", a.checkpoint.display()),
+    // The checkpoint's own task, not in the scene (a dataset imported from a log):
+    // asked for as --task, not said as the scene's missing zone.
+    if a.task.is_none() {
+        let robot = crate::robot::Robot::by_name(&ck.layout.robot)?;
+        let scene = crate::sim::scene::Scene::load(&a.common.scene, robot.config.nominal_height, None)?;
+        if let Err(e) = scene.task(&task) {
+            bail!("{} was trained on task '{task}', which {} has no zone for ({e:#}; a dataset imported from a log?): give --task", a.checkpoint.display(), a.common.scene.display());
         }
     }
     let (execution, mode) = mode_execution(a.mode, a.x, a.common.stochastic)?;

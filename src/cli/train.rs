@@ -390,6 +390,8 @@ pub fn train(a: TrainArgs) -> Result<()> {
     let start = Instant::now();
     let mut last = None;
     let mut window = carried.unwrap_or_else(|| Window::starting_at(dldl.step));
+    // This run's last step's metrics: a stop's short row takes its names and phase.
+    let mut last_step: Option<crate::learn::trainer::StepMetrics> = None;
     // A metrics window ends every log_every steps, at the end of T_init (so no row
     // mixes T_init steps with main-loop ones) and at the run's end.
     let window_end = |step: usize| {
@@ -399,11 +401,20 @@ pub fn train(a: TrainArgs) -> Result<()> {
     while dldl.step < total {
         if crate::interrupt::requested() {
             // Stopped after the step under way, not at the window's end: a scheduler's
-            // grace period (SLURM's KillWait, 30 s) can be shorter than a window. The
-            // window so far goes with the checkpoint, so the resumed run's rows are
-            // those of a run never stopped; no short row is written.
+            // grace period (SLURM's KillWait, 30 s) can be shorter than a window. Kept
+            // as a run's end off the grid is: the window's short row written (without
+            // the MI estimate, which only a window's last step makes) and its sums
+            // saved with the checkpoint, so a resume that goes further drops the row
+            // and goes on with the window, its rows those of a run never stopped.
+            // (A resumed run stopped before its first step has no step to take the
+            // row's names from: its window is saved, its short row not written again.)
             bar.finish_and_clear();
             let carried = (!window.is_empty()).then(|| window.to_json());
+            if let Some(m) = last_step.as_ref().filter(|_| !window.is_empty()) {
+                let row = window.clone().take(m, dldl.step);
+                csv.append(&row, start.elapsed().as_secs_f64())?;
+                log.log(row.step, &row.columns())?;
+            }
             checkpoint::save_with_window(&dldl, &data.layout, &data.norm, &ckpt_path, carried)?;
             log.finish()?;
             let msg = format!("stopped at step {} of {total}; saved {} ({} goes on from it)", dldl.step, ckpt_path.display(), resume_command(&a, &base));
@@ -424,6 +435,7 @@ pub fn train(a: TrainArgs) -> Result<()> {
                 w.to_json()
             });
             window.add(&m);
+            last_step = Some(m.clone());
             if full {
                 // One row per window: the means over its steps.
                 let steps = t + 1 - window.from;
@@ -558,7 +570,6 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
         "{}: an AWAC (latent_free) checkpoint acts without a latent; there is nothing to encode (its posterior was never trained)",
         a.checkpoint.display()
     );
-    crate::fsutil::create_parent(&out)?;
     crate::interrupt::watch()?;
     let dataset = crate::data::read(&a.dataset, false)?;
     let limits = action_limits_of(dataset.layout(), &a.dataset)?;
@@ -583,6 +594,8 @@ pub fn encode_cmd(a: EncodeArgs) -> Result<()> {
     if crate::interrupt::requested() {
         return Err(crate::interrupt::nothing_written(&out));
     }
+    // Made only now: a stopped or failed encoding leaves no new folder behind.
+    crate::fsutil::create_parent(&out)?;
     lib.save(&out)?;
     println!("wrote {}: {} episode latents ({}-dim) from {}", out.display(), lib.episodes.len(), lib.latent_dim, a.dataset.display());
     println!("policy fit: mean |mu_pi(s, mu_q(s, a)) - a| = {:.3} action units over the dataset", lib.policy_fit);

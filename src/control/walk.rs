@@ -140,7 +140,7 @@ impl GaitStyle {
             .iter()
             .zip(self.to_array())
             .filter(|((_, [lo, hi]), v)| !(lo - 1e-9..=hi + 1e-9).contains(v))
-            .map(|((name, [lo, hi]), v)| format!("{name} = {} outside [{lo}, {hi}]", six_places(v)))
+            .map(|((name, [lo, hi]), v)| format!("{name} = {} outside [{lo}, {hi}]", shown_outside(v, *lo, *hi)))
             .collect();
         if !bad.is_empty() {
             bail!("gait style outside the documented ranges: {}", bad.join(", "));
@@ -195,6 +195,16 @@ impl GaitStyle {
 fn six_places(v: f64) -> String {
     let s = format!("{v:.6}");
     s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
+/// `v`, outside `[lo, hi]`, as [`six_places`] says it, or whole where that rounds it
+/// into the range (0.0900004 against [0.04, 0.09] had read "0.09 outside").
+fn shown_outside(v: f64, lo: f64, hi: f64) -> String {
+    let short = six_places(v);
+    match short.parse::<f64>() {
+        Ok(r) if (lo..=hi).contains(&r) || r == 0.0 => v.to_string(),
+        _ => short,
+    }
 }
 
 /// The largest magnitude [`GaitStyle::validate`] takes of any parameter.
@@ -610,5 +620,9 @@ mod tests {
         assert_eq!(super::six_places(0.3), "0.3");
         assert_eq!(super::six_places(1.0), "1");
         assert_eq!(super::six_places(-0.1234567), "-0.123457");
+        // Never rounded into the range it is said to be outside.
+        assert_eq!(super::shown_outside(0.0900004, 0.04, 0.09), "0.0900004");
+        assert_eq!(super::shown_outside(-0.0000001, 0.0, 0.15), "-0.0000001");
+        assert_eq!(super::shown_outside(2.0075000000000003, 0.1, 2.0), "2.0075");
     }
 }

@@ -495,6 +495,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
         warnings.push(format!("{clamped} target joint positions (commanded, or the next measured without a command topic) were past their joint limits and are taken clamped, as the simulation executes a target"));
     }
     debug_assert_eq!(lay.obs_names.len(), obs_rows[0].len());
+    crate::interrupt::check()?;
     let mut writer = DatasetWriter::create(out, lay)?;
     let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
     let steps = ticks - 1; // the last sample has no next observation

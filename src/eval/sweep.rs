@@ -261,9 +261,6 @@ pub fn prepare(cfg: &SweepConfig) -> Result<Prepared> {
         if let Some(want) = &cfg.robot {
             ensure!(ckpt.layout.robot == *want, "{} is a model of robot {}, not --robot {want}", path.display(), ckpt.layout.robot);
         }
-        if ckpt.layout.task != *task {
-            log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
-        }
         let robot = Arc::new(Robot::by_name(&ckpt.layout.robot)?.for_walking());
         last_robot = Some(robot.clone());
         let physics = crate::data::collect::physics(&robot, &cfg.params);
@@ -283,6 +280,10 @@ pub fn prepare(cfg: &SweepConfig) -> Result<Prepared> {
         policy.check_rate(cfg.params.control_hz).with_context(|| format!("{}", path.display()))?;
         crate::eval::rollout::check_fits(&policy, &robot).with_context(|| format!("checkpoint {}", path.display()))?;
         crate::sim::scene::Scene::load(&cfg.scene, robot.config.nominal_height, None)?.task(task).with_context(|| format!("task {task}"))?;
+        // After the task is known to be the scene's: an unknown one is an error alone.
+        if ckpt.layout.task != *task {
+            log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
+        }
         let latents = if cfg.library {
             ensure!(!policy.latent_free, "{} is an AWAC (latent-free) model: it takes no latent, so it has no latent library (use --latents random, which it ignores; `dldl sweep` takes it as --awac)", path.display());
             let lib = LatentLibrary::load_for(&library_path(path), path, &ckpt).with_context(|| crate::learn::encode::how_to_encode(path, ckpt.acting_only))?;

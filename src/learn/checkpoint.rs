@@ -41,8 +41,9 @@ pub struct Checkpoint {
     /// Written by [`Checkpoint::export_acting`]: the policy and normaliser only.
     pub acting_only: bool,
     /// The metrics window a run's last step closed short of its `log_every` boundary
-    /// (`metrics::Window::to_json`), saved with the run's end so that a resume with
-    /// more steps goes on with it and its rows are an unstopped run's.
+    /// (`metrics::Window::to_json`), saved with the run's end, or with a stop (Ctrl-C,
+    /// SIGTERM) inside a window, so that a resume with more steps goes on with it and
+    /// its rows are an unstopped run's.
     pub metrics_window: Option<String>,
 }
 
@@ -180,7 +181,7 @@ impl Checkpoint {
         let named = crate::fsutil::with_suffix(path, ".safetensors");
         let hint = if !path.exists() && named.is_file() {
             format!(" (did you mean {}?)", named.display())
-        } else if let Some(there) = crate::fsutil::in_checkout(path) {
+        } else if let Some(there) = crate::fsutil::in_checkout(path).or_else(|| crate::fsutil::in_checkout(&named)) {
             format!(" (relative to the current folder; the checkout's is {})", there.display())
         } else {
             String::new()

@@ -130,11 +130,13 @@ impl TrainConfig {
         Ok((config, given))
     }
 
-    /// [`Self::load_as`] with the keys given, without the checks of a new run: for a
-    /// resume, whose given keys are compared with its checkpoint's (a `log_every` of
-    /// its own is not held to the defaults' `checkpoint_every`).
+    /// [`Self::load_to_train`] without [`Self::check_cadence`]: for a resume, whose
+    /// given keys are then compared with its checkpoint's (its own `log_every` is not
+    /// held to the defaults' `checkpoint_every`).
     pub fn load_given(file: Option<&Path>, named: &[(&str, &str)], overrides: &[String]) -> Result<(Self, BTreeSet<String>)> {
-        Self::load_with_sources(file, named, overrides).map(|(config, _, given)| (config, given))
+        let (config, what, given) = Self::load_with_sources(file, named, overrides)?;
+        config.check_trainable().with_context(|| format!("{what}: cannot train with it"))?;
+        Ok((config, given))
     }
 
     /// The config, what it came from ("the default config", "the config from
