@@ -6,9 +6,9 @@
 //! - `dldl record` and the lab end after the control step under way (the lab closes
 //!   its window) and close the recording under its own name, not as a `.partial`;
 //! - `train` ends after the training step under way and saves a checkpoint there, with
-//!   the metrics window so far (`--resume` goes on from it, with the rows of a run never
-//!   stopped); pressed while its dataset or checkpoint loads, it stops there and writes
-//!   nothing;
+//!   the metrics window so far and its short row (`--resume` goes on from it, with the
+//!   rows of a run never stopped); pressed while its dataset or checkpoint loads, it
+//!   stops there and writes nothing;
 //! - `collect` starts no more episodes; the batches written are in the `.partial`;
 //! - `eval` and `sweep` start no more evaluations and write nothing (one in the
 //!   last of them may let the run finish and write as usual);
