@@ -45,21 +45,23 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
             if robot.is_some() && (!drop.is_empty() || no_meshes) {
                 anyhow::bail!("--drop and --no-meshes read an official URDF (--urdf); a shipped robot's file has neither to leave out");
             }
+            // A shipped robot's default pose and link bounds, said after its model's lines.
+            let mut pose_lines = vec![];
             let model = match (robot, path) {
                 (Some(name), _) => {
                     let r = Robot::by_name(&name)?;
                     let poses = r.model.forward_kinematics(&Isometry3::identity(), &r.table.q_default);
                     let (lo, hi) = r.model.collision_bounds(&poses);
-                    println!(
+                    pose_lines.push(format!(
                         "default pose: pelvis {:.4} m above the soles, top {:.4} m, width (y) {:.3} m, depth (x) {:.3} m",
                         -lo.z,
                         hi.z - lo.z,
                         hi.y - lo.y,
                         hi.x - lo.x
-                    );
+                    ));
                     for (i, (l, p)) in r.model.links.iter().zip(&poses).enumerate() {
                         if let Some((lo, hi)) = r.model.link_bounds(i, p) {
-                            println!("  bounds {:<28} x [{:+.3}, {:+.3}] y [{:+.3}, {:+.3}] z [{:+.3}, {:+.3}]", l.name, lo.x, hi.x, lo.y, hi.y, lo.z, hi.z);
+                            pose_lines.push(format!("  bounds {:<28} x [{:+.3}, {:+.3}] y [{:+.3}, {:+.3}] z [{:+.3}, {:+.3}]", l.name, lo.x, hi.x, lo.y, hi.y, lo.z, hi.z));
                         }
                     }
                     // Its warnings were said as it loaded (`Robot::by_name`).
@@ -69,6 +71,9 @@ pub fn run(cmd: RobotCommand) -> Result<()> {
                 (None, None) => anyhow::bail!("give --robot or --urdf"),
             };
             print_model(&model);
+            for l in &pose_lines {
+                println!("{l}");
+            }
             Ok(())
         }
         RobotCommand::Convert { robot, from, force } => {
