@@ -788,6 +788,48 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     assert_eq!(rows(&csv), vec![3, said + 2], "T_init's row and the run's last, short one");
 }
 
+/// SIGTERM while `encode` works: it stops, says so and writes nothing, not even the
+/// output's folder. The signal is sent once the process has installed its handler
+/// (the SIGTERM bit of `SigCgt` in /proc), so it lands in the reading and encoding of
+/// a dataset large enough to take a while (200 000 transitions).
+#[cfg(target_os = "linux")]
+#[test]
+fn sigterm_during_encode_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (small, big) = (dir.path().join("small.mcap"), dir.path().join("big.mcap"));
+    write_modes(&small, 16);
+    write_modes(&big, 50_000);
+    let run = dir.path().join("run");
+    let args = tiny_train(small.to_str().unwrap(), run.to_str().unwrap(), 2, 2, 2);
+    let r = dldl_cmd(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let out = dir.path().join("new/lib.json");
+    let ckpt = dir.path().join("run.safetensors");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_dldl"))
+        .args(["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", big.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let caught = |pid: u32| -> bool {
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+        let mask = status.lines().find_map(|l| l.strip_prefix("SigCgt:")).and_then(|m| u64::from_str_radix(m.trim(), 16).ok()).unwrap_or(0);
+        mask & (1 << (libc::SIGTERM - 1)) != 0
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !caught(child.id()) {
+        assert!(child.try_wait().unwrap().is_none(), "encode ended before its handler was seen");
+        assert!(std::time::Instant::now() < deadline, "no SIGTERM handler in 60 s");
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+    let done = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&done.stderr).to_string();
+    assert_eq!(done.status.code(), Some(143), "{err}");
+    assert!(err.contains(&format!("stopped: nothing written (no {} made)", out.display())), "{err}");
+    assert!(!dir.path().join("new").exists(), "the stopped encode made its output's folder");
+}
+
 /// An update that leaves non-finite weights behind is not saved over the last
 /// checkpoint, which stays as it was (and resumable).
 #[test]
