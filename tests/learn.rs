@@ -726,7 +726,7 @@ fn a_metrics_window_ends_where_t_init_does() {
 /// a scheduler's grace period may not wait for), saved there with the window so far,
 /// and `--resume` goes on to the checkpoint and rows of a run never stopped. The
 /// SIGINT comes twice at once (as GNU `timeout -s INT` sends it): that is one Ctrl-C.
-#[cfg(unix)]
+#[cfg(target_os = "linux")]
 #[test]
 fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     let dir = tempfile::tempdir().unwrap();
@@ -744,6 +744,14 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 2 {
         assert!(std::time::Instant::now() < deadline, "no metrics rows in 60 s");
         std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // And once it has run 100 ms of CPU more (tens of main-loop steps, whatever the
+    // machine's load): a signal sent at once had landed before the first, on T_init's
+    // boundary, when the child was slow to be scheduled.
+    let after_row = cpu_ticks(child.id());
+    while cpu_ticks(child.id()) < after_row + 10 {
+        assert!(std::time::Instant::now() < deadline, "no main-loop steps in 60 s");
+        std::thread::sleep(std::time::Duration::from_millis(5));
     }
     for _ in 0..2 {
         assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
@@ -788,10 +796,22 @@ fn ctrl_c_during_train_saves_a_checkpoint_to_resume_from() {
     assert_eq!(rows(&csv), vec![3, said + 2], "T_init's row and the run's last, short one");
 }
 
+/// User and system CPU time of process `pid` so far, in clock ticks (/proc/PID/stat).
+#[cfg(target_os = "linux")]
+fn cpu_ticks(pid: u32) -> u64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name's closing parenthesis: state is the first, utime
+    // and stime the 12th and 13th.
+    let fields: Vec<&str> = stat.rsplit_once(')').map_or("", |(_, rest)| rest).split_whitespace().collect();
+    fields.get(11).zip(fields.get(12)).map_or(0, |(u, s)| u.parse::<u64>().unwrap_or(0) + s.parse::<u64>().unwrap_or(0))
+}
+
 /// SIGTERM while `encode` works: it stops, says so and writes nothing, not even the
 /// output's folder. The signal is sent once the process has installed its handler
 /// (the SIGTERM bit of `SigCgt` in /proc), so it lands in the reading and encoding of
-/// a dataset large enough to take a while (200 000 transitions).
+/// a dataset large enough to take a while (200 000 transitions). The child runs at
+/// nice 19: on a loaded machine (the other tests of this binary training beside it)
+/// this test's thread had seen the handler only after the child had finished.
 #[cfg(target_os = "linux")]
 #[test]
 fn sigterm_during_encode_writes_nothing() {
@@ -805,7 +825,15 @@ fn sigterm_during_encode_writes_nothing() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let out = dir.path().join("new/lib.json");
     let ckpt = dir.path().join("run.safetensors");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_dldl"))
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dldl"));
+    // SAFETY: setpriority(2) on the child itself, between fork and exec.
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
+            libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+            Ok(())
+        });
+    }
+    let mut child = cmd
         .args(["encode", "--checkpoint", ckpt.to_str().unwrap(), "--dataset", big.to_str().unwrap(), "--out", out.to_str().unwrap()])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
