@@ -333,15 +333,6 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     let task = a.task.clone().unwrap_or_else(|| ck.layout.task.clone());
     // Said as `--task` (the checkpoint's own, when not given): `config` says `--tasks`.
     ensure!(!task.trim().is_empty(), "--task is empty{}", if a.task.is_none() { format!(" (the task {} was trained on)", a.checkpoint.display()) } else { String::new() });
-    // The checkpoint's own task, not in the scene (a dataset imported from a log):
-    // asked for as --task, not said as the scene's missing zone.
-    if a.task.is_none() {
-        let robot = crate::robot::Robot::by_name(&ck.layout.robot)?;
-        let scene = crate::sim::scene::Scene::load(&a.common.scene, robot.config.nominal_height, None)?;
-        if let Err(e) = scene.task(&task) {
-            bail!("{} was trained on task '{task}', which {} has no zone for ({e:#}; a dataset imported from a log?): give --task", a.checkpoint.display(), a.common.scene.display());
-        }
-    }
     let (execution, mode) = mode_execution(a.mode, a.x, a.common.stochastic)?;
     ensure!(a.mode != ModeArg::Baseline || a.common.latents == LatentArg::Random, "--latents library: Phi alone (--mode baseline) takes no latent");
     let mut cfg = config(&a.common, vec![task.clone()], vec![])?;

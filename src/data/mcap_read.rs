@@ -5,7 +5,7 @@
 //! is an error.
 
 use std::fs::File;
-use std::io::Read;
+use std::io::{Read, Seek};
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
@@ -54,22 +54,23 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
         .with_emit_chunks(true)
         .with_validate_chunk_crcs(true)
         .with_record_length_limit(usize::try_from(file_len).unwrap_or(usize::MAX));
-    // A file shorter than the magic is not read as "ended in the middle of a record":
-    // another file's first bytes, or the magic cut short.
-    if file_len < mcap::MAGIC.len() as u64 {
-        let mut head = vec![];
-        file.read_to_end(&mut head).with_context(|| format!("cannot read {}", path.display()))?;
-        return Ok(Some(match head.len() {
-            0 => Stop::Unreadable("the file is empty (0 bytes)".into()),
-            n if mcap::MAGIC.starts_with(&head) => Stop::Unreadable(format!("the file ends after {n} bytes, inside MCAP's 8-byte magic")),
-            _ => Stop::NotMcap,
-        }));
+    // The magic, checked here: another file is said to be one (not "bad magic"), and
+    // one shorter than the magic is not read as "ended in the middle of a record".
+    let mut head = vec![];
+    (&mut file).take(mcap::MAGIC.len() as u64).read_to_end(&mut head).with_context(|| format!("cannot read {}", path.display()))?;
+    if !mcap::MAGIC.starts_with(&head) {
+        return Ok(Some(Stop::NotMcap));
     }
+    if head.len() < mcap::MAGIC.len() {
+        return Ok(Some(Stop::Unreadable(match head.len() {
+            0 => "the file is empty (0 bytes)".into(),
+            n => format!("the file ends after {n} bytes, inside MCAP's 8-byte magic"),
+        })));
+    }
+    file.rewind().with_context(|| format!("cannot read {}", path.display()))?;
     let mut reader = LinearReader::new_with_options(options);
-    let mut first = true;
     while let Some(event) = reader.next_event() {
         match event {
-            Err(mcap::McapError::BadMagic) if first => return Ok(Some(Stop::NotMcap)),
             // The limit is the file's size: a record longer than the whole file.
             Err(mcap::McapError::RecordTooLarge { opcode, len }) => {
                 return Ok(Some(Stop::Unreadable(format!("a record (opcode {opcode:#04x}) says it holds {len} bytes, more than the whole file's {file_len}: the file was cut short inside it, or that length is corrupt"))));
@@ -79,15 +80,9 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
                 let got = file.read(reader.insert(n)).with_context(|| format!("cannot read {}", path.display()))?;
                 reader.notify_read(got);
             }
-            Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => {
-                first = false;
-                f(TopLevel::Chunk(data))?
-            }
+            Ok(LinearReadEvent::Record { opcode: op::CHUNK, data }) => f(TopLevel::Chunk(data))?,
             Ok(LinearReadEvent::Record { opcode, data }) => match mcap::parse_record(opcode, data) {
-                Ok(r) => {
-                    first = false;
-                    f(TopLevel::Record(r))?
-                }
+                Ok(r) => f(TopLevel::Record(r))?,
                 Err(e) => return Ok(Some(Stop::Unreadable(format!("bad record (opcode {opcode:#04x}): {}", plain(&e))))),
             },
         }
@@ -95,7 +90,6 @@ pub fn read_top_level(path: &Path, mut f: impl FnMut(TopLevel<'_>) -> Result<()>
     // The reader stops at the end magic, having asked for exactly the bytes up to it:
     // what follows was never read, and is not passed over in silence. (mcap's own
     // `check_finishes_after_end_magic` says so too, but not where.)
-    use std::io::Seek;
     let at = file.stream_position().with_context(|| format!("cannot read {}", path.display()))?;
     if at < file_len {
         return Ok(Some(Stop::AfterEnd { bytes: file_len - at, at }));

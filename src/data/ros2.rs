@@ -240,7 +240,7 @@ pub fn import(bag: &Path, robot: &Robot, topics: &Ros2Topics, control_hz: f64, t
     })
     .with_context(|| format!("cannot import {}", bag.display()))?;
     match stopped {
-        Some(Stop::NotMcap) => bail!("{} is not an MCAP file (it does not begin with MCAP's magic bytes): a bag recorded with `ros2 bag record -s mcap` is one", bag.display()),
+        Some(not @ Stop::NotMcap) => bail!("{} is {not}: a bag recorded with `ros2 bag record -s mcap` is one", bag.display()),
         Some(e) => bail!("{} is not a readable MCAP file: {e}", bag.display()),
         None => {}
     }

@@ -497,15 +497,12 @@ pub fn read(path: &Path, salvage: bool) -> Result<Dataset> {
         Ok(())
     })?;
     // Cut short, or read whole with more after its end: said as what it is.
-    if stopped == Some(Stop::NotMcap) {
-        bail!("{} is not an MCAP file (it does not begin with MCAP's magic bytes): give a dataset `dldl collect` or `dldl dataset import-ros2` wrote", path.display());
-    }
-    let failure = stopped.map(|stop| match stop {
-        Stop::Unreadable(why) => ("is truncated or corrupt", format!("unreadable after {chunks_ok} chunks ({} transitions): {why}", data.len())),
-        // Said above, before any of this.
-        Stop::NotMcap => ("is not an MCAP file", stop.to_string()),
-        after @ Stop::AfterEnd { .. } => ("has bytes past its end", format!("read whole ({chunks_ok} chunks, {} transitions), then {after}", data.len())),
-    });
+    let failure = match stopped {
+        None => None,
+        Some(not @ Stop::NotMcap) => bail!("{} is {not}: give a dataset `dldl collect` or `dldl dataset import-ros2` wrote", path.display()),
+        Some(Stop::Unreadable(why)) => Some(("is truncated or corrupt", format!("unreadable after {chunks_ok} chunks ({} transitions): {why}", data.len()))),
+        Some(after @ Stop::AfterEnd { .. }) => Some(("has bytes past its end", format!("read whole ({chunks_ok} chunks, {} transitions), then {after}", data.len()))),
+    };
     let Some(layout) = data.layout.clone() else {
         match failure {
             Some((_, f)) => bail!("{} is truncated or corrupt before its layout record: {f}", path.display()),

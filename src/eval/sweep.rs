@@ -279,7 +279,12 @@ pub fn prepare(cfg: &SweepConfig) -> Result<Prepared> {
         // for a task or scene that do not exist, or a rate the policy does not act at.
         policy.check_rate(cfg.params.control_hz).with_context(|| format!("{}", path.display()))?;
         crate::eval::rollout::check_fits(&policy, &robot).with_context(|| format!("checkpoint {}", path.display()))?;
-        crate::sim::scene::Scene::load(&cfg.scene, robot.config.nominal_height, None)?.task(task).with_context(|| format!("task {task}"))?;
+        // A model of its own task the scene lacks (a dataset imported from a log) is
+        // said to be one, with what to give instead.
+        crate::sim::scene::Scene::load(&cfg.scene, robot.config.nominal_height, None)?.task(task).with_context(|| {
+            let own = if ckpt.layout.task == *task { format!(" ({} was trained on it: a dataset imported from a log? give one of the scene's tasks, eval --task or sweep --tasks)", path.display()) } else { String::new() };
+            format!("task {task}{own}")
+        })?;
         // After the task is known to be the scene's: an unknown one is an error alone.
         if ckpt.layout.task != *task {
             log::warn!("{} was trained on task {}, evaluated on {task}", path.display(), ckpt.layout.task);
